@@ -1,0 +1,45 @@
+"""The ``equiperceiver`` command line: a thin layer that parses arguments and calls library functions.
+
+Each subcommand lives in ``equiperceiver/commands/<name>.py`` and exposes
+``add_parser(subparsers) -> argparse.ArgumentParser`` whose parser sets ``func`` (called with the
+parsed namespace, returns an exit code). Commands import their heavy dependencies lazily so that
+``equiperceiver --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from equiperceiver import __version__
+
+# Listed explicitly (no registration by import side effect); order = order in --help.
+COMMAND_MODULES = [
+    "equiperceiver.commands.bench",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="equiperceiver",
+        description="SE(3)-equivariant Perceiver IO for multi-view 3D learning.",
+    )
+    parser.add_argument("--version", action="version", version=f"equiperceiver {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in COMMAND_MODULES:
+        importlib.import_module(module_name).add_parser(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

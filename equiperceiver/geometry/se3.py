@@ -1,0 +1,82 @@
+"""SE(3) helpers on 4x4 homogeneous matrices (column vectors): build, invert, sample, re-frame."""
+
+from __future__ import annotations
+
+import torch
+from e3nn import o3
+
+
+def check_rotation(rotation: torch.Tensor, *, name: str = "rotation", atol: float | None = None) -> None:
+    """Raise ``ValueError`` unless ``rotation (..., 3, 3)`` is finite, orthonormal and has det +1."""
+    if rotation.shape[-2:] != (3, 3):
+        raise ValueError(f"{name}: expected shape (..., 3, 3), got {tuple(rotation.shape)}")
+    if not torch.isfinite(rotation).all():
+        raise ValueError(f"{name}: expected a finite rotation matrix, got non-finite entries")
+    if atol is None:
+        atol = 1e-4 if rotation.dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-8
+    eye = torch.eye(3, dtype=rotation.dtype, device=rotation.device)
+    err = (rotation.transpose(-1, -2) @ rotation - eye).abs().amax() if rotation.numel() else 0.0
+    if err > atol:
+        raise ValueError(f"{name}: expected an orthonormal matrix (R^T R = I), max deviation {float(err):.3g} > {atol:g}")
+    det = torch.linalg.det(rotation)
+    if (det <= 0).any():
+        raise ValueError(f"{name}: expected det(R) = +1 (a proper rotation), got det {float(det.min()):.3g}")
+
+
+def make_se3(rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    """``(..., 3, 3)``, ``(..., 3)`` -> ``(..., 4, 4)`` homogeneous transform."""
+    out = torch.zeros(rotation.shape[:-2] + (4, 4), dtype=rotation.dtype, device=rotation.device)
+    out[..., :3, :3] = rotation
+    out[..., :3, 3] = translation
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def invert_se3(transform: torch.Tensor) -> torch.Tensor:
+    """Exact inverse of rigid transforms ``(..., 4, 4)``: ``(R, t) -> (R^T, -R^T t)``."""
+    rotation = transform[..., :3, :3]
+    translation = transform[..., :3, 3]
+    rot_t = rotation.transpose(-1, -2)
+    return make_se3(rot_t, -(rot_t @ translation.unsqueeze(-1)).squeeze(-1))
+
+
+def random_rotation(
+    *shape: int, dtype: torch.dtype | None = None, device=None, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Uniform (Haar) random rotations ``(*shape, 3, 3)`` with det +1 (e3nn's sampler)."""
+    if generator is None:
+        return o3.rand_matrix(*shape, dtype=dtype, device=device)
+    # e3nn's sampler takes no generator: sample unit quaternions ourselves (also Haar-uniform).
+    q = torch.randn(*shape, 4, generator=generator, dtype=dtype or torch.get_default_dtype())
+    q = q / q.norm(dim=-1, keepdim=True)
+    return o3.quaternion_to_matrix(q).to(device)
+
+
+def random_se3(
+    *shape: int,
+    translation_scale: float = 1.0,
+    dtype: torch.dtype | None = None,
+    device=None,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Random rigid transforms ``(*shape, 4, 4)``: Haar rotation, Gaussian translation (std ``translation_scale``)."""
+    rotation = random_rotation(*shape, dtype=dtype, device=device, generator=generator)
+    translation = translation_scale * torch.randn(
+        *shape, 3, generator=generator, dtype=rotation.dtype
+    ).to(rotation.device)
+    return make_se3(rotation, translation)
+
+
+def apply_world_change(world_from_cam: torch.Tensor, new_from_old: torch.Tensor) -> torch.Tensor:
+    """Re-express camera poses in a new world frame.
+
+    Args:
+        world_from_cam: ``(B, V, 4, 4)`` (or any ``(..., 4, 4)``) poses in the old world frame.
+        new_from_old: ``(B, 4, 4)`` (broadcast over views) or ``(4, 4)``: the frame change ``g``.
+
+    Returns:
+        ``g @ world_from_cam``, same shape. Images and intrinsics are unaffected by such a change.
+    """
+    while new_from_old.dim() < world_from_cam.dim():
+        new_from_old = new_from_old.unsqueeze(-3)
+    return new_from_old @ world_from_cam
