@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 from kornia.geometry.camera.perspective import unproject_points
-from kornia.utils import create_meshgrid
+from kornia.geometry import create_meshgrid
 
 from equiperceiver.geometry.se3 import check_rotation, invert_se3
 

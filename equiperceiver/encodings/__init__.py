@@ -1,0 +1,10 @@
+"""Positional encodings: spherical-harmonic ray/camera embeddings (equivariant) and Fourier features (invariant inputs)."""
+
+from equiperceiver.encodings.fourier import FourierEncoding
+from equiperceiver.encodings.spherical import (
+    CameraRotationEmbedding,
+    RayCameraEmbedding,
+    spherical_harmonics,
+)
+
+__all__ = ["CameraRotationEmbedding", "FourierEncoding", "RayCameraEmbedding", "spherical_harmonics"]

@@ -1,0 +1,113 @@
+"""Spherical-harmonic embeddings of rays, camera centres and camera rotations (rotation-equivariant).
+
+All harmonics use e3nn's component normalisation and parity ``(-1)^l`` (``1o, 2e, 3o, 4e, ...``),
+so a rotation ``g`` of the world acts on type ``l`` as ``D^l(g)``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from e3nn import o3
+from torch import nn
+
+
+def sh_irrep(l: int) -> o3.Irrep:
+    """The irrep of ``Y^l``: ``l`` with parity ``(-1)^l``."""
+    return o3.Irrep(l, (-1) ** l)
+
+
+def spherical_harmonics(orders: Sequence[int], x: torch.Tensor, *, normalize: bool) -> list[torch.Tensor]:
+    """``[Y^l(x) for l in orders]``, each ``(..., 2l+1)``.
+
+    ``normalize=False`` gives e3nn's homogeneous polynomials ``||x||^l Y^l(x/||x||)`` (the paper's
+    radial scaling); ``normalize=True`` evaluates on ``x/||x||`` with a safe norm, so ``x = 0`` maps to 0
+    for ``l >= 1`` instead of NaN.
+    """
+    if normalize:
+        x = x / torch.sqrt((x * x).sum(-1, keepdim=True) + torch.finfo(x.dtype).tiny ** 0.5)
+    return [o3.spherical_harmonics(int(l), x, normalize=False, normalization="component") for l in orders]
+
+
+def _check_points(x: torch.Tensor, name: str) -> None:
+    if x.shape[-1] != 3:
+        raise ValueError(f"{name}: expected shape (..., 3), got {tuple(x.shape)}")
+    if not torch.isfinite(x).all():
+        raise ValueError(f"{name}: expected finite values, got non-finite entries")
+
+
+class RayCameraEmbedding(nn.Module):
+    """``PE(r, t) = ⊕_{l in L} (Y^l(r) ⊕ Y^l(t - t̄))`` for every token.
+
+    Radial treatment of the camera offset ``t - t̄`` (rays are unit vectors either way):
+
+    * ``"power"`` (paper default): ``||t - t̄||^l Y^l(dir)``; 2 channels per order.
+    * ``"basis"``: unit direction times ``num_radial`` invariant Gaussian radial bases of
+      ``||t - t̄||`` (centres spread over ``[0, radial_max]``); ``1 + num_radial`` channels per order.
+      Bounded at any scale, unlike ``||x||^8``.
+
+    Input: rays ``(..., 3)`` world-frame unit directions, offsets ``(..., 3)`` = camera centre minus
+    the mean input camera centre. Output: ``(..., irreps_out.dim)`` with
+    ``irreps_out = ⊕_l (1 + n_cam) x l``.
+    """
+
+    def __init__(
+        self,
+        *,
+        orders: Sequence[int] = (1, 2, 4, 8),
+        radial: str = "power",
+        num_radial: int = 2,
+        radial_max: float = 2.0,
+    ):
+        super().__init__()
+        if radial not in ("power", "basis"):
+            raise ValueError(f"radial: expected 'power' or 'basis', got {radial!r}")
+        if any(l < 1 for l in orders):
+            raise ValueError(f"orders: expected spherical-harmonic orders >= 1, got {list(orders)}")
+        self.orders = tuple(int(l) for l in orders)
+        self.radial = radial
+        self.num_camera_channels = 1 if radial == "power" else num_radial
+        self.irreps_out = o3.Irreps([(1 + self.num_camera_channels, sh_irrep(l)) for l in self.orders])
+        centres = torch.linspace(0.0, radial_max, num_radial)
+        self.register_buffer("radial_centres", centres, persistent=False)
+        self.radial_width = radial_max / max(num_radial - 1, 1)
+
+    def forward(self, rays: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+        _check_points(rays, "rays")
+        _check_points(offsets, "camera offsets")
+        rays, offsets = torch.broadcast_tensors(rays, offsets)
+        ray_sh = spherical_harmonics(self.orders, rays, normalize=False)
+        if self.radial == "power":
+            cam_sh = spherical_harmonics(self.orders, offsets, normalize=False)
+            blocks = [torch.cat([yr, yc], dim=-1) for yr, yc in zip(ray_sh, cam_sh)]
+        else:
+            cam_sh = spherical_harmonics(self.orders, offsets, normalize=True)
+            dist = offsets.norm(dim=-1, keepdim=True)
+            basis = torch.exp(-(((dist - self.radial_centres.to(dist)) / self.radial_width) ** 2))  # (..., K)
+            blocks = [
+                torch.cat([yr, (basis.unsqueeze(-1) * yc.unsqueeze(-2)).flatten(-2)], dim=-1)
+                for yr, yc in zip(ray_sh, cam_sh)
+            ]
+        return torch.cat(blocks, dim=-1)
+
+
+class CameraRotationEmbedding(nn.Module):
+    """The paper's averaged global geometric embedding.
+
+    ``(..., V, 3, 3)`` ``world_from_cam`` rotations -> ``(..., irreps_out.dim)`` with
+    ``irreps_out = ⊕_l 3 x l``: per order, ``mean_i [Y^l(c1_i), Y^l(c2_i), Y^l(c3_i)]`` where ``ck_i`` is
+    column ``k`` of camera ``i``'s rotation (these columns rotate with the world).
+    """
+
+    def __init__(self, *, orders: Sequence[int] = (1, 2, 4, 8)):
+        super().__init__()
+        self.orders = tuple(int(l) for l in orders)
+        self.irreps_out = o3.Irreps([(3, sh_irrep(l)) for l in self.orders])
+
+    def forward(self, world_from_cam_rotation: torch.Tensor) -> torch.Tensor:
+        if world_from_cam_rotation.shape[-2:] != (3, 3) or world_from_cam_rotation.dim() < 3:
+            raise ValueError(f"rotations: expected (..., V, 3, 3), got {tuple(world_from_cam_rotation.shape)}")
+        columns = world_from_cam_rotation.transpose(-1, -2)  # (..., V, 3 columns, 3)
+        blocks = [y.mean(dim=-3).flatten(-2) for y in spherical_harmonics(self.orders, columns, normalize=False)]
+        return torch.cat(blocks, dim=-1)

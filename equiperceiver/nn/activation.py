@@ -1,0 +1,85 @@
+"""Equivariant nonlinearities: the paper's vector-neuron-style layer, and e3nn's ``Gate``."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from e3nn import nn as e3nn_nn
+from e3nn import o3
+from torch import nn
+
+from equiperceiver.nn.layout_module import LayoutModule
+from equiperceiver.nn.linear import EquivariantLinear
+
+ACTIVATIONS = {"relu": F.relu, "gelu": F.gelu, "silu": F.silu, "leaky_relu": F.leaky_relu, "tanh": torch.tanh}
+
+
+def activation_fn(name: str):
+    try:
+        return ACTIVATIONS[name]
+    except KeyError:
+        raise ValueError(f"activation: expected one of {sorted(ACTIVATIONS)}, got {name!r}") from None
+
+
+class EquivariantActivation(LayoutModule):
+    """Paper appendix, "Equivariant Nonlinear Layer" (vector-neuron style).
+
+    A direction ``H' = Linear(H)`` is learned for every ``l > 0`` channel; with ``p`` the per-channel
+    inner product and ``d = H'/||H'||``:  ``H_0 -> a(H_0)`` and ``H_l -> H_l + (a(p) - p) d``.
+
+    ``projection="unit"`` (default) uses ``p = <H, d>`` (the component of ``H`` along ``d``, as in
+    Vector Neurons: with ReLU it removes a negative component and keeps the layer positively
+    homogeneous); ``projection="paper"`` uses ``p = <H, H'>`` exactly as the appendix writes it.
+    Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``.
+    """
+
+    def __init__(self, irreps: o3.Irreps, *, activation: str = "gelu", projection: str = "unit", eps: float = 1e-6):
+        super().__init__(irreps)
+        if projection not in ("unit", "paper"):
+            raise ValueError(f"projection: expected 'unit' or 'paper', got {projection!r}")
+        self.act = activation_fn(activation)
+        self.projection = projection
+        self.eps = eps
+        self.direction = EquivariantLinear(self.layout.irreps_vector, self.layout.irreps_vector, bias=False) if self.layout.num_channels else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        scalars, vectors = self.split(x)
+        scalars = self.act(scalars)
+        if self.direction is not None:
+            direction = self.direction(vectors)
+            dnorm = torch.sqrt(self.channel_dot(direction, direction) + self.eps)
+            p = self.channel_dot(vectors, direction)
+            if self.projection == "unit":
+                p = p / dnorm
+            vectors = vectors + self.per_entry((self.act(p) - p) / dnorm) * direction
+        return self.merge(scalars, vectors)
+
+
+class GateActivation(nn.Module):
+    """e3nn ``Gate``: scalars through ``a``, each ``l > 0`` channel scaled by ``sigmoid`` of a learned scalar gate.
+
+    A linear map first produces the gate scalars from the input, so ``irreps_out == irreps_in``.
+    """
+
+    def __init__(self, irreps: o3.Irreps, *, activation: str = "gelu"):
+        super().__init__()
+        self.irreps_in = self.irreps_out = o3.Irreps(irreps)
+        scalars = o3.Irreps([(m, ir) for m, ir in self.irreps_in if ir.l == 0])
+        gated = o3.Irreps([(m, ir) for m, ir in self.irreps_in if ir.l > 0])
+        gates = o3.Irreps([(gated.num_irreps, "0e")]) if gated.num_irreps else o3.Irreps("")
+        act = activation_fn(activation)
+        self.gate = e3nn_nn.Gate(scalars, [act] * len(scalars), gates, [torch.sigmoid] * len(gates), gated)
+        self.pre = EquivariantLinear(self.irreps_in, self.gate.irreps_in)
+        self._check_order = self.gate.irreps_out.simplify() == self.irreps_in.simplify()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.gate(self.pre(x))
+
+
+def build_activation(irreps: o3.Irreps, *, kind: str = "vector_neuron", activation: str = "gelu") -> nn.Module:
+    """``kind``: ``"vector_neuron"`` (the paper's layer) or ``"gate"`` (e3nn ``Gate``)."""
+    if kind == "vector_neuron":
+        return EquivariantActivation(irreps, activation=activation)
+    if kind == "gate":
+        return GateActivation(irreps, activation=activation)
+    raise ValueError(f"nonlinearity kind: expected 'vector_neuron' or 'gate', got {kind!r}")

@@ -1,0 +1,80 @@
+"""Multi-head equivariant attention with the invariant inner product (paper appendix, "Multi-head Attention Inner Product")."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from e3nn import o3
+from torch import nn
+
+from equiperceiver.nn.layout import check_irreps, head_major_permutation
+from equiperceiver.nn.linear import EquivariantLinear
+
+
+class EquivariantAttention(nn.Module):
+    """Self- or cross-attention between irrep-typed token sets.
+
+    ``Q = Lin(x_q)``, ``K = Lin(x_kv)`` share ``irreps_qk``; ``V = Lin(x_kv)`` has ``irreps_value``.
+    Heads take ``C_l / N_h`` channels of EVERY type; the logit of head ``h`` is
+    ``sum_l sum_c <Q_l,c, K_l,c> / sqrt(d_head)`` (invariant), and the softmax weights mix every type
+    of ``V``; an output linear maps to ``irreps_out``. ``irreps_qk`` may omit ``0e`` (the decoder variant).
+
+    The hot path is one ``index_select`` into head-major order (so the per-head inner product over all
+    types is a plain dot product of the flattened per-head features) and one
+    ``scaled_dot_product_attention`` call: no Python loop over types or heads.
+
+    Shapes: ``x_q (B, Nq, irreps_query.dim)``, ``x_kv (B, Nk, irreps_key.dim)`` ->
+    ``(B, Nq, irreps_out.dim)``; optional ``key_mask (B, Nk)`` bool, True = attend.
+    """
+
+    def __init__(
+        self,
+        *,
+        irreps_query: o3.Irreps,
+        irreps_qk: o3.Irreps,
+        irreps_out: o3.Irreps,
+        num_heads: int,
+        irreps_key: o3.Irreps | None = None,
+        irreps_value: o3.Irreps | None = None,
+    ):
+        super().__init__()
+        self.irreps_query = o3.Irreps(irreps_query)
+        self.irreps_key = o3.Irreps(irreps_key) if irreps_key is not None else self.irreps_query
+        self.irreps_qk = o3.Irreps(irreps_qk)
+        self.irreps_out = o3.Irreps(irreps_out)
+        self.irreps_value = o3.Irreps(irreps_value) if irreps_value is not None else self.irreps_out
+        self.irreps_in = self.irreps_query
+        self.num_heads = num_heads
+        self.is_self = irreps_key is None
+        self.query = EquivariantLinear(self.irreps_query, self.irreps_qk)
+        self.key = EquivariantLinear(self.irreps_key, self.irreps_qk)
+        self.value = EquivariantLinear(self.irreps_key, self.irreps_value)
+        self.output = EquivariantLinear(self.irreps_value, self.irreps_out)
+        self.register_buffer("qk_heads", head_major_permutation(self.irreps_qk, num_heads), persistent=False)
+        v_perm = head_major_permutation(self.irreps_value, num_heads)
+        self.register_buffer("v_heads", v_perm, persistent=False)
+        self.register_buffer("v_unheads", torch.argsort(v_perm), persistent=False)
+        self.d_qk = self.irreps_qk.dim // num_heads
+        self.d_v = self.irreps_value.dim // num_heads
+        self.scale = 1.0 / math.sqrt(self.d_qk)
+
+    def _heads(self, x: torch.Tensor, perm: torch.Tensor, d: int) -> torch.Tensor:
+        """``(B, N, H*d)`` e3nn layout -> ``(B, H, N, d)``."""
+        b, n, _ = x.shape
+        return x.index_select(-1, perm).view(b, n, self.num_heads, d).transpose(1, 2)
+
+    def forward(self, x_q: torch.Tensor, x_kv: torch.Tensor | None = None, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+        if x_kv is None:
+            x_kv = x_q
+        check_irreps(x_q, self.irreps_query, "attention query input")
+        check_irreps(x_kv, self.irreps_key, "attention key/value input")
+        q = self._heads(self.query(x_q), self.qk_heads, self.d_qk)
+        k = self._heads(self.key(x_kv), self.qk_heads, self.d_qk)
+        v = self._heads(self.value(x_kv), self.v_heads, self.d_v)
+        mask = None if key_mask is None else key_mask[:, None, None, :]
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=self.scale)  # (B, H, Nq, d_v)
+        b, _, nq, _ = out.shape
+        out = out.transpose(1, 2).reshape(b, nq, self.irreps_value.dim).index_select(-1, self.v_unheads)
+        return self.output(out)

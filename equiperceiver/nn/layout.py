@@ -1,0 +1,96 @@
+"""Index bookkeeping for irrep-typed features: scalar/vector split, channels, per-type groups, heads.
+
+e3nn layout: ``irreps = m1 x ir1 + m2 x ir2 + ...``; block ``i`` occupies ``m_i * (2 l_i + 1)``
+consecutive entries, channel-major (entry ``c * (2l+1) + m``). A *channel* is one ``(2l+1)``-vector.
+"""
+
+from __future__ import annotations
+
+import torch
+from e3nn import o3
+
+
+def check_irreps(x: torch.Tensor, irreps: o3.Irreps, name: str = "input") -> None:
+    """Raise ``ValueError`` unless ``x`` is ``(..., irreps.dim)``."""
+    if x.dim() == 0 or x.shape[-1] != irreps.dim:
+        raise ValueError(
+            f"{name}: expected last dimension {irreps.dim} for irreps {irreps}, got shape {tuple(x.shape)}"
+        )
+
+
+def head_major_permutation(irreps: o3.Irreps, num_heads: int) -> torch.Tensor:
+    """Index ``p`` with ``x[..., p].view(..., num_heads, d_head)`` = per-head features.
+
+    Head ``h`` takes channels ``[h m/H, (h+1) m/H)`` of every block, so
+    ``d_head = sum_i (m_i / H)(2 l_i + 1)`` and a per-head dot product is the invariant inner
+    product summed over all types of that head.
+    """
+    irreps = o3.Irreps(irreps)
+    index: list[list[int]] = [[] for _ in range(num_heads)]
+    offset = 0
+    for mul, ir in irreps:
+        if mul % num_heads:
+            raise ValueError(f"irreps {irreps}: multiplicity {mul} of {ir} is not divisible by {num_heads} heads")
+        per_head, d = mul // num_heads, ir.dim
+        for h in range(num_heads):
+            start = offset + h * per_head * d
+            index[h].extend(range(start, start + per_head * d))
+        offset += mul * d
+    return torch.tensor([i for head in index for i in head], dtype=torch.long)
+
+
+class IrrepsLayout:
+    """Precomputed indices for one ``Irreps``.
+
+    Attributes (all ``LongTensor``):
+        scalar_index: positions of all ``l = 0`` entries, ``(n_scalar,)``.
+        vector_index: positions of all ``l > 0`` entries, ``(n_vec,)``.
+        channel_of_entry: for each ``vector_index`` entry, its channel id in ``[0, n_channels)``.
+        group_of_channel: for each channel, its type group (one group per distinct ``l>0`` irrep).
+        channel_sum: dense ``(n_vec, n_channels)`` 0/1 matrix; ``(x_vec * y_vec) @ channel_sum`` is the
+            per-channel inner product.
+        split_is_identity: True when the layout is already ``[scalars | vectors]``.
+    """
+
+    def __init__(self, irreps: o3.Irreps):
+        self.irreps = o3.Irreps(irreps)
+        scalar, vector, channel_of_entry, group_of_channel = [], [], [], []
+        groups: dict[o3.Irrep, int] = {}
+        offset, channel = 0, 0
+        for mul, ir in self.irreps:
+            d = ir.dim
+            if ir.l == 0:
+                scalar.extend(range(offset, offset + mul))
+            else:
+                g = groups.setdefault(ir, len(groups))
+                vector.extend(range(offset, offset + mul * d))
+                for c in range(mul):
+                    channel_of_entry.extend([channel + c] * d)
+                group_of_channel.extend([g] * mul)
+                channel += mul
+            offset += mul * d
+        self.groups = list(groups)
+        self.scalar_index = torch.tensor(scalar, dtype=torch.long)
+        self.vector_index = torch.tensor(vector, dtype=torch.long)
+        self.channel_of_entry = torch.tensor(channel_of_entry, dtype=torch.long)
+        self.group_of_channel = torch.tensor(group_of_channel, dtype=torch.long)
+        self.num_scalar = len(scalar)
+        self.num_channels = channel
+        self.num_groups = len(groups)
+        self.channel_sum = torch.zeros(len(vector), channel)
+        if vector:
+            self.channel_sum[torch.arange(len(vector)), self.channel_of_entry] = 1.0
+        self.group_sum = torch.zeros(channel, len(groups))
+        if channel:
+            self.group_sum[torch.arange(channel), self.group_of_channel] = 1.0
+        split = torch.cat([self.scalar_index, self.vector_index])
+        self.split_is_identity = bool(torch.equal(split, torch.arange(self.irreps.dim)))
+        self.merge_index = torch.argsort(split)  # [scalars | vectors][..., merge_index] = original layout
+
+    @property
+    def irreps_scalar(self) -> o3.Irreps:
+        return o3.Irreps([(mul, ir) for mul, ir in self.irreps if ir.l == 0]).simplify()
+
+    @property
+    def irreps_vector(self) -> o3.Irreps:
+        return o3.Irreps([(mul, ir) for mul, ir in self.irreps if ir.l > 0])

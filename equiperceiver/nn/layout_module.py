@@ -1,0 +1,42 @@
+"""Base class for modules that split features into scalars and per-channel vectors."""
+
+from __future__ import annotations
+
+import torch
+from e3nn import o3
+from torch import nn
+
+from equiperceiver.nn.layout import IrrepsLayout, check_irreps
+
+
+class LayoutModule(nn.Module):
+    """Registers an :class:`IrrepsLayout`'s index tensors as (non-persistent) buffers."""
+
+    def __init__(self, irreps: o3.Irreps):
+        super().__init__()
+        self.irreps_in = self.irreps_out = o3.Irreps(irreps)
+        layout = IrrepsLayout(self.irreps_in)
+        self.layout = layout
+        for name in ("scalar_index", "vector_index", "channel_of_entry", "group_of_channel", "merge_index"):
+            self.register_buffer(name, getattr(layout, name), persistent=False)
+        self.register_buffer("channel_sum", layout.channel_sum, persistent=False)
+        self.register_buffer("group_sum", layout.group_sum, persistent=False)
+
+    def split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(..., dim) -> (..., n_scalar), (..., n_vec)``."""
+        check_irreps(x, self.irreps_in, type(self).__name__ + " input")
+        if self.layout.split_is_identity:
+            return x[..., : self.layout.num_scalar], x[..., self.layout.num_scalar :]
+        return x.index_select(-1, self.scalar_index), x.index_select(-1, self.vector_index)
+
+    def merge(self, scalars: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
+        out = torch.cat([scalars, vectors], dim=-1)
+        return out if self.layout.split_is_identity else out.index_select(-1, self.merge_index)
+
+    def channel_dot(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """Per-channel inner product of two vector parts: ``(..., n_vec) x2 -> (..., n_channels)``."""
+        return (a * b) @ self.channel_sum.to(a.dtype)
+
+    def per_entry(self, per_channel: torch.Tensor) -> torch.Tensor:
+        """Broadcast ``(..., n_channels) -> (..., n_vec)`` (repeat each channel's value over its 2l+1 entries)."""
+        return per_channel.index_select(-1, self.channel_of_entry)

@@ -1,0 +1,113 @@
+"""Ray/camera and camera-rotation embeddings rotate with D(R) and ignore translations."""
+
+import pytest
+import torch
+from e3nn import o3
+
+from equiperceiver.encodings import CameraRotationEmbedding, FourierEncoding, RayCameraEmbedding
+from equiperceiver.geometry import apply_world_change, camera_centers, invert_se3, pixel_rays, random_se3
+
+
+def _cameras(b=2, v=3):
+    world_from_cam = random_se3(b, v, translation_scale=0.5, dtype=torch.float64)
+    k = torch.tensor([[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]).expand(b, v, 3, 3)
+    return k, world_from_cam
+
+
+def _embed(embedding, k, world_from_cam):
+    """Geometry in float64 (so the check isolates the embedding's own error), embedding in the test dtype."""
+    dtype = torch.get_default_dtype()
+    rays, centres = pixel_rays(k.double(), invert_se3(world_from_cam.double()), 24, 32, stride=4)  # (B,V,h,w,3), (B,V,3)
+    offsets = centres - centres.mean(dim=1, keepdim=True)
+    return embedding(rays.to(dtype), offsets[:, :, None, None, :].to(dtype))
+
+
+@pytest.mark.parametrize("radial", ["power", "basis"])
+def test_ray_camera_embedding_rotates_and_ignores_translation(dtype, radial):
+    emb = RayCameraEmbedding(radial=radial)
+    k, world_from_cam = _cameras()
+    g = random_se3(translation_scale=3.0, dtype=torch.float64)
+    out = _embed(emb, k, world_from_cam)
+    out_g = _embed(emb, k, apply_world_change(world_from_cam, g))
+    d = emb.irreps_out.D_from_matrix(g[:3, :3].to(dtype))
+    tol = 1e-10 if dtype == torch.float64 else 1e-5
+    assert float((out_g - out @ d.T).abs().max() / out.abs().max()) <= tol
+    # a pure translation of the world leaves the embedding unchanged
+    shift = random_se3(translation_scale=5.0, dtype=torch.float64)
+    shift[:3, :3] = torch.eye(3)
+    out_t = _embed(emb, k, apply_world_change(world_from_cam, shift))
+    assert float((out_t - out).abs().max() / out.abs().max()) <= tol
+
+
+def test_embedding_layout_matches_the_paper(float64):
+    emb = RayCameraEmbedding()
+    assert str(emb.irreps_out) == "2x1o+2x2e+2x4e+2x8e" and emb.irreps_out.dim == 68
+    ray, off = torch.nn.functional.normalize(torch.randn(5, 3), dim=-1), torch.randn(5, 3)
+    out = emb(ray, off)
+    # first 1o block: channel 0 = Y^1(ray), channel 1 = ||off|| Y^1(off/||off||)
+    y1r = o3.spherical_harmonics(1, ray, normalize=False, normalization="component")
+    y1o = o3.spherical_harmonics(1, off, normalize=False, normalization="component")
+    assert torch.allclose(out[:, :3], y1r) and torch.allclose(out[:, 3:6], y1o)
+    # the 'power' radial law: ||x||^l scaling at l = 8
+    out2 = emb(ray, 2.0 * off)
+    assert torch.allclose(out2[:, -17:], 2.0**8 * out[:, -17:])
+
+
+def test_basis_radial_stays_bounded_where_power_explodes(float64):
+    ray = torch.nn.functional.normalize(torch.randn(4, 3), dim=-1)
+    far = torch.randn(4, 3) * 50.0
+    power, basis = RayCameraEmbedding(radial="power"), RayCameraEmbedding(radial="basis", num_radial=4, radial_max=100.0)
+    assert power(ray, far).abs().max() > 1e10
+    assert basis(ray, far).abs().max() < 100.0
+    assert torch.isfinite(basis(ray, torch.zeros(4, 3))).all()
+
+
+def test_camera_rotation_embedding_rotates(dtype):
+    emb = CameraRotationEmbedding()
+    assert str(emb.irreps_out) == "3x1o+3x2e+3x4e+3x8e"
+    _, world_from_cam = _cameras(2, 4)
+    g = random_se3(translation_scale=2.0, dtype=torch.float64)
+    out = emb(world_from_cam[..., :3, :3].to(dtype))
+    out_g = emb(apply_world_change(world_from_cam, g)[..., :3, :3].to(dtype))
+    d = emb.irreps_out.D_from_matrix(g[:3, :3].to(dtype))
+    tol = 1e-10 if dtype == torch.float64 else 1e-5
+    assert out.shape == (2, emb.irreps_out.dim)
+    assert float((out_g - out @ d.T).abs().max() / out.abs().max()) <= tol
+
+
+def test_fourier_encoding_values(float64):
+    enc = FourierEncoding(num_bands=3, max_frequency=4.0)
+    x = torch.tensor([[0.25, -0.5]])
+    out = enc(x)
+    assert out.shape == (1, enc.output_dim(2)) == (1, 14)
+    freqs = torch.tensor([1.0, 2.5, 4.0]) * torch.pi
+    expect0 = torch.cat([x[:, :1], torch.sin(0.25 * freqs)[None], torch.cos(0.25 * freqs)[None]], dim=-1)
+    assert torch.allclose(out[:, :7], expect0)
+    log = FourierEncoding(num_bands=4, max_frequency=8.0, spacing="log", include_input=False)
+    assert torch.allclose(log.frequencies / torch.pi, torch.tensor([1.0, 2.0, 4.0, 8.0]))
+
+
+@pytest.mark.parametrize("bad", ["nan", "shape"])
+def test_embedding_rejects_bad_rays(bad):
+    emb = RayCameraEmbedding()
+    rays = torch.randn(3, 3) if bad == "nan" else torch.randn(3, 2)
+    if bad == "nan":
+        rays[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="rays: expected"):
+        emb(rays, torch.zeros(3, 3))
+
+
+def test_embedding_of_float32_cameras_end_to_end():
+    """Whole float32 path (pose arithmetic included): error stays at float32 precision amplified by l = 8."""
+    emb = RayCameraEmbedding()
+    k = torch.tensor([[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]).expand(2, 3, 3, 3)
+    world_from_cam = random_se3(2, 3, translation_scale=0.5)
+    g = random_se3(translation_scale=3.0)
+
+    def embed(w):
+        rays, centres = pixel_rays(k, invert_se3(w), 24, 32, stride=4)
+        return emb(rays, (centres - centres.mean(dim=1, keepdim=True))[:, :, None, None, :])
+
+    out = embed(world_from_cam)
+    d = emb.irreps_out.D_from_matrix(g[:3, :3])
+    assert float((embed(apply_world_change(world_from_cam, g)) - out @ d.T).abs().max() / out.abs().max()) <= 1e-4

@@ -1,0 +1,75 @@
+"""The fast head-major SDPA attention equals an obviously-correct per-head, per-type loop."""
+
+import math
+
+import pytest
+import torch
+from e3nn import o3
+
+from equiperceiver.nn import EquivariantAttention
+
+
+def reference_attention(attn: EquivariantAttention, x_q, x_kv, key_mask=None):
+    """Loops over heads and types exactly as the paper's appendix writes the inner product."""
+    q_all, k_all, v_all = attn.query(x_q), attn.key(x_kv), attn.value(x_kv)
+    heads = attn.num_heads
+
+    def split(x, irreps):
+        """-> {block index: (B, N, mul, 2l+1)}"""
+        out, offset = [], 0
+        for mul, ir in irreps:
+            out.append(x[..., offset : offset + mul * ir.dim].reshape(*x.shape[:-1], mul, ir.dim))
+            offset += mul * ir.dim
+        return out
+
+    qs, ks, vs = split(q_all, attn.irreps_qk), split(k_all, attn.irreps_qk), split(v_all, attn.irreps_value)
+    d_head = sum((mul // heads) * ir.dim for mul, ir in attn.irreps_qk)
+    b, nq, nk = x_q.shape[0], x_q.shape[1], x_kv.shape[1]
+    out_blocks = [v.new_zeros(b, nq, *v.shape[2:]) for v in vs]
+    for h in range(heads):
+        logits = torch.zeros(b, nq, nk, dtype=x_q.dtype)
+        for (mul, ir), q, k in zip(attn.irreps_qk, qs, ks):
+            c = mul // heads
+            qh, kh = q[:, :, h * c : (h + 1) * c], k[:, :, h * c : (h + 1) * c]
+            for ch in range(c):
+                logits += torch.einsum("bim,bjm->bij", qh[:, :, ch], kh[:, :, ch])
+        logits = logits / math.sqrt(d_head)
+        if key_mask is not None:
+            logits = logits.masked_fill(~key_mask[:, None, :], float("-inf"))
+        weights = logits.softmax(dim=-1)
+        for (mul, ir), v, o in zip(attn.irreps_value, vs, out_blocks):
+            c = mul // heads
+            o[:, :, h * c : (h + 1) * c] = torch.einsum("bij,bjcm->bicm", weights, v[:, :, h * c : (h + 1) * c])
+    merged = torch.cat([o.flatten(-2) for o in out_blocks], dim=-1)
+    return attn.output(merged)
+
+
+CASES = {
+    "self_8_heads": dict(irreps_query="64x0e+16x1o+8x2e+8x3o", irreps_qk="64x0e+16x1o+8x2e+8x3o", irreps_out="64x0e+16x1o+8x2e+8x3o", num_heads=8),
+    "cross_1_head": dict(irreps_query="16x0e+4x1o+4x2e", irreps_key="20x0e+2x1o+2x2e+2x8e", irreps_qk="16x0e+4x1o+4x2e", irreps_out="16x0e+4x1o+4x2e", num_heads=1),
+    "decoder_no_scalar_qk": dict(irreps_query="2x1o+2x2e", irreps_key="16x0e+4x1o+4x2e", irreps_qk="4x1o+4x2e", irreps_out="16x0e+4x1o+4x2e", num_heads=2),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_fast_attention_matches_reference(float64, case):
+    attn = EquivariantAttention(**CASES[case])
+    x_q = attn.irreps_query.randn(2, 5, -1)
+    x_kv = attn.irreps_key.randn(2, 9, -1) if "irreps_key" in CASES[case] else x_q
+    fast = attn(x_q, None if "irreps_key" not in CASES[case] else x_kv)
+    ref = reference_attention(attn, x_q, x_kv)
+    assert (fast - ref).abs().max() <= 1e-6 * max(1.0, ref.abs().max())
+    assert (fast - ref).abs().max() <= 1e-12
+
+
+def test_key_mask_matches_reference(float64):
+    attn = EquivariantAttention(**CASES["cross_1_head"])
+    x_q, x_kv = attn.irreps_query.randn(2, 5, -1), attn.irreps_key.randn(2, 9, -1)
+    mask = torch.rand(2, 9) > 0.4
+    mask[:, 0] = True
+    assert torch.allclose(attn(x_q, x_kv, mask), reference_attention(attn, x_q, x_kv, mask), atol=1e-12)
+
+
+def test_heads_must_divide_every_multiplicity():
+    with pytest.raises(ValueError, match="not divisible by 8 heads"):
+        EquivariantAttention(irreps_query="64x0e+4x1o", irreps_qk="64x0e+4x1o", irreps_out="64x0e+4x1o", num_heads=8)
