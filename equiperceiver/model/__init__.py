@@ -1,0 +1,20 @@
+"""The task-agnostic model core: EPIO (equivariant Perceiver IO) and the DeFiNe baseline."""
+
+from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, ModelConfig
+from equiperceiver.model.heads import DepthHead
+from equiperceiver.model.inputs import RayQueries, queries_for_cameras
+from equiperceiver.model.perceiver import ModelOutput, PerceiverIO, build_model, count_parameters
+
+__all__ = [
+    "BackboneConfig",
+    "DecoderConfig",
+    "DepthHead",
+    "EncodingConfig",
+    "ModelConfig",
+    "ModelOutput",
+    "PerceiverIO",
+    "RayQueries",
+    "build_model",
+    "count_parameters",
+    "queries_for_cameras",
+]

@@ -1,0 +1,93 @@
+"""Typed model configuration. Published architectures are presets in ``configs/model/`` (YAML data only)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from e3nn import o3
+
+
+@dataclass
+class BackboneConfig:
+    """ResNet-18 feature extractor (1/4 resolution, stage outputs concatenated)."""
+
+    widths: tuple[int, int, int, int] = (64, 128, 256, 512)
+    blocks_per_stage: int = 2
+    weights: str | None = None  # optional safetensors file on disk to initialise from
+
+
+@dataclass
+class EncodingConfig:
+    """How ray/camera geometry enters the encoder tokens.
+
+    ``kind``: ``"sh"`` (EPIO: spherical harmonics, equivariant), ``"fourier"`` (ablation: Fourier
+    features of the centred coordinates as scalars — breaks equivariance), ``"none"`` (ablation: no
+    ray/camera embedding in the tokens; the geometric latent still carries the camera rotations).
+    DeFiNe always uses Fourier features of absolute coordinates (``origin_*``/``ray_*`` below).
+    """
+
+    kind: Literal["sh", "fourier", "none"] = "sh"
+    sh_orders: list[int] = field(default_factory=lambda: [1, 2, 4, 8])
+    radial: Literal["power", "basis"] = "power"
+    num_radial: int = 2
+    radial_max: float = 2.0
+    origin_bands: int = 20
+    origin_max_frequency: float = 10.0
+    ray_bands: int = 10
+    ray_max_frequency: float = 10.0
+
+
+@dataclass
+class DecoderConfig:
+    """``canonical``: frame + invariant latents + conventional Perceiver IO decoder (EPIO).
+    ``equivariant``: the appendix's EquiDecoder (ablation). DeFiNe always decodes conventionally."""
+
+    kind: Literal["canonical", "equivariant"] = "canonical"
+    width: int = 256
+    num_heads: int = 1
+    mlp_ratio: int = 1
+    frame_channels: int = 0  # hidden 1o channels of the frame MLP; 0 = the latents' 1o multiplicity
+    query_chunk: int = 8192  # decode at most this many queries at once (memory bound at evaluation)
+
+
+@dataclass
+class ModelConfig:
+    """EPIO (``kind="epio"``) or the DeFiNe baseline (``kind="define"``) at the same latent count and width.
+
+    ``hidden_irreps`` are the latents' irreps for EPIO; DeFiNe uses a conventional latent of width
+    ``o3.Irreps(hidden_irreps).dim`` (equal total width).
+    """
+
+    kind: Literal["epio", "define"] = "epio"
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    encoding: EncodingConfig = field(default_factory=EncodingConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    num_latents: int = 1024
+    hidden_irreps: str = "512x0e+64x1o+32x2e+8x4e+8x8e"
+    num_self_attention: int = 8
+    cross_heads: int = 1
+    self_heads: int = 8
+    mlp_ratio: int = 1
+    attention: Literal["equivariant", "conventional"] = "equivariant"
+    nonlinearity: Literal["vector_neuron", "gate"] = "vector_neuron"
+    activation: Literal["gelu", "relu", "silu", "leaky_relu"] = "gelu"
+    norm_mode: Literal["layer", "rms"] = "layer"
+    max_tokens: int = 0  # >0: random subset of encoder tokens per training step (all at evaluation)
+
+    def __post_init__(self) -> None:
+        try:
+            irreps = o3.Irreps(self.hidden_irreps)
+        except (ValueError, AssertionError) as err:
+            raise ValueError(f"hidden_irreps: not an irreps string: {self.hidden_irreps!r} ({err})") from None
+        scalars = [m for m, ir in irreps if ir.l == 0]
+        if len(scalars) != 1 or irreps[0].ir.l != 0:
+            raise ValueError(f"hidden_irreps: expected exactly one scalar block first (e.g. '64x0e+16x1o'), got {irreps}")
+        if self.kind == "epio" and not any(ir.l == 1 for _, ir in irreps):
+            raise ValueError(f"hidden_irreps: EPIO needs type-1 latents for its canonical frame, got {irreps}")
+        if any(l < 1 for l in self.encoding.sh_orders):
+            raise ValueError(f"encoding.sh_orders: expected orders >= 1, got {self.encoding.sh_orders}")
+
+    @property
+    def irreps(self) -> o3.Irreps:
+        return o3.Irreps(self.hidden_irreps)

@@ -1,0 +1,48 @@
+"""The paper's equivariant latent array ``R'_0``: learned invariant latents ⊕ a global geometric latent."""
+
+from __future__ import annotations
+
+import torch
+from e3nn import o3
+from torch import nn
+
+from equiperceiver.encodings.spherical import CameraRotationEmbedding
+from equiperceiver.nn.linear import EquivariantLinear
+
+
+class EquivariantLatents(nn.Module):
+    """``(B, V, 3, 3)`` world_from_cam rotations -> ``(B, N_R, irreps.dim)`` latents.
+
+    Type 0 is the learned ``R_0 (N_R, C_0)`` broadcast over the batch. Each type ``l > 0`` that the
+    camera-rotation embedding also has is ``G_l``: an equivariant linear (weights ``(3, N_R C_l)``)
+    of the embedding averaged over cameras, split per latent; other types start at zero.
+    """
+
+    def __init__(self, *, num_latents: int, irreps: o3.Irreps, orders: list[int]):
+        super().__init__()
+        self.irreps_out = o3.Irreps(irreps)
+        self.num_latents = num_latents
+        self.rotation_embedding = CameraRotationEmbedding(orders=orders)
+        c0 = self.irreps_out[0].mul
+        self.invariant = nn.Parameter(torch.randn(num_latents, c0) * 0.02)
+        available = {ir for _, ir in self.rotation_embedding.irreps_out}
+        self.geometric = [(mul, ir) for mul, ir in self.irreps_out[1:] if ir in available]
+        out = o3.Irreps([(num_latents * mul, ir) for mul, ir in self.geometric])
+        self.linear = EquivariantLinear(self.rotation_embedding.irreps_out, out, bias=False) if self.geometric else None
+
+    def forward(self, world_from_cam_rotation: torch.Tensor) -> torch.Tensor:
+        b = world_from_cam_rotation.shape[0]
+        n = self.num_latents
+        blocks = {}
+        if self.linear is not None:
+            g = self.linear(self.rotation_embedding(world_from_cam_rotation))  # (B, sum N_R C_l (2l+1))
+            offset = 0
+            for mul, ir in self.geometric:
+                size = n * mul * ir.dim
+                # channel index = latent * C_l + c, so the latent axis is the slow one
+                blocks[ir] = g[:, offset : offset + size].reshape(b, n, mul * ir.dim)
+                offset += size
+        parts = [self.invariant.unsqueeze(0).expand(b, n, -1)]
+        for mul, ir in self.irreps_out[1:]:
+            parts.append(blocks[ir] if ir in blocks else world_from_cam_rotation.new_zeros(b, n, mul * ir.dim))
+        return torch.cat(parts, dim=-1)

@@ -1,0 +1,53 @@
+"""Per-pixel encoder tokens: backbone features plus the rays and camera centres they were seen from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from einops import rearrange
+
+from equiperceiver.geometry.cameras import pixel_rays
+
+
+@dataclass
+class PixelTokens:
+    """Flattened over views and pixels (view-major, ``M = V * h * w``).
+
+    Fields: ``features (B, M, C)`` invariant image features; ``rays (B, M, 3)`` world unit rays;
+    ``origins (B, M, 3)`` camera centre of each token; ``centres (B, V, 3)`` per view.
+    """
+
+    features: torch.Tensor
+    rays: torch.Tensor
+    origins: torch.Tensor
+    centres: torch.Tensor
+
+    def subset(self, index: torch.Tensor) -> "PixelTokens":
+        return PixelTokens(self.features[:, index], self.rays[:, index], self.origins[:, index], self.centres)
+
+
+def check_inputs(images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> None:
+    if images.dim() != 5 or images.shape[2] != 3:
+        raise ValueError(f"images: expected (B, V, 3, H, W), got {tuple(images.shape)}")
+    b, v = images.shape[:2]
+    if intrinsics.shape != (b, v, 3, 3):
+        raise ValueError(f"intrinsics: expected (B, V, 3, 3) = {(b, v, 3, 3)} to match {v} images, got {tuple(intrinsics.shape)}")
+    if cam_from_world.shape != (b, v, 4, 4):
+        raise ValueError(f"cam_from_world: expected (B, V, 4, 4) = {(b, v, 4, 4)} to match {v} images, got {tuple(cam_from_world.shape)}")
+
+
+def pixel_tokens(backbone, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> PixelTokens:
+    """``images (B, V, 3, H, W)``, ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)`` -> tokens at 1/stride resolution."""
+    check_inputs(images, intrinsics, cam_from_world)
+    b, v, _, h, w = images.shape
+    feats = backbone(images.flatten(0, 1))  # (B*V, C, h', w')
+    feats = rearrange(feats, "(b v) c y x -> b (v y x) c", b=b, v=v)
+    rays, centres = pixel_rays(intrinsics, cam_from_world, h, w, stride=backbone.stride)  # (B, V, h', w', 3)
+    origins = centres[:, :, None, None, :].expand_as(rays)
+    return PixelTokens(
+        features=feats,
+        rays=rays.reshape(b, -1, 3),
+        origins=origins.reshape(b, -1, 3),
+        centres=centres,
+    )
