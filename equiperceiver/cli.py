@@ -16,6 +16,8 @@ from equiperceiver import __version__
 
 # Listed explicitly (no registration by import side effect); order = order in --help.
 COMMAND_MODULES = [
+    "equiperceiver.commands.info",
+    "equiperceiver.commands.check_equivariance",
     "equiperceiver.commands.bench",
 ]
 

@@ -49,3 +49,50 @@ def _worst_rotation_error(func, irreps_in, irreps_out, batch_shape, trials, dtyp
         d_out = irreps_out.D_from_matrix(g).to(dtype)
         worst = max(worst, relative_change(func(x) @ d_out.T, func(x @ d_in.T)))
     return worst
+
+
+def random_views_and_queries(
+    *, batch: int = 1, views: int = 2, height: int = 64, width: int = 64, query_stride: int = 8, baseline: float = 0.5,
+    dtype: torch.dtype | None = None, generator: torch.Generator | None = None,
+):
+    """Random images and cameras (all looking roughly at the origin) plus the pixel queries of every camera.
+
+    Returns ``(Views, RayQueries)`` with images ``(B, V, 3, H, W)``.
+    """
+    from equiperceiver.data.views import Views
+    from equiperceiver.geometry.se3 import invert_se3, make_se3, random_rotation
+    from equiperceiver.model.inputs import queries_for_cameras
+
+    dtype = dtype or torch.get_default_dtype()
+    rot = random_rotation(batch, views, dtype=dtype, generator=generator)
+    centres = baseline * torch.randn(batch, views, 3, dtype=dtype, generator=generator)
+    # place each camera 2 m in front of the origin along its optical axis, then jitter
+    centres = centres - 2.0 * rot[..., :, 2]
+    world_from_cam = make_se3(rot, centres)
+    f = 0.9 * width
+    k = torch.tensor([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]], dtype=dtype).expand(batch, views, 3, 3)
+    images = torch.rand(batch, views, 3, height, width, dtype=dtype, generator=generator)
+    v = Views(images=images, intrinsics=k.clone(), cam_from_world=invert_se3(world_from_cam))
+    queries, _ = queries_for_cameras(v.intrinsics, v.cam_from_world, height, width, stride=query_stride)
+    return v, queries
+
+
+def world_frame_check(model, views, queries, *, trials: int = 3, translation_scale: float = 2.0, generator: torch.Generator | None = None) -> dict:
+    """Apply ``trials`` random SE(3) world-frame changes ``g`` to every input and query camera.
+
+    Returns ``{"max_rel_change": max_g |f(g x) - f(x)| / |f(x)|, "frame_error": max_g |R(g x) - g R(x)|}``
+    (``frame_error`` is None for models without a canonical frame).
+    """
+    from equiperceiver.geometry.se3 import random_se3
+
+    model = model.eval()
+    with torch.no_grad():
+        ref = model(views, queries)
+        worst, frame_err = 0.0, None if ref.frame is None else 0.0
+        for _ in range(trials):
+            g = random_se3(translation_scale=translation_scale, dtype=views.images.dtype, generator=generator)
+            out = model(views.with_world_change(g), queries.with_world_change(g))
+            worst = max(worst, relative_change(ref.prediction, out.prediction))
+            if ref.frame is not None:
+                frame_err = max(frame_err, float((out.frame - g[:3, :3] @ ref.frame).abs().max()))
+    return {"max_rel_change": worst, "frame_error": frame_err}

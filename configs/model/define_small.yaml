@@ -1,0 +1,3 @@
+# DeFiNe at the latent count and width of epio_small.
+inherit: epio_small
+kind: define
