@@ -8,6 +8,7 @@ from pathlib import Path
 
 BENCHMARKS = {
     "layers": "bench_layers.py",
+    "model": "bench_model.py",
 }
 
 

@@ -10,7 +10,7 @@ from e3nn import o3
 from torch import nn
 
 from equiperceiver.nn.layout import check_irreps, head_major_permutation
-from equiperceiver.nn.linear import EquivariantLinear
+from equiperceiver.nn.linear import EquivariantLinear, FusedEquivariantLinear
 
 
 class EquivariantAttention(nn.Module):
@@ -21,8 +21,9 @@ class EquivariantAttention(nn.Module):
     ``sum_l sum_c <Q_l,c, K_l,c> / sqrt(d_head)`` (invariant), and the softmax weights mix every type
     of ``V``; an output linear maps to ``irreps_out``. ``irreps_qk`` may omit ``0e`` (the decoder variant).
 
-    The hot path is one ``index_select`` into head-major order (so the per-head inner product over all
-    types is a plain dot product of the flattened per-head features) and one
+    The hot path is one fused projection (Q, K, V for self-attention; K, V for cross-attention),
+    one ``index_select`` per operand straight into head-major order (so the per-head inner product
+    over all types is a plain dot product of the flattened per-head features) and one
     ``scaled_dot_product_attention`` call: no Python loop over types or heads.
 
     Shapes: ``x_q (B, Nq, irreps_query.dim)``, ``x_kv (B, Nk, irreps_key.dim)`` ->
@@ -48,31 +49,53 @@ class EquivariantAttention(nn.Module):
         self.irreps_in = self.irreps_query
         self.num_heads = num_heads
         self.is_self = irreps_key is None
-        self.query = EquivariantLinear(self.irreps_query, self.irreps_qk)
-        self.key = EquivariantLinear(self.irreps_key, self.irreps_qk)
-        self.value = EquivariantLinear(self.irreps_key, self.irreps_value)
+        qk_heads = head_major_permutation(self.irreps_qk, num_heads)
+        v_heads = head_major_permutation(self.irreps_value, num_heads)
+        if self.is_self:
+            self.qkv = FusedEquivariantLinear(self.irreps_query, [self.irreps_qk, self.irreps_qk, self.irreps_value])
+            parts = [self.qkv.part_index(i) for i in range(3)]
+            self.register_buffer("q_index", parts[0][qk_heads], persistent=False)
+        else:
+            self.query = EquivariantLinear(self.irreps_query, self.irreps_qk)
+            self.kv = FusedEquivariantLinear(self.irreps_key, [self.irreps_qk, self.irreps_value])
+            parts = [None] + [self.kv.part_index(i) for i in range(2)]
+            self.register_buffer("q_index", qk_heads, persistent=False)
+        self.register_buffer("k_index", parts[1][qk_heads], persistent=False)
+        self.register_buffer("v_index", parts[2][v_heads], persistent=False)
+        self.register_buffer("v_unheads", torch.argsort(v_heads), persistent=False)
         self.output = EquivariantLinear(self.irreps_value, self.irreps_out)
-        self.register_buffer("qk_heads", head_major_permutation(self.irreps_qk, num_heads), persistent=False)
-        v_perm = head_major_permutation(self.irreps_value, num_heads)
-        self.register_buffer("v_heads", v_perm, persistent=False)
-        self.register_buffer("v_unheads", torch.argsort(v_perm), persistent=False)
         self.d_qk = self.irreps_qk.dim // num_heads
         self.d_v = self.irreps_value.dim // num_heads
         self.scale = 1.0 / math.sqrt(self.d_qk)
 
-    def _heads(self, x: torch.Tensor, perm: torch.Tensor, d: int) -> torch.Tensor:
-        """``(B, N, H*d)`` e3nn layout -> ``(B, H, N, d)``."""
+    def _heads(self, x: torch.Tensor, index: torch.Tensor, d: int) -> torch.Tensor:
+        """``(B, N, *)`` projections -> ``(B, H, N, d)`` via one gather."""
         b, n, _ = x.shape
-        return x.index_select(-1, perm).view(b, n, self.num_heads, d).transpose(1, 2)
+        return x.index_select(-1, index).view(b, n, self.num_heads, d).transpose(1, 2)
+
+    def project(self, x_q: torch.Tensor, x_kv: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Q, K, V in e3nn layout (``(B, N, irreps.dim)`` each); used by tests and the reference implementation."""
+        if self.is_self:
+            qkv = self.qkv(x_q)
+            return tuple(qkv.index_select(-1, self.qkv.part_index(i)) for i in range(3))
+        kv = self.kv(x_kv)
+        return self.query(x_q), kv.index_select(-1, self.kv.part_index(0)), kv.index_select(-1, self.kv.part_index(1))
 
     def forward(self, x_q: torch.Tensor, x_kv: torch.Tensor | None = None, key_mask: torch.Tensor | None = None) -> torch.Tensor:
-        if x_kv is None:
-            x_kv = x_q
         check_irreps(x_q, self.irreps_query, "attention query input")
-        check_irreps(x_kv, self.irreps_key, "attention key/value input")
-        q = self._heads(self.query(x_q), self.qk_heads, self.d_qk)
-        k = self._heads(self.key(x_kv), self.qk_heads, self.d_qk)
-        v = self._heads(self.value(x_kv), self.v_heads, self.d_v)
+        if self.is_self:
+            if x_kv is not None:
+                raise ValueError("self-attention: got a key/value input; build with irreps_key for cross-attention")
+            qkv = self.qkv(x_q)
+            q, k, v = (self._heads(qkv, idx, d) for idx, d in ((self.q_index, self.d_qk), (self.k_index, self.d_qk), (self.v_index, self.d_v)))
+        else:
+            if x_kv is None:
+                raise ValueError("cross-attention: expected a key/value input")
+            check_irreps(x_kv, self.irreps_key, "attention key/value input")
+            kv = self.kv(x_kv)
+            q = self._heads(self.query(x_q), self.q_index, self.d_qk)
+            k = self._heads(kv, self.k_index, self.d_qk)
+            v = self._heads(kv, self.v_index, self.d_v)
         mask = None if key_mask is None else key_mask[:, None, None, :]
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=self.scale)  # (B, H, Nq, d_v)
         b, _, nq, _ = out.shape

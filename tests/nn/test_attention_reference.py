@@ -11,7 +11,7 @@ from equiperceiver.nn import EquivariantAttention
 
 def reference_attention(attn: EquivariantAttention, x_q, x_kv, key_mask=None):
     """Loops over heads and types exactly as the paper's appendix writes the inner product."""
-    q_all, k_all, v_all = attn.query(x_q), attn.key(x_kv), attn.value(x_kv)
+    q_all, k_all, v_all = attn.project(x_q, None if attn.is_self else x_kv)
     heads = attn.num_heads
 
     def split(x, irreps):
@@ -56,7 +56,7 @@ def test_fast_attention_matches_reference(float64, case):
     attn = EquivariantAttention(**CASES[case])
     x_q = attn.irreps_query.randn(2, 5, -1)
     x_kv = attn.irreps_key.randn(2, 9, -1) if "irreps_key" in CASES[case] else x_q
-    fast = attn(x_q, None if "irreps_key" not in CASES[case] else x_kv)
+    fast = attn(x_q, None if attn.is_self else x_kv)
     ref = reference_attention(attn, x_q, x_kv)
     assert (fast - ref).abs().max() <= 1e-6 * max(1.0, ref.abs().max())
     assert (fast - ref).abs().max() <= 1e-12

@@ -124,3 +124,18 @@ def test_layer_norm_matches_the_paper_formula(float64):
         norms = block.norm(dim=-1)
         expect = torch.nn.functional.layer_norm(norms, (mul,), eps=1e-12).unsqueeze(-1) * block / norms.unsqueeze(-1)
         assert torch.allclose(out[:, start : start + mul * d].reshape(4, mul, d), expect, atol=1e-9)
+
+
+def test_fused_projection_parts_are_independent_equivariant_linears(float64):
+    """Each part of a fused projection is an equivariant linear map of the input (checked part by part)."""
+    from equiperceiver.nn.linear import FusedEquivariantLinear
+
+    parts = [o3.Irreps("8x0e+4x1o"), o3.Irreps("8x0e+4x1o"), HIDDEN]
+    fused = FusedEquivariantLinear(HIDDEN, parts)
+    assert fused.irreps_out == o3.Irreps("48x0e+24x1o+8x2e+8x3o+4x4e")
+    for i, part in enumerate(parts):
+        func = lambda x, i=i: fused(x).index_select(-1, fused.part_index(i))
+        assert rotation_equivariance_error(func, HIDDEN, part, batch_shape=(9,)) <= 1e-10
+    # parts use disjoint output channels
+    idx = torch.cat([fused.part_index(i) for i in range(3)])
+    assert idx.unique().numel() == idx.numel() == fused.irreps_out.dim

@@ -1,0 +1,142 @@
+"""EPIO vs DeFiNe at equal latent count and width: training step time, activation memory, per-query decode time.
+
+Both models are built from presets (``--epio``/``--define``) in one process and measured interleaved;
+the script prints absolute figures and the EPIO/DeFiNe ratios.
+
+    python benchmarks/bench_model.py                       # small CPU presets, 128x192 stereo pairs
+    python benchmarks/bench_model.py --epio epio_paper --define define_paper --size 128x192
+    python benchmarks/bench_model.py --device cuda --bf16  # on a GPU
+
+Memory: on CUDA, peak allocated bytes of one training step; on CPU (no allocator statistics), the
+bytes of the tensors autograd saves for backward (activation memory, which dominates the peak).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import time
+
+import torch
+
+from equiperceiver.model import build_model, count_parameters
+from equiperceiver.model.presets import load_model_config
+from equiperceiver.testing import random_views_and_queries
+
+
+def sync(device):
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+@contextlib.contextmanager
+def saved_bytes_counter(counter: list):
+    def pack(t):
+        counter[0] += t.numel() * t.element_size()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        yield
+
+
+def train_step(model, views, queries, amp):
+    with torch.autocast(device_type=views.images.device.type, dtype=torch.bfloat16, enabled=amp):
+        out = model(views, queries)
+    loss = out.prediction.float().log().abs().mean()
+    loss.backward()
+
+
+def measure_train(model, views, queries, *, repeats, amp, device):
+    model.train()
+    times = []
+    for i in range(repeats + 2):
+        model.zero_grad(set_to_none=True)
+        sync(device)
+        t0 = time.perf_counter()
+        train_step(model, views, queries, amp)
+        sync(device)
+        if i >= 2:
+            times.append(time.perf_counter() - t0)
+    model.zero_grad(set_to_none=True)
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+        train_step(model, views, queries, amp)
+        memory = torch.cuda.max_memory_allocated()
+    else:
+        counter = [0]
+        with saved_bytes_counter(counter):
+            train_step(model, views, queries, amp)
+        memory = counter[0]
+    return min(times), memory
+
+
+def measure_decode(model, views, queries, *, repeats, amp, device):
+    model.eval()
+    with torch.no_grad(), torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+        encoded = model.encode(views)
+        times = []
+        for i in range(repeats + 1):
+            sync(device)
+            t0 = time.perf_counter()
+            model.decode(encoded, queries)
+            sync(device)
+            if i >= 1:
+                times.append(time.perf_counter() - t0)
+    return min(times) / queries.num_queries
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--epio", default="epio_small")
+    parser.add_argument("--define", default="define_small")
+    parser.add_argument("--size", default="128x192")
+    parser.add_argument("--batch", type=int, default=2)
+    parser.add_argument("--views", type=int, default=2)
+    parser.add_argument("--train-queries", type=int, default=2048, help="query rays per sample in a training step")
+    parser.add_argument("--decode-queries", type=int, default=8192)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--bf16", action="store_true", help="autocast to bfloat16")
+    parser.add_argument("overrides", nargs="*", help="key=value overrides applied to both models")
+    args = parser.parse_args(argv)
+    device = torch.device(args.device)
+    h, w = (int(s) for s in args.size.split("x"))
+    gen = torch.Generator().manual_seed(0)
+    views, _ = random_views_and_queries(batch=args.batch, views=args.views, height=h, width=w, query_stride=8, generator=gen)
+    views = views.to(device=device)
+    from equiperceiver.model.inputs import RayQueries
+
+    def random_queries(n):
+        idx = torch.randint(0, views.num_views, (args.batch, n), generator=gen)
+        from equiperceiver.model import queries_for_cameras
+
+        q, _ = queries_for_cameras(views.intrinsics.cpu(), views.cam_from_world.cpu(), h, w, stride=1)
+        pick = torch.randint(0, q.num_queries, (n,), generator=gen)
+        return RayQueries(q.origins[:, pick].to(device), q.directions[:, pick].to(device))
+
+    train_q, decode_q = random_queries(args.train_queries), random_queries(args.decode_queries)
+    models = {}
+    for name, spec in (("EPIO", args.epio), ("DeFiNe", args.define)):
+        torch.manual_seed(0)
+        models[name] = build_model(load_model_config(spec, args.overrides)).to(device)
+    results = {name: {"train": [], "decode": []} for name in models}
+    for _ in range(2):  # interleave so machine noise hits both alike
+        for name, model in models.items():
+            t, mem = measure_train(model, views, train_q, repeats=args.repeats, amp=args.bf16, device=device)
+            results[name]["train"].append(t)
+            results[name]["memory"] = mem
+            results[name]["decode"].append(measure_decode(model, views, decode_q, repeats=args.repeats, amp=args.bf16, device=device))
+    mem_label = "peak CUDA memory" if device.type == "cuda" else "activation memory (saved for backward)"
+    print(f"{args.batch} x {args.views} views {h}x{w}, {args.train_queries} train queries/sample, {args.decode_queries} decode queries, "
+          f"device {device}{' bf16' if args.bf16 else ''}, {torch.get_num_threads()} threads")
+    for name, model in models.items():
+        r = results[name]
+        print(f"  {name:<7} {count_parameters(model):>12,} params | train step {min(r['train']) * 1e3:9.1f} ms | "
+              f"{mem_label} {r['memory'] / 2**20:8.1f} MiB | decode {min(r['decode']) * 1e6:7.2f} us/query")
+    e, d = results["EPIO"], results["DeFiNe"]
+    print(f"ratios EPIO/DeFiNe: training {min(e['train']) / min(d['train']):.2f}x, memory {e['memory'] / d['memory']:.2f}x, "
+          f"per-query decode {min(e['decode']) / min(d['decode']):.2f}x")
+
+
+if __name__ == "__main__":
+    main()

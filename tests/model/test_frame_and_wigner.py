@@ -1,0 +1,61 @@
+"""Canonical-frame pieces: SH-fitted Wigner-D equals e3nn's, Gram-Schmidt is equivariant and NaN-free."""
+
+import pytest
+import torch
+from e3nn import o3
+
+from equiperceiver.geometry.wigner import l1_to_cartesian, rotate_irreps, wigner_d
+from equiperceiver.model.frame import gram_schmidt, invariant_latents
+
+
+@pytest.mark.parametrize("l", range(0, 9))
+def test_wigner_d_matches_e3nn(float64, l):
+    rot = o3.rand_matrix(6)
+    expect = o3.Irrep(l, (-1) ** l).D_from_matrix(rot)
+    assert (wigner_d(l, rot) - expect).abs().max() <= 1e-12
+
+
+def test_wigner_d_float32_and_gradients_at_gimbal_lock():
+    rot = torch.eye(3, requires_grad=True)  # Euler-angle parametrisations are singular here
+    d = wigner_d(4, rot.unsqueeze(0))
+    d.sum().backward()
+    assert torch.isfinite(rot.grad).all()
+    assert torch.allclose(d[0], torch.eye(9), atol=1e-5)
+
+
+def test_rotate_irreps_per_type(float64):
+    irreps = o3.Irreps("4x0e+3x1o+2x2e+1x8e")
+    rot = o3.rand_matrix(2)
+    x = irreps.randn(2, 5, -1)
+    d = torch.stack([irreps.D_from_matrix(r) for r in rot])
+    assert torch.allclose(rotate_irreps(x, irreps, rot), torch.einsum("bij,bnj->bni", d, x))
+    assert torch.allclose(rotate_irreps(rotate_irreps(x, irreps, rot), irreps, rot, transpose=True), x)
+
+
+def test_invariant_latents_do_not_depend_on_the_world_frame(float64):
+    irreps = o3.Irreps("4x0e+3x1o+2x2e+2x8e")
+    x = irreps.randn(2, 5, -1)
+    frame = o3.rand_matrix(2)
+    g = o3.rand_matrix()
+    x_g = x @ irreps.D_from_matrix(g).T
+    assert torch.allclose(invariant_latents(x_g, irreps, g @ frame), invariant_latents(x, irreps, frame), atol=1e-12)
+
+
+def test_gram_schmidt_equivariant_and_safe(float64):
+    v1, v2 = torch.randn(4, 3), torch.randn(4, 3)
+    g = o3.rand_matrix()
+    r = gram_schmidt(v1, v2)
+    assert torch.allclose(gram_schmidt(v1 @ g.T, v2 @ g.T), g @ r, atol=1e-12)
+    assert torch.allclose(torch.linalg.det(r), torch.ones(4))
+    degenerate = [(torch.zeros(2, 3), torch.randn(2, 3)), (v1[:2], 3.0 * v1[:2]), (torch.zeros(2, 3), torch.zeros(2, 3))]
+    for a, b in degenerate:
+        a, b = a.clone().requires_grad_(True), b.clone().requires_grad_(True)
+        out = gram_schmidt(a, b)
+        out.sum().backward()
+        assert torch.isfinite(out).all() and torch.isfinite(a.grad).all() and torch.isfinite(b.grad).all()
+
+
+def test_l1_features_are_cartesian_after_conversion(float64):
+    x = torch.randn(5, 3)
+    y = o3.spherical_harmonics(1, x, normalize=False, normalization="component")
+    assert torch.allclose(l1_to_cartesian(y), x)
