@@ -3,6 +3,7 @@ kind: epio
 backbone:
   widths: [16, 32, 48, 64]
   blocks_per_stage: 1
+  norm: group
 num_latents: 64
 hidden_irreps: "64x0e+16x1o+8x2e+8x4e+8x8e"
 num_self_attention: 2

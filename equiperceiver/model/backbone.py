@@ -14,16 +14,28 @@ import torch.nn.functional as F
 from torch import nn
 
 
+def make_norm(kind: str, channels: int) -> nn.Module:
+    """``batch``: BatchNorm (torchvision-compatible; statistics over the batch, per process under DDP).
+    ``group``: GroupNorm with 4 groups (per image: independent of batch size and of the process split)."""
+    if kind == "batch":
+        return nn.BatchNorm2d(channels)
+    if kind == "group":
+        if channels % 4:
+            raise ValueError(f"backbone group norm: {channels} channels are not divisible into 4 groups")
+        return nn.GroupNorm(4, channels)
+    raise ValueError(f"backbone norm: expected 'batch' or 'group', got {kind!r}")
+
+
 class BasicBlock(nn.Module):
-    def __init__(self, in_ch: int, out_ch: int, stride: int):
+    def __init__(self, in_ch: int, out_ch: int, stride: int, norm: str = "batch"):
         super().__init__()
         self.conv1 = nn.Conv2d(in_ch, out_ch, 3, stride, 1, bias=False)
-        self.bn1 = nn.BatchNorm2d(out_ch)
+        self.bn1 = make_norm(norm, out_ch)
         self.conv2 = nn.Conv2d(out_ch, out_ch, 3, 1, 1, bias=False)
-        self.bn2 = nn.BatchNorm2d(out_ch)
+        self.bn2 = make_norm(norm, out_ch)
         self.downsample = None
         if stride != 1 or in_ch != out_ch:
-            self.downsample = nn.Sequential(nn.Conv2d(in_ch, out_ch, 1, stride, bias=False), nn.BatchNorm2d(out_ch))
+            self.downsample = nn.Sequential(nn.Conv2d(in_ch, out_ch, 1, stride, bias=False), make_norm(norm, out_ch))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         identity = x if self.downsample is None else self.downsample(x)
@@ -40,18 +52,18 @@ class ResNetFeatures(nn.Module):
 
     stride = 4
 
-    def __init__(self, *, widths: tuple[int, ...] = (64, 128, 256, 512), blocks_per_stage: int = 2):
+    def __init__(self, *, widths: tuple[int, ...] = (64, 128, 256, 512), blocks_per_stage: int = 2, norm: str = "batch"):
         super().__init__()
         if len(widths) != 4:
             raise ValueError(f"backbone widths: expected 4 stage widths, got {list(widths)}")
         self.widths = tuple(widths)
         self.out_channels = sum(widths)
         self.conv1 = nn.Conv2d(3, widths[0], 7, 2, 3, bias=False)
-        self.bn1 = nn.BatchNorm2d(widths[0])
+        self.bn1 = make_norm(norm, widths[0])
         stages, in_ch = [], widths[0]
         for i, w in enumerate(widths):
             stride = 1 if i == 0 else 2
-            stages.append(nn.Sequential(*[BasicBlock(in_ch if b == 0 else w, w, stride if b == 0 else 1) for b in range(blocks_per_stage)]))
+            stages.append(nn.Sequential(*[BasicBlock(in_ch if b == 0 else w, w, stride if b == 0 else 1, norm) for b in range(blocks_per_stage)]))
             in_ch = w
         self.layer1, self.layer2, self.layer3, self.layer4 = stages
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)

@@ -14,6 +14,7 @@ class BackboneConfig:
 
     widths: tuple[int, int, int, int] = (64, 128, 256, 512)
     blocks_per_stage: int = 2
+    norm: Literal["batch", "group"] = "batch"  # group: per-image statistics (small CPU batches, exact DDP equivalence)
     weights: str | None = None  # optional safetensors file on disk to initialise from
 
 

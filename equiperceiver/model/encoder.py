@@ -26,7 +26,7 @@ class Encoded:
 
 
 def build_backbone(cfg: ModelConfig) -> ResNetFeatures:
-    backbone = ResNetFeatures(widths=tuple(cfg.backbone.widths), blocks_per_stage=cfg.backbone.blocks_per_stage)
+    backbone = ResNetFeatures(widths=tuple(cfg.backbone.widths), blocks_per_stage=cfg.backbone.blocks_per_stage, norm=cfg.backbone.norm)
     if cfg.backbone.weights:
         load_backbone_weights(backbone, cfg.backbone.weights)
     return backbone

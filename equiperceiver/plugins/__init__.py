@@ -1,0 +1,10 @@
+"""Task plugins: the interface a task implements and the registry that finds tasks.
+
+The core never imports a task by name: tasks are found by folder (``tasks/NAME/task.py``) or through
+the ``equiperceiver.tasks`` entry-point group, each giving a :class:`TaskSpec`.
+"""
+
+from equiperceiver.plugins.registry import TaskLoadError, discover_tasks, load_task, resolve_task
+from equiperceiver.plugins.spec import Task, TaskSpec
+
+__all__ = ["Task", "TaskLoadError", "TaskSpec", "discover_tasks", "load_task", "resolve_task"]

@@ -1,0 +1,151 @@
+"""Finding tasks: folders under ``tasks/`` (or any path) and the ``equiperceiver.tasks`` entry-point group.
+
+A folder task is a directory with ``task.py`` (or ``__init__.py``) defining ``TASK`` (a
+:class:`TaskSpec`); it is imported as a package of its own (relative imports work) under the module
+name ``equiperceiver_task_<folder>``: no ``sys.path`` changes. An entry point names a ``TaskSpec``
+object (``my_pkg.task:TASK``) or a function returning one. A plugin that fails to import or is
+malformed yields a :class:`TaskLoadError` naming the plugin and the cause; the others still load.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.util
+import sys
+import warnings
+from pathlib import Path
+
+from equiperceiver.plugins.spec import TaskSpec
+
+ENTRY_POINT_GROUP = "equiperceiver.tasks"
+#: built-in tasks shipped with a source checkout (``<repo>/tasks``)
+BUILTIN_TASKS_DIR = Path(__file__).resolve().parents[2] / "tasks"
+
+
+class TaskLoadError(RuntimeError):
+    """A task plugin could not be loaded; ``plugin`` names it, the message gives the cause."""
+
+    def __init__(self, plugin: str, cause: str):
+        super().__init__(f"task plugin {plugin}: {cause}")
+        self.plugin = plugin
+        self.cause = cause
+
+
+def _check_spec(obj, plugin: str) -> TaskSpec:
+    if callable(obj) and not isinstance(obj, TaskSpec):
+        try:
+            obj = obj()
+        except Exception as err:  # noqa: BLE001 - report any plugin failure with its cause
+            raise TaskLoadError(plugin, f"calling its task factory failed: {type(err).__name__}: {err}") from err
+    if not isinstance(obj, TaskSpec):
+        raise TaskLoadError(plugin, f"expected a TaskSpec, got {type(obj).__name__}")
+    for name in ("name", "description"):
+        if not isinstance(getattr(obj, name), str) or not getattr(obj, name):
+            raise TaskLoadError(plugin, f"TaskSpec.{name} must be a non-empty string")
+    if not callable(obj.build):
+        raise TaskLoadError(plugin, "TaskSpec.build must be callable")
+    return obj
+
+
+def load_task_folder(path: str | Path) -> TaskSpec:
+    """Import the task in folder ``path`` and return its ``TASK``."""
+    folder = Path(path).resolve()
+    plugin = str(path)
+    if not folder.is_dir():
+        raise TaskLoadError(plugin, "not a folder")
+    entry = folder / "task.py"
+    init = folder / "__init__.py"
+    if not entry.is_file() and not init.is_file():
+        raise TaskLoadError(plugin, "no task.py or __init__.py in the folder")
+    package = f"equiperceiver_task_{folder.name}"
+    try:
+        if package not in sys.modules:
+            spec = importlib.util.spec_from_file_location(
+                package, init if init.is_file() else entry, submodule_search_locations=[str(folder)]
+            )
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[package] = module
+            try:
+                spec.loader.exec_module(module)
+            except BaseException:
+                del sys.modules[package]
+                raise
+        module = sys.modules[package]
+        if not hasattr(module, "TASK") and entry.is_file() and init.is_file():
+            module = importlib.import_module(f"{package}.task")
+    except Exception as err:  # noqa: BLE001
+        raise TaskLoadError(plugin, f"import failed: {type(err).__name__}: {err}") from err
+    if not hasattr(module, "TASK"):
+        raise TaskLoadError(plugin, "defines no TASK (a TaskSpec)")
+    spec_obj = _check_spec(module.TASK, plugin)
+    default = spec_obj.default_config or (folder / "config.yaml" if (folder / "config.yaml").is_file() else None)
+    return TaskSpec(spec_obj.name, spec_obj.description, spec_obj.config_class, spec_obj.build, default, source=str(folder))
+
+
+def _entry_points():
+    return list(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP))
+
+
+def load_entry_point(ep) -> TaskSpec:
+    plugin = f"{ep.name} (entry point {ep.value})"
+    try:
+        obj = ep.load()
+    except Exception as err:  # noqa: BLE001
+        raise TaskLoadError(plugin, f"import failed: {type(err).__name__}: {err}") from err
+    spec = _check_spec(obj, plugin)
+    return TaskSpec(spec.name, spec.description, spec.config_class, spec.build, spec.default_config, source=f"entry point {ep.value}")
+
+
+def discover_tasks(folders: list[Path] | None = None) -> tuple[dict[str, TaskSpec], list[TaskLoadError]]:
+    """All tasks found, by name, and the errors of those that failed (never raised here).
+
+    Folder tasks come from each folder's sub-folders (default: the built-in ``tasks/``); entry-point
+    tasks from installed packages. A name found twice keeps the first (folders first) and warns.
+    """
+    found: dict[str, TaskSpec] = {}
+    errors: list[TaskLoadError] = []
+    for root in folders if folders is not None else [BUILTIN_TASKS_DIR]:
+        if not Path(root).is_dir():
+            continue
+        for sub in sorted(Path(root).iterdir()):
+            if not sub.is_dir() or sub.name.startswith((".", "_")) or not ((sub / "task.py").is_file() or (sub / "__init__.py").is_file()):
+                continue
+            try:
+                _add(found, load_task_folder(sub))
+            except TaskLoadError as err:
+                errors.append(err)
+    for ep in _entry_points():
+        try:
+            _add(found, load_entry_point(ep))
+        except TaskLoadError as err:
+            errors.append(err)
+    return found, errors
+
+
+def _add(found: dict, spec: TaskSpec) -> None:
+    if spec.name in found:
+        warnings.warn(f"task {spec.name!r} from {spec.source} ignored: already registered from {found[spec.name].source}", stacklevel=3)
+        return
+    found[spec.name] = spec
+
+
+def load_task(name_or_path: str | Path) -> TaskSpec:
+    """``tasks/stereo_depth`` (a folder) or ``stereo_depth`` (a registered name)."""
+    path = Path(name_or_path)
+    if path.is_dir():
+        return load_task_folder(path)
+    if BUILTIN_TASKS_DIR.is_dir() and (BUILTIN_TASKS_DIR / str(name_or_path)).is_dir():
+        return load_task_folder(BUILTIN_TASKS_DIR / str(name_or_path))
+    for ep in _entry_points():
+        if ep.name == str(name_or_path):
+            return load_entry_point(ep)
+    known, errors = discover_tasks()
+    if str(name_or_path) in known:
+        return known[str(name_or_path)]
+    hint = f"; known tasks: {', '.join(sorted(known)) or 'none'}"
+    if errors:
+        hint += "; plugins that failed to load: " + "; ".join(str(e) for e in errors)
+    raise TaskLoadError(str(name_or_path), "no such folder or registered task" + hint)
+
+
+resolve_task = load_task

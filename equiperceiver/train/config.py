@@ -1,0 +1,104 @@
+"""The run configuration: model, training, evaluation and the task's own section."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from equiperceiver.config import ConfigError, from_dict, load_yaml, merge, parse_overrides, to_dict
+from equiperceiver.model.config import ModelConfig
+from equiperceiver.model.presets import model_config_dict
+
+
+@dataclass
+class TrainConfig:
+    """Optimiser and loop. Defaults follow the paper: AdamW (0.9, 0.999), weight decay 1e-4, lr 2e-4
+    halved on a schedule (the paper: every 80 of 200 epochs, i.e. every 40% of training)."""
+
+    steps: int = 1000
+    batch_size: int = 4  # global batch (split across DDP ranks)
+    lr: float = 2e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 1e-4
+    lr_halve_every: int = 0  # steps between halvings; 0 = 40% of steps
+    warmup_steps: int = 0
+    grad_clip: float = 1.0
+    bf16: bool = False  # autocast to bfloat16 (CPU AMX / GPU); equivariance checks stay in float32/64
+    seed: int = 0
+    log_every: int = 10
+    checkpoint_every: int = 250
+    max_minutes: float = 0.0  # stop training after this wall-clock budget (0 = no limit)
+    num_workers: int = 0
+    device: str = "auto"  # auto | cpu | cuda
+
+    def __post_init__(self) -> None:
+        if self.steps < 0 or self.batch_size < 1:
+            raise ValueError(f"train: expected steps >= 0 and batch_size >= 1, got {self.steps}, {self.batch_size}")
+
+
+@dataclass
+class EvalConfig:
+    """Evaluation in the dataset's own frame and averaged over ``random_frames`` random SE(3) world frames."""
+
+    random_frames: int = 3
+    translation_scale: float = 2.0  # std of the random frames' translations (m)
+    batch_size: int = 2
+    max_batches: int = 0  # 0 = the whole eval set
+    previews: int = 2  # batches written as PNG previews
+    seed: int = 1234
+
+
+@dataclass
+class RunConfig:
+    """``model``: a mapping with ``preset`` (name or YAML path) plus any ``ModelConfig`` overrides."""
+
+    model: dict[str, Any] = field(default_factory=lambda: {"preset": "epio"})
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    task: dict[str, Any] = field(default_factory=dict)
+
+    def model_config(self) -> ModelConfig:
+        data = dict(self.model)
+        preset = data.pop("preset", "epio")
+        try:
+            return from_dict(ModelConfig, merge(model_config_dict(preset), data), path="model")
+        except ConfigError:
+            raise
+        except ValueError as err:
+            raise ConfigError(f"model: {err}") from err
+
+
+def _normalise_model(section: dict) -> dict:
+    if "model" in section and isinstance(section["model"], str):
+        section = {**section, "model": {"preset": section["model"]}}
+    return section
+
+
+def load_run_config(
+    default: Path | None, *, preset: str | None = None, config_file: str | Path | None = None, overrides: list[str] | None = None
+) -> tuple[RunConfig, dict]:
+    """Task default YAML -> its ``presets: {NAME: ...}`` section -> ``--config`` file -> ``key=value`` overrides.
+
+    Returns the typed run config (task section still a dict) and the merged plain dict.
+    """
+    data: dict = load_yaml(default) if default else {}
+    presets = data.pop("presets", {}) or {}
+    data = _normalise_model(data)
+    if preset is not None:
+        if preset not in presets:
+            raise ConfigError(f"{default}: no preset {preset!r}; available: {sorted(presets) or 'none'}")
+        data = merge(data, _normalise_model(presets[preset]))
+    if config_file is not None:
+        extra = load_yaml(config_file)
+        extra.pop("presets", None)
+        data = merge(data, _normalise_model(extra))
+    if overrides:
+        data = merge(data, _normalise_model(parse_overrides(overrides)))
+    return from_dict(RunConfig, data), data
+
+
+def resolved_dict(cfg: RunConfig, task_cfg) -> dict:
+    out = to_dict(cfg)
+    out["task"] = to_dict(task_cfg)
+    return out

@@ -1,0 +1,145 @@
+"""The training loop: AdamW, step-halving schedule, clipping, optional bf16, DDP, resumable checkpoints."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import torch
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import Dataset
+from tqdm import tqdm
+
+from equiperceiver.train.checkpoint import load_trainer_state, rng_state, save_checkpoint, set_rng_state
+from equiperceiver.train.config import TrainConfig
+from equiperceiver.train.distributed import DistInfo, local_slice
+
+
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig):
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
+    every = cfg.lr_halve_every or max(1, int(0.4 * cfg.steps))
+    warmup = cfg.warmup_steps
+
+    def factor(step: int) -> float:
+        w = min(1.0, (step + 1) / warmup) if warmup else 1.0
+        return w * 0.5 ** (step // every)
+
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+    return optimizer, scheduler
+
+
+def batch_indices(num_samples: int, batch_size: int, step: int, seed: int) -> list[int]:
+    """The global batch of ``step``: epochs of a seeded permutation, so it depends on (seed, step) only."""
+    per_epoch = max(1, num_samples // batch_size)
+    epoch, k = divmod(step, per_epoch)
+    perm = torch.randperm(num_samples, generator=torch.Generator().manual_seed(seed * 100003 + epoch)).tolist()
+    if num_samples < batch_size:  # tiny datasets: repeat
+        perm = (perm * math.ceil(batch_size / num_samples))[: batch_size]
+        return perm
+    return perm[k * batch_size : (k + 1) * batch_size]
+
+
+@dataclass
+class TrainResult:
+    step: int  # steps completed
+    interrupted: bool
+    seconds: float
+    last_loss: float
+
+
+def train(
+    *,
+    model: torch.nn.Module,
+    loss_fn: Callable[[torch.nn.Module, dict, int], tuple[torch.Tensor, dict]],
+    dataset: Dataset,
+    collate: Callable[[list], dict],
+    cfg: TrainConfig,
+    device: torch.device,
+    dist_info: DistInfo,
+    checkpoint_dir: Path,
+    checkpoint_config: dict,
+    writer=None,
+    resume: bool = False,
+    progress: bool = True,
+) -> TrainResult:
+    """Run ``cfg.steps`` optimisation steps (from the last checkpoint when ``resume``).
+
+    ``loss_fn(model, batch, step)`` returns the loss of this rank's share of the global batch. Ctrl-C
+    saves a checkpoint and returns with ``interrupted=True``.
+    """
+    optimizer, scheduler = make_optimizer(model, cfg)
+    start = 0
+    if resume:
+        state = load_trainer_state(checkpoint_dir)
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        set_rng_state(state["rng"])
+        start = int(state["step"])
+    trained = DistributedDataParallel(model) if dist_info.enabled else model
+
+    def save(step: int) -> None:
+        if dist_info.is_main:
+            save_checkpoint(
+                checkpoint_dir,
+                model=model,
+                config=checkpoint_config,
+                trainer_state={"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng_state(), "step": step},
+            )
+
+    t0 = time.perf_counter()
+    bar = tqdm(total=cfg.steps, initial=start, desc="train", unit="step", disable=not (progress and dist_info.is_main), dynamic_ncols=True)
+    step, loss_value, interrupted = start, float("nan"), False
+    autocast = (lambda: torch.autocast(device_type=device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
+    try:
+        while step < cfg.steps:
+            if cfg.max_minutes and (time.perf_counter() - t0) / 60.0 > cfg.max_minutes:
+                break
+            indices = local_slice(batch_indices(len(dataset), cfg.batch_size, step, cfg.seed), dist_info)
+            batch = collate([dataset[i] for i in indices])
+            batch = move_to(batch, device)
+            model.train()
+            with autocast():
+                loss, logs = loss_fn(trained, batch, step)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip) if cfg.grad_clip > 0 else torch.tensor(0.0)
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            loss_value = float(loss.detach())
+            if not math.isfinite(loss_value):
+                raise FloatingPointError(f"training loss became {loss_value} at step {step}")
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
+            if writer is not None and dist_info.is_main and (step % cfg.log_every == 0 or step == 1):
+                writer.add_scalar("train/loss", loss_value, step)
+                writer.add_scalar("train/lr", scheduler.get_last_lr()[0], step)
+                writer.add_scalar("train/grad_norm", float(grad_norm), step)
+                for k, v in logs.items():
+                    writer.add_scalar(f"train/{k}", v, step)
+            if cfg.checkpoint_every and step % cfg.checkpoint_every == 0 and step < cfg.steps:
+                save(step)
+    except KeyboardInterrupt:
+        interrupted = True
+        bar.write(f"interrupted at step {step}: saving a checkpoint to {checkpoint_dir}")
+    finally:
+        bar.close()
+    save(step)
+    return TrainResult(step=step, interrupted=interrupted, seconds=time.perf_counter() - t0, last_loss=loss_value)
+
+
+def move_to(obj, device: torch.device):
+    """Tensors (also inside dicts, lists and dataclasses with ``.to``) to ``device``."""
+    if isinstance(obj, torch.Tensor):
+        return obj.to(device)
+    if isinstance(obj, dict):
+        return {k: move_to(v, device) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(move_to(v, device) for v in obj)
+    if hasattr(obj, "to") and callable(obj.to) and device.type != "cpu":
+        return obj.to(device=device)
+    return obj
