@@ -17,6 +17,8 @@ from equiperceiver import __version__
 # Listed explicitly (no registration by import side effect); order = order in --help.
 COMMAND_MODULES = [
     "equiperceiver.commands.bench",
+    "equiperceiver.commands.synth",
+    "equiperceiver.commands.sfm",
 ]
 
 

@@ -20,7 +20,10 @@ class Views:
         cam_from_world: ``(*batch, V, 4, 4)`` world-to-camera rigid transforms (OpenCV axes).
         depth: optional ``(*batch, V, H, W)`` metric z-depth; 0 (or non-finite) where unknown.
         mask: optional ``(*batch, V, H, W)`` bool, True where ``depth`` is valid.
-        names: optional list of per-view identifiers (file names), for messages and exports.
+        names: optional list of per-view identifiers (file names), for messages and exports; for
+            batched views (``images (B, V, 3, H, W)``) a list of ``B`` such lists.
+        normals: optional ``(*batch, V, 3, H, W)`` unit surface normals in each view's CAMERA frame
+            (OpenCV axes), 0 where unknown. Like z-depth they do not change under a world change.
     """
 
     images: torch.Tensor
@@ -28,7 +31,8 @@ class Views:
     cam_from_world: torch.Tensor
     depth: torch.Tensor | None = None
     mask: torch.Tensor | None = None
-    names: list[str] | None = None
+    names: list[str] | list[list[str]] | None = None
+    normals: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -69,8 +73,15 @@ class Views:
             value = getattr(self, name)
             if value is not None and value.shape != lead + im.shape[-2:]:
                 raise ValueError(f"{source}.{name}: expected {tuple(lead) + tuple(im.shape[-2:])}, got {tuple(value.shape)}")
-        if self.names is not None and len(self.names) != im.shape[-4]:
-            raise ValueError(f"{source}.names: expected {im.shape[-4]} names, got {len(self.names)}")
+        if self.normals is not None and self.normals.shape != im.shape:
+            raise ValueError(f"{source}.normals: expected {tuple(im.shape)}, got {tuple(self.normals.shape)}")
+        if self.names is not None:
+            if im.dim() == 4 and len(self.names) != im.shape[-4]:
+                raise ValueError(f"{source}.names: expected {im.shape[-4]} names, got {len(self.names)}")
+            if im.dim() == 5 and (
+                len(self.names) != im.shape[0] or any(len(row) != im.shape[1] for row in self.names)
+            ):
+                raise ValueError(f"{source}.names: expected {im.shape[0]} lists of {im.shape[1]} names")
 
     # --- transforms ---------------------------------------------------------------------------
     def to(self, *args, **kwargs) -> "Views":
@@ -97,11 +108,16 @@ class Views:
     def select(self, index) -> "Views":
         """Views along the view axis: ``index`` is a list/tensor of view indices."""
         idx = torch.as_tensor(index, dtype=torch.long)
+        names = self.names
+        if names is not None:
+            pick = idx.tolist()
+            names = [[row[i] for i in pick] for row in names] if self.images.dim() == 5 else [names[i] for i in pick]
         return Views(
             images=self.images.index_select(self.images.dim() - 4, idx),
             intrinsics=self.intrinsics.index_select(self.intrinsics.dim() - 3, idx),
             cam_from_world=self.cam_from_world.index_select(self.cam_from_world.dim() - 3, idx),
             depth=None if self.depth is None else self.depth.index_select(self.depth.dim() - 3, idx),
             mask=None if self.mask is None else self.mask.index_select(self.mask.dim() - 3, idx),
-            names=None if self.names is None else [self.names[i] for i in idx.tolist()],
+            names=names,
+            normals=None if self.normals is None else self.normals.index_select(self.normals.dim() - 4, idx),
         )

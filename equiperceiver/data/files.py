@@ -1,0 +1,165 @@
+"""Reading and writing the files datasets are made of, with :class:`DataError` on bad files and atomic writes.
+
+Writes go to a temporary file in the destination folder and are renamed over the target, so an
+interrupted run never leaves a half-written file under the final name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from equiperceiver.data.errors import DataError
+
+
+# --- atomic writes ------------------------------------------------------------------------------
+def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_json_atomic(path: str | Path, obj: Any) -> Path:
+    """Indented JSON whose innermost lists of numbers (matrix rows) stay on one line."""
+    return write_bytes_atomic(path, (compact_json(obj) + "\n").encode())
+
+
+def compact_json(obj: Any) -> str:
+    text = json.dumps(obj, indent=1)
+    # Collapse "[\n  1.0,\n  2.0\n ]" (a list holding only numbers) onto one line.
+    return re.sub(r"\[\s*((?:-?[\d.eE+-]+|null|NaN|-?Infinity)(?:,\s*(?:-?[\d.eE+-]+|null|NaN|-?Infinity))*)\s*\]",
+                  lambda m: "[" + re.sub(r",\s*", ", ", m.group(1)) + "]", text)
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    return write_bytes_atomic(path, text.encode())
+
+
+def write_png_atomic(path: str | Path, array: np.ndarray) -> Path:
+    """PNG from ``(H, W, 3)`` uint8, ``(H, W)`` uint8 or ``(H, W)`` uint16 (16-bit greyscale)."""
+    import io
+
+    if array.dtype == np.uint16 and array.ndim == 2:
+        image = Image.fromarray(array)  # mode I;16
+    elif array.dtype == np.uint8 and array.ndim in (2, 3):
+        image = Image.fromarray(array)
+    else:
+        raise ValueError(f"write_png_atomic: unsupported array {array.dtype} {array.shape}")
+    buffer = io.BytesIO()
+    image.save(buffer, format="PNG")
+    return write_bytes_atomic(path, buffer.getvalue())
+
+
+def write_npy_atomic(path: str | Path, array: np.ndarray) -> Path:
+    import io
+
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return write_bytes_atomic(path, buffer.getvalue())
+
+
+# --- reading ------------------------------------------------------------------------------------
+def require_file(path: str | Path, what: str = "file") -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, f"{what} not found" if not path.exists() else f"{what} is not a regular file")
+    return path
+
+
+def require_dir(path: str | Path, what: str = "folder") -> Path:
+    path = Path(path)
+    if not path.is_dir():
+        raise DataError(path, f"{what} not found" if not path.exists() else f"{what} is not a folder")
+    return path
+
+
+def _open_image(path: Path) -> Image.Image:
+    require_file(path, "image")
+    try:
+        return Image.open(path)
+    except (UnidentifiedImageError, OSError) as exc:
+        raise DataError(path, f"unreadable image ({exc.__class__.__name__}: {exc})") from exc
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """``(H, W)`` of an image file, read from its header only."""
+    with _open_image(Path(path)) as image:
+        width, height = image.size
+    return height, width
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """``(H, W, 3)`` uint8 RGB (greyscale and RGBA are converted)."""
+    path = Path(path)
+    with _open_image(path) as image:
+        try:
+            return np.asarray(image.convert("RGB"))
+        except (OSError, ValueError) as exc:
+            raise DataError(path, f"unreadable image data ({exc})") from exc
+
+
+def read_depth_png(path: str | Path, *, units_per_metre: float) -> np.ndarray:
+    """``(H, W)`` float32 metric depth from a 16-bit PNG storing ``metres * units_per_metre``; 0 = unknown."""
+    path = Path(path)
+    with _open_image(path) as image:
+        if image.mode not in ("I;16", "I;16B", "I;16L", "I"):
+            raise DataError(path, f"expected a 16-bit depth PNG, got image mode {image.mode}")
+        try:
+            raw = np.asarray(image).astype(np.float32)
+        except (OSError, ValueError) as exc:
+            raise DataError(path, f"unreadable depth data ({exc})") from exc
+    if raw.ndim != 2:
+        raise DataError(path, f"expected a single-channel depth image, got shape {raw.shape}")
+    return raw / np.float32(units_per_metre)
+
+
+def read_depth_npy(path: str | Path) -> np.ndarray:
+    """``(H, W)`` float32 metric depth from ``.npy``; 0 (or non-finite) = unknown, returned as 0."""
+    path = require_file(path, "depth file")
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise DataError(path, f"unreadable depth array ({exc})") from exc
+    if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.floating):
+        raise DataError(path, f"expected a (H, W) float depth array, got {depth.dtype} {depth.shape}")
+    depth = depth.astype(np.float32)
+    depth[~np.isfinite(depth)] = 0.0
+    return depth
+
+
+def read_json(path: str | Path) -> Any:
+    path = require_file(path, "JSON file")
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(path, f"unreadable JSON ({exc})") from exc
+
+
+def read_matrix_txt(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """A whitespace-separated numeric matrix of exactly ``shape`` (``inf``/``nan`` are parsed, not rejected)."""
+    path = require_file(path, "matrix file")
+    try:
+        values = np.array(path.read_text().split(), dtype=np.float64)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise DataError(path, f"unreadable matrix file ({exc})") from exc
+    if values.size != shape[0] * shape[1]:
+        raise DataError(path, f"expected a {shape[0]}x{shape[1]} matrix ({shape[0] * shape[1]} numbers), got {values.size} numbers")
+    return values.reshape(shape)

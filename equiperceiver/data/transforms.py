@@ -1,0 +1,51 @@
+"""Resizing images, depth maps and intrinsics together.
+
+With the project's pixel convention (pixel ``(u, v)`` covers ``[u, u+1) x [v, v+1)``), resizing an
+image by ``(sx, sy)`` maps every image coordinate ``x -> sx * x``: ``K -> diag(sx, sy, 1) K``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image
+
+
+def scale_intrinsics(intrinsics: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """``K (..., 3, 3)`` of an image resized by ``sx`` horizontally and ``sy`` vertically."""
+    return np.diag([sx, sy, 1.0]) @ np.asarray(intrinsics, dtype=np.float64)
+
+
+def opencv_to_pixel_corner(intrinsics: np.ndarray) -> np.ndarray:
+    """Intrinsics calibrated with pixel CENTRES at integer coordinates (OpenCV, ROS, TUM) -> the project's convention.
+
+    The project (like COLMAP) puts pixel centres at ``+0.5``: the principal point moves by ``+0.5`` px.
+    """
+    k = np.array(intrinsics, dtype=np.float64)
+    k[0, 2] += 0.5
+    k[1, 2] += 0.5
+    return k
+
+
+def resize_rgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``(H, W, 3)`` uint8 -> ``(h, w, 3)`` uint8 for ``size = (h, w)`` (bilinear, antialiased when shrinking)."""
+    if image.shape[:2] == tuple(size):
+        return image
+    return np.asarray(Image.fromarray(image).resize((size[1], size[0]), Image.BILINEAR))
+
+
+def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``(H, W)`` float32 -> ``(h, w)`` by nearest neighbour: no depth is ever blended across an edge."""
+    if depth.shape == tuple(size):
+        return depth
+    h, w = size
+    rows = np.minimum(((np.arange(h) + 0.5) * depth.shape[0] / h).astype(np.int64), depth.shape[0] - 1)
+    cols = np.minimum(((np.arange(w) + 0.5) * depth.shape[1] / w).astype(np.int64), depth.shape[1] - 1)
+    return depth[rows[:, None], cols[None, :]]
+
+
+def fit_size(height: int, width: int, max_side: int | None) -> tuple[int, int]:
+    """``(h, w)`` with the longer side at most ``max_side`` and the aspect ratio kept (unchanged if it fits)."""
+    if max_side is None or max(height, width) <= max_side:
+        return height, width
+    scale = max_side / max(height, width)
+    return max(1, round(height * scale)), max(1, round(width * scale))
