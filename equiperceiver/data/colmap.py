@@ -97,7 +97,14 @@ def read_colmap_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame = "rais
     """Read a binary or text COLMAP model; raise :class:`DataError` on a missing, unreadable or empty one.
 
     Checks per camera: finite parameters, positive focal length(s). Per image: a finite rotation pose.
+    Unregistered images, and bad ones under ``on_bad_frame="skip"``, are listed in ``skipped`` (and warned about).
     """
+    model = _read_model(model_dir, on_bad_frame=on_bad_frame)
+    report_skipped(model.path, model.skipped, len(model.images) + len(model.skipped), what="images")
+    return model
+
+
+def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapModel:
     check_on_bad_frame(on_bad_frame)
     pycolmap = _pycolmap()
     model_dir = require_dir(model_dir, "COLMAP model folder")
@@ -109,6 +116,9 @@ def read_colmap_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame = "rais
     except Exception as exc:  # pycolmap raises ValueError/RuntimeError with its parser's message
         raise DataError(model_dir, f"unreadable COLMAP model ({str(exc).strip()})") from exc
     cameras_file, images_file = _model_file(model_dir, "cameras"), _model_file(model_dir, "images")
+    # pycolmap >= 3.12 stores poses per frame (frames.bin/.txt); older models keep them in images.
+    frames_file = _model_file(model_dir, "frames")
+    poses_file = frames_file if frames_file.exists() else images_file
     if rec.num_images() == 0:
         raise DataError(images_file, "the COLMAP model is empty: it has no images")
 
@@ -143,7 +153,7 @@ def read_colmap_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame = "rais
                 raise DataError(cameras_file, f"{camera_problems[image.camera_id]} (used by {image.name})")
             cam_from_world = np.eye(4)
             cam_from_world[:3, :] = _cam_from_world(image).matrix()
-            cam_from_world = check_pose(cam_from_world, source=images_file, what=f"pose of {image.name}")
+            cam_from_world = check_pose(cam_from_world, source=poses_file, what=f"pose of {image.name}")
         except DataError as exc:
             if on_bad_frame == "raise":
                 raise
@@ -249,7 +259,7 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
     if distortion not in ("undistort", "refuse"):
         raise ValueError(f"distortion: expected 'undistort' or 'refuse', got {distortion!r}")
     pycolmap = _pycolmap()
-    model = read_colmap_model(model_dir, on_bad_frame=on_bad_frame)
+    model = _read_model(model_dir, on_bad_frame=on_bad_frame)
     image_dir = require_dir(image_dir, "image folder")
     cameras_file = _model_file(model.path, "cameras")
     skipped = list(model.skipped)
@@ -307,7 +317,7 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
         name = path.relative_to(image_dir).as_posix()
         if name not in registered:
             skipped.append(SkippedFrame(name=name, reason=f"{path}: not registered in the COLMAP model"))
-    report_skipped(model.path, skipped, len(images) + len(skipped))
+    report_skipped(model.path, skipped, len(images) + len(skipped), what="images")
 
     sizes = {im.shape[:2] for im in images}
     if len(sizes) > 1:

@@ -1,8 +1,6 @@
-"""Shared fixtures for the data tests: one small synthetic scene, its renderer, and camera helpers."""
+"""Shared fixtures for the data tests: one small synthetic scene, its renderer and a camera set."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,9 +8,6 @@ import pytest
 from equiperceiver.data.synthetic.cameras import CameraSamplingConfig, pinhole_intrinsics, sample_camera_set
 from equiperceiver.data.synthetic.render import Renderer
 from equiperceiver.data.synthetic.scene import RoomConfig, make_scene
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
-KAPTURE_MODEL = REPO_ROOT.parent / "shared" / "data" / "kapture_maupertuis_colmap"
 
 
 @pytest.fixture(scope="session")
@@ -32,11 +27,3 @@ def small_set(renderer):
     cameras = sample_camera_set(renderer, intrinsics=k, height=48, width=64, num_extra=2,
                                 rng=np.random.default_rng(3), config=CameraSamplingConfig())
     return cameras
-
-
-def camera_centre(cam_from_world: np.ndarray) -> np.ndarray:
-    return -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
-
-
-def rotation_angle_deg(rotation: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(rotation) - 1) / 2, -1, 1))))
