@@ -86,3 +86,40 @@ def write_colmap_text_model(model_dir: Path, image_dir: Path, *, model: str = "P
             point_lines.append(f"{i + 1} {' '.join(f'{x:.12f}' for x in points[i])} 128 128 128 0.1 {track}\n")
     (model_dir / "points3D.txt").write_text("".join(point_lines))
     return points, poses, k
+
+
+# --- RGB-D layouts ------------------------------------------------------------------------------
+def write_matrix(path: Path, matrix: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(" ".join(f"{x:.9g}" for x in row) for row in matrix) + "\n")
+
+
+def write_scannet_scene(root: Path, renderer, cam_from_world: np.ndarray, *, color_size=(96, 128), depth_size=(48, 64),
+                        hfov_deg: float = 60.0) -> np.ndarray:
+    """A ScanNet exported scene of rendered frames (colour JPG at ``color_size``, depth PNG mm at ``depth_size``).
+
+    Returns the project-convention K at the depth resolution that the loader should recover.
+    """
+    from PIL import Image
+
+    from equiperceiver.data.synthetic.cameras import pinhole_intrinsics
+
+    k_color = pinhole_intrinsics(height=color_size[0], width=color_size[1], hfov_deg=hfov_deg)
+    k_color[0, 2] += 1.3  # an off-centre principal point, to catch convention slips
+    sx, sy = depth_size[1] / color_size[1], depth_size[0] / color_size[0]
+    k_depth = np.diag([sx, sy, 1.0]) @ k_color
+    k_opencv = k_color.copy()
+    k_opencv[:2, 2] -= 0.5  # ScanNet's files use OpenCV's convention (pixel centres at integers)
+    intrinsic = np.eye(4)
+    intrinsic[:3, :3] = k_opencv
+    write_matrix(root / "intrinsic" / "intrinsic_color.txt", intrinsic)
+    for sub in ("color", "depth", "pose"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    for i, pose in enumerate(cam_from_world):
+        colour = renderer.render(intrinsics=k_color, cam_from_world=pose, height=color_size[0], width=color_size[1])
+        depth = renderer.render(intrinsics=k_depth, cam_from_world=pose, height=depth_size[0], width=depth_size[1],
+                                shade=False).depth
+        Image.fromarray((colour.rgb * 255).round().astype(np.uint8)).save(root / "color" / f"{i}.jpg", quality=95)
+        Image.fromarray(np.round(depth * 1000).astype(np.uint16)).save(root / "depth" / f"{i}.png")
+        write_matrix(root / "pose" / f"{i}.txt", np.linalg.inv(pose))
+    return k_depth
