@@ -19,6 +19,8 @@ COMMAND_MODULES = [
     "equiperceiver.commands.info",
     "equiperceiver.commands.check_equivariance",
     "equiperceiver.commands.bench",
+    "equiperceiver.commands.synth",
+    "equiperceiver.commands.sfm",
 ]
 
 
