@@ -16,6 +16,9 @@ from equiperceiver import __version__
 
 # Listed explicitly (no registration by import side effect); order = order in --help.
 COMMAND_MODULES = [
+    "equiperceiver.commands.tasks",
+    "equiperceiver.commands.run",
+    "equiperceiver.commands.eval",
     "equiperceiver.commands.info",
     "equiperceiver.commands.check_equivariance",
     "equiperceiver.commands.bench",
@@ -38,7 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    # key=value overrides may come before or after options (argparse stops a '*' positional at an option)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if not hasattr(args, "overrides") or any(e.startswith("-") or "=" not in e for e in extra):
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.overrides = list(args.overrides or []) + extra
     if not getattr(args, "func", None):
         parser.print_help()
         return 0

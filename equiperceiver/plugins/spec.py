@@ -22,8 +22,14 @@ class Task(Protocol):
     #: how the task's main outputs respond to a world-frame change ``g``: ``"invariant"`` (depth,
     #: occupancy: unchanged) or ``"equivariant"`` (poses: move with ``g``).
     output_kind: Literal["invariant", "equivariant"]
+    #: keys of :meth:`predict`'s result that must not change under a world-frame change
+    invariant_outputs: tuple[str, ...]
+    #: for equivariant tasks: keys that move with ``g``, mapped by ``apply_world_change(prediction, g)``
+    equivariant_outputs: tuple[str, ...] = ()
 
-    def build_dataset(self, split: Literal["train", "eval"]) -> Dataset: ...
+    def build_dataset(self, split: Literal["train", "eval"], source: str | None = None) -> Dataset:
+        """``source`` overrides the configured data (``equiperceiver eval --data``)."""
+        ...
 
     def collate(self, samples: list) -> dict: ...
 

@@ -128,6 +128,8 @@ def train(
         bar.write(f"interrupted at step {step}: saving a checkpoint to {checkpoint_dir}")
     finally:
         bar.close()
+    if dist_info.enabled:
+        check_ranks_in_sync(model)
     save(step)
     return TrainResult(step=step, interrupted=interrupted, seconds=time.perf_counter() - t0, last_loss=loss_value)
 
@@ -143,3 +145,16 @@ def move_to(obj, device: torch.device):
     if hasattr(obj, "to") and callable(obj.to) and device.type != "cpu":
         return obj.to(device=device)
     return obj
+
+
+def check_ranks_in_sync(model: torch.nn.Module, *, atol: float = 1e-6) -> None:
+    """Raise if the parameters differ between DDP ranks (max over ranks of |p - p_rank0|)."""
+    import torch.distributed as dist
+
+    flat = torch.cat([p.detach().reshape(-1).float().cpu() for p in model.parameters()])
+    reference = flat.clone()
+    dist.broadcast(reference, src=0)
+    diff = (flat - reference).abs().max()
+    dist.all_reduce(diff, op=dist.ReduceOp.MAX)
+    if float(diff) > atol:
+        raise RuntimeError(f"DDP ranks out of sync: parameters differ by up to {float(diff):.3g}")

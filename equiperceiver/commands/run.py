@@ -1,0 +1,27 @@
+"""``equiperceiver run NAME_OR_PATH``: train and evaluate a task, writing a run folder."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser("run", help="train and evaluate a task (folder path or registered name)")
+    parser.add_argument("task", help="task folder (tasks/stereo_depth) or registered name (stereo_depth)")
+    parser.add_argument("overrides", nargs="*", help="key=value config overrides, e.g. model=define train.steps=100")
+    parser.add_argument("--config", help="YAML file merged over the task's default config")
+    parser.add_argument("--preset", help="a preset of the task's config (e.g. smoke: runs in seconds)")
+    parser.add_argument("--out", help="run folder (default runs/<task>-<model>-<time>)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from equiperceiver.train.run import run_task
+
+    out = run_task(args.task, preset=args.preset, config_file=args.config, overrides=args.overrides, out_dir=args.out,
+                   resume=args.resume, progress=not args.quiet)
+    print(f"run folder: {out}")
+    return 0

@@ -1,0 +1,41 @@
+"""Typed config of the stereo-depth task (the ``task:`` section of a run config)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class StereoData:
+    """``source``: ``synthetic`` (generated with the built-in renderer) or a folder written by
+    ``equiperceiver synth``; views 0 and 1 of each camera set are the stereo pair."""
+
+    source: str = "synthetic"
+    height: int = 96
+    width: int = 128
+    hfov_deg: float = 60.0
+    train_scenes: int = 60
+    train_sets_per_scene: int = 4
+    eval_scenes: int = 6
+    eval_sets_per_scene: int = 2
+    seed: int = 0
+    eval_seed: int = 100_000
+
+
+@dataclass
+class StereoDepthConfig:
+    data: StereoData = field(default_factory=StereoData)
+    train_queries: int = 768  # real query rays per input view per training sample
+    eval_stride: int = 1  # evaluate every pixel (1) or a strided grid
+    min_depth: float = 0.1
+    max_depth: float = 10.0
+    # virtual camera augmentation (DeFiNe): query cameras near the inputs, GT by z-buffered reprojection
+    virtual_views: int = 1
+    virtual_queries: int = 512
+    virtual_weight: float = 0.2
+    virtual_rotation_deg: float = 5.0
+    virtual_translation: float = 0.15
+    # canonical camera jittering (DeFiNe's CCJ): random SE(3) perturbation of the world frame
+    jitter: bool = False
+    jitter_rotation_deg: float = 20.0
+    jitter_translation: float = 0.5

@@ -1,0 +1,40 @@
+# Default run of tasks/stereo_depth: EPIO (CPU preset) on generated synthetic rooms, about 15 minutes
+# on 2 cores including data generation. `model=define task.jitter=true` gives the DeFiNe+CCJ baseline.
+model: epio
+train:
+  steps: 1500
+  batch_size: 4
+  lr: 2.0e-4
+  checkpoint_every: 250
+  max_minutes: 11
+eval:
+  random_frames: 3
+  batch_size: 2
+  previews: 2
+task:
+  data:
+    source: synthetic
+    height: 96
+    width: 128
+    train_scenes: 60
+    train_sets_per_scene: 4
+    eval_scenes: 6
+    eval_sets_per_scene: 2
+  train_queries: 768
+  virtual_views: 1
+  virtual_queries: 512
+presets:
+  smoke:
+    model:
+      num_latents: 8
+      hidden_irreps: "16x0e+8x1o+8x2e+8x4e+8x8e"
+      num_self_attention: 1
+      backbone: {widths: [8, 8, 8, 8]}
+      decoder: {width: 32}
+      max_tokens: 256
+    train: {steps: 3, batch_size: 2, checkpoint_every: 2, max_minutes: 0}
+    eval: {random_frames: 2, batch_size: 2, previews: 1}
+    task:
+      data: {height: 32, width: 32, train_scenes: 2, train_sets_per_scene: 2, eval_scenes: 1, eval_sets_per_scene: 2}
+      train_queries: 64
+      virtual_queries: 32

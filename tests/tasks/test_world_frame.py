@@ -1,0 +1,65 @@
+"""One world-frame test for every registered task: invariant outputs stay, equivariant ones move with g.
+
+A new plugin is covered without new test code: it only needs a ``smoke`` preset. The DeFiNe
+baseline on the same task is the negative control (its outputs change).
+"""
+
+import dataclasses
+
+import pytest
+import torch
+
+from equiperceiver.config import from_dict
+from equiperceiver.geometry.se3 import random_se3
+from equiperceiver.model import build_model
+from equiperceiver.plugins import discover_tasks
+from equiperceiver.train.config import load_run_config
+from equiperceiver.train.loop import move_to
+
+TASKS, ERRORS = discover_tasks()
+
+
+def test_every_builtin_task_loads():
+    assert not ERRORS, ERRORS
+
+
+def _setup(name, kind):
+    spec = TASKS[name]
+    run_cfg, _ = load_run_config(spec.default_config, preset="smoke")
+    task = spec.build(from_dict(spec.config_class, run_cfg.task, path="task"))
+    model_cfg = dataclasses.replace(run_cfg.model_config(), kind=kind)
+    torch.manual_seed(0)
+    model = build_model(model_cfg, head_factory=task.head_factory).eval()
+    dataset = task.build_dataset("eval")
+    batch = move_to(task.collate([dataset[i] for i in range(min(2, len(dataset)))]), torch.device("cpu"))
+    return task, model, batch
+
+
+def _change(task, pred_a, pred_b, g):
+    keys = list(task.invariant_outputs)
+    if task.output_kind == "equivariant":
+        pred_a = task.apply_world_change(pred_a, g)
+        keys = list(task.equivariant_outputs)
+    worst = 0.0
+    for k in keys:
+        a, b = pred_a[k], pred_b[k]
+        worst = max(worst, float((a - b).abs().max() / a.abs().max().clamp_min(1e-12)))
+    return worst
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_task_outputs_follow_the_world_frame(name):
+    task, model, batch = _setup(name, "epio")
+    with torch.no_grad():
+        ref = task.predict(model, batch)
+        for seed in range(2):
+            g = random_se3(translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+            assert _change(task, ref, task.predict(model, batch, new_from_old=g), g) <= 1e-4
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_baseline_on_the_task_is_not_invariant(name):
+    task, model, batch = _setup(name, "define")
+    g = random_se3(translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        assert _change(task, task.predict(model, batch), task.predict(model, batch, new_from_old=g), g) > 1e-3

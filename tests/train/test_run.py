@@ -1,0 +1,121 @@
+"""End to end on the stereo-depth smoke preset: artefacts, resume, eval reproducibility, DDP."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from equiperceiver.train.checkpoint import load_trainer_state
+from equiperceiver.train.run import evaluate_checkpoint, run_task
+
+TASK = "tasks/stereo_depth"
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    return run_task(ROOT / TASK, preset="smoke", out_dir=out / "run", progress=False)
+
+
+def test_smoke_run_writes_every_artefact(smoke_run):
+    out = smoke_run
+    for rel in ["config.yaml", "metrics.json", "summary.txt", "checkpoint/model.safetensors", "checkpoint/config.yaml", "checkpoint/trainer.pt"]:
+        assert (out / rel).is_file(), rel
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    pngs = list((out / "previews").glob("*.png"))
+    assert pngs
+    from PIL import Image
+
+    with Image.open(pngs[0]) as im:
+        assert im.size == (4 * 32, 2 * 32)  # image | GT | prediction | error, one row per input view
+    metrics = json.loads((out / "metrics.json").read_text())
+    names = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
+    for section in ("dataset", "random_se3", "reference"):
+        for n in names:
+            assert n in metrics[section] and f"{n}_median_scaled" in metrics[section], (section, n)
+    assert metrics["steps"] == 3 and metrics["num_images"] == 4
+    # EPIO: identical numbers in random world frames (float32 noise only)
+    for n in names:
+        assert abs(metrics["dataset"][n] - metrics["random_se3"][n]) <= 1e-4 * max(1.0, abs(metrics["dataset"][n]))
+    assert load_trainer_state(out / "checkpoint")["step"] == 3
+
+
+def test_eval_of_checkpoint_reproduces_run_metrics(smoke_run, tmp_path):
+    metrics = evaluate_checkpoint(smoke_run, out_dir=tmp_path / "eval", progress=False)
+    saved = json.loads((smoke_run / "metrics.json").read_text())
+    for section in ("dataset", "random_se3", "reference"):
+        for k, v in saved[section].items():
+            assert metrics[section][k] == pytest.approx(v, rel=1e-6, abs=1e-7), (section, k)
+    assert (tmp_path / "eval" / "metrics.json").is_file()
+
+
+def _weights(run: Path) -> dict:
+    return load_file(str(run / "checkpoint" / "model.safetensors"))
+
+
+def _max_difference(a: dict, b: dict) -> float:
+    assert a.keys() == b.keys()
+    return max(float((a[k] - b[k]).abs().max()) for k in a if a[k].numel())
+
+
+class _CrashAt:
+    """Makes the task's training loss raise ``exc`` at one step (a killed or interrupted run)."""
+
+    def __init__(self, monkeypatch, step: int, exc: type):
+        import equiperceiver.plugins.registry as registry
+
+        spec = registry.load_task(ROOT / TASK)
+        module = sys.modules[spec.build.__module__]
+        original = module.StereoDepthTask.training_loss
+
+        def wrapped(task_self, model, batch, *, step):
+            if step == self.step:
+                raise self.exc("simulated")
+            return original(task_self, model, batch, step=step)
+
+        self.step, self.exc = step, exc
+        monkeypatch.setattr(module.StereoDepthTask, "training_loss", wrapped)
+
+
+@pytest.mark.parametrize("how", ["crash", "ctrl_c"])
+def test_resume_continues_from_the_saved_step(tmp_path, monkeypatch, how):
+    overrides = ["train.steps=4", "train.checkpoint_every=2"]
+    full = run_task(ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "full", progress=False)
+    with monkeypatch.context() as m:
+        _CrashAt(m, 2, RuntimeError if how == "crash" else KeyboardInterrupt)
+        if how == "crash":
+            with pytest.raises(RuntimeError, match="simulated"):
+                run_task(ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "cut", progress=False)
+        else:
+            run_task(ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "cut", progress=False)
+            assert json.loads((tmp_path / "cut" / "metrics.json").read_text())["interrupted"] is True
+    assert load_trainer_state(tmp_path / "cut" / "checkpoint")["step"] == 2
+    resumed = run_task(ROOT / TASK, out_dir=tmp_path / "cut", resume=True, progress=False)
+    assert load_trainer_state(resumed / "checkpoint")["step"] == 4
+    worst = _max_difference(_weights(full), _weights(resumed))
+    assert worst <= 1e-6, f"resumed run differs from the uninterrupted one by {worst}"
+
+
+def test_ddp_two_cpu_processes_match_single_process(tmp_path):
+    overrides = ["train.steps=3", "train.batch_size=2", "train.checkpoint_every=0"]
+    single = run_task(ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "single", progress=False)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "equiperceiver.cli", "run", str(ROOT / TASK), "--preset", "smoke", "--out", str(tmp_path / "ddp"), "--quiet", *overrides]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    a, b = _weights(single), _weights(tmp_path / "ddp")
+    diff = torch.cat([(a[k] - b[k]).abs().reshape(-1) for k in a])
+    # Gradients agree to float rounding (all-reduce vs one batch). AdamW divides each gradient by its
+    # own magnitude, so parameters whose gradient is pure rounding noise (e.g. the key bias, to which
+    # softmax is blind) can move by up to lr per step in either run; everything else agrees to 1e-6.
+    assert float(diff.mean()) <= 1e-7, f"mean weight difference {float(diff.mean()):.3g}"
+    assert float((diff > 1e-6).double().mean()) <= 1e-3, f"{int((diff > 1e-6).sum())} of {diff.numel()} weights differ by > 1e-6"
+    assert float(diff.max()) <= 2e-4 * 3, "a weight moved more than lr x steps apart: the runs diverged"
+    assert json.loads((tmp_path / "ddp" / "metrics.json").read_text())["steps"] == 3
