@@ -9,6 +9,7 @@ from pathlib import Path
 BENCHMARKS = {
     "layers": "bench_layers.py",
     "model": "bench_model.py",
+    "stereo": "stereo_compare.py",
 }
 
 
