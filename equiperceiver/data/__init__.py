@@ -12,7 +12,15 @@ Heavy dependencies load on first use: Open3D when a scene is rendered, pycolmap 
 """
 
 from equiperceiver.data.collate import collate_views
-from equiperceiver.data.colmap import ColmapModel, ColmapScene, SfmOptions, SfmResult, load_colmap, read_colmap_model, run_sfm
+from equiperceiver.data.colmap import (
+    ColmapModel,
+    ColmapScene,
+    SfmOptions,
+    SfmResult,
+    load_colmap,
+    read_colmap_model,
+    run_sfm,
+)
 from equiperceiver.data.errors import DataError, SkippedFrame, SkippedFramesWarning
 from equiperceiver.data.pairs import (
     PairDataset,
@@ -25,7 +33,10 @@ from equiperceiver.data.pairs import (
     resolve_pairs,
 )
 from equiperceiver.data.rgbd import RGBDFrame, RGBDSequence, load_scannet, load_tum
-from equiperceiver.data.synthetic.dataset import SyntheticDataset, SyntheticFolderDataset
+from equiperceiver.data.synthetic.dataset import (
+    SyntheticDataset,
+    SyntheticFolderDataset,
+)
 from equiperceiver.data.synthetic.generate import SynthConfig
 from equiperceiver.data.synthetic.layout import SyntheticSceneFolder
 from equiperceiver.data.synthetic.write import write_synthetic_dataset

@@ -27,7 +27,13 @@ import numpy as np
 import torch
 
 from equiperceiver.data.checks import check_intrinsics_matrix, check_pose
-from equiperceiver.data.errors import DataError, OnBadFrame, SkippedFrame, check_on_bad_frame, report_skipped
+from equiperceiver.data.errors import (
+    DataError,
+    OnBadFrame,
+    SkippedFrame,
+    check_on_bad_frame,
+    report_skipped,
+)
 from equiperceiver.data.files import image_size, read_rgb, require_dir
 from equiperceiver.data.transforms import fit_size, resize_rgb, scale_intrinsics
 from equiperceiver.data.views import Views

@@ -21,7 +21,13 @@ from typing import Protocol
 import numpy as np
 from torch.utils.data import Dataset
 
-from equiperceiver.data.errors import DataError, OnBadFrame, SkippedFrame, check_on_bad_frame, report_skipped
+from equiperceiver.data.errors import (
+    DataError,
+    OnBadFrame,
+    SkippedFrame,
+    check_on_bad_frame,
+    report_skipped,
+)
 from equiperceiver.data.files import require_file
 from equiperceiver.data.views import Views
 
@@ -187,12 +193,12 @@ class PairDataset(Dataset):
         self.skipped: list[SkippedFrame] = []
 
     @classmethod
-    def from_source(cls, source: ViewSource, pairs: Sequence[tuple[int, int]], *, scene: str = "scene") -> "PairDataset":
+    def from_source(cls, source: ViewSource, pairs: Sequence[tuple[int, int]], *, scene: str = "scene") -> PairDataset:
         return cls(sources={scene: source}, pairs=[ScenePair(scene, i, j) for i, j in pairs])
 
     @classmethod
     def from_pair_list(cls, path: str | Path, sources: Mapping[str, ViewSource], *,
-                       on_bad_frame: OnBadFrame = "raise") -> "PairDataset":
+                       on_bad_frame: OnBadFrame = "raise") -> PairDataset:
         pairs, skipped = resolve_pairs(read_pair_list(path), sources, path=path, on_bad_frame=on_bad_frame)
         dataset = cls(sources=sources, pairs=pairs)
         dataset.skipped = skipped

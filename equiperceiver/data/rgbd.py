@@ -30,10 +30,31 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from equiperceiver.data.checks import check_intrinsics_matrix, check_pose, check_same_size
-from equiperceiver.data.errors import DataError, OnBadFrame, SkippedFrame, check_on_bad_frame, report_skipped
-from equiperceiver.data.files import image_size, read_depth_png, read_matrix_txt, read_rgb, require_dir, require_file
-from equiperceiver.data.transforms import opencv_to_pixel_corner, resize_depth, resize_rgb, scale_intrinsics
+from equiperceiver.data.checks import (
+    check_intrinsics_matrix,
+    check_pose,
+    check_same_size,
+)
+from equiperceiver.data.errors import (
+    DataError,
+    OnBadFrame,
+    SkippedFrame,
+    check_on_bad_frame,
+    report_skipped,
+)
+from equiperceiver.data.files import (
+    image_size,
+    read_depth_png,
+    read_matrix_txt,
+    read_rgb,
+    require_dir,
+    require_file,
+)
+from equiperceiver.data.transforms import (
+    opencv_to_pixel_corner,
+    resize_rgb,
+    scale_intrinsics,
+)
 from equiperceiver.data.views import Views
 
 SCANNET_DEPTH_UNITS = 1000.0

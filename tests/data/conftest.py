@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from equiperceiver.data.synthetic.cameras import CameraSamplingConfig, pinhole_intrinsics, sample_camera_set
+from equiperceiver.data.synthetic.cameras import (
+    CameraSamplingConfig,
+    pinhole_intrinsics,
+    sample_camera_set,
+)
 from equiperceiver.data.synthetic.render import Renderer
 from equiperceiver.data.synthetic.scene import RoomConfig, make_scene
 

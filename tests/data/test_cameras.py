@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from data_helpers import camera_centre, rotation_angle_deg
 
 from equiperceiver.data.synthetic.cameras import (
     CameraSamplingConfig,
@@ -13,8 +14,6 @@ from equiperceiver.data.synthetic.cameras import (
     pinhole_intrinsics,
     sample_camera_set,
 )
-
-from data_helpers import camera_centre, rotation_angle_deg
 
 
 def test_look_at_puts_the_target_on_the_optical_axis_with_opencv_axes():
@@ -85,7 +84,7 @@ def test_sampled_sets_meet_baseline_rotation_overlap_and_clearance(renderer, sce
 
 def test_sampling_is_deterministic_given_the_generator(renderer):
     k = pinhole_intrinsics(height=24, width=32, hfov_deg=60)
-    draw = lambda seed: sample_camera_set(renderer, intrinsics=k, height=24, width=32, num_extra=1,  # noqa: E731
+    draw = lambda seed: sample_camera_set(renderer, intrinsics=k, height=24, width=32, num_extra=1,
                                           rng=np.random.default_rng(seed)).cam_from_world
     np.testing.assert_array_equal(draw(5), draw(5))
     assert not np.allclose(draw(5), draw(6))

@@ -10,7 +10,12 @@ import torch
 from data_helpers import KAPTURE_MODEL, write_colmap_text_model
 from PIL import Image
 
-from equiperceiver.data import DataError, SkippedFramesWarning, load_colmap, read_colmap_model
+from equiperceiver.data import (
+    DataError,
+    SkippedFramesWarning,
+    load_colmap,
+    read_colmap_model,
+)
 
 needs_kapture = pytest.mark.skipif(not (KAPTURE_MODEL / "sparse" / "0").is_dir(),
                                    reason=f"real COLMAP model not found beside the repository at {KAPTURE_MODEL}")
@@ -59,7 +64,7 @@ def test_real_model_binary_copy_and_resized_images_agree(tmp_path):
 
 
 def test_pinhole_model_round_trip_from_a_hand_written_text_model(tmp_path):
-    points, poses, k = write_colmap_text_model(tmp_path / "sparse", tmp_path / "images", model="PINHOLE")
+    _, poses, k = write_colmap_text_model(tmp_path / "sparse", tmp_path / "images", model="PINHOLE")
     scene = load_colmap(tmp_path / "sparse", tmp_path / "images")
     assert scene.views.num_views == 3
     np.testing.assert_allclose(scene.views.intrinsics[0].double().numpy(), k, atol=1e-5)

@@ -16,7 +16,12 @@ from equiperceiver.data.files import (
     write_png_atomic,
 )
 from equiperceiver.data.preview import colorize_depth, preview_grid
-from equiperceiver.data.transforms import fit_size, opencv_to_pixel_corner, resize_depth, scale_intrinsics
+from equiperceiver.data.transforms import (
+    fit_size,
+    opencv_to_pixel_corner,
+    resize_depth,
+    scale_intrinsics,
+)
 
 
 def test_atomic_write_replaces_whole_files_and_leaves_no_temporaries(tmp_path):

@@ -5,8 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from equiperceiver.data.synthetic.scene import ROOM_SURFACES, SHAPES, RoomConfig, make_scene
-from equiperceiver.data.synthetic.texture import PATTERNS, Texture, evaluate, random_texture
+from equiperceiver.data.synthetic.scene import (
+    ROOM_SURFACES,
+    SHAPES,
+    RoomConfig,
+    make_scene,
+)
+from equiperceiver.data.synthetic.texture import (
+    PATTERNS,
+    Texture,
+    evaluate,
+    random_texture,
+)
 
 
 def test_same_seed_same_scene_other_seed_other_scene():

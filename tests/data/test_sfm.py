@@ -9,7 +9,11 @@ from PIL import Image
 
 from equiperceiver.cli import main
 from equiperceiver.data import load_colmap
-from equiperceiver.data.synthetic.cameras import CameraSamplingConfig, pinhole_intrinsics, sample_camera_set
+from equiperceiver.data.synthetic.cameras import (
+    CameraSamplingConfig,
+    pinhole_intrinsics,
+    sample_camera_set,
+)
 from equiperceiver.data.synthetic.render import Renderer
 from equiperceiver.data.synthetic.scene import make_scene
 

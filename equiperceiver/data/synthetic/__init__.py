@@ -2,7 +2,13 @@
 (``render``), camera sets (``cameras``), sample generation (``generate``), the on-disk layout
 (``layout``, ``write``) and torch datasets (``dataset``)."""
 
-from equiperceiver.data.synthetic.cameras import CameraSamplingConfig, CameraSet, look_at, pinhole_intrinsics, sample_camera_set
+from equiperceiver.data.synthetic.cameras import (
+    CameraSamplingConfig,
+    CameraSet,
+    look_at,
+    pinhole_intrinsics,
+    sample_camera_set,
+)
 from equiperceiver.data.synthetic.generate import SynthConfig
 from equiperceiver.data.synthetic.render import Renderer, Rendering, ShadingConfig
 from equiperceiver.data.synthetic.scene import RoomConfig, SyntheticScene, make_scene

@@ -73,7 +73,7 @@ def pinhole_intrinsics(*, height: int, width: int, hfov_deg: float) -> np.ndarra
     return np.array([[focal, 0.0, width / 2], [0.0, focal, height / 2], [0.0, 0.0, 1.0]])
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, *, up: np.ndarray = np.array([0.0, 0.0, 1.0]),
+def look_at(eye: np.ndarray, target: np.ndarray, *, up=(0.0, 0.0, 1.0),
             roll_deg: float = 0.0) -> np.ndarray:
     """``cam_from_world (4, 4)`` of a camera at ``eye`` whose optical axis (+z) points at ``target``.
 

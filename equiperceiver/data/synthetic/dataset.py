@@ -13,7 +13,11 @@ from pathlib import Path
 from torch.utils.data import Dataset
 
 from equiperceiver.data.errors import OnBadFrame
-from equiperceiver.data.synthetic.generate import SceneCache, SynthConfig, generate_views
+from equiperceiver.data.synthetic.generate import (
+    SceneCache,
+    SynthConfig,
+    generate_views,
+)
 from equiperceiver.data.synthetic.layout import SyntheticSceneFolder, read_dataset_meta
 from equiperceiver.data.views import Views
 
@@ -27,11 +31,12 @@ class SyntheticDataset(Dataset):
     ``cache_scenes`` scenes stay built per worker, so read items scene by scene where possible.
     """
 
-    def __init__(self, *, config: SynthConfig = SynthConfig(), num_scenes: int, sets_per_scene: int = 1,
+    def __init__(self, *, config: SynthConfig | None = None, num_scenes: int, sets_per_scene: int = 1,
                  seed: int = 0, cache_scenes: int = 2):
         if num_scenes < 1 or sets_per_scene < 1:
             raise ValueError(f"need num_scenes >= 1 and sets_per_scene >= 1, got {num_scenes}, {sets_per_scene}")
-        self.config, self.num_scenes, self.sets_per_scene, self.seed = config, num_scenes, sets_per_scene, seed
+        self.config = config or SynthConfig()
+        self.num_scenes, self.sets_per_scene, self.seed = num_scenes, sets_per_scene, seed
         self.cache_scenes = cache_scenes
         self._cache: SceneCache | None = None
 

@@ -13,7 +13,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from equiperceiver.data.synthetic.cameras import CameraSamplingConfig, CameraSet, pinhole_intrinsics, sample_camera_set
+from equiperceiver.data.synthetic.cameras import (
+    CameraSamplingConfig,
+    CameraSet,
+    pinhole_intrinsics,
+    sample_camera_set,
+)
 from equiperceiver.data.synthetic.render import Renderer, Rendering, ShadingConfig
 from equiperceiver.data.synthetic.scene import RoomConfig, make_scene
 from equiperceiver.data.views import Views

@@ -23,8 +23,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from equiperceiver.data.checks import check_intrinsics_matrix, check_pose, check_same_size
-from equiperceiver.data.errors import DataError, OnBadFrame, SkippedFrame, check_on_bad_frame, report_skipped
+from equiperceiver.data.checks import (
+    check_intrinsics_matrix,
+    check_pose,
+    check_same_size,
+)
+from equiperceiver.data.errors import (
+    DataError,
+    OnBadFrame,
+    SkippedFrame,
+    check_on_bad_frame,
+    report_skipped,
+)
 from equiperceiver.data.files import (
     image_size,
     read_depth_npy,

@@ -73,7 +73,7 @@ def evaluate(texture: Texture, points: np.ndarray) -> np.ndarray:
         t = 0.8 * t + 0.2 * fbm(p * 3 * f, seed=seed + 1, octaves=3)
     elif texture.pattern == "stripes":
         phase = f * (p @ texture.axis) + 0.4 * fbm(p * f, seed=seed, octaves=3)
-        t = 0.2 + 0.6 * ((np.floor(2 * phase) % 2)) + 0.2 * fbm(p * 2 * f, seed=seed + 1, octaves=2)
+        t = 0.2 + 0.6 * (np.floor(2 * phase) % 2) + 0.2 * fbm(p * 2 * f, seed=seed + 1, octaves=2)
     else:
         raise ValueError(f"unknown texture pattern {texture.pattern!r}")
     colour = _ramp(texture.palette, np.clip(t, 0.0, 1.0))
@@ -100,27 +100,30 @@ def value_noise(points: np.ndarray, *, seed: int) -> np.ndarray:
     cell = np.floor(points)
     frac = points - cell
     fade = frac * frac * frac * (frac * (frac * 6.0 - 15.0) + 10.0)
-    ix, iy, iz = (cell[:, k].astype(np.int64) for k in range(3))
-    out = np.zeros(points.shape[0])
-    for dx in (0, 1):
-        wx = fade[:, 0] if dx else 1.0 - fade[:, 0]
-        for dy in (0, 1):
-            wy = fade[:, 1] if dy else 1.0 - fade[:, 1]
-            for dz in (0, 1):
-                wz = fade[:, 2] if dz else 1.0 - fade[:, 2]
-                out += wx * wy * wz * _hash01(ix + dx, iy + dy, iz + dz, seed)
-    return out
-
-
-def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: int) -> np.ndarray:
-    """Integer lattice -> uniform [0, 1) (a multiply-xorshift mix of the three coordinates and the seed)."""
     with np.errstate(over="ignore"):
-        h = (
-            ix.astype(np.uint32) * np.uint32(0x8DA6B343)
-            ^ iy.astype(np.uint32) * np.uint32(0xD8163841)
-            ^ iz.astype(np.uint32) * np.uint32(0xCB1AB31F)
-            ^ np.uint32(seed & 0xFFFFFFFF)
-        )
+        # Per-axis hash terms of the two lattice planes; a corner's hash mixes one term per axis.
+        terms = [
+            [(cell[:, axis].astype(np.int64) + d).astype(np.uint32) * _PRIMES[axis] for d in (0, 1)]
+            for axis in range(3)
+        ]
+    seed32 = np.uint32(seed & 0xFFFFFFFF)
+    corner = {(dx, dy, dz): _mix(terms[0][dx] ^ terms[1][dy] ^ terms[2][dz] ^ seed32)
+              for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)}
+    fx, fy, fz = fade[:, 0], fade[:, 1], fade[:, 2]
+    lerp = lambda a, b, t: a + t * (b - a)
+    x00 = lerp(corner[0, 0, 0], corner[1, 0, 0], fx)
+    x10 = lerp(corner[0, 1, 0], corner[1, 1, 0], fx)
+    x01 = lerp(corner[0, 0, 1], corner[1, 0, 1], fx)
+    x11 = lerp(corner[0, 1, 1], corner[1, 1, 1], fx)
+    return lerp(lerp(x00, x10, fy), lerp(x01, x11, fy), fz)
+
+
+_PRIMES = (np.uint32(0x8DA6B343), np.uint32(0xD8163841), np.uint32(0xCB1AB31F))
+
+
+def _mix(h: np.ndarray) -> np.ndarray:
+    """uint32 -> uniform [0, 1) (a multiply-xorshift finaliser)."""
+    with np.errstate(over="ignore"):
         h ^= h >> np.uint32(16)
         h *= np.uint32(0x7FEB352D)
         h ^= h >> np.uint32(15)

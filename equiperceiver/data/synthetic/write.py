@@ -5,14 +5,22 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import write_json_atomic
-import numpy as np
-
-from equiperceiver.data.synthetic.generate import SceneCache, SynthConfig, generate_sample
-from equiperceiver.data.synthetic.layout import DEPTH_FORMATS, FORMAT, VERSION, write_scene_folder
+from equiperceiver.data.synthetic.generate import (
+    SceneCache,
+    SynthConfig,
+    generate_sample,
+)
+from equiperceiver.data.synthetic.layout import (
+    DEPTH_FORMATS,
+    FORMAT,
+    VERSION,
+    write_scene_folder,
+)
 from equiperceiver.data.views import Views
 
 
@@ -22,7 +30,7 @@ def set_roles(set_size: int) -> list[str]:
 
 
 def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_scene: int,
-                            config: SynthConfig = SynthConfig(), seed: int = 0, depth_format: str = "png16",
+                            config: SynthConfig | None = None, seed: int = 0, depth_format: str = "png16",
                             overwrite: bool = False, progress: bool = True) -> Path:
     """Generate ``num_scenes`` scenes of ``views_per_scene`` views each under ``out_dir``.
 
@@ -31,6 +39,7 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
     """
     from tqdm import tqdm
 
+    config = config or SynthConfig()
     out_dir = Path(out_dir)
     if num_scenes < 1 or views_per_scene < 1:
         raise ValueError(f"need at least one scene and one view, got {num_scenes} scenes x {views_per_scene} views")
@@ -78,7 +87,7 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
 
 
 def _concat(sets: list[Views]) -> Views:
-    cat = lambda name: torch.cat([getattr(v, name) for v in sets])  # noqa: E731
+    cat = lambda name: torch.cat([getattr(v, name) for v in sets])
     return Views(images=cat("images"), intrinsics=cat("intrinsics"), cam_from_world=cat("cam_from_world"),
                  depth=cat("depth"), mask=cat("mask"), normals=cat("normals"),
                  names=[n for v in sets for n in v.names])

@@ -1,0 +1,79 @@
+"""Benchmark: synthetic views rendered per second (Open3D ray casting + procedural shading), CPU.
+
+Run from a source checkout:  python benchmarks/bench_synth.py [--size 240x320] [--views 40] [--scenes 3]
+
+Prints, for the given size: shaded views/s (texture + lighting + shadow rays), geometry-only
+views/s (depth, normals, mask), and end-to-end camera sets/s of ``SyntheticDataset`` (scene build,
+camera sampling and rendering of each stereo pair, one scene per item: the worst case).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", default="240x320", help="HxW (default 240x320)")
+    parser.add_argument("--views", type=int, default=40, help="views rendered per scene")
+    parser.add_argument("--scenes", type=int, default=3, help="scenes averaged over")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    height, width = (int(x) for x in args.size.lower().split("x"))
+
+    import open3d  # noqa: F401  (imported up front so the first scene build does not pay for it)
+
+    from equiperceiver.data.synthetic import (
+        CameraSamplingConfig,
+        Renderer,
+        SynthConfig,
+        make_scene,
+        pinhole_intrinsics,
+        sample_camera_set,
+    )
+    from equiperceiver.data.synthetic.dataset import SyntheticDataset
+
+    k = pinhole_intrinsics(height=height, width=width, hfov_deg=60)
+    shaded_s, geometry_s, build_s, count = 0.0, 0.0, 0.0, 0
+    for s in range(args.scenes):
+        t = time.perf_counter()
+        renderer = Renderer(make_scene(seed=args.seed + s))
+        build_s += time.perf_counter() - t
+        rng = np.random.default_rng(s)
+        poses = []
+        while len(poses) < args.views:
+            cameras = sample_camera_set(renderer, intrinsics=k, height=height, width=width, num_extra=8,
+                                        config=CameraSamplingConfig(), rng=rng)
+            poses.extend(cameras.cam_from_world)
+        poses = poses[: args.views]
+        renderer.render(intrinsics=k, cam_from_world=poses[0], height=height, width=width)  # warm-up
+        t = time.perf_counter()
+        for pose in poses:
+            renderer.render(intrinsics=k, cam_from_world=pose, height=height, width=width)
+        shaded_s += time.perf_counter() - t
+        t = time.perf_counter()
+        for pose in poses:
+            renderer.render(intrinsics=k, cam_from_world=pose, height=height, width=width, shade=False)
+        geometry_s += time.perf_counter() - t
+        count += len(poses)
+
+    dataset = SyntheticDataset(config=SynthConfig(height=height, width=width), num_scenes=8, seed=args.seed)
+    t = time.perf_counter()
+    for i in range(len(dataset)):
+        dataset[i]
+    sets_s = time.perf_counter() - t
+
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
+    print(f"scene + Embree BVH build: {1000 * build_s / args.scenes:.0f} ms per scene")
+    print(f"rendered views per second at {height}x{width}: {count / shaded_s:.1f} shaded (RGB + depth + normals + mask, "
+          f"with shadows), {count / geometry_s:.1f} geometry only")
+    print(f"SyntheticDataset end to end (new scene + camera sampling + 2 views per item): {len(dataset) / sets_s:.2f} items/s")
+
+
+if __name__ == "__main__":
+    main()
