@@ -50,7 +50,7 @@ def _pycolmap():
 
 
 # --- the model, without images ------------------------------------------------------------------
-@dataclass
+@dataclass(kw_only=True)
 class ColmapImage:
     """One registered image of a model.
 
@@ -72,7 +72,7 @@ class ColmapImage:
     xy: np.ndarray
 
 
-@dataclass
+@dataclass(kw_only=True)
 class ColmapModel:
     """A sparse model read from ``path``: registered images (sorted by name) and 3D points.
 
@@ -126,7 +126,8 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
     frames_file = _model_file(model_dir, "frames")
     poses_file = frames_file if frames_file.exists() else images_file
     if rec.num_images() == 0:
-        raise DataError(images_file, "the COLMAP model is empty: it has no images")
+        raise DataError(images_file, f"the COLMAP model is empty: no registered images ({rec.num_cameras()} cameras, "
+                                     f"{rec.num_points3D()} points)")
 
     point_ids = np.array(sorted(rec.points3D.keys()), dtype=np.int64)
     index_of = {int(pid): i for i, pid in enumerate(point_ids)}
@@ -198,7 +199,7 @@ def _cam_from_world(image):
 
 
 # --- the model with its images, as Views --------------------------------------------------------
-@dataclass
+@dataclass(kw_only=True)
 class ColmapScene:
     """A COLMAP model loaded with its images.
 
@@ -293,8 +294,9 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
                 bitmap, pinhole = pycolmap.undistort_image(undistort_options, pycolmap.Bitmap.from_array(rgb), camera)
                 rgb = np.asarray(bitmap.to_array()).reshape(pinhole.height, pinhole.width, -1)[..., :3]
                 k = np.asarray(pinhole.calibration_matrix(), dtype=np.float64)
-                normalized = np.asarray(camera.cam_from_img(xy), dtype=np.float64).reshape(-1, 2)
-                xy = normalized @ k[:2, :2].T + k[:2, 2]
+                if len(xy):
+                    normalized = np.asarray(camera.cam_from_img(xy), dtype=np.float64).reshape(-1, 2)
+                    xy = normalized @ k[:2, :2].T + k[:2, 2]
             else:
                 k = np.asarray(camera.calibration_matrix(), dtype=np.float64)
             k = check_intrinsics_matrix(k, source=cameras_file)
@@ -368,7 +370,7 @@ class SfmOptions:
     write_text: bool = False
 
 
-@dataclass
+@dataclass(kw_only=True)
 class SfmResult:
     """What :func:`run_sfm` made: ``model_dirs`` largest model first (``sparse/0``), the image names of the largest."""
 

@@ -39,7 +39,7 @@ class SkippedFramesWarning(UserWarning):
     """Emitted once per load when a loader left frames out; the loader's ``skipped`` lists them."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SkippedFrame:
     """One frame a loader left out: its name and why (for bad data, the :class:`DataError` message)."""
 

@@ -104,7 +104,7 @@ def pairs_by_pose_distance(cam_from_world: np.ndarray, *, translation_range: tup
 
 
 # --- pair-list files ----------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class PairEntry:
     """One line of a pair-list file."""
 
@@ -127,9 +127,9 @@ def read_pair_list(path: str | Path) -> list[PairEntry]:
         if not fields:
             continue
         if len(fields) == 2:
-            entries.append(PairEntry(None, fields[0], fields[1], number))
+            entries.append(PairEntry(scene=None, first=fields[0], second=fields[1], line=number))
         elif len(fields) == 3:
-            entries.append(PairEntry(fields[0], fields[1], fields[2], number))
+            entries.append(PairEntry(scene=fields[0], first=fields[1], second=fields[2], line=number))
         else:
             raise DataError(path, f"line {number}: expected 'first second' or 'scene first second', got {len(fields)} fields")
     if not entries:
@@ -137,7 +137,7 @@ def read_pair_list(path: str | Path) -> list[PairEntry]:
     return entries
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ScenePair:
     """A pair of frame indices within one named recording."""
 
@@ -169,7 +169,7 @@ def resolve_pairs(entries: Sequence[PairEntry], sources: Mapping[str, ViewSource
             missing = [n for n in (entry.first, entry.second) if n not in lookup[scene]]
             if missing:
                 raise DataError(path, f"line {entry.line}: scene {scene!r} has no frame {missing[0]!r} (missing or skipped)")
-            pairs.append(ScenePair(scene, lookup[scene][entry.first], lookup[scene][entry.second]))
+            pairs.append(ScenePair(scene=scene, first=lookup[scene][entry.first], second=lookup[scene][entry.second]))
         except DataError as exc:
             if on_bad_frame == "raise":
                 raise
@@ -194,7 +194,7 @@ class PairDataset(Dataset):
 
     @classmethod
     def from_source(cls, source: ViewSource, pairs: Sequence[tuple[int, int]], *, scene: str = "scene") -> PairDataset:
-        return cls(sources={scene: source}, pairs=[ScenePair(scene, i, j) for i, j in pairs])
+        return cls(sources={scene: source}, pairs=[ScenePair(scene=scene, first=i, second=j) for i, j in pairs])
 
     @classmethod
     def from_pair_list(cls, path: str | Path, sources: Mapping[str, ViewSource], *,

@@ -67,7 +67,7 @@ TUM_INTRINSICS = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RGBDFrame:
     """One frame: its name, files, ``cam_from_world (4, 4)`` and (TUM) colour timestamp in seconds."""
 

@@ -108,7 +108,7 @@ def test_empty_missing_and_unregistered_models(tmp_path):
         read_colmap_model(empty)
     # cameras but no registered image
     (empty / "cameras.txt").write_text("1 PINHOLE 64 48 50 50 32 24\n")
-    with pytest.raises(DataError, match="is empty: it has no images"):
+    with pytest.raises(DataError, match=r"empty: no registered images \(1 cameras, 0 points\)"):
         read_colmap_model(empty)
     broken = tmp_path / "broken"
     broken.mkdir()

@@ -110,9 +110,10 @@ def test_pairs_without_scene_column_need_one_source_and_views_source(tmp_path, s
     path = tmp_path / "p.txt"
     path.write_text("a c\nb d\n")
     pairs, skipped = resolve_pairs(read_pair_list(path), {"x": source}, path=path)
-    assert pairs == [ScenePair("x", 0, 2), ScenePair("x", 1, 3)] and skipped == []
+    assert pairs == [ScenePair(scene="x", first=0, second=2), ScenePair(scene="x", first=1, second=3)]
+    assert skipped == []
     with pytest.raises(DataError, match="no scene column, but 2 recordings"):
         resolve_pairs(read_pair_list(path), {"x": source, "y": source}, path=path)
     assert PairDataset(sources={"x": source}, pairs=pairs)[1].names == ["b", "d"]
     with pytest.raises(ValueError, match="out of range"):
-        PairDataset(sources={"x": source}, pairs=[ScenePair("x", 0, 7)])
+        PairDataset(sources={"x": source}, pairs=[ScenePair(scene="x", first=0, second=7)])

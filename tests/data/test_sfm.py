@@ -79,11 +79,14 @@ def test_sfm_registers_the_views_and_recovers_rotations(rendered, capsys):
 
 def test_sfm_sequential_matching_and_bad_input(rendered, tmp_path):
     root, _ = rendered
+    k = pinhole_intrinsics(height=H, width=W, hfov_deg=60)  # known intrinsics, kept fixed
     code = main(["sfm", str(root / "images"), "--out", str(tmp_path / "seq"), "--matcher", "sequential",
-                 "--overlap", "5", "--max-features", "2048", "--no-progress", "--text"])
+                 "--overlap", "5", "--max-features", "2048", "--no-progress", "--text",
+                 "--camera-model", "SIMPLE_PINHOLE", "--camera-params", f"{k[0, 0]},{k[0, 2]},{k[1, 2]}"])
     assert code == 0
     scene = load_colmap(tmp_path / "seq" / "sparse" / "0", root / "images")
-    assert scene.views.num_views >= 8
+    assert scene.views.num_views >= 8 and scene.camera_models[0] == "SIMPLE_PINHOLE"
+    np.testing.assert_allclose(scene.views.intrinsics[0].double().numpy(), k, rtol=1e-6)
     assert (tmp_path / "seq" / "sparse" / "0" / "images.txt").exists()
     with pytest.raises(SystemExit, match="already holds database.db"):
         main(["sfm", str(root / "images"), "--out", str(tmp_path / "seq"), "--no-progress"])

@@ -69,10 +69,10 @@ def test_folder_layout_written_by_the_synth_command(folder):
     scene = folder / "scene_0000"
     for sub, count in (("images", 6), ("depth", 6), ("normals", 6)):
         assert len(list((scene / sub).glob("*.png"))) == count
-    depth = Image.open(scene / "depth" / "0000.png")
-    assert depth.mode.startswith("I;16") or depth.mode == "I"
-    preview = Image.open(scene / "preview.png")
-    assert preview.size == (2 * 48 + 4, 6 * (36 + 4) - 4)
+    with Image.open(scene / "depth" / "0000.png") as depth:
+        assert depth.mode.startswith("I;16") or depth.mode == "I"
+    with Image.open(scene / "preview.png") as preview:
+        assert preview.size == (2 * 48 + 4, 6 * (36 + 4) - 4)
     assert (scene / "mesh.ply").stat().st_size > 1000
     cameras = json.loads((scene / "cameras.json").read_text())
     assert [v["role"] for v in cameras["views"]] == ["reference", "source", "extra"] * 2

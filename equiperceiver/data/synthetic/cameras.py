@@ -46,7 +46,7 @@ class CameraSamplingConfig:
             raise ValueError("CameraSamplingConfig: overlaps must lie in [0, 1]")
 
 
-@dataclass
+@dataclass(kw_only=True)
 class CameraSet:
     """Cameras of one sample: view 0 and 1 are the stereo pair, views 2.. the extra views.
 

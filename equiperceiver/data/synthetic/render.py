@@ -18,7 +18,7 @@ from equiperceiver.data.synthetic.scene import SyntheticScene
 from equiperceiver.geometry.cameras import pixel_grid
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Rendering:
     """One rendered view (numpy, ``H x W``).
 

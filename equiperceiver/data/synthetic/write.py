@@ -60,7 +60,10 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
     scene_names = [f"scene_{s:04d}" for s in range(num_scenes)]
     bar = tqdm(total=num_scenes * views_per_scene, unit="view", desc="synth", disable=not progress)
     for s, scene_name in enumerate(scene_names):
-        samples = [generate_sample(cache, scene_index=s, set_index=k) for k in range(sets_per_scene)]
+        samples = []
+        for k in range(sets_per_scene):
+            samples.append(generate_sample(cache, scene_index=s, set_index=k))
+            bar.update(config.set_size)
         views = _concat([views for views, _ in samples])
         intrinsics = np.concatenate([cameras.intrinsics for _, cameras in samples])
         cam_from_world = np.concatenate([cameras.cam_from_world for _, cameras in samples])
@@ -69,7 +72,6 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
         write_scene_folder(out_dir / scene_name, views=views, sets=members,
                            roles=set_roles(config.set_size) * sets_per_scene, depth_format=depth_format, mesh_ply=mesh_ply,
                            intrinsics=intrinsics, cam_from_world=cam_from_world)
-        bar.update(views_per_scene)
     bar.close()
     write_json_atomic(out_dir / "dataset.json", {
         "format": FORMAT,
