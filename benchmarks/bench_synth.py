@@ -1,6 +1,6 @@
 """Benchmark: synthetic views rendered per second (Open3D ray casting + procedural shading), CPU.
 
-Run from a source checkout:  python benchmarks/bench_synth.py [--size 240x320] [--views 40] [--scenes 3]
+Run from a source checkout:  python benchmarks/bench_synth.py [--size 240x320] [--views 40] [--scenes 3] [--items 8]
 
 Prints, for the given size: shaded views/s (texture + lighting + shadow rays), geometry-only
 views/s (depth, normals, mask), and end-to-end camera sets/s of ``SyntheticDataset`` (scene build,
@@ -22,6 +22,7 @@ def main() -> None:
     parser.add_argument("--size", default="240x320", help="HxW (default 240x320)")
     parser.add_argument("--views", type=int, default=40, help="views rendered per scene")
     parser.add_argument("--scenes", type=int, default=3, help="scenes averaged over")
+    parser.add_argument("--items", type=int, default=8, help="SyntheticDataset items timed end to end")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     height, width = (int(x) for x in args.size.lower().split("x"))
@@ -62,7 +63,7 @@ def main() -> None:
         geometry_s += time.perf_counter() - t
         count += len(poses)
 
-    dataset = SyntheticDataset(config=SynthConfig(height=height, width=width), num_scenes=8, seed=args.seed)
+    dataset = SyntheticDataset(config=SynthConfig(height=height, width=width), num_scenes=args.items, seed=args.seed)
     t = time.perf_counter()
     for i in range(len(dataset)):
         dataset[i]
