@@ -252,9 +252,10 @@ class _Sampler:
         direction = self.rng.normal(size=3)
         direction[2] *= 0.5
         eye = eye0 + self.rng.uniform(*baseline_range) * direction / np.linalg.norm(direction)
-        if np.linalg.norm(target - eye) < 0.5 * self.config.target_distance_range[0] or not self.valid_eye(eye, target, failures):
-            if np.linalg.norm(target - eye) < 0.5 * self.config.target_distance_range[0]:
-                failures["camera too close to the target"] += 1
+        if np.linalg.norm(target - eye) < 0.5 * self.config.target_distance_range[0]:
+            failures["camera too close to the target"] += 1
+            return None, None
+        if not self.valid_eye(eye, target, failures):
             return None, None
         pose = self.orient(eye, target)
         if is_pair:
