@@ -10,7 +10,12 @@ import torch
 from data_helpers import KAPTURE_MODEL, write_colmap_text_model
 from PIL import Image
 
-from equiperceiver.data import DataError, SkippedFramesWarning, load_colmap, read_colmap_model
+from equiperceiver.data import (
+    DataError,
+    SkippedFramesWarning,
+    load_colmap,
+    read_colmap_model,
+)
 
 needs_kapture = pytest.mark.skipif(not (KAPTURE_MODEL / "sparse" / "0").is_dir(),
                                    reason=f"real COLMAP model not found beside the repository at {KAPTURE_MODEL}")
@@ -59,7 +64,7 @@ def test_real_model_binary_copy_and_resized_images_agree(tmp_path):
 
 
 def test_pinhole_model_round_trip_from_a_hand_written_text_model(tmp_path):
-    points, poses, k = write_colmap_text_model(tmp_path / "sparse", tmp_path / "images", model="PINHOLE")
+    _, poses, k = write_colmap_text_model(tmp_path / "sparse", tmp_path / "images", model="PINHOLE")
     scene = load_colmap(tmp_path / "sparse", tmp_path / "images")
     assert scene.views.num_views == 3
     np.testing.assert_allclose(scene.views.intrinsics[0].double().numpy(), k, atol=1e-5)
@@ -103,7 +108,7 @@ def test_empty_missing_and_unregistered_models(tmp_path):
         read_colmap_model(empty)
     # cameras but no registered image
     (empty / "cameras.txt").write_text("1 PINHOLE 64 48 50 50 32 24\n")
-    with pytest.raises(DataError, match="is empty: it has no images"):
+    with pytest.raises(DataError, match=r"empty: no registered images \(1 cameras, 0 points\)"):
         read_colmap_model(empty)
     broken = tmp_path / "broken"
     broken.mkdir()

@@ -46,7 +46,7 @@ class CameraSamplingConfig:
             raise ValueError("CameraSamplingConfig: overlaps must lie in [0, 1]")
 
 
-@dataclass
+@dataclass(kw_only=True)
 class CameraSet:
     """Cameras of one sample: view 0 and 1 are the stereo pair, views 2.. the extra views.
 
@@ -73,7 +73,7 @@ def pinhole_intrinsics(*, height: int, width: int, hfov_deg: float) -> np.ndarra
     return np.array([[focal, 0.0, width / 2], [0.0, focal, height / 2], [0.0, 0.0, 1.0]])
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, *, up: np.ndarray = np.array([0.0, 0.0, 1.0]),
+def look_at(eye: np.ndarray, target: np.ndarray, *, up=(0.0, 0.0, 1.0),
             roll_deg: float = 0.0) -> np.ndarray:
     """``cam_from_world (4, 4)`` of a camera at ``eye`` whose optical axis (+z) points at ``target``.
 
@@ -252,9 +252,10 @@ class _Sampler:
         direction = self.rng.normal(size=3)
         direction[2] *= 0.5
         eye = eye0 + self.rng.uniform(*baseline_range) * direction / np.linalg.norm(direction)
-        if np.linalg.norm(target - eye) < 0.5 * self.config.target_distance_range[0] or not self.valid_eye(eye, target, failures):
-            if np.linalg.norm(target - eye) < 0.5 * self.config.target_distance_range[0]:
-                failures["camera too close to the target"] += 1
+        if np.linalg.norm(target - eye) < 0.5 * self.config.target_distance_range[0]:
+            failures["camera too close to the target"] += 1
+            return None, None
+        if not self.valid_eye(eye, target, failures):
             return None, None
         pose = self.orient(eye, target)
         if is_pair:

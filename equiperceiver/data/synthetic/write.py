@@ -5,14 +5,22 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import write_json_atomic
-import numpy as np
-
-from equiperceiver.data.synthetic.generate import SceneCache, SynthConfig, generate_sample
-from equiperceiver.data.synthetic.layout import DEPTH_FORMATS, FORMAT, VERSION, write_scene_folder
+from equiperceiver.data.synthetic.generate import (
+    SceneCache,
+    SynthConfig,
+    generate_sample,
+)
+from equiperceiver.data.synthetic.layout import (
+    DEPTH_FORMATS,
+    FORMAT,
+    VERSION,
+    write_scene_folder,
+)
 from equiperceiver.data.views import Views
 
 
@@ -22,7 +30,7 @@ def set_roles(set_size: int) -> list[str]:
 
 
 def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_scene: int,
-                            config: SynthConfig = SynthConfig(), seed: int = 0, depth_format: str = "png16",
+                            config: SynthConfig | None = None, seed: int = 0, depth_format: str = "png16",
                             overwrite: bool = False, progress: bool = True) -> Path:
     """Generate ``num_scenes`` scenes of ``views_per_scene`` views each under ``out_dir``.
 
@@ -31,6 +39,7 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
     """
     from tqdm import tqdm
 
+    config = config or SynthConfig()
     out_dir = Path(out_dir)
     if num_scenes < 1 or views_per_scene < 1:
         raise ValueError(f"need at least one scene and one view, got {num_scenes} scenes x {views_per_scene} views")
@@ -51,7 +60,10 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
     scene_names = [f"scene_{s:04d}" for s in range(num_scenes)]
     bar = tqdm(total=num_scenes * views_per_scene, unit="view", desc="synth", disable=not progress)
     for s, scene_name in enumerate(scene_names):
-        samples = [generate_sample(cache, scene_index=s, set_index=k) for k in range(sets_per_scene)]
+        samples = []
+        for k in range(sets_per_scene):
+            samples.append(generate_sample(cache, scene_index=s, set_index=k))
+            bar.update(config.set_size)
         views = _concat([views for views, _ in samples])
         intrinsics = np.concatenate([cameras.intrinsics for _, cameras in samples])
         cam_from_world = np.concatenate([cameras.cam_from_world for _, cameras in samples])
@@ -60,7 +72,6 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
         write_scene_folder(out_dir / scene_name, views=views, sets=members,
                            roles=set_roles(config.set_size) * sets_per_scene, depth_format=depth_format, mesh_ply=mesh_ply,
                            intrinsics=intrinsics, cam_from_world=cam_from_world)
-        bar.update(views_per_scene)
     bar.close()
     write_json_atomic(out_dir / "dataset.json", {
         "format": FORMAT,
@@ -78,7 +89,7 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
 
 
 def _concat(sets: list[Views]) -> Views:
-    cat = lambda name: torch.cat([getattr(v, name) for v in sets])  # noqa: E731
+    cat = lambda name: torch.cat([getattr(v, name) for v in sets])
     return Views(images=cat("images"), intrinsics=cat("intrinsics"), cam_from_world=cat("cam_from_world"),
                  depth=cat("depth"), mask=cat("mask"), normals=cat("normals"),
                  names=[n for v in sets for n in v.names])
