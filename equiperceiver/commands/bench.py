@@ -10,6 +10,7 @@ BENCHMARKS = {
     "layers": "bench_layers.py",
     "model": "bench_model.py",
     "stereo": "stereo_compare.py",
+    "synth": "bench_synth.py",
 }
 
 

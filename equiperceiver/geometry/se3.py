@@ -13,7 +13,8 @@ def check_rotation(rotation: torch.Tensor, *, name: str = "rotation", atol: floa
     if not torch.isfinite(rotation).all():
         raise ValueError(f"{name}: expected a finite rotation matrix, got non-finite entries")
     if atol is None:
-        atol = 1e-4 if rotation.dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-8
+        # float64 poses are often float32 poses cast up (about 5e-8 off orthonormal): accept those
+        atol = 1e-4 if rotation.dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-6
     eye = torch.eye(3, dtype=rotation.dtype, device=rotation.device)
     err = (rotation.transpose(-1, -2) @ rotation - eye).abs().amax() if rotation.numel() else 0.0
     if err > atol:
