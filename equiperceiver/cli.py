@@ -27,6 +27,14 @@ COMMAND_MODULES = [
 ]
 
 
+def _user_errors() -> tuple[type, ...]:
+    from equiperceiver.config import ConfigError
+    from equiperceiver.data.errors import DataError
+    from equiperceiver.plugins.registry import TaskLoadError
+
+    return (ConfigError, DataError, TaskLoadError, FileNotFoundError)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="equiperceiver",
@@ -50,7 +58,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except _user_errors() as err:
+        # bad input from the user (config, data, plugin): one clear line, no traceback
+        print(f"equiperceiver {args.command}: error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

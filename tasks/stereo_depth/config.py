@@ -7,10 +7,12 @@ from dataclasses import dataclass, field
 
 @dataclass
 class StereoData:
-    """``source``: ``synthetic`` (generated with the built-in renderer) or a folder written by
-    ``equiperceiver synth``; views 0 and 1 of each camera set are the stereo pair."""
+    """``source`` (training) and ``eval_source``: ``synthetic`` (generated with the built-in renderer,
+    training and evaluation scenes from different seeds) or a folder written by ``equiperceiver synth``;
+    views 0 and 1 of each camera set are the stereo pair."""
 
     source: str = "synthetic"
+    eval_source: str = "synthetic"
     height: int = 96
     width: int = 128
     hfov_deg: float = 60.0

@@ -59,7 +59,7 @@ class StereoDepthTask:
         from equiperceiver.data.synthetic.generate import SynthConfig
 
         d = self.cfg.data
-        source = source or d.source
+        source = source or (d.source if split == "train" else d.eval_source)
         if source == "synthetic":
             synth = SynthConfig(height=d.height, width=d.width, hfov_deg=d.hfov_deg)
             if split == "train":
@@ -68,7 +68,7 @@ class StereoDepthTask:
                 base = SyntheticDataset(config=synth, num_scenes=d.eval_scenes, sets_per_scene=d.eval_sets_per_scene, seed=d.eval_seed)
             base = CachedDataset(base, description=f"render {split} data").fill()
         else:
-            base = SyntheticFolderDataset(source, normals=False)
+            base = CachedDataset(SyntheticFolderDataset(source, normals=False), description=f"read {split} data").fill()
         return _PairDataset(base)
 
     def collate(self, samples: list[dict]) -> dict:
