@@ -49,3 +49,30 @@ def fit_size(height: int, width: int, max_side: int | None) -> tuple[int, int]:
         return height, width
     scale = max_side / max(height, width)
     return max(1, round(height * scale)), max(1, round(width * scale))
+
+
+def resize_views(views, size: tuple[int, int]):
+    """:class:`~equiperceiver.data.Views` (unbatched ``(V, 3, H, W)``) resized to ``size = (h, w)``.
+
+    Images bilinear (antialiased when shrinking), depth and mask nearest, intrinsics scaled (same
+    pixel convention); normals dropped when the size changes (they would need re-normalising).
+    """
+    import torch
+    import torch.nn.functional as F
+
+    from equiperceiver.data.views import Views
+
+    h, w = size
+    H, W = views.image_size
+    if (H, W) == (h, w):
+        return views
+    images = F.interpolate(views.images, size=(h, w), mode="bilinear", align_corners=False, antialias=(h < H or w < W))
+    sx, sy = w / W, h / H
+    scale = torch.tensor([[sx, 0.0, 0.0], [0.0, sy, 0.0], [0.0, 0.0, 1.0]], dtype=views.intrinsics.dtype)
+    depth = mask = None
+    if views.depth is not None:
+        depth = torch.from_numpy(np.stack([resize_depth(d.numpy(), (h, w)) for d in views.depth]))
+    if views.mask is not None:
+        mask = torch.from_numpy(np.stack([resize_depth(m.numpy().astype(np.float32), (h, w)) for m in views.mask])) > 0.5
+    return Views(images=images.clamp(0, 1), intrinsics=scale @ views.intrinsics, cam_from_world=views.cam_from_world,
+                 depth=depth, mask=mask, names=views.names)

@@ -29,6 +29,7 @@ class StereoDepthConfig:
     data: StereoData = field(default_factory=StereoData)
     train_queries: int = 768  # real query rays per input view per training sample
     eval_stride: int = 1  # evaluate every pixel (1) or a strided grid
+    external_max_pairs: int = 200  # pairs evaluated from a ScanNet/TUM recording (``eval --data``)
     min_depth: float = 0.1
     max_depth: float = 10.0
     # virtual camera augmentation (DeFiNe): query cameras near the inputs, GT by z-buffered reprojection

@@ -41,6 +41,47 @@ class _PairDataset(torch.utils.data.Dataset):
         return {"views": _stereo_views(self.base[index]), "index": index}
 
 
+def _is_synth_folder(source: str) -> bool:
+    return (Path(source) / "dataset.json").is_file()
+
+
+class _Resized(torch.utils.data.Dataset):
+    """2-view samples of any pair dataset, resized to the model's training resolution."""
+
+    def __init__(self, pairs, size):
+        self.pairs, self.size = pairs, size
+
+    def __len__(self):
+        return len(self.pairs)
+
+    def __getitem__(self, index):
+        from equiperceiver.data.transforms import resize_views
+
+        return resize_views(self.pairs[index], self.size)
+
+
+def _external_pairs(source: str, size: tuple[int, int], *, max_pairs: int):
+    """``scannet:DIR`` or ``tum:DIR`` (or such a folder, recognised by its files): stereo pairs chosen by
+    pose distance (0.1-0.6 m, at most 30 deg apart, as wide-baseline benchmarks), at most ``max_pairs``."""
+    from equiperceiver.data.errors import DataError
+    from equiperceiver.data.pairs import PairDataset, pairs_by_pose_distance
+    from equiperceiver.data.rgbd import load_scannet, load_tum
+
+    kind, _, path = source.partition(":") if ":" in source else ("", "", source)
+    folder = Path(path)
+    if not kind:
+        kind = "scannet" if (folder / "pose").is_dir() else "tum" if (folder / "rgb.txt").is_file() else ""
+    if kind not in ("scannet", "tum"):
+        raise DataError(folder, "not a data source the stereo task reads: expected 'synthetic', a folder written by "
+                                "'equiperceiver synth' (dataset.json), 'scannet:DIR' (color/ depth/ pose/ intrinsic/) or 'tum:DIR' (rgb.txt, depth.txt, groundtruth.txt)")
+    sequence = load_scannet(folder) if kind == "scannet" else load_tum(folder)
+    pairs = pairs_by_pose_distance(sequence.cam_from_world)
+    if not pairs:
+        raise DataError(folder, "no frame pairs 0.1-0.6 m and at most 30 deg apart: nothing to evaluate")
+    step = max(1, len(pairs) // max_pairs)
+    return _Resized(PairDataset.from_source(sequence, pairs[::step][:max_pairs]), size)
+
+
 def _generator(*keys: int) -> torch.Generator:
     seed = int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1)[0])
     return torch.Generator().manual_seed(seed)
@@ -60,6 +101,8 @@ class StereoDepthTask:
 
         d = self.cfg.data
         source = source or (d.source if split == "train" else d.eval_source)
+        if source != "synthetic" and not _is_synth_folder(source):
+            return _PairDataset(_external_pairs(source, (d.height, d.width), max_pairs=self.cfg.external_max_pairs))
         if source == "synthetic":
             synth = SynthConfig(height=d.height, width=d.width, hfov_deg=d.hfov_deg)
             if split == "train":

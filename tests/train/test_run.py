@@ -119,3 +119,36 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path):
     assert float((diff > 1e-6).double().mean()) <= 1e-3, f"{int((diff > 1e-6).sum())} of {diff.numel()} weights differ by > 1e-6"
     assert float(diff.max()) <= 2e-4 * 3, "a weight moved more than lr x steps apart: the runs diverged"
     assert json.loads((tmp_path / "ddp" / "metrics.json").read_text())["steps"] == 3
+
+
+def _write_scannet(root: Path, frames: int = 6) -> None:
+    """A tiny ScanNet exported scene: rendered frames along a short camera path (0.15 m apart)."""
+    import numpy as np
+    from PIL import Image
+
+    from equiperceiver.data.synthetic.cameras import look_at, pinhole_intrinsics
+    from equiperceiver.data.synthetic.render import Renderer
+    from equiperceiver.data.synthetic.scene import make_scene
+
+    renderer = Renderer(make_scene(seed=3))
+    k = pinhole_intrinsics(height=48, width=64, hfov_deg=60.0)
+    for sub in ("color", "depth", "pose", "intrinsic"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    k_opencv = np.eye(4)
+    k_opencv[:3, :3] = k
+    k_opencv[:2, 2] -= 0.5  # ScanNet files: pixel centres at integers
+    np.savetxt(root / "intrinsic" / "intrinsic_color.txt", k_opencv)
+    for i in range(frames):
+        eye = np.array([1.0 + 0.15 * i, 1.0, 1.4])
+        cam_from_world = look_at(eye, np.array([2.5, 2.5, 0.8]))
+        r = renderer.render(intrinsics=k, cam_from_world=cam_from_world, height=48, width=64)
+        Image.fromarray((r.rgb * 255).round().astype(np.uint8)).save(root / "color" / f"{i}.jpg", quality=95)
+        Image.fromarray(np.round(r.depth * 1000).astype(np.uint16)).save(root / "depth" / f"{i}.png")
+        np.savetxt(root / "pose" / f"{i}.txt", np.linalg.inv(cam_from_world))
+
+
+def test_eval_checkpoint_on_a_scannet_folder(smoke_run, tmp_path):
+    _write_scannet(tmp_path / "scannet")
+    metrics = evaluate_checkpoint(smoke_run, source=f"scannet:{tmp_path / 'scannet'}", out_dir=tmp_path / "eval", progress=False)
+    assert metrics["data"].startswith("scannet:") and metrics["num_images"] >= 2
+    assert 0.0 < metrics["dataset"]["abs_rel"] < 10.0 and 0.0 < metrics["reference"]["abs_rel"] < 10.0
