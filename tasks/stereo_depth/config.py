@@ -16,9 +16,9 @@ class StereoData:
     height: int = 96
     width: int = 128
     hfov_deg: float = 60.0
-    train_scenes: int = 60
-    train_sets_per_scene: int = 4
-    eval_scenes: int = 6
+    train_scenes: int = 150
+    train_sets_per_scene: int = 6
+    eval_scenes: int = 10
     eval_sets_per_scene: int = 2
     seed: int = 0
     eval_seed: int = 100_000

@@ -2,11 +2,11 @@
 # on 2 cores including data generation. `model=define task.jitter=true` gives the DeFiNe+CCJ baseline.
 model: epio
 train:
-  steps: 1500
+  steps: 2400
   batch_size: 4
   lr: 2.0e-4
   checkpoint_every: 250
-  max_minutes: 11
+  max_minutes: 11.5   # stop early on a slower machine; the evaluation still runs
 eval:
   random_frames: 3
   batch_size: 2
@@ -16,9 +16,9 @@ task:
     source: synthetic
     height: 96
     width: 128
-    train_scenes: 60
-    train_sets_per_scene: 4
-    eval_scenes: 6
+    train_scenes: 150
+    train_sets_per_scene: 6
+    eval_scenes: 10
     eval_sets_per_scene: 2
   train_queries: 768
   virtual_views: 1
