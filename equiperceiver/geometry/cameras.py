@@ -38,6 +38,11 @@ def pixel_grid(height: int, width: int, *, stride: int = 1, dtype=None, device=N
     return (grid[0] + 0.5) * stride
 
 
+def full_precision(device: torch.device):
+    """Geometry runs outside autocast: rays and poses stay in their own dtype under bf16 training."""
+    return torch.autocast(device_type=device.type, enabled=False)
+
+
 def rays_from_pixels(pixels: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> torch.Tensor:
     """World-frame unit ray directions through given pixels.
 
@@ -52,13 +57,14 @@ def rays_from_pixels(pixels: torch.Tensor, intrinsics: torch.Tensor, cam_from_wo
     check_intrinsics(intrinsics)
     if not torch.isfinite(pixels).all():
         raise ValueError("pixels: expected finite pixel coordinates, got non-finite values")
-    k = intrinsics.unsqueeze(-3).expand(pixels.shape[:-1] + (3, 3))
-    depth = torch.ones(pixels.shape[:-1] + (1,), dtype=pixels.dtype, device=pixels.device)
-    dirs_cam = unproject_points(pixels, depth, k)  # (..., N, 3), z = 1
-    world_from_cam = invert_se3(cam_from_world)
-    rot = world_from_cam[..., :3, :3]
-    dirs = torch.einsum("...ij,...nj->...ni", rot, dirs_cam)
-    return dirs / dirs.norm(dim=-1, keepdim=True)
+    with full_precision(pixels.device):
+        k = intrinsics.unsqueeze(-3).expand(pixels.shape[:-1] + (3, 3))
+        depth = torch.ones(pixels.shape[:-1] + (1,), dtype=pixels.dtype, device=pixels.device)
+        dirs_cam = unproject_points(pixels, depth, k)  # (..., N, 3), z = 1
+        world_from_cam = invert_se3(cam_from_world)
+        rot = world_from_cam[..., :3, :3]
+        dirs = torch.einsum("...ij,...nj->...ni", rot, dirs_cam)
+        return dirs / dirs.norm(dim=-1, keepdim=True)
 
 
 def pixel_rays(

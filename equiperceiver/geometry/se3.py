@@ -15,11 +15,12 @@ def check_rotation(rotation: torch.Tensor, *, name: str = "rotation", atol: floa
     if atol is None:
         # float64 poses are often float32 poses cast up (about 5e-8 off orthonormal): accept those
         atol = 1e-4 if rotation.dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-6
-    eye = torch.eye(3, dtype=rotation.dtype, device=rotation.device)
-    err = (rotation.transpose(-1, -2) @ rotation - eye).abs().amax() if rotation.numel() else 0.0
+    r = rotation.detach().double()  # exact check, also under autocast
+    eye = torch.eye(3, dtype=r.dtype, device=r.device)
+    err = (r.transpose(-1, -2) @ r - eye).abs().amax() if r.numel() else 0.0
     if err > atol:
         raise ValueError(f"{name}: expected an orthonormal matrix (R^T R = I), max deviation {float(err):.3g} > {atol:g}")
-    det = torch.linalg.det(rotation)
+    det = torch.linalg.det(r)
     if (det <= 0).any():
         raise ValueError(f"{name}: expected det(R) = +1 (a proper rotation), got det {float(det.min()):.3g}")
 

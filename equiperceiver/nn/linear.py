@@ -27,6 +27,11 @@ class EquivariantLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         check_irreps(x, self.irreps_in, "EquivariantLinear input")
+        if torch.is_autocast_enabled(x.device.type):
+            # e3nn's contractions are not on autocast's list: run them in the autocast dtype explicitly
+            dtype = torch.get_autocast_dtype(x.device.type)
+            bias = self.linear.bias.to(dtype) if self.linear.bias_numel else self.linear.bias
+            return self.linear(x.to(dtype), self.linear.weight.to(dtype), bias)
         return self.linear(x)
 
 

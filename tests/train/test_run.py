@@ -152,3 +152,11 @@ def test_eval_checkpoint_on_a_scannet_folder(smoke_run, tmp_path):
     metrics = evaluate_checkpoint(smoke_run, source=f"scannet:{tmp_path / 'scannet'}", out_dir=tmp_path / "eval", progress=False)
     assert metrics["data"].startswith("scannet:") and metrics["num_images"] >= 2
     assert 0.0 < metrics["dataset"]["abs_rel"] < 10.0 and 0.0 < metrics["reference"]["abs_rel"] < 10.0
+
+
+def test_bf16_autocast_training_runs(tmp_path):
+    out = run_task(ROOT / TASK, preset="smoke", overrides=["train.bf16=true"], out_dir=tmp_path / "bf16", progress=False)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["steps"] == 3 and metrics["final_loss"] == metrics["final_loss"]  # finite, not NaN
+    # evaluation runs in float32: EPIO stays invariant
+    assert abs(metrics["dataset"]["abs_rel"] - metrics["random_se3"]["abs_rel"]) <= 1e-4
