@@ -1,0 +1,65 @@
+"""Where the model and the images are: a COLMAP model folder, a COLMAP project, or a bare folder of photos (SfM first)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from equiperceiver.data.colmap import IMAGE_SUFFIXES, SfmOptions, SfmResult, run_sfm
+from equiperceiver.data.errors import DataError
+
+
+@dataclass(kw_only=True)
+class Inputs:
+    """``model_dir``: the sparse model used; ``image_dir``: the folder its image names are relative to;
+    ``sfm``: the SfM run made here when the input was a folder of images (else None)."""
+
+    model_dir: Path
+    image_dir: Path
+    sfm: SfmResult | None = None
+
+
+def _is_model(folder: Path) -> bool:
+    return any((folder / f"cameras{s}").is_file() for s in (".bin", ".txt"))
+
+
+def find_model_dir(path: Path) -> Path | None:
+    """``path`` itself, ``path/sparse/0``, ``path/sparse`` or ``path/0`` when it holds ``cameras.bin/.txt``."""
+    for candidate in (path, path / "sparse" / "0", path / "sparse", path / "0"):
+        if candidate.is_dir() and _is_model(candidate):
+            return candidate
+    return None
+
+
+def _has_images(folder: Path) -> bool:
+    return any(p.suffix.lower() in IMAGE_SUFFIXES for p in folder.rglob("*") if p.is_file())
+
+
+def resolve_inputs(path: str | Path, images: str | Path | None, *, out_dir: Path, sfm_options: SfmOptions,
+                   progress: bool = True) -> Inputs:
+    """Find the model and images; run SfM into ``out_dir/colmap`` when ``path`` is a folder of images without a model."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(path, "COLMAP model or image folder not found")
+    if not path.is_dir():
+        raise DataError(path, "expected a folder (a COLMAP model, a COLMAP project with sparse/, or images)")
+    model_dir = find_model_dir(path)
+    if model_dir is not None:
+        if images is not None:
+            image_dir = Path(images)
+            if not image_dir.is_dir():
+                raise DataError(image_dir, "image folder not found" if not image_dir.exists() else "not a folder")
+        else:
+            candidates = [model_dir.parent / "images", model_dir.parent.parent / "images", path / "images"]
+            image_dir = next((c for c in candidates if c.is_dir()), None)
+            if image_dir is None:
+                raise DataError(model_dir, "no image folder given (--images) and none found beside the model")
+        return Inputs(model_dir=model_dir, image_dir=image_dir)
+    if (path / "sparse").is_dir():
+        raise DataError(path / "sparse", "the COLMAP model is empty: no cameras.bin/.txt in sparse/ or sparse/0")
+    if not _has_images(path):
+        raise DataError(path, f"neither a COLMAP model (cameras.bin/.txt) nor a folder of images ({', '.join(IMAGE_SUFFIXES)})")
+    if images is not None and Path(images).resolve() != path.resolve():
+        raise DataError(path, f"is a folder of images without a model; --images {images} would not be used (leave it out)")
+    sfm = run_sfm(path, out_dir / "colmap", options=sfm_options, progress=progress, overwrite=True)
+    return Inputs(model_dir=sfm.model_dirs[0], image_dir=path, sfm=sfm)

@@ -1,0 +1,67 @@
+"""Writing the results: PLY files through Open3D, depth PNGs, the preview — each atomically (temp file, then rename)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from equiperceiver.data.files import write_png_atomic
+from equiperceiver.data.preview import colorize_depth
+
+MAX_UINT16 = 65535
+
+
+def _atomic_open3d(path: Path, write) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        if not write(tmp):
+            raise OSError(f"{path}: Open3D could not write the file")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_point_cloud_ply(path: str | Path, cloud) -> Path:
+    import open3d as o3d
+
+    return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_point_cloud(tmp, cloud, write_ascii=False))
+
+
+def write_mesh_ply(path: str | Path, mesh) -> Path:
+    import open3d as o3d
+
+    return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_triangle_mesh(tmp, mesh, write_ascii=False))
+
+
+def depth_png_units(depths: np.ndarray, preferred: float) -> float:
+    """PNG units per depth unit: ``preferred``, divided by 10 until the largest depth fits 16 bits."""
+    units = preferred
+    top = float(depths.max(initial=0.0))
+    while top * units > MAX_UINT16:
+        units /= 10.0
+    return units
+
+
+def view_file_stem(name: str) -> str:
+    """A flat file stem for an image name (sub-folders joined with ``__``, suffix dropped)."""
+    return Path(name).with_suffix("").as_posix().replace("/", "__")
+
+
+def write_depth_pngs(out_dir: Path, names: list[str], depths: np.ndarray, *, units: float) -> list[Path]:
+    """Per view ``depth/<stem>.png`` (16 bit, ``depth * units``, 0 = none) and ``depth/<stem>.color.png`` (turbo)."""
+    values = depths[depths > 0]
+    lo, hi = (float(np.percentile(values, 2)), float(np.percentile(values, 98))) if values.size else (0.0, 1.0)
+    paths = []
+    for name, depth in zip(names, depths):
+        stem = view_file_stem(name)
+        raw = np.round(depth.astype(np.float64) * units).clip(0, MAX_UINT16).astype(np.uint16)
+        paths.append(write_png_atomic(out_dir / "depth" / f"{stem}.png", raw))
+        write_png_atomic(out_dir / "depth" / f"{stem}.color.png", colorize_depth(depth, vmin=lo, vmax=hi))
+    return paths

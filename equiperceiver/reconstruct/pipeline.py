@@ -1,0 +1,281 @@
+"""``reconstruct``: posed images -> per-view depth -> scale -> consistency filter -> point cloud + mesh + preview.
+
+Stages (one progress bar each): inputs (SfM if needed), load, select, depth, scale, filter, fuse,
+mesh, write. Everything lives in the COLMAP model's frame and units; metric depth (model or gt)
+is multiplied by the estimated scale (model units per metre) before fusion. Outputs in ``out_dir``::
+
+    points.ply            fused coloured point cloud with normals
+    mesh.ply              TSDF or Poisson mesh with vertex colours (unless mesh="none")
+    depth/<stem>.png      filtered per-view depth, 16 bit, ``depth_png_units`` per model unit; 0 = none
+    depth/<stem>.color.png  the same, colour-mapped
+    preview.png           point cloud | mesh, rendered offscreen from the central input camera
+    report.json           views, partners, scale, kept fractions, counts, timings (written last)
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from equiperceiver.data.colmap import PINHOLE_MODELS, SfmOptions, load_colmap, read_colmap_model
+from equiperceiver.data.errors import DataError
+from equiperceiver.data.files import write_json_atomic, write_png_atomic
+from equiperceiver.reconstruct import consistency, depth_files, fusion, mesh as meshing, outputs, preview, selection
+from equiperceiver.reconstruct.inputs import resolve_inputs
+from equiperceiver.reconstruct.options import ReconstructOptions
+from equiperceiver.reconstruct.scale import ScaleEstimate, estimate_scale
+
+AUTO_VOXEL_DIVISOR = 150.0  # auto voxel = median scene depth / this
+REPORT_VERSION = 1
+
+
+@dataclass(kw_only=True)
+class ReconstructResult:
+    """Paths of what was written and the report (the content of ``report.json``)."""
+
+    out_dir: Path
+    points: Path
+    mesh: Path | None
+    preview: Path
+    report_path: Path
+    depth_pngs: list[Path]
+    report: dict = field(default_factory=dict)
+
+
+class _Stages:
+    """A stage bar plus per-stage timings; ``inner(total, desc)`` makes a per-item bar."""
+
+    def __init__(self, names: list[str], progress: bool):
+        from tqdm import tqdm
+
+        self._tqdm, self.progress = tqdm, progress
+        self.bar = tqdm(total=len(names), desc="reconstruct", unit="stage", disable=not progress)
+        self.timings: dict[str, float] = {}
+        self._name, self._start = None, 0.0
+
+    def start(self, name: str, note: str = "") -> None:
+        self._close_current()
+        self._name, self._start = name, time.perf_counter()
+        self.bar.set_postfix_str(f"{name}{': ' + note if note else ''}")
+
+    def inner(self, total: int, desc: str):
+        return self._tqdm(total=total, desc=desc, unit="view", leave=False, disable=not self.progress)
+
+    def _close_current(self) -> None:
+        if self._name is not None:
+            self.timings[self._name] = time.perf_counter() - self._start
+            self.bar.update()
+            self._name = None
+
+    def close(self) -> None:
+        self._close_current()
+        self.bar.close()
+
+
+STAGES = ["inputs", "load", "select", "depth", "scale", "filter", "fuse", "mesh", "write"]
+
+
+def reconstruct(path: str | Path, *, images: str | Path | None = None, out_dir: str | Path,
+                options: ReconstructOptions, overwrite: bool = False, sfm_options: SfmOptions | None = None) -> ReconstructResult:
+    """Reconstruct a COLMAP-posed image set (or a folder of photos, after SfM) into ``out_dir``.
+
+    Args:
+        path: a COLMAP model folder (``cameras``/``images``/``points3D``), a project folder holding
+            ``sparse/0``, or a folder of images without a model (SfM runs into ``out_dir/colmap``).
+        images: the folder the model's image names are relative to (default: ``images/`` beside the model).
+        options: see :class:`ReconstructOptions`.
+        overwrite: replace an earlier result in ``out_dir``.
+        sfm_options: for a folder of images (default: SIMPLE_PINHOLE cameras with ``gt`` depth, whose
+            files are aligned with the undistorted images, else SIMPLE_RADIAL).
+
+    Raises :class:`DataError` (a ``ValueError``) naming the file or folder for bad input.
+    """
+    t_total = time.perf_counter()
+    out_dir = Path(out_dir)
+    if (out_dir / "report.json").exists() and not overwrite:
+        raise DataError(out_dir, "already holds a reconstruction (report.json); pass overwrite=True (--overwrite) to replace it")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stages = _Stages(STAGES, options.progress)
+    try:
+        return _run(path, images, out_dir, options, sfm_options, stages, t_total)
+    finally:
+        stages.close()
+
+
+def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stages: _Stages, t_total: float) -> ReconstructResult:
+    # --- inputs and loading ------------------------------------------------------------------------
+    stages.start("inputs")
+    if sfm_options is None:
+        sfm_options = SfmOptions(camera_model="SIMPLE_PINHOLE" if opt.depth_source == "gt" else "SIMPLE_RADIAL")
+    found = resolve_inputs(path, images, out_dir=out_dir, sfm_options=sfm_options, progress=opt.progress)
+    stages.start("load", str(found.model_dir))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = load_colmap(found.model_dir, found.image_dir, max_image_side=opt.max_image_side)
+    skipped_warning = [str(w.message) for w in caught]
+    views = scene.views
+    names = list(views.names)
+    if views.num_views < 2:
+        raise DataError(found.model_dir, f"reconstruction needs at least 2 registered images, the model has {views.num_views}")
+    poses64 = {im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images}
+    cam_from_world = np.stack([poses64[n] for n in names])
+    intrinsics = views.intrinsics.double().numpy()
+    rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
+    size = views.image_size
+    if opt.depth_source == "gt" and any(m not in PINHOLE_MODELS for m in scene.camera_models):
+        warnings.warn(f"{found.model_dir}: cameras use {sorted(set(scene.camera_models))}; ground-truth depth files are "
+                      "aligned with the original images, not the undistorted ones", stacklevel=3)
+
+    # --- view selection -----------------------------------------------------------------------------
+    stages.start("select")
+    centres = np.stack([-p[:3, :3].T @ p[:3, 3] for p in cam_from_world])
+    axes = np.stack([p[2, :3] for p in cam_from_world])  # optical axis = third row of R_cw
+    partners = selection.select_partners(centres, axes, [o[0] for o in scene.observations], scene.points_xyz,
+                                         num=opt.partners, theta0_deg=opt.selection_angle_deg, min_shared=opt.min_shared_points)
+
+    # --- depth --------------------------------------------------------------------------------------
+    stages.start("depth", opt.depth_source)
+    depth_info: dict = {"source": opt.depth_source}
+    if opt.depth_source == "gt":
+        depths = depth_files.read_gt_depth(names, size, image_dir=found.image_dir, depth_dir=opt.depth_dir,
+                                           units_per_metre=opt.depth_units_per_metre)
+        depth_info.update(folder=str(depth_files.gt_depth_folder(found.image_dir, opt.depth_dir)),
+                          units_per_metre=depth_files.gt_depth_units(found.image_dir, opt.depth_units_per_metre))
+    elif opt.depth_source == "colmap":
+        folder = depth_files.colmap_depth_folder(found.model_dir, found.image_dir, opt.colmap_depth_dir)
+        depths, kinds = depth_files.read_colmap_depth(names, size, folder=folder)
+        depth_info.update(folder=str(folder), kinds={n: k for n, k in zip(names, kinds)})
+    else:
+        from equiperceiver.reconstruct.depth_model import CheckpointDepth, depth_from_pairs
+
+        predictor = CheckpointDepth(opt.checkpoint, device=opt.device)
+        pairs = partners.pairs()
+        bar = stages.inner(len(pairs), "stereo pairs")
+        predictions = predictor.predict_pairs(views, pairs, batch_size=opt.batch_size, progress=bar)
+        bar.close()
+        depths = depth_from_pairs(len(names), pairs, predictions)
+        depth_info.update(checkpoint=str(predictor.path), task=predictor.spec.name, model=predictor.model_kind,
+                          model_resolution=list(predictor.size), pairs=len(pairs))
+    valid_fraction = [float((d > 0).mean()) for d in depths]
+    if not any(v > 0 for v in valid_fraction):
+        raise DataError(found.image_dir, f"the {opt.depth_source} depth maps hold no valid depth")
+
+    # --- scale --------------------------------------------------------------------------------------
+    stages.start("scale")
+    scale = _scale(opt, depths, cam_from_world, scene)
+    depths = depths * np.float32(scale.scale)
+
+    # --- consistency --------------------------------------------------------------------------------
+    stages.start("filter")
+    bar = stages.inner(len(names), "consistency")
+    masks = consistency.consistency_masks(depths, intrinsics, cam_from_world, partners.partners,
+                                          min_consistent=opt.min_consistent, px_tolerance=opt.consistency_px,
+                                          depth_tolerance=opt.consistency_depth, progress=bar)
+    bar.close()
+    valid = depths > 0
+    kept = [float(m.sum() / max(v.sum(), 1)) for m, v in zip(masks, valid)]
+    kept_total = float(masks.sum() / max(valid.sum(), 1))
+    if not masks.any():
+        raise DataError(found.model_dir, "no pixel passed the multi-view consistency check: the depth maps disagree "
+                                         "(wrong scale? try --min-consistent 0 to see the unfiltered depth)")
+    filtered = np.where(masks, depths, 0.0).astype(np.float32)
+
+    # --- fusion -------------------------------------------------------------------------------------
+    stages.start("fuse")
+    voxel = opt.voxel if opt.voxel is not None else float(np.median(filtered[masks])) / AUTO_VOXEL_DIVISOR
+    bar = stages.inner(len(names), "lift")
+    points, colours, to_camera = fusion.lift_views(rgb, filtered, masks, intrinsics, cam_from_world, progress=bar)
+    bar.close()
+    cloud = fusion.fuse_point_cloud(points, colours, to_camera, voxel=voxel)
+
+    # --- mesh ---------------------------------------------------------------------------------------
+    stages.start("mesh", opt.mesh)
+    mesh = None
+    if opt.mesh == "tsdf":
+        bar = stages.inner(len(names), "tsdf")
+        mesh = meshing.tsdf_mesh(rgb, filtered, intrinsics, cam_from_world, voxel=voxel, points=np.asarray(cloud.points), progress=bar)
+        bar.close()
+    elif opt.mesh == "poisson":
+        mesh = meshing.poisson_mesh(cloud, depth=opt.poisson_depth, trim=opt.poisson_trim)
+
+    # --- outputs ------------------------------------------------------------------------------------
+    stages.start("write")
+    points_path = outputs.write_point_cloud_ply(out_dir / "points.ply", cloud)
+    mesh_path = outputs.write_mesh_ply(out_dir / "mesh.ply", mesh) if mesh is not None else None
+    metric_source = opt.depth_source != "colmap"
+    png_units = outputs.depth_png_units(filtered, 1000.0 / scale.scale if metric_source else 1000.0)
+    depth_pngs = outputs.write_depth_pngs(out_dir, names, filtered, units=png_units)
+    preview_path = _write_preview(out_dir / "preview.png", cloud, mesh, intrinsics, cam_from_world, size, voxel, opt.preview_width)
+    mesh_stats = _mesh_stats(mesh)
+    stages.close()
+    total = time.perf_counter() - t_total
+    report = {
+        "version": REPORT_VERSION,
+        "inputs": {"model": str(found.model_dir), "images": str(found.image_dir), "sfm_run": found.sfm is not None,
+                   "image_size": [int(size[0]), int(size[1])], "skipped": [s.name for s in scene.skipped],
+                   "warnings": skipped_warning},
+        "options": _options_json(opt),
+        "views_used": names,
+        "num_views": len(names),
+        "partners": {n: {"views": [names[j] for j in p], "method": m, "score": s, "shared_points": c}
+                     for n, p, m, s, c in zip(names, partners.partners, partners.method, partners.score, partners.shared)},
+        "depth": {**depth_info, "valid_fraction": dict(zip(names, valid_fraction))},
+        "scale": scale.to_json(names),
+        "filter": {"kept_fraction": kept_total, "kept_fraction_per_view": dict(zip(names, kept)),
+                   "min_consistent": opt.min_consistent, "px_tolerance": opt.consistency_px,
+                   "depth_tolerance": opt.consistency_depth},
+        "voxel": voxel,
+        "points": {"lifted": int(len(points)), "fused": int(len(cloud.points))},
+        "mesh": {"method": opt.mesh, **mesh_stats},
+        "depth_png_units": png_units,
+        "outputs": {"points": points_path.name, "mesh": mesh_path.name if mesh_path else None, "preview": preview_path.name,
+                    "depth": [str(p.relative_to(out_dir)) for p in depth_pngs]},
+        "timings": {**{k: round(v, 4) for k, v in stages.timings.items()}, "total": round(total, 4),
+                    "per_view": round(total / len(names), 4)},
+    }
+    report_path = write_json_atomic(out_dir / "report.json", report)
+    return ReconstructResult(out_dir=out_dir, points=points_path, mesh=mesh_path, preview=preview_path,
+                             report_path=report_path, depth_pngs=depth_pngs, report=report)
+
+
+def _scale(opt: ReconstructOptions, depths, cam_from_world, scene) -> ScaleEstimate:
+    """Model units per depth unit. COLMAP depth is in model units; ``metric`` trusts the model frame."""
+    if opt.depth_source == "colmap" or opt.metric:
+        try:  # still measured, as a check, when the sparse points allow
+            check = estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
+        except ValueError:
+            check = None
+        method = "none (COLMAP depth is in model units)" if opt.depth_source == "colmap" else "none (--metric)"
+        return ScaleEstimate(scale=1.0, per_view=check.per_view if check else [None] * len(depths),
+                             counts=check.counts if check else [0] * len(depths), log_mad=check.log_mad if check else None,
+                             method=method + (f"; sparse points measure {check.scale:.6g}" if check else ""))
+    return estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
+
+
+def _mesh_stats(mesh) -> dict:
+    if mesh is None:
+        return {"vertices": 0, "triangles": 0, "watertight": None}
+    import trimesh
+
+    vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    watertight = bool(trimesh.Trimesh(vertices, triangles, process=True).is_watertight) if len(triangles) else False
+    return {"vertices": int(len(vertices)), "triangles": int(len(triangles)), "watertight": watertight}
+
+
+def _write_preview(path: Path, cloud, mesh, intrinsics, cam_from_world, size, voxel: float, width: int) -> Path:
+    k, pose, out_size = preview.preview_camera(intrinsics, cam_from_world, size, width=width)
+    panels = [preview.render_points(np.asarray(cloud.points), np.asarray(cloud.colors), k, pose, out_size, voxel=voxel)]
+    if mesh is not None:
+        colours = np.asarray(mesh.vertex_colors) if mesh.has_vertex_colors() else None
+        panels.append(preview.render_mesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles), colours, k, pose, out_size))
+    return write_png_atomic(path, preview.side_by_side(panels))
+
+
+def _options_json(opt: ReconstructOptions) -> dict:
+    from dataclasses import asdict
+
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(opt).items()}

@@ -1,0 +1,69 @@
+"""A synthetic capture to try and measure reconstruction on: N rendered views of one room around a
+common target, written in the synthetic scene layout (``images/``, ``depth/`` 16-bit mm,
+``cameras.json`` with the GT poses, ``mesh.ply``), plus what evaluation needs.
+
+The cameras are drawn like the SfM test's: baselines 0.2-0.7 m, at least 60% overlap with view 0,
+so COLMAP registers them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from equiperceiver.data.synthetic.cameras import CameraSamplingConfig, pinhole_intrinsics, sample_camera_set
+from equiperceiver.data.synthetic.generate import views_from_renderings
+from equiperceiver.data.synthetic.layout import write_scene_folder
+from equiperceiver.data.synthetic.render import Renderer
+from equiperceiver.data.synthetic.scene import make_scene
+from equiperceiver.geometry.depth import unproject_depth
+
+CAPTURE_CAMERAS = CameraSamplingConfig(baseline_range=(0.2, 0.4), rotation_range_deg=(3, 20), min_overlap=0.6,
+                                       extra_baseline_range=(0.2, 0.7), extra_min_overlap=0.6, min_visible_parts=3)
+
+
+@dataclass(kw_only=True)
+class SyntheticCapture:
+    """``scene_dir`` holds ``images/NNNN.png`` etc.; ``cam_from_world`` maps image names to GT poses ``(4, 4)``;
+    ``depth (V, H, W)`` GT z-depth (metres); ``intrinsics (3, 3)``; the GT mesh is ``vertices``/``triangles``."""
+
+    scene_dir: Path
+    image_dir: Path
+    cam_from_world: dict[str, np.ndarray]
+    intrinsics: np.ndarray
+    depth: np.ndarray
+    vertices: np.ndarray
+    triangles: np.ndarray
+
+    def surface_samples(self, *, stride: int = 2) -> np.ndarray:
+        """``(M, 3)`` GT surface points seen by the cameras: every ``stride``-th pixel's GT depth lifted to 3D."""
+        out = []
+        k = torch.from_numpy(np.diag([1 / stride, 1 / stride, 1.0]) @ self.intrinsics)
+        for (name, pose), depth in zip(sorted(self.cam_from_world.items()), self.depth):
+            d = torch.from_numpy(depth[stride // 2::stride, stride // 2::stride].astype(np.float64))
+            out.append(unproject_depth(d, k, torch.from_numpy(pose), d > 0).numpy())
+        return np.concatenate(out)
+
+
+def write_synthetic_capture(out_dir: str | Path, *, num_views: int = 12, height: int = 240, width: int = 320,
+                            hfov_deg: float = 60.0, seed: int = 3) -> SyntheticCapture:
+    """Render ``num_views`` views of ``make_scene(seed=seed)`` and write them to ``out_dir``."""
+    renderer = Renderer(make_scene(seed=seed))
+    k = pinhole_intrinsics(height=height, width=width, hfov_deg=hfov_deg)
+    cameras = sample_camera_set(renderer, intrinsics=k, height=height, width=width, num_extra=num_views - 2,
+                                config=CAPTURE_CAMERAS, rng=np.random.default_rng(seed))
+    renderings = [renderer.render(intrinsics=k, cam_from_world=p, height=height, width=width) for p in cameras.cam_from_world]
+    views = views_from_renderings(renderings, cameras)
+    out_dir = Path(out_dir)
+    mesh_ply = renderer.scene.coloured_mesh().export(file_type="ply")
+    write_scene_folder(out_dir, views=views, sets=[list(range(num_views))], roles=["extra"] * num_views,
+                       mesh_ply=mesh_ply, intrinsics=cameras.intrinsics, cam_from_world=cameras.cam_from_world)
+    names = [f"{i:04d}.png" for i in range(num_views)]
+    mesh = renderer.scene.mesh
+    return SyntheticCapture(scene_dir=out_dir, image_dir=out_dir / "images",
+                            cam_from_world=dict(zip(names, cameras.cam_from_world)), intrinsics=k,
+                            depth=np.stack([r.depth for r in renderings]),
+                            vertices=np.asarray(mesh.vertices), triangles=np.asarray(mesh.faces))
