@@ -97,5 +97,7 @@ def run(args: argparse.Namespace) -> int:
           f"{rep['points']['fused']:,} points"
           + (f", mesh {mesh['vertices']:,} vertices / {mesh['triangles']:,} triangles" if mesh["method"] != "none" else "")
           + f"; {rep['timings']['total']:.1f} s ({rep['timings']['per_view']:.2f} s per view)")
+    if mesh["method"] != "none" and mesh["triangles"] == 0:
+        print(f"warning: the {mesh['method']} mesh is empty (too few consistent depths); mesh.ply holds no faces")
     print(f"wrote {result.points}" + (f", {result.mesh}" if result.mesh else "") + f", {result.preview}, {result.report_path}")
     return 0

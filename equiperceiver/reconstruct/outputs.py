@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.files import write_png_atomic
+from equiperceiver.data.files import write_bytes_atomic, write_png_atomic
 from equiperceiver.data.preview import colorize_depth
 
 MAX_UINT16 = 65535
@@ -34,9 +34,17 @@ def write_point_cloud_ply(path: str | Path, cloud) -> Path:
     return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_point_cloud(tmp, cloud, write_ascii=False))
 
 
+EMPTY_MESH_PLY = (b"ply\nformat ascii 1.0\ncomment empty: no surface was extracted\nelement vertex 0\nproperty float x\n"
+                  b"property float y\nproperty float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
+
+
 def write_mesh_ply(path: str | Path, mesh) -> Path:
+    """Binary PLY with vertex colours and normals; a valid PLY with no elements when the mesh is empty
+    (Open3D refuses to write those)."""
     import open3d as o3d
 
+    if len(mesh.vertices) == 0:
+        return write_bytes_atomic(path, EMPTY_MESH_PLY)
     return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_triangle_mesh(tmp, mesh, write_ascii=False))
 
 
