@@ -37,7 +37,13 @@ def main(argv=None) -> int:
     import open3d as o3d
 
     from equiperceiver.data.colmap import SfmOptions, read_colmap_model, run_sfm
-    from equiperceiver.reconstruct import ReconstructOptions, apply_sim3, reconstruct, surface_metrics, umeyama
+    from equiperceiver.reconstruct import (
+        ReconstructOptions,
+        apply_sim3,
+        reconstruct,
+        surface_metrics,
+        umeyama,
+    )
     from equiperceiver.reconstruct.synthetic import write_synthetic_capture
 
     t = time.perf_counter()

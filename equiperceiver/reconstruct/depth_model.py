@@ -28,7 +28,11 @@ class CheckpointDepth:
         from equiperceiver.model import build_model
         from equiperceiver.model.config import ModelConfig
         from equiperceiver.plugins import load_task
-        from equiperceiver.train.checkpoint import find_checkpoint, load_weights, read_checkpoint_config
+        from equiperceiver.train.checkpoint import (
+            find_checkpoint,
+            load_weights,
+            read_checkpoint_config,
+        )
         from equiperceiver.train.config import RunConfig
         from equiperceiver.train.run import choose_device
 

@@ -62,5 +62,5 @@ def surface_metrics(points: np.ndarray, gt_vertices: np.ndarray, gt_triangles: n
         "completeness_mean": float(completeness.mean()), "completeness_median": float(np.median(completeness)),
         "chamfer": float(0.5 * (accuracy.mean() + completeness.mean())),
         "precision": precision, "recall": recall, "fscore": fscore,
-        "num_points": int(len(points)), "num_gt_samples": int(len(gt_samples)),
+        "num_points": len(points), "num_gt_samples": len(gt_samples),
     }

@@ -21,10 +21,23 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.colmap import PINHOLE_MODELS, SfmOptions, load_colmap, read_colmap_model
+from equiperceiver.data.colmap import (
+    PINHOLE_MODELS,
+    SfmOptions,
+    load_colmap,
+    read_colmap_model,
+)
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import write_json_atomic, write_png_atomic
-from equiperceiver.reconstruct import consistency, depth_files, fusion, mesh as meshing, outputs, preview, selection
+from equiperceiver.reconstruct import (
+    consistency,
+    depth_files,
+    fusion,
+    outputs,
+    preview,
+    selection,
+)
+from equiperceiver.reconstruct import mesh as meshing
 from equiperceiver.reconstruct.inputs import resolve_inputs
 from equiperceiver.reconstruct.options import ReconstructOptions
 from equiperceiver.reconstruct.scale import ScaleEstimate, estimate_scale
@@ -150,7 +163,10 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
         depths, kinds = depth_files.read_colmap_depth(names, size, folder=folder)
         depth_info.update(folder=str(folder), kinds={n: k for n, k in zip(names, kinds)})
     else:
-        from equiperceiver.reconstruct.depth_model import CheckpointDepth, depth_from_pairs
+        from equiperceiver.reconstruct.depth_model import (
+            CheckpointDepth,
+            depth_from_pairs,
+        )
 
         predictor = CheckpointDepth(opt.checkpoint, device=opt.device)
         pairs = partners.pairs()
@@ -229,7 +245,7 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
                    "min_consistent": opt.min_consistent, "px_tolerance": opt.consistency_px,
                    "depth_tolerance": opt.consistency_depth},
         "voxel": voxel,
-        "points": {"lifted": int(len(points)), "fused": int(len(cloud.points))},
+        "points": {"lifted": len(points), "fused": len(cloud.points)},
         "mesh": {"method": opt.mesh, **mesh_stats},
         "depth_png_units": png_units,
         "outputs": {"points": points_path.name, "mesh": mesh_path.name if mesh_path else None, "preview": preview_path.name,
@@ -263,7 +279,7 @@ def _mesh_stats(mesh) -> dict:
 
     vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     watertight = bool(trimesh.Trimesh(vertices, triangles, process=True).is_watertight) if len(triangles) else False
-    return {"vertices": int(len(vertices)), "triangles": int(len(triangles)), "watertight": watertight}
+    return {"vertices": len(vertices), "triangles": len(triangles), "watertight": watertight}
 
 
 def _write_preview(path: Path, cloud, mesh, intrinsics, cam_from_world, size, voxel: float, width: int) -> Path:

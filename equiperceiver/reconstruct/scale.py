@@ -56,7 +56,7 @@ def estimate_scale(depths: np.ndarray, cam_from_world: np.ndarray, points: np.nd
     for i, (index, xy) in enumerate(observations):
         ratios = depth_ratios(depths[i], cam_from_world[i], points[index], xy) if len(index) else np.zeros(0)
         ratios = ratios[np.isfinite(ratios) & (ratios > 0)]
-        counts.append(int(len(ratios)))
+        counts.append(len(ratios))
         if len(ratios) >= MIN_RATIOS_PER_VIEW:
             per_view.append(float(np.median(ratios)))
             logs.append(np.log(ratios))

@@ -14,7 +14,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from equiperceiver.data.synthetic.cameras import CameraSamplingConfig, pinhole_intrinsics, sample_camera_set
+from equiperceiver.data.synthetic.cameras import (
+    CameraSamplingConfig,
+    pinhole_intrinsics,
+    sample_camera_set,
+)
 from equiperceiver.data.synthetic.generate import views_from_renderings
 from equiperceiver.data.synthetic.layout import write_scene_folder
 from equiperceiver.data.synthetic.render import Renderer

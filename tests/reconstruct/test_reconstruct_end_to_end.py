@@ -18,7 +18,12 @@ from PIL import Image
 
 from equiperceiver.cli import main
 from equiperceiver.data.colmap import read_colmap_model
-from equiperceiver.reconstruct import apply_sim3, surface_metrics, umeyama, write_colmap_array
+from equiperceiver.reconstruct import (
+    apply_sim3,
+    surface_metrics,
+    umeyama,
+    write_colmap_array,
+)
 from equiperceiver.reconstruct.synthetic import write_synthetic_capture
 
 NUM_VIEWS = 12

@@ -7,7 +7,12 @@ import pytest
 
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.synthetic.cameras import look_at
-from equiperceiver.reconstruct import read_colmap_array, surface_metrics, umeyama, write_colmap_array
+from equiperceiver.reconstruct import (
+    read_colmap_array,
+    surface_metrics,
+    umeyama,
+    write_colmap_array,
+)
 from equiperceiver.reconstruct.consistency import agreeing_neighbours, consistency_masks
 from equiperceiver.reconstruct.scale import estimate_scale
 from equiperceiver.reconstruct.selection import select_partners
