@@ -32,6 +32,7 @@ from equiperceiver.data.pairs import (
     read_pair_list,
     resolve_pairs,
 )
+from equiperceiver.data.pointcloud import PointCloud
 from equiperceiver.data.rgbd import RGBDFrame, RGBDSequence, load_scannet, load_tum
 from equiperceiver.data.synthetic.dataset import (
     SyntheticDataset,
@@ -48,6 +49,7 @@ __all__ = [
     "DataError",
     "PairDataset",
     "PairEntry",
+    "PointCloud",
     "RGBDFrame",
     "RGBDSequence",
     "ScenePair",

@@ -3,8 +3,10 @@
 from equiperceiver.encodings.fourier import FourierEncoding
 from equiperceiver.encodings.spherical import (
     CameraRotationEmbedding,
+    PointEmbedding,
+    PointMomentEmbedding,
     RayCameraEmbedding,
     spherical_harmonics,
 )
 
-__all__ = ["CameraRotationEmbedding", "FourierEncoding", "RayCameraEmbedding", "spherical_harmonics"]
+__all__ = ["CameraRotationEmbedding", "FourierEncoding", "PointEmbedding", "PointMomentEmbedding", "RayCameraEmbedding", "spherical_harmonics"]

@@ -78,18 +78,61 @@ class RayCameraEmbedding(nn.Module):
         _check_points(offsets, "camera offsets")
         rays, offsets = torch.broadcast_tensors(rays, offsets)
         ray_sh = spherical_harmonics(self.orders, rays, normalize=False)
-        if self.radial == "power":
-            cam_sh = spherical_harmonics(self.orders, offsets, normalize=False)
-            blocks = [torch.cat([yr, yc], dim=-1) for yr, yc in zip(ray_sh, cam_sh)]
-        else:
-            cam_sh = spherical_harmonics(self.orders, offsets, normalize=True)
-            dist = offsets.norm(dim=-1, keepdim=True)
-            basis = torch.exp(-(((dist - self.radial_centres.to(dist)) / self.radial_width) ** 2))  # (..., K)
-            blocks = [
-                torch.cat([yr, (basis.unsqueeze(-1) * yc.unsqueeze(-2)).flatten(-2)], dim=-1)
-                for yr, yc in zip(ray_sh, cam_sh)
-            ]
+        blocks = [torch.cat([yr, yc], dim=-1) for yr, yc in zip(ray_sh, self.offset_harmonics(offsets))]
         return torch.cat(blocks, dim=-1)
+
+    def offset_harmonics(self, offsets: torch.Tensor) -> list[torch.Tensor]:
+        """Per order, the ``num_camera_channels`` type-``l`` channels of ``offsets (..., 3)``: ``(..., n_cam (2l+1))``."""
+        if self.radial == "power":
+            return spherical_harmonics(self.orders, offsets, normalize=False)
+        cam_sh = spherical_harmonics(self.orders, offsets, normalize=True)
+        dist = offsets.norm(dim=-1, keepdim=True)
+        basis = torch.exp(-(((dist - self.radial_centres.to(dist)) / self.radial_width) ** 2))  # (..., K)
+        return [(basis.unsqueeze(-1) * yc.unsqueeze(-2)).flatten(-2) for yc in cam_sh]
+
+
+class PointEmbedding(nn.Module):
+    """Equivariant point tokens: ``⊕_l Y^l(p - p̄)`` (radial treatment as :class:`RayCameraEmbedding`'s
+    camera offsets) with the normal ``Y^1(n)`` as one more type-1 channel.
+
+    ``offsets (..., 3)`` = ``p - p̄``, ``normals (..., 3)`` or None -> ``(..., irreps_out.dim)``.
+    """
+
+    def __init__(self, *, orders: Sequence[int] = (1, 2, 4, 8), radial: str = "power", num_radial: int = 2,
+                 radial_max: float = 2.0, normals: bool = True):
+        super().__init__()
+        self.offsets = RayCameraEmbedding(orders=orders, radial=radial, num_radial=num_radial, radial_max=radial_max)
+        self.orders, self.normals = self.offsets.orders, normals
+        n = self.offsets.num_camera_channels
+        self.irreps_out = o3.Irreps([(n + int(normals and l == 1), sh_irrep(l)) for l in self.orders])
+
+    def forward(self, offsets: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
+        _check_points(offsets, "point offsets")
+        if self.normals != (normals is not None):
+            raise ValueError(f"point embedding: built with normals={self.normals}, called with{'out' if normals is None else ''} normals")
+        blocks = self.offsets.offset_harmonics(offsets)
+        if normals is not None:
+            blocks = [torch.cat([y, spherical_harmonics([1], normals, normalize=True)[0]], dim=-1) if l == 1 else y
+                      for l, y in zip(self.orders, blocks)]
+        return torch.cat(blocks, dim=-1)
+
+
+class PointMomentEmbedding(nn.Module):
+    """A point cloud's global geometric embedding (its counterpart of :class:`CameraRotationEmbedding`):
+    ``mean_i Y^l(x̂_i)`` of the unit offsets ``x̂_i = (p_i - p̄)/|p_i - p̄|`` (and ``mean_i Y^l(n_i)`` with
+    normals), per order. Bounded and scale-free. ``(B, N, 3)`` (, ``(B, N, 3)``) -> ``(B, irreps_out.dim)``."""
+
+    def __init__(self, *, orders: Sequence[int] = (1, 2, 4, 8), normals: bool = True):
+        super().__init__()
+        self.orders, self.normals = tuple(int(l) for l in orders), normals
+        self.irreps_out = o3.Irreps([(1 + int(normals), sh_irrep(l)) for l in self.orders])
+
+    def forward(self, offsets: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
+        sh = spherical_harmonics(self.orders, offsets, normalize=True)
+        if normals is None:
+            return torch.cat([y.mean(dim=-2) for y in sh], dim=-1)
+        nsh = spherical_harmonics(self.orders, normals, normalize=True)
+        return torch.cat([torch.cat([y.mean(dim=-2), yn.mean(dim=-2)], dim=-1) for y, yn in zip(sh, nsh)], dim=-1)
 
 
 class CameraRotationEmbedding(nn.Module):

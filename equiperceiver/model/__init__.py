@@ -2,7 +2,7 @@
 
 from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, ModelConfig
 from equiperceiver.model.heads import DepthHead
-from equiperceiver.model.inputs import RayQueries, queries_for_cameras
+from equiperceiver.model.inputs import FeatureQueries, ImageQueries, PointQueries, RayQueries, queries_for_cameras
 from equiperceiver.model.perceiver import ModelOutput, PerceiverIO, build_model, count_parameters
 
 __all__ = [
@@ -11,8 +11,11 @@ __all__ = [
     "DepthHead",
     "EncodingConfig",
     "ModelConfig",
+    "FeatureQueries",
+    "ImageQueries",
     "ModelOutput",
     "PerceiverIO",
+    "PointQueries",
     "RayQueries",
     "build_model",
     "count_parameters",

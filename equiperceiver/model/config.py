@@ -49,7 +49,23 @@ class DecoderConfig:
     num_heads: int = 1
     mlp_ratio: int = 1
     frame_channels: int = 0  # hidden 1o channels of the frame MLP; 0 = the latents' 1o multiplicity
+    # what the queries are: rays (depth), points (occupancy / SDF fields) or images (invariant image
+    # features, e.g. the image of a camera whose pose is predicted; pooled to query_pool x query_pool)
+    query: Literal["rays", "points", "image"] = "rays"
+    query_pool: int = 4
     query_chunk: int = 8192  # decode at most this many queries at once (memory bound at evaluation)
+
+
+@dataclass
+class PointInputConfig:
+    """Point-cloud inputs (``ModelConfig.inputs: points``). EPIO tokens: ``Y^l(p - p̄)`` for the
+    encoding's ``sh_orders`` (its ``radial`` treatment) plus ``Y^1(n)`` for normals, with invariant
+    scalars (Gaussian bases of ``|p - p̄|``, and ``n . (p - p̄)/|p - p̄|`` with normals). DeFiNe tokens:
+    Fourier features of absolute ``p`` (and raw normals)."""
+
+    normals: bool = True
+    radial_scalars: int = 8
+    radial_max: float = 1.0  # metres: the Gaussian bases of |p - p̄| span [0, radial_max]
 
 
 @dataclass
@@ -61,6 +77,8 @@ class ModelConfig:
     """
 
     kind: Literal["epio", "define"] = "epio"
+    inputs: Literal["views", "points"] = "views"  # posed images (Views) or point clouds (PointCloud)
+    points: PointInputConfig = field(default_factory=PointInputConfig)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     encoding: EncodingConfig = field(default_factory=EncodingConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
@@ -86,6 +104,12 @@ class ModelConfig:
             raise ValueError(f"hidden_irreps: expected exactly one scalar block first (e.g. '64x0e+16x1o'), got {irreps}")
         if self.kind == "epio" and not any(ir.l == 1 for _, ir in irreps):
             raise ValueError(f"hidden_irreps: EPIO needs type-1 latents for its canonical frame, got {irreps}")
+        if self.decoder.query == "image" and self.inputs != "views":
+            raise ValueError("decoder.query: image queries use the image backbone, which needs inputs: views")
+        if self.decoder.kind == "equivariant" and self.decoder.query != "rays":
+            raise ValueError(f"decoder.kind: the equivariant decoder answers ray queries only, got decoder.query: {self.decoder.query}")
+        if self.decoder.query_pool < 1:
+            raise ValueError(f"decoder.query_pool: expected >= 1, got {self.decoder.query_pool}")
         if any(l < 1 for l in self.encoding.sh_orders):
             raise ValueError(f"encoding.sh_orders: expected orders >= 1, got {self.encoding.sh_orders}")
 

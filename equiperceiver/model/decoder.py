@@ -10,40 +10,62 @@ from equiperceiver.encodings import RayCameraEmbedding
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.encoder import Encoded, absolute_fourier
 from equiperceiver.model.frame import CanonicalFrame, invariant_latents
-from equiperceiver.model.inputs import RayQueries
+from equiperceiver.model.inputs import FeatureQueries, PointQueries, RayQueries
+from equiperceiver.model.tokens import image_query_dim
 from equiperceiver.nn import AttentionBlock, EquivariantAttention, EquivariantLinear
 from equiperceiver.nn.layout_module import LayoutModule
 
 
 class PerceiverDecoder(nn.Module):
-    """Queries ``Fourier(origin) ⊕ Fourier(direction)`` -> linear -> 1 cross-attention block over latents.
+    """Query features -> linear -> 1 cross-attention block over latents -> ``(B, Q, width)``.
 
-    ``latents (B, N, latent_dim)``, ``origins/directions (B, Q, 3)`` (in whatever frame the caller
-    chose) -> ``(B, Q, width)``. Queries are decoded in chunks of ``query_chunk``.
+    The query input processor follows ``decoder.query``: rays ``Fourier(origin) ⊕ Fourier(direction)``;
+    points ``Fourier(point)``; image ``FeatureQueries`` as they are (``C0 * query_pool^2`` pooled
+    backbone features). Coordinates are in whatever frame the caller chose. ``latents (B, N, latent_dim)``;
+    queries are decoded in chunks of ``query_chunk``.
     """
 
     def __init__(self, cfg: ModelConfig, *, latent_dim: int):
         super().__init__()
         dec = cfg.decoder
+        self.query_kind = dec.query
         self.fourier_origin, self.fourier_ray = absolute_fourier(cfg)
-        query_dim = self.fourier_origin.output_dim(3) + self.fourier_ray.output_dim(3)
+        if dec.query == "rays":
+            query_dim = self.fourier_origin.output_dim(3) + self.fourier_ray.output_dim(3)
+        elif dec.query == "points":
+            query_dim = self.fourier_origin.output_dim(3)
+        else:
+            query_dim = image_query_dim(cfg)
         self.query_proj = nn.Linear(query_dim, dec.width)
         self.attn = AttentionBlock(dec.width, num_heads=dec.num_heads, context_dim=latent_dim, mlp_ratio=dec.mlp_ratio)
         self.width = dec.width
         self.chunk = dec.query_chunk
 
-    def forward(self, latents: torch.Tensor, origins: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
+    def embed(self, queries) -> torch.Tensor:
+        """``(B, q, query_dim)`` input features of a chunk of queries."""
+        expected = _QUERY_TYPES[self.query_kind]
+        if not isinstance(queries, expected):
+            raise TypeError(f"decoder.query is {self.query_kind!r}: expected {expected.__name__}, got {type(queries).__name__}")
+        if self.query_kind == "rays":
+            return torch.cat([self.fourier_origin(queries.origins), self.fourier_ray(queries.directions)], dim=-1)
+        if self.query_kind == "points":
+            return self.fourier_origin(queries.points)
+        return queries.features
+
+    def forward(self, latents: torch.Tensor, queries) -> torch.Tensor:
         out = []
-        for start in range(0, origins.shape[1], self.chunk):
-            o, d = origins[:, start : start + self.chunk], directions[:, start : start + self.chunk]
-            q = self.query_proj(torch.cat([self.fourier_origin(o), self.fourier_ray(d)], dim=-1))
-            out.append(self.attn(q, latents))
+        for start in range(0, queries.num_queries, self.chunk):
+            out.append(self.attn(self.query_proj(self.embed(queries.chunk(start, start + self.chunk))), latents))
         return torch.cat(out, dim=1)
+
+
+_QUERY_TYPES = {"rays": RayQueries, "points": PointQueries, "image": FeatureQueries}
 
 
 class CanonicalDecoder(nn.Module):
     """EPIO's decoder: frame ``R`` from the type-1 latents; latents ``D^l(R)^T``-rotated to invariants;
-    queries ``R^T r`` and ``R^T (t - t̄)``; then the conventional :class:`PerceiverDecoder`."""
+    queries in the canonical frame (``R^T r``, ``R^T (t - t̄)``; points ``R^T (x - t̄)``; invariant
+    features as they are); then the conventional :class:`PerceiverDecoder`."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
@@ -52,12 +74,10 @@ class CanonicalDecoder(nn.Module):
         self.decoder = PerceiverDecoder(cfg, latent_dim=self.irreps.dim)
         self.width = self.decoder.width
 
-    def forward(self, encoded: Encoded, queries: RayQueries) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, encoded: Encoded, queries) -> tuple[torch.Tensor, torch.Tensor]:
         frame = self.frame(encoded.latents)  # (B, 3, 3)
         latents = invariant_latents(encoded.latents, self.irreps, frame)
-        origins = (queries.origins - encoded.centre[:, None, :]) @ frame  # rows: (R^T x)^T = x^T R
-        directions = queries.directions @ frame
-        return self.decoder(latents, origins, directions), frame
+        return self.decoder(latents, queries.canonical(encoded.centre, frame)), frame
 
 
 class InvariantLayer(LayoutModule):
@@ -109,7 +129,7 @@ class EquivariantDecoder(nn.Module):
 
 
 class DefineDecoder(nn.Module):
-    """DeFiNe: the conventional decoder on absolute world-frame query coordinates."""
+    """DeFiNe: the conventional decoder on absolute world-frame query coordinates (or invariant features)."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
@@ -117,4 +137,4 @@ class DefineDecoder(nn.Module):
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries: RayQueries) -> tuple[torch.Tensor, None]:
-        return self.decoder(encoded.latents, queries.origins, queries.directions), None
+        return self.decoder(encoded.latents, queries), None

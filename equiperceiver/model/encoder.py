@@ -8,7 +8,7 @@ import torch
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.encodings import FourierEncoding, RayCameraEmbedding
+from equiperceiver.encodings import FourierEncoding, PointEmbedding, PointMomentEmbedding, RayCameraEmbedding
 from equiperceiver.model.backbone import ResNetFeatures, load_backbone_weights
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.latents import EquivariantLatents
@@ -41,6 +41,36 @@ def absolute_fourier(cfg: ModelConfig) -> tuple[FourierEncoding, FourierEncoding
     )
 
 
+def equivariant_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Module, nn.ModuleList]:
+    """EPIO's cross-attention block (latents <- tokens) and self-attention blocks (or their conventional ablation)."""
+    irreps = cfg.irreps
+    if cfg.attention == "equivariant":
+        kw = dict(mlp_ratio=cfg.mlp_ratio, nonlinearity=cfg.nonlinearity, activation=cfg.activation, norm_mode=cfg.norm_mode)
+        cross = EquivariantAttentionBlock(irreps, num_heads=cfg.cross_heads, irreps_context=irreps_tokens, **kw)
+        return cross, nn.ModuleList(EquivariantAttentionBlock(irreps, num_heads=cfg.self_heads, **kw) for _ in range(cfg.num_self_attention))
+    # ablation: conventional attention on the flattened irrep features
+    return conventional_stack(cfg, irreps.dim, irreps_tokens.dim)
+
+
+def conventional_stack(cfg: ModelConfig, width: int, token_dim: int) -> tuple[nn.Module, nn.ModuleList]:
+    cross = AttentionBlock(width, num_heads=cfg.cross_heads, context_dim=token_dim, mlp_ratio=cfg.mlp_ratio)
+    return cross, nn.ModuleList(AttentionBlock(width, num_heads=cfg.self_heads, mlp_ratio=cfg.mlp_ratio) for _ in range(cfg.num_self_attention))
+
+
+def run_stack(cross: nn.Module, blocks: nn.ModuleList, latents: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+    x = cross(latents, context)
+    for block in blocks:
+        x = block(x)
+    return x
+
+
+def token_subset(count: int, max_tokens: int, training: bool, device) -> torch.Tensor | None:
+    """Indices of a random subset of ``max_tokens`` of ``count`` tokens in training, None (all) otherwise."""
+    if not training or max_tokens <= 0 or count <= max_tokens:
+        return None
+    return torch.randperm(count, device=device)[:max_tokens]
+
+
 class TokenSampler(nn.Module):
     """Random subset of ``max_tokens`` tokens per training step (all tokens in eval mode)."""
 
@@ -49,11 +79,8 @@ class TokenSampler(nn.Module):
         self.max_tokens = max_tokens
 
     def forward(self, tokens: PixelTokens) -> PixelTokens:
-        m = tokens.features.shape[1]
-        if not self.training or self.max_tokens <= 0 or m <= self.max_tokens:
-            return tokens
-        index = torch.randperm(m, device=tokens.features.device)[: self.max_tokens]
-        return tokens.subset(index)
+        index = token_subset(tokens.features.shape[1], self.max_tokens, self.training, tokens.features.device)
+        return tokens if index is None else tokens.subset(index)
 
 
 class EPIOEncoder(nn.Module):
@@ -82,14 +109,7 @@ class EPIOEncoder(nn.Module):
         else:
             self.irreps_tokens = o3.Irreps(f"{c0}x0e")
         self.latents = EquivariantLatents(num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders)
-        if cfg.attention == "equivariant":
-            kw = dict(mlp_ratio=cfg.mlp_ratio, nonlinearity=cfg.nonlinearity, activation=cfg.activation, norm_mode=cfg.norm_mode)
-            self.cross = EquivariantAttentionBlock(self.irreps, num_heads=cfg.cross_heads, irreps_context=self.irreps_tokens, **kw)
-            self.blocks = nn.ModuleList(EquivariantAttentionBlock(self.irreps, num_heads=cfg.self_heads, **kw) for _ in range(cfg.num_self_attention))
-        else:  # ablation: conventional attention on the flattened irrep features
-            dim = self.irreps.dim
-            self.cross = AttentionBlock(dim, num_heads=cfg.cross_heads, context_dim=self.irreps_tokens.dim, mlp_ratio=cfg.mlp_ratio)
-            self.blocks = nn.ModuleList(AttentionBlock(dim, num_heads=cfg.self_heads, mlp_ratio=cfg.mlp_ratio) for _ in range(cfg.num_self_attention))
+        self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
 
     def token_features(self, tokens: PixelTokens, centre: torch.Tensor) -> torch.Tensor:
         """``(B, M, irreps_tokens.dim)``."""
@@ -109,11 +129,7 @@ class EPIOEncoder(nn.Module):
         tokens = self.sampler(tokens)
         context = self.token_features(tokens, centre)
         world_from_cam_rotation = invert_se3(cam_from_world)[..., :3, :3]
-        x = self.latents(world_from_cam_rotation)
-        x = self.cross(x, context)
-        for block in self.blocks:
-            x = block(x)
-        return Encoded(latents=x, centre=centre)
+        return Encoded(latents=run_stack(self.cross, self.blocks, self.latents(world_from_cam_rotation), context), centre=centre)
 
 
 class DefineEncoder(nn.Module):
@@ -127,16 +143,78 @@ class DefineEncoder(nn.Module):
         self.sampler = TokenSampler(cfg.max_tokens)
         self.fourier_origin, self.fourier_ray = absolute_fourier(cfg)
         token_dim = self.backbone.out_channels + self.fourier_origin.output_dim(3) + self.fourier_ray.output_dim(3)
-        width = cfg.irreps.dim
-        self.latent_array = nn.Parameter(torch.randn(cfg.num_latents, width) * 0.02)
-        self.cross = AttentionBlock(width, num_heads=cfg.cross_heads, context_dim=token_dim, mlp_ratio=cfg.mlp_ratio)
-        self.blocks = nn.ModuleList(AttentionBlock(width, num_heads=cfg.self_heads, mlp_ratio=cfg.mlp_ratio) for _ in range(cfg.num_self_attention))
+        self.latent_array = nn.Parameter(torch.randn(cfg.num_latents, cfg.irreps.dim) * 0.02)
+        self.cross, self.blocks = conventional_stack(cfg, cfg.irreps.dim, token_dim)
 
     def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> Encoded:
         tokens = self.sampler(pixel_tokens(self.backbone, images, intrinsics, cam_from_world))
         context = torch.cat([tokens.features, self.fourier_origin(tokens.origins), self.fourier_ray(tokens.rays)], dim=-1)
         x = self.latent_array.unsqueeze(0).expand(images.shape[0], -1, -1)
-        x = self.cross(x, context)
-        for block in self.blocks:
-            x = block(x)
-        return Encoded(latents=x, centre=tokens.centres.mean(dim=1))
+        return Encoded(latents=run_stack(self.cross, self.blocks, x, context), centre=tokens.centres.mean(dim=1))
+
+
+def _check_cloud(points: torch.Tensor, normals: torch.Tensor | None, expect_normals: bool) -> None:
+    if points.dim() != 3 or points.shape[-1] != 3:
+        raise ValueError(f"points: expected (B, N, 3), got {tuple(points.shape)}")
+    if expect_normals and normals is None:
+        raise ValueError("normals: this model was configured with points.normals: true; got a cloud without normals")
+
+
+class EPIOPointEncoder(nn.Module):
+    """EPIO on point clouds: tokens ``s ⊕ Y^l(p - p̄) ⊕ Y^1(n)`` where the invariant scalars ``s`` are
+    Gaussian bases of ``|p - p̄|`` (and ``n . (p - p̄)/|p - p̄|``); latents ``R'_0`` from the cloud's
+    :class:`PointMomentEmbedding`; the same attention stack as :class:`EPIOEncoder`. ``t̄`` is ``p̄``.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.irreps = cfg.irreps
+        enc, pts = cfg.encoding, cfg.points
+        self.embedding = PointEmbedding(orders=enc.sh_orders, radial=enc.radial, num_radial=enc.num_radial,
+                                        radial_max=enc.radial_max, normals=pts.normals)
+        self.register_buffer("radial_centres", torch.linspace(0.0, pts.radial_max, pts.radial_scalars), persistent=False)
+        self.radial_width = pts.radial_max / max(pts.radial_scalars - 1, 1)
+        scalars = pts.radial_scalars + int(pts.normals)
+        self.irreps_tokens = o3.Irreps(f"{scalars}x0e") + self.embedding.irreps_out
+        moments = PointMomentEmbedding(orders=enc.sh_orders, normals=pts.normals)
+        self.latents = EquivariantLatents(num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders, embedding=moments)
+        self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
+
+    def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
+        _check_cloud(points, normals, self.cfg.points.normals)
+        normals = normals if self.cfg.points.normals else None
+        centre = points.mean(dim=1)  # p̄ over the whole cloud (B, 3)
+        index = token_subset(points.shape[1], self.cfg.max_tokens, self.training, points.device)
+        if index is not None:
+            points, normals = points[:, index], None if normals is None else normals[:, index]
+        offsets = points - centre[:, None, :]
+        dist = offsets.norm(dim=-1, keepdim=True)
+        scalars = [torch.exp(-(((dist - self.radial_centres.to(dist)) / self.radial_width) ** 2))]
+        if normals is not None:
+            scalars.append((normals * offsets).sum(-1, keepdim=True) / torch.sqrt(dist * dist + 1e-12))
+        context = torch.cat([*scalars, self.embedding(offsets, normals)], dim=-1)
+        return Encoded(latents=run_stack(self.cross, self.blocks, self.latents(offsets, normals), context), centre=centre)
+
+
+class DefinePointEncoder(nn.Module):
+    """DeFiNe-style baseline on point clouds: tokens ``Fourier(p) ⊕ n`` in absolute world coordinates,
+    learned latents, conventional attention stack (not equivariant: the negative control)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.fourier_point, _ = absolute_fourier(cfg)
+        token_dim = self.fourier_point.output_dim(3) + 3 * int(cfg.points.normals)
+        self.latent_array = nn.Parameter(torch.randn(cfg.num_latents, cfg.irreps.dim) * 0.02)
+        self.cross, self.blocks = conventional_stack(cfg, cfg.irreps.dim, token_dim)
+
+    def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
+        _check_cloud(points, normals, self.cfg.points.normals)
+        centre = points.mean(dim=1)
+        index = token_subset(points.shape[1], self.cfg.max_tokens, self.training, points.device)
+        if index is not None:
+            points, normals = points[:, index], None if normals is None else normals[:, index]
+        context = torch.cat([self.fourier_point(points)] + ([normals] if self.cfg.points.normals else []), dim=-1)
+        x = self.latent_array.unsqueeze(0).expand(points.shape[0], -1, -1)
+        return Encoded(latents=run_stack(self.cross, self.blocks, x, context), centre=centre)

@@ -16,13 +16,17 @@ class EquivariantLatents(nn.Module):
     Type 0 is the learned ``R_0 (N_R, C_0)`` broadcast over the batch. Each type ``l > 0`` that the
     camera-rotation embedding also has is ``G_l``: an equivariant linear (weights ``(3, N_R C_l)``)
     of the embedding averaged over cameras, split per latent; other types start at zero.
+
+    ``embedding`` replaces the camera-rotation embedding by another global equivariant embedding
+    (any module with ``irreps_out`` returning ``(B, irreps_out.dim)``, e.g. a point cloud's
+    :class:`~equiperceiver.encodings.PointMomentEmbedding`); ``forward`` passes its arguments on.
     """
 
-    def __init__(self, *, num_latents: int, irreps: o3.Irreps, orders: list[int]):
+    def __init__(self, *, num_latents: int, irreps: o3.Irreps, orders: list[int], embedding: nn.Module | None = None):
         super().__init__()
         self.irreps_out = o3.Irreps(irreps)
         self.num_latents = num_latents
-        self.rotation_embedding = CameraRotationEmbedding(orders=orders)
+        self.rotation_embedding = embedding if embedding is not None else CameraRotationEmbedding(orders=orders)
         c0 = self.irreps_out[0].mul
         self.invariant = nn.Parameter(torch.randn(num_latents, c0) * 0.02)
         available = {ir for _, ir in self.rotation_embedding.irreps_out}
@@ -30,12 +34,14 @@ class EquivariantLatents(nn.Module):
         out = o3.Irreps([(num_latents * mul, ir) for mul, ir in self.geometric])
         self.linear = EquivariantLinear(self.rotation_embedding.irreps_out, out, bias=False) if self.geometric else None
 
-    def forward(self, world_from_cam_rotation: torch.Tensor) -> torch.Tensor:
-        b = world_from_cam_rotation.shape[0]
+    def forward(self, *geometry: torch.Tensor) -> torch.Tensor:
+        """``geometry``: the embedding's inputs (default: world_from_cam rotations ``(B, V, 3, 3)``)."""
+        reference = geometry[0]
+        b = reference.shape[0]
         n = self.num_latents
         blocks = {}
         if self.linear is not None:
-            g = self.linear(self.rotation_embedding(world_from_cam_rotation))  # (B, sum N_R C_l (2l+1))
+            g = self.linear(self.rotation_embedding(*geometry))  # (B, sum N_R C_l (2l+1))
             offset = 0
             for mul, ir in self.geometric:
                 size = n * mul * ir.dim
@@ -44,5 +50,5 @@ class EquivariantLatents(nn.Module):
                 offset += size
         parts = [self.invariant.unsqueeze(0).expand(b, n, -1)]
         for mul, ir in self.irreps_out[1:]:
-            parts.append(blocks[ir] if ir in blocks else world_from_cam_rotation.new_zeros(b, n, mul * ir.dim))
+            parts.append(blocks[ir] if ir in blocks else reference.new_zeros(b, n, mul * ir.dim))
         return torch.cat(parts, dim=-1)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from einops import rearrange
 
 from equiperceiver.geometry.cameras import pixel_rays
@@ -51,3 +52,18 @@ def pixel_tokens(backbone, images: torch.Tensor, intrinsics: torch.Tensor, cam_f
         origins=origins.reshape(b, -1, 3),
         centres=centres,
     )
+
+
+def image_query_dim(cfg) -> int:
+    """Width of one image query: ``C0 * query_pool^2`` (``cfg``: a ModelConfig)."""
+    return sum(cfg.backbone.widths) * cfg.decoder.query_pool**2
+
+
+def image_query_features(backbone, images: torch.Tensor, *, pool: int) -> torch.Tensor:
+    """``images (B, Q, 3, H, W)`` -> invariant ``(B, Q, C0 * pool^2)``: backbone features average-pooled to a
+    ``pool x pool`` grid (keeping coarse layout), flattened. No ray or pose enters."""
+    if images.dim() != 5 or images.shape[2] != 3:
+        raise ValueError(f"query images: expected (B, Q, 3, H, W), got {tuple(images.shape)}")
+    b, q = images.shape[:2]
+    feats = F.adaptive_avg_pool2d(backbone(images.flatten(0, 1)), pool)  # (B*Q, C, pool, pool)
+    return feats.reshape(b, q, -1)

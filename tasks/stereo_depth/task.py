@@ -5,20 +5,27 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from equiperceiver.data import Views
 from equiperceiver.data.cache import CachedDataset
 from equiperceiver.data.collate import collate_views
-from equiperceiver.data.files import write_png_atomic
-from equiperceiver.data.preview import colorize_depth
-from equiperceiver.geometry.cameras import camera_centers, rays_from_pixels
-from equiperceiver.geometry.depth import lookup, perturb_pose, sample_pixels, unproject_depth, z_per_range, zbuffer_depth
-from equiperceiver.geometry.se3 import invert_se3
-from equiperceiver.metrics import depth_metrics
-from equiperceiver.model import DepthHead, RayQueries, queries_for_cameras
+from equiperceiver.geometry.depth import perturb_pose, unproject_depth, zbuffer_depth
+from equiperceiver.model import DepthHead
 from equiperceiver.plugins import TaskSpec
+from equiperceiver.plugins.depth import (
+    constant_depth_metrics,
+    gt_at_pixels,
+    log_l1_per_sample,
+    median_training_depth,
+    per_image_depth_metrics,
+    predict_depth_maps,
+    sample_depth_rays,
+    stack_depth_rays,
+    valid_depth,
+    write_depth_previews,
+)
+from equiperceiver.plugins.seeding import keyed_generator
 
 from .config import StereoDepthConfig
 
@@ -39,11 +46,6 @@ class _PairDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index):
         return {"views": _stereo_views(self.base[index]), "index": index}
-
-
-def _generator(*keys: int) -> torch.Generator:
-    seed = int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1)[0])
-    return torch.Generator().manual_seed(seed)
 
 
 class StereoDepthTask:
@@ -90,21 +92,16 @@ class StereoDepthTask:
         return torch.stack(frames).to(views.cam_from_world)
 
     def _queries(self, views: Views, gens: list[torch.Generator]):
-        """Real and virtual query rays and their GT z-depth, weights and z/range factors, ``(B, Q)`` each."""
+        """Real and virtual query rays with their GT z-depth, weights and z/range factors, ``(B, Q)`` each."""
         cfg = self.cfg
         h, w = views.image_size
-        origins, directions, gt, weight, zfac = [], [], [], [], []
+        per_sample = []
         for b, gen in enumerate(gens):
-            o, d, g, wt, z = [], [], [], [], []
+            rays = []
             for v in range(views.num_views):
-                valid = views.mask[b, v] & (views.depth[b, v] > cfg.min_depth) & (views.depth[b, v] < cfg.max_depth)
-                px = sample_pixels(valid, cfg.train_queries, gen).to(views.images)
-                k, c2w = views.intrinsics[b, v], views.cam_from_world[b, v]
-                d.append(rays_from_pixels(px[None], k[None], c2w[None])[0])
-                o.append(camera_centers(c2w)[None].expand(len(px), 3))
-                g.append(lookup(views.depth[b, v] * valid, px))
-                wt.append(torch.ones(len(px), dtype=px.dtype, device=px.device))
-                z.append(z_per_range(px[None], k[None])[0])
+                valid = valid_depth(views.depth[b, v], views.mask[b, v], min_depth=cfg.min_depth, max_depth=cfg.max_depth)
+                rays.append(sample_depth_rays(views.depth[b, v], valid, views.intrinsics[b, v], views.cam_from_world[b, v],
+                                              count=cfg.train_queries, generator=gen))
             if cfg.virtual_views:
                 points = torch.cat([unproject_depth(views.depth[b, v], views.intrinsics[b, v], views.cam_from_world[b, v],
                                                     views.mask[b, v] & (views.depth[b, v] > 0)) for v in range(views.num_views)])
@@ -114,38 +111,24 @@ class StereoDepthTask:
                     c2w = perturb_pose(views.cam_from_world[b, i].double(), rotation_deg=cfg.virtual_rotation_deg,
                                        translation=cfg.virtual_translation, generator=gen).to(k)
                     zbuf = zbuffer_depth(points, k, c2w, h, w)
-                    valid = (zbuf > cfg.min_depth) & (zbuf < cfg.max_depth)
-                    px = sample_pixels(valid, cfg.virtual_queries, gen).to(k)
-                    d.append(rays_from_pixels(px[None], k[None], c2w[None])[0])
-                    o.append(camera_centers(c2w)[None].expand(len(px), 3))
-                    g.append(lookup(zbuf * valid, px))
-                    wt.append(torch.full((len(px),), cfg.virtual_weight, dtype=px.dtype, device=px.device))
-                    z.append(z_per_range(px[None], k[None])[0])
-            origins.append(torch.cat(o))
-            directions.append(torch.cat(d))
-            gt.append(torch.cat(g))
-            weight.append(torch.cat(wt))
-            zfac.append(torch.cat(z))
-        return RayQueries(torch.stack(origins), torch.stack(directions)), torch.stack(gt), torch.stack(weight), torch.stack(zfac)
+                    valid = valid_depth(zbuf, None, min_depth=cfg.min_depth, max_depth=cfg.max_depth)
+                    rays.append(sample_depth_rays(zbuf, valid, k, c2w, count=cfg.virtual_queries, generator=gen, weight=cfg.virtual_weight))
+            per_sample.append(rays)
+        return stack_depth_rays(per_sample)
 
     def training_loss(self, model, batch: dict, *, step: int):
         views: Views = batch["views"]
-        gens = [_generator(step, int(i)) for i in batch["index"]]
-        queries, gt, weight, zfac = self._queries(views, gens)
+        gens = [keyed_generator(step, int(i)) for i in batch["index"]]
+        queries, rays = self._queries(views, gens)
         if self.cfg.jitter:
             g = self._jitter(views, gens)
             views, queries = views.with_world_change(g), queries.with_world_change(g)
         out = model(views, queries)
-        depth = out.prediction[..., 0] * zfac
-        valid = (gt > self.cfg.min_depth) & (gt < self.cfg.max_depth)
-        err = (depth.clamp_min(1e-6).log() - gt.clamp_min(1e-6).log()).abs() * valid
-        real = weight == 1.0
+        real = rays.weight == 1.0
         # per sample: mean over real rays + virtual_weight x mean over virtual rays; then mean over samples
-        def mean_over(sel):
-            count = (valid & sel).sum(-1).clamp_min(1)
-            return (err * sel).sum(-1) / count
-        loss_real = mean_over(real)
-        loss_virtual = mean_over(~real) if self.cfg.virtual_views else torch.zeros_like(loss_real)
+        kw = dict(min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+        loss_real = log_l1_per_sample(out.prediction[..., 0], rays, real, **kw)
+        loss_virtual = log_l1_per_sample(out.prediction[..., 0], rays, ~real, **kw) if self.cfg.virtual_views else torch.zeros_like(loss_real)
         loss = (loss_real + self.cfg.virtual_weight * loss_virtual).mean()
         return loss, {"loss_real": float(loss_real.detach().mean()), "loss_virtual": float(loss_virtual.detach().mean())}
 
@@ -153,63 +136,29 @@ class StereoDepthTask:
     def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
         views: Views = batch["views"]
         h, w = views.image_size
-        queries, pixels = queries_for_cameras(views.intrinsics, views.cam_from_world, h, w, stride=self.cfg.eval_stride)
-        if new_from_old is not None:
-            g = new_from_old.to(views.cam_from_world)
-            views, queries = views.with_world_change(g), queries.with_world_change(g)
-        out = model(views, queries)
-        b, v, p, _ = pixels.shape
-        zfac = z_per_range(pixels, batch["views"].intrinsics)  # (B, V, P)
-        hs, ws = h // self.cfg.eval_stride, w // self.cfg.eval_stride
-        depth = (out.prediction[..., 0].view(b, v, p) * zfac).view(b, v, hs, ws)
-        gt = lookup(batch["views"].depth, pixels).view(b, v, hs, ws)
-        valid = lookup(batch["views"].mask.to(gt.dtype), pixels).view(b, v, hs, ws) > 0.5
-        return {"depth": depth, "gt": gt, "valid": valid, "frame": out.frame}
+        s = self.cfg.eval_stride
+        depth, pixels, frame = predict_depth_maps(model, views, views.intrinsics, views.cam_from_world, h, w, stride=s,
+                                                  new_from_old=new_from_old)
+        gt, valid = gt_at_pixels(views.depth, views.mask, pixels, h // s, w // s)
+        return {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
 
     def metrics(self, prediction: dict, batch: dict) -> list[dict]:
-        rows = []
-        for b in range(prediction["depth"].shape[0]):
-            for v in range(prediction["depth"].shape[1]):
-                rows.append(depth_metrics(prediction["depth"][b, v], prediction["gt"][b, v], prediction["valid"][b, v],
-                                          min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth))
-        return rows
+        return per_image_depth_metrics(prediction["depth"], prediction["gt"], prediction["valid"],
+                                       min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
 
     def train_statistics(self, dataset) -> dict:
-        values = []
-        for i in range(0, len(dataset), max(1, len(dataset) // 64)):
-            views = dataset[i]["views"]
-            d = views.depth[views.mask & (views.depth > self.cfg.min_depth) & (views.depth < self.cfg.max_depth)]
-            values.append(d[torch.randperm(len(d), generator=torch.Generator().manual_seed(i))[:4096]])
-        return {"median_depth": float(torch.cat(values).median())}
+        return {"median_depth": median_training_depth(dataset, lambda item: item["views"], min_depth=self.cfg.min_depth,
+                                                      max_depth=self.cfg.max_depth)}
 
     def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
         views = batch["views"]
-        const = torch.full_like(views.depth, train_statistics["median_depth"])
-        return [depth_metrics(const[b, v], views.depth[b, v], views.mask[b, v], min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
-                for b in range(views.depth.shape[0]) for v in range(views.depth.shape[1])]
+        return constant_depth_metrics(views.depth, views.mask, train_statistics["median_depth"],
+                                      min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
         """Per sample a PNG: rows = input views; columns = image | GT depth | predicted depth | abs. rel. error."""
-        out_dir = Path(out_dir)
-        paths = []
-        views = batch["views"]
-        s = self.cfg.eval_stride
-        for b in range(prediction["depth"].shape[0]):
-            rows = []
-            for v in range(prediction["depth"].shape[1]):
-                img = (views.images[b, v, :, s // 2 :: s, s // 2 :: s].permute(1, 2, 0).clamp(0, 1).cpu().numpy() * 255).astype(np.uint8)
-                gt = prediction["gt"][b, v].cpu().numpy()
-                pr = prediction["depth"][b, v].cpu().numpy()
-                valid = prediction["valid"][b, v].cpu().numpy() & (gt > 0)
-                lo, hi = (float(np.percentile(gt[valid], 2)), float(np.percentile(gt[valid], 98))) if valid.any() else (0.1, 10.0)
-                err = np.where(valid, np.abs(pr - gt) / np.maximum(gt, 1e-6), 0.0)
-                err_rgb = colorize_depth(err, valid=valid, vmin=0.0, vmax=0.5, cmap="magma")
-                rows.append(np.concatenate([img, colorize_depth(gt, valid=valid, vmin=lo, vmax=hi),
-                                            colorize_depth(pr, valid=np.ones_like(valid), vmin=lo, vmax=hi), err_rgb], axis=1))
-            path = out_dir / f"{prefix}_{b}.png"
-            write_png_atomic(path, np.concatenate(rows, axis=0))
-            paths.append(path)
-        return paths
+        return write_depth_previews(batch["views"].images, prediction["gt"], prediction["depth"], prediction["valid"], out_dir,
+                                    prefix=prefix, stride=self.cfg.eval_stride)
 
 
 TASK = TaskSpec(

@@ -1,0 +1,143 @@
+"""What depth-predicting task plugins share (stereo depth, novel-view depth): training rays sampled
+from posed GT depth maps, dense depth prediction for query cameras, the log-L1 loss, per-image
+metrics, the constant-depth reference predictor and PNG previews.
+
+The model predicts depth along each ray (range, invariant); tasks convert it to z-depth with the
+ray's ``z / range`` factor (:func:`~equiperceiver.geometry.depth.z_per_range`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from equiperceiver.data.files import write_png_atomic
+from equiperceiver.data.preview import colorize_depth
+from equiperceiver.geometry.cameras import camera_centers, rays_from_pixels
+from equiperceiver.geometry.depth import lookup, sample_pixels, z_per_range
+from equiperceiver.metrics import depth_metrics
+from equiperceiver.model.inputs import RayQueries, queries_for_cameras
+
+
+@dataclass
+class DepthRays:
+    """Rays of one camera with their GT: ``origins, directions (N, 3)`` world frame; ``gt (N,)`` z-depth
+    (0 where unknown); ``zfac (N,)`` z-depth per unit range; ``weight (N,)`` loss weight."""
+
+    origins: torch.Tensor
+    directions: torch.Tensor
+    gt: torch.Tensor
+    zfac: torch.Tensor
+    weight: torch.Tensor
+
+
+def valid_depth(depth: torch.Tensor, mask: torch.Tensor | None, *, min_depth: float, max_depth: float) -> torch.Tensor:
+    """Pixels with usable GT: ``mask & min_depth < depth < max_depth`` (any shape)."""
+    valid = (depth > min_depth) & (depth < max_depth)
+    return valid if mask is None else valid & mask
+
+
+def sample_depth_rays(depth: torch.Tensor, valid: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor,
+                      *, count: int, generator: torch.Generator, weight: float = 1.0) -> DepthRays:
+    """``count`` rays through random valid pixels of one camera: ``depth, valid (H, W)``, ``K (3, 3)``, ``(4, 4)``."""
+    px = sample_pixels(valid, count, generator).to(intrinsics)
+    k, pose = intrinsics[None], cam_from_world[None]
+    return DepthRays(
+        origins=camera_centers(cam_from_world)[None].expand(len(px), 3),
+        directions=rays_from_pixels(px[None], k, pose)[0],
+        gt=lookup(depth * valid, px),
+        zfac=z_per_range(px[None], k)[0],
+        weight=torch.full((len(px),), weight, dtype=px.dtype, device=px.device),
+    )
+
+
+def stack_depth_rays(per_sample: list[list[DepthRays]]) -> tuple[RayQueries, DepthRays]:
+    """Per sample a list of ray sets (same total count per sample) -> batched ``RayQueries (B, Q)`` and
+    a ``DepthRays`` of ``(B, Q)`` fields."""
+    cat = [{f: torch.cat([getattr(r, f) for r in rays]) for f in ("origins", "directions", "gt", "zfac", "weight")} for rays in per_sample]
+    batched = DepthRays(**{f: torch.stack([c[f] for c in cat]) for f in cat[0]})
+    return RayQueries(batched.origins, batched.directions), batched
+
+
+def log_l1_per_sample(range_pred: torch.Tensor, rays: DepthRays, select: torch.Tensor, *, min_depth: float, max_depth: float) -> torch.Tensor:
+    """Mean over the selected valid rays of ``|log z_pred - log z_gt|``, per sample: ``(B, Q)`` -> ``(B,)``.
+
+    ``range_pred (B, Q)`` is the model's depth along each ray; ``select (B, Q)`` bool picks the rays."""
+    depth = range_pred * rays.zfac
+    valid = (rays.gt > min_depth) & (rays.gt < max_depth) & select
+    err = (depth.clamp_min(1e-6).log() - rays.gt.clamp_min(1e-6).log()).abs() * valid
+    return err.sum(-1) / valid.sum(-1).clamp_min(1)
+
+
+def predict_depth_maps(model, inputs, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int, *,
+                       stride: int = 1, new_from_old: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Z-depth of every (strided) pixel of query cameras ``K (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)``.
+
+    ``inputs`` are the model's input views; with ``new_from_old (4, 4)`` inputs and query cameras are
+    first moved to that world frame. Returns ``depth (B, V, H/stride, W/stride)``, the pixels
+    ``(B, V, P, 2)`` and the model's canonical frame (or None).
+    """
+    queries, pixels = queries_for_cameras(intrinsics, cam_from_world, height, width, stride=stride)
+    if new_from_old is not None:
+        g = new_from_old.to(cam_from_world)
+        inputs, queries = inputs.with_world_change(g), queries.with_world_change(g)
+    out = model(inputs, queries)
+    b, v, p, _ = pixels.shape
+    depth = out.prediction[..., 0].view(b, v, p) * z_per_range(pixels, intrinsics)
+    return depth.view(b, v, height // stride, width // stride), pixels, out.frame
+
+
+def gt_at_pixels(depth: torch.Tensor, mask: torch.Tensor, pixels: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """GT z-depth and validity of ``depth, mask (B, V, H, W)`` at ``pixels (B, V, P, 2)``, as ``(B, V, height, width)`` maps."""
+    b, v = pixels.shape[:2]
+    gt = lookup(depth, pixels).view(b, v, height, width)
+    valid = lookup(mask.to(gt.dtype), pixels).view(b, v, height, width) > 0.5
+    return gt, valid
+
+
+def per_image_depth_metrics(depth: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, *, min_depth: float, max_depth: float) -> list[dict]:
+    """One metrics dict per image of ``(B, V, H, W)`` maps (see :func:`~equiperceiver.metrics.depth_metrics`)."""
+    return [depth_metrics(depth[b, v], gt[b, v], valid[b, v], min_depth=min_depth, max_depth=max_depth)
+            for b in range(depth.shape[0]) for v in range(depth.shape[1])]
+
+
+def median_training_depth(dataset, views_of, *, min_depth: float, max_depth: float, samples: int = 64) -> float:
+    """Median GT depth over up to ``samples`` items of ``dataset`` (``views_of(item) -> Views`` with depth and mask)."""
+    values = []
+    for i in range(0, len(dataset), max(1, len(dataset) // samples)):
+        views = views_of(dataset[i])
+        d = views.depth[valid_depth(views.depth, views.mask, min_depth=min_depth, max_depth=max_depth)]
+        values.append(d[torch.randperm(len(d), generator=torch.Generator().manual_seed(i))[:4096]])
+    return float(torch.cat(values).median())
+
+
+def constant_depth_metrics(gt: torch.Tensor, mask: torch.Tensor, value: float, *, min_depth: float, max_depth: float) -> list[dict]:
+    """Metrics of the constant predictor ``value`` on GT maps ``(B, V, H, W)``: the reference a model must beat."""
+    return per_image_depth_metrics(torch.full_like(gt, value), gt, mask, min_depth=min_depth, max_depth=max_depth)
+
+
+def write_depth_previews(images: torch.Tensor, gt: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, out_dir: Path, *,
+                         prefix: str, stride: int = 1) -> list[Path]:
+    """Per sample a PNG ``{prefix}_{b}.png``: one row per view, columns image | GT depth | predicted depth |
+    abs. rel. error. ``images (B, V, 3, H, W)``; depth maps ``(B, V, H/stride, W/stride)``."""
+    out_dir = Path(out_dir)
+    paths = []
+    s = stride
+    for b in range(depth.shape[0]):
+        rows = []
+        for v in range(depth.shape[1]):
+            img = (images[b, v, :, s // 2 :: s, s // 2 :: s].permute(1, 2, 0).clamp(0, 1).cpu().numpy() * 255).astype(np.uint8)
+            g, p = gt[b, v].cpu().numpy(), depth[b, v].cpu().numpy()
+            ok = valid[b, v].cpu().numpy() & (g > 0)
+            lo, hi = (float(np.percentile(g[ok], 2)), float(np.percentile(g[ok], 98))) if ok.any() else (0.1, 10.0)
+            err = np.where(ok, np.abs(p - g) / np.maximum(g, 1e-6), 0.0)
+            rows.append(np.concatenate([img, colorize_depth(g, valid=ok, vmin=lo, vmax=hi),
+                                        colorize_depth(p, valid=np.ones_like(ok), vmin=lo, vmax=hi),
+                                        colorize_depth(err, valid=ok, vmin=0.0, vmax=0.5, cmap="magma")], axis=1))
+        path = out_dir / f"{prefix}_{b}.png"
+        write_png_atomic(path, np.concatenate(rows, axis=0))
+        paths.append(path)
+    return paths
