@@ -8,11 +8,12 @@ from pathlib import Path
 import torch
 
 from equiperceiver.data import Views
-from equiperceiver.data.cache import CachedDataset
 from equiperceiver.data.collate import collate_views
 from equiperceiver.geometry.depth import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
 from equiperceiver.plugins import TaskSpec
+from equiperceiver.plugins.data import camera_sets
+from equiperceiver.plugins.jitter import camera_jitter
 from equiperceiver.plugins.depth import (
     constant_depth_metrics,
     gt_at_pixels,
@@ -57,20 +58,10 @@ class StereoDepthTask:
 
     # --- data -----------------------------------------------------------------------------------
     def build_dataset(self, split: str, source: str | None = None):
-        from equiperceiver.data.synthetic.dataset import SyntheticDataset, SyntheticFolderDataset
-        from equiperceiver.data.synthetic.generate import SynthConfig
-
         d = self.cfg.data
-        source = source or d.source
-        if source == "synthetic":
-            synth = SynthConfig(height=d.height, width=d.width, hfov_deg=d.hfov_deg)
-            if split == "train":
-                base = SyntheticDataset(config=synth, num_scenes=d.train_scenes, sets_per_scene=d.train_sets_per_scene, seed=d.seed)
-            else:
-                base = SyntheticDataset(config=synth, num_scenes=d.eval_scenes, sets_per_scene=d.eval_sets_per_scene, seed=d.eval_seed)
-            base = CachedDataset(base, description=f"render {split} data").fill()
-        else:
-            base = SyntheticFolderDataset(source, normals=False)
+        base = camera_sets(source=source or d.source, split=split, height=d.height, width=d.width, hfov_deg=d.hfov_deg,
+                           num_extra_views=0, train_scenes=d.train_scenes, train_sets_per_scene=d.train_sets_per_scene,
+                           eval_scenes=d.eval_scenes, eval_sets_per_scene=d.eval_sets_per_scene, seed=d.seed, eval_seed=d.eval_seed)
         return _PairDataset(base)
 
     def collate(self, samples: list[dict]) -> dict:
@@ -81,16 +72,6 @@ class StereoDepthTask:
         return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
 
     # --- training -------------------------------------------------------------------------------
-    def _jitter(self, views: Views, gens: list[torch.Generator]) -> torch.Tensor:
-        """CCJ: per sample, the world frame of a random input view, perturbed. ``(B, 4, 4)`` new_from_old."""
-        frames = []
-        for b, gen in enumerate(gens):
-            i = int(torch.randint(0, views.num_views, (), generator=gen))
-            moved = perturb_pose(views.cam_from_world[b, i].double(), rotation_deg=self.cfg.jitter_rotation_deg,
-                                 translation=self.cfg.jitter_translation, generator=gen)
-            frames.append(moved)  # new world = the perturbed camera's frame
-        return torch.stack(frames).to(views.cam_from_world)
-
     def _queries(self, views: Views, gens: list[torch.Generator]):
         """Real and virtual query rays with their GT z-depth, weights and z/range factors, ``(B, Q)`` each."""
         cfg = self.cfg
@@ -121,7 +102,7 @@ class StereoDepthTask:
         gens = [keyed_generator(step, int(i)) for i in batch["index"]]
         queries, rays = self._queries(views, gens)
         if self.cfg.jitter:
-            g = self._jitter(views, gens)
+            g = camera_jitter(views, gens, rotation_deg=self.cfg.jitter_rotation_deg, translation=self.cfg.jitter_translation)
             views, queries = views.with_world_change(g), queries.with_world_change(g)
         out = model(views, queries)
         real = rays.weight == 1.0

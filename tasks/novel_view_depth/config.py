@@ -1,0 +1,46 @@
+"""Typed config of the novel-view depth task (the ``task:`` section of a run config)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class NovelViewData:
+    """``source``: ``synthetic`` (generated rooms) or a folder written by ``equiperceiver synth`` with
+    ``--extra-views`` = ``num_extra_views``. Each camera set has ``2 + num_extra_views`` views: the
+    first ``num_inputs`` are the inputs, the LAST is the query (novel) camera, so runs with 2, 3 and
+    4 inputs on the same data predict the same target."""
+
+    source: str = "synthetic"
+    height: int = 64
+    width: int = 80
+    hfov_deg: float = 60.0
+    num_extra_views: int = 3
+    train_scenes: int = 40
+    train_sets_per_scene: int = 3
+    eval_scenes: int = 6
+    eval_sets_per_scene: int = 2
+    seed: int = 0
+    eval_seed: int = 200_000
+
+
+@dataclass
+class NovelViewDepthConfig:
+    data: NovelViewData = field(default_factory=NovelViewData)
+    num_inputs: int = 2  # input views (the paper: 2 to 4)
+    target_queries: int = 1024  # training rays of the query camera per sample
+    input_queries: int = 256  # training rays of each input view per sample (auxiliary)
+    input_weight: float = 0.2  # loss weight of the input-view rays
+    eval_stride: int = 1
+    min_depth: float = 0.1
+    max_depth: float = 10.0
+    # canonical camera jittering (DeFiNe's CCJ), for the non-equivariant baseline
+    jitter: bool = False
+    jitter_rotation_deg: float = 20.0
+    jitter_translation: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.num_inputs <= 1 + self.data.num_extra_views:
+            raise ValueError(f"num_inputs: expected 1..{1 + self.data.num_extra_views} (the last view of each set is the "
+                             f"query camera; data.num_extra_views = {self.data.num_extra_views}), got {self.num_inputs}")

@@ -1,0 +1,139 @@
+"""Novel-view depth: inputs ``num_inputs`` posed images; queries the rays of another camera (the last view
+of each synthetic camera set, never an input); output its metric depth per pixel.
+
+Loss: L1 on log z-depth over the query camera's rays, plus ``input_weight`` x the same over rays of
+the input views (auxiliary). Metrics, reference and previews are those of stereo depth, on the query
+camera only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from equiperceiver.data import Views
+from equiperceiver.data.collate import collate_views
+from equiperceiver.model import DepthHead
+from equiperceiver.plugins import TaskSpec
+from equiperceiver.plugins.data import camera_sets
+from equiperceiver.plugins.depth import (
+    constant_depth_metrics,
+    gt_at_pixels,
+    log_l1_per_sample,
+    median_training_depth,
+    per_image_depth_metrics,
+    predict_depth_maps,
+    sample_depth_rays,
+    stack_depth_rays,
+    valid_depth,
+    write_depth_previews,
+)
+from equiperceiver.plugins.jitter import camera_jitter
+from equiperceiver.plugins.seeding import keyed_generator
+
+from .config import NovelViewDepthConfig
+
+
+class _SplitDataset(torch.utils.data.Dataset):
+    """Camera sets split into ``inputs`` (views ``0 .. num_inputs-1``) and ``target`` (the last view)."""
+
+    def __init__(self, base, num_inputs: int):
+        self.base, self.num_inputs = base, num_inputs
+
+    def __len__(self):
+        return len(self.base)
+
+    def __getitem__(self, index):
+        views: Views = self.base[index]
+        if views.num_views < self.num_inputs + 1:
+            raise ValueError(f"camera set {index}: {views.num_views} views, need {self.num_inputs} inputs + 1 query camera")
+        keep = lambda v: Views(images=v.images, intrinsics=v.intrinsics, cam_from_world=v.cam_from_world, depth=v.depth, mask=v.mask,
+                               names=v.names)  # noqa: E731 - normals dropped
+        return {"views": keep(views.select(list(range(self.num_inputs)))), "target": keep(views.select([views.num_views - 1])),
+                "index": index}
+
+
+class NovelViewDepthTask:
+    output_kind = "invariant"
+    invariant_outputs = ("depth",)
+
+    def __init__(self, cfg: NovelViewDepthConfig):
+        self.cfg = cfg
+
+    def build_dataset(self, split: str, source: str | None = None):
+        d = self.cfg.data
+        base = camera_sets(source=source or d.source, split=split, height=d.height, width=d.width, hfov_deg=d.hfov_deg,
+                           num_extra_views=d.num_extra_views, train_scenes=d.train_scenes, train_sets_per_scene=d.train_sets_per_scene,
+                           eval_scenes=d.eval_scenes, eval_sets_per_scene=d.eval_sets_per_scene, seed=d.seed, eval_seed=d.eval_seed)
+        return _SplitDataset(base, self.cfg.num_inputs)
+
+    def collate(self, samples: list[dict]) -> dict:
+        return collate_views(samples)
+
+    def head_factory(self, width: int):
+        return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+
+    # --- training -------------------------------------------------------------------------------
+    def training_loss(self, model, batch: dict, *, step: int):
+        cfg = self.cfg
+        views, target = batch["views"], batch["target"]
+        gens = [keyed_generator(step, int(i)) for i in batch["index"]]
+        kw = dict(min_depth=cfg.min_depth, max_depth=cfg.max_depth)
+        per_sample = []
+        for b, gen in enumerate(gens):
+            rays = [sample_depth_rays(target.depth[b, 0], valid_depth(target.depth[b, 0], target.mask[b, 0], **kw), target.intrinsics[b, 0],
+                                      target.cam_from_world[b, 0], count=cfg.target_queries, generator=gen)]
+            if cfg.input_queries:
+                for v in range(views.num_views):
+                    valid = valid_depth(views.depth[b, v], views.mask[b, v], **kw)
+                    rays.append(sample_depth_rays(views.depth[b, v], valid, views.intrinsics[b, v], views.cam_from_world[b, v],
+                                                  count=cfg.input_queries, generator=gen, weight=cfg.input_weight))
+            per_sample.append(rays)
+        queries, rays = stack_depth_rays(per_sample)
+        if cfg.jitter:
+            g = camera_jitter(views, gens, rotation_deg=cfg.jitter_rotation_deg, translation=cfg.jitter_translation)
+            views, queries = views.with_world_change(g), queries.with_world_change(g)
+        range_pred = model(views, queries).prediction[..., 0]
+        is_target = torch.zeros_like(rays.weight, dtype=torch.bool)
+        is_target[:, : cfg.target_queries] = True
+        loss_target = log_l1_per_sample(range_pred, rays, is_target, **kw)
+        loss_inputs = log_l1_per_sample(range_pred, rays, ~is_target, **kw) if cfg.input_queries else torch.zeros_like(loss_target)
+        loss = (loss_target + cfg.input_weight * loss_inputs).mean()
+        return loss, {"loss_target": float(loss_target.detach().mean()), "loss_inputs": float(loss_inputs.detach().mean())}
+
+    # --- evaluation -----------------------------------------------------------------------------
+    def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
+        target: Views = batch["target"]
+        h, w = target.image_size
+        s = self.cfg.eval_stride
+        depth, pixels, frame = predict_depth_maps(model, batch["views"], target.intrinsics, target.cam_from_world, h, w, stride=s,
+                                                  new_from_old=new_from_old)
+        gt, valid = gt_at_pixels(target.depth, target.mask, pixels, h // s, w // s)
+        return {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
+
+    def metrics(self, prediction: dict, batch: dict) -> list[dict]:
+        return per_image_depth_metrics(prediction["depth"], prediction["gt"], prediction["valid"],
+                                       min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+
+    def train_statistics(self, dataset) -> dict:
+        return {"median_depth": median_training_depth(dataset, lambda item: item["target"], min_depth=self.cfg.min_depth,
+                                                      max_depth=self.cfg.max_depth)}
+
+    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
+        target = batch["target"]
+        return constant_depth_metrics(target.depth, target.mask, train_statistics["median_depth"],
+                                      min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+
+    def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
+        """Per sample a PNG of the query camera: its image (never seen by the model) | GT depth | predicted depth | abs. rel. error."""
+        return write_depth_previews(batch["target"].images, prediction["gt"], prediction["depth"], prediction["valid"], out_dir,
+                                    prefix=prefix, stride=self.cfg.eval_stride)
+
+
+TASK = TaskSpec(
+    name="novel_view_depth",
+    description="Novel-view depth: 2-4 posed images -> metric depth of every pixel of another camera (not an input)",
+    config_class=NovelViewDepthConfig,
+    build=NovelViewDepthTask,
+)
