@@ -1,7 +1,7 @@
 """The task-agnostic model core: EPIO (equivariant Perceiver IO) and the DeFiNe baseline."""
 
 from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, ModelConfig
-from equiperceiver.model.heads import DepthHead
+from equiperceiver.model.heads import DepthHead, PoseHead, pose_from_output
 from equiperceiver.model.inputs import FeatureQueries, ImageQueries, PointQueries, RayQueries, queries_for_cameras
 from equiperceiver.model.perceiver import ModelOutput, PerceiverIO, build_model, count_parameters
 
@@ -16,8 +16,10 @@ __all__ = [
     "ModelOutput",
     "PerceiverIO",
     "PointQueries",
+    "PoseHead",
     "RayQueries",
     "build_model",
     "count_parameters",
+    "pose_from_output",
     "queries_for_cameras",
 ]

@@ -15,8 +15,16 @@ from torch.utils.data import Dataset
 class Task(Protocol):
     """The object a :class:`TaskSpec` builds from its config. The run loop only calls these.
 
-    ``batch`` is whatever :meth:`collate` returns; it must carry the input views as ``batch["views"]``
-    (a batched :class:`~equiperceiver.data.Views`) so the core can change their world frame.
+    ``batch`` is whatever :meth:`collate` returns (image tasks carry their input views as
+    ``batch["views"]``, a batched :class:`~equiperceiver.data.Views`); the task itself moves inputs and
+    queries to another world frame in :meth:`predict`.
+
+    Optional members the run loop uses when present:
+
+    * ``apply_world_change(prediction, g) -> prediction`` (required for ``output_kind = "equivariant"``):
+      the prediction as it must read after the world frame changes by ``g (4, 4)``;
+    * ``aggregate_metrics(rows) -> dict``: how per-image metrics become one number each (default:
+      the mean; e.g. a pose task adds medians).
     """
 
     #: how the task's main outputs respond to a world-frame change ``g``: ``"invariant"`` (depth,

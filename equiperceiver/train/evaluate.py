@@ -38,6 +38,7 @@ def evaluate(task, model, dataset, *, cfg: EvalConfig, device: torch.device, tra
     per-frame means are kept under ``random_se3_per_frame``.
     """
     model.eval()
+    aggregate = getattr(task, "aggregate_metrics", None) or mean_metrics  # optional Task hook (e.g. medians)
     frames = random_frames(cfg)
     rows = {"dataset": [], "reference": []}
     per_frame = [[] for _ in frames]
@@ -55,13 +56,13 @@ def evaluate(task, model, dataset, *, cfg: EvalConfig, device: torch.device, tra
             per_frame[k] += task.metrics(task.predict(model, batch, new_from_old=g), batch)
         if preview_dir is not None and b < cfg.previews:
             previews += [str(p) for p in task.export(pred, batch, preview_dir, prefix=f"eval_{b:03d}")]
-    frame_means = [mean_metrics(r) for r in per_frame]
+    frame_means = [aggregate(r) for r in per_frame]
     random = {k: sum(m[k] for m in frame_means) / len(frame_means) for k in frame_means[0]} if frame_means else {}
     return {
-        "dataset": mean_metrics(rows["dataset"]),
+        "dataset": aggregate(rows["dataset"]),
         "random_se3": random,
         "random_se3_per_frame": frame_means,
-        "reference": mean_metrics(rows["reference"]),
+        "reference": aggregate(rows["reference"]),
         "num_images": len(rows["dataset"]),
         "previews": previews,
     }

@@ -49,11 +49,12 @@ def format_summary(name: str, model_kind: str, metrics: dict, *, steps: int, sec
     keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1"]
     keys = [k for k in keys if k in metrics["dataset"]] or sorted(metrics["dataset"])[:6]
     lines = [f"task {name}, model {model_kind}: {steps} steps in {seconds / 60:.1f} min, {metrics['num_images']} eval images"]
-    head = f"  {'':<28}" + "".join(f"{k:>11}" for k in keys)
+    widths = [max(11, len(k) + 2) for k in keys]
+    head = f"  {'':<28}" + "".join(f"{k:>{w}}" for k, w in zip(keys, widths))
     lines.append(head)
-    for label, section in (("model, dataset frame", "dataset"), ("model, random SE(3) frames", "random_se3"), ("reference (constant)", "reference")):
+    for label, section in (("model, dataset frame", "dataset"), ("model, random SE(3) frames", "random_se3"), ("reference", "reference")):
         row = metrics.get(section, {})
-        lines.append(f"  {label:<28}" + "".join(f"{row.get(k, float('nan')):>11.4f}" for k in keys))
+        lines.append(f"  {label:<28}" + "".join(f"{row.get(k, float('nan')):>{w}.4f}" for k, w in zip(keys, widths)))
     return "\n".join(lines)
 
 

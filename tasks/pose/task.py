@@ -1,0 +1,178 @@
+"""Pose: inputs ``num_inputs`` posed images; the query is one more image whose pose is unknown (its
+pooled backbone features only: no ray, no pose); output that camera's ``world_from_cam``.
+
+The head predicts ``(R̃, t̃)`` in EPIO's canonical frame; ``world_from_cam = (R R̃, R t̃ + t̄)``, so the
+output is SE(3)-equivariant: a world change ``g`` moves the predicted pose by exactly ``g``.
+Loss: ``|R_pred - R_gt|_F^2 + translation_weight * |c_pred - c_gt|``. Metrics: rotation error (deg)
+and camera-centre error (m), mean and median; reference: the mean input camera.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from equiperceiver.data import Views
+from equiperceiver.data.collate import collate_views
+from equiperceiver.data.files import write_png_atomic
+from equiperceiver.geometry.se3 import make_se3
+from equiperceiver.metrics import pose_errors, summarize_pose_errors
+from equiperceiver.model import ImageQueries, PoseHead, pose_from_output
+from equiperceiver.plugins import TaskSpec
+from equiperceiver.plugins.data import camera_sets
+from equiperceiver.plugins.jitter import camera_jitter
+from equiperceiver.plugins.seeding import keyed_generator
+
+from .config import PoseConfig
+
+
+def _posed(v: Views) -> Views:
+    return Views(images=v.images, intrinsics=v.intrinsics, cam_from_world=v.cam_from_world, names=v.names)
+
+
+class _PoseDataset(torch.utils.data.Dataset):
+    """``views``: the posed inputs; ``query``: the last view of the set (its pose is the target)."""
+
+    def __init__(self, base, num_inputs: int):
+        self.base, self.num_inputs = base, num_inputs
+
+    def __len__(self):
+        return len(self.base)
+
+    def __getitem__(self, index):
+        views: Views = self.base[index]
+        if views.num_views < self.num_inputs + 1:
+            raise ValueError(f"camera set {index}: {views.num_views} views, need {self.num_inputs} inputs + 1 unposed image")
+        return {"views": _posed(views.select(list(range(self.num_inputs)))), "query": _posed(views.select([views.num_views - 1])),
+                "index": index}
+
+
+def mean_camera(world_from_cam: torch.Tensor) -> torch.Tensor:
+    """The average of cameras ``(B, V, 4, 4)``: mean centre, rotation = the mean rotation matrix projected
+    onto SO(3) (chordal L2 mean). ``(B, 4, 4)``; moves with the world frame like any pose."""
+    u, _, vh = torch.linalg.svd(world_from_cam[..., :3, :3].mean(dim=1))
+    d = torch.ones(u.shape[:-1], dtype=u.dtype, device=u.device)
+    d[..., -1] = torch.linalg.det(u @ vh).sign()
+    return make_se3(u @ torch.diag_embed(d) @ vh, world_from_cam[..., :3, 3].mean(dim=1))
+
+
+class PoseTask:
+    output_kind = "equivariant"
+    invariant_outputs = ()
+    equivariant_outputs = ("world_from_cam",)
+
+    def __init__(self, cfg: PoseConfig):
+        self.cfg = cfg
+
+    def build_dataset(self, split: str, source: str | None = None):
+        d = self.cfg.data
+        base = camera_sets(source=source or d.source, split=split, height=d.height, width=d.width, hfov_deg=d.hfov_deg,
+                           num_extra_views=d.num_extra_views, train_scenes=d.train_scenes, train_sets_per_scene=d.train_sets_per_scene,
+                           eval_scenes=d.eval_scenes, eval_sets_per_scene=d.eval_sets_per_scene, seed=d.seed, eval_seed=d.eval_seed)
+        return _PoseDataset(base, self.cfg.num_inputs)
+
+    def collate(self, samples: list[dict]) -> dict:
+        return collate_views(samples)
+
+    def head_factory(self, width: int):
+        return PoseHead(width)
+
+    def _forward(self, model, views: Views, query: Views) -> torch.Tensor:
+        """Predicted ``world_from_cam (B, 4, 4)`` of the query image, in the frame of ``views``."""
+        out = model(views, ImageQueries(query.images))
+        return pose_from_output(out.prediction, out.frame, out.centre)[:, 0]
+
+    def training_loss(self, model, batch: dict, *, step: int):
+        views, query = batch["views"], batch["query"]
+        gt = query.world_from_cam[:, 0]
+        if self.cfg.jitter:
+            gens = [keyed_generator(step, int(i)) for i in batch["index"]]
+            g = camera_jitter(views, gens, rotation_deg=self.cfg.jitter_rotation_deg, translation=self.cfg.jitter_translation)
+            views, gt = views.with_world_change(g), g @ gt
+        pred = self._forward(model, views, query)
+        rot = (pred[:, :3, :3] - gt[:, :3, :3]).square().sum((-1, -2)).mean()
+        trans = (pred[:, :3, 3] - gt[:, :3, 3]).norm(dim=-1).mean()
+        return rot + self.cfg.translation_weight * trans, {"loss_rotation": float(rot.detach()), "loss_translation": float(trans.detach())}
+
+    def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
+        """Poses in the (possibly changed) world frame: predicted and GT query pose ``(B, 4, 4)``, input poses ``(B, V, 4, 4)``."""
+        views, gt = batch["views"], batch["query"].world_from_cam[:, 0]
+        if new_from_old is not None:
+            g = new_from_old.to(gt)
+            views, gt = views.with_world_change(g), g @ gt
+        return {"world_from_cam": self._forward(model, views, batch["query"]), "gt_world_from_cam": gt,
+                "inputs_world_from_cam": views.world_from_cam}
+
+    def apply_world_change(self, prediction: dict, g: torch.Tensor) -> dict:
+        """Every pose moves with the world: ``world_from_cam -> g @ world_from_cam``."""
+        out = dict(prediction)
+        for key in ("world_from_cam", "gt_world_from_cam"):
+            out[key] = g.to(prediction[key]) @ prediction[key]
+        out["inputs_world_from_cam"] = g.to(prediction["inputs_world_from_cam"]) @ prediction["inputs_world_from_cam"]
+        return out
+
+    def metrics(self, prediction: dict, batch: dict) -> list[dict]:
+        return pose_errors(prediction["world_from_cam"], prediction["gt_world_from_cam"])
+
+    def aggregate_metrics(self, rows: list[dict]) -> dict:
+        return summarize_pose_errors(rows)
+
+    def train_statistics(self, dataset) -> dict:
+        return {}
+
+    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
+        """The mean input camera as the guess (the unposed image's camera sees the same scene part)."""
+        return pose_errors(mean_camera(batch["views"].world_from_cam), batch["query"].world_from_cam[:, 0])
+
+    def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
+        """Per sample a PNG: the input images and the unposed image, above a 3D plot of the input cameras
+        (blue), the GT pose of the unposed image (green) and the prediction (red)."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        paths = []
+        views, query = batch["views"], batch["query"]
+        errors = self.metrics(prediction, batch)
+        for b in range(prediction["world_from_cam"].shape[0]):
+            n = views.num_views + 1
+            fig = plt.figure(figsize=(2.2 * max(n, 3), 5.2), dpi=80)
+            for i in range(n):
+                ax = fig.add_subplot(2, n, i + 1)
+                img = (views.images[b, i] if i < views.num_views else query.images[b, 0]).permute(1, 2, 0).clamp(0, 1).cpu().numpy()
+                ax.imshow(img)
+                ax.set_title(f"input {i}" if i < views.num_views else "unposed", fontsize=8)
+                ax.axis("off")
+            ax = fig.add_subplot(2, 1, 2, projection="3d")
+            poses = [(p, "tab:blue") for p in prediction["inputs_world_from_cam"][b]]
+            poses += [(prediction["gt_world_from_cam"][b], "tab:green"), (prediction["world_from_cam"][b], "tab:red")]
+            for pose, colour in poses:
+                c, z = pose[:3, 3].cpu().numpy(), pose[:3, 2].cpu().numpy()
+                ax.scatter(*c, color=colour, s=20)
+                ax.quiver(*c, *(0.3 * z), color=colour)
+            e = errors[b]
+            ax.set_title(f"rotation error {e['rotation_error_deg']:.1f} deg, centre error {e['translation_error']:.2f} m", fontsize=8)
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png")
+            plt.close(fig)
+            buf.seek(0)
+            from PIL import Image
+
+            with Image.open(buf) as im:
+                array = np.asarray(im.convert("RGB"))
+            path = Path(out_dir) / f"{prefix}_{b}.png"
+            write_png_atomic(path, array)
+            paths.append(path)
+        return paths
+
+
+TASK = TaskSpec(
+    name="pose",
+    description="Pose of an unposed image from N posed views: world_from_cam, SE(3)-equivariant (moves exactly with the world frame)",
+    config_class=PoseConfig,
+    build=PoseTask,
+)
