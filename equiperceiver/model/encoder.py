@@ -184,11 +184,13 @@ class EPIOPointEncoder(nn.Module):
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
         _check_cloud(points, normals, self.cfg.points.normals)
         normals = normals if self.cfg.points.normals else None
-        centre = points.mean(dim=1)  # p̄ over the whole cloud (B, 3)
+        # p̄ over the whole cloud (B, 3); centred in float64 so a far-away cloud loses no more precision than its input rounding
+        centre64 = points.double().mean(dim=1)
         index = token_subset(points.shape[1], self.cfg.max_tokens, self.training, points.device)
         if index is not None:
             points, normals = points[:, index], None if normals is None else normals[:, index]
-        offsets = points - centre[:, None, :]
+        offsets = (points.double() - centre64[:, None, :]).to(points.dtype)
+        centre = centre64.to(points.dtype)
         dist = offsets.norm(dim=-1, keepdim=True)
         scalars = [torch.exp(-(((dist - self.radial_centres.to(dist)) / self.radial_width) ** 2))]
         if normals is not None:

@@ -93,8 +93,9 @@ class PointQueries:
         return PointQueries(self.points @ g[:, :3, :3].transpose(1, 2) + g[:, None, :3, 3])
 
     def canonical(self, centre: torch.Tensor, frame: torch.Tensor) -> "PointQueries":
-        """``R^T (x - t̄)``."""
-        return PointQueries((self.points - centre[:, None, :]) @ frame)
+        """``R^T (x - t̄)`` (the difference in float64: far from the origin it loses only the inputs' rounding)."""
+        offsets = (self.points.double() - centre.double()[:, None, :]).to(self.points.dtype)
+        return PointQueries(offsets @ frame)
 
 
 @dataclass

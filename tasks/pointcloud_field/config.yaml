@@ -1,0 +1,43 @@
+# Default run of tasks/pointcloud_field: EPIO on point clouds (tokens Y^l(p - p̄) + normals as type 1),
+# queries 3D points, output occupancy; generated trimesh primitives; about 5 minutes on 2 cores.
+# `model=define` gives the non-equivariant baseline (Fourier features of absolute coordinates).
+model:
+  preset: epio
+  inputs: points
+  points: {normals: true, radial_scalars: 8, radial_max: 1.0}
+  decoder: {query: points}
+  max_tokens: 0
+train:
+  steps: 1200
+  batch_size: 8
+  lr: 5.0e-4
+  checkpoint_every: 400
+  max_minutes: 4
+eval:
+  random_frames: 2
+  batch_size: 4
+  previews: 1
+task:
+  data:
+    train_shapes: 256
+    eval_shapes: 24
+  cloud_points: 512
+  train_queries: 1024
+  grid: 32
+presets:
+  smoke:
+    model:
+      num_latents: 8
+      hidden_irreps: "16x0e+8x1o+8x2e+8x4e+8x8e"
+      num_self_attention: 1
+      decoder: {width: 32}
+    train: {steps: 3, batch_size: 2, checkpoint_every: 2, max_minutes: 0}
+    eval: {random_frames: 2, batch_size: 2, previews: 1}
+    task:
+      data: {train_shapes: 4, eval_shapes: 2}
+      cloud_points: 128
+      query_pool: 512
+      train_queries: 128
+      eval_queries: 512
+      grid: 12
+      surface_samples: 1024
