@@ -78,7 +78,7 @@ def random_views_and_queries(
 
 
 def world_frame_check(model, views, queries, *, trials: int = 3, translation_scale: float = 2.0, generator: torch.Generator | None = None) -> dict:
-    """Apply ``trials`` random SE(3) world-frame changes ``g`` to every input and query camera.
+    """Apply ``trials`` random SE(3) world-frame changes ``g`` to the inputs (views or point cloud) and the queries.
 
     Returns ``{"max_rel_change": max_g |f(g x) - f(x)| / |f(x)|, "frame_error": max_g |R(g x) - g R(x)|}``
     (``frame_error`` is None for models without a canonical frame).
@@ -90,7 +90,8 @@ def world_frame_check(model, views, queries, *, trials: int = 3, translation_sca
         ref = model(views, queries)
         worst, frame_err = 0.0, None if ref.frame is None else 0.0
         for _ in range(trials):
-            g = random_se3(translation_scale=translation_scale, dtype=views.images.dtype, generator=generator)
+            dtype = views.images.dtype if hasattr(views, "images") else views.points.dtype  # Views or PointCloud inputs
+            g = random_se3(translation_scale=translation_scale, dtype=dtype, generator=generator)
             out = model(views.with_world_change(g), queries.with_world_change(g))
             worst = max(worst, relative_change(ref.prediction, out.prediction))
             if ref.frame is not None:

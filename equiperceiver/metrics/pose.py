@@ -39,7 +39,7 @@ def summarize_pose_errors(rows: list[dict[str, float]]) -> dict[str, float]:
     for key in POSE_METRICS:
         values = torch.tensor([r[key] for r in rows], dtype=torch.float64)
         out[key] = float(values.mean())
-        out[f"{key}_median"] = float(values.median())
+        out[f"{key}_median"] = float(values.quantile(0.5))  # the midpoint for an even count
     rot = torch.tensor([r["rotation_error_deg"] for r in rows], dtype=torch.float64)
     trans = torch.tensor([r["translation_error"] for r in rows], dtype=torch.float64)
     out["within_5deg_25cm"] = float(((rot < 5) & (trans < 0.25)).double().mean())

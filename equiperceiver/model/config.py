@@ -61,7 +61,12 @@ class PointInputConfig:
     """Point-cloud inputs (``ModelConfig.inputs: points``). EPIO tokens: ``Y^l(p - p̄)`` for the
     encoding's ``sh_orders`` (its ``radial`` treatment) plus ``Y^1(n)`` for normals, with invariant
     scalars (Gaussian bases of ``|p - p̄|``, and ``n . (p - p̄)/|p - p̄|`` with normals). DeFiNe tokens:
-    Fourier features of absolute ``p`` (and raw normals)."""
+    Fourier features of absolute ``p`` (and raw normals).
+
+    Without normals and with ``encoding.radial: power`` every token has ONE type-1 channel, so at
+    initialisation all type-1 latents are nearly parallel and the canonical frame is close to
+    degenerate (measured: invariance to 1e-7 in float64 instead of 1e-12); use ``radial: basis``
+    (``num_radial`` type-1 channels) for clouds without normals."""
 
     normals: bool = True
     radial_scalars: int = 8

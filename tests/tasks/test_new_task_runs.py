@@ -1,0 +1,60 @@
+"""The novel-view depth, pose and point-cloud field tasks end to end on their smoke presets through the
+CLI (``equiperceiver run``, in process): every run-folder artefact, and metrics that mean what they say."""
+
+import json
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from equiperceiver.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+COMMON = ["config.yaml", "metrics.json", "summary.txt", "checkpoint/model.safetensors", "checkpoint/config.yaml", "checkpoint/trainer.pt"]
+
+
+def _run(task: str, out: Path, *overrides: str) -> dict:
+    assert main(["run", str(ROOT / "tasks" / task), "--preset", "smoke", "--out", str(out), "--quiet", *overrides]) == 0
+    for rel in COMMON:
+        assert (out / rel).is_file(), rel
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_novel_view_depth_smoke(tmp_path):
+    metrics = _run("novel_view_depth", tmp_path / "run")
+    assert metrics["steps"] == 3 and metrics["num_images"] == 2  # one query camera per camera set
+    for section in ("dataset", "random_se3", "reference"):
+        assert {"abs_rel", "rmse", "a1", "abs_rel_median_scaled"} <= set(metrics[section])
+    assert metrics["dataset"]["abs_rel"] == pytest.approx(metrics["random_se3"]["abs_rel"], rel=1e-4)
+    pngs = sorted((tmp_path / "run" / "previews").glob("*.png"))
+    with Image.open(pngs[0]) as im:
+        assert im.size == (4 * 32, 32)  # query camera: image | GT | prediction | error
+
+
+def test_pose_smoke(tmp_path):
+    metrics = _run("pose", tmp_path / "run")
+    names = {"rotation_error_deg", "rotation_error_deg_median", "translation_error", "translation_error_median"}
+    for section in ("dataset", "random_se3", "reference"):
+        assert names <= set(metrics[section]), section
+    assert 0 <= metrics["dataset"]["rotation_error_deg"] <= 180
+    # errors are frame-independent and EPIO's pose moves with the frame: the same numbers in random frames
+    for k in names:
+        assert metrics["dataset"][k] == pytest.approx(metrics["random_se3"][k], rel=1e-3, abs=1e-3)
+    assert list((tmp_path / "run" / "previews").glob("*.png"))
+
+
+def test_pointcloud_field_smoke(tmp_path):
+    metrics = _run("pointcloud_field", tmp_path / "run", "train.steps=4")
+    for section in ("dataset", "random_se3", "reference"):
+        assert {"iou", "chamfer_l1", "accuracy", "mesh_empty"} <= set(metrics[section])
+    assert 0 <= metrics["dataset"]["iou"] <= 1
+    assert metrics["dataset"]["iou"] == pytest.approx(metrics["random_se3"]["iou"], abs=0.02)  # float32 flips at the threshold
+    # the ball reference is a real shape guess: positive IoU, finite Chamfer
+    assert metrics["reference"]["iou"] > 0.2 and metrics["reference"]["chamfer_l1"] < 0.5
+    previews = tmp_path / "run" / "previews"
+    assert list(previews.glob("*.png"))
+    for ply in previews.glob("*.ply"):
+        import open3d as o3d
+
+        assert len(o3d.io.read_triangle_mesh(str(ply)).triangles) > 0
