@@ -25,13 +25,15 @@ from equiperceiver.model.inputs import RayQueries, queries_for_cameras
 @dataclass
 class DepthRays:
     """Rays of one camera with their GT: ``origins, directions (N, 3)`` world frame; ``gt (N,)`` z-depth
-    (0 where unknown); ``zfac (N,)`` z-depth per unit range; ``weight (N,)`` loss weight."""
+    (0 where unknown); ``zfac (N,)`` z-depth per unit range; ``weight (N,)`` loss weight; ``pixels (N, 2)``
+    the pixel centres they pass through (to look up other per-pixel GT)."""
 
     origins: torch.Tensor
     directions: torch.Tensor
     gt: torch.Tensor
     zfac: torch.Tensor
     weight: torch.Tensor
+    pixels: torch.Tensor
 
 
 def valid_depth(depth: torch.Tensor, mask: torch.Tensor | None, *, min_depth: float, max_depth: float) -> torch.Tensor:
@@ -51,13 +53,14 @@ def sample_depth_rays(depth: torch.Tensor, valid: torch.Tensor, intrinsics: torc
         gt=lookup(depth * valid, px),
         zfac=z_per_range(px[None], k)[0],
         weight=torch.full((len(px),), weight, dtype=px.dtype, device=px.device),
+        pixels=px,
     )
 
 
 def stack_depth_rays(per_sample: list[list[DepthRays]]) -> tuple[RayQueries, DepthRays]:
     """Per sample a list of ray sets (same total count per sample) -> batched ``RayQueries (B, Q)`` and
     a ``DepthRays`` of ``(B, Q)`` fields."""
-    cat = [{f: torch.cat([getattr(r, f) for r in rays]) for f in ("origins", "directions", "gt", "zfac", "weight")} for rays in per_sample]
+    cat = [{f: torch.cat([getattr(r, f) for r in rays]) for f in ("origins", "directions", "gt", "zfac", "weight", "pixels")} for rays in per_sample]
     batched = DepthRays(**{f: torch.stack([c[f] for c in cat]) for f in cat[0]})
     return RayQueries(batched.origins, batched.directions), batched
 
