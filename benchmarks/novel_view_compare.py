@@ -32,13 +32,13 @@ BUDGET = ["train.steps=150", "train.max_minutes=1.5", "train.batch_size=4", "tra
 
 
 def table(results: dict, views: list[int], key: str = "abs_rel") -> str:
-    lines = [f"| model | " + " | ".join(f"{n} views" for n in views) + " |", "|" + "---|" * (1 + len(views))]
+    lines = ["| model | " + " | ".join(f"{n} views" for n in views) + " |", "|" + "---|" * (1 + len(views))]
     for name in MODELS:
         lines.append(f"| {name} | " + " | ".join(f"{results[(name, n)]['dataset'][key]:.3f}" for n in views) + " |")
     lines.append("| EPIO, random SE(3) frames | " + " | ".join(f"{results[('EPIO', n)]['random_se3'][key]:.3f}" for n in views) + " |")
     lines.append("| DeFiNe, random SE(3) frames | " + " | ".join(f"{results[('DeFiNe', n)]['random_se3'][key]:.3f}" for n in views) + " |")
     ref = results[("EPIO", views[0])]["reference"][key]
-    lines.append(f"| constant depth (train median) | " + " | ".join(f"{ref:.3f}" for _ in views) + " |")
+    lines.append("| constant depth (train median) | " + " | ".join(f"{ref:.3f}" for _ in views) + " |")
     return "\n".join(lines)
 
 

@@ -4,27 +4,47 @@ a folder written by ``equiperceiver synth``."""
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from typing import Literal
 
 from torch.utils.data import Dataset
 
 
-def camera_sets(*, source: str, split: Literal["train", "eval"], height: int, width: int, hfov_deg: float,
-                num_extra_views: int, train_scenes: int, train_sets_per_scene: int, eval_scenes: int,
-                eval_sets_per_scene: int, seed: int, eval_seed: int) -> Dataset:
-    """Items are :class:`~equiperceiver.data.Views` of ``2 + num_extra_views`` views (0, 1: the stereo pair).
+@dataclass
+class CameraSetData:
+    """The ``task.data`` section of image tasks. ``source``: ``synthetic`` (generated rooms) or a folder
+    written by ``equiperceiver synth`` (with ``--extra-views`` >= ``num_extra_views``). Camera sets
+    have ``2 + num_extra_views`` views; views 0 and 1 are the stereo pair."""
 
-    ``source="synthetic"``: ``train_scenes x train_sets_per_scene`` sets from ``seed`` (or the eval
-    counts from ``eval_seed``), rendered once and kept in memory; the same arguments in the same
-    process return the same dataset object (benchmarks running several models share the renders).
-    Otherwise ``source`` is a dataset folder (``equiperceiver synth``), read without normals.
+    source: str = "synthetic"
+    height: int = 64
+    width: int = 80
+    hfov_deg: float = 60.0
+    num_extra_views: int = 0
+    train_scenes: int = 40
+    train_sets_per_scene: int = 3
+    eval_scenes: int = 6
+    eval_sets_per_scene: int = 2
+    seed: int = 0
+    eval_seed: int = 100_000
+
+
+def camera_sets(data: CameraSetData, split: Literal["train", "eval"], source: str | None = None, *, normals: bool = False) -> Dataset:
+    """Items are :class:`~equiperceiver.data.Views` of ``2 + data.num_extra_views`` views.
+
+    ``synthetic``: ``train_scenes x train_sets_per_scene`` sets from ``seed`` (or the eval counts from
+    ``eval_seed``), rendered once and kept in memory; the same arguments in the same process return
+    the same dataset object (benchmarks running several models share the renders). Otherwise the
+    source (``source`` overrides ``data.source``) is a dataset folder, read with ``normals`` or without.
     """
+    source = source or data.source
     if source != "synthetic":
         from equiperceiver.data.synthetic.dataset import SyntheticFolderDataset
 
-        return SyntheticFolderDataset(source, normals=False)
-    scenes, sets, s = (train_scenes, train_sets_per_scene, seed) if split == "train" else (eval_scenes, eval_sets_per_scene, eval_seed)
-    return _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, s, split)
+        return SyntheticFolderDataset(source, normals=normals)
+    d = data
+    scenes, sets, s = (d.train_scenes, d.train_sets_per_scene, d.seed) if split == "train" else (d.eval_scenes, d.eval_sets_per_scene, d.eval_seed)
+    return _rendered(d.height, d.width, d.hfov_deg, d.num_extra_views, scenes, sets, s, split)
 
 
 @functools.lru_cache(maxsize=8)

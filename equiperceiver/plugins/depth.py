@@ -144,3 +144,30 @@ def write_depth_previews(images: torch.Tensor, gt: torch.Tensor, depth: torch.Te
         write_png_atomic(path, np.concatenate(rows, axis=0))
         paths.append(path)
     return paths
+
+
+class DepthTaskEvaluation:
+    """The evaluation half of a depth task, for tasks whose :meth:`predict` returns ``depth``, ``gt`` and
+    ``valid`` maps ``(B, V, h, w)``: per-image metrics, training statistics, the constant-depth
+    reference and previews. A task mixes it in and says which views hold the GT with
+    ``depth_target(item_or_batch) -> Views``; its ``cfg`` has ``min_depth``, ``max_depth``, ``eval_stride``."""
+
+    def depth_target(self, item_or_batch: dict):
+        raise NotImplementedError
+
+    def metrics(self, prediction: dict, batch: dict) -> list[dict]:
+        return per_image_depth_metrics(prediction["depth"], prediction["gt"], prediction["valid"],
+                                       min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+
+    def train_statistics(self, dataset) -> dict:
+        return {"median_depth": median_training_depth(dataset, self.depth_target, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)}
+
+    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
+        target = self.depth_target(batch)
+        return constant_depth_metrics(target.depth, target.mask, train_statistics["median_depth"],
+                                      min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+
+    def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
+        """Per sample a PNG: one row per GT view; columns image | GT depth | predicted depth | abs. rel. error."""
+        return write_depth_previews(self.depth_target(batch).images, prediction["gt"], prediction["depth"], prediction["valid"], out_dir,
+                                    prefix=prefix, stride=self.cfg.eval_stride)

@@ -4,24 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from equiperceiver.plugins.data import CameraSetData
+
 
 @dataclass
-class NovelViewData:
-    """``source``: ``synthetic`` (generated rooms) or a folder written by ``equiperceiver synth`` with
-    ``--extra-views`` = ``num_extra_views``. Each camera set has ``2 + num_extra_views`` views: the
-    first ``num_inputs`` are the inputs, the LAST is the query (novel) camera, so runs with 2, 3 and
-    4 inputs on the same data predict the same target."""
+class NovelViewData(CameraSetData):
+    """Camera sets of ``2 + num_extra_views`` views: the first ``num_inputs`` are the inputs, the LAST
+    is the query (novel) camera, so runs with 2, 3 and 4 inputs on the same data predict the same target."""
 
-    source: str = "synthetic"
-    height: int = 64
-    width: int = 80
-    hfov_deg: float = 60.0
     num_extra_views: int = 3
-    train_scenes: int = 40
-    train_sets_per_scene: int = 3
-    eval_scenes: int = 6
-    eval_sets_per_scene: int = 2
-    seed: int = 0
     eval_seed: int = 200_000
 
 

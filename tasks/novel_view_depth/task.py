@@ -8,7 +8,6 @@ camera only.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import torch
 
@@ -18,16 +17,13 @@ from equiperceiver.model import DepthHead
 from equiperceiver.plugins import TaskSpec
 from equiperceiver.plugins.data import camera_sets
 from equiperceiver.plugins.depth import (
-    constant_depth_metrics,
+    DepthTaskEvaluation,
     gt_at_pixels,
     log_l1_per_sample,
-    median_training_depth,
-    per_image_depth_metrics,
     predict_depth_maps,
     sample_depth_rays,
     stack_depth_rays,
     valid_depth,
-    write_depth_previews,
 )
 from equiperceiver.plugins.jitter import camera_jitter
 from equiperceiver.plugins.seeding import keyed_generator
@@ -54,7 +50,7 @@ class _SplitDataset(torch.utils.data.Dataset):
                 "index": index}
 
 
-class NovelViewDepthTask:
+class NovelViewDepthTask(DepthTaskEvaluation):
     output_kind = "invariant"
     invariant_outputs = ("depth",)
 
@@ -62,10 +58,7 @@ class NovelViewDepthTask:
         self.cfg = cfg
 
     def build_dataset(self, split: str, source: str | None = None):
-        d = self.cfg.data
-        base = camera_sets(source=source or d.source, split=split, height=d.height, width=d.width, hfov_deg=d.hfov_deg,
-                           num_extra_views=d.num_extra_views, train_scenes=d.train_scenes, train_sets_per_scene=d.train_sets_per_scene,
-                           eval_scenes=d.eval_scenes, eval_sets_per_scene=d.eval_sets_per_scene, seed=d.seed, eval_seed=d.eval_seed)
+        base = camera_sets(self.cfg.data, split, source)
         return _SplitDataset(base, self.cfg.num_inputs)
 
     def collate(self, samples: list[dict]) -> dict:
@@ -112,23 +105,9 @@ class NovelViewDepthTask:
         gt, valid = gt_at_pixels(target.depth, target.mask, pixels, h // s, w // s)
         return {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
 
-    def metrics(self, prediction: dict, batch: dict) -> list[dict]:
-        return per_image_depth_metrics(prediction["depth"], prediction["gt"], prediction["valid"],
-                                       min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
-
-    def train_statistics(self, dataset) -> dict:
-        return {"median_depth": median_training_depth(dataset, lambda item: item["target"], min_depth=self.cfg.min_depth,
-                                                      max_depth=self.cfg.max_depth)}
-
-    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
-        target = batch["target"]
-        return constant_depth_metrics(target.depth, target.mask, train_statistics["median_depth"],
-                                      min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
-
-    def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
-        """Per sample a PNG of the query camera: its image (never seen by the model) | GT depth | predicted depth | abs. rel. error."""
-        return write_depth_previews(batch["target"].images, prediction["gt"], prediction["depth"], prediction["valid"], out_dir,
-                                    prefix=prefix, stride=self.cfg.eval_stride)
+    def depth_target(self, item: dict) -> Views:
+        """The views whose depth is predicted and scored: the query camera (never an input)."""
+        return item["target"]
 
 
 TASK = TaskSpec(

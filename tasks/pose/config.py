@@ -4,23 +4,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from equiperceiver.plugins.data import CameraSetData
+
 
 @dataclass
-class PoseData:
-    """``source``: ``synthetic`` or a folder written by ``equiperceiver synth --extra-views E`` with
-    ``E >= num_inputs - 1``. Views ``0 .. num_inputs-1`` of each camera set are the posed inputs;
+class PoseData(CameraSetData):
+    """Camera sets of ``2 + num_extra_views`` views: views ``0 .. num_inputs-1`` are the posed inputs;
     the LAST view is the image whose pose is predicted."""
 
-    source: str = "synthetic"
-    height: int = 64
-    width: int = 80
-    hfov_deg: float = 60.0
     num_extra_views: int = 1
     train_scenes: int = 60
     train_sets_per_scene: int = 4
     eval_scenes: int = 8
-    eval_sets_per_scene: int = 2
-    seed: int = 0
     eval_seed: int = 300_000
 
 

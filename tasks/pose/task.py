@@ -68,10 +68,7 @@ class PoseTask:
         self.cfg = cfg
 
     def build_dataset(self, split: str, source: str | None = None):
-        d = self.cfg.data
-        base = camera_sets(source=source or d.source, split=split, height=d.height, width=d.width, hfov_deg=d.hfov_deg,
-                           num_extra_views=d.num_extra_views, train_scenes=d.train_scenes, train_sets_per_scene=d.train_sets_per_scene,
-                           eval_scenes=d.eval_scenes, eval_sets_per_scene=d.eval_sets_per_scene, seed=d.seed, eval_seed=d.eval_seed)
+        base = camera_sets(self.cfg.data, split, source)
         return _PoseDataset(base, self.cfg.num_inputs)
 
     def collate(self, samples: list[dict]) -> dict:

@@ -4,22 +4,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from equiperceiver.plugins.data import CameraSetData
+
 
 @dataclass
-class StereoData:
-    """``source``: ``synthetic`` (generated with the built-in renderer) or a folder written by
-    ``equiperceiver synth``; views 0 and 1 of each camera set are the stereo pair."""
+class StereoData(CameraSetData):
+    """Views 0 and 1 of each camera set are the stereo pair."""
 
-    source: str = "synthetic"
     height: int = 96
     width: int = 128
-    hfov_deg: float = 60.0
     train_scenes: int = 60
     train_sets_per_scene: int = 4
-    eval_scenes: int = 6
-    eval_sets_per_scene: int = 2
-    seed: int = 0
-    eval_seed: int = 100_000
 
 
 @dataclass

@@ -19,7 +19,7 @@ from equiperceiver.data.files import write_png_atomic
 from equiperceiver.geometry.depth import lookup
 from equiperceiver.model import queries_for_cameras
 from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.data import camera_sets
+from equiperceiver.plugins.data import CameraSetData, camera_sets
 from equiperceiver.plugins.depth import sample_depth_rays, stack_depth_rays
 from equiperceiver.plugins.seeding import keyed_generator
 
@@ -78,9 +78,9 @@ class NormalsTask:
 
     def build_dataset(self, split, source=None):
         c = self.cfg
-        return _Pairs(camera_sets(source=source or "synthetic", split=split, height=c.height, width=c.width, hfov_deg=60.0, num_extra_views=0,
-                                  train_scenes=c.train_scenes, train_sets_per_scene=c.train_sets_per_scene, eval_scenes=c.eval_scenes,
-                                  eval_sets_per_scene=c.eval_sets_per_scene, seed=c.seed, eval_seed=c.eval_seed))
+        data = CameraSetData(height=c.height, width=c.width, train_scenes=c.train_scenes, train_sets_per_scene=c.train_sets_per_scene,
+                             eval_scenes=c.eval_scenes, eval_sets_per_scene=c.eval_sets_per_scene, seed=c.seed, eval_seed=c.eval_seed)
+        return _Pairs(camera_sets(data, split, source, normals=True))
 
     def collate(self, samples):
         return collate_views(samples)
