@@ -56,3 +56,35 @@ def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, spli
     synth = SynthConfig(height=height, width=width, hfov_deg=hfov_deg, num_extra_views=num_extra_views)
     base = SyntheticDataset(config=synth, num_scenes=scenes, sets_per_scene=sets, seed=seed)
     return CachedDataset(base, description=f"render {split} data").fill()
+
+
+def check_num_inputs(num_inputs: int, data: CameraSetData, *, target: str) -> None:
+    """Raise unless ``1 <= num_inputs <= 1 + data.num_extra_views`` (the last view of a set is the ``target``)."""
+    if not 1 <= num_inputs <= 1 + data.num_extra_views:
+        raise ValueError(f"num_inputs: expected 1..{1 + data.num_extra_views} (the last view of each set is the {target}; "
+                         f"data.num_extra_views = {data.num_extra_views}), got {num_inputs}")
+
+
+class InputsAndTarget(Dataset):
+    """Camera sets split into ``{"views": views 0 .. num_inputs-1, "target": the last view, "index": i}``.
+
+    ``depth=False`` drops depth and mask (e.g. when only the target's pose is GT); normals are dropped."""
+
+    def __init__(self, base: Dataset, num_inputs: int, *, depth: bool = True):
+        self.base, self.num_inputs, self.depth = base, num_inputs, depth
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def _keep(self, views):
+        from equiperceiver.data.views import Views
+
+        return Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world, names=views.names,
+                     depth=views.depth if self.depth else None, mask=views.mask if self.depth else None)
+
+    def __getitem__(self, index: int) -> dict:
+        views = self.base[index]
+        if views.num_views < self.num_inputs + 1:
+            raise ValueError(f"camera set {index}: {views.num_views} views, need {self.num_inputs} inputs + 1 target view")
+        return {"views": self._keep(views.select(list(range(self.num_inputs)))), "target": self._keep(views.select([views.num_views - 1])),
+                "index": index}

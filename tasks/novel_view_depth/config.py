@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from equiperceiver.plugins.data import CameraSetData
+from equiperceiver.plugins.data import CameraSetData, check_num_inputs
 
 
 @dataclass
@@ -32,6 +32,4 @@ class NovelViewDepthConfig:
     jitter_translation: float = 0.5
 
     def __post_init__(self) -> None:
-        if not 1 <= self.num_inputs <= 1 + self.data.num_extra_views:
-            raise ValueError(f"num_inputs: expected 1..{1 + self.data.num_extra_views} (the last view of each set is the "
-                             f"query camera; data.num_extra_views = {self.data.num_extra_views}), got {self.num_inputs}")
+        check_num_inputs(self.num_inputs, self.data, target="query (novel) camera")

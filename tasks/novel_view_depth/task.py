@@ -15,7 +15,7 @@ from equiperceiver.data import Views
 from equiperceiver.data.collate import collate_views
 from equiperceiver.model import DepthHead
 from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.data import camera_sets
+from equiperceiver.plugins.data import InputsAndTarget, camera_sets
 from equiperceiver.plugins.depth import (
     DepthTaskEvaluation,
     gt_at_pixels,
@@ -31,25 +31,6 @@ from equiperceiver.plugins.seeding import keyed_generator
 from .config import NovelViewDepthConfig
 
 
-class _SplitDataset(torch.utils.data.Dataset):
-    """Camera sets split into ``inputs`` (views ``0 .. num_inputs-1``) and ``target`` (the last view)."""
-
-    def __init__(self, base, num_inputs: int):
-        self.base, self.num_inputs = base, num_inputs
-
-    def __len__(self):
-        return len(self.base)
-
-    def __getitem__(self, index):
-        views: Views = self.base[index]
-        if views.num_views < self.num_inputs + 1:
-            raise ValueError(f"camera set {index}: {views.num_views} views, need {self.num_inputs} inputs + 1 query camera")
-        keep = lambda v: Views(images=v.images, intrinsics=v.intrinsics, cam_from_world=v.cam_from_world, depth=v.depth, mask=v.mask,
-                               names=v.names)  # noqa: E731 - normals dropped
-        return {"views": keep(views.select(list(range(self.num_inputs)))), "target": keep(views.select([views.num_views - 1])),
-                "index": index}
-
-
 class NovelViewDepthTask(DepthTaskEvaluation):
     output_kind = "invariant"
     invariant_outputs = ("depth",)
@@ -59,7 +40,7 @@ class NovelViewDepthTask(DepthTaskEvaluation):
 
     def build_dataset(self, split: str, source: str | None = None):
         base = camera_sets(self.cfg.data, split, source)
-        return _SplitDataset(base, self.cfg.num_inputs)
+        return InputsAndTarget(base, self.cfg.num_inputs)
 
     def collate(self, samples: list[dict]) -> dict:
         return collate_views(samples)

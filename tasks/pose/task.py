@@ -22,32 +22,11 @@ from equiperceiver.geometry.se3 import make_se3
 from equiperceiver.metrics import pose_errors, summarize_pose_errors
 from equiperceiver.model import ImageQueries, PoseHead, pose_from_output
 from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.data import camera_sets
+from equiperceiver.plugins.data import InputsAndTarget, camera_sets
 from equiperceiver.plugins.jitter import camera_jitter
 from equiperceiver.plugins.seeding import keyed_generator
 
 from .config import PoseConfig
-
-
-def _posed(v: Views) -> Views:
-    return Views(images=v.images, intrinsics=v.intrinsics, cam_from_world=v.cam_from_world, names=v.names)
-
-
-class _PoseDataset(torch.utils.data.Dataset):
-    """``views``: the posed inputs; ``query``: the last view of the set (its pose is the target)."""
-
-    def __init__(self, base, num_inputs: int):
-        self.base, self.num_inputs = base, num_inputs
-
-    def __len__(self):
-        return len(self.base)
-
-    def __getitem__(self, index):
-        views: Views = self.base[index]
-        if views.num_views < self.num_inputs + 1:
-            raise ValueError(f"camera set {index}: {views.num_views} views, need {self.num_inputs} inputs + 1 unposed image")
-        return {"views": _posed(views.select(list(range(self.num_inputs)))), "query": _posed(views.select([views.num_views - 1])),
-                "index": index}
 
 
 def mean_camera(world_from_cam: torch.Tensor) -> torch.Tensor:
@@ -69,7 +48,7 @@ class PoseTask:
 
     def build_dataset(self, split: str, source: str | None = None):
         base = camera_sets(self.cfg.data, split, source)
-        return _PoseDataset(base, self.cfg.num_inputs)
+        return InputsAndTarget(base, self.cfg.num_inputs, depth=False)
 
     def collate(self, samples: list[dict]) -> dict:
         return collate_views(samples)
@@ -83,7 +62,7 @@ class PoseTask:
         return pose_from_output(out.prediction, out.frame, out.centre)[:, 0]
 
     def training_loss(self, model, batch: dict, *, step: int):
-        views, query = batch["views"], batch["query"]
+        views, query = batch["views"], batch["target"]
         gt = query.world_from_cam[:, 0]
         if self.cfg.jitter:
             gens = [keyed_generator(step, int(i)) for i in batch["index"]]
@@ -96,11 +75,11 @@ class PoseTask:
 
     def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
         """Poses in the (possibly changed) world frame: predicted and GT query pose ``(B, 4, 4)``, input poses ``(B, V, 4, 4)``."""
-        views, gt = batch["views"], batch["query"].world_from_cam[:, 0]
+        views, gt = batch["views"], batch["target"].world_from_cam[:, 0]
         if new_from_old is not None:
             g = new_from_old.to(gt)
             views, gt = views.with_world_change(g), g @ gt
-        return {"world_from_cam": self._forward(model, views, batch["query"]), "gt_world_from_cam": gt,
+        return {"world_from_cam": self._forward(model, views, batch["target"]), "gt_world_from_cam": gt,
                 "inputs_world_from_cam": views.world_from_cam}
 
     def apply_world_change(self, prediction: dict, g: torch.Tensor) -> dict:
@@ -122,7 +101,7 @@ class PoseTask:
 
     def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
         """The mean input camera as the guess (the unposed image's camera sees the same scene part)."""
-        return pose_errors(mean_camera(batch["views"].world_from_cam), batch["query"].world_from_cam[:, 0])
+        return pose_errors(mean_camera(batch["views"].world_from_cam), batch["target"].world_from_cam[:, 0])
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
         """Per sample a PNG: the input images and the unposed image, above a 3D plot of the input cameras
@@ -133,7 +112,7 @@ class PoseTask:
         import matplotlib.pyplot as plt
 
         paths = []
-        views, query = batch["views"], batch["query"]
+        views, query = batch["views"], batch["target"]
         errors = self.metrics(prediction, batch)
         for b in range(prediction["world_from_cam"].shape[0]):
             n = views.num_views + 1
