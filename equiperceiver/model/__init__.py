@@ -1,8 +1,8 @@
 """The task-agnostic model core: EPIO (equivariant Perceiver IO) and the DeFiNe baseline."""
 
 from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, ModelConfig
-from equiperceiver.model.heads import DepthHead
-from equiperceiver.model.inputs import RayQueries, queries_for_cameras
+from equiperceiver.model.heads import DepthHead, PoseHead, pose_from_output
+from equiperceiver.model.inputs import FeatureQueries, ImageQueries, PointQueries, RayQueries, queries_for_cameras
 from equiperceiver.model.perceiver import ModelOutput, PerceiverIO, build_model, count_parameters
 
 __all__ = [
@@ -11,10 +11,15 @@ __all__ = [
     "DepthHead",
     "EncodingConfig",
     "ModelConfig",
+    "FeatureQueries",
+    "ImageQueries",
     "ModelOutput",
     "PerceiverIO",
+    "PointQueries",
+    "PoseHead",
     "RayQueries",
     "build_model",
     "count_parameters",
+    "pose_from_output",
     "queries_for_cameras",
 ]

@@ -4,24 +4,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from equiperceiver.plugins.data import CameraSetData
+
 
 @dataclass
-class StereoData:
-    """``source`` (training) and ``eval_source``: ``synthetic`` (generated with the built-in renderer,
-    training and evaluation scenes from different seeds) or a folder written by ``equiperceiver synth``;
-    views 0 and 1 of each camera set are the stereo pair."""
+class StereoData(CameraSetData):
+    """Views 0 and 1 of each camera set are the stereo pair. ``equiperceiver eval --data`` also accepts
+    ``scannet:DIR`` and ``tum:DIR`` recordings (pairs chosen by pose distance)."""
 
-    source: str = "synthetic"
-    eval_source: str = "synthetic"
     height: int = 96
     width: int = 128
-    hfov_deg: float = 60.0
     train_scenes: int = 150
     train_sets_per_scene: int = 6
     eval_scenes: int = 10
-    eval_sets_per_scene: int = 2
-    seed: int = 0
-    eval_seed: int = 100_000
 
 
 @dataclass

@@ -1,0 +1,98 @@
+"""Camera-set datasets for image task plugins: generated synthetic rooms (rendered once per process) or
+a folder written by ``equiperceiver synth``."""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Literal
+
+from torch.utils.data import Dataset
+
+
+@dataclass
+class CameraSetData:
+    """The ``task.data`` section of image tasks. ``source`` (training) and ``eval_source``: ``synthetic``
+    (generated rooms; training and evaluation scenes from different seeds) or a folder written by
+    ``equiperceiver synth`` (with ``--extra-views`` >= ``num_extra_views``). Camera sets have
+    ``2 + num_extra_views`` views; views 0 and 1 are the stereo pair."""
+
+    source: str = "synthetic"
+    eval_source: str = "synthetic"
+    height: int = 64
+    width: int = 80
+    hfov_deg: float = 60.0
+    num_extra_views: int = 0
+    train_scenes: int = 40
+    train_sets_per_scene: int = 3
+    eval_scenes: int = 6
+    eval_sets_per_scene: int = 2
+    seed: int = 0
+    eval_seed: int = 100_000
+
+
+def camera_sets(data: CameraSetData, split: Literal["train", "eval"], source: str | None = None, *, normals: bool = False) -> Dataset:
+    """Items are :class:`~equiperceiver.data.Views` of ``2 + data.num_extra_views`` views.
+
+    ``synthetic``: ``train_scenes x train_sets_per_scene`` sets from ``seed`` (or the eval counts from
+    ``eval_seed``), rendered once and kept in memory; the same arguments in the same process return
+    the same dataset object (benchmarks running several models share the renders). Otherwise the
+    source (``source`` overrides ``data.source``) is a dataset folder, read with ``normals`` or without.
+    """
+    source = source or (data.source if split == "train" else data.eval_source)
+    if source != "synthetic":
+        return _read(source, normals, split)
+    d = data
+    scenes, sets, s = (d.train_scenes, d.train_sets_per_scene, d.seed) if split == "train" else (d.eval_scenes, d.eval_sets_per_scene, d.eval_seed)
+    return _rendered(d.height, d.width, d.hfov_deg, d.num_extra_views, scenes, sets, s, split)
+
+
+@functools.lru_cache(maxsize=8)
+def _read(source, normals, split):
+    from equiperceiver.data.cache import CachedDataset
+    from equiperceiver.data.synthetic.dataset import SyntheticFolderDataset
+
+    return CachedDataset(SyntheticFolderDataset(source, normals=normals), description=f"read {split} data").fill()
+
+
+@functools.lru_cache(maxsize=8)
+def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, split):
+    from equiperceiver.data.cache import CachedDataset
+    from equiperceiver.data.synthetic.dataset import SyntheticDataset
+    from equiperceiver.data.synthetic.generate import SynthConfig
+
+    synth = SynthConfig(height=height, width=width, hfov_deg=hfov_deg, num_extra_views=num_extra_views)
+    base = SyntheticDataset(config=synth, num_scenes=scenes, sets_per_scene=sets, seed=seed)
+    return CachedDataset(base, description=f"render {split} data").fill()
+
+
+def check_num_inputs(num_inputs: int, data: CameraSetData, *, target: str) -> None:
+    """Raise unless ``1 <= num_inputs <= 1 + data.num_extra_views`` (the last view of a set is the ``target``)."""
+    if not 1 <= num_inputs <= 1 + data.num_extra_views:
+        raise ValueError(f"num_inputs: expected 1..{1 + data.num_extra_views} (the last view of each set is the {target}; "
+                         f"data.num_extra_views = {data.num_extra_views}), got {num_inputs}")
+
+
+class InputsAndTarget(Dataset):
+    """Camera sets split into ``{"views": views 0 .. num_inputs-1, "target": the last view, "index": i}``.
+
+    ``depth=False`` drops depth and mask (e.g. when only the target's pose is GT); normals are dropped."""
+
+    def __init__(self, base: Dataset, num_inputs: int, *, depth: bool = True):
+        self.base, self.num_inputs, self.depth = base, num_inputs, depth
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def _keep(self, views):
+        from equiperceiver.data.views import Views
+
+        return Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world, names=views.names,
+                     depth=views.depth if self.depth else None, mask=views.mask if self.depth else None)
+
+    def __getitem__(self, index: int) -> dict:
+        views = self.base[index]
+        if views.num_views < self.num_inputs + 1:
+            raise ValueError(f"camera set {index}: {views.num_views} views, need {self.num_inputs} inputs + 1 target view")
+        return {"views": self._keep(views.select(list(range(self.num_inputs)))), "target": self._keep(views.select([views.num_views - 1])),
+                "index": index}

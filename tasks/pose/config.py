@@ -1,0 +1,33 @@
+"""Typed config of the pose task (the ``task:`` section of a run config)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from equiperceiver.plugins.data import CameraSetData, check_num_inputs
+
+
+@dataclass
+class PoseData(CameraSetData):
+    """Camera sets of ``2 + num_extra_views`` views: views ``0 .. num_inputs-1`` are the posed inputs;
+    the LAST view is the image whose pose is predicted."""
+
+    num_extra_views: int = 1
+    train_scenes: int = 60
+    train_sets_per_scene: int = 4
+    eval_scenes: int = 8
+    eval_seed: int = 300_000
+
+
+@dataclass
+class PoseConfig:
+    data: PoseData = field(default_factory=PoseData)
+    num_inputs: int = 2
+    translation_weight: float = 1.0  # loss = |R_pred - R_gt|_F^2 + translation_weight * |c_pred - c_gt|
+    # canonical camera jittering (DeFiNe's CCJ), for the non-equivariant baseline
+    jitter: bool = False
+    jitter_rotation_deg: float = 20.0
+    jitter_translation: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_num_inputs(self.num_inputs, self.data, target="unposed image")
