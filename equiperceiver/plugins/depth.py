@@ -150,10 +150,20 @@ class DepthTaskEvaluation:
     """The evaluation half of a depth task, for tasks whose :meth:`predict` returns ``depth``, ``gt`` and
     ``valid`` maps ``(B, V, h, w)``: per-image metrics, training statistics, the constant-depth
     reference and previews. A task mixes it in and says which views hold the GT with
-    ``depth_target(item_or_batch) -> Views``; its ``cfg`` has ``min_depth``, ``max_depth``, ``eval_stride``."""
+    ``depth_target(item_or_batch) -> Views``; its ``cfg`` has ``min_depth``, ``max_depth``, ``eval_stride``.
+    The default :meth:`predict` decodes those cameras' pixels from the input views ``batch["views"]``."""
 
     def depth_target(self, item_or_batch: dict):
         raise NotImplementedError
+
+    def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
+        target = self.depth_target(batch)
+        h, w = target.image_size
+        s = self.cfg.eval_stride
+        depth, pixels, frame = predict_depth_maps(model, batch["views"], target.intrinsics, target.cam_from_world, h, w, stride=s,
+                                                  new_from_old=new_from_old)
+        gt, valid = gt_at_pixels(target.depth, target.mask, pixels, h // s, w // s)
+        return {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
 
     def metrics(self, prediction: dict, batch: dict) -> list[dict]:
         return per_image_depth_metrics(prediction["depth"], prediction["gt"], prediction["valid"],

@@ -18,9 +18,7 @@ from equiperceiver.plugins import TaskSpec
 from equiperceiver.plugins.data import InputsAndTarget, camera_sets
 from equiperceiver.plugins.depth import (
     DepthTaskEvaluation,
-    gt_at_pixels,
     log_l1_per_sample,
-    predict_depth_maps,
     sample_depth_rays,
     stack_depth_rays,
     valid_depth,
@@ -77,15 +75,6 @@ class NovelViewDepthTask(DepthTaskEvaluation):
         return loss, {"loss_target": float(loss_target.detach().mean()), "loss_inputs": float(loss_inputs.detach().mean())}
 
     # --- evaluation -----------------------------------------------------------------------------
-    def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
-        target: Views = batch["target"]
-        h, w = target.image_size
-        s = self.cfg.eval_stride
-        depth, pixels, frame = predict_depth_maps(model, batch["views"], target.intrinsics, target.cam_from_world, h, w, stride=s,
-                                                  new_from_old=new_from_old)
-        gt, valid = gt_at_pixels(target.depth, target.mask, pixels, h // s, w // s)
-        return {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
-
     def depth_target(self, item: dict) -> Views:
         """The views whose depth is predicted and scored: the query camera (never an input)."""
         return item["target"]

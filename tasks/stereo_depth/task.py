@@ -15,9 +15,7 @@ from equiperceiver.plugins.data import camera_sets
 from equiperceiver.plugins.jitter import camera_jitter
 from equiperceiver.plugins.depth import (
     DepthTaskEvaluation,
-    gt_at_pixels,
     log_l1_per_sample,
-    predict_depth_maps,
     sample_depth_rays,
     stack_depth_rays,
     valid_depth,
@@ -107,15 +105,6 @@ class StereoDepthTask(DepthTaskEvaluation):
         return loss, {"loss_real": float(loss_real.detach().mean()), "loss_virtual": float(loss_virtual.detach().mean())}
 
     # --- evaluation -----------------------------------------------------------------------------
-    def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
-        views: Views = batch["views"]
-        h, w = views.image_size
-        s = self.cfg.eval_stride
-        depth, pixels, frame = predict_depth_maps(model, views, views.intrinsics, views.cam_from_world, h, w, stride=s,
-                                                  new_from_old=new_from_old)
-        gt, valid = gt_at_pixels(views.depth, views.mask, pixels, h // s, w // s)
-        return {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
-
     def depth_target(self, item: dict) -> Views:
         """The views whose depth is predicted and scored: the input views themselves."""
         return item["views"]
