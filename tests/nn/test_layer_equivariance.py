@@ -65,7 +65,7 @@ def test_cross_attention_between_different_irreps(dtype, tol):
         dh, dt = HIDDEN.D_from_matrix(g), TOKENS.D_from_matrix(g)
         ref = block(x, ctx) @ dh.T
         out = block(x @ dh.T, ctx @ dt.T)
-        worst = max(worst, float((ref - out).abs().max() / ref.abs().max()))
+        worst = max(worst, float((ref - out).abs().max().detach() / ref.abs().max().detach()))
     assert worst <= tol
 
 
