@@ -79,7 +79,8 @@ def test_decoder_variant_attention_without_scalar_qk(dtype, tol):
     dq, dh = queries.D_from_matrix(g), HIDDEN.D_from_matrix(g)
     xq, xk = queries.randn(2, 9, -1), HIDDEN.randn(2, 6, -1)
     ref = attn(xq, xk) @ dh.T
-    assert float((attn(xq @ dq.T, xk @ dh.T) - ref).abs().max() / ref.abs().max()) <= tol
+    with torch.no_grad():
+        assert float((attn(xq @ dq.T, xk @ dh.T) - ref).abs().max() / ref.abs().max()) <= tol
 
 
 # ---- negative controls: the same check fails for layers that mix the components of a vector -----
