@@ -43,8 +43,13 @@ def tsdf_mesh(images: np.ndarray, depths: np.ndarray, intrinsics: np.ndarray, ca
         colour = o3d.t.geometry.Image(core.Tensor(np.ascontiguousarray(images[i], dtype=np.float32)))
         k = core.Tensor(open3d_intrinsics(intrinsics[i]), core.float64)
         pose = core.Tensor(np.asarray(cam_from_world[i], dtype=np.float64), core.float64)
-        coords = grid.compute_unique_block_coordinates(depth, k, pose, depth_scale=1.0, depth_max=depth_max,
-                                                       trunc_voxel_multiplier=TRUNCATION_VOXELS)
+        try:
+            coords = grid.compute_unique_block_coordinates(depth, k, pose, depth_scale=1.0, depth_max=depth_max,
+                                                           trunc_voxel_multiplier=TRUNCATION_VOXELS)
+        except RuntimeError as err:  # Open3D aborts when a view's few kept depths touch no voxel block
+            if "No block is touched" not in str(err):
+                raise
+            continue
         grid.integrate(coords, depth, colour, k, pose, depth_scale=1.0, depth_max=depth_max,
                        trunc_voxel_multiplier=TRUNCATION_VOXELS)
         if progress is not None:
