@@ -75,6 +75,18 @@ def log_l1_per_sample(range_pred: torch.Tensor, rays: DepthRays, select: torch.T
     return err.sum(-1) / valid.sum(-1).clamp_min(1)
 
 
+def two_part_log_l1(range_pred: torch.Tensor, rays: DepthRays, primary: torch.Tensor, *, secondary_weight: float,
+                    min_depth: float, max_depth: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The depth tasks' loss: per sample, the mean log-L1 over the ``primary (B, Q)`` rays plus
+    ``secondary_weight`` x the mean over the others (0 when there are none), then the mean over samples.
+
+    Returns ``(loss, primary (B,), secondary (B,))``."""
+    kw = dict(min_depth=min_depth, max_depth=max_depth)
+    first = log_l1_per_sample(range_pred, rays, primary, **kw)
+    second = log_l1_per_sample(range_pred, rays, ~primary, **kw) if bool((~primary).any()) else torch.zeros_like(first)
+    return (first + secondary_weight * second).mean(), first, second
+
+
 def predict_depth_maps(model, inputs, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int, *,
                        stride: int = 1, new_from_old: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Z-depth of every (strided) pixel of query cameras ``K (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)``.

@@ -18,7 +18,7 @@ from equiperceiver.plugins import TaskSpec
 from equiperceiver.plugins.data import InputsAndTarget, camera_sets
 from equiperceiver.plugins.depth import (
     DepthTaskEvaluation,
-    log_l1_per_sample,
+    two_part_log_l1,
     sample_depth_rays,
     stack_depth_rays,
     valid_depth,
@@ -69,9 +69,7 @@ class NovelViewDepthTask(DepthTaskEvaluation):
         range_pred = model(views, queries).prediction[..., 0]
         is_target = torch.zeros_like(rays.weight, dtype=torch.bool)
         is_target[:, : cfg.target_queries] = True
-        loss_target = log_l1_per_sample(range_pred, rays, is_target, **kw)
-        loss_inputs = log_l1_per_sample(range_pred, rays, ~is_target, **kw) if cfg.input_queries else torch.zeros_like(loss_target)
-        loss = (loss_target + cfg.input_weight * loss_inputs).mean()
+        loss, loss_target, loss_inputs = two_part_log_l1(range_pred, rays, is_target, secondary_weight=cfg.input_weight, **kw)
         return loss, {"loss_target": float(loss_target.detach().mean()), "loss_inputs": float(loss_inputs.detach().mean())}
 
     # --- evaluation -----------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from equiperceiver.plugins.data import camera_sets
 from equiperceiver.plugins.jitter import camera_jitter
 from equiperceiver.plugins.depth import (
     DepthTaskEvaluation,
-    log_l1_per_sample,
+    two_part_log_l1,
     sample_depth_rays,
     stack_depth_rays,
     valid_depth,
@@ -138,12 +138,9 @@ class StereoDepthTask(DepthTaskEvaluation):
             g = camera_jitter(views, gens, rotation_deg=self.cfg.jitter_rotation_deg, translation=self.cfg.jitter_translation)
             views, queries = views.with_world_change(g), queries.with_world_change(g)
         out = model(views, queries)
-        real = rays.weight == 1.0
         # per sample: mean over real rays + virtual_weight x mean over virtual rays; then mean over samples
-        kw = dict(min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
-        loss_real = log_l1_per_sample(out.prediction[..., 0], rays, real, **kw)
-        loss_virtual = log_l1_per_sample(out.prediction[..., 0], rays, ~real, **kw) if self.cfg.virtual_views else torch.zeros_like(loss_real)
-        loss = (loss_real + self.cfg.virtual_weight * loss_virtual).mean()
+        loss, loss_real, loss_virtual = two_part_log_l1(out.prediction[..., 0], rays, rays.weight == 1.0, secondary_weight=self.cfg.virtual_weight,
+                                                        min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
         return loss, {"loss_real": float(loss_real.detach().mean()), "loss_virtual": float(loss_virtual.detach().mean())}
 
     # --- evaluation -----------------------------------------------------------------------------
