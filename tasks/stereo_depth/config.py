@@ -10,7 +10,8 @@ from equiperceiver.plugins.data import CameraSetData
 @dataclass
 class StereoData(CameraSetData):
     """Views 0 and 1 of each camera set are the stereo pair. ``equiperceiver eval --data`` also accepts
-    ``scannet:DIR`` and ``tum:DIR`` recordings (pairs chosen by pose distance)."""
+    ``scannet:DIR`` and ``tum:DIR`` recordings (pairs chosen by pose distance) and ``colmap:MODEL_DIR``
+    (a COLMAP model with GT or COLMAP dense depth; pairs by co-visibility)."""
 
     height: int = 96
     width: int = 128

@@ -45,8 +45,8 @@ class _PairDataset(torch.utils.data.Dataset):
 
 
 def _is_recording(source: str) -> bool:
-    folder = Path(source.partition(":")[2] if source.startswith(("scannet:", "tum:")) else source)
-    return source.startswith(("scannet:", "tum:")) or (folder / "pose").is_dir() or (folder / "rgb.txt").is_file()
+    folder = Path(source.partition(":")[2] if source.startswith(("scannet:", "tum:", "colmap:")) else source)
+    return source.startswith(("scannet:", "tum:", "colmap:")) or (folder / "pose").is_dir() or (folder / "rgb.txt").is_file()
 
 
 class _Resized(torch.utils.data.Dataset):
@@ -71,8 +71,10 @@ def _recording_pairs(source: str, size: tuple[int, int], *, max_pairs: int):
     from equiperceiver.data.pairs import PairDataset, pairs_by_pose_distance
     from equiperceiver.data.rgbd import load_scannet, load_tum
 
-    kind, _, path = source.partition(":") if source.startswith(("scannet:", "tum:")) else ("", "", source)
+    kind, _, path = source.partition(":") if source.startswith(("scannet:", "tum:", "colmap:")) else ("", "", source)
     folder = Path(path)
+    if kind == "colmap":
+        return _Resized(_colmap_pairs(folder, max_pairs=max_pairs), size)
     if not kind:
         kind = "scannet" if (folder / "pose").is_dir() else "tum"
     sequence = load_scannet(folder) if kind == "scannet" else load_tum(folder)
@@ -81,6 +83,44 @@ def _recording_pairs(source: str, size: tuple[int, int], *, max_pairs: int):
         raise DataError(folder, "no frame pairs 0.1-0.6 m and at most 30 deg apart: nothing to evaluate")
     step = max(1, len(pairs) // max_pairs)
     return _Resized(PairDataset.from_source(sequence, pairs[::step][:max_pairs]), size)
+
+
+def _colmap_pairs(model_dir: Path, *, max_pairs: int):
+    """``colmap:MODEL_DIR`` (images in ``images/`` beside the model or its project): COLMAP model + depth.
+
+    Depth: metric GT files beside the images (``depth/<name>.npy`` or 16-bit ``.png``) when present,
+    else COLMAP's dense ``stereo/depth_maps`` (model units: then only the median-scaled metrics are
+    meaningful). Pairs: each view with its best co-visible partner (sparse points, triangulation angle).
+    """
+    import numpy as np
+
+    from equiperceiver.data.colmap import load_colmap
+    from equiperceiver.data.errors import DataError
+    from equiperceiver.data.pairs import PairDataset, ViewsSource
+    from equiperceiver.reconstruct.depth_files import colmap_depth_folder, read_colmap_depth, read_gt_depth
+    from equiperceiver.reconstruct.selection import select_partners
+
+    candidates = [model_dir.parent / "images", model_dir.parent.parent / "images", model_dir.parent.parent.parent / "images"]
+    image_dir = next((c for c in candidates if c.is_dir()), None)
+    if image_dir is None:
+        raise DataError(model_dir, "no images/ folder beside the COLMAP model or its project")
+    scene = load_colmap(model_dir, image_dir)
+    views = scene.views
+    names = list(views.names)
+    try:
+        depth = read_gt_depth(names, views.image_size, image_dir=image_dir)
+    except DataError:
+        depth, _ = read_colmap_depth(names, views.image_size, folder=colmap_depth_folder(model_dir, image_dir, None))
+    depth_t = torch.from_numpy(depth)
+    views = Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world, depth=depth_t,
+                  mask=depth_t > 0, names=names)
+    world_from_cam = np.linalg.inv(views.cam_from_world.double().numpy())
+    partners = select_partners(world_from_cam[:, :3, 3], world_from_cam[:, :3, 2], [o[0] for o in scene.observations],
+                               scene.points_xyz, num=1)
+    pairs = partners.pairs()[:max_pairs]
+    if not pairs:
+        raise DataError(model_dir, "no co-visible image pairs in the model: nothing to evaluate")
+    return PairDataset.from_source(ViewsSource(views), pairs)
 
 
 class StereoDepthTask(DepthTaskEvaluation):

@@ -160,3 +160,16 @@ def test_bf16_autocast_training_runs(tmp_path):
     assert metrics["steps"] == 3 and metrics["final_loss"] == metrics["final_loss"]  # finite, not NaN
     # evaluation runs in float32: EPIO stays invariant
     assert abs(metrics["dataset"]["abs_rel"] - metrics["random_se3"]["abs_rel"]) <= 1e-4
+
+
+def test_eval_checkpoint_on_a_colmap_model_with_depth(smoke_run, tmp_path):
+    """A rendered capture, registered by SfM; GT depth files beside the images; pairs by co-visibility."""
+    from equiperceiver.data.colmap import run_sfm
+    from equiperceiver.reconstruct.synthetic import write_synthetic_capture
+
+    capture = write_synthetic_capture(tmp_path / "scene", num_views=6, height=120, width=160)
+    sfm = run_sfm(capture.image_dir, tmp_path / "scene" / "colmap", progress=False)
+    metrics = evaluate_checkpoint(smoke_run, source=f"colmap:{sfm.model_dirs[0]}", out_dir=tmp_path / "eval", progress=False)
+    assert metrics["num_images"] >= 4
+    # SfM units are not metres, so the median-scaled metrics are the meaningful ones here
+    assert 0.0 < metrics["dataset"]["abs_rel_median_scaled"] < 2.0
