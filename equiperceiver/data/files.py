@@ -152,6 +152,15 @@ def read_depth_npy(path: str | Path) -> np.ndarray:
     return depth
 
 
+def read_text_lines(path: str | Path, what: str = "text file") -> list[str]:
+    """The lines of a text file; :class:`DataError` naming the file when it is missing or unreadable."""
+    path = require_file(path, what)
+    try:
+        return path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(path, f"unreadable {what} ({exc})") from exc
+
+
 def read_json(path: str | Path) -> Any:
     path = require_file(path, "JSON file")
     try:

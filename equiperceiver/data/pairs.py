@@ -28,7 +28,7 @@ from equiperceiver.data.errors import (
     check_on_bad_frame,
     report_skipped,
 )
-from equiperceiver.data.files import require_file
+from equiperceiver.data.files import read_text_lines
 from equiperceiver.data.views import Views
 
 
@@ -116,11 +116,8 @@ class PairEntry:
 
 def read_pair_list(path: str | Path) -> list[PairEntry]:
     """Parse a pair-list file (format in the module docstring); :class:`DataError` names the file and line."""
-    path = require_file(path, "pair list")
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(path, f"unreadable pair list ({exc})") from exc
+    path = Path(path)
+    lines = read_text_lines(path, "pair list")
     entries = []
     for number, line in enumerate(lines, start=1):
         fields = line.split("#", 1)[0].split()

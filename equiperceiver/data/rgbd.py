@@ -47,6 +47,7 @@ from equiperceiver.data.files import (
     read_depth_png,
     read_matrix_txt,
     read_rgb,
+    read_text_lines,
     require_dir,
     require_file,
 )
@@ -284,11 +285,7 @@ def load_tum(sequence_dir: str | Path, *, intrinsics: np.ndarray | None = None, 
 
 def _read_timestamped(path: Path, *, columns: int) -> list[tuple[float, tuple, int]]:
     """Lines ``timestamp v1 .. v_columns`` (``#`` comments) -> ``(t, values, line_number)`` sorted by t."""
-    path = require_file(path, "TUM list file")
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(path, f"unreadable ({exc})") from exc
+    lines = read_text_lines(path, "TUM list file")
     out = []
     for number, line in enumerate(lines, start=1):
         line = line.strip()

@@ -70,7 +70,6 @@ class GateActivation(nn.Module):
         act = activation_fn(activation)
         self.gate = e3nn_nn.Gate(scalars, [act] * len(scalars), gates, [torch.sigmoid] * len(gates), gated)
         self.pre = EquivariantLinear(self.irreps_in, self.gate.irreps_in)
-        self._check_order = self.gate.irreps_out.simplify() == self.irreps_in.simplify()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.gate(self.pre(x))

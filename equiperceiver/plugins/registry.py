@@ -147,5 +147,3 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
         hint += "; plugins that failed to load: " + "; ".join(str(e) for e in errors)
     raise TaskLoadError(str(name_or_path), "no such folder or registered task" + hint)
 
-
-resolve_task = load_task
