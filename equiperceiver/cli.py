@@ -25,6 +25,7 @@ COMMAND_MODULES = [
     "equiperceiver.commands.synth",
     "equiperceiver.commands.sfm",
     "equiperceiver.commands.reconstruct",
+    "equiperceiver.commands.export",
 ]
 
 

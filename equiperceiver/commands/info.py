@@ -18,7 +18,8 @@ def describe(model) -> list[tuple[str, str, int]]:
     from equiperceiver.model import count_parameters
 
     cfg, enc, dec = model.cfg, model.encoder, model.decoder
-    rows = [("backbone (ResNet-18, 1/4 res.)", f"{enc.backbone.out_channels} channels", count_parameters(enc.backbone))]
+    rows = [(f"backbone ({type(getattr(enc.backbone, 'inner', enc.backbone)).__name__}, 1/4 res.)",
+             f"{enc.backbone.out_channels} channels", count_parameters(enc.backbone))]
     if cfg.kind == "epio":
         rows.append(("encoder tokens", str(enc.irreps_tokens), sum(count_parameters(m) for n, m in enc.named_children() if n in ("embedding", "fourier_origin", "fourier_ray"))))
         rows.append((f"latent array R'_0 ({cfg.num_latents} latents)", str(enc.latents.irreps_out), count_parameters(enc.latents)))

@@ -11,6 +11,7 @@ from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.encoder import Encoded, absolute_fourier
 from equiperceiver.model.frame import CanonicalFrame, invariant_latents
 from equiperceiver.model.inputs import FeatureQueries, PointQueries, RayQueries
+from equiperceiver.model.matching import MatchingContext, PlaneSweepCost
 from equiperceiver.model.tokens import image_query_dim
 from equiperceiver.nn import AttentionBlock, EquivariantAttention, EquivariantLinear
 from equiperceiver.nn.layout_module import LayoutModule
@@ -36,6 +37,10 @@ class PerceiverDecoder(nn.Module):
             query_dim = self.fourier_origin.output_dim(3)
         else:
             query_dim = image_query_dim(cfg)
+        m = cfg.matching
+        self.cost = PlaneSweepCost(hypotheses=m.hypotheses, min_depth=m.min_depth, max_depth=m.max_depth) if m.hypotheses else None
+        if self.cost is not None:
+            query_dim += self.cost.out_dim
         self.query_proj = nn.Linear(query_dim, dec.width)
         self.attn = AttentionBlock(dec.width, num_heads=dec.num_heads, context_dim=latent_dim, mlp_ratio=dec.mlp_ratio)
         self.width = dec.width
@@ -52,10 +57,20 @@ class PerceiverDecoder(nn.Module):
             return self.fourier_origin(queries.points)
         return queries.features
 
-    def forward(self, latents: torch.Tensor, queries) -> torch.Tensor:
+    def forward(self, latents: torch.Tensor, queries, *, matching: MatchingContext | None = None,
+                world_queries: RayQueries | None = None) -> torch.Tensor:
+        """``queries`` in the decoder's frame; the plane-sweep costs (when configured) read ``matching``
+        with ``world_queries``, the same rays in the input cameras' world frame (default ``queries``)."""
+        if self.cost is not None and matching is None:
+            raise ValueError("decoder: configured with matching.hypotheses but the encoder gave no matching context")
+        world_queries = queries if world_queries is None else world_queries
         out = []
         for start in range(0, queries.num_queries, self.chunk):
-            out.append(self.attn(self.query_proj(self.embed(queries.chunk(start, start + self.chunk))), latents))
+            embedded = self.embed(queries.chunk(start, start + self.chunk))
+            if self.cost is not None:
+                world = world_queries.chunk(start, start + self.chunk)
+                embedded = torch.cat([embedded, self.cost(matching, world.origins, world.directions).to(embedded)], dim=-1)
+            out.append(self.attn(self.query_proj(embedded), latents))
         return torch.cat(out, dim=1)
 
 
@@ -77,7 +92,8 @@ class CanonicalDecoder(nn.Module):
     def forward(self, encoded: Encoded, queries) -> tuple[torch.Tensor, torch.Tensor]:
         frame = self.frame(encoded.latents)  # (B, 3, 3)
         latents = invariant_latents(encoded.latents, self.irreps, frame)
-        return self.decoder(latents, queries.canonical(encoded.centre, frame)), frame
+        canonical = queries.canonical(encoded.centre, frame)
+        return self.decoder(latents, canonical, matching=encoded.matching, world_queries=queries), frame
 
 
 class InvariantLayer(LayoutModule):
@@ -137,4 +153,4 @@ class DefineDecoder(nn.Module):
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries: RayQueries) -> tuple[torch.Tensor, None]:
-        return self.decoder(encoded.latents, queries), None
+        return self.decoder(encoded.latents, queries, matching=encoded.matching), None

@@ -9,27 +9,47 @@ from e3nn import o3
 from torch import nn
 
 from equiperceiver.encodings import FourierEncoding, PointEmbedding, PointMomentEmbedding, RayCameraEmbedding
-from equiperceiver.model.backbone import ResNetFeatures, load_backbone_weights
+from equiperceiver.model.backbone import ProjectedFeatures, build_backbone
+from equiperceiver.model.matching import MatchingContext, MatchingFeatures
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.latents import EquivariantLatents
-from equiperceiver.model.tokens import PixelTokens, pixel_tokens
+from equiperceiver.model.tokens import PixelTokens, backbone_maps, check_inputs, pixel_tokens
 from equiperceiver.nn import AttentionBlock, EquivariantAttentionBlock
 from equiperceiver.geometry.se3 import invert_se3
 
 
 @dataclass
 class Encoded:
-    """Encoder output: ``latents (B, N_R, dim)``; ``centre (B, 3)`` mean input camera centre."""
+    """Encoder output: ``latents (B, N_R, dim)``; ``centre (B, 3)`` mean input camera centre;
+    ``matching`` what the decoder's plane-sweep costs read (None without ``matching.hypotheses``)."""
 
     latents: torch.Tensor
     centre: torch.Tensor
+    matching: MatchingContext | None = None
 
 
-def build_backbone(cfg: ModelConfig) -> ResNetFeatures:
-    backbone = ResNetFeatures(widths=tuple(cfg.backbone.widths), blocks_per_stage=cfg.backbone.blocks_per_stage, norm=cfg.backbone.norm)
-    if cfg.backbone.weights:
-        load_backbone_weights(backbone, cfg.backbone.weights)
-    return backbone
+class ImageTokenizer(nn.Module):
+    """Backbone (+ matching features): posed images -> :class:`PixelTokens` and a :class:`MatchingContext`."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.backbone = build_backbone(cfg.backbone)
+        self.sampler = TokenSampler(cfg.max_tokens)
+        raw = self.backbone.raw_channels if isinstance(self.backbone, ProjectedFeatures) else self.backbone.out_channels
+        self.matching = MatchingFeatures(raw, cfg.matching.channels) if cfg.matching.hypotheses else None
+
+    def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor):
+        """-> ``(tokens, matching)``; ``tokens`` is a random subset in training when ``max_tokens`` is set."""
+        check_inputs(images, intrinsics, cam_from_world)
+        maps, raw = backbone_maps(self.backbone, images)
+        tokens = pixel_tokens(self.backbone, images, intrinsics, cam_from_world, maps=maps)
+        matching = None
+        if self.matching is not None:
+            b, v = images.shape[:2]
+            feats = self.matching(raw)
+            matching = MatchingContext(features=feats.view(b, v, *feats.shape[1:]), intrinsics=intrinsics,
+                                       cam_from_world=cam_from_world, image_size=tuple(images.shape[-2:]))
+        return tokens, matching
 
 
 def absolute_fourier(cfg: ModelConfig) -> tuple[FourierEncoding, FourierEncoding]:
@@ -46,7 +66,8 @@ def equivariant_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Mo
     irreps = cfg.irreps
     if cfg.attention == "equivariant":
         kw = dict(mlp_ratio=cfg.mlp_ratio, nonlinearity=cfg.nonlinearity, activation=cfg.activation, norm_mode=cfg.norm_mode)
-        cross = EquivariantAttentionBlock(irreps, num_heads=cfg.cross_heads, irreps_context=irreps_tokens, **kw)
+        cross = EquivariantAttentionBlock(irreps, num_heads=cfg.cross_heads, irreps_context=irreps_tokens,
+                                          context_norm_mode=cfg.token_norm, **kw)
         return cross, nn.ModuleList(EquivariantAttentionBlock(irreps, num_heads=cfg.self_heads, **kw) for _ in range(cfg.num_self_attention))
     # ablation: conventional attention on the flattened irrep features
     return conventional_stack(cfg, irreps.dim, irreps_tokens.dim)
@@ -95,8 +116,7 @@ class EPIOEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.irreps = cfg.irreps
-        self.backbone = build_backbone(cfg)
-        self.sampler = TokenSampler(cfg.max_tokens)
+        self.tokenizer = ImageTokenizer(cfg)
         c0 = self.backbone.out_channels
         enc = cfg.encoding
         if enc.kind == "sh":
@@ -123,13 +143,18 @@ class EPIOEncoder(nn.Module):
             geometry = []
         return torch.cat([tokens.features, *geometry], dim=-1)
 
+    @property
+    def backbone(self) -> nn.Module:
+        return self.tokenizer.backbone
+
     def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> Encoded:
-        tokens = pixel_tokens(self.backbone, images, intrinsics, cam_from_world)
+        tokens, matching = self.tokenizer(images, intrinsics, cam_from_world)
         centre = tokens.centres.mean(dim=1)  # t̄ (B, 3)
-        tokens = self.sampler(tokens)
+        tokens = self.tokenizer.sampler(tokens)
         context = self.token_features(tokens, centre)
         world_from_cam_rotation = invert_se3(cam_from_world)[..., :3, :3]
-        return Encoded(latents=run_stack(self.cross, self.blocks, self.latents(world_from_cam_rotation), context), centre=centre)
+        latents = run_stack(self.cross, self.blocks, self.latents(world_from_cam_rotation), context)
+        return Encoded(latents=latents, centre=centre, matching=matching)
 
 
 class DefineEncoder(nn.Module):
@@ -139,18 +164,22 @@ class DefineEncoder(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
-        self.backbone = build_backbone(cfg)
-        self.sampler = TokenSampler(cfg.max_tokens)
+        self.tokenizer = ImageTokenizer(cfg)
         self.fourier_origin, self.fourier_ray = absolute_fourier(cfg)
         token_dim = self.backbone.out_channels + self.fourier_origin.output_dim(3) + self.fourier_ray.output_dim(3)
         self.latent_array = nn.Parameter(torch.randn(cfg.num_latents, cfg.irreps.dim) * 0.02)
         self.cross, self.blocks = conventional_stack(cfg, cfg.irreps.dim, token_dim)
 
+    @property
+    def backbone(self) -> nn.Module:
+        return self.tokenizer.backbone
+
     def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> Encoded:
-        tokens = self.sampler(pixel_tokens(self.backbone, images, intrinsics, cam_from_world))
+        tokens, matching = self.tokenizer(images, intrinsics, cam_from_world)
+        tokens = self.tokenizer.sampler(tokens)
         context = torch.cat([tokens.features, self.fourier_origin(tokens.origins), self.fourier_ray(tokens.rays)], dim=-1)
         x = self.latent_array.unsqueeze(0).expand(images.shape[0], -1, -1)
-        return Encoded(latents=run_stack(self.cross, self.blocks, x, context), centre=tokens.centres.mean(dim=1))
+        return Encoded(latents=run_stack(self.cross, self.blocks, x, context), centre=tokens.centres.mean(dim=1), matching=matching)
 
 
 def _check_cloud(points: torch.Tensor, normals: torch.Tensor | None, expect_normals: bool) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from equiperceiver.geometry.se3 import make_se3
@@ -11,19 +12,36 @@ from equiperceiver.model.frame import gram_schmidt
 
 class DepthHead(nn.Module):
     """DeFiNe's depth head, used by EPIO and DeFiNe alike: MLP -> sigmoid over inverse depth in
-    ``[1/max_depth, 1/min_depth]`` -> depth ``(B, Q, 1)`` in ``[min_depth, max_depth]`` metres."""
+    ``[1/max_depth, 1/min_depth]`` -> depth ``(B, Q, 1)`` in ``[min_depth, max_depth]`` metres.
 
-    def __init__(self, width: int, *, min_depth: float = 0.1, max_depth: float = 10.0):
+    With ``confidence`` a second channel is the predicted Laplacian scale ``s > 0`` of the log-depth
+    error (``(B, Q, 2)``: depth, ``s``), trained with ``|log d - log d̂| / s + log s``; it is invariant like
+    depth. :func:`confidence_from_scale` turns it into a confidence in (0, 1]."""
+
+    min_scale = 0.01
+
+    def __init__(self, width: int, *, min_depth: float = 0.1, max_depth: float = 10.0, confidence: bool = False):
         super().__init__()
         if not 0 < min_depth < max_depth:
             raise ValueError(f"depth range: expected 0 < min_depth < max_depth, got [{min_depth}, {max_depth}]")
         self.min_depth, self.max_depth = min_depth, max_depth
-        self.mlp = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, 1))
+        self.confidence = confidence
+        self.mlp = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, 2 if confidence else 1))
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        s = torch.sigmoid(self.mlp(features))
+        raw = self.mlp(features)
+        s = torch.sigmoid(raw[..., :1])
         inv_min, inv_max = 1.0 / self.max_depth, 1.0 / self.min_depth
-        return 1.0 / (inv_min + (inv_max - inv_min) * s)
+        depth = 1.0 / (inv_min + (inv_max - inv_min) * s)
+        if not self.confidence:
+            return depth
+        return torch.cat([depth, F.softplus(raw[..., 1:]) + self.min_scale], dim=-1)
+
+
+def confidence_from_scale(scale: torch.Tensor) -> torch.Tensor:
+    """Predicted Laplacian scale ``s`` of the log-depth error -> confidence ``exp(-s)`` in (0, 1]
+    (``s = 0.1``, about 10% expected error, gives 0.90; ``s = 0.5`` gives 0.61)."""
+    return torch.exp(-scale)
 
 
 class PoseHead(nn.Module):

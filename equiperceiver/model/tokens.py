@@ -9,6 +9,7 @@ import torch.nn.functional as F
 from einops import rearrange
 
 from equiperceiver.geometry.cameras import pixel_rays
+from equiperceiver.model.backbone import EfficientNetLiteFeatures, ProjectedFeatures
 
 
 @dataclass
@@ -38,11 +39,24 @@ def check_inputs(images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world:
         raise ValueError(f"cam_from_world: expected (B, V, 4, 4) = {(b, v, 4, 4)} to match {v} images, got {tuple(cam_from_world.shape)}")
 
 
-def pixel_tokens(backbone, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> PixelTokens:
-    """``images (B, V, 3, H, W)``, ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)`` -> tokens at 1/stride resolution."""
+def backbone_maps(backbone, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``images (B, V, 3, H, W)`` -> token maps ``(B*V, C, h, w)`` and the backbone's own maps before any
+    learned projection ``(B*V, C_raw, h, w)`` (the same tensor without one)."""
+    flat = images.flatten(0, 1)
+    if isinstance(backbone, ProjectedFeatures):
+        raw = backbone.inner(flat)
+        return backbone.proj(raw), raw
+    maps = backbone(flat)
+    return maps, maps
+
+
+def pixel_tokens(backbone, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, *,
+                 maps: torch.Tensor | None = None) -> PixelTokens:
+    """``images (B, V, 3, H, W)``, ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)`` -> tokens at 1/stride
+    resolution; ``maps (B*V, C, h, w)``: backbone features already computed (else the backbone runs here)."""
     check_inputs(images, intrinsics, cam_from_world)
     b, v, _, h, w = images.shape
-    feats = backbone(images.flatten(0, 1))  # (B*V, C, h', w')
+    feats = backbone(images.flatten(0, 1)) if maps is None else maps  # (B*V, C, h', w')
     feats = rearrange(feats, "(b v) c y x -> b (v y x) c", b=b, v=v)
     rays, centres = pixel_rays(intrinsics, cam_from_world, h, w, stride=backbone.stride)  # (B, V, h', w', 3)
     origins = centres[:, :, None, None, :].expand_as(rays)
@@ -56,7 +70,14 @@ def pixel_tokens(backbone, images: torch.Tensor, intrinsics: torch.Tensor, cam_f
 
 def image_query_dim(cfg) -> int:
     """Width of one image query: ``C0 * query_pool^2`` (``cfg``: a ModelConfig)."""
-    return sum(cfg.backbone.widths) * cfg.decoder.query_pool**2
+    return backbone_channels(cfg.backbone) * cfg.decoder.query_pool**2
+
+
+def backbone_channels(cfg) -> int:
+    """Channels of the token maps of a :class:`~equiperceiver.model.config.BackboneConfig`."""
+    if cfg.project:
+        return cfg.project
+    return sum(EfficientNetLiteFeatures.channels) if cfg.kind == "efficientnet_lite0" else sum(cfg.widths)
 
 
 def image_query_features(backbone, images: torch.Tensor, *, pool: int) -> torch.Tensor:

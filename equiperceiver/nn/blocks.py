@@ -37,7 +37,8 @@ class EquivariantAttentionBlock(nn.Module):
 
     Self-attention when ``irreps_context`` is None, else cross-attention from ``x`` (queries,
     ``irreps``) to ``context`` (``irreps_context``). ``irreps_qk`` defaults to the types both sides
-    share, with the query side's multiplicities. Shapes: ``x (B, N, irreps.dim)``,
+    share, with the query side's multiplicities. ``context_norm_mode`` (default ``norm_mode``) is the
+    context tokens' vector norm mode. Shapes: ``x (B, N, irreps.dim)``,
     ``context (B, M, irreps_context.dim)`` -> ``(B, N, irreps.dim)``.
     """
 
@@ -52,6 +53,7 @@ class EquivariantAttentionBlock(nn.Module):
         nonlinearity: str = "vector_neuron",
         activation: str = "gelu",
         norm_mode: str = "layer",
+        context_norm_mode: str | None = None,
     ):
         super().__init__()
         self.irreps_in = self.irreps_out = o3.Irreps(irreps)
@@ -60,7 +62,7 @@ class EquivariantAttentionBlock(nn.Module):
             ctx_types = {ir for _, ir in (self.irreps_context or self.irreps_in)}
             irreps_qk = o3.Irreps([(m, ir) for m, ir in self.irreps_in if ir in ctx_types])
         self.norm_q = EquivariantLayerNorm(self.irreps_in, vector_mode=norm_mode)
-        self.norm_kv = EquivariantLayerNorm(self.irreps_context, vector_mode=norm_mode) if self.irreps_context is not None else None
+        self.norm_kv = EquivariantLayerNorm(self.irreps_context, vector_mode=context_norm_mode or norm_mode) if self.irreps_context is not None else None
         self.attn = EquivariantAttention(
             irreps_query=self.irreps_in,
             irreps_key=self.irreps_context,

@@ -15,7 +15,8 @@ class EquivariantLayerNorm(LayoutModule):
 
     ``ln`` is a conventional LayerNorm; for each ``l > 0`` type it normalises that type's per-channel
     norms across its channels (``vector_mode="layer"``, the paper) or only divides by their RMS
-    (``"rms"``, Equiformer-style, which keeps the norms positive). Norms use ``sqrt(|x|^2 + eps)``,
+    (``"rms"``, Equiformer-style, which keeps the norms positive and their ratios), or leaves them
+    (``"none"``: only the learned per-channel scale). Norms use ``sqrt(|x|^2 + eps)``,
     so a zero channel gives 0 with a finite gradient.
 
     Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``.
@@ -23,8 +24,8 @@ class EquivariantLayerNorm(LayoutModule):
 
     def __init__(self, irreps: o3.Irreps, *, eps: float = 1e-6, affine: bool = True, vector_mode: str = "layer"):
         super().__init__(irreps)
-        if vector_mode not in ("layer", "rms"):
-            raise ValueError(f"vector_mode: expected 'layer' or 'rms', got {vector_mode!r}")
+        if vector_mode not in ("layer", "rms", "none"):
+            raise ValueError(f"vector_mode: expected 'layer', 'rms' or 'none', got {vector_mode!r}")
         self.eps = eps
         self.vector_mode = vector_mode
         n_s, n_c = self.layout.num_scalar, self.layout.num_channels
@@ -39,7 +40,10 @@ class EquivariantLayerNorm(LayoutModule):
         scalars, vectors = self.split(x)
         if self.layout.num_scalar:
             scalars = F.layer_norm(scalars, (self.layout.num_scalar,), self.scalar_weight, self.scalar_bias, self.eps)
-        if self.layout.num_channels:
+        if self.layout.num_channels and self.vector_mode == "none":
+            if self.vector_weight is not None:
+                vectors = vectors * self.per_entry(self.vector_weight.to(x.dtype))
+        elif self.layout.num_channels:
             norms = torch.sqrt(self.channel_dot(vectors, vectors) + self.eps)  # (..., n_c)
             mean_of_group = self.group_mean.to(x.dtype)
             if self.vector_mode == "layer":

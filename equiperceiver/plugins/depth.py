@@ -19,6 +19,8 @@ from equiperceiver.data.preview import colorize_depth
 from equiperceiver.geometry.cameras import camera_centers, rays_from_pixels
 from equiperceiver.geometry.depth import lookup, sample_pixels, z_per_range
 from equiperceiver.metrics import depth_metrics
+from equiperceiver.metrics.depth import scale_and_sparsification
+from equiperceiver.model.heads import confidence_from_scale
 from equiperceiver.model.inputs import RayQueries, queries_for_cameras
 
 
@@ -75,6 +77,17 @@ def log_l1_per_sample(range_pred: torch.Tensor, rays: DepthRays, select: torch.T
     return err.sum(-1) / valid.sum(-1).clamp_min(1)
 
 
+def laplace_scale_nll(scale: torch.Tensor, range_pred: torch.Tensor, rays: DepthRays, *, min_depth: float,
+                      max_depth: float) -> torch.Tensor:
+    """Mean over valid rays of ``|e| / s + log s`` with ``e`` the DETACHED log-depth error and ``s (B, Q)`` the
+    predicted scale: trains the confidence to predict the error without reweighting the depth loss."""
+    depth = (range_pred * rays.zfac).detach()
+    valid = (rays.gt > min_depth) & (rays.gt < max_depth)
+    err = (depth.clamp_min(1e-6).log() - rays.gt.clamp_min(1e-6).log()).abs()
+    nll = (err / scale + scale.log()) * valid
+    return nll.sum() / valid.sum().clamp_min(1)
+
+
 def two_part_log_l1(range_pred: torch.Tensor, rays: DepthRays, primary: torch.Tensor, *, secondary_weight: float,
                     min_depth: float, max_depth: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The depth tasks' loss: per sample, the mean log-L1 over the ``primary (B, Q)`` rays plus
@@ -88,12 +101,13 @@ def two_part_log_l1(range_pred: torch.Tensor, rays: DepthRays, primary: torch.Te
 
 
 def predict_depth_maps(model, inputs, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int, *,
-                       stride: int = 1, new_from_old: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+                       stride: int = 1, new_from_old: torch.Tensor | None = None):
     """Z-depth of every (strided) pixel of query cameras ``K (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)``.
 
     ``inputs`` are the model's input views; with ``new_from_old (4, 4)`` inputs and query cameras are
     first moved to that world frame. Returns ``depth (B, V, H/stride, W/stride)``, the pixels
-    ``(B, V, P, 2)`` and the model's canonical frame (or None).
+    ``(B, V, P, 2)``, the model's canonical frame (or None) and, for a head with a confidence channel,
+    its confidence map ``(B, V, H/stride, W/stride)`` in (0, 1] (else None).
     """
     queries, pixels = queries_for_cameras(intrinsics, cam_from_world, height, width, stride=stride)
     if new_from_old is not None:
@@ -101,8 +115,10 @@ def predict_depth_maps(model, inputs, intrinsics: torch.Tensor, cam_from_world: 
         inputs, queries = inputs.with_world_change(g), queries.with_world_change(g)
     out = model(inputs, queries)
     b, v, p, _ = pixels.shape
+    shape = (b, v, height // stride, width // stride)
     depth = out.prediction[..., 0].view(b, v, p) * z_per_range(pixels, intrinsics)
-    return depth.view(b, v, height // stride, width // stride), pixels, out.frame
+    confidence = confidence_from_scale(out.prediction[..., 1]).view(shape) if out.prediction.shape[-1] > 1 else None
+    return depth.view(shape), pixels, out.frame, confidence
 
 
 def gt_at_pixels(depth: torch.Tensor, mask: torch.Tensor, pixels: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -172,14 +188,26 @@ class DepthTaskEvaluation:
         target = self.depth_target(batch)
         h, w = target.image_size
         s = self.cfg.eval_stride
-        depth, pixels, frame = predict_depth_maps(model, batch["views"], target.intrinsics, target.cam_from_world, h, w, stride=s,
-                                                  new_from_old=new_from_old)
+        depth, pixels, frame, confidence = predict_depth_maps(model, batch["views"], target.intrinsics, target.cam_from_world,
+                                                              h, w, stride=s, new_from_old=new_from_old)
         gt, valid = gt_at_pixels(target.depth, target.mask, pixels, h // s, w // s)
-        return {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
+        out = {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
+        if confidence is not None:
+            out["confidence"] = confidence
+        return out
 
     def metrics(self, prediction: dict, batch: dict) -> list[dict]:
-        return per_image_depth_metrics(prediction["depth"], prediction["gt"], prediction["valid"],
-                                       min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+        """Per image: the depth metrics, ``pred_over_gt`` and, with a confidence map, the sparsification
+        abs_rel of the most confident 25/50/75/100% of the pixels."""
+        depth, gt, valid = prediction["depth"], prediction["gt"], prediction["valid"]
+        rows = per_image_depth_metrics(depth, gt, valid, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+        confidence = prediction.get("confidence")
+        num_views = depth.shape[1]
+        for i, row in enumerate(rows):
+            b, v = divmod(i, num_views)
+            row.update(scale_and_sparsification(depth[b, v], gt[b, v], valid[b, v], None if confidence is None else confidence[b, v],
+                                                min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth))
+        return rows
 
     def train_statistics(self, dataset) -> dict:
         return {"median_depth": median_training_depth(dataset, self.depth_target, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)}

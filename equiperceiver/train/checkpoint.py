@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
-from safetensors.torch import load_model, save_model
+from safetensors.torch import save_model
 
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.yaml"
@@ -80,10 +80,57 @@ def read_checkpoint_config(path: str | Path) -> dict:
 
 
 def load_weights(model: torch.nn.Module, path: str | Path) -> None:
+    """Load ``model.safetensors`` of a checkpoint into ``model`` (built from the checkpoint's config).
+
+    A compact (exported) checkpoint may store weights in float16 and omit the frozen pretrained backbone
+    weights, which the model restores itself when it is built; every other key must be present with
+    its shape."""
+    from safetensors.torch import load_file
+
+    from equiperceiver.model.backbone import pretrained_state_keys
+
     ckpt = find_checkpoint(path)
-    missing, unexpected = load_model(model, str(ckpt / MODEL_FILE), strict=False)
-    if missing or unexpected:
-        raise ValueError(f"{ckpt / MODEL_FILE}: weights do not fit the model (missing {sorted(missing)[:5]}, unexpected {sorted(unexpected)[:5]})")
+    file = ckpt / MODEL_FILE
+    try:
+        state = load_file(str(file))
+    except Exception as err:
+        raise ValueError(f"{file}: not a readable safetensors file ({err})") from None
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state) - pretrained_state_keys(model))
+    unexpected = sorted(set(state) - set(own))
+    wrong = sorted(k for k in state if k in own and state[k].shape != own[k].shape)
+    if missing or unexpected or wrong:
+        raise ValueError(f"{file}: weights do not fit the model (missing {missing[:5]}, unexpected {unexpected[:5]}, "
+                         f"wrong shapes {wrong[:5]})")
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=False)
+
+
+def export_checkpoint(source: str | Path, out_dir: str | Path, *, model: torch.nn.Module, dtype: torch.dtype = torch.float16,
+                      extra_config: dict | None = None) -> Path:
+    """Write a compact inference checkpoint of ``model`` (loaded from ``source``) to ``out_dir``: weights in
+    ``dtype`` without the frozen pretrained backbone weights, the source's ``config.yaml`` (plus
+    ``extra_config``), no trainer state. Written atomically like :func:`save_checkpoint`."""
+    from safetensors.torch import save_file
+
+    from equiperceiver.model.backbone import pretrained_state_keys
+
+    config = read_checkpoint_config(source)
+    config.update(extra_config or {})
+    skip = pretrained_state_keys(model)
+    state = {k: (v.to(dtype) if v.is_floating_point() else v).contiguous() for k, v in model.state_dict().items() if k not in skip}
+    out_dir = Path(out_dir)
+    tmp = out_dir.with_name(out_dir.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save_file(state, str(tmp / MODEL_FILE), metadata={"format": "equiperceiver-compact", "dtype": str(dtype).replace("torch.", "")})
+    (tmp / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
+    old = out_dir.with_name(out_dir.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if out_dir.exists():
+        os.replace(out_dir, old)
+    os.replace(tmp, out_dir)
+    shutil.rmtree(old, ignore_errors=True)
+    return out_dir
 
 
 def load_trainer_state(path: str | Path) -> dict:

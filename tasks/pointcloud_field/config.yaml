@@ -7,6 +7,8 @@ model:
   points: {normals: true, radial_scalars: 8, radial_max: 1.0}
   decoder: {query: points}
   max_tokens: 0
+  # the paper's layer norm on the point tokens (measured with it; rms conditions the untrained smoke frame worse)
+  token_norm: layer
 train:
   steps: 1200
   batch_size: 8

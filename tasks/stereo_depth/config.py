@@ -34,6 +34,9 @@ class StereoDepthConfig:
     virtual_weight: float = 0.2
     virtual_rotation_deg: float = 5.0
     virtual_translation: float = 0.15
+    # per-pixel confidence: a Laplacian scale of the log-depth error, trained on the detached error
+    confidence: bool = True
+    confidence_weight: float = 0.1
     # canonical camera jittering (DeFiNe's CCJ): random SE(3) perturbation of the world frame
     jitter: bool = False
     jitter_rotation_deg: float = 20.0

@@ -16,6 +16,7 @@ from equiperceiver.plugins.data import camera_sets
 from equiperceiver.plugins.jitter import camera_jitter
 from equiperceiver.plugins.depth import (
     DepthTaskEvaluation,
+    laplace_scale_nll,
     two_part_log_l1,
     sample_depth_rays,
     stack_depth_rays,
@@ -125,7 +126,9 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
 
 class StereoDepthTask(DepthTaskEvaluation):
     output_kind = "invariant"
-    invariant_outputs = ("depth",)
+    @property
+    def invariant_outputs(self) -> tuple[str, ...]:
+        return ("depth", "confidence") if self.cfg.confidence else ("depth",)
 
     def __init__(self, cfg: StereoDepthConfig):
         self.cfg = cfg
@@ -142,7 +145,7 @@ class StereoDepthTask(DepthTaskEvaluation):
         return batch
 
     def head_factory(self, width: int):
-        return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+        return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth, confidence=self.cfg.confidence)
 
     # --- training -------------------------------------------------------------------------------
     def _queries(self, views: Views, gens: list[torch.Generator]):
@@ -181,7 +184,13 @@ class StereoDepthTask(DepthTaskEvaluation):
         # per sample: mean over real rays + virtual_weight x mean over virtual rays; then mean over samples
         loss, loss_real, loss_virtual = two_part_log_l1(out.prediction[..., 0], rays, rays.weight == 1.0, secondary_weight=self.cfg.virtual_weight,
                                                         min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
-        return loss, {"loss_real": float(loss_real.detach().mean()), "loss_virtual": float(loss_virtual.detach().mean())}
+        logs = {"loss_real": float(loss_real.detach().mean()), "loss_virtual": float(loss_virtual.detach().mean())}
+        if self.cfg.confidence:
+            nll = laplace_scale_nll(out.prediction[..., 1], out.prediction[..., 0], rays, min_depth=self.cfg.min_depth,
+                                    max_depth=self.cfg.max_depth)
+            loss = loss + self.cfg.confidence_weight * nll
+            logs["loss_confidence"] = float(nll.detach())
+        return loss, logs
 
     # --- evaluation -----------------------------------------------------------------------------
     def depth_target(self, item: dict) -> Views:

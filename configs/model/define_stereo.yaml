@@ -1,0 +1,3 @@
+# DeFiNe at the size, backbone and matching costs of epio_stereo.
+inherit: epio_stereo
+kind: define

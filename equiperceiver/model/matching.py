@@ -1,0 +1,80 @@
+"""Plane-sweep matching costs at the query rays: invariant evidence of depth from the input views.
+
+For a query ray ``(o, r)`` and depths ``t_k`` (inverse-uniform), every point ``X_k = o + t_k r`` is
+projected into every input view; unit matching features are sampled there (bilinear) and the cost
+``c_k`` is their mean pairwise cosine similarity over the views that see ``X_k`` (in front of the
+camera, inside the image). For a ray of an input view this is the classic plane-sweep correlation
+of its pixel with the other views along the epipolar line. Only relative poses and intrinsics
+enter: under a world change ``g`` both ``X_k`` and the cameras move by ``g``, so the costs are
+invariant (exactly, up to rounding).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass
+class MatchingContext:
+    """What the costs read: ``features (B, V, C, h, w)`` unit-norm per pixel; ``intrinsics (B, V, 3, 3)``
+    and ``cam_from_world (B, V, 4, 4)`` of the input views; ``image_size (H, W)`` in pixels of ``intrinsics``."""
+
+    features: torch.Tensor
+    intrinsics: torch.Tensor
+    cam_from_world: torch.Tensor
+    image_size: tuple[int, int]
+
+
+class MatchingFeatures(nn.Module):
+    """Learned 1x1 projection of backbone maps to unit matching features: ``(N, C_in, h, w) -> (N, C, h, w)``."""
+
+    def __init__(self, in_channels: int, channels: int):
+        super().__init__()
+        self.proj = nn.Conv2d(in_channels, channels, 1)
+
+    def forward(self, maps: torch.Tensor) -> torch.Tensor:
+        return F.normalize(self.proj(maps), dim=1, eps=1e-6)
+
+
+class PlaneSweepCost(nn.Module):
+    """``(B, Q, 3)`` world-frame ray origins and unit directions -> ``(B, Q, 2K)``: K costs in [-1, 1]
+    and K fractions of the views that see each hypothesis."""
+
+    def __init__(self, *, hypotheses: int, min_depth: float, max_depth: float):
+        super().__init__()
+        inverse = torch.linspace(1.0 / max_depth, 1.0 / min_depth, hypotheses)
+        self.register_buffer("depths", 1.0 / inverse.flip(0), persistent=False)  # ascending metres
+        self.out_dim = 2 * hypotheses
+
+    def forward(self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
+        b, q, _ = origins.shape
+        feats = context.features
+        v, c = feats.shape[1], feats.shape[2]
+        height, width = context.image_size
+        k = self.depths.to(origins)
+        points = origins[:, :, None, :] + k[None, None, :, None] * directions[:, :, None, :]  # (B, Q, K, 3)
+        rot = context.cam_from_world[..., :3, :3].to(origins)
+        trans = context.cam_from_world[..., :3, 3].to(origins)
+        total = origins.new_zeros(b, c, q, len(k))
+        squares = origins.new_zeros(b, q, len(k))
+        seen = origins.new_zeros(b, q, len(k))
+        for view in range(v):
+            cam = points @ rot[:, view, None].transpose(-1, -2) + trans[:, view, None, None, :]  # (B, Q, K, 3)
+            z = cam[..., 2]
+            pix = cam @ context.intrinsics[:, view, None].to(origins).transpose(-1, -2)
+            zsafe = torch.where(z > 1e-6, z, torch.ones_like(z))
+            grid = torch.stack([2.0 * pix[..., 0] / zsafe / width - 1.0, 2.0 * pix[..., 1] / zsafe / height - 1.0], dim=-1)
+            inside = (z > 1e-6) & (grid.abs() <= 1.0).all(-1)
+            grid = torch.where(inside[..., None], grid, torch.full_like(grid, 2.0))  # outside: zeros padding
+            sampled = F.grid_sample(feats[:, view].to(origins), grid, mode="bilinear", padding_mode="zeros",
+                                    align_corners=False)  # (B, C, Q, K)
+            total = total + sampled
+            squares = squares + (sampled * sampled).sum(1)
+            seen = seen + inside.to(origins)
+        pairs = seen * (seen - 1.0)
+        cost = torch.where(pairs > 0, ((total * total).sum(1) - squares) / pairs.clamp_min(1.0), torch.zeros_like(pairs))
+        return torch.cat([cost, seen / v], dim=-1)
