@@ -52,29 +52,27 @@ class PlaneSweepCost(nn.Module):
 
     def forward(self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
         b, q, _ = origins.shape
-        feats = context.features
+        feats = context.features.to(origins)  # (B, V, C, h, w)
         v, c = feats.shape[1], feats.shape[2]
         height, width = context.image_size
         k = self.depths.to(origins)
         points = origins[:, :, None, :] + k[None, None, :, None] * directions[:, :, None, :]  # (B, Q, K, 3)
-        rot = context.cam_from_world[..., :3, :3].to(origins)
+        rot = context.cam_from_world[..., :3, :3].to(origins)  # (B, V, 3, 3)
         trans = context.cam_from_world[..., :3, 3].to(origins)
-        total = origins.new_zeros(b, c, q, len(k))
-        squares = origins.new_zeros(b, q, len(k))
-        seen = origins.new_zeros(b, q, len(k))
-        for view in range(v):
-            cam = points @ rot[:, view, None].transpose(-1, -2) + trans[:, view, None, None, :]  # (B, Q, K, 3)
-            z = cam[..., 2]
-            pix = cam @ context.intrinsics[:, view, None].to(origins).transpose(-1, -2)
-            zsafe = torch.where(z > 1e-6, z, torch.ones_like(z))
-            grid = torch.stack([2.0 * pix[..., 0] / zsafe / width - 1.0, 2.0 * pix[..., 1] / zsafe / height - 1.0], dim=-1)
-            inside = (z > 1e-6) & (grid.abs() <= 1.0).all(-1)
-            grid = torch.where(inside[..., None], grid, torch.full_like(grid, 2.0))  # outside: zeros padding
-            sampled = F.grid_sample(feats[:, view].to(origins), grid, mode="bilinear", padding_mode="zeros",
-                                    align_corners=False)  # (B, C, Q, K)
-            total = total + sampled
-            squares = squares + (sampled * sampled).sum(1)
-            seen = seen + inside.to(origins)
+        # all views at once: (B, V, Q*K, 3) camera coordinates, then pixels
+        cam = points.view(b, 1, -1, 3) @ rot.transpose(-1, -2) + trans[:, :, None, :]
+        pix = cam @ context.intrinsics.to(origins).transpose(-1, -2)
+        z = cam[..., 2]
+        zsafe = torch.where(z > 1e-6, z, torch.ones_like(z))
+        scale = torch.tensor([2.0 / width, 2.0 / height], dtype=origins.dtype, device=origins.device)
+        grid = pix[..., :2] / zsafe[..., None] * scale - 1.0  # (B, V, Q*K, 2) in grid_sample's [-1, 1]
+        inside = (z > 1e-6) & (grid.abs() <= 1.0).all(-1)
+        grid = torch.where(inside[..., None], grid, torch.full_like(grid, 2.0))  # outside: zero padding
+        sampled = F.grid_sample(feats.flatten(0, 1), grid.view(b * v, q, -1, 2), mode="bilinear", padding_mode="zeros",
+                                align_corners=False).view(b, v, c, q, -1)  # (B, V, C, Q, K)
+        total = sampled.sum(1)
+        squares = (sampled * sampled).sum((1, 2))
+        seen = inside.to(origins).view(b, v, q, -1).sum(1)  # (B, Q, K)
         pairs = seen * (seen - 1.0)
         cost = torch.where(pairs > 0, ((total * total).sum(1) - squares) / pairs.clamp_min(1.0), torch.zeros_like(pairs))
         return torch.cat([cost, seen / v], dim=-1)
