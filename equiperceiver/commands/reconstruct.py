@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
+from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
+
 
 def _positive_int(text: str) -> int:
     value = int(text)
@@ -18,24 +21,36 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="dense reconstruction of a COLMAP model (or a folder of photos): points.ply, mesh.ply, preview.png",
         description="For every registered image pick partner views (co-visibility of the sparse points, pose distance "
         "as fallback), get its depth (a trained stereo checkpoint, ground-truth depth files or COLMAP dense depth maps), "
-        "scale metric depth into the model's units with the sparse points, keep the depths that agree across views, and "
+        "show the model the poses in metres (scene scale from the sparse points, --metric or --scale) and map its depth back, "
+        "check each view's depth against the sparse points, drop low-confidence depth, keep the depths that agree across views, and "
         "fuse them into a coloured point cloud and a mesh (Open3D). Outputs live in the COLMAP model's frame and units. "
         "A folder of images without a model goes through SfM first (OUT_DIR/colmap).",
     )
     parser.add_argument("colmap_dir", metavar="COLMAP_DIR",
                         help="COLMAP model folder, a project folder with sparse/0, or a folder of images (SfM runs first)")
     parser.add_argument("--images", default=None, metavar="DIR", help="the images the model names (default: images/ beside the model)")
-    parser.add_argument("--checkpoint", default=None, metavar="RUN_OR_CKPT", help="trained stereo run or checkpoint folder")
+    parser.add_argument("--checkpoint", default=None, metavar="RUN_OR_CKPT",
+                        help="trained stereo run or checkpoint folder, or pretrained:NAME (default with --depth-source "
+                             "model or none given: pretrained:stereo-epio, the shipped model)")
     parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
     parser.add_argument("--depth-source", choices=("model", "gt", "colmap"), default=None,
-                        help="model (default with --checkpoint), gt (depth files beside the images) or colmap "
+                        help="model (default), gt (depth files beside the images) or colmap "
                              "(stereo/depth_maps/*.geometric.bin)")
     parser.add_argument("--views", type=_positive_int, default=4, metavar="N",
                         help="partner views per image: stereo partners and consistency neighbours (default 4)")
     parser.add_argument("--mesh", choices=("tsdf", "poisson", "none"), default="tsdf", help="mesh method (default tsdf)")
     parser.add_argument("--voxel", type=float, default=None, metavar="SIZE",
                         help="fusion voxel size in model units (default: median depth / 150)")
-    parser.add_argument("--metric", action="store_true", help="the model frame is metric: skip the scale estimate")
+    parser.add_argument("--metric", action="store_true",
+                        help="the model frame is metric: no scale normalisation, no scale estimate (reported as a check)")
+    parser.add_argument("--scale", type=float, default=None, metavar="METRES_PER_UNIT",
+                        help="metres per model unit, if known: the model sees the poses times this (instead of --scene-depth)")
+    parser.add_argument("--scene-depth", type=float, default=DEFAULT_SCENE_DEPTH, metavar="METRES",
+                        help="model depth: scale the poses so the median sparse-point depth is this before inference "
+                             f"(default {DEFAULT_SCENE_DEPTH:g}, the middle of the indoor training range)")
+    parser.add_argument("--min-confidence", type=float, default=DEFAULT_MIN_CONFIDENCE, metavar="C",
+                        help="drop depths whose model confidence (0-1) is below C before the consistency filter "
+                             f"(default {DEFAULT_MIN_CONFIDENCE:g}; needs a model with a confidence output)")
     parser.add_argument("--max-image-side", type=int, default=640, metavar="PX",
                         help="shrink images to this longer side (default 640; 0 = full size)")
     parser.add_argument("--depth-dir", default=None, metavar="DIR", help="gt: depth files folder (default IMAGES/../depth)")
@@ -66,14 +81,18 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.data.errors import DataError
     from equiperceiver.reconstruct import ReconstructOptions, reconstruct
 
-    source = args.depth_source or ("model" if args.checkpoint else None)
-    if source is None:
-        raise SystemExit("equiperceiver reconstruct: pass --checkpoint RUN_OR_CKPT (a trained stereo model), "
-                         "or --depth-source gt|colmap")
+    from equiperceiver.pretrained import DEFAULT_STEREO
+
+    source = args.depth_source or "model"
+    checkpoint = args.checkpoint
+    if source == "model" and checkpoint is None:
+        checkpoint = DEFAULT_STEREO
+        print(f"no --checkpoint: using the shipped model {DEFAULT_STEREO}")
     try:
         options = ReconstructOptions(
-            depth_source=source, checkpoint=Path(args.checkpoint) if args.checkpoint else None, partners=args.views,
-            mesh=args.mesh, voxel=args.voxel, metric=args.metric, max_image_side=args.max_image_side or None,
+            depth_source=source, checkpoint=checkpoint, partners=args.views,
+            mesh=args.mesh, voxel=args.voxel, metric=args.metric, scale=args.scale, scene_depth=args.scene_depth,
+            min_confidence=args.min_confidence, max_image_side=args.max_image_side or None,
             depth_dir=Path(args.depth_dir) if args.depth_dir else None, depth_units_per_metre=args.depth_units,
             colmap_depth_dir=Path(args.colmap_depth_dir) if args.colmap_depth_dir else None,
             min_consistent=args.min_consistent, consistency_px=args.consistency_px,
@@ -90,8 +109,18 @@ def run(args: argparse.Namespace) -> int:
                              overwrite=args.overwrite, sfm_options=sfm)
     except (DataError, FileNotFoundError) as exc:
         raise SystemExit(f"equiperceiver reconstruct: {exc}") from None
+    from equiperceiver.reconstruct.agreement import agreement_line
+    from equiperceiver.reconstruct.normalise import SceneNormalisation
+
     rep = result.report
     mesh = rep["mesh"]
+    norm = rep["scale"]["normalisation"]
+    if norm is not None:
+        print(SceneNormalisation(metres_per_unit=norm["metres_per_unit"], method=norm["method"],
+                                 median_sparse_depth=norm["median_sparse_depth_units"], scene_depth=norm["scene_depth_m"]).describe())
+    print("agreement with the sparse points (" + rep["sparse_agreement"]["depth"] + "):")
+    for name, a in rep["sparse_agreement"]["views"].items():
+        print(agreement_line(name, a))
     print(f"{rep['num_views']} views, scale {rep['scale']['scale']:.6g} model units per depth unit "
           f"({rep['scale']['method']}), kept {100 * rep['filter']['kept_fraction']:.1f}% of the depths; "
           f"{rep['points']['fused']:,} points"

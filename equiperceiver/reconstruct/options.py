@@ -6,6 +6,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
+from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
+
 DepthSource = Literal["model", "gt", "colmap"]
 MeshMethod = Literal["tsdf", "poisson", "none"]
 
@@ -19,11 +22,20 @@ class ReconstructOptions:
     Fields:
         depth_source: ``model`` (a trained stereo checkpoint), ``gt`` (depth files beside the images:
             synthetic scenes, RGB-D data) or ``colmap`` (COLMAP dense depth maps).
-        checkpoint: run folder or checkpoint folder (``depth_source="model"``).
+        checkpoint: run folder, checkpoint folder or ``pretrained:NAME`` (``depth_source="model"``; None =
+            the shipped ``pretrained:stereo-epio``).
         partners: views paired with each reference view (stereo partners and consistency neighbours).
         mesh: ``tsdf`` (Open3D voxel-block TSDF fusion), ``poisson`` (screened Poisson) or ``none``.
         voxel: fusion voxel size in model units; None = the median scene depth / 150.
-        metric: the model frame is metric already: skip the scale estimate (scale 1).
+        metric: the model frame is metric already: the model sees the poses as they are and depth is not
+            rescaled (the sparse-point scale is still reported as a check).
+        scale: metres per model unit, given by the user (instead of ``scene_depth``): the model sees the poses
+            times this and depth is mapped back by its inverse, without the sparse-point fine alignment.
+        scene_depth: ``depth_source="model"`` without ``metric``/``scale``: the poses are scaled so the median
+            over views of each view's median sparse-point depth is this many metres before inference; depth
+            is mapped back and then aligned to the sparse points (fine alignment).
+        min_confidence: drop depths whose model confidence is below this before the consistency filter
+            (needs a model with a confidence output; 0 keeps all).
         max_image_side: images (and their intrinsics) are shrunk to this longer side; None = full size.
         depth_dir: ``gt``: folder of depth files named like the images (default ``IMAGES/../depth``).
         depth_units_per_metre: ``gt``: the unit of 16-bit depth PNGs (default: ``depth_units_per_metre``
@@ -42,11 +54,14 @@ class ReconstructOptions:
     """
 
     depth_source: DepthSource = "model"
-    checkpoint: Path | None = None
+    checkpoint: Path | str | None = None
     partners: int = 4
     mesh: MeshMethod = "tsdf"
     voxel: float | None = None
     metric: bool = False
+    scale: float | None = None
+    scene_depth: float = DEFAULT_SCENE_DEPTH
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE
     max_image_side: int | None = 640
     depth_dir: Path | None = None
     depth_units_per_metre: float | None = None
@@ -68,9 +83,15 @@ class ReconstructOptions:
             raise ValueError(f"depth_source: expected model, gt or colmap, got {self.depth_source!r}")
         if self.mesh not in ("tsdf", "poisson", "none"):
             raise ValueError(f"mesh: expected tsdf, poisson or none, got {self.mesh!r}")
-        if self.depth_source == "model" and self.checkpoint is None:
-            raise ValueError("depth_source='model' needs a checkpoint (--checkpoint RUN_OR_CKPT); "
-                             "without one use --depth-source gt or colmap")
+        if self.metric and self.scale is not None:
+            raise ValueError("metric and scale exclude each other (--metric says the poses are metric, --scale gives "
+                             "their metres per unit)")
+        if self.scale is not None and not self.scale > 0:
+            raise ValueError(f"scale: expected positive metres per model unit, got {self.scale}")
+        if not self.scene_depth > 0:
+            raise ValueError(f"scene_depth: expected a positive depth in metres, got {self.scene_depth}")
+        if not 0 <= self.min_confidence <= 1:
+            raise ValueError(f"min_confidence: expected a confidence in [0, 1], got {self.min_confidence}")
         if self.partners < 1:
             raise ValueError(f"partners: expected >= 1, got {self.partners}")
         if self.voxel is not None and not self.voxel > 0:

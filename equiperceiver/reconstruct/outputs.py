@@ -57,6 +57,36 @@ def depth_png_units(depths: np.ndarray, preferred: float) -> float:
     return units
 
 
+def colour_bar(height: int, *, cmap: str = "viridis", width: int = 56, labels=(1.0, 0.5, 0.0)) -> np.ndarray:
+    """``(height, width, 3)`` uint8: a vertical colour bar, value 1 at the top, 0 at the bottom, with
+    ``labels`` written beside it."""
+    from matplotlib import colormaps
+    from PIL import Image, ImageDraw
+
+    bar_w = max(6, width // 4)
+    t = np.linspace(1.0, 0.0, height)[:, None].repeat(bar_w, axis=1)
+    out = np.full((height, width, 3), 255, dtype=np.uint8)
+    out[:, 2:2 + bar_w] = (colormaps[cmap](t)[..., :3] * 255).round().astype(np.uint8)
+    image = Image.fromarray(out)
+    draw = ImageDraw.Draw(image)
+    for value in labels:
+        y = int(round((1.0 - value) * (height - 1)))
+        draw.line([(2 + bar_w, y), (6 + bar_w, y)], fill=(0, 0, 0))
+        draw.text((8 + bar_w, min(max(y - 5, 0), height - 11)), f"{value:.1f}", fill=(0, 0, 0))
+    return np.asarray(image)
+
+
+def write_confidence_pngs(out_dir: Path, names: list[str], confidence: np.ndarray, valid: np.ndarray) -> list[Path]:
+    """Per view ``depth/<stem>.confidence.png``: confidence ``(V, H, W)`` in [0, 1] colour-mapped (viridis, fixed
+    0-1 scale, black where ``valid`` is False) with a colour bar on the right."""
+    paths = []
+    for name, conf, ok in zip(names, confidence, valid):
+        picture = colorize_depth(conf, valid=ok, vmin=0.0, vmax=1.0, cmap="viridis")
+        picture = np.concatenate([picture, colour_bar(picture.shape[0])], axis=1)
+        paths.append(write_png_atomic(out_dir / "depth" / f"{view_file_stem(name)}.confidence.png", picture))
+    return paths
+
+
 def view_file_stem(name: str) -> str:
     """A flat file stem for an image name (sub-folders joined with ``__``, suffix dropped)."""
     return Path(name).with_suffix("").as_posix().replace("/", "__")

@@ -1,19 +1,24 @@
 """``reconstruct``: posed images -> per-view depth -> scale -> consistency filter -> point cloud + mesh + preview.
 
 Stages (one progress bar each): inputs (SfM if needed), load, select, depth, scale, filter, fuse,
-mesh, write. Everything lives in the COLMAP model's frame and units; metric depth (model or gt)
-is multiplied by the estimated scale (model units per metre) before fusion. Outputs in ``out_dir``::
+mesh, write. Everything lives in the COLMAP model's frame and units. A depth model sees the poses
+scaled to (guessed or given) metres first (:mod:`~equiperceiver.reconstruct.normalise`) and its depth
+is mapped back; the sparse points then give the scale of metric depth (model: a fine alignment; gt:
+the whole scale) and a per-view agreement check (:mod:`~equiperceiver.reconstruct.agreement`).
+Low-confidence depth is dropped before the consistency filter. Outputs in ``out_dir``::
 
     points.ply            fused coloured point cloud with normals
     mesh.ply              TSDF or Poisson mesh with vertex colours (unless mesh="none")
     depth/<stem>.png      filtered per-view depth, 16 bit, ``depth_png_units`` per model unit; 0 = none
     depth/<stem>.color.png  the same, colour-mapped
+    depth/<stem>.confidence.png  model confidence, colour-mapped with a colour bar (models with confidence only)
     preview.png           point cloud | mesh, rendered offscreen from the central input camera
-    report.json           views, partners, scale, kept fractions, counts, timings (written last)
+    report.json           views, partners, scale, sparse agreement, kept fractions, counts, timings (written last)
 """
 
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -30,6 +35,7 @@ from equiperceiver.data.colmap import (
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import write_json_atomic, write_png_atomic
 from equiperceiver.reconstruct import (
+    agreement,
     consistency,
     depth_files,
     fusion,
@@ -38,17 +44,20 @@ from equiperceiver.reconstruct import (
     selection,
 )
 from equiperceiver.reconstruct import mesh as meshing
+from equiperceiver.reconstruct.confidence import confidence_filter, kept_fractions
 from equiperceiver.reconstruct.inputs import resolve_inputs
+from equiperceiver.reconstruct.normalise import SceneNormalisation, scene_normalisation
 from equiperceiver.reconstruct.options import ReconstructOptions
 from equiperceiver.reconstruct.scale import ScaleEstimate, estimate_scale
 
 AUTO_VOXEL_DIVISOR = 150.0  # auto voxel = median scene depth / this
-REPORT_VERSION = 1
+REPORT_VERSION = 2
 
 
 @dataclass(kw_only=True)
 class ReconstructResult:
-    """Paths of what was written and the report (the content of ``report.json``)."""
+    """Paths of what was written, the report (the content of ``report.json``), and the depth handed to fusion:
+    ``depth (V, H, W)`` in model units (0 = dropped) and ``confidence (V, H, W)`` (None without a confidence model)."""
 
     out_dir: Path
     points: Path
@@ -57,6 +66,8 @@ class ReconstructResult:
     report_path: Path
     depth_pngs: list[Path]
     report: dict = field(default_factory=dict)
+    depth: np.ndarray | None = None
+    confidence: np.ndarray | None = None
 
 
 class _Stages:
@@ -153,6 +164,8 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     # --- depth --------------------------------------------------------------------------------------
     stages.start("depth", opt.depth_source)
     depth_info: dict = {"source": opt.depth_source}
+    confidence = None
+    normalisation = None
     if opt.depth_source == "gt":
         depths = depth_files.read_gt_depth(names, size, image_dir=found.image_dir, depth_dir=opt.depth_dir,
                                            units_per_metre=opt.depth_units_per_metre)
@@ -163,41 +176,64 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
         depths, kinds = depth_files.read_colmap_depth(names, size, folder=folder)
         depth_info.update(folder=str(folder), kinds={n: k for n, k in zip(names, kinds)})
     else:
+        from equiperceiver.pretrained import DEFAULT_STEREO
         from equiperceiver.reconstruct.depth_model import (
             CheckpointDepth,
             depth_from_pairs,
         )
 
-        predictor = CheckpointDepth(opt.checkpoint, device=opt.device)
+        try:
+            normalisation = scene_normalisation(cam_from_world, scene.points_xyz, scene.observations, metric=opt.metric,
+                                                metres_per_unit=opt.scale, scene_depth=opt.scene_depth)
+        except ValueError as exc:
+            raise DataError(found.model_dir, str(exc)) from None
+        predictor = CheckpointDepth(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=opt.device)
         pairs = partners.pairs()
         bar = stages.inner(len(pairs), "stereo pairs")
-        predictions = predictor.predict_pairs(views, pairs, batch_size=opt.batch_size, progress=bar)
+        predictions = predictor.predict_pairs(views, pairs, batch_size=opt.batch_size,
+                                              metres_per_unit=normalisation.metres_per_unit, progress=bar)
         bar.close()
-        depths = depth_from_pairs(len(names), pairs, predictions)
+        depths, confidence = depth_from_pairs(len(names), pairs, predictions)  # model units
         depth_info.update(checkpoint=str(predictor.path), task=predictor.spec.name, model=predictor.model_kind,
-                          model_resolution=list(predictor.size), pairs=len(pairs))
+                          model_resolution=list(predictor.size), pairs=len(pairs), confidence=confidence is not None,
+                          normalisation=normalisation.to_json())
     valid_fraction = [float((d > 0).mean()) for d in depths]
     if not any(v > 0 for v in valid_fraction):
         raise DataError(found.image_dir, f"the {opt.depth_source} depth maps hold no valid depth")
 
     # --- scale --------------------------------------------------------------------------------------
     stages.start("scale")
-    scale = _scale(opt, depths, cam_from_world, scene)
-    depths = depths * np.float32(scale.scale)
+    scale, applied = _scale(opt, depths, cam_from_world, scene, normalisation)
+    if opt.depth_source == "model":  # the model's own scale (after the normalisation, before the fine alignment)
+        agree = agreement.sparse_agreement(depths, cam_from_world, scene.points_xyz, scene.observations, names)
+    depths = depths * np.float32(applied)
+    if opt.depth_source != "model":  # gt needs the sparse scale to be comparable at all
+        agree = agreement.sparse_agreement(depths, cam_from_world, scene.points_xyz, scene.observations, names)
+    agreement_warnings = agreement.agreement_warnings(agree)
+    for line in agreement_warnings:
+        print(line, file=sys.stderr)
 
-    # --- consistency --------------------------------------------------------------------------------
+    # --- confidence and consistency -----------------------------------------------------------------
     stages.start("filter")
+    confidence_note = None
+    if opt.min_confidence > 0 and confidence is None:
+        confidence_note = (f"min_confidence {opt.min_confidence:g} ignored: the {opt.depth_source} depth has no confidence"
+                           + (" (the checkpoint has no confidence output)" if opt.depth_source == "model" else ""))
+        print(f"warning: {confidence_note}", file=sys.stderr)
+    confident = confidence_filter(depths, confidence, opt.min_confidence)
     bar = stages.inner(len(names), "consistency")
-    masks = consistency.consistency_masks(depths, intrinsics, cam_from_world, partners.partners,
+    masks = consistency.consistency_masks(confident, intrinsics, cam_from_world, partners.partners,
                                           min_consistent=opt.min_consistent, px_tolerance=opt.consistency_px,
                                           depth_tolerance=opt.consistency_depth, progress=bar)
     bar.close()
     valid = depths > 0
     kept = [float(m.sum() / max(v.sum(), 1)) for m, v in zip(masks, valid)]
     kept_total = float(masks.sum() / max(valid.sum(), 1))
+    stage_kept, stage_kept_per_view = kept_fractions({"depth": valid, "confidence": confident > 0, "consistency": masks})
     if not masks.any():
-        raise DataError(found.model_dir, "no pixel passed the multi-view consistency check: the depth maps disagree "
-                                         "(wrong scale? try --min-consistent 0 to see the unfiltered depth)")
+        raise DataError(found.model_dir, "no pixel passed the confidence and multi-view consistency checks: the depth maps "
+                                         "disagree (wrong scale? try --min-consistent 0 and --min-confidence 0 to see the "
+                                         "unfiltered depth)")
     filtered = np.where(masks, depths, 0.0).astype(np.float32)
 
     # --- fusion -------------------------------------------------------------------------------------
@@ -225,6 +261,7 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     metric_source = opt.depth_source != "colmap"
     png_units = outputs.depth_png_units(filtered, 1000.0 / scale.scale if metric_source else 1000.0)
     depth_pngs = outputs.write_depth_pngs(out_dir, names, filtered, units=png_units)
+    confidence_pngs = outputs.write_confidence_pngs(out_dir, names, confidence, valid) if confidence is not None else []
     preview_path = _write_preview(out_dir / "preview.png", cloud, mesh, intrinsics, cam_from_world, size, voxel, opt.preview_width)
     mesh_stats = _mesh_stats(mesh)
     stages.close()
@@ -240,8 +277,16 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
         "partners": {n: {"views": [names[j] for j in p], "method": m, "score": s, "shared_points": c}
                      for n, p, m, s, c in zip(names, partners.partners, partners.method, partners.score, partners.shared)},
         "depth": {**depth_info, "valid_fraction": dict(zip(names, valid_fraction))},
-        "scale": scale.to_json(names),
+        "scale": {**scale.to_json(names), "applied": applied,
+                  "normalisation": normalisation.to_json() if normalisation else None},
+        "sparse_agreement": {"views": agree, "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
+                             "min_spearman": agreement.MIN_SPEARMAN, "warnings": agreement_warnings,
+                             "depth": "model depth after the normalisation, before the fine alignment"
+                                      if opt.depth_source == "model" else "depth after the scale"},
         "filter": {"kept_fraction": kept_total, "kept_fraction_per_view": dict(zip(names, kept)),
+                   "kept_fraction_of_pixels": stage_kept,
+                   "kept_fraction_of_pixels_per_view": {k: dict(zip(names, v)) for k, v in stage_kept_per_view.items()},
+                   "min_confidence": opt.min_confidence, "confidence_note": confidence_note,
                    "min_consistent": opt.min_consistent, "px_tolerance": opt.consistency_px,
                    "depth_tolerance": opt.consistency_depth},
         "voxel": voxel,
@@ -249,27 +294,55 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
         "mesh": {"method": opt.mesh, **mesh_stats},
         "depth_png_units": png_units,
         "outputs": {"points": points_path.name, "mesh": mesh_path.name if mesh_path else None, "preview": preview_path.name,
-                    "depth": [str(p.relative_to(out_dir)) for p in depth_pngs]},
+                    "depth": [str(p.relative_to(out_dir)) for p in depth_pngs],
+                    "confidence": [str(p.relative_to(out_dir)) for p in confidence_pngs]},
         "timings": {**{k: round(v, 4) for k, v in stages.timings.items()}, "total": round(total, 4),
                     "per_view": round(total / len(names), 4)},
     }
     report_path = write_json_atomic(out_dir / "report.json", report)
     return ReconstructResult(out_dir=out_dir, points=points_path, mesh=mesh_path, preview=preview_path,
-                             report_path=report_path, depth_pngs=depth_pngs, report=report)
+                             report_path=report_path, depth_pngs=depth_pngs, report=report, depth=filtered,
+                             confidence=confidence)
 
 
-def _scale(opt: ReconstructOptions, depths, cam_from_world, scene) -> ScaleEstimate:
-    """Model units per depth unit. COLMAP depth is in model units; ``metric`` trusts the model frame."""
-    if opt.depth_source == "colmap" or opt.metric:
-        try:  # still measured, as a check, when the sparse points allow
-            check = estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
-        except ValueError:
-            check = None
-        method = "none (COLMAP depth is in model units)" if opt.depth_source == "colmap" else "none (--metric)"
-        return ScaleEstimate(scale=1.0, per_view=check.per_view if check else [None] * len(depths),
-                             counts=check.counts if check else [0] * len(depths), log_mad=check.log_mad if check else None,
-                             method=method + (f"; sparse points measure {check.scale:.6g}" if check else ""))
-    return estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
+def _scale(opt: ReconstructOptions, depths, cam_from_world, scene,
+           normalisation: SceneNormalisation | None) -> tuple[ScaleEstimate, float]:
+    """The scale report (``scale``: model units per unit of the source's metric depth) and the factor applied to
+    ``depths``. Model depth arrives in model units already (mapped back by the normalisation): with the
+    ``scene-depth`` normalisation the sparse points align it (fine alignment), else only a check is reported.
+    COLMAP depth is in model units; gt depth is metric and takes the sparse-point scale unless ``metric``/``scale``."""
+    try:  # measured whenever the sparse points allow
+        check = estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
+    except ValueError:
+        check = None
+    fixed = (opt.depth_source == "colmap" or opt.metric or opt.scale is not None
+             or (normalisation is not None and normalisation.method != "scene-depth"))
+    if not fixed:
+        if check is None:  # raises the clear error
+            estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
+        if normalisation is None:
+            return check, check.scale
+        # report in model units per metre of predicted depth: fine alignment c over the normalisation s
+        f = normalisation.metres_per_unit
+        return ScaleEstimate(scale=check.scale / f, per_view=[None if v is None else v / f for v in check.per_view],
+                             counts=check.counts, log_mad=check.log_mad,
+                             method=f"scene-depth normalisation (poses x {f:.6g}), then sparse-point fine alignment "
+                                    f"x {check.scale:.6g}"), check.scale
+    if opt.depth_source == "colmap":
+        method, overall, applied = "none (COLMAP depth is in model units)", 1.0, 1.0
+    elif opt.metric:
+        method, overall, applied = "none (--metric)", 1.0, 1.0
+    else:  # --scale: model depth is in model units already; gt depth (metres) is divided by metres per unit
+        method, overall = f"given (--scale {opt.scale:g} m per unit)", 1.0 / opt.scale
+        applied = 1.0 if opt.depth_source == "model" else overall
+    # model depth is in model units already: the check's ratios become model units per metre through 1/s
+    per_unit = 1.0 / normalisation.metres_per_unit if normalisation is not None else 1.0
+    if check is not None:
+        method += f"; sparse points measure {check.scale * per_unit:.6g}"
+    return ScaleEstimate(scale=overall, per_view=[None if v is None else v * per_unit for v in check.per_view] if check
+                         else [None] * len(depths),
+                         counts=check.counts if check else [0] * len(depths), log_mad=check.log_mad if check else None,
+                         method=method), applied
 
 
 def _mesh_stats(mesh) -> dict:

@@ -63,7 +63,12 @@ def save_checkpoint(directory: str | Path, *, model: torch.nn.Module, config: di
 
 
 def find_checkpoint(path: str | Path) -> Path:
-    """A checkpoint folder, or a run folder holding ``checkpoint/``."""
+    """A checkpoint folder, a run folder holding ``checkpoint/``, or a shipped ``pretrained:NAME``
+    (see :mod:`equiperceiver.pretrained`)."""
+    from equiperceiver.pretrained import is_pretrained, pretrained_folder
+
+    if is_pretrained(path):
+        return pretrained_folder(str(path))
     path = Path(path)
     for candidate in (path, path / "checkpoint"):
         if (candidate / MODEL_FILE).is_file() and (candidate / CONFIG_FILE).is_file():

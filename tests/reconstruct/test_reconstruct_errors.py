@@ -75,7 +75,8 @@ def test_missing_images_and_wrong_sizes(tmp_path):
         _run(model, "--images", tmp_path / "missing_images", "--depth-source", "gt", "--out", tmp_path / "out")
 
 
-def test_missing_depth_and_checkpoint(tmp_path):
+def test_missing_depth_and_checkpoint(tmp_path, monkeypatch):
+    monkeypatch.setenv("EQUIPERCEIVER_WEIGHTS", str(tmp_path / "no_weights"))  # as an install without shipped weights
     model, images = _write_model(tmp_path / "a")
     with pytest.raises(SystemExit, match=r"a/depth: ground-truth depth folder not found"):
         _run(model, "--images", images, "--depth-source", "gt", "--out", tmp_path / "out")
@@ -87,10 +88,18 @@ def test_missing_depth_and_checkpoint(tmp_path):
         _run(model, "--images", images, "--depth-source", "colmap", "--out", tmp_path / "out")
     with pytest.raises(SystemExit, match=r"no_run: no checkpoint here"):
         _run(model, "--images", images, "--checkpoint", tmp_path / "no_run", "--out", tmp_path / "out")
-    with pytest.raises(SystemExit, match="pass --checkpoint RUN_OR_CKPT"):
+    # no checkpoint: the shipped default, which this install lacks
+    with pytest.raises(SystemExit, match=r"pretrained:stereo-epio: not shipped in this install"):
         _run(model, "--images", images, "--out", tmp_path / "out")
-    with pytest.raises(SystemExit, match="depth_source='model' needs a checkpoint"):
+    with pytest.raises(SystemExit, match=r"pretrained:stereo-epio: not shipped in this install"):
         _run(model, "--images", images, "--depth-source", "model", "--out", tmp_path / "out")
+    with pytest.raises(SystemExit, match=r"pretrained:nope: unknown shipped model; known names: "
+                                         r"pretrained:stereo-define-ccj, pretrained:stereo-epio"):
+        _run(model, "--images", images, "--checkpoint", "pretrained:nope", "--out", tmp_path / "out")
+    with pytest.raises(SystemExit, match="metric and scale exclude each other"):
+        _run(model, "--images", images, "--metric", "--scale", "0.5", "--out", tmp_path / "out")
+    with pytest.raises(SystemExit, match=r"min_confidence: expected a confidence in \[0, 1\], got 2"):
+        _run(model, "--images", images, "--min-confidence", "2", "--out", tmp_path / "out")
 
 
 def test_tiny_model_with_metric_depth_files(tmp_path):
