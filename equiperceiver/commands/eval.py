@@ -1,4 +1,4 @@
-"""``equiperceiver eval RUN_OR_CHECKPOINT``: re-evaluate a saved checkpoint, optionally on other data."""
+"""``equiperceiver eval [RUN_OR_CHECKPOINT] --data SOURCE``: re-evaluate a saved checkpoint, optionally on other data."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ import argparse
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("eval", help="re-evaluate a checkpoint (run folder or checkpoint folder)")
-    parser.add_argument("checkpoint", help="run folder or its checkpoint/ folder")
+    parser = subparsers.add_parser("eval", help="re-evaluate a checkpoint (run folder, checkpoint folder or pretrained:NAME)")
+    parser.add_argument("checkpoint", nargs="?", default=None,
+                        help="run folder, its checkpoint/ folder or pretrained:NAME (default: the shipped "
+                             "pretrained:stereo-epio, which needs --data)")
     parser.add_argument("--data", help="data source for the task (e.g. synthetic, or a folder the task's loaders read)")
     parser.add_argument("--out", help="where to write metrics.json and previews (default RUN/eval)")
     parser.add_argument("overrides", nargs="*", help="key=value overrides of the saved run config (e.g. eval.random_frames=5)")
@@ -18,13 +20,39 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     import json
+    import sys
+    from pathlib import Path
 
+    from equiperceiver.pretrained import DEFAULT_STEREO
+    from equiperceiver.reconstruct.agreement import agreement_line
     from equiperceiver.train.run import evaluate_checkpoint
 
-    metrics = evaluate_checkpoint(args.checkpoint, source=args.data, out_dir=args.out, overrides=args.overrides, progress=not args.quiet)
+    checkpoint, overrides = args.checkpoint, list(args.overrides)
+    if checkpoint is not None and "=" in checkpoint and not Path(checkpoint).exists():
+        checkpoint, overrides = None, [checkpoint, *overrides]  # `eval key=value ...` without a run folder
+    if checkpoint is None:
+        if not args.data:
+            raise SystemExit(f"equiperceiver eval: without a run folder the shipped {DEFAULT_STEREO} is evaluated, "
+                             "which needs --data SOURCE")
+        checkpoint = DEFAULT_STEREO
+        if args.out is None:  # not beside the checkpoint: that folder is part of the install
+            args.out = str(Path("eval") / DEFAULT_STEREO.partition(":")[2])
+        print(f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})")
+    try:
+        metrics = evaluate_checkpoint(checkpoint, source=args.data, out_dir=args.out, overrides=overrides,
+                                      progress=not args.quiet)
+    except FileNotFoundError as exc:
+        raise SystemExit(f"equiperceiver eval: {exc}") from None
     keys = ("abs_rel", "rmse", "a1", "abs_rel_median_scaled")
     for section in ("dataset", "random_se3", "reference"):
         row = metrics.get(section, {})
         print(f"{section:<11} " + "  ".join(f"{k} {row[k]:.4f}" for k in keys if k in row))
+    if "sparse_agreement" in metrics:
+        print(f"agreement with the sparse points (model units x {metrics['colmap_scale']['metres_per_unit']:.6g} "
+              f"-> metres, {metrics['colmap_scale']['method']}):")
+        for name, a in metrics["sparse_agreement"]["views"].items():
+            print(agreement_line(name, a))
+        for line in metrics["sparse_agreement"]["warnings"]:
+            print(line, file=sys.stderr)
     print(json.dumps({"images": metrics["num_images"], "checkpoint": metrics["checkpoint"]}))
     return 0

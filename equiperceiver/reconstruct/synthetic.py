@@ -71,3 +71,57 @@ def write_synthetic_capture(out_dir: str | Path, *, num_views: int = 12, height:
                             cam_from_world=dict(zip(names, cameras.cam_from_world)), intrinsics=k,
                             depth=np.stack([r.depth for r in renderings]),
                             vertices=np.asarray(mesh.vertices), triangles=np.asarray(mesh.faces))
+
+
+def write_capture_colmap_model(capture: SyntheticCapture, model_dir: str | Path, *, units_per_metre: float = 1.0,
+                               points_per_view: int = 150, seed: int = 0) -> Path:
+    """A COLMAP text model of ``capture`` with its GT cameras, the world scaled by ``units_per_metre``.
+
+    Sparse points: per view ``points_per_view`` random pixel centres with GT depth, lifted to 3D; each is
+    observed in its view and in every other view where it projects inside the image and the GT depth
+    there agrees within 1% (not occluded). Camera ``PINHOLE`` with the capture's intrinsics.
+    """
+    from scipy.spatial.transform import Rotation
+
+    model_dir = Path(model_dir)
+    model_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    names = sorted(capture.cam_from_world)
+    poses = np.stack([capture.cam_from_world[n] for n in names])
+    k = capture.intrinsics
+    _, h, w = capture.depth.shape
+    points = []
+    for pose, depth in zip(poses, capture.depth):
+        v, u = np.nonzero(depth > 0)
+        pick = rng.choice(len(u), size=min(points_per_view, len(u)), replace=False)
+        pix = np.stack([u[pick] + 0.5, v[pick] + 0.5, np.ones(len(pick))], axis=1)
+        cam = (pix @ np.linalg.inv(k).T) * depth[v[pick], u[pick], None]
+        world_from_cam = np.linalg.inv(pose)
+        points.append(cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3])
+    points = np.concatenate(points)
+    tracks: list[list[str]] = [[] for _ in points]
+    lines = []
+    for j, (name, pose, depth) in enumerate(zip(names, poses, capture.depth)):
+        cam = points @ pose[:3, :3].T + pose[:3, 3]
+        z = cam[:, 2]
+        uv = cam @ k.T
+        xy = uv[:, :2] / np.where(z > 0, z, 1.0)[:, None]
+        ui, vi = np.floor(xy[:, 0]).astype(int), np.floor(xy[:, 1]).astype(int)
+        seen = (z > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        d = np.zeros(len(z))
+        d[seen] = depth[vi[seen], ui[seen]]
+        seen &= (d > 0) & (np.abs(d - z) < 0.01 * z)
+        obs = []
+        for i in np.flatnonzero(seen):
+            tracks[i].append(f"{j + 1} {len(obs)}")
+            obs.append(f"{xy[i, 0]:.9f} {xy[i, 1]:.9f} {i + 1}")
+        x, y, zq, wq = Rotation.from_matrix(pose[:3, :3]).as_quat()
+        t = pose[:3, 3] * units_per_metre
+        lines.append(f"{j + 1} {wq:.17g} {x:.17g} {y:.17g} {zq:.17g} {t[0]:.17g} {t[1]:.17g} {t[2]:.17g} 1 {name}\n{' '.join(obs)}\n")
+    (model_dir / "cameras.txt").write_text(f"1 PINHOLE {w} {h} {k[0, 0]:.17g} {k[1, 1]:.17g} {k[0, 2]:.17g} {k[1, 2]:.17g}\n")
+    (model_dir / "images.txt").write_text("".join(lines))
+    scaled = points * units_per_metre
+    (model_dir / "points3D.txt").write_text("".join(
+        f"{i + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} 128 128 128 0.1 {' '.join(tr)}\n"
+        for i, (p, tr) in enumerate(zip(scaled, tracks)) if tr))
+    return model_dir

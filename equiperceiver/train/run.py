@@ -146,6 +146,9 @@ def evaluate_run(task, model, run_cfg: RunConfig, stats: dict, *, device, out: P
     t0 = time.perf_counter()
     metrics = evaluate(task, model, eval_ds, cfg=run_cfg.eval, device=device, train_statistics=stats,
                        preview_dir=out / "previews", progress=progress)
+    report = getattr(task, "dataset_report", None)  # optional Task hook: source-specific extra output
+    if report is not None:
+        metrics.update(report(model, eval_ds, device=device))
     metrics["eval_seconds"] = time.perf_counter() - t0
     metrics["train_statistics"] = stats
     return metrics

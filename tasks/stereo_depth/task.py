@@ -50,10 +50,11 @@ def _is_recording(source: str) -> bool:
 
 
 class _Resized(torch.utils.data.Dataset):
-    """2-view samples of a pair dataset, resized to the model's training resolution."""
+    """2-view samples of a pair dataset, resized to the model's training resolution; ``colmap`` carries a
+    COLMAP source's sparse points (:class:`_ColmapSparse`), else None."""
 
-    def __init__(self, pairs, size):
-        self.pairs, self.size = pairs, size
+    def __init__(self, pairs, size, colmap=None):
+        self.pairs, self.size, self.colmap = pairs, size, colmap
 
     def __len__(self):
         return len(self.pairs)
@@ -74,7 +75,8 @@ def _recording_pairs(source: str, size: tuple[int, int], *, max_pairs: int):
     kind, _, path = source.partition(":") if source.startswith(("scannet:", "tum:", "colmap:")) else ("", "", source)
     folder = Path(path)
     if kind == "colmap":
-        return _Resized(_colmap_pairs(folder, max_pairs=max_pairs), size)
+        pairs, sparse = _colmap_pairs(folder, max_pairs=max_pairs)
+        return _Resized(pairs, size, colmap=sparse)
     if not kind:
         kind = "scannet" if (folder / "pose").is_dir() else "tum"
     sequence = load_scannet(folder) if kind == "scannet" else load_tum(folder)
@@ -85,19 +87,36 @@ def _recording_pairs(source: str, size: tuple[int, int], *, max_pairs: int):
     return _Resized(PairDataset.from_source(sequence, pairs[::step][:max_pairs]), size)
 
 
+class _ColmapSparse:
+    """What the sparse-point agreement of a COLMAP source needs, in the normalised (metric) frame: per pair
+    ``(i, j)``; view ``names``; ``cam_from_world (V, 4, 4)``; ``points (N, 3)``; ``observations`` per view
+    ``(point_index, xy)`` at ``image_size (H, W)``; ``scale``: how the model's units were put into metres."""
+
+    def __init__(self, *, pairs, names, cam_from_world, points, observations, image_size, scale: dict):
+        self.pairs, self.names, self.cam_from_world, self.points = pairs, names, cam_from_world, points
+        self.observations, self.image_size, self.scale = observations, image_size, scale
+
+
 def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     """``colmap:MODEL_DIR`` (images in ``images/`` beside the model or its project): COLMAP model + depth.
 
     Depth: metric GT files beside the images (``depth/<name>.npy`` or 16-bit ``.png``) when present,
-    else COLMAP's dense ``stereo/depth_maps`` (model units: then only the median-scaled metrics are
-    meaningful). Pairs: each view with its best co-visible partner (sparse points, triangulation angle).
+    else COLMAP's dense ``stereo/depth_maps`` (model units), else none (only the sparse-point agreement
+    is measured). The model sees metric poses: with GT depth the translations are scaled by the metres
+    per unit the sparse points measure against it; otherwise so that the median sparse depth is 2.5 m
+    (``reconstruct``'s normalisation; COLMAP depth scaled alike). Pairs: each view with its best
+    co-visible partner (sparse points, triangulation angle). Returns the pairs and a :class:`_ColmapSparse`.
     """
+    import warnings
+
     import numpy as np
 
     from equiperceiver.data.colmap import load_colmap
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.pairs import PairDataset, ViewsSource
     from equiperceiver.reconstruct.depth_files import colmap_depth_folder, read_colmap_depth, read_gt_depth
+    from equiperceiver.reconstruct.normalise import scale_translations, scene_normalisation
+    from equiperceiver.reconstruct.scale import estimate_scale
     from equiperceiver.reconstruct.selection import select_partners
 
     candidates = [model_dir.parent / "images", model_dir.parent.parent / "images", model_dir.parent.parent.parent / "images"]
@@ -107,20 +126,66 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     scene = load_colmap(model_dir, image_dir)
     views = scene.views
     names = list(views.names)
+    poses = views.cam_from_world.double().numpy()
     try:
         depth = read_gt_depth(names, views.image_size, image_dir=image_dir)
+        kind = "gt"
     except DataError:
-        depth, _ = read_colmap_depth(names, views.image_size, folder=colmap_depth_folder(model_dir, image_dir, None))
+        try:
+            depth, _ = read_colmap_depth(names, views.image_size, folder=colmap_depth_folder(model_dir, image_dir, None))
+            kind = "colmap"
+        except DataError as exc:
+            warnings.warn(f"{model_dir}: no depth to evaluate against ({exc}); only the agreement with the sparse "
+                          "points is measured", stacklevel=2)
+            depth, kind = np.zeros((len(names),) + tuple(views.image_size), np.float32), "none"
+    try:
+        if kind == "gt":
+            metres_per_unit = 1.0 / estimate_scale(depth, poses, scene.points_xyz, scene.observations).scale
+            scale = {"metres_per_unit": metres_per_unit, "method": "sparse points vs GT depth", "depth": kind}
+        else:
+            norm = scene_normalisation(poses, scene.points_xyz, scene.observations)
+            metres_per_unit = norm.metres_per_unit
+            scale = {**norm.to_json(), "depth": kind}
+    except ValueError as exc:
+        raise DataError(model_dir, str(exc)) from None
+    if kind == "colmap":
+        depth = depth * np.float32(metres_per_unit)
+    poses = scale_translations(poses, metres_per_unit)
     depth_t = torch.from_numpy(depth)
-    views = Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world, depth=depth_t,
-                  mask=depth_t > 0, names=names)
-    world_from_cam = np.linalg.inv(views.cam_from_world.double().numpy())
+    views = Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=torch.from_numpy(poses).float(),
+                  depth=depth_t, mask=depth_t > 0, names=names)
+    world_from_cam = np.linalg.inv(poses)
     partners = select_partners(world_from_cam[:, :3, 3], world_from_cam[:, :3, 2], [o[0] for o in scene.observations],
                                scene.points_xyz, num=1)
     pairs = partners.pairs()[:max_pairs]
     if not pairs:
         raise DataError(model_dir, "no co-visible image pairs in the model: nothing to evaluate")
-    return PairDataset.from_source(ViewsSource(views), pairs)
+    sparse = _ColmapSparse(pairs=pairs, names=names, cam_from_world=poses, points=scene.points_xyz * metres_per_unit,
+                           observations=scene.observations, image_size=tuple(views.image_size), scale=scale)
+    return PairDataset.from_source(ViewsSource(views), pairs), sparse
+
+
+@torch.no_grad()
+def _colmap_agreement(task, model, dataset, sparse: _ColmapSparse, *, device, batch_size: int = 4) -> dict:
+    """Per (view, partner) image of the evaluation pairs: the predicted depth against the sparse points."""
+    from equiperceiver.reconstruct.agreement import view_agreement
+    from equiperceiver.train.loop import move_to
+
+    model.eval()
+    h, w = sparse.image_size
+    out = {}
+    for start in range(0, len(dataset), batch_size):
+        indices = list(range(start, min(start + batch_size, len(dataset))))
+        batch = move_to(task.collate([dataset[k] for k in indices]), device)
+        depth = task.predict(model, batch)["depth"].float().cpu().numpy()  # (B, 2, h', w'), metres
+        for b, k in enumerate(indices):
+            pair = sparse.pairs[k]
+            for slot, v in enumerate(pair):
+                index, xy = sparse.observations[v]
+                dh, dw = depth.shape[2:]
+                a = view_agreement(depth[b, slot], sparse.cam_from_world[v], sparse.points[index], xy * [dw / w, dh / h])
+                out[f"{sparse.names[v]} (with {sparse.names[pair[1 - slot]]})"] = a
+    return out
 
 
 class StereoDepthTask(DepthTaskEvaluation):
@@ -184,6 +249,18 @@ class StereoDepthTask(DepthTaskEvaluation):
         return loss, {"loss_real": float(loss_real.detach().mean()), "loss_virtual": float(loss_virtual.detach().mean())}
 
     # --- evaluation -----------------------------------------------------------------------------
+    def dataset_report(self, model, dataset, *, device) -> dict:
+        """Extra evaluation output for a ``colmap:`` source: the per-view agreement with the sparse points."""
+        from equiperceiver.reconstruct.agreement import MIN_SPEARMAN, agreement_warnings
+
+        sparse = getattr(getattr(dataset, "base", None), "colmap", None)
+        if sparse is None:
+            return {}
+        agree = _colmap_agreement(self, model, dataset, sparse, device=device)
+        return {"colmap_scale": sparse.scale,
+                "sparse_agreement": {"views": agree, "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
+                                     "min_spearman": MIN_SPEARMAN, "warnings": agreement_warnings(agree)}}
+
     def depth_target(self, item: dict) -> Views:
         """The views whose depth is predicted and scored: the input views themselves."""
         return item["views"]
