@@ -1,4 +1,4 @@
-"""``equiperceiver eval [RUN_OR_CHECKPOINT] --data SOURCE``: re-evaluate a saved checkpoint, optionally on other data."""
+"""``equiperceiver eval [RUN_OR_CHECKPOINT] --data SOURCE``: re-evaluate a saved checkpoint, maybe on other data."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import argparse
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("eval", help="re-evaluate a checkpoint (run folder, checkpoint folder or pretrained:NAME)")
+    parser = subparsers.add_parser("eval",
+                                   help="re-evaluate a checkpoint (run folder, checkpoint folder or pretrained:NAME)")
     parser.add_argument("checkpoint", nargs="?", default=None,
                         help="run folder, its checkpoint/ folder or pretrained:NAME (default: the shipped "
                              "pretrained:stereo-epio, which needs --data)")

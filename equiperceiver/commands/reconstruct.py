@@ -21,8 +21,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="dense reconstruction of a COLMAP model (or a folder of photos): points.ply, mesh.ply, preview.png",
         description="For every registered image pick partner views (co-visibility of the sparse points, pose distance "
         "as fallback), get its depth (a trained stereo checkpoint, ground-truth depth files or COLMAP dense depth maps), "
-        "show the model the poses in metres (scene scale from the sparse points, --metric or --scale) and map its depth back, "
-        "check each view's depth against the sparse points, drop low-confidence depth, keep the depths that agree across views, and "
+        "show the model the poses in metres (scene scale from the sparse points, --metric or --scale) and map its "
+        "depth back, check each view's depth against the sparse points, drop low-confidence depth, keep the depths "
+        "that agree across views, and "
         "fuse them into a coloured point cloud and a mesh (Open3D). Outputs live in the COLMAP model's frame and units. "
         "A folder of images without a model goes through SfM first (OUT_DIR/colmap).",
     )
@@ -42,9 +43,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--voxel", type=float, default=None, metavar="SIZE",
                         help="fusion voxel size in model units (default: median depth / 150)")
     parser.add_argument("--metric", action="store_true",
-                        help="the model frame is metric: no scale normalisation, no scale estimate (reported as a check)")
+                        help="the model frame is metric: no scale normalisation, no scale estimate "
+                             "(reported as a check)")
     parser.add_argument("--scale", type=float, default=None, metavar="METRES_PER_UNIT",
-                        help="metres per model unit, if known: the model sees the poses times this (instead of --scene-depth)")
+                        help="metres per model unit, if known: the model sees the poses times this "
+                             "(instead of --scene-depth)")
     parser.add_argument("--scene-depth", type=float, default=DEFAULT_SCENE_DEPTH, metavar="METRES",
                         help="model depth: scale the poses so the median sparse-point depth is this before inference "
                              f"(default {DEFAULT_SCENE_DEPTH:g}, the middle of the indoor training range)")
@@ -79,9 +82,8 @@ def run(args: argparse.Namespace) -> int:
 
     from equiperceiver.data.colmap import SfmOptions
     from equiperceiver.data.errors import DataError
-    from equiperceiver.reconstruct import ReconstructOptions, reconstruct
-
     from equiperceiver.pretrained import DEFAULT_STEREO
+    from equiperceiver.reconstruct import ReconstructOptions, reconstruct
 
     source = args.depth_source or "model"
     checkpoint = args.checkpoint
@@ -117,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
     norm = rep["scale"]["normalisation"]
     if norm is not None:
         print(SceneNormalisation(metres_per_unit=norm["metres_per_unit"], method=norm["method"],
-                                 median_sparse_depth=norm["median_sparse_depth_units"], scene_depth=norm["scene_depth_m"]).describe())
+                                 median_sparse_depth=norm["median_sparse_depth_units"],
+                                 scene_depth=norm["scene_depth_m"]).describe())
     print("agreement with the sparse points (" + rep["sparse_agreement"]["depth"] + "):")
     for name, a in rep["sparse_agreement"]["views"].items():
         print(agreement_line(name, a))

@@ -50,12 +50,12 @@ def view_agreement(depth: np.ndarray, cam_from_world: np.ndarray, points: np.nda
     ok = np.isfinite(z) & (z > 0) & np.isfinite(pred) & (pred > 0)
     z, pred = z[ok], pred[ok]
     if len(z) < MIN_POINTS:
-        return {"points": int(len(z)), "abs_rel": None, "abs_rel_median_scaled": None, "spearman": None,
+        return {"points": len(z), "abs_rel": None, "abs_rel_median_scaled": None, "spearman": None,
                 "trustworthy": None}
     scaled = pred * (np.median(z) / np.median(pred))
     rho = float(spearmanr(pred, z)[0]) if np.ptp(pred) > 0 and np.ptp(z) > 0 else float("nan")
     rho = 0.0 if not np.isfinite(rho) else rho
-    return {"points": int(len(z)), "abs_rel": float(np.mean(np.abs(pred - z) / z)),
+    return {"points": len(z), "abs_rel": float(np.mean(np.abs(pred - z) / z)),
             "abs_rel_median_scaled": float(np.mean(np.abs(scaled - z) / z)), "spearman": rho,
             "trustworthy": bool(rho >= MIN_SPEARMAN)}
 
@@ -89,5 +89,6 @@ def agreement_line(name: str, a: dict) -> str:
     """One line of per-view numbers for the terminal."""
     if a["trustworthy"] is None:
         return f"  {name}: {a['points']} points, not checked"
-    return (f"  {name}: {a['points']} points, abs_rel {a['abs_rel']:.3f}, median-scaled {a['abs_rel_median_scaled']:.3f}, "
+    return (f"  {name}: {a['points']} points, abs_rel {a['abs_rel']:.3f}, "
+            f"median-scaled {a['abs_rel_median_scaled']:.3f}, "
             f"rank correlation {a['spearman']:.3f}" + ("" if a["trustworthy"] else "  (not trustworthy)"))

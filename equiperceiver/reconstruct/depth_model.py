@@ -85,8 +85,8 @@ class CheckpointDepth:
                      depth=torch.zeros(2, th, tw), mask=torch.zeros(2, th, tw, dtype=torch.bool))
 
     @torch.no_grad()
-    def predict_pairs(self, views: Views, pairs: list[tuple[int, int]], *, batch_size: int = 4, metres_per_unit: float = 1.0,
-                      progress=None) -> list[PairPrediction]:
+    def predict_pairs(self, views: Views, pairs: list[tuple[int, int]], *, batch_size: int = 4,
+                      metres_per_unit: float = 1.0, progress=None) -> list[PairPrediction]:
         """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views' size.
 
         The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views' units.

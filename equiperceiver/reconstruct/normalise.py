@@ -59,9 +59,9 @@ def median_sparse_depth(cam_from_world: np.ndarray, points: np.ndarray,
     return (float(np.median(known)) if known else None), per_view
 
 
-def scene_normalisation(cam_from_world: np.ndarray, points: np.ndarray, observations: list[tuple[np.ndarray, np.ndarray]], *,
-                        metric: bool = False, metres_per_unit: float | None = None,
-                        scene_depth: float = DEFAULT_SCENE_DEPTH) -> SceneNormalisation:
+def scene_normalisation(cam_from_world: np.ndarray, points: np.ndarray,
+                        observations: list[tuple[np.ndarray, np.ndarray]], *, metric: bool = False,
+                        metres_per_unit: float | None = None, scene_depth: float = DEFAULT_SCENE_DEPTH) -> SceneNormalisation:
     """The factor that puts the model frame into metres (see the module docstring).
 
     Raises ``ValueError`` when ``scene-depth`` is asked for but no view sees a sparse point in front of it.

@@ -70,7 +70,7 @@ def colour_bar(height: int, *, cmap: str = "viridis", width: int = 56, labels=(1
     image = Image.fromarray(out)
     draw = ImageDraw.Draw(image)
     for value in labels:
-        y = int(round((1.0 - value) * (height - 1)))
+        y = round((1.0 - value) * (height - 1))
         draw.line([(2 + bar_w, y), (6 + bar_w, y)], fill=(0, 0, 0))
         draw.text((8 + bar_w, min(max(y - 5, 0), height - 11)), f"{value:.1f}", fill=(0, 0, 0))
     return np.asarray(image)

@@ -217,7 +217,8 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     stages.start("filter")
     confidence_note = None
     if opt.min_confidence > 0 and confidence is None:
-        confidence_note = (f"min_confidence {opt.min_confidence:g} ignored: the {opt.depth_source} depth has no confidence"
+        confidence_note = (f"min_confidence {opt.min_confidence:g} ignored: the {opt.depth_source} depth has no "
+                           "confidence"
                            + (" (the checkpoint has no confidence output)" if opt.depth_source == "model" else ""))
         print(f"warning: {confidence_note}", file=sys.stderr)
     confident = confidence_filter(depths, confidence, opt.min_confidence)
@@ -229,11 +230,12 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     valid = depths > 0
     kept = [float(m.sum() / max(v.sum(), 1)) for m, v in zip(masks, valid)]
     kept_total = float(masks.sum() / max(valid.sum(), 1))
-    stage_kept, stage_kept_per_view = kept_fractions({"depth": valid, "confidence": confident > 0, "consistency": masks})
+    stage_kept, stage_kept_per_view = kept_fractions({"depth": valid, "confidence": confident > 0,
+                                                      "consistency": masks})
     if not masks.any():
-        raise DataError(found.model_dir, "no pixel passed the confidence and multi-view consistency checks: the depth maps "
-                                         "disagree (wrong scale? try --min-consistent 0 and --min-confidence 0 to see the "
-                                         "unfiltered depth)")
+        raise DataError(found.model_dir, "no pixel passed the confidence and multi-view consistency checks: the "
+                                         "depth maps disagree (wrong scale? try --min-consistent 0 and "
+                                         "--min-confidence 0 to see the unfiltered depth)")
     filtered = np.where(masks, depths, 0.0).astype(np.float32)
 
     # --- fusion -------------------------------------------------------------------------------------

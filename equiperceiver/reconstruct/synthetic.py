@@ -117,8 +117,10 @@ def write_capture_colmap_model(capture: SyntheticCapture, model_dir: str | Path,
             obs.append(f"{xy[i, 0]:.9f} {xy[i, 1]:.9f} {i + 1}")
         x, y, zq, wq = Rotation.from_matrix(pose[:3, :3]).as_quat()
         t = pose[:3, 3] * units_per_metre
-        lines.append(f"{j + 1} {wq:.17g} {x:.17g} {y:.17g} {zq:.17g} {t[0]:.17g} {t[1]:.17g} {t[2]:.17g} 1 {name}\n{' '.join(obs)}\n")
-    (model_dir / "cameras.txt").write_text(f"1 PINHOLE {w} {h} {k[0, 0]:.17g} {k[1, 1]:.17g} {k[0, 2]:.17g} {k[1, 2]:.17g}\n")
+        numbers = " ".join(f"{q:.17g}" for q in (wq, x, y, zq, *t))
+        lines.append(f"{j + 1} {numbers} 1 {name}\n{' '.join(obs)}\n")
+    params = " ".join(f"{q:.17g}" for q in (k[0, 0], k[1, 1], k[0, 2], k[1, 2]))
+    (model_dir / "cameras.txt").write_text(f"1 PINHOLE {w} {h} {params}\n")
     (model_dir / "images.txt").write_text("".join(lines))
     scaled = points * units_per_metre
     (model_dir / "points3D.txt").write_text("".join(

@@ -132,7 +132,8 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
         kind = "gt"
     except DataError:
         try:
-            depth, _ = read_colmap_depth(names, views.image_size, folder=colmap_depth_folder(model_dir, image_dir, None))
+            folder = colmap_depth_folder(model_dir, image_dir, None)
+            depth, _ = read_colmap_depth(names, views.image_size, folder=folder)
             kind = "colmap"
         except DataError as exc:
             warnings.warn(f"{model_dir}: no depth to evaluate against ({exc}); only the agreement with the sparse "
@@ -183,7 +184,8 @@ def _colmap_agreement(task, model, dataset, sparse: _ColmapSparse, *, device, ba
             for slot, v in enumerate(pair):
                 index, xy = sparse.observations[v]
                 dh, dw = depth.shape[2:]
-                a = view_agreement(depth[b, slot], sparse.cam_from_world[v], sparse.points[index], xy * [dw / w, dh / h])
+                a = view_agreement(depth[b, slot], sparse.cam_from_world[v], sparse.points[index],
+                                   xy * [dw / w, dh / h])
                 out[f"{sparse.names[v]} (with {sparse.names[pair[1 - slot]]})"] = a
     return out
 

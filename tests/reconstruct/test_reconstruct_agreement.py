@@ -14,7 +14,11 @@ from equiperceiver.reconstruct.agreement import (
     view_agreement,
 )
 from equiperceiver.reconstruct.confidence import confidence_filter, kept_fractions
-from equiperceiver.reconstruct.normalise import median_sparse_depth, scale_translations, scene_normalisation
+from equiperceiver.reconstruct.normalise import (
+    median_sparse_depth,
+    scale_translations,
+    scene_normalisation,
+)
 
 H, W = 24, 32
 K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])
@@ -42,9 +46,10 @@ def _scene(num_views: int = 3, points_per_view: int = 40, seed: int = 0):
 def test_exact_depth_agrees_exactly():
     depths, poses, points, observations = _scene()
     result = sparse_agreement(depths, poses, points, observations, ["a", "b", "c"])
-    for name, a in result.items():
+    for a in result.values():
         assert a["points"] == 40
-        assert a["abs_rel"] == pytest.approx(0.0, abs=1e-6) and a["abs_rel_median_scaled"] == pytest.approx(0.0, abs=1e-6)
+        assert a["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+        assert a["abs_rel_median_scaled"] == pytest.approx(0.0, abs=1e-6)
         assert a["spearman"] == pytest.approx(1.0, abs=1e-12) and a["trustworthy"] is True
     assert agreement_warnings(result) == []
 
@@ -93,7 +98,7 @@ def test_depth_at_is_bilinear_between_pixel_centres():
 
 def test_scene_normalisation_puts_the_median_sparse_depth_at_the_scene_depth():
     _, poses, points, observations = _scene()
-    median, per_view = median_sparse_depth(poses, points, observations)
+    median, _ = median_sparse_depth(poses, points, observations)
     norm = scene_normalisation(poses, points, observations, scene_depth=2.5)
     assert norm.method == "scene-depth" and norm.metres_per_unit == pytest.approx(2.5 / median)
     # the same cameras in the scaled world see the points at scaled depths

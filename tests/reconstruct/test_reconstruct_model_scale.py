@@ -17,7 +17,10 @@ import pytest
 
 from equiperceiver.cli import main
 from equiperceiver.reconstruct import ReconstructOptions, reconstruct
-from equiperceiver.reconstruct.synthetic import write_capture_colmap_model, write_synthetic_capture
+from equiperceiver.reconstruct.synthetic import (
+    write_capture_colmap_model,
+    write_synthetic_capture,
+)
 
 UNITS = 7.0
 
@@ -73,9 +76,10 @@ def test_without_normalisation_the_units_change_the_depth(scene, tmp_path):
 
 
 def test_cli_prints_scale_and_agreement_and_a_model_without_confidence_works(scene, tmp_path, capsys):
-    cap, metric, scaled, run = scene
+    cap, _, scaled, run = scene
     out = tmp_path / "cli"
-    code = main(["reconstruct", str(scaled), "--images", str(cap.image_dir), "--checkpoint", str(run), "--out", str(out),
+    code = main(["reconstruct", str(scaled), "--images", str(cap.image_dir), "--checkpoint", str(run),
+                 "--out", str(out),
                  "--min-confidence", "0.5", "--min-consistent", "0", "--mesh", "none", "--no-progress"])
     assert code == 0
     printed = capsys.readouterr()
@@ -87,15 +91,17 @@ def test_cli_prints_scale_and_agreement_and_a_model_without_confidence_works(sce
     assert report["filter"]["confidence_note"].startswith("min_confidence 0.5 ignored")
     stages = report["filter"]["kept_fraction_of_pixels"]
     assert stages["depth"] == stages["confidence"] == stages["consistency"] > 0.99
-    # the smoke model's depth does not order the points: each untrusted view is warned about, on stderr and in the report
+    # the smoke model's depth does not order the points: each untrusted view is warned about (stderr, report)
     agreement = report["sparse_agreement"]
     for name, trusted in agreement["trustworthy"].items():
-        assert (trusted is False) == any(line.startswith(f"warning: {name}: depth not trustworthy") for line in agreement["warnings"])
+        warned = any(line.startswith(f"warning: {name}: depth not trustworthy") for line in agreement["warnings"])
+        assert (trusted is False) == warned
     assert all(line in printed.err for line in agreement["warnings"])
 
 
 def test_confidence_filter_and_pngs(scene, tmp_path, monkeypatch):
-    """A confidence output (here: attached to the smoke model's predictions) drops pixels before the consistency check."""
+    """A confidence output (here: attached to the smoke model's predictions) drops pixels before the consistency
+    check."""
     from PIL import Image
 
     from equiperceiver.reconstruct.depth_model import CheckpointDepth
@@ -143,10 +149,12 @@ KAPTURE = __import__("pathlib").Path("/work/shared/data/kapture_maupertuis_colma
 
 @pytest.mark.skipif(not (KAPTURE / "sparse" / "0").is_dir(), reason="the real COLMAP test scene is not on this machine")
 def test_real_colmap_scene_runs_and_reports_agreement(scene, tmp_path, capsys):
-    """4 aerial photos, SIMPLE_PINHOLE, arbitrary SfM units (median sparse depth ~15): the pipeline runs and checks every view."""
+    """4 aerial photos, SIMPLE_PINHOLE, arbitrary SfM units (median sparse depth ~15): the pipeline runs and checks
+    every view."""
     _, _, _, run = scene
     out = tmp_path / "kapture"
-    code = main(["reconstruct", str(KAPTURE / "sparse" / "0"), "--images", str(KAPTURE / "images"), "--checkpoint", str(run),
+    code = main(["reconstruct", str(KAPTURE / "sparse" / "0"), "--images", str(KAPTURE / "images"),
+                 "--checkpoint", str(run),
                  "--out", str(out), "--max-image-side", "320", "--min-consistent", "1", "--consistency-depth", "0.05",
                  "--mesh", "none", "--no-progress"])
     assert code == 0

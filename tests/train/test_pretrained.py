@@ -42,7 +42,8 @@ def test_name_errors(weights, monkeypatch):
                                                 r"pretrained:stereo-define-ccj, pretrained:stereo-epio$"):
         find_checkpoint("pretrained:stereo")
     with pytest.raises(FileNotFoundError, match=r"^pretrained:stereo-define-ccj: not shipped in this install "
-                                                r"\(expected model.safetensors and config.yaml in .*stereo-define-ccj\)"):
+                                                r"\(expected model.safetensors and config.yaml in "
+                                                r".*stereo-define-ccj\)"):
         find_checkpoint("pretrained:stereo-define-ccj")
     (weights / "stereo-define-ccj").mkdir()
     (weights / "stereo-define-ccj" / "config.yaml").write_text("task: stereo_depth\n")  # weights missing
@@ -58,13 +59,17 @@ def test_name_errors(weights, monkeypatch):
 
 
 def test_eval_defaults_to_the_shipped_model_and_reports_sparse_agreement(weights, tmp_path, capsys):
-    from equiperceiver.reconstruct.synthetic import write_capture_colmap_model, write_synthetic_capture
+    from equiperceiver.reconstruct.synthetic import (
+        write_capture_colmap_model,
+        write_synthetic_capture,
+    )
 
     with pytest.raises(SystemExit, match="needs --data SOURCE"):
         main(["eval"])
     cap = write_synthetic_capture(tmp_path / "scene", num_views=4, height=48, width=64, seed=3)
     model = write_capture_colmap_model(cap, tmp_path / "scene" / "colmap" / "sparse" / "0", units_per_metre=3.0)
-    code = main(["eval", "--data", f"colmap:{model}", "--out", str(tmp_path / "eval"), "--quiet", "eval.random_frames=1"])
+    code = main(["eval", "--data", f"colmap:{model}", "--out", str(tmp_path / "eval"), "--quiet",
+                 "eval.random_frames=1"])
     assert code == 0
     printed = capsys.readouterr()
     assert "evaluating the shipped model pretrained:stereo-epio" in printed.out
@@ -81,7 +86,10 @@ def test_eval_defaults_to_the_shipped_model_and_reports_sparse_agreement(weights
 
 
 def test_eval_on_colmap_without_depth_reports_only_the_agreement(smoke_run, tmp_path):
-    from equiperceiver.reconstruct.synthetic import write_capture_colmap_model, write_synthetic_capture
+    from equiperceiver.reconstruct.synthetic import (
+        write_capture_colmap_model,
+        write_synthetic_capture,
+    )
     from equiperceiver.train.run import evaluate_checkpoint
 
     cap = write_synthetic_capture(tmp_path / "scene", num_views=4, height=48, width=64, seed=3)
@@ -91,5 +99,6 @@ def test_eval_on_colmap_without_depth_reports_only_the_agreement(smoke_run, tmp_
         metrics = evaluate_checkpoint(smoke_run, source=f"colmap:{model}", out_dir=tmp_path / "eval", progress=False,
                                       overrides=["eval.random_frames=1"])
     assert metrics["dataset"] == {} and metrics["colmap_scale"]["method"] == "scene-depth"
-    assert metrics["colmap_scale"]["median_sparse_depth_units"] * metrics["colmap_scale"]["metres_per_unit"] == pytest.approx(2.5)
+    scale = metrics["colmap_scale"]
+    assert scale["median_sparse_depth_units"] * scale["metres_per_unit"] == pytest.approx(2.5)
     assert len(metrics["sparse_agreement"]["views"]) >= 4
