@@ -195,8 +195,7 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
         bar.close()
         depths, confidence = depth_from_pairs(len(names), pairs, predictions)  # model units
         depth_info.update(checkpoint=str(predictor.path), task=predictor.spec.name, model=predictor.model_kind,
-                          model_resolution=list(predictor.size), pairs=len(pairs), confidence=confidence is not None,
-                          normalisation=normalisation.to_json())
+                          model_resolution=list(predictor.size), pairs=len(pairs), confidence=confidence is not None)
     valid_fraction = [float((d > 0).mean()) for d in depths]
     if not any(v > 0 for v in valid_fraction):
         raise DataError(found.image_dir, f"the {opt.depth_source} depth maps hold no valid depth")
