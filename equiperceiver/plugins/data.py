@@ -15,7 +15,9 @@ class CameraSetData:
     """The ``task.data`` section of image tasks. ``source`` (training) and ``eval_source``: ``synthetic``
     (generated rooms; training and evaluation scenes from different seeds) or a folder written by
     ``equiperceiver synth`` (with ``--extra-views`` >= ``num_extra_views``). Camera sets have
-    ``2 + num_extra_views`` views; views 0 and 1 are the stereo pair."""
+    ``2 + num_extra_views`` views; views 0 and 1 are the stereo pair. ``photo_like``: generated rooms
+    with the handheld-photo variety (``photo_synth_config``: random camera per set, so ``hfov_deg`` is
+    unused; clutter, outdoor yards, photo textures, coloured lights; see docs/data.md)."""
 
     source: str = "synthetic"
     eval_source: str = "synthetic"
@@ -29,6 +31,7 @@ class CameraSetData:
     eval_sets_per_scene: int = 2
     seed: int = 0
     eval_seed: int = 100_000
+    photo_like: bool = False
 
 
 def camera_sets(data: CameraSetData, split: Literal["train", "eval"], source: str | None = None, *, normals: bool = False) -> Dataset:
@@ -44,7 +47,7 @@ def camera_sets(data: CameraSetData, split: Literal["train", "eval"], source: st
         return _read(source, normals, split)
     d = data
     scenes, sets, s = (d.train_scenes, d.train_sets_per_scene, d.seed) if split == "train" else (d.eval_scenes, d.eval_sets_per_scene, d.eval_seed)
-    return _rendered(d.height, d.width, d.hfov_deg, d.num_extra_views, scenes, sets, s, split)
+    return _rendered(d.height, d.width, d.hfov_deg, d.num_extra_views, scenes, sets, s, split, d.photo_like)
 
 
 @functools.lru_cache(maxsize=8)
@@ -56,12 +59,15 @@ def _read(source, normals, split):
 
 
 @functools.lru_cache(maxsize=8)
-def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, split):
+def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, split, photo_like=False):
     from equiperceiver.data.cache import CachedDataset
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
-    from equiperceiver.data.synthetic.generate import SynthConfig
+    from equiperceiver.data.synthetic.generate import SynthConfig, photo_synth_config
 
-    synth = SynthConfig(height=height, width=width, hfov_deg=hfov_deg, num_extra_views=num_extra_views)
+    if photo_like:
+        synth = photo_synth_config(height=height, width=width, num_extra_views=num_extra_views)
+    else:
+        synth = SynthConfig(height=height, width=width, hfov_deg=hfov_deg, num_extra_views=num_extra_views)
     base = SyntheticDataset(config=synth, num_scenes=scenes, sets_per_scene=sets, seed=seed)
     return CachedDataset(base, description=f"render {split} data").fill()
 

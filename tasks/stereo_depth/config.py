@@ -18,6 +18,7 @@ class StereoData(CameraSetData):
     train_scenes: int = 150
     train_sets_per_scene: int = 6
     eval_scenes: int = 10
+    photo_like: bool = True  # handheld-photo variety of cameras, scenes, textures and light
 
 
 @dataclass

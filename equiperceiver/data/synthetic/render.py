@@ -5,6 +5,10 @@ built with :func:`equiperceiver.geometry.pixel_grid`), with camera-frame directi
 whose z is 1, so the hit distance ``t`` IS the z-depth. Shading: the texture's albedo times
 ``ambient + (1 - ambient) * max(0, n . l)`` for a point light, with cast shadows (one shadow ray per
 hit). Lambertian shading does not depend on the viewpoint, which keeps matching across views easy.
+Scenes with several :class:`Light` s (coloured, point or directional) sum them; only the key light casts
+shadows (one shadow ray per pixel, whatever the number of lights). Rays that miss get the scene's sky
+gradient (outdoor scenes) and stay invalid (depth 0, mask False). ``exposure`` scales the whole image
+(a camera's exposure) and ``vignetting`` darkens it towards the corners by up to that share.
 """
 
 from __future__ import annotations
@@ -83,10 +87,11 @@ class Renderer:
 
     # --- rendering ----------------------------------------------------------------------------
     def render(self, *, intrinsics: np.ndarray, cam_from_world: np.ndarray, height: int, width: int,
-               shade: bool = True) -> Rendering:
+               shade: bool = True, exposure: float = 1.0, vignetting: float = 0.0) -> Rendering:
         """Render one view. ``intrinsics (3, 3)`` at the ``height x width`` resolution, ``cam_from_world (4, 4)``.
 
         ``shade=False`` skips texturing and lighting (``rgb`` is then zeros): geometry only, faster.
+        ``exposure`` multiplies the light, ``vignetting`` in [0, 1) darkens the corners by that share.
         """
         intrinsics = np.asarray(intrinsics, dtype=np.float64)
         cam_from_world = np.asarray(cam_from_world, dtype=np.float64)
@@ -110,8 +115,19 @@ class Renderer:
         rgb = np.zeros_like(dirs_world)
         if shade and hit.any():
             points = centre + t_hit[hit, None] * dirs_world[hit]
-            albedo = self.scene.albedo(points, part_ids[hit])
-            rgb[hit] = albedo * self._light(points, normals_world[hit])[:, None]
+            albedo = self.scene.albedo(points, part_ids[hit], normals_world[hit])
+            light = self._lights(points, normals_world[hit]) if self.scene.lights else self._light(points, normals_world[hit])[:, None]
+            rgb[hit] = albedo * light
+        if shade and self.scene.sky is not None and not hit.all():
+            up = dirs_world[~hit, 2] / np.linalg.norm(dirs_world[~hit], axis=-1)
+            t = np.sqrt(np.clip(up, 0.0, 1.0))[:, None]
+            rgb[~hit] = (1 - t) * self.scene.sky[0] + t * self.scene.sky[1]
+        if shade and (exposure != 1.0 or vignetting > 0):
+            rgb *= exposure
+            if vignetting > 0:
+                pix = self._pixel_cache[(height, width)]
+                r2 = ((pix[:, 0] - intrinsics[0, 2]) / (width / 2)) ** 2 + ((pix[:, 1] - intrinsics[1, 2]) / (height / 2)) ** 2
+                rgb *= (1.0 - vignetting * np.clip(r2 / 2, 0.0, 1.0))[:, None]
 
         normals_cam = normals_world @ cam_from_world[:3, :3].T
         return Rendering(
@@ -130,6 +146,28 @@ class Renderer:
             self._pixel_cache = {key: np.concatenate([pixels, np.ones((pixels.shape[0], 1))], axis=1)}
         dirs = self._pixel_cache[key] @ np.linalg.inv(intrinsics).T
         return dirs / dirs[:, 2:3]  # exact z = 1 despite rounding in inv(K)
+
+    def _lights(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """RGB light ``(N, 3)`` of the scene's lights at surface points with normals facing the viewer."""
+        ambient = self.shading.ambient if self.scene.ambient is None else self.scene.ambient
+        total = np.full((points.shape[0], 3), ambient)
+        for light in self.scene.lights:
+            if light.directional:
+                to_light = np.broadcast_to(light.position, points.shape)
+                distance = np.full(points.shape[0], np.inf)
+            else:
+                to_light = light.position - points
+                distance = np.linalg.norm(to_light, axis=-1)
+                to_light = to_light / distance[:, None]
+            diffuse = np.clip((normals * to_light).sum(-1), 0.0, None)
+            if light.shadows and self.shading.shadows:
+                lit = np.flatnonzero(diffuse > 0)
+                if len(lit):
+                    eps = 1e-3
+                    t_hit, _ = self.cast(points[lit] + eps * normals[lit], np.ascontiguousarray(to_light[lit]))
+                    diffuse[lit[t_hit < distance[lit] - 2 * eps]] = 0.0
+            total += (1.0 - ambient) * diffuse[:, None] * light.colour
+        return total
 
     def _light(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """Light intensity ``(N,)`` at surface points with normals facing the viewer."""

@@ -1,18 +1,24 @@
-"""Random indoor-like rooms: a closed box (floor, ceiling, 4 walls) holding textured trimesh objects.
+"""Random indoor-like rooms: a closed box (floor, ceiling, 4 walls) holding textured trimesh objects, or
+outdoor-like yards (a ground plane, building blocks with facades on the 4 sides, no ceiling, sky).
 
-World frame: metres, z up, floor at z = 0, the room spans ``[0, size_x] x [0, size_y] x [0, size_z]``.
+World frame: metres, z up, floor at z = 0, the room (or yard) spans ``[0, size_x] x [0, size_y] x [0, size_z]``;
+outdoors, ``size_z`` only bounds the cameras, the ground reaches far beyond the yard and the "ceiling" part
+has no faces (rays into the sky miss: depth 0, mask False, the sky gradient as colour).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
 
-from equiperceiver.data.synthetic.texture import Texture, evaluate, random_texture
+from equiperceiver.data.synthetic.texture import Texture, TextureConfig, evaluate, random_texture
 
-SHAPES = ("box", "sphere", "cylinder", "capsule", "cone", "convex_hull", "torus")
+BASIC_SHAPES = ("box", "sphere", "cylinder", "capsule", "cone", "convex_hull", "torus")
+FURNITURE = ("table", "shelf", "pole", "panel")  # shelves and tables hold clutter; poles and panels are thin
+SHAPES = BASIC_SHAPES + FURNITURE
 ROOM_SURFACES = ("floor", "ceiling", "wall_x0", "wall_x1", "wall_y0", "wall_y1")
 
 
@@ -28,6 +34,12 @@ class RoomConfig:
         floating_fraction: share of objects given a random 3D orientation and hung at a random
             height; the others stand on the floor with a random yaw.
         wall_margin: objects keep at least this far from the walls, leaving room for cameras.
+        num_clutter_range: small objects (``clutter_size_range``) standing on tables, shelves, boxes or the floor.
+        outdoor_fraction: share of outdoor-like scenes (ground, building blocks, sky; see the module doc).
+        num_lights_range: lights per scene; the first casts shadows, the others are fill lights.
+        light_colours: random light colour temperatures (warm to cool) instead of white.
+        ambient_range: per-scene ambient share of light (None: ``ShadingConfig.ambient``).
+        textures, wall_textures: how object and room-surface textures are drawn (None: as objects).
     """
 
     size_x_range: tuple[float, float] = (4.0, 7.0)
@@ -35,9 +47,17 @@ class RoomConfig:
     height_range: tuple[float, float] = (2.4, 3.2)
     num_objects_range: tuple[int, int] = (5, 12)
     object_size_range: tuple[float, float] = (0.35, 1.1)
-    shapes: tuple[str, ...] = SHAPES
+    shapes: tuple[str, ...] = BASIC_SHAPES
     floating_fraction: float = 0.25
     wall_margin: float = 0.6
+    num_clutter_range: tuple[int, int] = (0, 0)
+    clutter_size_range: tuple[float, float] = (0.06, 0.3)
+    outdoor_fraction: float = 0.0
+    num_lights_range: tuple[int, int] = (1, 1)
+    light_colours: bool = False
+    ambient_range: tuple[float, float] | None = None
+    textures: TextureConfig = field(default_factory=TextureConfig)
+    wall_textures: TextureConfig | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.shapes) - set(SHAPES)
@@ -45,7 +65,15 @@ class RoomConfig:
             raise ValueError(f"RoomConfig.shapes: expected a non-empty subset of {SHAPES}, got {self.shapes}")
         if not 0 <= self.num_objects_range[0] <= self.num_objects_range[1]:
             raise ValueError(f"RoomConfig.num_objects_range: expected 0 <= lo <= hi, got {self.num_objects_range}")
-        for name in ("size_x_range", "size_y_range", "height_range", "object_size_range"):
+        for name in ("num_clutter_range", "num_lights_range"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi or (name == "num_lights_range" and lo < 1):
+                raise ValueError(f"RoomConfig.{name}: expected 0 <= lo <= hi (at least 1 light), got {(lo, hi)}")
+        if not 0 <= self.outdoor_fraction <= 1 or not 0 <= self.floating_fraction <= 1:
+            raise ValueError("RoomConfig: outdoor_fraction and floating_fraction must lie in [0, 1]")
+        if self.ambient_range is not None and not 0 <= self.ambient_range[0] <= self.ambient_range[1] <= 1:
+            raise ValueError(f"RoomConfig.ambient_range: expected 0 <= lo <= hi <= 1, got {self.ambient_range}")
+        for name in ("size_x_range", "size_y_range", "height_range", "object_size_range", "clutter_size_range"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ValueError(f"RoomConfig.{name}: expected 0 < lo <= hi, got {(lo, hi)}")
@@ -61,6 +89,16 @@ class SurfacePart:
     texture: Texture
 
 
+@dataclass(frozen=True, kw_only=True)
+class Light:
+    """A point light at ``position`` or, when ``directional``, a sun shining along ``-position`` (unit)."""
+
+    position: np.ndarray
+    colour: np.ndarray  # (3,) RGB weight; the lights' weights of a scene sum to 1 per channel on average
+    directional: bool = False
+    shadows: bool = True
+
+
 @dataclass(kw_only=True)
 class SyntheticScene:
     """A generated room.
@@ -70,8 +108,12 @@ class SyntheticScene:
         face_part: ``(F,)`` int, the part index of every face.
         parts: the room surfaces (first 6, in :data:`ROOM_SURFACES` order) then the objects.
         room_min, room_max: ``(3,)`` corners of the room box.
-        light_position: ``(3,)`` a point light below the ceiling.
+        light_position: ``(3,)`` a point light below the ceiling (the first light).
         seed: the seed that generated the scene.
+        lights: all lights (empty: one white point light at ``light_position`` with shadows).
+        ambient: per-scene ambient share of light (None: the renderer's ``ShadingConfig.ambient``).
+        sky: ``(2, 3)`` horizon and zenith colours for rays that miss (None: black), outdoor scenes.
+        outdoor: whether this is an outdoor-like scene (no ceiling).
     """
 
     mesh: trimesh.Trimesh
@@ -82,13 +124,18 @@ class SyntheticScene:
     light_position: np.ndarray
     seed: int
     object_kinds: list[str] = field(default_factory=list)
+    lights: list[Light] = field(default_factory=list)
+    ambient: float | None = None
+    sky: np.ndarray | None = None
+    outdoor: bool = False
 
-    def albedo(self, points: np.ndarray, part_ids: np.ndarray) -> np.ndarray:
-        """Texture colour ``(N, 3)`` in [0, 1] of surface points ``(N, 3)`` lying on parts ``(N,)``."""
+    def albedo(self, points: np.ndarray, part_ids: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+        """Texture colour ``(N, 3)`` in [0, 1] of surface points ``(N, 3)`` lying on parts ``(N,)``
+        (world normals ``(N, 3)`` lay out the in-plane patterns; see :mod:`texture`)."""
         out = np.zeros((points.shape[0], 3))
         for part in np.unique(part_ids):
             sel = part_ids == part
-            out[sel] = evaluate(self.parts[int(part)].texture, points[sel])
+            out[sel] = evaluate(self.parts[int(part)].texture, points[sel], None if normals is None else normals[sel])
         return out
 
     def coloured_mesh(self) -> trimesh.Trimesh:
@@ -96,7 +143,7 @@ class SyntheticScene:
         mesh = self.mesh.copy()
         vertex_part = np.zeros(len(mesh.vertices), dtype=np.int64)
         vertex_part[mesh.faces.reshape(-1)] = np.repeat(self.face_part, 3)
-        colours = self.albedo(mesh.vertices, vertex_part)
+        colours = self.albedo(mesh.vertices, vertex_part, np.asarray(mesh.vertex_normals))
         mesh.visual.vertex_colors = np.concatenate(
             [(colours * 255).round().astype(np.uint8), np.full((len(colours), 1), 255, np.uint8)], axis=1
         )
@@ -104,26 +151,52 @@ class SyntheticScene:
 
 
 def make_scene(config: RoomConfig = RoomConfig(), *, seed: int) -> SyntheticScene:
-    """Draw a room and its objects; the same ``(config, seed)`` always gives the same scene."""
+    """Draw a room (or yard) and its objects; the same ``(config, seed)`` always gives the same scene."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CE7E]))
     size = np.array(
         [rng.uniform(*config.size_x_range), rng.uniform(*config.size_y_range), rng.uniform(*config.height_range)]
     )
-    meshes = list(_room_surfaces(size))
-    parts = [SurfacePart(kind=name, texture=random_texture(rng)) for name in ROOM_SURFACES]
+    outdoor = config.outdoor_fraction > 0 and rng.uniform() < config.outdoor_fraction
+    wall_textures = config.wall_textures or config.textures
+    if outdoor:
+        meshes = _yard_surfaces(size, rng)
+        facade = dataclasses.replace(wall_textures, patterns=("facade", "facade", "bricks", "plain", "tiles"))
+        ground = dataclasses.replace(wall_textures, patterns=("pink", "tiles", "bricks", "fbm", "planks"))
+        parts = [SurfacePart(kind=name, texture=random_texture(rng, config=(ground if name == "floor" else facade)))
+                 for name in ROOM_SURFACES]
+    else:
+        meshes = list(_room_surfaces(size))
+        parts = [SurfacePart(kind=name, texture=random_texture(rng, config=wall_textures)) for name in ROOM_SURFACES]
+    part_of_mesh = list(range(len(meshes)))
     kinds: list[str] = []
+    supports: list[tuple[np.ndarray, float, np.ndarray]] = []  # (local top rectangle (2, 2), z, world_from_local)
     num_objects = int(rng.integers(config.num_objects_range[0], config.num_objects_range[1] + 1))
     for _ in range(num_objects):
         kind = config.shapes[rng.integers(len(config.shapes))]
         scale = rng.uniform(*config.object_size_range)
-        mesh = _make_shape(kind, scale, rng)
-        _place(mesh, size, config, rng)
+        mesh, tops = _make_object(kind, scale, rng)
+        transform = _place(mesh, size, config, rng, upright=kind in FURNITURE)
+        if abs(transform[2, 2] - 1.0) < 1e-9:  # standing: its tops are level
+            supports.extend((top, z, transform) for top, z in tops)
         meshes.append(mesh)
-        parts.append(SurfacePart(kind=kind, texture=random_texture(rng)))
+        part_of_mesh.append(len(parts))
+        parts.append(SurfacePart(kind=kind, texture=random_texture(rng, config=config.textures)))
         kinds.append(kind)
-    face_part = np.concatenate([np.full(len(m.faces), i) for i, m in enumerate(meshes)])
+    num_clutter = int(rng.integers(config.num_clutter_range[0], config.num_clutter_range[1] + 1))
+    for _ in range(num_clutter):
+        kind = BASIC_SHAPES[rng.integers(len(BASIC_SHAPES))]
+        mesh = _make_shape(kind, rng.uniform(*config.clutter_size_range), rng)
+        _place_on_support(mesh, supports, size, config, rng)
+        meshes.append(mesh)
+        part_of_mesh.append(len(parts))
+        parts.append(SurfacePart(kind=kind, texture=random_texture(rng, config=config.textures)))
+        kinds.append(kind)
+    face_part = np.concatenate([np.full(len(m.faces), i) for i, m in zip(part_of_mesh, meshes)])
     merged = trimesh.util.concatenate(meshes)
     light = np.array([rng.uniform(0.3, 0.7) * size[0], rng.uniform(0.3, 0.7) * size[1], size[2] - 0.25])
+    lights, ambient, sky = [], None, None
+    if config.num_lights_range != (1, 1) or config.light_colours or outdoor or config.ambient_range is not None:
+        lights, ambient, sky = _lighting(config, size, light, outdoor, rng)
     return SyntheticScene(
         mesh=merged,
         face_part=face_part,
@@ -133,7 +206,81 @@ def make_scene(config: RoomConfig = RoomConfig(), *, seed: int) -> SyntheticScen
         light_position=light,
         seed=seed,
         object_kinds=kinds,
+        lights=lights,
+        ambient=ambient,
+        sky=sky,
+        outdoor=outdoor,
     )
+
+
+def _light_colour(rng: np.random.Generator, enabled: bool) -> np.ndarray:
+    """A colour temperature between warm (~2700 K) and cool (~6500 K) white, mean 1."""
+    if not enabled:
+        return np.ones(3)
+    t = rng.uniform()
+    colour = (1 - t) * np.array([1.0, 0.78, 0.55]) + t * np.array([0.85, 0.92, 1.0])
+    return colour / colour.mean()
+
+
+def _lighting(config: RoomConfig, size: np.ndarray, first: np.ndarray, outdoor: bool, rng: np.random.Generator):
+    """Lights (weights summing to 1 on average), ambient share and sky colours of a scene."""
+    count = int(rng.integers(config.num_lights_range[0], config.num_lights_range[1] + 1))
+    weights = rng.dirichlet(np.full(count, 2.0)) if count > 1 else np.ones(1)
+    weights = np.sort(weights)[::-1]  # the key light (with shadows) is the brightest
+    lights = []
+    for i in range(count):
+        colour = weights[i] * _light_colour(rng, config.light_colours)
+        if outdoor and i == 0:  # the sun: azimuth anywhere, elevation 20-70 deg
+            azimuth, elevation = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(20, 70))
+            to_sun = np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation), np.sin(elevation)])
+            lights.append(Light(position=to_sun, colour=colour, directional=True))
+            continue
+        position = first if i == 0 else np.array([rng.uniform(0.1, 0.9) * size[0], rng.uniform(0.1, 0.9) * size[1],
+                                                  rng.uniform(0.5, 0.92) * size[2]])
+        lights.append(Light(position=position, colour=colour, shadows=i == 0))
+    ambient_range = config.ambient_range or ((0.3, 0.5) if outdoor else (0.2, 0.45))
+    ambient = float(rng.uniform(*ambient_range))
+    sky = None
+    if outdoor:
+        horizon = np.array([0.85, 0.88, 0.92]) * rng.uniform(0.9, 1.0)
+        zenith = np.array([rng.uniform(0.25, 0.6), rng.uniform(0.45, 0.7), rng.uniform(0.75, 0.95)])
+        sky = np.stack([horizon, zenith])
+    return lights, ambient, sky
+
+
+def _yard_surfaces(size: np.ndarray, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    """Ground (reaching 30 m beyond the yard), no ceiling, and one row of building blocks per yard side."""
+    x, y, _ = size
+    far = 30.0
+    xs, ys = (-far, -1.0, x + 1.0, x + far), (-far, -1.0, y + 1.0, y + far)  # 3 x 3 tiles: the yard's is the middle
+    tiles = [_slab((xs[i], ys[j], -0.01), (xs[i + 1], ys[j + 1], 0.0)) for i in range(3) for j in range(3)]
+    ground = trimesh.util.concatenate(tiles)
+    ground.update_faces(ground.face_normals[:, 2] > 0.5)  # keep the upward faces only
+    meshes = [ground, trimesh.Trimesh()]
+    for side in ("wall_x0", "wall_x1", "wall_y0", "wall_y1"):
+        length = y if side.startswith("wall_x") else x
+        blocks, at = [], -2.0
+        while at < length + 2.0:
+            width = rng.uniform(3.0, 9.0)
+            if rng.uniform() < 0.8:  # else a gap: a view down a street
+                depth, height = rng.uniform(4.0, 10.0), rng.uniform(3.5, 15.0)
+                inset = rng.uniform(0.0, 1.5)
+                block = trimesh.creation.box(extents=(depth, width, height) if side.startswith("wall_x")
+                                             else (width, depth, height))
+                centre_along = at + width / 2
+                if side == "wall_x0":
+                    centre = (-inset - depth / 2, centre_along, height / 2)
+                elif side == "wall_x1":
+                    centre = (x + inset + depth / 2, centre_along, height / 2)
+                elif side == "wall_y0":
+                    centre = (centre_along, -inset - depth / 2, height / 2)
+                else:
+                    centre = (centre_along, y + inset + depth / 2, height / 2)
+                block.apply_translation(centre)
+                blocks.append(block)
+            at += width + rng.uniform(0.0, 1.0)
+        meshes.append(trimesh.util.concatenate(blocks) if blocks else trimesh.Trimesh())
+    return meshes
 
 
 def _room_surfaces(size: np.ndarray):
@@ -178,9 +325,67 @@ def _make_shape(kind: str, scale: float, rng: np.random.Generator) -> trimesh.Tr
     raise ValueError(f"unknown shape {kind!r}; expected one of {SHAPES}")
 
 
-def _place(mesh: trimesh.Trimesh, size: np.ndarray, config: RoomConfig, rng: np.random.Generator) -> None:
-    """Rotate and translate ``mesh`` in place: standing on the floor (random yaw) or floating (random rotation)."""
-    floating = rng.uniform() < config.floating_fraction
+def _slab(lo, hi) -> trimesh.Trimesh:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    box = trimesh.creation.box(extents=hi - lo)
+    box.apply_translation(0.5 * (lo + hi))
+    return box
+
+
+def _make_object(kind: str, scale: float, rng: np.random.Generator):
+    """A mesh centred near the origin and its flat tops ``[(rect (2, 2) lo/hi in x, y), z]`` where clutter can stand."""
+    if kind == "table":
+        w, d, h = scale * rng.uniform(0.8, 1.6), scale * rng.uniform(0.5, 1.0), rng.uniform(0.45, 1.0)
+        t, leg = rng.uniform(0.02, 0.05), rng.uniform(0.025, 0.05)
+        parts = [_slab((-w / 2, -d / 2, h - t), (w / 2, d / 2, h))]
+        parts += [_slab((sx * (w / 2 - leg) - leg, sy * (d / 2 - leg) - leg, 0), (sx * (w / 2 - leg) + leg, sy * (d / 2 - leg) + leg, h - t))
+                  for sx in (-1, 1) for sy in (-1, 1)]
+        return trimesh.util.concatenate(parts), [(np.array([[-w / 2, -d / 2], [w / 2, d / 2]]), h)]
+    if kind == "shelf":
+        w, d, h = scale * rng.uniform(0.6, 1.4), rng.uniform(0.25, 0.45), rng.uniform(0.8, 2.0)
+        t, boards = 0.02, int(rng.integers(3, 6))
+        parts = [_slab((-w / 2, -d / 2, 0), (-w / 2 + t, d / 2, h)), _slab((w / 2 - t, -d / 2, 0), (w / 2, d / 2, h)),
+                 _slab((-w / 2, d / 2 - t, 0), (w / 2, d / 2, h))]
+        tops = []
+        for z in np.linspace(0.05, h - t, boards):
+            parts.append(_slab((-w / 2 + t, -d / 2, z), (w / 2 - t, d / 2 - t, z + t)))
+            tops.append((np.array([[-w / 2 + t, -d / 2], [w / 2 - t, d / 2 - t]]), z + t))
+        return trimesh.util.concatenate(parts), tops
+    if kind == "pole":
+        return trimesh.creation.cylinder(radius=rng.uniform(0.01, 0.03), height=rng.uniform(0.6, 2.0), sections=12), []
+    if kind == "panel":
+        return trimesh.creation.box(extents=(scale * rng.uniform(0.5, 1.2), rng.uniform(0.01, 0.03), scale * rng.uniform(0.6, 1.5))), []
+    mesh = _make_shape(kind, scale, rng)
+    if kind == "box":
+        lo, hi = mesh.bounds
+        return mesh, [(np.array([lo[:2], hi[:2]]), hi[2])]
+    return mesh, []
+
+
+def _place_on_support(mesh: trimesh.Trimesh, supports, size: np.ndarray, config: RoomConfig,
+                      rng: np.random.Generator) -> None:
+    """Stand a small object (random yaw) on a random flat top of another object, or on the floor."""
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(rng.uniform(0, 2 * np.pi), [0, 0, 1]))
+    lo, hi = mesh.bounds
+    half = 0.5 * (hi - lo)
+    if supports and rng.uniform() < 0.8:
+        rect, z, world_from_local = supports[rng.integers(len(supports))]
+        margin = np.minimum(half[:2].max(), 0.5 * (rect[1] - rect[0]))
+        local = np.array([*rng.uniform(rect[0] + margin, rect[1] - margin), z, 1.0])
+        base = (world_from_local @ local)[:3]
+    else:
+        margin = 0.3 + half[:2]
+        base = np.array([*rng.uniform(margin, np.maximum(size[:2] - margin, margin)), 0.0])
+    mesh.apply_translation(base + np.array([0.0, 0.0, half[2]]) - 0.5 * (lo + hi))
+
+
+def _place(mesh: trimesh.Trimesh, size: np.ndarray, config: RoomConfig, rng: np.random.Generator,
+           *, upright: bool = False) -> np.ndarray:
+    """Rotate and translate ``mesh`` in place: standing on the floor (random yaw) or floating (random rotation).
+
+    ``upright`` objects always stand. Returns the ``(4, 4)`` transform applied.
+    """
+    floating = rng.uniform() < config.floating_fraction and not upright
     if floating:
         q = rng.normal(size=4)
         rotation = trimesh.transformations.quaternion_matrix(q / np.linalg.norm(q))
@@ -198,4 +403,6 @@ def _place(mesh: trimesh.Trimesh, size: np.ndarray, config: RoomConfig, rng: np.
         centre_z = rng.uniform(z_lo, z_hi)
     else:
         centre_z = half[2]  # resting on the floor
-    mesh.apply_translation(np.array([*centre_xy, centre_z]) - 0.5 * (lo + hi))
+    translation = np.array([*centre_xy, centre_z]) - 0.5 * (lo + hi)
+    mesh.apply_translation(translation)
+    return trimesh.transformations.translation_matrix(translation) @ rotation
