@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from equiperceiver.data.augment import AugmentConfig
 from equiperceiver.plugins.data import CameraSetData
 
 
@@ -39,3 +40,5 @@ class StereoDepthConfig:
     jitter: bool = False
     jitter_rotation_deg: float = 20.0
     jitter_translation: float = 0.5
+    # photometric augmentation of the input images, training only (equiperceiver/data/augment.py)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)

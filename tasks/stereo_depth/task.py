@@ -3,11 +3,13 @@ training); output metric depth per ray. Loss: L1 on log depth (1.0 real, 0.2 vir
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import torch
 
 from equiperceiver.data import Views
+from equiperceiver.data.augment import augment_batch
 from equiperceiver.data.collate import collate_views
 from equiperceiver.geometry.depth import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
@@ -123,6 +125,14 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     return PairDataset.from_source(ViewsSource(views), pairs)
 
 
+def augment_training_views(views: Views, cfg: StereoDepthConfig, step: int, indices) -> Views:
+    """Views with photometrically augmented images (``cfg.augment``), deterministic in (data seed, step, sample)."""
+    if not cfg.augment.enabled:
+        return views
+    gens = [keyed_generator(cfg.data.seed, step, int(i), 0xA6) for i in indices]
+    return dataclasses.replace(views, images=augment_batch(views.images, cfg.augment, gens))
+
+
 class StereoDepthTask(DepthTaskEvaluation):
     output_kind = "invariant"
     invariant_outputs = ("depth",)
@@ -174,6 +184,7 @@ class StereoDepthTask(DepthTaskEvaluation):
         views: Views = batch["views"]
         gens = [keyed_generator(step, int(i)) for i in batch["index"]]
         queries, rays = self._queries(views, gens)
+        views = augment_training_views(views, self.cfg, step, batch["index"])
         if self.cfg.jitter:
             g = camera_jitter(views, gens, rotation_deg=self.cfg.jitter_rotation_deg, translation=self.cfg.jitter_translation)
             views, queries = views.with_world_change(g), queries.with_world_change(g)

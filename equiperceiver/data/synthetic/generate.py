@@ -20,7 +20,7 @@ from equiperceiver.data.synthetic.cameras import (
     sample_camera_set,
 )
 from equiperceiver.data.synthetic.render import Renderer, Rendering, ShadingConfig
-from equiperceiver.data.synthetic.scene import SHAPES, RoomConfig, make_scene
+from equiperceiver.data.synthetic.scene import ALL_SHAPES, RoomConfig, make_scene
 from equiperceiver.data.synthetic.texture import ALL_PATTERNS, TextureConfig
 from equiperceiver.data.views import Views
 
@@ -62,7 +62,7 @@ class SynthConfig:
 # Variety of handheld indoor/outdoor photos (docs/data.md, "Photo-like variety"); the stereo task's default.
 PHOTO_ROOM = RoomConfig(
     size_x_range=(2.5, 8.0), size_y_range=(2.5, 8.0), height_range=(2.3, 4.0),
-    num_objects_range=(6, 14), object_size_range=(0.2, 1.0), shapes=SHAPES, floating_fraction=0.1, wall_margin=0.5,
+    num_objects_range=(6, 14), object_size_range=(0.2, 1.0), shapes=ALL_SHAPES, floating_fraction=0.1, wall_margin=0.5,
     num_clutter_range=(4, 12), clutter_size_range=(0.05, 0.3), outdoor_fraction=0.2,
     num_lights_range=(1, 3), light_colours=True,
     textures=TextureConfig(patterns=ALL_PATTERNS, saturation_range=(0.05, 0.85), gradient_range=(0.0, 0.2)),

@@ -16,9 +16,9 @@ import trimesh
 
 from equiperceiver.data.synthetic.texture import Texture, TextureConfig, evaluate, random_texture
 
-BASIC_SHAPES = ("box", "sphere", "cylinder", "capsule", "cone", "convex_hull", "torus")
+SHAPES = ("box", "sphere", "cylinder", "capsule", "cone", "convex_hull", "torus")
 FURNITURE = ("table", "shelf", "pole", "panel")  # shelves and tables hold clutter; poles and panels are thin
-SHAPES = BASIC_SHAPES + FURNITURE
+ALL_SHAPES = SHAPES + FURNITURE
 ROOM_SURFACES = ("floor", "ceiling", "wall_x0", "wall_x1", "wall_y0", "wall_y1")
 
 
@@ -47,7 +47,7 @@ class RoomConfig:
     height_range: tuple[float, float] = (2.4, 3.2)
     num_objects_range: tuple[int, int] = (5, 12)
     object_size_range: tuple[float, float] = (0.35, 1.1)
-    shapes: tuple[str, ...] = BASIC_SHAPES
+    shapes: tuple[str, ...] = SHAPES
     floating_fraction: float = 0.25
     wall_margin: float = 0.6
     num_clutter_range: tuple[int, int] = (0, 0)
@@ -60,9 +60,9 @@ class RoomConfig:
     wall_textures: TextureConfig | None = None
 
     def __post_init__(self) -> None:
-        unknown = set(self.shapes) - set(SHAPES)
+        unknown = set(self.shapes) - set(ALL_SHAPES)
         if unknown or not self.shapes:
-            raise ValueError(f"RoomConfig.shapes: expected a non-empty subset of {SHAPES}, got {self.shapes}")
+            raise ValueError(f"RoomConfig.shapes: expected a non-empty subset of {ALL_SHAPES}, got {self.shapes}")
         if not 0 <= self.num_objects_range[0] <= self.num_objects_range[1]:
             raise ValueError(f"RoomConfig.num_objects_range: expected 0 <= lo <= hi, got {self.num_objects_range}")
         for name in ("num_clutter_range", "num_lights_range"):
@@ -184,7 +184,7 @@ def make_scene(config: RoomConfig = RoomConfig(), *, seed: int) -> SyntheticScen
         kinds.append(kind)
     num_clutter = int(rng.integers(config.num_clutter_range[0], config.num_clutter_range[1] + 1))
     for _ in range(num_clutter):
-        kind = BASIC_SHAPES[rng.integers(len(BASIC_SHAPES))]
+        kind = SHAPES[rng.integers(len(SHAPES))]
         mesh = _make_shape(kind, rng.uniform(*config.clutter_size_range), rng)
         _place_on_support(mesh, supports, size, config, rng)
         meshes.append(mesh)
@@ -322,7 +322,7 @@ def _make_shape(kind: str, scale: float, rng: np.random.Generator) -> trimesh.Tr
         major = 0.35 * scale
         return trimesh.creation.torus(major_radius=major, minor_radius=major * rng.uniform(0.2, 0.4),
                                       major_sections=48, minor_sections=24)
-    raise ValueError(f"unknown shape {kind!r}; expected one of {SHAPES}")
+    raise ValueError(f"unknown shape {kind!r}; expected one of {ALL_SHAPES}")
 
 
 def _slab(lo, hi) -> trimesh.Trimesh:

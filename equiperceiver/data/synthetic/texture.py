@@ -211,7 +211,7 @@ def _photo_albedo(texture: Texture, p: np.ndarray, normals: np.ndarray | None) -
             ci, cj = np.floor(q[:, 0]), np.floor(q[:, 1])
             fu, fv = q[:, 0] - ci, q[:, 1] - cj
             r0, r1, r2 = (_cell_random(ci, cj, seed + 11 * level + k) for k in range(3))
-            shape = np.floor(r0 * 4)
+            shape = np.floor(r0 * 6)  # 0-2: a shape, 3-5: none
             disc = (shape == 0) & ((fu - 0.5) ** 2 + (fv - 0.5) ** 2 < (0.15 + 0.3 * r1) ** 2)
             rect = (shape == 1) & (np.abs(fu - 0.5) < 0.1 + 0.35 * r1) & (np.abs(fv - 0.5) < 0.1 + 0.35 * r2)
             bar = (shape == 2) & (np.abs((fu - 0.5) * np.cos(6 * r1) + (fv - 0.5) * np.sin(6 * r1)) < 0.06)
