@@ -1,6 +1,9 @@
 """Benchmark: synthetic views rendered per second (Open3D ray casting + procedural shading), CPU.
 
-Run from a source checkout:  python benchmarks/bench_synth.py [--size 240x320] [--views 40] [--scenes 3] [--items 8]
+Run from a source checkout:  python benchmarks/bench_synth.py [--size 240x320] [--views 40] [--scenes 3] [--items 8] [--photo]
+
+``--photo`` times the stereo task's handheld-photo variety (``photo_synth_config``: cluttered rooms and
+outdoor yards, photo textures, 1-3 lights, a random camera per set, exposure and vignetting).
 
 Prints, for the given size: shaded views/s (texture + lighting + shadow rays), geometry-only
 views/s (depth, normals, mask), and end-to-end camera sets/s of ``SyntheticDataset`` (scene build,
@@ -24,6 +27,7 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=3, help="scenes averaged over")
     parser.add_argument("--items", type=int, default=8, help="SyntheticDataset items timed end to end")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--photo", action="store_true", help="the handheld-photo variety (stereo task default)")
     args = parser.parse_args()
     height, width = (int(x) for x in args.size.lower().split("x"))
 
@@ -38,32 +42,35 @@ def main() -> None:
         sample_camera_set,
     )
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
+    from equiperceiver.data.synthetic.generate import photo_synth_config
 
+    config = photo_synth_config(height=height, width=width) if args.photo else SynthConfig(height=height, width=width)
     k = pinhole_intrinsics(height=height, width=width, hfov_deg=60)
     shaded_s, geometry_s, build_s, count = 0.0, 0.0, 0.0, 0
     for s in range(args.scenes):
         t = time.perf_counter()
-        renderer = Renderer(make_scene(seed=args.seed + s))
+        renderer = Renderer(make_scene(config.room, seed=args.seed + s))
         build_s += time.perf_counter() - t
         rng = np.random.default_rng(s)
-        poses = []
-        while len(poses) < args.views:
+        shots = []  # (K, pose, exposure, vignetting)
+        while len(shots) < args.views:
             cameras = sample_camera_set(renderer, intrinsics=k, height=height, width=width, num_extra=8,
-                                        config=CameraSamplingConfig(), rng=rng)
-            poses.extend(cameras.cam_from_world)
-        poses = poses[: args.views]
-        renderer.render(intrinsics=k, cam_from_world=poses[0], height=height, width=width)  # warm-up
+                                        config=config.cameras if args.photo else CameraSamplingConfig(), rng=rng)
+            exposure = cameras.exposure if cameras.exposure is not None else np.ones(len(cameras.cam_from_world))
+            shots.extend(zip(cameras.intrinsics, cameras.cam_from_world, exposure, [cameras.vignetting] * len(exposure)))
+        shots = shots[: args.views]
+        renderer.render(intrinsics=shots[0][0], cam_from_world=shots[0][1], height=height, width=width)  # warm-up
         t = time.perf_counter()
-        for pose in poses:
-            renderer.render(intrinsics=k, cam_from_world=pose, height=height, width=width)
+        for kk, pose, e, vig in shots:
+            renderer.render(intrinsics=kk, cam_from_world=pose, height=height, width=width, exposure=float(e), vignetting=vig)
         shaded_s += time.perf_counter() - t
         t = time.perf_counter()
-        for pose in poses:
-            renderer.render(intrinsics=k, cam_from_world=pose, height=height, width=width, shade=False)
+        for kk, pose, _, _ in shots:
+            renderer.render(intrinsics=kk, cam_from_world=pose, height=height, width=width, shade=False)
         geometry_s += time.perf_counter() - t
-        count += len(poses)
+        count += len(shots)
 
-    dataset = SyntheticDataset(config=SynthConfig(height=height, width=width), num_scenes=args.items, seed=args.seed)
+    dataset = SyntheticDataset(config=config, num_scenes=args.items, seed=args.seed)
     t = time.perf_counter()
     for i in range(len(dataset)):
         dataset[i]
