@@ -35,6 +35,8 @@ presets:
     train: {steps: 3, batch_size: 2, checkpoint_every: 2, max_minutes: 0}
     eval: {random_frames: 2, batch_size: 2, previews: 1}
     task:
-      data: {height: 32, width: 32, train_scenes: 2, train_sets_per_scene: 2, eval_scenes: 1, eval_sets_per_scene: 2}
+      # plain rooms: the 3-step smoke model's depth must stay consistent enough for the reconstruct smoke test
+      data: {height: 32, width: 32, train_scenes: 2, train_sets_per_scene: 2, eval_scenes: 1, eval_sets_per_scene: 2,
+             photo_like: false}
       train_queries: 64
       virtual_queries: 32
