@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from equiperceiver.data.augment import AugmentConfig
 from equiperceiver.plugins.data import CameraSetData
 
 
@@ -18,6 +19,7 @@ class StereoData(CameraSetData):
     train_scenes: int = 150
     train_sets_per_scene: int = 6
     eval_scenes: int = 10
+    photo_like: bool = True  # handheld-photo variety of cameras, scenes, textures and light
 
 
 @dataclass
@@ -41,3 +43,5 @@ class StereoDepthConfig:
     jitter: bool = False
     jitter_rotation_deg: float = 20.0
     jitter_translation: float = 0.5
+    # photometric augmentation of the input images, training only (equiperceiver/data/augment.py)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
