@@ -1,8 +1,9 @@
-# Default run of tasks/stereo_depth: EPIO (CPU preset) on generated synthetic rooms, about 15 minutes
-# on 2 cores including data generation. `model=define task.jitter=true` gives the DeFiNe+CCJ baseline.
-model: epio
+# Default run of tasks/stereo_depth: EPIO (stereo CPU preset: ImageNet EfficientNet-Lite0 features,
+# plane-sweep costs at the queries) on generated photo-like scenes, about 15 minutes on 2 cores including
+# data generation. `model=define_stereo task.jitter=true` gives the DeFiNe+CCJ baseline.
+model: epio_stereo
 train:
-  steps: 2400
+  steps: 1200
   batch_size: 4
   lr: 2.0e-4
   checkpoint_every: 250
@@ -24,6 +25,13 @@ task:
   virtual_views: 1
   virtual_queries: 512
 presets:
+  # the shipped weights (docs/models.md): `equiperceiver run tasks/stereo_depth --preset pretrain --out runs/stereo-epio`;
+  # DeFiNe+CCJ with the same data and budget: add `model=define_stereo task.jitter=true`
+  pretrain:
+    train: {steps: 5000, checkpoint_every: 250, max_minutes: 0}
+    eval: {random_frames: 3, previews: 4}
+    task:
+      data: {train_scenes: 320, train_sets_per_scene: 4, eval_scenes: 20, eval_sets_per_scene: 2}
   smoke:
     model:
       num_latents: 8

@@ -1,0 +1,116 @@
+"""The numbers of docs/models.md for shipped (or any) stereo checkpoints, measured in one process.
+
+For each checkpoint: held-out synthetic scenes of its own training config (other seeds than training)
+in the dataset's frame and in random SE(3) world frames, the constant-depth reference, the median of
+pred/GT, the confidence sparsification curve; optionally the agreement with a real COLMAP model's
+sparse points through `equiperceiver reconstruct`; and the time to load the model and predict one
+pair at its training resolution (median of 3, interleaved between the checkpoints).
+
+    python benchmarks/stereo_model_card.py --out /tmp/card \\
+        --colmap SCENE/sparse/0 --images SCENE/images      # defaults: both shipped models
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+DEFAULTS = {"EPIO": "pretrained:stereo-epio", "DeFiNe + CCJ": "pretrained:stereo-define-ccj"}
+COLUMNS = ("abs_rel", "rmse", "a1", "abs_rel_median_scaled", "pred_over_gt")
+SPARSIFICATION = ("abs_rel_conf_25", "abs_rel_conf_50", "abs_rel_conf_75", "abs_rel_conf_100")
+
+
+def synthetic_metrics(path: str, out: Path) -> dict:
+    from equiperceiver.train.run import evaluate_checkpoint
+
+    return evaluate_checkpoint(path, out_dir=out, progress=False)
+
+
+def colmap_agreement(path: str, colmap: str, images: str, out: Path) -> dict:
+    cmd = [sys.executable, "-m", "equiperceiver.cli", "reconstruct", colmap, "--images", images, "--checkpoint", path,
+           "--out", str(out), "--no-progress"]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"reconstruct failed for {path}:\n{done.stderr[-2000:]}")
+    report = json.loads((out / "report.json").read_text())
+    return {"views": report["sparse_agreement"]["views"], "points": report["points"], "mesh": report["mesh"]}
+
+
+def load_and_predict_seconds(path: str, views) -> tuple[float, float]:
+    """Seconds to build + load the model and predict one pair, and the prediction alone."""
+    from equiperceiver.reconstruct.depth_model import CheckpointDepth
+
+    t0 = time.perf_counter()
+    model = CheckpointDepth(path)
+    t1 = time.perf_counter()
+    with torch.no_grad():
+        model.predict_pairs(views, [(0, 1)])
+    t2 = time.perf_counter()
+    return t2 - t0, t2 - t1
+
+
+def test_pair(size: tuple[int, int]):
+    from equiperceiver.data.synthetic.dataset import SyntheticDataset
+    from equiperceiver.data.synthetic.generate import photo_synth_config
+
+    return SyntheticDataset(config=photo_synth_config(height=size[0], width=size[1]), num_scenes=1, seed=7)[0]
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--model", action="append", metavar="NAME=PATH", help="checkpoints (default: the shipped two)")
+    parser.add_argument("--colmap", help="a COLMAP model folder with real photos (sparse-point agreement)")
+    parser.add_argument("--images", help="its images folder")
+    args = parser.parse_args(argv)
+    models = dict(m.split("=", 1) for m in args.model) if args.model else DEFAULTS
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(2)
+    results = {}
+    for name, path in models.items():
+        slug = name.lower().replace(" ", "").replace("+", "_")
+        results[name] = {"path": path, "synthetic": synthetic_metrics(path, out / slug)}
+        if args.colmap:
+            results[name]["colmap"] = colmap_agreement(path, args.colmap, args.images, out / f"{slug}_colmap")
+    timings = {name: [] for name in models}
+    views = test_pair((96, 128))
+    for _ in range(3):
+        for name, path in models.items():
+            timings[name].append(load_and_predict_seconds(path, views))
+    for name in models:
+        results[name]["load_and_predict_s"] = statistics.median(t[0] for t in timings[name])
+        results[name]["predict_s"] = statistics.median(t[1] for t in timings[name])
+    lines = ["| model | frame | " + " | ".join(COLUMNS) + " |", "|---|---|" + "---|" * len(COLUMNS)]
+    for name, r in results.items():
+        for frame in ("dataset", "random_se3"):
+            row = r["synthetic"][frame]
+            lines.append(f"| {name} | {frame} | " + " | ".join(f"{row.get(k, float('nan')):.3f}" for k in COLUMNS) + " |")
+    ref = next(iter(results.values()))["synthetic"]["reference"]
+    lines.append("| constant (train median) | — | " + " | ".join(f"{ref.get(k, float('nan')):.3f}" for k in COLUMNS) + " |")
+    lines += ["", "| model | " + " | ".join(SPARSIFICATION) + " | load + predict (s) | predict (s) |", "|---|" + "---|" * (len(SPARSIFICATION) + 2)]
+    for name, r in results.items():
+        row = r["synthetic"]["dataset"]
+        lines.append(f"| {name} | " + " | ".join(f"{row.get(k, float('nan')):.3f}" for k in SPARSIFICATION)
+                     + f" | {r['load_and_predict_s']:.2f} | {r['predict_s']:.2f} |")
+    if args.colmap:
+        lines += ["", "| model | view | points | abs_rel | abs_rel (median-scaled) | Spearman |", "|---|---|---|---|---|---|"]
+        for name, r in results.items():
+            for view, a in r["colmap"]["views"].items():
+                lines.append(f"| {name} | {view} | {a['points']} | {a['abs_rel']:.3f} | {a['abs_rel_median_scaled']:.3f} | "
+                             f"{a['spearman']:.2f} |")
+    md = "\n".join(lines)
+    (out / "card.json").write_text(json.dumps(results, indent=1, default=float))
+    (out / "card.md").write_text(md + "\n")
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
