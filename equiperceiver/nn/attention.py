@@ -21,10 +21,11 @@ class EquivariantAttention(nn.Module):
     ``sum_l sum_c <Q_l,c, K_l,c> / sqrt(d_head)`` (invariant), and the softmax weights mix every type
     of ``V``; an output linear maps to ``irreps_out``. ``irreps_qk`` may omit ``0e`` (the decoder variant).
 
-    The hot path is one fused projection (Q, K, V for self-attention; K, V for cross-attention),
-    one ``index_select`` per operand straight into head-major order (so the per-head inner product
-    over all types is a plain dot product of the flattened per-head features) and one
-    ``scaled_dot_product_attention`` call: no Python loop over types or heads.
+    The hot path is one fused projection (Q, K, V for self-attention; K, V for cross-attention)
+    whose output columns are already in head-major order (so the per-head inner product over all
+    types is a plain dot product of the flattened per-head features), one
+    ``scaled_dot_product_attention`` call and an output linear that reads head-major input: no
+    Python loop over types or heads, no gathers when the projections run dense.
 
     Shapes: ``x_q (B, Nq, irreps_query.dim)``, ``x_kv (B, Nk, irreps_key.dim)`` ->
     ``(B, Nq, irreps_out.dim)``; optional ``key_mask (B, Nk)`` bool, True = attend.
@@ -51,27 +52,28 @@ class EquivariantAttention(nn.Module):
         self.is_self = irreps_key is None
         qk_heads = head_major_permutation(self.irreps_qk, num_heads)
         v_heads = head_major_permutation(self.irreps_value, num_heads)
+        # "heads" layouts: the projections emit Q, K, V head-major and the output linear reads V
+        # head-major, so the dense products absorb the permutations (no gathers in the hot path)
         if self.is_self:
             self.qkv = FusedEquivariantLinear(self.irreps_query, [self.irreps_qk, self.irreps_qk, self.irreps_value])
             parts = [self.qkv.part_index(i) for i in range(3)]
-            self.register_buffer("q_index", parts[0][qk_heads], persistent=False)
+            self.qkv.linear.add_layout("heads", output_order=torch.cat([parts[0][qk_heads], parts[1][qk_heads], parts[2][v_heads]]))
         else:
             self.query = EquivariantLinear(self.irreps_query, self.irreps_qk)
+            self.query.add_layout("heads", output_order=qk_heads)
             self.kv = FusedEquivariantLinear(self.irreps_key, [self.irreps_qk, self.irreps_value])
-            parts = [None] + [self.kv.part_index(i) for i in range(2)]
-            self.register_buffer("q_index", qk_heads, persistent=False)
-        self.register_buffer("k_index", parts[1][qk_heads], persistent=False)
-        self.register_buffer("v_index", parts[2][v_heads], persistent=False)
-        self.register_buffer("v_unheads", torch.argsort(v_heads), persistent=False)
+            parts = [self.kv.part_index(i) for i in range(2)]
+            self.kv.linear.add_layout("heads", output_order=torch.cat([parts[0][qk_heads], parts[1][v_heads]]))
         self.output = EquivariantLinear(self.irreps_value, self.irreps_out)
+        self.output.add_layout("heads", input_order=v_heads)
         self.d_qk = self.irreps_qk.dim // num_heads
         self.d_v = self.irreps_value.dim // num_heads
         self.scale = 1.0 / math.sqrt(self.d_qk)
 
-    def _heads(self, x: torch.Tensor, index: torch.Tensor, d: int) -> torch.Tensor:
-        """``(B, N, *)`` projections -> ``(B, H, N, d)`` via one gather."""
+    def _heads(self, x: torch.Tensor, d: int) -> torch.Tensor:
+        """``(B, N, H d)`` head-major projections -> ``(B, H, N, d)`` (a view)."""
         b, n, _ = x.shape
-        return x.index_select(-1, index).view(b, n, self.num_heads, d).transpose(1, 2)
+        return x.view(b, n, self.num_heads, d).transpose(1, 2)
 
     def project(self, x_q: torch.Tensor, x_kv: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Q, K, V in e3nn layout (``(B, N, irreps.dim)`` each); used by tests and the reference implementation."""
@@ -83,21 +85,20 @@ class EquivariantAttention(nn.Module):
 
     def forward(self, x_q: torch.Tensor, x_kv: torch.Tensor | None = None, key_mask: torch.Tensor | None = None) -> torch.Tensor:
         check_irreps(x_q, self.irreps_query, "attention query input")
+        dq, dv = self.irreps_qk.dim, self.irreps_value.dim
         if self.is_self:
             if x_kv is not None:
                 raise ValueError("self-attention: got a key/value input; build with irreps_key for cross-attention")
-            qkv = self.qkv(x_q)
-            q, k, v = (self._heads(qkv, idx, d) for idx, d in ((self.q_index, self.d_qk), (self.k_index, self.d_qk), (self.v_index, self.d_v)))
+            qkv = self.qkv(x_q, "heads")  # (B, N, [Q | K | V] head-major)
+            q, k, v = qkv[..., :dq], qkv[..., dq : 2 * dq], qkv[..., 2 * dq :]
         else:
             if x_kv is None:
                 raise ValueError("cross-attention: expected a key/value input")
             check_irreps(x_kv, self.irreps_key, "attention key/value input")
-            kv = self.kv(x_kv)
-            q = self._heads(self.query(x_q), self.q_index, self.d_qk)
-            k = self._heads(kv, self.k_index, self.d_qk)
-            v = self._heads(kv, self.v_index, self.d_v)
+            kv = self.kv(x_kv, "heads")
+            q, k, v = self.query(x_q, "heads"), kv[..., :dq], kv[..., dq:]
+        q, k, v = self._heads(q, self.d_qk), self._heads(k, self.d_qk), self._heads(v, self.d_v)
         mask = None if key_mask is None else key_mask[:, None, None, :]
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=self.scale)  # (B, H, Nq, d_v)
         b, _, nq, _ = out.shape
-        out = out.transpose(1, 2).reshape(b, nq, self.irreps_value.dim).index_select(-1, self.v_unheads)
-        return self.output(out)
+        return self.output(out.transpose(1, 2).reshape(b, nq, dv), "heads")

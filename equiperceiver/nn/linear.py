@@ -1,32 +1,150 @@
-"""Equivariant linear layer: one weight matrix per irrep type, bias on scalars only (e3nn ``o3.Linear``)."""
+"""Equivariant linear layer: one weight matrix per irrep type, bias on scalars only (e3nn ``o3.Linear``).
+
+The parameters live in an ``o3.Linear`` (``linear.weight``, ``linear.bias``: checkpoints are e3nn's).
+Small layers are computed as ONE dense matrix product: the block-diagonal matrix
+``blockdiag_l(alpha_l W_l ⊗ I_{2l+1})`` is assembled from the weight vector by one gather and one
+scatter per call, so the cost is a few kernels instead of a few per irrep type. Large layers (many
+tokens, wide types) keep e3nn's per-type products, which do fewer multiply-adds; a cost model picks
+one per call from the number of rows.
+"""
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
 from equiperceiver.nn.layout import check_irreps
+
+MODES = ("auto", "dense", "per_type")
+
+# Cost model (fwd + bwd on a 2-core CPU, milliseconds; measured with benchmarks/bench_linear.py):
+# per-type: PER_PATH_MS per weight path + MAC_MS per multiply-add;
+# dense: DENSE_FIXED_MS + ASSEMBLE_MS per entry of the dense matrix + MAC_MS per multiply-add.
+PER_PATH_MS = 0.2
+DENSE_FIXED_MS = 0.1
+ASSEMBLE_MS = 2.5e-6
+MAC_MS = 3e-8
 
 
 class EquivariantLinear(nn.Module):
     """``(H_0 W_0 + b, H_1 W_1, ..., H_L W_L)``; ``(..., irreps_in.dim) -> (..., irreps_out.dim)``.
 
     Types present on only one side get no path (their output is 0 / their input is ignored), which
-    is how the decoder's ``Q, K`` without type 0 are made (``W_0 = 0``).
+    is how the decoder's ``Q, K`` without type 0 are made (``W_0 = 0``). Equals e3nn's ``o3.Linear``
+    (same parameters, path normalisation ``1/sqrt(mul_in)``) to float rounding.
+
+    ``mode``: ``"auto"`` (cost model per call), ``"dense"`` or ``"per_type"`` (e3nn's contraction).
+    :meth:`add_layout` registers permuted input/output orders (e.g. attention heads) that the dense
+    product absorbs for free; ``forward(x, layout=name)`` uses one.
     """
 
-    def __init__(self, irreps_in: o3.Irreps, irreps_out: o3.Irreps, *, bias: bool = True):
+    def __init__(self, irreps_in: o3.Irreps, irreps_out: o3.Irreps, *, bias: bool = True, mode: str = "auto"):
         super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"EquivariantLinear mode: expected one of {MODES}, got {mode!r}")
+        self.mode = mode
         self.irreps_in = o3.Irreps(irreps_in)
         self.irreps_out = o3.Irreps(irreps_out)
         # a bias only where a path feeds the block (e3nn 0.6 fails to build a bias-only 0e output)
         has_scalar_in = any(ir == o3.Irrep("0e") for _, ir in self.irreps_in)
         biases = [bias and has_scalar_in and ir == o3.Irrep("0e") for _, ir in self.irreps_out]
         self.linear = o3.Linear(self.irreps_in, self.irreps_out, biases=biases)
+        self._build_dense_map()
+        self.layouts: list[str] = []
+        self.add_layout("e3nn")
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _build_dense_map(self) -> None:
+        """Per dense entry of ``W (in, out)`` with a path: its row, column and weight-vector index."""
+        slices_in, slices_out = self.irreps_in.slices(), self.irreps_out.slices()
+        rows, cols, src, scale = [], [], [], []
+        bias_cols, bias_scale = [], []
+        offset, n_paths, block_macs = 0, 0, 0
+        for ins in self.linear.instructions:
+            out_block = self.irreps_out[ins.i_out]
+            if ins.i_in == -1:
+                bias_cols.append(torch.arange(slices_out[ins.i_out].start, slices_out[ins.i_out].stop))
+                bias_scale.append(torch.full((out_block.dim,), float(ins.path_weight)))
+                continue
+            mul_in, mul_out = ins.path_shape
+            d = out_block.ir.dim
+            if mul_in * mul_out == 0:
+                continue
+            n_paths += 1
+            block_macs += mul_in * mul_out * d
+            w = torch.arange(offset, offset + mul_in * mul_out).view(mul_in, 1, mul_out)  # (u, ., w)
+            m = torch.arange(d)
+            # entry (u, m) -> (w, m): row start_in + u d + m, column start_out + w d + m
+            r = slices_in[ins.i_in].start + torch.arange(mul_in).view(mul_in, 1, 1) * d + m.view(1, d, 1)
+            c = slices_out[ins.i_out].start + torch.arange(mul_out).view(1, 1, mul_out) * d + m.view(1, d, 1)
+            shape = (mul_in, d, mul_out)
+            rows.append(r.expand(shape).flatten())
+            cols.append(c.expand(shape).flatten())
+            src.append(w.expand(shape).flatten())
+            scale.append(torch.full((mul_in * mul_out,), float(ins.path_weight)))
+            offset += mul_in * mul_out
+        empty = torch.zeros(0, dtype=torch.long)
+        # rows/cols stay on the CPU (only add_layout reads them); the positions it derives are buffers
+        self.dense_rows = torch.cat(rows) if rows else empty
+        self.dense_cols = torch.cat(cols) if cols else empty
+        self.register_buffer("dense_src", torch.cat(src) if src else empty, persistent=False)
+        self.register_buffer("weight_scale", torch.cat(scale) if scale else torch.zeros(0), persistent=False)
+        self.bias_cols = torch.cat(bias_cols) if bias_cols else empty
+        self.register_buffer("bias_scale", torch.cat(bias_scale) if bias_scale else torch.zeros(0), persistent=False)
+        self.n_paths, self.block_macs = n_paths, block_macs
+
+    def add_layout(self, name: str, *, input_order: torch.Tensor | None = None, output_order: torch.Tensor | None = None) -> None:
+        """Register a layout: the input is ``x_e3nn[..., input_order]``, the output ``y_e3nn[..., output_order]``.
+
+        Both orders must be permutations (``None`` = e3nn's order).
+        """
+        for order, irreps, side in ((input_order, self.irreps_in, "input"), (output_order, self.irreps_out, "output")):
+            if order is not None and not torch.equal(torch.sort(order).values, torch.arange(irreps.dim)):
+                raise ValueError(f"layout {name!r}: {side}_order must be a permutation of range({irreps.dim})")
+        n_in, n_out = self.irreps_in.dim, self.irreps_out.dim
+        inv_in = torch.argsort(input_order) if input_order is not None else torch.arange(n_in)
+        inv_out = torch.argsort(output_order) if output_order is not None else torch.arange(n_out)
+        self.register_buffer(f"pos_{name}", inv_in[self.dense_rows] * n_out + inv_out[self.dense_cols], persistent=False)
+        self.register_buffer(f"bias_pos_{name}", inv_out[self.bias_cols], persistent=False)
+        self.register_buffer(f"in_gather_{name}", inv_in if input_order is not None else None, persistent=False)
+        self.register_buffer(f"out_gather_{name}", output_order, persistent=False)
+        if name not in self.layouts:
+            self.layouts.append(name)
+
+    def use_dense(self, rows: int) -> bool:
+        if self.mode != "auto":
+            return self.mode == "dense"
+        entries = self.irreps_in.dim * self.irreps_out.dim
+        dense = DENSE_FIXED_MS + ASSEMBLE_MS * entries + MAC_MS * rows * entries
+        per_type = PER_PATH_MS * self.n_paths + MAC_MS * rows * self.block_macs
+        return dense < per_type
+
+    def dense_weight(self, layout: str = "e3nn") -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``W (in, out)`` and the bias ``(out,)`` (None without one) in ``layout``'s orders."""
+        weight = self.linear.weight
+        values = (weight * self.weight_scale.to(weight.dtype))[self.dense_src]
+        n_in, n_out = self.irreps_in.dim, self.irreps_out.dim
+        w = weight.new_zeros(n_in * n_out).index_copy(0, getattr(self, f"pos_{layout}"), values).view(n_in, n_out)
+        if not self.linear.bias_numel:
+            return w, None
+        bias = self.linear.bias * self.bias_scale.to(weight.dtype)
+        return w, weight.new_zeros(n_out).index_copy(0, getattr(self, f"bias_pos_{layout}"), bias)
+
+    def forward(self, x: torch.Tensor, layout: str = "e3nn") -> torch.Tensor:
         check_irreps(x, self.irreps_in, "EquivariantLinear input")
+        if layout not in self.layouts:
+            raise ValueError(f"EquivariantLinear: unknown layout {layout!r}; registered: {self.layouts}")
+        if self.use_dense(x.numel() // max(x.shape[-1], 1)):
+            w, b = self.dense_weight(layout)
+            return F.linear(x, w.t(), b)  # autocast runs this in its dtype
+        in_gather, out_gather = getattr(self, f"in_gather_{layout}"), getattr(self, f"out_gather_{layout}")
+        if in_gather is not None:
+            x = x.index_select(-1, in_gather)
+        y = self._per_type(x)
+        return y if out_gather is None else y.index_select(-1, out_gather)
+
+    def _per_type(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_autocast_enabled(x.device.type):
             # e3nn's contractions are not on autocast's list: run them in the autocast dtype explicitly
             dtype = torch.get_autocast_dtype(x.device.type)
@@ -36,14 +154,14 @@ class EquivariantLinear(nn.Module):
 
 
 class FusedEquivariantLinear(nn.Module):
-    """Several equivariant linears of one input, computed as ONE ``o3.Linear`` to merged irreps.
+    """Several equivariant linears of one input, computed as ONE ``EquivariantLinear`` to merged irreps.
 
     The merged output has, per irrep type, the summed multiplicities of all parts (a simplified
-    irreps, which e3nn runs as one matrix product per type); ``part_index[i]`` gathers part ``i`` in its
-    own e3nn layout. About 2x faster than separate layers for Q, K, V.
+    irreps, one matrix product per type or one dense product); ``part_index[i]`` gathers part ``i``
+    in its own e3nn layout. About 2x faster than separate layers for Q, K, V.
     """
 
-    def __init__(self, irreps_in: o3.Irreps, parts: list[o3.Irreps], *, bias: bool = True):
+    def __init__(self, irreps_in: o3.Irreps, parts: list[o3.Irreps], *, bias: bool = True, mode: str = "auto"):
         super().__init__()
         self.irreps_in = o3.Irreps(irreps_in)
         self.parts = [o3.Irreps(p) for p in parts]
@@ -57,7 +175,7 @@ class FusedEquivariantLinear(nn.Module):
                 mul_of[ir] += mul
         order.sort()
         self.irreps_out = o3.Irreps([(mul_of[ir], ir) for ir in order])
-        self.linear = EquivariantLinear(self.irreps_in, self.irreps_out, bias=bias)
+        self.linear = EquivariantLinear(self.irreps_in, self.irreps_out, bias=bias, mode=mode)
         start_of, offset = {}, 0
         for mul, ir in self.irreps_out:
             start_of[ir] = offset
@@ -74,6 +192,6 @@ class FusedEquivariantLinear(nn.Module):
     def part_index(self, i: int) -> torch.Tensor:
         return getattr(self, f"part_index_{i}")
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, layout: str = "e3nn") -> torch.Tensor:
         """``(..., irreps_in.dim) -> (..., irreps_out.dim)`` merged; split with ``part_index``."""
-        return self.linear(x)
+        return self.linear(x, layout)
