@@ -6,6 +6,7 @@ so a rotation ``g`` of the world acts on type ``l`` as ``D^l(g)``.
 
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import torch
@@ -18,6 +19,16 @@ def sh_irrep(l: int) -> o3.Irrep:
     return o3.Irrep(l, (-1) ** l)
 
 
+@functools.lru_cache(maxsize=None)
+def _sh_module(orders: tuple[int, ...]) -> o3.SphericalHarmonics:
+    return o3.SphericalHarmonics(list(orders), normalize=False, normalization="component")
+
+
+def spherical_harmonics_cat(orders: Sequence[int], x: torch.Tensor) -> torch.Tensor:
+    """``cat_l Y^l(x)`` as ``(..., sum_l (2l+1))``: ONE e3nn evaluation up to ``max(orders)`` (homogeneous)."""
+    return _sh_module(tuple(int(l) for l in orders))(x)
+
+
 def spherical_harmonics(orders: Sequence[int], x: torch.Tensor, *, normalize: bool) -> list[torch.Tensor]:
     """``[Y^l(x) for l in orders]``, each ``(..., 2l+1)``.
 
@@ -27,7 +38,7 @@ def spherical_harmonics(orders: Sequence[int], x: torch.Tensor, *, normalize: bo
     """
     if normalize:
         x = x / torch.sqrt((x * x).sum(-1, keepdim=True) + torch.finfo(x.dtype).tiny ** 0.5)
-    return [o3.spherical_harmonics(int(l), x, normalize=False, normalization="component") for l in orders]
+    return list(spherical_harmonics_cat(orders, x).split([2 * int(l) + 1 for l in orders], dim=-1))
 
 
 def _check_points(x: torch.Tensor, name: str) -> None:
@@ -72,11 +83,20 @@ class RayCameraEmbedding(nn.Module):
         centres = torch.linspace(0.0, radial_max, num_radial)
         self.register_buffer("radial_centres", centres, persistent=False)
         self.radial_width = radial_max / max(num_radial - 1, 1)
+        total, start, index = sum(2 * l + 1 for l in self.orders), 0, []
+        for l in self.orders:  # [ray | offset] harmonics (2, total) flattened -> per order [ray, offset]
+            index += list(range(start, start + 2 * l + 1)) + list(range(total + start, total + start + 2 * l + 1))
+            start += 2 * l + 1
+        self.register_buffer("interleave", torch.tensor(index, dtype=torch.long), persistent=False)
 
     def forward(self, rays: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
         _check_points(rays, "rays")
         _check_points(offsets, "camera offsets")
         rays, offsets = torch.broadcast_tensors(rays, offsets)
+        if self.radial == "power":
+            # rays and offsets in one evaluation; interleave per order: [Y^l(r), Y^l(t - t̄)]
+            both = spherical_harmonics_cat(self.orders, torch.stack([rays, offsets], dim=-2))  # (..., 2, S)
+            return both.flatten(-2).index_select(-1, self.interleave)
         ray_sh = spherical_harmonics(self.orders, rays, normalize=False)
         blocks = [torch.cat([yr, yc], dim=-1) for yr, yc in zip(ray_sh, self.offset_harmonics(offsets))]
         return torch.cat(blocks, dim=-1)

@@ -10,7 +10,11 @@ from equiperceiver.nn.layout import IrrepsLayout, check_irreps
 
 
 class LayoutModule(nn.Module):
-    """Registers an :class:`IrrepsLayout`'s index tensors as (non-persistent) buffers."""
+    """Registers an :class:`IrrepsLayout`'s index tensors as (non-persistent) buffers.
+
+    Per-channel sums and broadcasts are small matrix products (no gathers/scatters, whose
+    backward passes are slow on CPU).
+    """
 
     def __init__(self, irreps: o3.Irreps):
         super().__init__()
@@ -19,14 +23,17 @@ class LayoutModule(nn.Module):
         self.layout = layout
         for name in ("scalar_index", "vector_index", "channel_of_entry", "group_of_channel", "merge_index"):
             self.register_buffer(name, getattr(layout, name), persistent=False)
-        self.register_buffer("channel_sum", layout.channel_sum, persistent=False)
-        self.register_buffer("group_sum", layout.group_sum, persistent=False)
+        self.register_buffer("channel_sum", layout.channel_sum, persistent=False)  # (n_vec, n_c)
+        self.register_buffer("channel_expand", layout.channel_sum.T.contiguous(), persistent=False)  # (n_c, n_vec)
+        self.register_buffer("group_sum", layout.group_sum, persistent=False)  # (n_c, n_groups)
 
     def split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(..., dim) -> (..., n_scalar), (..., n_vec)``."""
         check_irreps(x, self.irreps_in, type(self).__name__ + " input")
         if self.layout.split_is_identity:
-            return x[..., : self.layout.num_scalar], x[..., self.layout.num_scalar :]
+            # torch.split: its backward is one concatenation (slicing would zero-fill per part)
+            scalars, vectors = x.split([self.layout.num_scalar, x.shape[-1] - self.layout.num_scalar], dim=-1)
+            return scalars, vectors
         return x.index_select(-1, self.scalar_index), x.index_select(-1, self.vector_index)
 
     def merge(self, scalars: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
@@ -39,4 +46,4 @@ class LayoutModule(nn.Module):
 
     def per_entry(self, per_channel: torch.Tensor) -> torch.Tensor:
         """Broadcast ``(..., n_channels) -> (..., n_vec)`` (repeat each channel's value over its 2l+1 entries)."""
-        return per_channel.index_select(-1, self.channel_of_entry)
+        return per_channel @ self.channel_expand.to(per_channel.dtype)

@@ -33,7 +33,9 @@ class EquivariantLayerNorm(LayoutModule):
         self.vector_weight = nn.Parameter(torch.ones(n_c)) if affine and n_c else None
         self.vector_bias = nn.Parameter(torch.zeros(n_c)) if affine and n_c and vector_mode == "layer" else None
         counts = self.layout.group_sum.sum(0).clamp(min=1.0)
-        self.register_buffer("group_mean", self.layout.group_sum / counts, persistent=False)  # (n_c, n_groups)
+        group_mean = self.layout.group_sum / counts  # (n_c, n_groups)
+        # (n_c, n_c): per channel, the mean over its type's channels (mean and broadcast in one product)
+        self.register_buffer("group_average", group_mean @ self.layout.group_sum.T, persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         scalars, vectors = self.split(x)
@@ -41,15 +43,12 @@ class EquivariantLayerNorm(LayoutModule):
             scalars = F.layer_norm(scalars, (self.layout.num_scalar,), self.scalar_weight, self.scalar_bias, self.eps)
         if self.layout.num_channels:
             norms = torch.sqrt(self.channel_dot(vectors, vectors) + self.eps)  # (..., n_c)
-            mean_of_group = self.group_mean.to(x.dtype)
+            average = self.group_average.to(x.dtype)
             if self.vector_mode == "layer":
-                mean = (norms @ mean_of_group).index_select(-1, self.group_of_channel)
-                centred = norms - mean
-                var = ((centred * centred) @ mean_of_group).index_select(-1, self.group_of_channel)
-                new_norms = centred * torch.rsqrt(var + self.eps)
+                centred = norms - norms @ average
+                new_norms = centred * torch.rsqrt((centred * centred) @ average + self.eps)
             else:
-                ms = ((norms * norms) @ mean_of_group).index_select(-1, self.group_of_channel)
-                new_norms = norms * torch.rsqrt(ms + self.eps)
+                new_norms = norms * torch.rsqrt((norms * norms) @ average + self.eps)
             if self.vector_weight is not None:
                 new_norms = new_norms * self.vector_weight
             if self.vector_bias is not None:
