@@ -6,27 +6,18 @@ so a rotation ``g`` of the world acts on type ``l`` as ``D^l(g)``.
 
 from __future__ import annotations
 
-import functools
 from typing import Sequence
 
 import torch
 from e3nn import o3
 from torch import nn
 
+from equiperceiver.geometry.harmonics import spherical_harmonics_cat
+
 
 def sh_irrep(l: int) -> o3.Irrep:
     """The irrep of ``Y^l``: ``l`` with parity ``(-1)^l``."""
     return o3.Irrep(l, (-1) ** l)
-
-
-@functools.lru_cache(maxsize=None)
-def _sh_module(orders: tuple[int, ...]) -> o3.SphericalHarmonics:
-    return o3.SphericalHarmonics(list(orders), normalize=False, normalization="component")
-
-
-def spherical_harmonics_cat(orders: Sequence[int], x: torch.Tensor) -> torch.Tensor:
-    """``cat_l Y^l(x)`` as ``(..., sum_l (2l+1))``: ONE e3nn evaluation up to ``max(orders)`` (homogeneous)."""
-    return _sh_module(tuple(int(l) for l in orders))(x)
 
 
 def spherical_harmonics(orders: Sequence[int], x: torch.Tensor, *, normalize: bool) -> list[torch.Tensor]:

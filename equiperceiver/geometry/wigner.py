@@ -14,6 +14,8 @@ import functools
 import torch
 from e3nn import o3
 
+from equiperceiver.geometry.harmonics import spherical_harmonics_cat
+
 
 @functools.lru_cache(maxsize=None)
 def _fit(l: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -36,7 +38,7 @@ def wigner_d(l: int, rotation: torch.Tensor) -> torch.Tensor:
     points, pinv = _fit(l)
     points, pinv = points.to(rotation), pinv.to(rotation)
     rotated = torch.einsum("...ij,nj->...ni", rotation, points)  # (..., N, 3)
-    y = o3.spherical_harmonics(l, rotated, normalize=False, normalization="component")  # (..., N, 2l+1)
+    y = spherical_harmonics_cat((l,), rotated)  # (..., N, 2l+1)
     return y.transpose(-1, -2) @ pinv
 
 

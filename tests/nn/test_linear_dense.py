@@ -1,0 +1,83 @@
+"""The dense block-diagonal EquivariantLinear equals e3nn's o3.Linear and stays equivariant."""
+
+import pytest
+import torch
+from e3nn import o3
+
+from equiperceiver.nn import EquivariantAttention, EquivariantLinear
+from equiperceiver.testing import rotation_equivariance_error
+
+# (irreps_in, irreps_out): types missing on either side, repeated (unsimplified) types, no path at all
+PAIRS = {
+    "missing_types_both_sides": ("8x0e+4x1o+3x2e+2x8e", "5x0e+4x1o+2x3o+3x8e"),
+    "no_scalar_in": ("4x1o+2x2e", "6x0e+3x1o+2x2e"),
+    "no_scalar_out": ("6x0e+3x1o+2x4e", "2x1o+5x4e"),
+    "unsimplified": ("3x0e+2x1o+1x0e+1x1o", "2x1o+4x0e+1x1o"),
+    "no_path": ("5x0e+1x4e", "2x1o"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PAIRS))
+def test_dense_equals_e3nn_linear(name, float64):
+    irreps_in, irreps_out = PAIRS[name]
+    lin = EquivariantLinear(irreps_in, irreps_out, mode="dense")
+    with torch.no_grad():
+        lin.linear.weight.normal_()
+        if lin.linear.bias_numel:
+            lin.linear.bias.normal_()
+    x = lin.irreps_in.randn(3, 7, -1)
+    ref = lin.linear(x)  # e3nn's own contraction, same parameters
+    assert (lin(x) - ref).abs().max() <= 1e-12
+    lin.mode = "per_type"
+    assert (lin(x) - ref).abs().max() <= 1e-12
+
+
+def test_dense_gradients_equal_e3nn(float64):
+    irreps_in, irreps_out = PAIRS["missing_types_both_sides"]
+    lin = EquivariantLinear(irreps_in, irreps_out, mode="dense")
+    x = lin.irreps_in.randn(5, -1, requires_grad=True)
+    grads = torch.autograd.grad(lin(x).square().sum(), [x, lin.linear.weight, lin.linear.bias])
+    refs = torch.autograd.grad(lin.linear(x).square().sum(), [x, lin.linear.weight, lin.linear.bias])
+    for g, r in zip(grads, refs):
+        assert (g - r).abs().max() <= 1e-12
+
+
+@pytest.mark.parametrize("mode", ["dense", "per_type"])
+def test_permuted_layouts_equal_permuted_e3nn(mode, float64):
+    lin = EquivariantLinear("8x0e+4x1o+2x2e", "6x0e+2x1o+4x2e", mode=mode)
+    p_in, p_out = torch.randperm(lin.irreps_in.dim), torch.randperm(lin.irreps_out.dim)
+    lin.add_layout("shuffled", input_order=p_in, output_order=p_out)
+    x = lin.irreps_in.randn(4, -1)
+    assert (lin(x[:, p_in], "shuffled") - lin.linear(x)[:, p_out]).abs().max() <= 1e-12
+    with pytest.raises(ValueError, match="unknown layout"):
+        lin(x, "missing")
+    with pytest.raises(ValueError, match="permutation"):
+        lin.add_layout("bad", input_order=torch.zeros(lin.irreps_in.dim, dtype=torch.long))
+
+
+@pytest.mark.parametrize("name", sorted(PAIRS))
+def test_dense_linear_is_equivariant(name, float64):
+    lin = EquivariantLinear(*PAIRS[name], mode="dense")
+    err = rotation_equivariance_error(lin, lin.irreps_in, lin.irreps_out, batch_shape=(9,), dtype=torch.float64)
+    assert err <= 1e-10
+
+
+def test_auto_mode_picks_dense_for_few_rows_and_per_type_for_many():
+    lin = EquivariantLinear("64x0e+16x1o+8x2e+8x4e+8x8e", "64x0e+16x1o+8x2e+8x4e+8x8e")
+    assert lin.use_dense(128) and not lin.use_dense(100_000)
+
+
+def test_attention_is_the_same_in_both_modes(float64):
+    kw = dict(irreps_query="16x0e+8x1o+4x2e", irreps_qk="16x0e+8x1o+4x2e", irreps_out="16x0e+8x1o+4x2e", num_heads=4)
+    attn = EquivariantAttention(**kw)
+    x = attn.irreps_query.randn(2, 6, -1)
+    dense = attn(x)
+    for module in attn.modules():
+        if isinstance(module, EquivariantLinear):
+            module.mode = "per_type"
+    assert (attn(x) - dense).abs().max() <= 1e-12
+
+
+def test_bad_mode_is_an_error():
+    with pytest.raises(ValueError, match="mode"):
+        EquivariantLinear("2x0e", "2x0e", mode="fast")
