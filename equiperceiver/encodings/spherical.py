@@ -13,6 +13,7 @@ from e3nn import o3
 from torch import nn
 
 from equiperceiver.geometry.harmonics import spherical_harmonics_cat
+from equiperceiver.nn.layout import ColumnPermutation
 
 
 def sh_irrep(l: int) -> o3.Irrep:
@@ -78,7 +79,7 @@ class RayCameraEmbedding(nn.Module):
         for l in self.orders:  # [ray | offset] harmonics (2, total) flattened -> per order [ray, offset]
             index += list(range(start, start + 2 * l + 1)) + list(range(total + start, total + start + 2 * l + 1))
             start += 2 * l + 1
-        self.register_buffer("interleave", torch.tensor(index, dtype=torch.long), persistent=False)
+        self.interleave = ColumnPermutation(torch.tensor(index))
 
     def forward(self, rays: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
         _check_points(rays, "rays")
@@ -87,7 +88,7 @@ class RayCameraEmbedding(nn.Module):
         if self.radial == "power":
             # rays and offsets in one evaluation; interleave per order: [Y^l(r), Y^l(t - t̄)]
             both = spherical_harmonics_cat(self.orders, torch.stack([rays, offsets], dim=-2))  # (..., 2, S)
-            return both.flatten(-2).index_select(-1, self.interleave)
+            return self.interleave(both.flatten(-2))
         ray_sh = spherical_harmonics(self.orders, rays, normalize=False)
         blocks = [torch.cat([yr, yc], dim=-1) for yr, yc in zip(ray_sh, self.offset_harmonics(offsets))]
         return torch.cat(blocks, dim=-1)

@@ -73,7 +73,9 @@ def spherical_harmonics_cat(orders: Sequence[int], x: torch.Tensor) -> torch.Ten
     powers = [torch.ones_like(x), x]
     for _ in range(lmax - 1):
         powers.append(powers[-1] * x)
-    stacked = torch.stack(powers[: lmax + 1], dim=-1).flatten(-2)  # (..., 3 (lmax+1)), entry k (lmax+1) + e = x_k^e
-    mono = stacked.index_select(-1, index[0]) * stacked.index_select(-1, index[1]) * stacked.index_select(-1, index[2])
+    # (rows, 3 (lmax+1)): entry k (lmax+1) + e = x_k^e; one 2-D gather picks (x^a, y^b, z^c) per monomial
+    stacked = torch.stack(powers[: lmax + 1], dim=-1).reshape(-1, 3 * (lmax + 1))
+    factors = stacked.index_select(1, index.flatten()).view(-1, 3, index.shape[1])
+    mono = factors[:, 0] * factors[:, 1] * factors[:, 2]
     with torch.autocast(x.device.type, enabled=False):
-        return mono @ coeff
+        return (mono @ coeff).view(*x.shape[:-1], coeff.shape[1])

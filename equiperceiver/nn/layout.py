@@ -94,3 +94,39 @@ class IrrepsLayout:
     @property
     def irreps_vector(self) -> o3.Irreps:
         return o3.Irreps([(mul, ir) for mul, ir in self.irreps if ir.l > 0])
+
+
+class ColumnPermutation:
+    """``x[..., perm]`` for a permutation ``perm`` made of contiguous runs, as one split and one cat.
+
+    On CPU ``index_select`` along the last dimension of a 3-D tensor is ~20x slower than a copy,
+    and its backward scatters; split/cat moves the same bytes and backpropagates by the reverse
+    split/cat. Layouts such as head-major orders consist of few runs (a few per head and type).
+    """
+
+    def __init__(self, perm: torch.Tensor):
+        perm = [int(i) for i in perm]
+        if sorted(perm) != list(range(len(perm))):
+            raise ValueError("ColumnPermutation: expected a permutation")
+        runs = []  # (source start, length) in target order
+        for k, s in enumerate(perm):
+            if k and s == perm[k - 1] + 1:
+                runs[-1][1] += 1
+            else:
+                runs.append([s, 1])
+        by_source = sorted(range(len(runs)), key=lambda i: runs[i][0])
+        self.sizes = [runs[i][1] for i in by_source]  # split sizes in source order
+        rank = {run: pos for pos, run in enumerate(by_source)}
+        self.order = [rank[i] for i in range(len(runs))]  # target run i = source piece order[i]
+        self.is_identity = len(runs) <= 1 and (not perm or perm[0] == 0)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        if self.is_identity:
+            return x
+        pieces = x.split(self.sizes, dim=-1)
+        return torch.cat([pieces[i] for i in self.order], dim=-1)
+
+
+def gather_last(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x.index_select(-1, index)`` through a 2-D view (several times faster on CPU for 3-D inputs)."""
+    return x.reshape(-1, x.shape[-1]).index_select(1, index).view(*x.shape[:-1], index.numel())

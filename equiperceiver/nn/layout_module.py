@@ -6,7 +6,7 @@ import torch
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.nn.layout import IrrepsLayout, check_irreps
+from equiperceiver.nn.layout import IrrepsLayout, check_irreps, gather_last
 
 
 class LayoutModule(nn.Module):
@@ -34,11 +34,11 @@ class LayoutModule(nn.Module):
             # torch.split: its backward is one concatenation (slicing would zero-fill per part)
             scalars, vectors = x.split([self.layout.num_scalar, x.shape[-1] - self.layout.num_scalar], dim=-1)
             return scalars, vectors
-        return x.index_select(-1, self.scalar_index), x.index_select(-1, self.vector_index)
+        return gather_last(x, self.scalar_index), gather_last(x, self.vector_index)
 
     def merge(self, scalars: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
         out = torch.cat([scalars, vectors], dim=-1)
-        return out if self.layout.split_is_identity else out.index_select(-1, self.merge_index)
+        return out if self.layout.split_is_identity else gather_last(out, self.merge_index)
 
     def channel_dot(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Per-channel inner product of two vector parts: ``(..., n_vec) x2 -> (..., n_channels)``."""

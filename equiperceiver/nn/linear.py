@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.nn.layout import check_irreps
+from equiperceiver.nn.layout import ColumnPermutation, check_irreps
 
 MODES = ("auto", "dense", "per_type")
 
@@ -52,7 +52,7 @@ class EquivariantLinear(nn.Module):
         biases = [bias and has_scalar_in and ir == o3.Irrep("0e") for _, ir in self.irreps_out]
         self.linear = o3.Linear(self.irreps_in, self.irreps_out, biases=biases)
         self._build_dense_map()
-        self.layouts: list[str] = []
+        self.reorder: dict[str, tuple[ColumnPermutation | None, ColumnPermutation | None]] = {}
         self.add_layout("e3nn")
 
     def _build_dense_map(self) -> None:
@@ -107,10 +107,11 @@ class EquivariantLinear(nn.Module):
         inv_out = torch.argsort(output_order) if output_order is not None else torch.arange(n_out)
         self.register_buffer(f"pos_{name}", inv_in[self.dense_rows] * n_out + inv_out[self.dense_cols], persistent=False)
         self.register_buffer(f"bias_pos_{name}", inv_out[self.bias_cols], persistent=False)
-        self.register_buffer(f"in_gather_{name}", inv_in if input_order is not None else None, persistent=False)
-        self.register_buffer(f"out_gather_{name}", output_order, persistent=False)
-        if name not in self.layouts:
-            self.layouts.append(name)
+        # the per-type path reorders columns explicitly (split + cat of contiguous runs)
+        self.reorder[name] = (
+            ColumnPermutation(inv_in) if input_order is not None else None,
+            ColumnPermutation(output_order) if output_order is not None else None,
+        )
 
     def use_dense(self, rows: int) -> bool:
         if self.mode != "auto":
@@ -133,16 +134,14 @@ class EquivariantLinear(nn.Module):
 
     def forward(self, x: torch.Tensor, layout: str = "e3nn") -> torch.Tensor:
         check_irreps(x, self.irreps_in, "EquivariantLinear input")
-        if layout not in self.layouts:
-            raise ValueError(f"EquivariantLinear: unknown layout {layout!r}; registered: {self.layouts}")
+        if layout not in self.reorder:
+            raise ValueError(f"EquivariantLinear: unknown layout {layout!r}; registered: {sorted(self.reorder)}")
         if self.use_dense(x.numel() // max(x.shape[-1], 1)):
             w, b = self.dense_weight(layout)
             return F.linear(x, w.t(), b)  # autocast runs this in its dtype
-        in_gather, out_gather = getattr(self, f"in_gather_{layout}"), getattr(self, f"out_gather_{layout}")
-        if in_gather is not None:
-            x = x.index_select(-1, in_gather)
-        y = self._per_type(x)
-        return y if out_gather is None else y.index_select(-1, out_gather)
+        to_e3nn, from_e3nn = self.reorder[layout]
+        y = self._per_type(x if to_e3nn is None else to_e3nn(x))
+        return y if from_e3nn is None else from_e3nn(y)
 
     def _per_type(self, x: torch.Tensor) -> torch.Tensor:
         if torch.is_autocast_enabled(x.device.type):
