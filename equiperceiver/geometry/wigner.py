@@ -58,10 +58,8 @@ def rotate_irreps(x: torch.Tensor, irreps: o3.Irreps, rotation: torch.Tensor, *,
     blocks = irreps_wigner_blocks(irreps, rotation)
     shape = x.shape
     x = x.reshape(shape[0], -1, shape[-1])
-    out, offset = [], 0
-    for mul, ir in irreps:
-        chunk = x[..., offset : offset + mul * ir.dim]
-        offset += mul * ir.dim
+    out = []
+    for (mul, ir), chunk in zip(irreps, x.split([mul * ir.dim for mul, ir in irreps], dim=-1)):
         if ir.l == 0:
             out.append(chunk)
             continue

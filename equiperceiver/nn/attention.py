@@ -90,13 +90,14 @@ class EquivariantAttention(nn.Module):
             if x_kv is not None:
                 raise ValueError("self-attention: got a key/value input; build with irreps_key for cross-attention")
             qkv = self.qkv(x_q, "heads")  # (B, N, [Q | K | V] head-major)
-            q, k, v = qkv[..., :dq], qkv[..., dq : 2 * dq], qkv[..., 2 * dq :]
+            q, k, v = qkv.split([dq, dq, dv], dim=-1)  # split, not slices: the backward is one cat
         else:
             if x_kv is None:
                 raise ValueError("cross-attention: expected a key/value input")
             check_irreps(x_kv, self.irreps_key, "attention key/value input")
             kv = self.kv(x_kv, "heads")
-            q, k, v = self.query(x_q, "heads"), kv[..., :dq], kv[..., dq:]
+            k, v = kv.split([dq, dv], dim=-1)
+            q = self.query(x_q, "heads")
         q, k, v = self._heads(q, self.d_qk), self._heads(k, self.d_qk), self._heads(v, self.d_v)
         mask = None if key_mask is None else key_mask[:, None, None, :]
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=self.scale)  # (B, H, Nq, d_v)

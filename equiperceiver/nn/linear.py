@@ -20,9 +20,11 @@ from equiperceiver.nn.layout import ColumnPermutation, check_irreps
 MODES = ("auto", "dense", "per_type")
 
 # Cost model (fwd + bwd on a 2-core CPU, milliseconds; measured with benchmarks/bench_linear.py):
-# per-type: PER_PATH_MS per weight path + MAC_MS per multiply-add;
+# per-type: PER_PATH_MS per weight path + RUN_MS per contiguous run of a permuted layout + MAC_MS per
+# multiply-add;
 # dense: DENSE_FIXED_MS + ASSEMBLE_MS per entry of the dense matrix + MAC_MS per multiply-add.
 PER_PATH_MS = 0.2
+RUN_MS = 0.01
 DENSE_FIXED_MS = 0.1
 ASSEMBLE_MS = 2.5e-6
 MAC_MS = 3e-8
@@ -113,12 +115,14 @@ class EquivariantLinear(nn.Module):
             ColumnPermutation(output_order) if output_order is not None else None,
         )
 
-    def use_dense(self, rows: int) -> bool:
+    def use_dense(self, rows: int, layout: str = "e3nn") -> bool:
+        """Whether ``rows`` input rows in ``layout`` run as one dense product (the cost model, or ``mode``)."""
         if self.mode != "auto":
             return self.mode == "dense"
         entries = self.irreps_in.dim * self.irreps_out.dim
         dense = DENSE_FIXED_MS + ASSEMBLE_MS * entries + MAC_MS * rows * entries
-        per_type = PER_PATH_MS * self.n_paths + MAC_MS * rows * self.block_macs
+        runs = sum(len(p.sizes) for p in self.reorder[layout] if p is not None and not p.is_identity)
+        per_type = PER_PATH_MS * self.n_paths + RUN_MS * runs + MAC_MS * rows * self.block_macs
         return dense < per_type
 
     def dense_weight(self, layout: str = "e3nn") -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -136,7 +140,7 @@ class EquivariantLinear(nn.Module):
         check_irreps(x, self.irreps_in, "EquivariantLinear input")
         if layout not in self.reorder:
             raise ValueError(f"EquivariantLinear: unknown layout {layout!r}; registered: {sorted(self.reorder)}")
-        if self.use_dense(x.numel() // max(x.shape[-1], 1)):
+        if self.use_dense(x.numel() // max(x.shape[-1], 1), layout):
             w, b = self.dense_weight(layout)
             return F.linear(x, w.t(), b)  # autocast runs this in its dtype
         to_e3nn, from_e3nn = self.reorder[layout]

@@ -1,0 +1,73 @@
+"""EquivariantLinear: dense block-diagonal product vs e3nn's per-type products, forward + backward.
+
+Prints both timings and what the ``auto`` cost model picks, for the linears of the small and paper
+presets (rows = tokens x batch), so the cost model's constants in ``equiperceiver/nn/linear.py``
+can be checked on a machine:
+
+    python benchmarks/bench_linear.py [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from equiperceiver.nn.layout import head_major_permutation
+from equiperceiver.nn.linear import EquivariantLinear
+
+SMALL = "64x0e+16x1o+8x2e+8x4e+8x8e"
+SMALL3 = "192x0e+48x1o+24x2e+24x4e+24x8e"
+PAPER = "512x0e+64x1o+32x2e+8x4e+8x8e"
+PAPER3 = "1536x0e+192x1o+96x2e+24x4e+24x8e"
+CASES = [  # (name, irreps_in, irreps_out, rows, heads for an output layout)
+    ("small fc", SMALL, SMALL, 128, 0),
+    ("small qkv 8 heads", SMALL, SMALL3, 128, 8),
+    ("small vectors", "16x1o+8x2e+8x4e+8x8e", "16x1o+8x2e+8x4e+8x8e", 128, 0),
+    ("small tokens kv", "960x0e+2x1o+2x2e+2x4e+2x8e", "128x0e+32x1o+16x2e+16x4e+16x8e", 2048, 1),
+    ("paper fc", PAPER, PAPER, 256, 0),
+    ("paper qkv 8 heads", PAPER, PAPER3, 256, 8),
+    ("paper fc, 1024 rows", PAPER, PAPER, 1024, 0),
+]
+
+
+def timed(fn, x, repeats):
+    for _ in range(2):
+        fn(x).sum().backward()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(x).sum().backward()
+        times.append(time.perf_counter() - t0)
+    return min(times) * 1e3
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--repeats", type=int, default=20)
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"{torch.get_num_threads()} threads; fwd+bwd ms (min of {args.repeats})")
+    for name, irreps_in, irreps_out, rows, heads in CASES:
+        lin = EquivariantLinear(irreps_in, irreps_out)
+        layout = "e3nn"
+        if heads:
+            lin.add_layout("heads", output_order=head_major_permutation(lin.irreps_out, heads))
+            layout = "heads"
+        x = lin.irreps_in.randn(rows, -1).requires_grad_()
+        result = {}
+        for mode in ("dense", "per_type"):
+            lin.mode = mode
+            result[mode] = timed(lambda x: lin(x, layout), x, args.repeats)
+        lin.mode = "auto"
+        pick = "dense" if lin.use_dense(rows, layout) else "per_type"
+        best = min(result, key=result.get)
+        print(f"  {name:<22} rows {rows:>5}: dense {result['dense']:7.2f}  per-type {result['per_type']:7.2f}  "
+              f"auto picks {pick:<8} {'ok' if pick == best else 'WRONG'}")
+
+
+if __name__ == "__main__":
+    main()
