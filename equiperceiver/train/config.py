@@ -31,10 +31,13 @@ class TrainConfig:
     max_minutes: float = 0.0  # stop training after this wall-clock budget (0 = no limit)
     num_workers: int = 0
     device: str = "auto"  # auto | cpu | cuda
+    threads: int = 0  # torch intra-op threads per process; 0 = auto (cores left free by other load)
 
     def __post_init__(self) -> None:
         if self.steps < 0 or self.batch_size < 1:
             raise ValueError(f"train: expected steps >= 0 and batch_size >= 1, got {self.steps}, {self.batch_size}")
+        if self.threads < 0:
+            raise ValueError(f"train.threads: expected >= 0 (0 = auto), got {self.threads}")
 
 
 @dataclass

@@ -31,6 +31,7 @@ from equiperceiver.train.config import RunConfig, load_run_config, resolved_dict
 from equiperceiver.train.distributed import init_distributed, shutdown_distributed
 from equiperceiver.train.evaluate import evaluate
 from equiperceiver.train.loop import train
+from equiperceiver.train.threads import apply_threads
 
 
 def choose_device(name: str) -> torch.device:
@@ -86,6 +87,7 @@ def run_task(
     else:
         run_cfg, _ = load_run_config(spec.default_config, preset=preset, config_file=config_file, overrides=overrides)
     device = choose_device(run_cfg.train.device)
+    threads = apply_threads(run_cfg.train.threads)
     dist_info = init_distributed(device)
     seed_everything(run_cfg.train.seed)
     task, task_cfg, model, model_cfg = build_task_and_model(spec, run_cfg)
@@ -108,7 +110,8 @@ def run_task(
     stats = task.train_statistics(train_ds)
     ckpt_config = {"task": spec.name, "task_source": spec.source, "run": resolved, "model": to_dict(model_cfg), "train_statistics": stats}
     if dist_info.is_main and progress:
-        print(f"{spec.name}: {model_cfg.kind} model, {count_parameters(model):,} parameters, {len(train_ds)} training samples, run folder {out}")
+        print(f"{spec.name}: {model_cfg.kind} model, {count_parameters(model):,} parameters, {len(train_ds)} training samples, "
+              f"{threads} threads, run folder {out}")
     result = train(
         model=model,
         loss_fn=lambda m, batch, step: task.training_loss(m, batch, step=step),
