@@ -370,8 +370,10 @@ def _place_on_support(mesh: trimesh.Trimesh, supports, size: np.ndarray, config:
     half = 0.5 * (hi - lo)
     if supports and rng.uniform() < 0.8:
         rect, z, world_from_local = supports[rng.integers(len(supports))]
-        margin = np.minimum(half[:2].max(), 0.5 * (rect[1] - rect[0]))
-        local = np.array([*rng.uniform(rect[0] + margin, rect[1] - margin), z, 1.0])
+        margin = np.minimum(half[:2].max(), 0.5 * np.abs(rect[1] - rect[0]))
+        low = np.minimum(rect[0], rect[1]) + margin
+        high = np.maximum(np.maximum(rect[0], rect[1]) - margin, low)  # rounding can make a tight top inverted
+        local = np.array([*rng.uniform(low, high), z, 1.0])
         base = (world_from_local @ local)[:3]
     else:
         margin = 0.3 + half[:2]
