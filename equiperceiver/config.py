@@ -103,8 +103,21 @@ def from_dict(cls: type[T], data: dict, *, path: str = "") -> T:
     try:
         obj = cls(**kwargs)
     except (TypeError, ValueError) as err:
-        raise ConfigError(f"{path or cls.__name__}: {err}") from err
+        raise ConfigError(_key_message(str(err), path, names) if path else f"{cls.__name__}: {err}") from err
     return obj
+
+
+def _key_message(message: str, path: str, names: set[str]) -> str:
+    """A validation message under its full key: ``lr: ...`` in section ``train`` -> ``train.lr: ...``;
+    a message that already starts with the section (``train: ...``, ``backbone.x: ...``) is not prefixed twice."""
+    head = message.split(":", 1)[0]
+    last = path.rsplit(".", 1)[-1]
+    parent = path.rsplit(".", 1)[0] if "." in path else ""
+    if head.split(".")[0].split("[")[0] in names and " " not in head:
+        return f"{path}.{message}"
+    if head == last or (head.startswith(last + ".") and " " not in head):
+        return f"{parent}.{message}" if parent else message
+    return f"{path}: {message}"
 
 
 def to_dict(obj: Any) -> Any:

@@ -14,6 +14,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--data", help="data source for the task (e.g. synthetic, or a folder the task's loaders read)")
     parser.add_argument("--out", help="where to write metrics.json and previews (default RUN/eval)")
     parser.add_argument("overrides", nargs="*", help="key=value overrides of the saved run config (e.g. eval.random_frames=5)")
+    parser.add_argument("--task", default=None, metavar="PATH",
+                        help="load the task from this folder (trusted code you choose) instead of the checkpoint's "
+                             "registered task name; a checkpoint never chooses code to import")
     parser.add_argument("--quiet", action="store_true")
     parser.set_defaults(func=run)
     return parser
@@ -24,6 +27,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from equiperceiver.config import ConfigError
     from equiperceiver.pretrained import DEFAULT_STEREO
     from equiperceiver.reconstruct.agreement import agreement_line
     from equiperceiver.train.run import evaluate_checkpoint
@@ -33,17 +37,13 @@ def run(args: argparse.Namespace) -> int:
         checkpoint, overrides = None, [checkpoint, *overrides]  # `eval key=value ...` without a run folder
     if checkpoint is None:
         if not args.data:
-            raise SystemExit(f"equiperceiver eval: without a run folder the shipped {DEFAULT_STEREO} is evaluated, "
-                             "which needs --data SOURCE")
+            raise ConfigError(f"without a run folder the shipped {DEFAULT_STEREO} is evaluated, which needs --data SOURCE")
         checkpoint = DEFAULT_STEREO
         if args.out is None:  # not beside the checkpoint: that folder is part of the install
             args.out = str(Path("eval") / DEFAULT_STEREO.partition(":")[2])
         print(f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})")
-    try:
-        metrics = evaluate_checkpoint(checkpoint, source=args.data, out_dir=args.out, overrides=overrides,
-                                      progress=not args.quiet)
-    except FileNotFoundError as exc:
-        raise SystemExit(f"equiperceiver eval: {exc}") from None
+    metrics = evaluate_checkpoint(checkpoint, source=args.data, out_dir=args.out, overrides=overrides,
+                                  progress=not args.quiet, task=args.task)
     keys = ("abs_rel", "rmse", "a1", "abs_rel_median_scaled")
     for section in ("dataset", "random_se3", "reference"):
         row = metrics.get(section, {})

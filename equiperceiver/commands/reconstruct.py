@@ -33,6 +33,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint", default=None, metavar="RUN_OR_CKPT",
                         help="trained stereo run or checkpoint folder, or pretrained:NAME (default with --depth-source "
                              "model or none given: pretrained:stereo-epio, the shipped model)")
+    parser.add_argument("--task", default=None, metavar="PATH",
+                        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
+                             "registered task name; a checkpoint never chooses code to import")
     parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
     parser.add_argument("--depth-source", choices=("model", "gt", "colmap"), default=None,
                         help="model (default), gt (depth files beside the images) or colmap "
@@ -80,8 +83,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from equiperceiver.config import ConfigError
     from equiperceiver.data.colmap import SfmOptions
-    from equiperceiver.data.errors import DataError
+    from equiperceiver.data.files import check_writable_dir
     from equiperceiver.pretrained import DEFAULT_STEREO
     from equiperceiver.reconstruct import ReconstructOptions, reconstruct
 
@@ -99,18 +103,16 @@ def run(args: argparse.Namespace) -> int:
             colmap_depth_dir=Path(args.colmap_depth_dir) if args.colmap_depth_dir else None,
             min_consistent=args.min_consistent, consistency_px=args.consistency_px,
             consistency_depth=args.consistency_depth, poisson_depth=args.poisson_depth, poisson_trim=args.poisson_trim,
-            batch_size=args.batch_size, device=args.device, progress=not args.no_progress,
+            batch_size=args.batch_size, device=args.device, progress=not args.no_progress, task=args.task,
         )
     except ValueError as exc:
-        raise SystemExit(f"equiperceiver reconstruct: {exc}") from None
+        raise ConfigError(str(exc)) from None
+    check_writable_dir(args.out, "--out")
     sfm = None
     if args.camera_model:
         sfm = SfmOptions(camera_model=args.camera_model)
-    try:
-        result = reconstruct(args.colmap_dir, images=args.images, out_dir=args.out, options=options,
-                             overwrite=args.overwrite, sfm_options=sfm)
-    except (DataError, FileNotFoundError) as exc:
-        raise SystemExit(f"equiperceiver reconstruct: {exc}") from None
+    result = reconstruct(args.colmap_dir, images=args.images, out_dir=args.out, options=options,
+                         overwrite=args.overwrite, sfm_options=sfm)
     from equiperceiver.reconstruct.agreement import agreement_line
     from equiperceiver.reconstruct.normalise import SceneNormalisation
 

@@ -13,15 +13,23 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--preset", help="a preset of the task's config (e.g. smoke: runs in seconds)")
     parser.add_argument("--out", help="run folder (default runs/<task>-<model>-<time>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    parser.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
+    """Exit 0, or 130 when Ctrl-C stopped training (the checkpoint is saved and the run evaluated first)."""
+    import json
+
     from equiperceiver.train.run import run_task
 
     out = run_task(args.task, preset=args.preset, config_file=args.config, overrides=args.overrides, out_dir=args.out,
-                   resume=args.resume, progress=not args.quiet)
+                   resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
     print(f"run folder: {out}")
+    metrics = out / "metrics.json"
+    if metrics.is_file() and json.loads(metrics.read_text()).get("interrupted"):
+        print("equiperceiver run: interrupted (checkpoint saved; continue with --resume)", file=__import__("sys").stderr)
+        return 130
     return 0

@@ -83,6 +83,25 @@ def write_npy_atomic(path: str | Path, array: np.ndarray) -> Path:
     return write_bytes_atomic(path, buffer.getvalue())
 
 
+def check_writable_dir(path: str | Path, what: str = "output folder") -> Path:
+    """ConfigError unless ``path`` is a writable folder or can be created as one (checked without writing)."""
+    from equiperceiver.config import ConfigError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{what} {path}: exists and is not a folder")
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"{what} {path}: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} {path}: {probe} is not writable")
+    return path
+
+
 # --- reading ------------------------------------------------------------------------------------
 def require_file(path: str | Path, what: str = "file") -> Path:
     path = Path(path)

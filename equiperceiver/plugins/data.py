@@ -33,6 +33,14 @@ class CameraSetData:
     eval_seed: int = 100_000
     photo_like: bool = False
 
+    def __post_init__(self) -> None:
+        for key, low in (("height", 8), ("width", 8), ("train_scenes", 1), ("train_sets_per_scene", 1),
+                         ("eval_scenes", 1), ("eval_sets_per_scene", 1), ("num_extra_views", 0)):
+            if getattr(self, key) < low:
+                raise ValueError(f"{key}: expected >= {low}, got {getattr(self, key)!r}")
+        if not 0.0 < self.hfov_deg < 180.0:
+            raise ValueError(f"hfov_deg: expected a field of view in (0, 180) degrees, got {self.hfov_deg!r}")
+
 
 def camera_sets(data: CameraSetData, split: Literal["train", "eval"], source: str | None = None, *, normals: bool = False) -> Dataset:
     """Items are :class:`~equiperceiver.data.Views` of ``2 + data.num_extra_views`` views.

@@ -147,3 +147,22 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
         hint += "; plugins that failed to load: " + "; ".join(str(e) for e in errors)
     raise TaskLoadError(str(name_or_path), "no such folder or registered task" + hint)
 
+
+def load_registered_task(name: str) -> TaskSpec:
+    """The task registered as ``name`` (a built-in task folder of this install or an installed entry point),
+    never a folder named by a path: what loading a checkpoint uses, so a checkpoint cannot choose code to run."""
+    name = str(name)
+    if not name or not all(c.isalnum() or c in "_-" for c in name):
+        raise TaskLoadError(name, "not a registered task name (a checkpoint names its task by name only; "
+                                  "pass --task PATH to load a task folder you trust)")
+    if BUILTIN_TASKS_DIR.is_dir() and (BUILTIN_TASKS_DIR / name).is_dir():
+        return load_task_folder(BUILTIN_TASKS_DIR / name)
+    for ep in _entry_points():
+        if ep.name == name:
+            return load_entry_point(ep)
+    known, _ = discover_tasks()
+    if name in known:
+        return known[name]
+    raise TaskLoadError(name, "no such registered task (known: " + (", ".join(sorted(known)) or "none")
+                        + "); pass --task PATH to load a task folder you trust")
+

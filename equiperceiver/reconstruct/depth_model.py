@@ -1,8 +1,8 @@
 """Metric depth from a trained stereo checkpoint, for (reference, partner) pairs of posed images.
 
-The task is rebuilt from the checkpoint's own config through the plugin registry (never by
-importing a task module): the checkpoint names its task, the task's typed config and model config
-are read back, the weights loaded. A pair is resized to the checkpoint's training resolution
+The task is rebuilt from the checkpoint's own config by :func:`~equiperceiver.train.trained.load_trained`:
+the checkpoint names its task by registered name (never a folder to import; ``task=PATH`` is the
+user's explicit choice), the task's typed config and model config are read back, the weights loaded. A pair is resized to the checkpoint's training resolution
 (``run.task.data.height/width``; intrinsics scale with the images, so every pixel keeps its ray),
 the task's ``predict`` returns z-depth for both views (``prediction["depth"] (B, 2, h, w)``), and
 the depth is upsampled back (bilinear, pixel centres aligned). A view paired with several partners
@@ -40,34 +40,21 @@ class PairPrediction:
 class CheckpointDepth:
     """A stereo depth predictor loaded from ``path`` (a run folder or its ``checkpoint/``)."""
 
-    def __init__(self, path: str | Path, *, device: str = "cpu"):
-        from equiperceiver.config import from_dict
-        from equiperceiver.model import build_model
-        from equiperceiver.model.config import ModelConfig
-        from equiperceiver.plugins import load_task
-        from equiperceiver.train.checkpoint import (
-            find_checkpoint,
-            load_weights,
-            read_checkpoint_config,
-        )
-        from equiperceiver.train.config import RunConfig
+    def __init__(self, path: str | Path, *, device: str = "cpu", task: str | Path | None = None):
+        from equiperceiver.train.checkpoint import CONFIG_FILE, CheckpointError
         from equiperceiver.train.run import choose_device
+        from equiperceiver.train.trained import load_trained
 
-        self.path = find_checkpoint(path)
-        saved = read_checkpoint_config(self.path)
-        source = saved.get("task_source", "")
-        self.spec = load_task(source if source and Path(source).is_dir() else saved["task"])
-        run_cfg = from_dict(RunConfig, saved["run"])
-        self.task = self.spec.build(from_dict(self.spec.config_class, run_cfg.task, path="task"))
-        data = (saved["run"].get("task") or {}).get("data") or {}
+        self.device = choose_device(device, key="--device")
+        trained = load_trained(path, task=task)
+        self.path, self.spec, self.task = trained.path, trained.spec, trained.task
+        data = (trained.saved["run"].get("task") or {}).get("data") or {}
         if "height" not in data or "width" not in data:
-            raise ValueError(f"{self.path}: the checkpoint's config has no run.task.data.height/width (training resolution)")
+            raise CheckpointError(f"{self.path / CONFIG_FILE}: the checkpoint's config has no run.task.data.height/width "
+                                  "(training resolution)")
         self.size = (int(data["height"]), int(data["width"]))
-        self.device = choose_device(device)
-        self.model = build_model(from_dict(ModelConfig, saved["model"]), head_factory=self.task.head_factory)
-        load_weights(self.model, self.path)
-        self.model.to(self.device).eval()
-        self.model_kind = saved["model"].get("kind", "?")
+        self.model = trained.model.to(self.device).eval()
+        self.model_kind = trained.saved["model"].get("kind", "?")
 
     def _pair_views(self, views: Views, i: int, j: int, metres_per_unit: float) -> Views:
         """Views ``i, j`` resized to the training size, translations times ``metres_per_unit``; depth unknown."""

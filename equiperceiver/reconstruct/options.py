@@ -24,6 +24,8 @@ class ReconstructOptions:
             synthetic scenes, RGB-D data) or ``colmap`` (COLMAP dense depth maps).
         checkpoint: run folder, checkpoint folder or ``pretrained:NAME`` (``depth_source="model"``; None =
             the shipped ``pretrained:stereo-epio``).
+        task: a task folder the user trusts, loaded instead of the checkpoint's registered task name
+            (``--task``); None = the registered task (a checkpoint never chooses code to import).
         partners: views paired with each reference view (stereo partners and consistency neighbours).
         mesh: ``tsdf`` (Open3D voxel-block TSDF fusion), ``poisson`` (screened Poisson) or ``none``.
         voxel: fusion voxel size in model units; None = the median scene depth / 150.
@@ -55,6 +57,7 @@ class ReconstructOptions:
 
     depth_source: DepthSource = "model"
     checkpoint: Path | str | None = None
+    task: Path | str | None = None
     partners: int = 4
     mesh: MeshMethod = "tsdf"
     voxel: float | None = None

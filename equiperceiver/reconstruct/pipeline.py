@@ -187,7 +187,8 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
                                                 metres_per_unit=opt.scale, scene_depth=opt.scene_depth)
         except ValueError as exc:
             raise DataError(found.model_dir, str(exc)) from None
-        predictor = CheckpointDepth(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=opt.device)
+        predictor = CheckpointDepth(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=opt.device,
+                                    task=opt.task)
         pairs = partners.pairs()
         bar = stages.inner(len(pairs), "stereo pairs")
         predictions = predictor.predict_pairs(views, pairs, batch_size=opt.batch_size,

@@ -1,16 +1,22 @@
 """Checkpoints: ``model.safetensors`` + ``config.yaml`` (+ ``trainer.pt`` for resuming), written atomically.
 
-A checkpoint is a folder. It is written as ``<name>.tmp`` and then swapped in by renames, so an
-interrupted write never leaves a half checkpoint where a whole one was. ``trainer.pt`` (optimiser,
+A checkpoint is a folder. It is written as ``<name>.tmp`` (``manifest.json``, the size of every
+file, written last) and then swapped in by two renames (``<name>`` -> ``<name>.old``, ``<name>.tmp``
+-> ``<name>``), so an interrupted write never leaves a half checkpoint where a whole one was. A kill
+between the two renames leaves no ``<name>``: :func:`find_checkpoint` then renames the complete
+``.tmp`` (manifest checked) or else the ``.old`` back into place. ``trainer.pt`` (optimiser,
 scheduler, RNG states, step) holds only tensors and plain containers and is read with
-``torch.load(weights_only=True)``; nothing is ever unpickled.
+``torch.load(weights_only=True)``; nothing is ever unpickled. Every problem reading a checkpoint is a
+:class:`CheckpointError` naming the file.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +27,67 @@ from safetensors.torch import save_model
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.yaml"
 TRAINER_FILE = "trainer.pt"
+MANIFEST_FILE = "manifest.json"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used (missing, truncated, another model's weights); names the file."""
+
+
+def _write_manifest(folder: Path) -> None:
+    """Record every file's size in ``manifest.json`` and fsync all files and the folder (the manifest last)."""
+    sizes = {f.name: f.stat().st_size for f in sorted(folder.iterdir()) if f.name != MANIFEST_FILE}
+    (folder / MANIFEST_FILE).write_text(json.dumps({"files": sizes}, indent=1))
+    for f in [*(folder / n for n in sizes), folder / MANIFEST_FILE]:
+        with open(f, "rb") as fh:
+            os.fsync(fh.fileno())
+    _fsync_dir(folder)
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def checkpoint_complete(folder: Path) -> bool | None:
+    """True when ``folder``'s manifest matches its files, False when it does not (or the model/config file is
+    missing), None when it has no manifest (checkpoints written before manifests existed)."""
+    if not ((folder / MODEL_FILE).is_file() and (folder / CONFIG_FILE).is_file()):
+        return False
+    manifest = folder / MANIFEST_FILE
+    if not manifest.is_file():
+        return None
+    try:
+        sizes = json.loads(manifest.read_text())["files"]
+        return all((folder / name).is_file() and (folder / name).stat().st_size == size for name, size in sizes.items())
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return False
+
+
+def recover_checkpoint(directory: str | Path) -> bool:
+    """If ``directory`` is missing because a swap was cut between its two renames, rename the complete
+    ``.tmp`` (the newer; manifest required) or else the ``.old`` into place. Returns True if it did."""
+    directory = Path(directory)
+    if directory.exists():
+        return False
+    tmp = directory.with_name(directory.name + ".tmp")
+    old = directory.with_name(directory.name + ".old")
+    for candidate, ok in ((tmp, lambda c: c is True), (old, lambda c: c is not False)):
+        if candidate.is_dir() and ok(checkpoint_complete(candidate)):
+            os.replace(candidate, directory)
+            _fsync_dir(directory.parent)
+            print(f"recovered {directory} from {candidate.name} (an earlier checkpoint write was interrupted)",
+                  file=sys.stderr)
+            return True
+    return False
 
 
 def rng_state() -> dict:
@@ -51,15 +118,20 @@ def save_checkpoint(directory: str | Path, *, model: torch.nn.Module, config: di
     (tmp / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
     if trainer_state is not None:
         torch.save(trainer_state, tmp / TRAINER_FILE)
-    for f in tmp.iterdir():  # flush before the swap
-        with open(f, "rb") as fh:
-            os.fsync(fh.fileno())
+    _write_manifest(tmp)  # flush before the swap; marks tmp complete
+    _swap_in(tmp, directory)
+    return directory
+
+
+def _swap_in(tmp: Path, directory: Path) -> None:
+    """``directory`` -> ``.old``, ``tmp`` -> ``directory``, drop ``.old`` (see :func:`recover_checkpoint`)."""
+    old = directory.with_name(directory.name + ".old")
     shutil.rmtree(old, ignore_errors=True)
     if directory.exists():
         os.replace(directory, old)
     os.replace(tmp, directory)
+    _fsync_dir(directory.parent)
     shutil.rmtree(old, ignore_errors=True)
-    return directory
 
 
 def find_checkpoint(path: str | Path) -> Path:
@@ -71,16 +143,28 @@ def find_checkpoint(path: str | Path) -> Path:
         return pretrained_folder(str(path))
     path = Path(path)
     for candidate in (path, path / "checkpoint"):
+        recover_checkpoint(candidate)
         if (candidate / MODEL_FILE).is_file() and (candidate / CONFIG_FILE).is_file():
+            if checkpoint_complete(candidate) is False:
+                raise CheckpointError(f"{candidate}: incomplete checkpoint (its files do not match {MANIFEST_FILE})")
             return candidate
     raise FileNotFoundError(f"{path}: no checkpoint here (expected {MODEL_FILE} and {CONFIG_FILE}, or a run folder with checkpoint/)")
 
 
 def read_checkpoint_config(path: str | Path) -> dict:
+    """The checkpoint's ``config.yaml`` (plain YAML only: tags such as ``!!python/...`` are refused)."""
     ckpt = find_checkpoint(path)
-    data = yaml.safe_load((ckpt / CONFIG_FILE).read_text())
+    file = ckpt / CONFIG_FILE
+    try:
+        data = yaml.safe_load(file.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as err:
+        problem = " ".join(str(err).split())
+        raise CheckpointError(f"{file}: not a valid checkpoint config (plain YAML expected: {problem[:200]})") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{ckpt / CONFIG_FILE}: expected a mapping")
+        raise CheckpointError(f"{file}: not a valid checkpoint config (expected a mapping, got {type(data).__name__})")
+    for key, kind in (("task", str), ("model", dict), ("run", dict)):
+        if not isinstance(data.get(key), kind):
+            raise CheckpointError(f"{file}: not a valid checkpoint config ({key!r} missing or not a {kind.__name__})")
     return data
 
 
@@ -98,14 +182,15 @@ def load_weights(model: torch.nn.Module, path: str | Path) -> None:
     file = ckpt / MODEL_FILE
     try:
         state = load_file(str(file))
-    except Exception as err:
-        raise ValueError(f"{file}: not a readable safetensors file ({err})") from None
+    except Exception as err:  # noqa: BLE001 - safetensors raises several types for a bad file
+        problem = " ".join(str(err).split())
+        raise CheckpointError(f"{file}: not a readable safetensors file (truncated or corrupt: {problem[:200]})") from None
     own = model.state_dict()
     missing = sorted(set(own) - set(state) - pretrained_state_keys(model))
     unexpected = sorted(set(state) - set(own))
     wrong = sorted(k for k in state if k in own and state[k].shape != own[k].shape)
     if missing or unexpected or wrong:
-        raise ValueError(f"{file}: weights do not fit the model (missing {missing[:5]}, unexpected {unexpected[:5]}, "
+        raise CheckpointError(f"{file}: weights do not fit the model in {CONFIG_FILE} (missing {missing[:5]}, unexpected {unexpected[:5]}, "
                          f"wrong shapes {wrong[:5]})")
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=False)
 
@@ -129,12 +214,8 @@ def export_checkpoint(source: str | Path, out_dir: str | Path, *, model: torch.n
     tmp.mkdir(parents=True)
     save_file(state, str(tmp / MODEL_FILE), metadata={"format": "equiperceiver-compact", "dtype": str(dtype).replace("torch.", "")})
     (tmp / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
-    old = out_dir.with_name(out_dir.name + ".old")
-    shutil.rmtree(old, ignore_errors=True)
-    if out_dir.exists():
-        os.replace(out_dir, old)
-    os.replace(tmp, out_dir)
-    shutil.rmtree(old, ignore_errors=True)
+    _write_manifest(tmp)
+    _swap_in(tmp, out_dir)
     return out_dir
 
 
@@ -142,5 +223,18 @@ def load_trainer_state(path: str | Path) -> dict:
     ckpt = find_checkpoint(path)
     f = ckpt / TRAINER_FILE
     if not f.is_file():
-        raise FileNotFoundError(f"{ckpt}: no {TRAINER_FILE}; this checkpoint cannot resume training")
-    return torch.load(f, weights_only=True)
+        raise CheckpointError(f"{ckpt}: no {TRAINER_FILE}; this checkpoint cannot resume training")
+    import pickle
+
+    try:
+        state = torch.load(f, weights_only=True)
+    except pickle.UnpicklingError:
+        # torch's own message explains how to load the file unsafely: never that
+        raise CheckpointError(f"{f}: not a valid checkpoint (it holds objects other than tensors and plain "
+                              "containers, which are never unpickled)") from None
+    except (RuntimeError, EOFError, OSError, ValueError) as err:
+        problem = " ".join(str(err).split())
+        raise CheckpointError(f"{f}: not a valid checkpoint (truncated or corrupt: {problem[:160]})") from None
+    if not isinstance(state, dict) or not {"optimizer", "scheduler", "rng", "step"} <= set(state):
+        raise CheckpointError(f"{f}: not a valid checkpoint (expected optimizer, scheduler, rng and step)")
+    return state

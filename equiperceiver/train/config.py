@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -9,6 +12,39 @@ from typing import Any
 from equiperceiver.config import ConfigError, from_dict, load_yaml, merge, parse_overrides, to_dict
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.presets import model_config_dict
+
+
+DEVICE_PATTERN = re.compile(r"auto|cpu|cuda(:\d+)?|mps")
+
+
+def _require(obj, **checks: tuple[bool, str]) -> None:
+    """Raise ``ValueError("key: expected ..., got ...")`` for the first failed check (``key=(ok, expected)``)."""
+    for key, (ok, expected) in checks.items():
+        if not ok:
+            raise ValueError(f"{key}: expected {expected}, got {getattr(obj, key)!r}")
+
+
+# ModelConfig integers (any section) that must be >= 1; every other integer must be >= 0
+_POSITIVE_MODEL_INTS = {"num_latents", "cross_heads", "self_heads", "mlp_ratio", "width", "num_heads", "widths",
+                        "blocks_per_stage", "channels", "query_chunk", "query_pool", "sh_orders"}
+
+
+def check_model_sizes(cfg, path: str = "model") -> None:
+    """ConfigError naming the key for a non-positive size in a ModelConfig (latents, widths, heads, ...)."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        key = f"{path}.{f.name}"
+        if dataclasses.is_dataclass(value):
+            check_model_sizes(value, key)
+            continue
+        items = value if isinstance(value, (list, tuple)) else [value]
+        if not items or not all(isinstance(v, int) and not isinstance(v, bool) for v in items):
+            if all(isinstance(v, float) for v in items) and not all(math.isfinite(v) for v in items):
+                raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+            continue
+        low = 1 if f.name in _POSITIVE_MODEL_INTS else 0
+        if min(items) < low:
+            raise ConfigError(f"{key}: expected {'>= 1' if low else '>= 0'}, got {value!r}")
 
 
 @dataclass
@@ -33,8 +69,14 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda
 
     def __post_init__(self) -> None:
-        if self.steps < 0 or self.batch_size < 1:
-            raise ValueError(f"train: expected steps >= 0 and batch_size >= 1, got {self.steps}, {self.batch_size}")
+        _require(self, steps=(self.steps >= 0, ">= 0"), batch_size=(self.batch_size >= 1, ">= 1"),
+                 lr=(self.lr > 0 and math.isfinite(self.lr), "a finite number > 0"),
+                 betas=(all(0.0 <= b < 1.0 for b in self.betas), "two numbers in [0, 1)"),
+                 weight_decay=(self.weight_decay >= 0, ">= 0"), lr_halve_every=(self.lr_halve_every >= 0, ">= 0"),
+                 warmup_steps=(self.warmup_steps >= 0, ">= 0"), grad_clip=(self.grad_clip >= 0, ">= 0 (0 = no clipping)"),
+                 log_every=(self.log_every >= 1, ">= 1"), checkpoint_every=(self.checkpoint_every >= 0, ">= 0"),
+                 max_minutes=(self.max_minutes >= 0, ">= 0 (0 = no limit)"), num_workers=(self.num_workers >= 0, ">= 0"),
+                 device=(DEVICE_PATTERN.fullmatch(self.device) is not None, "auto, cpu, cuda, cuda:N or mps"))
 
 
 @dataclass
@@ -47,6 +89,11 @@ class EvalConfig:
     max_batches: int = 0  # 0 = the whole eval set
     previews: int = 2  # batches written as PNG previews
     seed: int = 1234
+
+    def __post_init__(self) -> None:
+        _require(self, random_frames=(self.random_frames >= 0, ">= 0"),
+                 translation_scale=(self.translation_scale >= 0, ">= 0"), batch_size=(self.batch_size >= 1, ">= 1"),
+                 max_batches=(self.max_batches >= 0, ">= 0 (0 = all)"), previews=(self.previews >= 0, ">= 0"))
 
 
 @dataclass
@@ -62,11 +109,13 @@ class RunConfig:
         data = dict(self.model)
         preset = data.pop("preset", "epio")
         try:
-            return from_dict(ModelConfig, merge(model_config_dict(preset), data), path="model")
+            cfg = from_dict(ModelConfig, merge(model_config_dict(preset), data), path="model")
         except ConfigError:
             raise
         except ValueError as err:
             raise ConfigError(f"model: {err}") from err
+        check_model_sizes(cfg)
+        return cfg
 
 
 def _normalise_model(section: dict) -> dict:

@@ -49,6 +49,7 @@ class TrainResult:
     interrupted: bool
     seconds: float
     last_loss: float
+    writer: object = None  # the writer ``on_start`` returned (or the one passed in)
 
 
 def train(
@@ -64,21 +65,34 @@ def train(
     checkpoint_config: dict,
     writer=None,
     resume: bool = False,
+    trainer_state: dict | None = None,
+    on_start: Callable[[], object] | None = None,
     progress: bool = True,
 ) -> TrainResult:
     """Run ``cfg.steps`` optimisation steps (from the last checkpoint when ``resume``).
 
     ``loss_fn(model, batch, step)`` returns the loss of this rank's share of the global batch. Ctrl-C
-    saves a checkpoint and returns with ``interrupted=True``.
+    saves a checkpoint and returns with ``interrupted=True``. ``trainer_state``: the resume state, if already
+    read. ``on_start()`` runs once the resume state has loaded, before the first step; what it returns
+    (if not None) becomes the ``writer``.
     """
+    from equiperceiver.train.checkpoint import TRAINER_FILE, CheckpointError
+
     optimizer, scheduler = make_optimizer(model, cfg)
     start = 0
     if resume:
-        state = load_trainer_state(checkpoint_dir)
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        set_rng_state(state["rng"])
-        start = int(state["step"])
+        state = trainer_state if trainer_state is not None else load_trainer_state(checkpoint_dir)
+        try:
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
+            set_rng_state(state["rng"])
+            start = int(state["step"])
+        except (ValueError, KeyError, TypeError, RuntimeError, IndexError) as err:
+            problem = " ".join(str(err).split())
+            raise CheckpointError(f"{checkpoint_dir / TRAINER_FILE}: optimiser state does not fit this model "
+                                  f"({problem[:160]})") from None
+    if on_start is not None:
+        writer = on_start() or writer
     trained = DistributedDataParallel(model) if dist_info.enabled else model
 
     def save(step: int) -> None:
@@ -131,7 +145,8 @@ def train(
     if dist_info.enabled:
         check_ranks_in_sync(model)
     save(step)
-    return TrainResult(step=step, interrupted=interrupted, seconds=time.perf_counter() - t0, last_loss=loss_value)
+    return TrainResult(step=step, interrupted=interrupted, seconds=time.perf_counter() - t0, last_loss=loss_value,
+                       writer=writer)
 
 
 def move_to(obj, device: torch.device):

@@ -13,6 +13,7 @@ Run folder::
 from __future__ import annotations
 
 import random
+import shutil
 import time
 from datetime import datetime
 from pathlib import Path
@@ -24,18 +25,32 @@ import yaml
 from equiperceiver.config import from_dict, to_dict
 from equiperceiver.data.files import write_json_atomic, write_text_atomic
 from equiperceiver.model import build_model, count_parameters
-from equiperceiver.model.config import ModelConfig
 from equiperceiver.plugins import TaskSpec, load_task
-from equiperceiver.train.checkpoint import find_checkpoint, load_weights, read_checkpoint_config
+from equiperceiver.train.checkpoint import load_weights
 from equiperceiver.train.config import RunConfig, load_run_config, resolved_dict
 from equiperceiver.train.distributed import init_distributed, shutdown_distributed
 from equiperceiver.train.evaluate import evaluate
 from equiperceiver.train.loop import train
 
 
-def choose_device(name: str) -> torch.device:
+def choose_device(name: str, *, key: str = "train.device") -> torch.device:
+    """``auto`` (cuda if available, else cpu), ``cpu``, ``cuda[:N]`` or ``mps``; ConfigError naming ``key`` for an
+    unknown or unavailable device."""
+    from equiperceiver.config import ConfigError
+    from equiperceiver.train.config import DEVICE_PATTERN
+
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if DEVICE_PATTERN.fullmatch(name) is None:
+        raise ConfigError(f"{key}: expected auto, cpu, cuda, cuda:N or mps, got {name!r}")
+    if name.startswith("cuda"):
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        index = int(name.partition(":")[2] or 0)
+        if index >= count:
+            raise ConfigError(f"{key}: {name} is not available on this machine ({count} CUDA device(s)); "
+                              "use cpu or auto")
+    if name == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise ConfigError(f"{key}: mps is not available on this machine; use cpu or auto")
     return torch.device(name)
 
 
@@ -66,6 +81,15 @@ def build_task_and_model(spec: TaskSpec, run_cfg: RunConfig):
     return task, task_cfg, model, model_cfg
 
 
+RUN_ARTEFACTS = ("config.yaml", "metrics.json", "summary.txt", "checkpoint", "checkpoint.tmp", "checkpoint.old",
+                 "tb", "previews")
+
+
+def holds_run(folder: Path) -> bool:
+    """True when ``folder`` holds a run's config or checkpoint (what --resume / --overwrite are about)."""
+    return any((folder / name).exists() for name in ("config.yaml", "checkpoint", "checkpoint.tmp", "checkpoint.old"))
+
+
 def run_task(
     task_ref: str | Path,
     *,
@@ -74,39 +98,89 @@ def run_task(
     overrides: list[str] | None = None,
     out_dir: str | Path | None = None,
     resume: bool = False,
+    overwrite: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Train and evaluate a task; returns the run folder. ``resume`` continues the run in ``out_dir``."""
+    """Train and evaluate a task; returns the run folder.
+
+    ``resume`` continues the run in ``out_dir`` (its saved config, plus ``overrides``); ``overwrite`` replaces
+    the run there; without either an ``out_dir`` holding a run is refused. Nothing in ``out_dir`` is touched
+    until the config, task, model, data and (resuming) checkpoint have all loaded."""
+    from equiperceiver.config import ConfigError, load_yaml, merge, parse_overrides
+    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.train.checkpoint import CheckpointError, find_checkpoint, load_trainer_state
+    from equiperceiver.train.config import _normalise_model
+
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other")
+    if resume and out_dir is None:
+        raise ConfigError("--resume needs --out RUN_DIR (the run to continue)")
+    if resume and (preset is not None or config_file is not None):
+        raise ConfigError("--resume continues the run's saved config.yaml: --preset and --config do not apply "
+                          "(key=value overrides do)")
     spec = load_task(task_ref)
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = Path(out_dir) if out_dir is not None else Path("runs") / f"{spec.name}-{{kind}}-{stamp}"
+    if out_dir is not None:
+        check_writable_dir(out, "--out")
+    checkpoint_dir = out / "checkpoint"
+    trainer_state = None
     if resume:
-        if out_dir is None:
-            raise ValueError("--resume needs --out RUN_DIR (the run to continue)")
-        saved = yaml.safe_load((Path(out_dir) / "config.yaml").read_text())
-        run_cfg = from_dict(RunConfig, saved)
+        if not out.is_dir():
+            raise ConfigError(f"--resume: {out} is not a run folder (no such folder)")
+        if not (out / "config.yaml").is_file():
+            raise CheckpointError(f"{out / 'config.yaml'}: --resume: not found (not a run folder?)")
+        saved = load_yaml(out / "config.yaml")
+        if overrides:
+            saved = merge(saved, _normalise_model(parse_overrides(overrides)))
+        try:
+            run_cfg = from_dict(RunConfig, saved)
+        except ConfigError as err:
+            if overrides:
+                raise
+            raise CheckpointError(f"{out / 'config.yaml'}: {err}") from None
+        try:
+            find_checkpoint(checkpoint_dir)
+        except FileNotFoundError:
+            raise CheckpointError(f"{checkpoint_dir}: --resume: no checkpoint to continue from") from None
+        trainer_state = load_trainer_state(checkpoint_dir)
     else:
+        if out_dir is not None and holds_run(out) and not overwrite:
+            raise ConfigError(f"--out {out}: already holds a run; pass --resume to continue it or --overwrite to "
+                              "replace it")
         run_cfg, _ = load_run_config(spec.default_config, preset=preset, config_file=config_file, overrides=overrides)
     device = choose_device(run_cfg.train.device)
     dist_info = init_distributed(device)
     seed_everything(run_cfg.train.seed)
     task, task_cfg, model, model_cfg = build_task_and_model(spec, run_cfg)
     model.to(device)
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    out = Path(out_dir) if out_dir is not None else Path("runs") / f"{spec.name}-{model_cfg.kind}-{stamp}"
-    checkpoint_dir = out / "checkpoint"
+    if out_dir is None:
+        out = Path(str(out).replace("{kind}", model_cfg.kind))
+        checkpoint_dir = out / "checkpoint"
     if resume:
         load_weights(model, checkpoint_dir)
     resolved = resolved_dict(run_cfg, task_cfg)
-    if dist_info.is_main:
-        out.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(out / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
-    writer = None
-    if dist_info.is_main:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(out / "tb"))
     train_ds = task.build_dataset("train")
     stats = task.train_statistics(train_ds)
     ckpt_config = {"task": spec.name, "task_source": spec.source, "run": resolved, "model": to_dict(model_cfg), "train_statistics": stats}
+
+    def start_writing():
+        """Called by the loop once the resume state has loaded: from here on the run folder is written."""
+        if not dist_info.is_main:
+            return None
+        if overwrite:
+            for name in RUN_ARTEFACTS:
+                target = out / name
+                if target.is_dir():
+                    shutil.rmtree(target)
+                elif target.exists():
+                    target.unlink()
+        out.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(out / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
+        from torch.utils.tensorboard import SummaryWriter
+
+        return SummaryWriter(str(out / "tb"))
+
     if dist_info.is_main and progress:
         print(f"{spec.name}: {model_cfg.kind} model, {count_parameters(model):,} parameters, {len(train_ds)} training samples, run folder {out}")
     result = train(
@@ -119,10 +193,12 @@ def run_task(
         dist_info=dist_info,
         checkpoint_dir=checkpoint_dir,
         checkpoint_config=ckpt_config,
-        writer=writer,
         resume=resume,
+        trainer_state=trainer_state,
+        on_start=start_writing,
         progress=progress,
     )
+    writer = result.writer
     if dist_info.is_main:
         metrics = evaluate_run(task, model, run_cfg, stats, device=device, out=out, progress=progress)
         metrics.update({"task": spec.name, "model": model_cfg.kind, "steps": result.step, "train_seconds": result.seconds,
@@ -155,28 +231,29 @@ def evaluate_run(task, model, run_cfg: RunConfig, stats: dict, *, device, out: P
 
 
 def evaluate_checkpoint(path: str | Path, *, source: str | None = None, out_dir: str | Path | None = None,
-                        overrides: list[str] | None = None, progress: bool = True) -> dict:
-    """Re-evaluate a saved checkpoint (run folder or checkpoint folder), optionally on another data source."""
-    ckpt = find_checkpoint(path)
-    saved = read_checkpoint_config(ckpt)
-    source_folder = saved.get("task_source", "")
-    spec = load_task(source_folder if source_folder and Path(source_folder).is_dir() else saved["task"])
-    run_data = saved["run"]
-    if overrides:
-        from equiperceiver.config import merge, parse_overrides
+                        overrides: list[str] | None = None, progress: bool = True, task: str | Path | None = None) -> dict:
+    """Re-evaluate a saved checkpoint (run folder or checkpoint folder), optionally on another data source.
 
-        run_data = merge(run_data, parse_overrides(overrides))
-    run_cfg = from_dict(RunConfig, run_data)
-    task_cfg = from_dict(spec.config_class, run_cfg.task, path="task")
-    task = spec.build(task_cfg)
-    model = build_model(from_dict(ModelConfig, saved["model"]), head_factory=task.head_factory)
-    load_weights(model, ckpt)
-    device = choose_device(run_cfg.train.device)
-    model.to(device)
-    out = Path(out_dir) if out_dir is not None else ckpt.parent / "eval"
+    The task is the checkpoint's registered task, or the folder ``task`` the user names (see
+    :func:`~equiperceiver.train.trained.load_trained`). Fails with a DataError naming the data when no
+    evaluation image has valid ground truth (the metrics would be empty)."""
+    from equiperceiver.data.errors import DataError
+    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.train.trained import load_trained
+
+    trained = load_trained(path, task=task, overrides=overrides)
+    device = choose_device(trained.run.train.device)
+    model = trained.model.to(device)
+    out = Path(out_dir) if out_dir is not None else trained.path.parent / "eval"
+    check_writable_dir(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
-    stats = saved.get("train_statistics") or task.train_statistics(task.build_dataset("train"))
-    metrics = evaluate_run(task, model, run_cfg, stats, device=device, out=out, progress=progress, source=source)
-    metrics.update({"task": spec.name, "model": saved["model"]["kind"], "checkpoint": str(ckpt), "data": source or "task default"})
+    stats = trained.saved.get("train_statistics") or trained.task.train_statistics(trained.task.build_dataset("train"))
+    metrics = evaluate_run(trained.task, model, trained.run, stats, device=device, out=out, progress=progress,
+                           source=source)
+    if not metrics.get("dataset") and "sparse_agreement" not in metrics:
+        raise DataError(source or "the task's evaluation data", f"no evaluation image has valid ground-truth depth "
+                        f"({metrics.get('num_images', 0)} images read): nothing to evaluate")
+    metrics.update({"task": trained.spec.name, "model": trained.saved["model"].get("kind", "?"),
+                    "checkpoint": str(trained.path), "data": source or "task default"})
     write_json_atomic(out / "metrics.json", metrics)
     return metrics

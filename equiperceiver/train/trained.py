@@ -1,5 +1,10 @@
 """A trained model rebuilt from its checkpoint: the task (by its registered name), the typed run config
-and the model with its weights."""
+and the model with its weights. The one place that turns a checkpoint folder into a model.
+
+Trust: loading a checkpoint never imports code the checkpoint names. Its ``task`` is looked up among the
+registered tasks (built-in folders of this install, installed entry points); its ``task_source`` is
+ignored. A task folder is imported only when the user passes it (``task=PATH``, the CLI's ``--task``).
+"""
 
 from __future__ import annotations
 
@@ -22,20 +27,49 @@ class Trained:
     model: torch.nn.Module
 
 
-def load_trained(path: str | Path) -> Trained:
-    from equiperceiver.config import from_dict
+def load_trained(path: str | Path, *, task: str | Path | None = None, overrides: list[str] | None = None) -> Trained:
+    """Rebuild the model of checkpoint ``path`` (run folder, checkpoint folder or ``pretrained:NAME``).
+
+    ``task``: a task folder (or name) chosen by the user instead of the checkpoint's registered task name;
+    it must define the task the checkpoint was trained on. ``overrides``: ``key=value`` over the saved
+    run config. Every mismatch is a CheckpointError naming the checkpoint's file.
+    """
+    from equiperceiver.config import ConfigError, from_dict, merge, parse_overrides
     from equiperceiver.model import build_model
     from equiperceiver.model.config import ModelConfig
-    from equiperceiver.plugins import load_task
-    from equiperceiver.train.checkpoint import find_checkpoint, load_weights, read_checkpoint_config
-    from equiperceiver.train.config import RunConfig
+    from equiperceiver.plugins import TaskLoadError, load_registered_task, load_task
+    from equiperceiver.train.checkpoint import (
+        CONFIG_FILE,
+        CheckpointError,
+        find_checkpoint,
+        load_weights,
+        read_checkpoint_config,
+    )
+    from equiperceiver.train.config import RunConfig, check_model_sizes
 
     ckpt = find_checkpoint(path)
     saved = read_checkpoint_config(ckpt)
-    source = saved.get("task_source", "")
-    spec = load_task(source if source and Path(source).is_dir() else saved["task"])
-    run_cfg = from_dict(RunConfig, saved["run"])
-    task = spec.build(from_dict(spec.config_class, run_cfg.task, path="task"))
-    model = build_model(from_dict(ModelConfig, saved["model"]), head_factory=task.head_factory)
+    if task is not None:
+        spec = load_task(task)
+        if spec.name != saved["task"]:
+            raise TaskLoadError(str(task), f"defines task {spec.name!r}, but {ckpt / CONFIG_FILE} was trained on "
+                                           f"{saved['task']!r}")
+    else:
+        spec = load_registered_task(saved["task"])
+    run_data = merge(saved["run"], parse_overrides(overrides)) if overrides else saved["run"]
+    try:
+        run_cfg = from_dict(RunConfig, run_data)
+        task_cfg = from_dict(spec.config_class, run_cfg.task, path="task")
+    except ConfigError as err:
+        if overrides:
+            raise  # most likely the user's override: exit 2, named by its key
+        raise CheckpointError(f"{ckpt / CONFIG_FILE}: run config does not fit task {spec.name}: {err}") from None
+    try:
+        model_cfg = from_dict(ModelConfig, saved["model"], path="model")
+        check_model_sizes(model_cfg)
+    except (ConfigError, ValueError) as err:
+        raise CheckpointError(f"{ckpt / CONFIG_FILE}: model config is not valid: {err}") from None
+    built = spec.build(task_cfg)
+    model = build_model(model_cfg, head_factory=built.head_factory)
     load_weights(model, ckpt)
-    return Trained(path=ckpt, saved=saved, spec=spec, task=task, run=run_cfg, model=model.eval())
+    return Trained(path=ckpt, saved=saved, spec=spec, task=built, run=run_cfg, model=model.eval())
