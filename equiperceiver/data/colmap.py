@@ -158,8 +158,12 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
         try:
             if image.camera_id in camera_problems:
                 raise DataError(cameras_file, f"{camera_problems[image.camera_id]} (used by {image.name})")
+            pose = _cam_from_world(image)
+            quat = np.asarray(pose.rotation.quat, dtype=np.float64)  # as stored (x, y, z, w), not normalised
+            if np.isfinite(quat).all() and np.linalg.norm(quat) < 1e-12:
+                raise DataError(poses_file, f"pose of {image.name}: quaternion is 0 0 0 0 (no rotation can be read)")
             cam_from_world = np.eye(4)
-            cam_from_world[:3, :] = _cam_from_world(image).matrix()
+            cam_from_world[:3, :] = pose.matrix()
             cam_from_world = check_pose(cam_from_world, source=poses_file, what=f"pose of {image.name}")
         except DataError as exc:
             if on_bad_frame == "raise":
@@ -397,6 +401,15 @@ def run_sfm(image_dir: str | Path, out_dir: str | Path, *, options: SfmOptions =
         raise DataError(image_dir, f"SfM needs at least 2 images ({', '.join(IMAGE_SUFFIXES)}), found {len(names)}")
     if options.matcher not in ("exhaustive", "sequential"):
         raise ValueError(f"matcher: expected 'exhaustive' or 'sequential', got {options.matcher!r}")
+    unreadable = []
+    for name in names:  # COLMAP skips unreadable files silently and then blames the matches
+        try:
+            read_rgb(image_dir / name)
+        except DataError as exc:
+            unreadable.append(f"{name} ({exc.problem})")
+    if unreadable:
+        raise DataError(image_dir, f"{len(unreadable)} of {len(names)} images are unreadable: "
+                                   + "; ".join(unreadable[:5]) + ("; ..." if len(unreadable) > 5 else ""))
     out_dir = Path(out_dir)
     database = out_dir / "database.db"
     sparse = out_dir / "sparse"

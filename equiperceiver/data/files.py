@@ -133,12 +133,22 @@ def image_size(path: str | Path) -> tuple[int, int]:
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB (greyscale and RGBA are converted)."""
+    """``(H, W, 3)`` uint8 RGB (greyscale and RGBA are converted; 16-bit greyscale is scaled by 255/65535,
+    not clipped as PIL's ``convert("RGB")`` does)."""
     path = Path(path)
     with _open_image(path) as image:
         try:
+            if image.mode in ("I;16", "I;16B", "I;16L", "I"):
+                raw = np.asarray(image).astype(np.float64)
+                if raw.min(initial=0) < 0 or raw.max(initial=0) > 65535:
+                    raise DataError(path, f"32-bit integer image with values outside 0..65535 ({image.mode}); "
+                                          "expected an 8- or 16-bit photo")
+                grey = np.round(raw * (255.0 / 65535.0)).astype(np.uint8)
+                return np.repeat(grey[..., None], 3, axis=-1)
             return np.asarray(image.convert("RGB"))
         except (OSError, ValueError) as exc:
+            if isinstance(exc, DataError):
+                raise
             raise DataError(path, f"unreadable image data ({exc})") from exc
 
 

@@ -14,13 +14,20 @@ from equiperceiver.data.preview import colorize_depth
 MAX_UINT16 = 65535
 
 
-def _atomic_open3d(path: Path, write) -> Path:
+def _atomic_open3d(path: Path, write, verify) -> Path:
+    """``write(tmp)`` then ``verify(tmp)`` (read back: Open3D reports success on a full disk) before the rename;
+    on any failure the temporary file is removed and OSError names ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
         if not write(tmp):
             raise OSError(f"{path}: Open3D could not write the file")
+        problem = verify(tmp)
+        if problem:
+            raise OSError(f"{path}: writing failed, {problem} (disk full?); nothing was written")
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -28,10 +35,47 @@ def _atomic_open3d(path: Path, write) -> Path:
     return path
 
 
+_PLY_TYPE_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+                   "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _ply_check(expected: dict[str, int], list_length: int = 3):
+    """A ``verify`` for :func:`_atomic_open3d`: a binary PLY's header names ``expected`` element counts and the
+    file is exactly as long as the header says (list properties hold ``list_length`` items, Open3D's triangles).
+    Reading back is no check: Open3D returns the header's count of points even from a truncated file."""
+    def verify(tmp: str) -> str | None:
+        size = os.path.getsize(tmp)
+        with open(tmp, "rb") as fh:
+            head = fh.read(4096)
+        end = head.find(b"end_header\n")
+        if not head.startswith(b"ply\n") or end < 0:
+            return f"no complete PLY header ({size} bytes)"
+        total, counts, current = end + len(b"end_header\n"), {}, None
+        for line in head[:end].decode("ascii", "replace").splitlines():
+            words = line.split()
+            if words[:1] == ["format"] and words[1] != "binary_little_endian":
+                return None  # ascii/big-endian: not what we write, nothing to compute
+            if words[:1] == ["element"]:
+                current = words[1]
+                counts[current] = int(words[2])
+            elif words[:2] == ["property", "list"]:
+                total += counts[current] * (_PLY_TYPE_BYTES[words[2]] + list_length * _PLY_TYPE_BYTES[words[3]])
+            elif words[:1] == ["property"]:
+                total += counts[current] * _PLY_TYPE_BYTES[words[1]]
+        for what, n in expected.items():
+            if counts.get(what, 0) != n:
+                return f"the header holds {counts.get(what, 0):,} {what} of {n:,}"
+        if size != total:
+            return f"{size:,} of {total:,} bytes on disk"
+        return None
+    return verify
+
+
 def write_point_cloud_ply(path: str | Path, cloud) -> Path:
     import open3d as o3d
 
-    return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_point_cloud(tmp, cloud, write_ascii=False))
+    return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_point_cloud(tmp, cloud, write_ascii=False),
+                          _ply_check({"vertex": len(cloud.points)}))
 
 
 EMPTY_MESH_PLY = (b"ply\nformat ascii 1.0\ncomment empty: no surface was extracted\nelement vertex 0\nproperty float x\n"
@@ -45,7 +89,8 @@ def write_mesh_ply(path: str | Path, mesh) -> Path:
 
     if len(mesh.vertices) == 0:
         return write_bytes_atomic(path, EMPTY_MESH_PLY)
-    return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_triangle_mesh(tmp, mesh, write_ascii=False))
+    return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_triangle_mesh(tmp, mesh, write_ascii=False),
+                          _ply_check({"vertex": len(mesh.vertices), "face": len(mesh.triangles)}))
 
 
 def depth_png_units(depths: np.ndarray, preferred: float) -> float:
