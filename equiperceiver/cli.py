@@ -102,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)
     if extra:
         if not hasattr(args, "overrides") or any(e.startswith("-") or "=" not in e for e in extra):
+            if getattr(args, "command", None):
+                raise _fail(args.command, f"unrecognized arguments: {' '.join(extra)} (expected key=value overrides "
+                            f"or options; see equiperceiver {args.command} --help)", 2)
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
         args.overrides = list(args.overrides or []) + extra
     if not getattr(args, "func", None):

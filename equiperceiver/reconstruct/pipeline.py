@@ -182,13 +182,13 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
             depth_from_pairs,
         )
 
+        predictor = CheckpointDepth(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=opt.device,
+                                    task=opt.task)
         try:
             normalisation = scene_normalisation(cam_from_world, scene.points_xyz, scene.observations, metric=opt.metric,
                                                 metres_per_unit=opt.scale, scene_depth=opt.scene_depth)
         except ValueError as exc:
             raise DataError(found.model_dir, str(exc)) from None
-        predictor = CheckpointDepth(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=opt.device,
-                                    task=opt.task)
         pairs = partners.pairs()
         bar = stages.inner(len(pairs), "stereo pairs")
         predictions = predictor.predict_pairs(views, pairs, batch_size=opt.batch_size,
