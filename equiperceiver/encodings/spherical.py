@@ -12,6 +12,9 @@ import torch
 from e3nn import o3
 from torch import nn
 
+from equiperceiver.geometry.harmonics import spherical_harmonics_cat
+from equiperceiver.nn.layout import ColumnPermutation
+
 
 def sh_irrep(l: int) -> o3.Irrep:
     """The irrep of ``Y^l``: ``l`` with parity ``(-1)^l``."""
@@ -27,7 +30,7 @@ def spherical_harmonics(orders: Sequence[int], x: torch.Tensor, *, normalize: bo
     """
     if normalize:
         x = x / torch.sqrt((x * x).sum(-1, keepdim=True) + torch.finfo(x.dtype).tiny ** 0.5)
-    return [o3.spherical_harmonics(int(l), x, normalize=False, normalization="component") for l in orders]
+    return list(spherical_harmonics_cat(orders, x).split([2 * int(l) + 1 for l in orders], dim=-1))
 
 
 def _check_points(x: torch.Tensor, name: str) -> None:
@@ -72,11 +75,20 @@ class RayCameraEmbedding(nn.Module):
         centres = torch.linspace(0.0, radial_max, num_radial)
         self.register_buffer("radial_centres", centres, persistent=False)
         self.radial_width = radial_max / max(num_radial - 1, 1)
+        total, start, index = sum(2 * l + 1 for l in self.orders), 0, []
+        for l in self.orders:  # [ray | offset] harmonics (2, total) flattened -> per order [ray, offset]
+            index += list(range(start, start + 2 * l + 1)) + list(range(total + start, total + start + 2 * l + 1))
+            start += 2 * l + 1
+        self.interleave = ColumnPermutation(torch.tensor(index))
 
     def forward(self, rays: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
         _check_points(rays, "rays")
         _check_points(offsets, "camera offsets")
         rays, offsets = torch.broadcast_tensors(rays, offsets)
+        if self.radial == "power":
+            # rays and offsets in one evaluation; interleave per order: [Y^l(r), Y^l(t - t̄)]
+            both = spherical_harmonics_cat(self.orders, torch.stack([rays, offsets], dim=-2))  # (..., 2, S)
+            return self.interleave(both.flatten(-2))
         ray_sh = spherical_harmonics(self.orders, rays, normalize=False)
         blocks = [torch.cat([yr, yc], dim=-1) for yr, yc in zip(ray_sh, self.offset_harmonics(offsets))]
         return torch.cat(blocks, dim=-1)

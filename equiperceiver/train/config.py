@@ -67,6 +67,7 @@ class TrainConfig:
     max_minutes: float = 0.0  # stop training after this wall-clock budget (0 = no limit)
     num_workers: int = 0
     device: str = "auto"  # auto | cpu | cuda
+    threads: int = 0  # torch intra-op threads per process; 0 = auto (cores left free by other load)
 
     def __post_init__(self) -> None:
         _require(self, steps=(self.steps >= 0, ">= 0"), batch_size=(self.batch_size >= 1, ">= 1"),
@@ -76,6 +77,7 @@ class TrainConfig:
                  warmup_steps=(self.warmup_steps >= 0, ">= 0"), grad_clip=(self.grad_clip >= 0, ">= 0 (0 = no clipping)"),
                  log_every=(self.log_every >= 1, ">= 1"), checkpoint_every=(self.checkpoint_every >= 0, ">= 0"),
                  max_minutes=(self.max_minutes >= 0, ">= 0 (0 = no limit)"), num_workers=(self.num_workers >= 0, ">= 0"),
+                 threads=(self.threads >= 0, ">= 0 (0 = auto)"),
                  device=(DEVICE_PATTERN.fullmatch(self.device) is not None, "auto, cpu, cuda, cuda:N or mps"))
 
 
