@@ -17,11 +17,11 @@ from equiperceiver.model.presets import model_config_dict
 DEVICE_PATTERN = re.compile(r"auto|cpu|cuda(:\d+)?|mps")
 
 
-def _require(obj, **checks: tuple[bool, str]) -> None:
-    """Raise ``ValueError("key: expected ..., got ...")`` for the first failed check (``key=(ok, expected)``)."""
+def _require(obj, section: str, **checks: tuple[bool, str]) -> None:
+    """Raise ``ValueError("section.key: expected ..., got ...")`` for the first failed check (``key=(ok, expected)``)."""
     for key, (ok, expected) in checks.items():
         if not ok:
-            raise ValueError(f"{key}: expected {expected}, got {getattr(obj, key)!r}")
+            raise ValueError(f"{section}.{key}: expected {expected}, got {getattr(obj, key)!r}")
 
 
 # ModelConfig integers (any section) that must be >= 1; every other integer must be >= 0
@@ -70,7 +70,7 @@ class TrainConfig:
     threads: int = 0  # torch intra-op threads per process; 0 = auto (cores left free by other load)
 
     def __post_init__(self) -> None:
-        _require(self, steps=(self.steps >= 0, ">= 0"), batch_size=(self.batch_size >= 1, ">= 1"),
+        _require(self, "train", steps=(self.steps >= 0, ">= 0"), batch_size=(self.batch_size >= 1, ">= 1"),
                  lr=(self.lr > 0 and math.isfinite(self.lr), "a finite number > 0"),
                  betas=(all(0.0 <= b < 1.0 for b in self.betas), "two numbers in [0, 1)"),
                  weight_decay=(self.weight_decay >= 0, ">= 0"), lr_halve_every=(self.lr_halve_every >= 0, ">= 0"),
@@ -93,7 +93,7 @@ class EvalConfig:
     seed: int = 1234
 
     def __post_init__(self) -> None:
-        _require(self, random_frames=(self.random_frames >= 0, ">= 0"),
+        _require(self, "eval", random_frames=(self.random_frames >= 0, ">= 0"),
                  translation_scale=(self.translation_scale >= 0, ">= 0"), batch_size=(self.batch_size >= 1, ">= 1"),
                  max_batches=(self.max_batches >= 0, ">= 0 (0 = all)"), previews=(self.previews >= 0, ">= 0"))
 
