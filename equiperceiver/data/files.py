@@ -83,6 +83,25 @@ def write_npy_atomic(path: str | Path, array: np.ndarray) -> Path:
     return write_bytes_atomic(path, buffer.getvalue())
 
 
+def check_writable_dir(path: str | Path, what: str = "output folder") -> Path:
+    """ConfigError unless ``path`` is a writable folder or can be created as one (checked without writing)."""
+    from equiperceiver.config import ConfigError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{what} {path}: exists and is not a folder")
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"{what} {path}: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} {path}: {probe} is not writable")
+    return path
+
+
 # --- reading ------------------------------------------------------------------------------------
 def require_file(path: str | Path, what: str = "file") -> Path:
     path = Path(path)
@@ -114,12 +133,22 @@ def image_size(path: str | Path) -> tuple[int, int]:
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB (greyscale and RGBA are converted)."""
+    """``(H, W, 3)`` uint8 RGB (greyscale and RGBA are converted; 16-bit greyscale is scaled by 255/65535,
+    not clipped as PIL's ``convert("RGB")`` does)."""
     path = Path(path)
     with _open_image(path) as image:
         try:
+            if image.mode in ("I;16", "I;16B", "I;16L", "I"):
+                raw = np.asarray(image).astype(np.float64)
+                if raw.min(initial=0) < 0 or raw.max(initial=0) > 65535:
+                    raise DataError(path, f"32-bit integer image with values outside 0..65535 ({image.mode}); "
+                                          "expected an 8- or 16-bit photo")
+                grey = np.round(raw * (255.0 / 65535.0)).astype(np.uint8)
+                return np.repeat(grey[..., None], 3, axis=-1)
             return np.asarray(image.convert("RGB"))
         except (OSError, ValueError) as exc:
+            if isinstance(exc, DataError):
+                raise
             raise DataError(path, f"unreadable image data ({exc})") from exc
 
 
