@@ -105,14 +105,15 @@ def test_gt_depth_reconstruction_is_accurate(capture, tmp_path, capsys):
 
 
 def test_smoke_checkpoint_reconstruction_runs(capture, tmp_path):
+    """The model path end to end with a 3-step checkpoint: its depth is untrained, so no consistency filter
+    (which the GT-depth tests above and the parts tests check with exact inputs)."""
     from equiperceiver.train.run import run_task
 
     cap, model_dir, sim3, model = capture
     run = run_task("tasks/stereo_depth", preset="smoke", out_dir=tmp_path / "run", progress=False)
     out = tmp_path / "model"
     code = main(["reconstruct", str(model_dir), "--images", str(cap.image_dir), "--checkpoint", str(run),
-                 "--out", str(out), "--views", "3", "--min-consistent", "1", "--consistency-depth", "0.05",
-                 "--no-progress"])
+                 "--out", str(out), "--views", "3", "--min-consistent", "0", "--no-progress"])
     assert code == 0
     report = _check_outputs(out, len(model.images), mesh=False)
     assert report["depth"]["source"] == "model" and report["depth"]["task"] == "stereo_depth"

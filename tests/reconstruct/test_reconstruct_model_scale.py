@@ -33,7 +33,9 @@ def scene(tmp_path_factory):
     cap = write_synthetic_capture(root / "scene", num_views=5, height=96, width=128, seed=3)
     metric = write_capture_colmap_model(cap, root / "scene" / "metric" / "sparse" / "0")
     scaled = write_capture_colmap_model(cap, root / "scene" / "scaled" / "sparse" / "0", units_per_metre=UNITS)
-    run = run_task("tasks/stereo_depth", preset="smoke", out_dir=root / "run", progress=False)
+    # a model without a confidence output: the CLI test below checks that such a model still works
+    run = run_task("tasks/stereo_depth", preset="smoke", overrides=["task.confidence=false"], out_dir=root / "run",
+                   progress=False)
     return cap, metric, scaled, run
 
 
