@@ -18,9 +18,9 @@ from equiperceiver.train.run import run_task
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
-    "EPIO (no jitter)": ["model=epio", "task.jitter=false"],
-    "DeFiNe (no jitter)": ["model=define", "task.jitter=false"],
-    "DeFiNe + CCJ": ["model=define", "task.jitter=true"],
+    "EPIO (no jitter)": ["model=epio_stereo", "task.jitter=false"],
+    "DeFiNe (no jitter)": ["model=define_stereo", "task.jitter=false"],
+    "DeFiNe + CCJ": ["model=define_stereo", "task.jitter=true"],
 }
 COLUMNS = [("abs_rel", "Abs.Rel."), ("rmse", "RMSE"), ("a1", "δ<1.25")]
 

@@ -146,7 +146,7 @@ def test_shipped_default_is_used_without_a_checkpoint(scene, tmp_path, monkeypat
     assert report["depth"]["checkpoint"] == str(weights / "stereo-epio")
 
 
-KAPTURE = __import__("pathlib").Path("/work/shared/data/kapture_maupertuis_colmap")
+KAPTURE = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kapture_maupertuis_colmap"
 
 
 @pytest.mark.skipif(not (KAPTURE / "sparse" / "0").is_dir(), reason="the real COLMAP test scene is not on this machine")
