@@ -63,10 +63,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--depth-units", type=float, default=None, metavar="PER_METRE",
                         help="gt: 16-bit PNG depth units per metre (default: cameras.json beside the images, else 1000)")
     parser.add_argument("--colmap-depth-dir", default=None, metavar="DIR", help="colmap: the stereo/depth_maps folder")
-    parser.add_argument("--min-consistent", type=int, default=2, metavar="K",
-                        help="neighbours that must agree with a depth to keep it (default 2; 0 = no filtering)")
-    parser.add_argument("--consistency-px", type=float, default=1.0, help="reprojection tolerance in pixels (default 1)")
-    parser.add_argument("--consistency-depth", type=float, default=0.01, help="relative depth tolerance (default 0.01)")
+    parser.add_argument("--min-consistent", type=int, default=None, metavar="K",
+                        help="neighbours that must agree with a depth to keep it (0 = no filtering; default 2 for gt/colmap "
+                             "depth, 1 for model depth)")
+    parser.add_argument("--consistency-px", type=float, default=None,
+                        help="reprojection tolerance in pixels (default 1; model depth: one pixel of the model's resolution)")
+    parser.add_argument("--consistency-depth", type=float, default=None,
+                        help="relative depth tolerance (default 0.01; model depth 0.05)")
     parser.add_argument("--poisson-depth", type=int, default=9, help="Poisson octree depth (default 9)")
     parser.add_argument("--poisson-trim", type=float, default=0.02,
                         help="share of lowest-density Poisson vertices removed (default 0.02; 0 keeps it closed)")

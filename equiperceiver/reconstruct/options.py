@@ -48,6 +48,9 @@ class ReconstructOptions:
         min_consistent: neighbours that must agree with a pixel's depth for it to be kept.
         consistency_px: reprojection tolerance (pixels) of the consistency check.
         consistency_depth: relative depth tolerance of the consistency check.
+            These three default (None) by the depth source: measured depth (gt, colmap) 2 neighbours, 1 px,
+            1%; model depth 1 neighbour, one pixel of the model's resolution, 5% (a stereo model at 128x96
+            cannot be consistent to a fraction of its own pixel); see :meth:`consistency_settings`.
         poisson_depth: octree depth of Poisson reconstruction; poisson_trim: share of lowest-density
             vertices removed (0 keeps the closed surface).
         batch_size: stereo pairs per model forward pass; device: ``cpu``, ``cuda`` or ``auto``.
@@ -71,15 +74,23 @@ class ReconstructOptions:
     colmap_depth_dir: Path | None = None
     selection_angle_deg: float = 10.0
     min_shared_points: int = 10
-    min_consistent: int = 2
-    consistency_px: float = 1.0
-    consistency_depth: float = 0.01
+    min_consistent: int | None = None
+    consistency_px: float | None = None
+    consistency_depth: float | None = None
     poisson_depth: int = 9
     poisson_trim: float = 0.02
     batch_size: int = 4
     device: str = "cpu"
     preview_width: int = 480
     progress: bool = True
+
+    def consistency_settings(self, model_pixel: float = 1.0) -> tuple[int, float, float]:
+        """``(min_consistent, px_tolerance, depth_tolerance)``: the given values, else the depth source's defaults;
+        ``model_pixel``: image pixels per pixel of the model's resolution."""
+        model = self.depth_source == "model"
+        return (self.min_consistent if self.min_consistent is not None else (1 if model else 2),
+                self.consistency_px if self.consistency_px is not None else (model_pixel if model else 1.0),
+                self.consistency_depth if self.consistency_depth is not None else (0.05 if model else 0.01))
 
     def __post_init__(self) -> None:
         if self.depth_source not in ("model", "gt", "colmap"):
@@ -99,7 +110,7 @@ class ReconstructOptions:
             raise ValueError(f"partners: expected >= 1, got {self.partners}")
         if self.voxel is not None and not self.voxel > 0:
             raise ValueError(f"voxel: expected a positive size, got {self.voxel}")
-        if self.min_consistent < 0:
+        if self.min_consistent is not None and self.min_consistent < 0:
             raise ValueError(f"min_consistent: expected >= 0, got {self.min_consistent}")
         if not 0 <= self.poisson_trim < 1:
             raise ValueError(f"poisson_trim: expected a share in [0, 1), got {self.poisson_trim}")

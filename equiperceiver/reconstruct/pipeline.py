@@ -223,9 +223,11 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
         print(f"warning: {confidence_note}", file=sys.stderr)
     confident = confidence_filter(depths, confidence, opt.min_confidence)
     bar = stages.inner(len(names), "consistency")
+    model_pixel = depths.shape[-1] / depth_info["model_resolution"][1] if opt.depth_source == "model" else 1.0
+    min_consistent, px_tolerance, depth_tolerance = opt.consistency_settings(model_pixel)
     masks = consistency.consistency_masks(confident, intrinsics, cam_from_world, partners.partners,
-                                          min_consistent=opt.min_consistent, px_tolerance=opt.consistency_px,
-                                          depth_tolerance=opt.consistency_depth, progress=bar)
+                                          min_consistent=min_consistent, px_tolerance=px_tolerance,
+                                          depth_tolerance=depth_tolerance, progress=bar)
     bar.close()
     valid = depths > 0
     kept = [float(m.sum() / max(v.sum(), 1)) for m, v in zip(masks, valid)]
@@ -289,8 +291,8 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
                    "kept_fraction_of_pixels": stage_kept,
                    "kept_fraction_of_pixels_per_view": {k: dict(zip(names, v)) for k, v in stage_kept_per_view.items()},
                    "min_confidence": opt.min_confidence, "confidence_note": confidence_note,
-                   "min_consistent": opt.min_consistent, "px_tolerance": opt.consistency_px,
-                   "depth_tolerance": opt.consistency_depth},
+                   "min_consistent": min_consistent, "px_tolerance": px_tolerance,
+                   "depth_tolerance": depth_tolerance},
         "voxel": voxel,
         "points": {"lifted": len(points), "fused": len(cloud.points)},
         "mesh": {"method": opt.mesh, **mesh_stats},
