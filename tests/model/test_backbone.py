@@ -35,6 +35,8 @@ def test_weights_load_from_safetensors_with_torchvision_names(tmp_path):
 
 from pathlib import Path  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from equiperceiver.model.backbone import EfficientNetLiteFeatures, lite0_imagenet_state, pretrained_state_keys  # noqa: E402
 
 KAPTURE_IMAGES = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kapture_maupertuis_colmap" / "images"
@@ -93,7 +95,7 @@ def test_lite0_imagenet_weights_are_sane_on_real_photos():
     photos = []
     for path in sorted(KAPTURE_IMAGES.glob("*.jpg")):
         img = Image.open(path).convert("RGB").resize((398, 224))
-        photos.append(torch.tensor(list(img.getdata()), dtype=torch.float32).view(224, 398, 3).permute(2, 0, 1))
+        photos.append(torch.from_numpy(np.array(img, dtype=np.float32)).permute(2, 0, 1))
     x = (torch.stack(photos) - 127.0) / 128.0
     with torch.no_grad():
         probs = _classifier(True)(x).softmax(-1)
