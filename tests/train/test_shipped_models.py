@@ -50,11 +50,23 @@ def test_shipped_models_beat_the_constant_predictor(shipped, pair):
 
 
 def test_shipped_epio_is_invariant_to_the_world_frame(pair):
-    trained = load_trained(NAMES[0])
-    with torch.no_grad():
-        ref = trained.task.predict(trained.model, pair)
-        for seed in range(2):
-            g = random_se3(translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
-            moved = trained.task.predict(trained.model, pair, new_from_old=g)
-            for key in ("depth", "confidence"):
-                assert float((moved[key] - ref[key]).abs().max() / ref[key].abs().max()) < 1e-4
+    """Float64, DeFiNe + CCJ as the negative control. The trained EPIO moves by 3e-6 (relative) in float64 and
+    5e-4 in float32, far above the untrained models' 1e-13 (tests/model): its plane-sweep costs are
+    discontinuous where a sample crosses an image border or leaves a camera's front, and the trained network
+    amplifies rounding there; the bound below is what it meets, DeFiNe's error is 1e-1."""
+    batch = dict(pair, views=pair["views"].to(torch.float64))
+    changes = {}
+    for name in NAMES:
+        trained = load_trained(name)
+        model = trained.model.double()
+        with torch.no_grad():
+            ref = trained.task.predict(model, batch)
+            worst = 0.0
+            for seed in range(2):
+                g = random_se3(translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+                moved = trained.task.predict(model, batch, new_from_old=g)
+                for key in ("depth", "confidence"):
+                    worst = max(worst, float((moved[key] - ref[key]).abs().max() / ref[key].abs().max()))
+        changes[name] = worst
+    assert changes[NAMES[0]] < 1e-5
+    assert changes[NAMES[1]] > 1e-3
