@@ -111,7 +111,6 @@ def save_checkpoint(directory: str | Path, *, model: torch.nn.Module, config: di
     """Write ``directory`` (a folder) atomically; returns it."""
     directory = Path(directory)
     tmp = directory.with_name(directory.name + ".tmp")
-    old = directory.with_name(directory.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     save_model(model, str(tmp / MODEL_FILE))

@@ -21,7 +21,7 @@ from equiperceiver.train.run import run_task
 
 ROOT = Path(__file__).resolve().parents[2]
 TASK = str(ROOT / "tasks" / "stereo_depth")
-OVERRIDES = ["train.steps=4", "train.checkpoint_every=2"]
+OVERRIDES = ["train.steps=4", "train.checkpoint_every=2", "train.threads=1"]  # bit-identical needs one thread count
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
 
 
