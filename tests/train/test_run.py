@@ -167,8 +167,14 @@ def test_eval_checkpoint_on_a_colmap_model_with_depth(smoke_run, tmp_path):
     from equiperceiver.data.colmap import run_sfm
     from equiperceiver.reconstruct.synthetic import write_synthetic_capture
 
+    from equiperceiver.data.colmap import SfmOptions
+
     capture = write_synthetic_capture(tmp_path / "scene", num_views=6, height=120, width=160)
-    sfm = run_sfm(capture.image_dir, tmp_path / "scene" / "colmap", progress=False)
+    # known pinhole intrinsics: an estimated radial distortion would be undistorted to another image size
+    # (e.g. 161x119), which the 160x120 GT depth files then do not fit
+    k = capture.intrinsics
+    options = SfmOptions(camera_model="PINHOLE", camera_params=[float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])])
+    sfm = run_sfm(capture.image_dir, tmp_path / "scene" / "colmap", options=options, progress=False)
     metrics = evaluate_checkpoint(smoke_run, source=f"colmap:{sfm.model_dirs[0]}", out_dir=tmp_path / "eval", progress=False)
     assert metrics["num_images"] >= 4
     # SfM units are not metres, so the median-scaled metrics are the meaningful ones here
