@@ -42,7 +42,7 @@ class ImageTokenizer(nn.Module):
         """-> ``(tokens, matching)``; ``tokens`` is a random subset in training when ``max_tokens`` is set."""
         check_inputs(images, intrinsics, cam_from_world)
         maps, raw = backbone_maps(self.backbone, images)
-        tokens = pixel_tokens(self.backbone, images, intrinsics, cam_from_world, maps=maps)
+        tokens = pixel_tokens(maps, images, intrinsics, cam_from_world, stride=self.backbone.stride)
         matching = None
         if self.matching is not None:
             b, v = images.shape[:2]

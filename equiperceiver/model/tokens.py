@@ -50,15 +50,13 @@ def backbone_maps(backbone, images: torch.Tensor) -> tuple[torch.Tensor, torch.T
     return maps, maps
 
 
-def pixel_tokens(backbone, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, *,
-                 maps: torch.Tensor | None = None) -> PixelTokens:
-    """``images (B, V, 3, H, W)``, ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)`` -> tokens at 1/stride
-    resolution; ``maps (B*V, C, h, w)``: backbone features already computed (else the backbone runs here)."""
-    check_inputs(images, intrinsics, cam_from_world)
+def pixel_tokens(maps: torch.Tensor, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, *,
+                 stride: int) -> PixelTokens:
+    """Backbone ``maps (B*V, C, H/stride, W/stride)`` of ``images (B, V, 3, H, W)`` (checked by the caller with
+    :func:`check_inputs`), ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)`` -> tokens."""
     b, v, _, h, w = images.shape
-    feats = backbone(images.flatten(0, 1)) if maps is None else maps  # (B*V, C, h', w')
-    feats = rearrange(feats, "(b v) c y x -> b (v y x) c", b=b, v=v)
-    rays, centres = pixel_rays(intrinsics, cam_from_world, h, w, stride=backbone.stride)  # (B, V, h', w', 3)
+    feats = rearrange(maps, "(b v) c y x -> b (v y x) c", b=b, v=v)
+    rays, centres = pixel_rays(intrinsics, cam_from_world, h, w, stride=stride)  # (B, V, h', w', 3)
     origins = centres[:, :, None, None, :].expand_as(rays)
     return PixelTokens(
         features=feats,
