@@ -71,19 +71,23 @@ def log_l1_per_sample(range_pred: torch.Tensor, rays: DepthRays, select: torch.T
     """Mean over the selected valid rays of ``|log z_pred - log z_gt|``, per sample: ``(B, Q)`` -> ``(B,)``.
 
     ``range_pred (B, Q)`` is the model's depth along each ray; ``select (B, Q)`` bool picks the rays."""
+    err, valid = log_depth_errors(range_pred, rays, min_depth=min_depth, max_depth=max_depth)
+    valid = valid & select
+    return (err * valid).sum(-1) / valid.sum(-1).clamp_min(1)
+
+
+def log_depth_errors(range_pred: torch.Tensor, rays: DepthRays, *, min_depth: float, max_depth: float):
+    """``|log z_pred - log z_gt|`` of every ray and whether its GT is usable, both ``(B, Q)``."""
     depth = range_pred * rays.zfac
-    valid = (rays.gt > min_depth) & (rays.gt < max_depth) & select
-    err = (depth.clamp_min(1e-6).log() - rays.gt.clamp_min(1e-6).log()).abs() * valid
-    return err.sum(-1) / valid.sum(-1).clamp_min(1)
+    valid = (rays.gt > min_depth) & (rays.gt < max_depth)
+    return (depth.clamp_min(1e-6).log() - rays.gt.clamp_min(1e-6).log()).abs(), valid
 
 
 def laplace_scale_nll(scale: torch.Tensor, range_pred: torch.Tensor, rays: DepthRays, *, min_depth: float,
                       max_depth: float) -> torch.Tensor:
     """Mean over valid rays of ``|e| / s + log s`` with ``e`` the DETACHED log-depth error and ``s (B, Q)`` the
     predicted scale: trains the confidence to predict the error without reweighting the depth loss."""
-    depth = (range_pred * rays.zfac).detach()
-    valid = (rays.gt > min_depth) & (rays.gt < max_depth)
-    err = (depth.clamp_min(1e-6).log() - rays.gt.clamp_min(1e-6).log()).abs()
+    err, valid = log_depth_errors(range_pred.detach(), rays, min_depth=min_depth, max_depth=max_depth)
     nll = (err / scale + scale.log()) * valid
     return nll.sum() / valid.sum().clamp_min(1)
 
