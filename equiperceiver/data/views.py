@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields, replace
 import torch
 
 from equiperceiver.geometry.cameras import check_intrinsics
-from equiperceiver.geometry.se3 import apply_world_change, check_rotation, invert_se3
+from equiperceiver.geometry.se3 import cam_from_world_in_new_world, check_rotation, invert_se3
 
 
 @dataclass
@@ -102,8 +102,8 @@ class Views:
 
         Images, intrinsics and z-depth do not change; ``cam_from_world -> cam_from_world @ g^-1``.
         """
-        world_from_cam = apply_world_change(self.world_from_cam, new_from_old.to(self.cam_from_world))
-        return replace(self, cam_from_world=invert_se3(world_from_cam))
+        return replace(self, cam_from_world=cam_from_world_in_new_world(self.cam_from_world,
+                                                                        new_from_old.to(self.cam_from_world)))
 
     def select(self, index) -> "Views":
         """Views along the view axis: ``index`` is a list/tensor of view indices."""

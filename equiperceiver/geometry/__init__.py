@@ -20,6 +20,7 @@ from equiperceiver.geometry.cameras import (
 )
 from equiperceiver.geometry.se3 import (
     apply_world_change,
+    cam_from_world_in_new_world,
     check_rotation,
     invert_se3,
     make_se3,
@@ -29,6 +30,7 @@ from equiperceiver.geometry.se3 import (
 
 __all__ = [
     "apply_world_change",
+    "cam_from_world_in_new_world",
     "camera_centers",
     "check_intrinsics",
     "check_rotation",

@@ -50,10 +50,9 @@ def test_shipped_models_beat_the_constant_predictor(shipped, pair):
 
 
 def test_shipped_epio_is_invariant_to_the_world_frame(pair):
-    """Float64, DeFiNe + CCJ as the negative control. The trained EPIO moves by 3e-6 (relative) in float64 and
-    5e-4 in float32, far above the untrained models' 1e-13 (tests/model): its plane-sweep costs are
-    discontinuous where a sample crosses an image border or leaves a camera's front, and the trained network
-    amplifies rounding there; the bound below is what it meets, DeFiNe's error is 1e-1."""
+    """Float64, DeFiNe + CCJ as the negative control. The pair's poses are float32-rounded (orthonormal to ~3e-8);
+    the trained EPIO still moves by only ~3e-14 (relative): pose inversion uses R^-1, not R^T (with R^T it moved by
+    3e-6). DeFiNe's change is 1e-1."""
     batch = dict(pair, views=pair["views"].to(torch.float64))
     changes = {}
     for name in NAMES:
@@ -68,5 +67,5 @@ def test_shipped_epio_is_invariant_to_the_world_frame(pair):
                 for key in ("depth", "confidence"):
                     worst = max(worst, float((moved[key] - ref[key]).abs().max() / ref[key].abs().max()))
         changes[name] = worst
-    assert changes[NAMES[0]] < 1e-5
+    assert changes[NAMES[0]] < 1e-10
     assert changes[NAMES[1]] > 1e-3
