@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from equiperceiver.nn.layout import head_major_permutation
+from equiperceiver.nn.irreps_layout import head_major_permutation
 from equiperceiver.nn.linear import EquivariantLinear
 
 SMALL = "64x0e+16x1o+8x2e+8x4e+8x8e"

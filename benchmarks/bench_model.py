@@ -104,7 +104,7 @@ def main(argv=None) -> None:
     gen = torch.Generator().manual_seed(0)
     views, _ = random_views_and_queries(batch=args.batch, views=args.views, height=h, width=w, query_stride=8, generator=gen)
     views = views.to(device=device)
-    from equiperceiver.model.inputs import RayQueries
+    from equiperceiver.containers import RayQueries
 
     def random_queries(n):
         idx = torch.randint(0, views.num_views, (args.batch, n), generator=gen)

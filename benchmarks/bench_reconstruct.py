@@ -61,7 +61,7 @@ def main(argv=None) -> int:
 
     checkpoint = args.checkpoint
     if checkpoint is None:
-        from equiperceiver.train.run import run_task
+        from equiperceiver.train.runner import run_task
 
         checkpoint = run_task("tasks/stereo_depth", preset="smoke", out_dir=work / "smoke_run", progress=False)
 

@@ -17,7 +17,7 @@ import json
 import time
 from pathlib import Path
 
-from equiperceiver.train.run import run_task
+from equiperceiver.train.runner import run_task
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {

@@ -28,7 +28,7 @@ def main() -> None:
     from PIL import Image
 
     from equiperceiver.data.augment import AugmentConfig, augment_views
-    from equiperceiver.data.preview import colorize_depth
+    from equiperceiver.data.depth_preview import colorize_depth
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
     from equiperceiver.data.synthetic.generate import photo_synth_config
 

@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from equiperceiver.train.run import run_task
+from equiperceiver.train.runner import run_task
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {

@@ -28,7 +28,7 @@ SPARSIFICATION = ("abs_rel_conf_25", "abs_rel_conf_50", "abs_rel_conf_75", "abs_
 
 
 def synthetic_metrics(path: str, out: Path) -> dict:
-    from equiperceiver.train.run import evaluate_checkpoint
+    from equiperceiver.train.runner import evaluate_checkpoint
 
     return evaluate_checkpoint(path, out_dir=out, progress=False)
 

@@ -54,7 +54,7 @@ def exit_code(err: BaseException) -> int | None:
     """2 for usage/config errors, 1 for data/runtime errors, None for errors that are bugs (not the user's)."""
     from equiperceiver.config import ConfigError
     from equiperceiver.data.errors import DataError
-    from equiperceiver.plugins.registry import TaskLoadError
+    from equiperceiver.tasks.registry import TaskLoadError
     from equiperceiver.train.checkpoint import CheckpointError
 
     if isinstance(err, (ConfigError, TaskLoadError)):

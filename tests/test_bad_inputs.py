@@ -20,7 +20,7 @@ import torch
 from PIL import Image
 
 from equiperceiver.cli import main
-from equiperceiver.train.run import run_task
+from equiperceiver.train.runner import run_task
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK = str(ROOT / "tasks" / "stereo_depth")
@@ -345,7 +345,7 @@ def test_ctrl_c_saves_evaluates_and_exits_130(tmp_path, monkeypatch, capsys):
     import json
     import sys
 
-    import equiperceiver.plugins.registry as registry
+    import equiperceiver.tasks.registry as registry
 
     spec = registry.load_task(TASK)
     module = sys.modules[spec.build.__module__]

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.config import ConfigError
     from equiperceiver.pretrained import DEFAULT_STEREO
     from equiperceiver.reconstruct.agreement import agreement_line
-    from equiperceiver.train.run import evaluate_checkpoint
+    from equiperceiver.train.runner import evaluate_checkpoint
 
     checkpoint, overrides = args.checkpoint, list(args.overrides)
     if checkpoint is not None and "=" in checkpoint and not Path(checkpoint).exists():

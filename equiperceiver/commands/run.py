@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     """Exit 0, or 130 when Ctrl-C stopped training (the checkpoint is saved and the run evaluated first)."""
     import json
 
-    from equiperceiver.train.run import run_task
+    from equiperceiver.train.runner import run_task
 
     out = run_task(args.task, preset=args.preset, config_file=args.config, overrides=args.overrides, out_dir=args.out,
                    resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)

@@ -15,7 +15,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from equiperceiver.plugins.registry import BUILTIN_TASKS_DIR, discover_tasks
+    from equiperceiver.tasks.registry import BUILTIN_TASKS_DIR, discover_tasks
 
     folders = [BUILTIN_TASKS_DIR] + [Path(f) for f in (args.folder or [])]
     found, errors = discover_tasks(folders)

@@ -11,6 +11,8 @@
 Heavy dependencies load on first use: Open3D when a scene is rendered, pycolmap when a model is read.
 """
 
+# Views and PointCloud live in equiperceiver.containers; re-exported here for one release
+from equiperceiver.containers import PointCloud, Views
 from equiperceiver.data.collate import collate_views
 from equiperceiver.data.colmap import (
     ColmapModel,
@@ -32,16 +34,14 @@ from equiperceiver.data.pairs import (
     read_pair_list,
     resolve_pairs,
 )
-from equiperceiver.data.pointcloud import PointCloud
 from equiperceiver.data.rgbd import RGBDFrame, RGBDSequence, load_scannet, load_tum
 from equiperceiver.data.synthetic.dataset import (
     SyntheticDataset,
     SyntheticFolderDataset,
 )
 from equiperceiver.data.synthetic.generate import SynthConfig
-from equiperceiver.data.synthetic.layout import SyntheticSceneFolder
+from equiperceiver.data.synthetic.scene_folder import SyntheticSceneFolder
 from equiperceiver.data.synthetic.write import write_synthetic_dataset
-from equiperceiver.data.views import Views
 
 __all__ = [
     "ColmapModel",

@@ -8,7 +8,7 @@ from typing import Any
 import torch
 from torch.utils.data import default_collate
 
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 
 _TENSOR_FIELDS = ("images", "intrinsics", "cam_from_world", "depth", "mask", "normals")
 

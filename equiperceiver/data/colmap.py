@@ -36,7 +36,7 @@ from equiperceiver.data.errors import (
 )
 from equiperceiver.data.files import image_size, read_rgb, require_dir
 from equiperceiver.data.transforms import fit_size, resize_rgb, scale_intrinsics
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 
 PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
 UNDISTORTABLE_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")

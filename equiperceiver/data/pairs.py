@@ -29,12 +29,12 @@ from equiperceiver.data.errors import (
     report_skipped,
 )
 from equiperceiver.data.files import read_text_lines
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 
 
 class ViewSource(Protocol):
     """What pair sampling needs from a recording (an :class:`~equiperceiver.data.rgbd.RGBDSequence`,
-    a :class:`~equiperceiver.data.synthetic.layout.SyntheticSceneFolder`, a :class:`ViewsSource`)."""
+    a :class:`~equiperceiver.data.synthetic.scene_folder.SyntheticSceneFolder`, a :class:`ViewsSource`)."""
 
     names: list[str]
     cam_from_world: np.ndarray  # (N, 4, 4)

@@ -56,7 +56,7 @@ from equiperceiver.data.transforms import (
     resize_rgb,
     scale_intrinsics,
 )
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 
 SCANNET_DEPTH_UNITS = 1000.0
 TUM_DEPTH_UNITS = 5000.0

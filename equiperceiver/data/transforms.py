@@ -60,7 +60,7 @@ def resize_views(views, size: tuple[int, int]):
     import torch
     import torch.nn.functional as F
 
-    from equiperceiver.data.views import Views
+    from equiperceiver.containers import Views
 
     h, w = size
     H, W = views.image_size

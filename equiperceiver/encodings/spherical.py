@@ -13,7 +13,7 @@ from e3nn import o3
 from torch import nn
 
 from equiperceiver.geometry.harmonics import spherical_harmonics_cat
-from equiperceiver.nn.layout import ColumnPermutation
+from equiperceiver.nn.irreps_layout import ColumnPermutation
 
 
 def sh_irrep(l: int) -> o3.Irrep:

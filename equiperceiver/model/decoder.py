@@ -10,7 +10,7 @@ from equiperceiver.encodings import RayCameraEmbedding
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.encoder import Encoded, absolute_fourier
 from equiperceiver.model.frame import CanonicalFrame, invariant_latents
-from equiperceiver.model.inputs import FeatureQueries, PointQueries, RayQueries
+from equiperceiver.containers import FeatureQueries, PointQueries, RayQueries
 from equiperceiver.model.matching import MatchingContext, PlaneSweepCost
 from equiperceiver.model.tokens import image_query_dim
 from equiperceiver.nn import AttentionBlock, EquivariantAttention, EquivariantLinear

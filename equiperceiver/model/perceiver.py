@@ -8,13 +8,13 @@ from typing import Callable
 import torch
 from torch import nn
 
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.decoder import CanonicalDecoder, DefineDecoder, EquivariantDecoder
-from equiperceiver.data.pointcloud import PointCloud
+from equiperceiver.containers import PointCloud
 from equiperceiver.model.encoder import DefineEncoder, DefinePointEncoder, Encoded, EPIOEncoder, EPIOPointEncoder
 from equiperceiver.model.heads import DepthHead
-from equiperceiver.model.inputs import FeatureQueries, ImageQueries
+from equiperceiver.containers import FeatureQueries, ImageQueries
 from equiperceiver.model.tokens import image_query_features
 
 

@@ -7,7 +7,7 @@ from equiperceiver.nn.activation import EquivariantActivation, GateActivation, b
 from equiperceiver.nn.attention import EquivariantAttention
 from equiperceiver.nn.blocks import EquivariantAttentionBlock, EquivariantMLP
 from equiperceiver.nn.conventional import AttentionBlock
-from equiperceiver.nn.layout import IrrepsLayout, check_irreps, head_major_permutation
+from equiperceiver.nn.irreps_layout import IrrepsLayout, check_irreps, head_major_permutation
 from equiperceiver.nn.linear import EquivariantLinear
 from equiperceiver.nn.norm import EquivariantLayerNorm
 

@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.nn.layout import check_irreps, head_major_permutation
+from equiperceiver.nn.irreps_layout import check_irreps, head_major_permutation
 from equiperceiver.nn.linear import EquivariantLinear, FusedEquivariantLinear
 
 

@@ -6,7 +6,7 @@ import torch
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.nn.layout import IrrepsLayout, check_irreps, gather_last
+from equiperceiver.nn.irreps_layout import IrrepsLayout, check_irreps, gather_last
 
 
 class LayoutModule(nn.Module):

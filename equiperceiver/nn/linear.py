@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.nn.layout import ColumnPermutation, check_irreps
+from equiperceiver.nn.irreps_layout import ColumnPermutation, check_irreps
 
 MODES = ("auto", "dense", "per_type")
 

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 
 
 @dataclass(kw_only=True)
@@ -42,7 +42,7 @@ class CheckpointDepth:
 
     def __init__(self, path: str | Path, *, device: str = "cpu", task: str | Path | None = None):
         from equiperceiver.train.checkpoint import CONFIG_FILE, CheckpointError
-        from equiperceiver.train.run import choose_device
+        from equiperceiver.train.runner import choose_device
         from equiperceiver.train.trained import load_trained
 
         self.device = choose_device(device, key="--device")

@@ -14,16 +14,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from equiperceiver.data.synthetic.cameras import (
+from equiperceiver.data.synthetic.camera_sampling import (
     CameraSamplingConfig,
     pinhole_intrinsics,
     sample_camera_set,
 )
 from equiperceiver.data.synthetic.generate import views_from_renderings
-from equiperceiver.data.synthetic.layout import write_scene_folder
+from equiperceiver.data.synthetic.scene_folder import write_scene_folder
 from equiperceiver.data.synthetic.render import Renderer
 from equiperceiver.data.synthetic.scene import make_scene
-from equiperceiver.geometry.depth import unproject_depth
+from equiperceiver.geometry.depth_maps import unproject_depth
 
 CAPTURE_CAMERAS = CameraSamplingConfig(baseline_range=(0.2, 0.4), rotation_range_deg=(3, 20), min_overlap=0.6,
                                        extra_baseline_range=(0.2, 0.7), extra_min_overlap=0.6, min_visible_parts=3)

@@ -4,7 +4,7 @@ The core never imports a task by name: tasks are found by folder (``tasks/NAME/t
 the ``equiperceiver.tasks`` entry-point group, each giving a :class:`TaskSpec`.
 """
 
-from equiperceiver.plugins.registry import TaskLoadError, discover_tasks, load_registered_task, load_task
-from equiperceiver.plugins.spec import Task, TaskSpec
+from equiperceiver.tasks.registry import TaskLoadError, discover_tasks, load_registered_task, load_task
+from equiperceiver.tasks.interface import Task, TaskSpec
 
 __all__ = ["Task", "TaskLoadError", "TaskSpec", "discover_tasks", "load_registered_task", "load_task"]

@@ -15,7 +15,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from equiperceiver.plugins.spec import TaskSpec
+from equiperceiver.tasks.interface import TaskSpec
 
 ENTRY_POINT_GROUP = "equiperceiver.tasks"
 #: built-in tasks shipped with a source checkout (``<repo>/tasks``)

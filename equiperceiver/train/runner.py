@@ -25,7 +25,7 @@ import yaml
 from equiperceiver.config import from_dict, to_dict
 from equiperceiver.data.files import write_json_atomic, write_text_atomic
 from equiperceiver.model import build_model, count_parameters
-from equiperceiver.plugins import TaskSpec, load_task
+from equiperceiver.tasks import TaskSpec, load_task
 from equiperceiver.train.checkpoint import load_weights
 from equiperceiver.train.config import RunConfig, load_run_config, resolved_dict
 from equiperceiver.train.distributed import init_distributed, shutdown_distributed

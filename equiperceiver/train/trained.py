@@ -37,7 +37,7 @@ def load_trained(path: str | Path, *, task: str | Path | None = None, overrides:
     from equiperceiver.config import ConfigError, from_dict, merge, parse_overrides
     from equiperceiver.model import build_model
     from equiperceiver.model.config import ModelConfig
-    from equiperceiver.plugins import TaskLoadError, load_registered_task, load_task
+    from equiperceiver.tasks import TaskLoadError, load_registered_task, load_task
     from equiperceiver.train.checkpoint import (
         CONFIG_FILE,
         CheckpointError,

@@ -11,20 +11,20 @@ from __future__ import annotations
 
 import torch
 
-from equiperceiver.data import Views
+from equiperceiver.containers import Views
 from equiperceiver.data.collate import collate_views
 from equiperceiver.model import DepthHead
-from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.data import InputsAndTarget, camera_sets
-from equiperceiver.plugins.depth import (
+from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
+from equiperceiver.tasks.toolkit.depth_task import (
     DepthTaskEvaluation,
     two_part_log_l1,
     sample_depth_rays,
     stack_depth_rays,
     valid_depth,
 )
-from equiperceiver.plugins.jitter import camera_jitter
-from equiperceiver.plugins.seeding import keyed_generator
+from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
+from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import NovelViewDepthConfig
 

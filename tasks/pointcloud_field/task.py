@@ -16,15 +16,15 @@ import torch
 from torch import nn
 from torch.utils.data import default_collate
 
-from equiperceiver.data import PointCloud
+from equiperceiver.containers import PointCloud
 from equiperceiver.data.cache import CachedDataset
 from equiperceiver.data.files import write_png_atomic
-from equiperceiver.data.preview import colorize_depth
+from equiperceiver.data.depth_preview import colorize_depth
 from equiperceiver.geometry.fields import grid_points, marching_cubes
 from equiperceiver.metrics.surface import chamfer_l1, occupancy_iou, sample_surface
-from equiperceiver.model import PointQueries
-from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.seeding import keyed_generator
+from equiperceiver.containers import PointQueries
+from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import PointcloudFieldConfig
 from .shapes import make_sample, make_shape

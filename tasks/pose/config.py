@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from equiperceiver.plugins.data import CameraSetData, check_num_inputs
+from equiperceiver.tasks.toolkit.camera_sets import CameraSetData, check_num_inputs
 
 
 @dataclass

@@ -15,16 +15,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from equiperceiver.data import Views
+from equiperceiver.containers import Views
 from equiperceiver.data.collate import collate_views
 from equiperceiver.data.files import write_png_atomic
 from equiperceiver.geometry.se3 import make_se3
 from equiperceiver.metrics import pose_errors, summarize_pose_errors
-from equiperceiver.model import ImageQueries, PoseHead, pose_from_output
-from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.data import InputsAndTarget, camera_sets
-from equiperceiver.plugins.jitter import camera_jitter
-from equiperceiver.plugins.seeding import keyed_generator
+from equiperceiver.containers import ImageQueries
+from equiperceiver.model import PoseHead, pose_from_output
+from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
+from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
+from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import PoseConfig
 

@@ -8,15 +8,15 @@ from pathlib import Path
 
 import torch
 
-from equiperceiver.data import Views
+from equiperceiver.containers import Views
 from equiperceiver.data.augment import augment_batch
 from equiperceiver.data.collate import collate_views
-from equiperceiver.geometry.depth import perturb_pose, unproject_depth, zbuffer_depth
+from equiperceiver.geometry.depth_maps import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
-from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.data import camera_sets
-from equiperceiver.plugins.jitter import camera_jitter
-from equiperceiver.plugins.depth import (
+from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks.toolkit.camera_sets import camera_sets
+from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
+from equiperceiver.tasks.toolkit.depth_task import (
     DepthTaskEvaluation,
     laplace_scale_nll,
     two_part_log_l1,
@@ -24,7 +24,7 @@ from equiperceiver.plugins.depth import (
     stack_depth_rays,
     valid_depth,
 )
-from equiperceiver.plugins.seeding import keyed_generator
+from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import StereoDepthConfig
 

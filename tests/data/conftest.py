@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from equiperceiver.data.synthetic.cameras import (
+from equiperceiver.data.synthetic.camera_sampling import (
     CameraSamplingConfig,
     pinhole_intrinsics,
     sample_camera_set,

@@ -37,7 +37,7 @@ def write_colmap_text_model(model_dir: Path, image_dir: Path, *, model: str = "P
     """
     from PIL import Image
 
-    from equiperceiver.data.synthetic.cameras import look_at
+    from equiperceiver.data.synthetic.camera_sampling import look_at
 
     rng = np.random.default_rng(seed)
     f, cx, cy = 50.0, width / 2, height / 2
@@ -102,7 +102,7 @@ def write_scannet_scene(root: Path, renderer, cam_from_world: np.ndarray, *, col
     """
     from PIL import Image
 
-    from equiperceiver.data.synthetic.cameras import pinhole_intrinsics
+    from equiperceiver.data.synthetic.camera_sampling import pinhole_intrinsics
 
     k_color = pinhole_intrinsics(height=color_size[0], width=color_size[1], hfov_deg=hfov_deg)
     k_color[0, 2] += 1.3  # an off-centre principal point, to catch convention slips

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from data_helpers import camera_centre, rotation_angle_deg
 
-from equiperceiver.data.synthetic.cameras import (
+from equiperceiver.data.synthetic.camera_sampling import (
     CameraSamplingConfig,
     SamplingError,
     covisibility,

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from equiperceiver.data import Views, collate_views
+from equiperceiver.containers import Views
+from equiperceiver.data import collate_views
 from equiperceiver.geometry import random_se3
 
 

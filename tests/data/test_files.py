@@ -15,7 +15,7 @@ from equiperceiver.data.files import (
     write_bytes_atomic,
     write_png_atomic,
 )
-from equiperceiver.data.preview import colorize_depth, preview_grid
+from equiperceiver.data.depth_preview import colorize_depth, preview_grid
 from equiperceiver.data.transforms import (
     fit_size,
     opencv_to_pixel_corner,

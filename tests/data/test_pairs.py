@@ -20,7 +20,7 @@ from equiperceiver.data import (
     read_pair_list,
     resolve_pairs,
 )
-from equiperceiver.data.synthetic.cameras import look_at
+from equiperceiver.data.synthetic.camera_sampling import look_at
 
 
 def _trajectory(n=12):

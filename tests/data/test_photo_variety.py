@@ -8,7 +8,7 @@ import pytest
 import torch
 from data_helpers import camera_centre, rotation_angle_deg
 
-from equiperceiver.data.synthetic.cameras import pitch_deg, photo_intrinsics, sample_camera_set, sample_intrinsics
+from equiperceiver.data.synthetic.camera_sampling import pitch_deg, photo_intrinsics, sample_camera_set, sample_intrinsics
 from equiperceiver.data.synthetic.generate import PHOTO_CAMERAS, PHOTO_ROOM, photo_synth_config, render_set
 from equiperceiver.data.synthetic.render import Renderer
 from equiperceiver.data.synthetic.scene import make_scene
@@ -88,7 +88,7 @@ def test_outdoor_scenes_have_no_ceiling_and_a_sky_with_invalid_depth():
     scene = make_scene(replace(PHOTO_ROOM, outdoor_fraction=1.0), seed=1)
     assert scene.outdoor and scene.sky is not None and not (scene.face_part == 1).any()
     renderer = Renderer(scene)
-    from equiperceiver.data.synthetic.cameras import look_at
+    from equiperceiver.data.synthetic.camera_sampling import look_at
 
     eye = np.array([0.5 * scene.room_max[0], 0.5 * scene.room_max[1], 1.5])
     pose = look_at(eye, eye + np.array([1.0, 0.3, 0.8]))  # looking up into the sky
@@ -119,7 +119,7 @@ def test_the_stereo_task_uses_the_photo_variety_and_augments_only_in_training():
     from tasks.stereo_depth.config import StereoDepthConfig
     from tasks.stereo_depth.task import augment_training_views
 
-    from equiperceiver.data.views import Views
+    from equiperceiver.containers import Views
 
     cfg = StereoDepthConfig()
     assert cfg.data.photo_like and cfg.augment.enabled

@@ -2,7 +2,7 @@
 
 import torch
 
-from equiperceiver.data import Views
+from equiperceiver.containers import Views
 from equiperceiver.data.transforms import resize_views
 from equiperceiver.geometry import pixel_rays, random_se3, invert_se3
 

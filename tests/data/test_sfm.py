@@ -9,7 +9,7 @@ from PIL import Image
 
 from equiperceiver.cli import main
 from equiperceiver.data import load_colmap
-from equiperceiver.data.synthetic.cameras import (
+from equiperceiver.data.synthetic.camera_sampling import (
     CameraSamplingConfig,
     pinhole_intrinsics,
     sample_camera_set,

@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 import torch
 
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 from equiperceiver.geometry import invert_se3, make_se3, random_rotation, random_se3
 from equiperceiver.model import build_model, queries_for_cameras
 from equiperceiver.model.presets import load_model_config

@@ -8,7 +8,7 @@ import dataclasses
 import pytest
 import torch
 
-from equiperceiver.data import PointCloud
+from equiperceiver.containers import PointCloud
 from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.model import FeatureQueries, ImageQueries, ModelConfig, PointQueries, build_model
 from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, PointInputConfig

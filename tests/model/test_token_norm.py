@@ -9,7 +9,7 @@ keeps the ratio of the norms. "layer" is the negative control of each check.
 import pytest
 import torch
 
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 from equiperceiver.geometry.se3 import invert_se3, make_se3, random_se3
 from equiperceiver.model import build_model
 from equiperceiver.model.presets import load_model_config

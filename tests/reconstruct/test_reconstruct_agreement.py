@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from equiperceiver.data.synthetic.cameras import look_at
+from equiperceiver.data.synthetic.camera_sampling import look_at
 from equiperceiver.reconstruct.agreement import (
     MIN_SPEARMAN,
     agreement_warnings,

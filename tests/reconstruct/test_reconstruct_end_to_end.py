@@ -107,7 +107,7 @@ def test_gt_depth_reconstruction_is_accurate(capture, tmp_path, capsys):
 def test_smoke_checkpoint_reconstruction_runs(capture, tmp_path):
     """The model path end to end with a 3-step checkpoint: its depth is untrained, so no consistency filter
     (which the GT-depth tests above and the parts tests check with exact inputs)."""
-    from equiperceiver.train.run import run_task
+    from equiperceiver.train.runner import run_task
 
     cap, model_dir, sim3, model = capture
     run = run_task("tasks/stereo_depth", preset="smoke", out_dir=tmp_path / "run", progress=False)

@@ -8,7 +8,7 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from equiperceiver.cli import main
-from equiperceiver.data.synthetic.cameras import look_at
+from equiperceiver.data.synthetic.camera_sampling import look_at
 
 W, H = 64, 48
 

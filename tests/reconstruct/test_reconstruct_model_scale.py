@@ -27,7 +27,7 @@ UNITS = 7.0
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    from equiperceiver.train.run import run_task
+    from equiperceiver.train.runner import run_task
 
     root = tmp_path_factory.mktemp("scale")
     cap = write_synthetic_capture(root / "scene", num_views=5, height=96, width=128, seed=3)

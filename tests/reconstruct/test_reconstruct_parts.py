@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from equiperceiver.data.errors import DataError
-from equiperceiver.data.synthetic.cameras import look_at
+from equiperceiver.data.synthetic.camera_sampling import look_at
 from equiperceiver.reconstruct import (
     read_colmap_array,
     surface_metrics,

@@ -1,4 +1,4 @@
-"""The minimal task in docs/plugins.md is real: written to a folder as it stands there, it runs its smoke
+"""The minimal task in docs/tasks.md is real: written to a folder as it stands there, it runs its smoke
 preset through the CLI and is listed by ``equiperceiver tasks --folder``."""
 
 import json
@@ -7,7 +7,7 @@ from pathlib import Path
 
 from equiperceiver.cli import main
 
-DOC = Path(__file__).resolve().parents[2] / "docs" / "plugins.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "tasks.md"
 
 
 def test_minimal_example_from_the_docs_runs(tmp_path, capsys):

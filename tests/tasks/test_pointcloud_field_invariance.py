@@ -14,7 +14,7 @@ from equiperceiver.geometry.fields import grid_points, marching_cubes
 from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.metrics.surface import chamfer_l1, occupancy_iou, sample_surface
 from equiperceiver.model import build_model
-from equiperceiver.plugins import load_task
+from equiperceiver.tasks import load_task
 from equiperceiver.train.config import load_run_config
 
 ROOT = Path(__file__).resolve().parents[2]

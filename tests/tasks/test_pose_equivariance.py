@@ -10,7 +10,7 @@ from equiperceiver.config import from_dict
 from equiperceiver.geometry.se3 import make_se3, random_rotation, random_se3
 from equiperceiver.metrics import pose_errors, rotation_error_deg, summarize_pose_errors
 from equiperceiver.model import build_model, pose_from_output
-from equiperceiver.plugins import load_task
+from equiperceiver.tasks import load_task
 from equiperceiver.train.config import load_run_config
 from equiperceiver.train.loop import move_to
 

@@ -12,7 +12,7 @@ import torch
 from equiperceiver.config import from_dict
 from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.model import build_model
-from equiperceiver.plugins import discover_tasks
+from equiperceiver.tasks import discover_tasks
 from equiperceiver.train.config import load_run_config
 from equiperceiver.train.loop import move_to
 

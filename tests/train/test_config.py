@@ -3,7 +3,7 @@
 import pytest
 
 from equiperceiver.config import ConfigError
-from equiperceiver.plugins import load_task
+from equiperceiver.tasks import load_task
 from equiperceiver.train.config import load_run_config
 
 

@@ -17,7 +17,7 @@ from safetensors.torch import load_file
 
 from equiperceiver.cli import main
 from equiperceiver.train.checkpoint import find_checkpoint, load_trainer_state
-from equiperceiver.train.run import run_task
+from equiperceiver.train.runner import run_task
 
 ROOT = Path(__file__).resolve().parents[2]
 TASK = str(ROOT / "tasks" / "stereo_depth")
@@ -51,7 +51,7 @@ def _start(script: str, *args: str) -> subprocess.Popen:
 HANG_AT_STEP_3 = """
     import sys, time
     from pathlib import Path
-    import equiperceiver.plugins.registry as registry
+    import equiperceiver.tasks.registry as registry
     from equiperceiver.cli import main
 
     task, out, marker = sys.argv[1:4]

@@ -7,12 +7,12 @@ import textwrap
 import pytest
 
 from equiperceiver.cli import main
-from equiperceiver.plugins import TaskLoadError, discover_tasks, load_task
-from equiperceiver.plugins import registry
+from equiperceiver.tasks import TaskLoadError, discover_tasks, load_task
+from equiperceiver.tasks import registry
 
 GOOD = '''
 from dataclasses import dataclass
-from equiperceiver.plugins import TaskSpec
+from equiperceiver.tasks import TaskSpec
 
 @dataclass
 class Cfg:

@@ -11,7 +11,7 @@ import pytest
 from equiperceiver.cli import main
 from equiperceiver.pretrained import SHIPPED, pretrained_folder
 from equiperceiver.train.checkpoint import find_checkpoint, read_checkpoint_config
-from equiperceiver.train.run import run_task
+from equiperceiver.train.runner import run_task
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -90,7 +90,7 @@ def test_eval_on_colmap_without_depth_reports_only_the_agreement(smoke_run, tmp_
         write_capture_colmap_model,
         write_synthetic_capture,
     )
-    from equiperceiver.train.run import evaluate_checkpoint
+    from equiperceiver.train.runner import evaluate_checkpoint
 
     cap = write_synthetic_capture(tmp_path / "scene", num_views=4, height=48, width=64, seed=3)
     shutil.rmtree(tmp_path / "scene" / "depth")

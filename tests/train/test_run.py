@@ -11,7 +11,7 @@ import torch
 from safetensors.torch import load_file
 
 from equiperceiver.train.checkpoint import load_trainer_state
-from equiperceiver.train.run import evaluate_checkpoint, run_task
+from equiperceiver.train.runner import evaluate_checkpoint, run_task
 
 TASK = "tasks/stereo_depth"
 ROOT = Path(__file__).resolve().parents[2]
@@ -68,7 +68,7 @@ class _CrashAt:
     """Makes the task's training loss raise ``exc`` at one step (a killed or interrupted run)."""
 
     def __init__(self, monkeypatch, step: int, exc: type):
-        import equiperceiver.plugins.registry as registry
+        import equiperceiver.tasks.registry as registry
 
         spec = registry.load_task(ROOT / TASK)
         module = sys.modules[spec.build.__module__]
@@ -126,7 +126,7 @@ def _write_scannet(root: Path, frames: int = 6) -> None:
     import numpy as np
     from PIL import Image
 
-    from equiperceiver.data.synthetic.cameras import look_at, pinhole_intrinsics
+    from equiperceiver.data.synthetic.camera_sampling import look_at, pinhole_intrinsics
     from equiperceiver.data.synthetic.render import Renderer
     from equiperceiver.data.synthetic.scene import make_scene
 

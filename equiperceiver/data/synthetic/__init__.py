@@ -2,7 +2,7 @@
 (``render``), camera sets (``cameras``), sample generation (``generate``), the on-disk layout
 (``layout``, ``write``) and torch datasets (``dataset``)."""
 
-from equiperceiver.data.synthetic.cameras import (
+from equiperceiver.data.synthetic.camera_sampling import (
     CameraSamplingConfig,
     CameraSet,
     look_at,

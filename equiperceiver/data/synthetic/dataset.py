@@ -18,8 +18,8 @@ from equiperceiver.data.synthetic.generate import (
     SynthConfig,
     generate_views,
 )
-from equiperceiver.data.synthetic.layout import SyntheticSceneFolder, read_dataset_meta
-from equiperceiver.data.views import Views
+from equiperceiver.data.synthetic.scene_folder import SyntheticSceneFolder, read_dataset_meta
+from equiperceiver.containers import Views
 
 
 class SyntheticDataset(Dataset):

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from equiperceiver.data.synthetic.cameras import (
+from equiperceiver.data.synthetic.camera_sampling import (
     CameraSamplingConfig,
     CameraSet,
     pinhole_intrinsics,
@@ -22,7 +22,7 @@ from equiperceiver.data.synthetic.cameras import (
 from equiperceiver.data.synthetic.render import Renderer, Rendering, ShadingConfig
 from equiperceiver.data.synthetic.scene import ALL_SHAPES, RoomConfig, make_scene
 from equiperceiver.data.synthetic.texture import ALL_PATTERNS, TextureConfig
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -47,8 +47,8 @@ from equiperceiver.data.files import (
     write_npy_atomic,
     write_png_atomic,
 )
-from equiperceiver.data.preview import preview_grid
-from equiperceiver.data.views import Views
+from equiperceiver.data.depth_preview import preview_grid
+from equiperceiver.containers import Views
 
 FORMAT = "equiperceiver-synthetic"
 VERSION = 1

@@ -15,13 +15,13 @@ from equiperceiver.data.synthetic.generate import (
     SynthConfig,
     generate_sample,
 )
-from equiperceiver.data.synthetic.layout import (
+from equiperceiver.data.synthetic.scene_folder import (
     DEPTH_FORMATS,
     FORMAT,
     VERSION,
     write_scene_folder,
 )
-from equiperceiver.data.views import Views
+from equiperceiver.containers import Views
 
 
 def set_roles(set_size: int) -> list[str]:

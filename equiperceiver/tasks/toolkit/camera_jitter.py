@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from equiperceiver.data.views import Views
-from equiperceiver.geometry.depth import perturb_pose
+from equiperceiver.containers import Views
+from equiperceiver.geometry.depth_maps import perturb_pose
 
 
 def camera_jitter(views: Views, generators: list[torch.Generator], *, rotation_deg: float, translation: float) -> torch.Tensor:

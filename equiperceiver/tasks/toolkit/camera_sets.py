@@ -99,7 +99,7 @@ class InputsAndTarget(Dataset):
         return len(self.base)
 
     def _keep(self, views):
-        from equiperceiver.data.views import Views
+        from equiperceiver.containers import Views
 
         return Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world, names=views.names,
                      depth=views.depth if self.depth else None, mask=views.mask if self.depth else None)

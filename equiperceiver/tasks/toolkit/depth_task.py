@@ -3,7 +3,7 @@ from posed GT depth maps, dense depth prediction for query cameras, the log-L1 l
 metrics, the constant-depth reference predictor and PNG previews.
 
 The model predicts depth along each ray (range, invariant); tasks convert it to z-depth with the
-ray's ``z / range`` factor (:func:`~equiperceiver.geometry.depth.z_per_range`).
+ray's ``z / range`` factor (:func:`~equiperceiver.geometry.depth_maps.z_per_range`).
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ import numpy as np
 import torch
 
 from equiperceiver.data.files import write_png_atomic
-from equiperceiver.data.preview import colorize_depth
+from equiperceiver.data.depth_preview import colorize_depth
 from equiperceiver.geometry.cameras import camera_centers, rays_from_pixels
-from equiperceiver.geometry.depth import lookup, sample_pixels, z_per_range
+from equiperceiver.geometry.depth_maps import lookup, sample_pixels, z_per_range
 from equiperceiver.metrics import depth_metrics
-from equiperceiver.metrics.depth import scale_and_sparsification
+from equiperceiver.metrics.depth_metrics import scale_and_sparsification
 from equiperceiver.model.heads import confidence_from_scale
-from equiperceiver.model.inputs import RayQueries, queries_for_cameras
+from equiperceiver.containers import RayQueries, queries_for_cameras
 
 
 @dataclass

@@ -16,12 +16,12 @@ from torch import nn
 
 from equiperceiver.data.collate import collate_views
 from equiperceiver.data.files import write_png_atomic
-from equiperceiver.geometry.depth import lookup
-from equiperceiver.model import queries_for_cameras
-from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.data import CameraSetData, camera_sets
-from equiperceiver.plugins.depth import sample_depth_rays, stack_depth_rays
-from equiperceiver.plugins.seeding import keyed_generator
+from equiperceiver.geometry.depth_maps import lookup
+from equiperceiver.containers import queries_for_cameras
+from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks.toolkit.camera_sets import CameraSetData, camera_sets
+from equiperceiver.tasks.toolkit.depth_task import sample_depth_rays, stack_depth_rays
+from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 
 @dataclass
