@@ -19,7 +19,7 @@ import time
 
 import torch
 
-from equiperceiver.model import build_model, count_parameters
+from equiperceiver.model import RAY_DEPTH, build_model, count_parameters
 from equiperceiver.model.presets import load_model_config
 from equiperceiver.testing import random_views_and_queries
 
@@ -118,7 +118,7 @@ def main(argv=None) -> None:
     models = {}
     for name, spec in (("EPIO", args.epio), ("DeFiNe", args.define)):
         torch.manual_seed(0)
-        models[name] = build_model(load_model_config(spec, args.overrides)).to(device)
+        models[name] = build_model(load_model_config(spec, args.overrides), RAY_DEPTH).to(device)
     results = {name: {"train": [], "decode": []} for name in models}
     for _ in range(2):  # interleave so machine noise hits both alike
         for name, model in models.items():

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import runpy
-from pathlib import Path
 
 BENCHMARKS = {
     "layers": "bench_layers.py",
@@ -23,7 +22,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    script = Path(__file__).resolve().parents[2] / "benchmarks" / BENCHMARKS[args.name]
+    from equiperceiver.resources import BENCHMARKS_DIR
+
+    script = BENCHMARKS_DIR / BENCHMARKS[args.name]
     if not script.is_file():
         raise SystemExit(f"benchmark script {script} not found (benchmarks ship with a source checkout, not the wheel)")
     import sys

@@ -31,7 +31,7 @@ def check(model_spec, *, dtype: str = "float64", trials: int = 3, size=(64, 64),
 
     import torch
 
-    from equiperceiver.model import build_model
+    from equiperceiver.model import RAY_DEPTH, build_model
     from equiperceiver.model.presets import load_model_config
     from equiperceiver.testing import random_views_and_queries, world_frame_check
 
@@ -42,7 +42,7 @@ def check(model_spec, *, dtype: str = "float64", trials: int = 3, size=(64, 64),
         if name == "epio" and kind != "epio":
             raise ValueError(f"--model {model_spec}: expected an EPIO config (kind: epio), got kind {kind!r}")
         torch.manual_seed(seed)
-        model = build_model(dataclasses.replace(cfg, kind=kind)).to(torch_dtype)
+        model = build_model(dataclasses.replace(cfg, kind=kind), RAY_DEPTH).to(torch_dtype)
         gen = torch.Generator().manual_seed(seed)
         v, q = random_views_and_queries(views=views, height=size[0], width=size[1], dtype=torch_dtype, generator=gen)
         res = world_frame_check(model, v, q, trials=trials, generator=gen)

@@ -30,7 +30,8 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.config import ConfigError
     from equiperceiver.pretrained import DEFAULT_STEREO
     from equiperceiver.reconstruct.agreement import agreement_line
-    from equiperceiver.train.runner import evaluate_checkpoint
+    from equiperceiver.train.runner import evaluate_trained
+    from equiperceiver.train.trained import load_trained
 
     checkpoint, overrides = args.checkpoint, list(args.overrides)
     if checkpoint is not None and "=" in checkpoint and not Path(checkpoint).exists():
@@ -42,9 +43,9 @@ def run(args: argparse.Namespace) -> int:
         if args.out is None:  # not beside the checkpoint: that folder is part of the install
             args.out = str(Path("eval") / DEFAULT_STEREO.partition(":")[2])
         print(f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})")
-    metrics = evaluate_checkpoint(checkpoint, source=args.data, out_dir=args.out, overrides=overrides,
-                                  progress=not args.quiet, task=args.task)
-    keys = ("abs_rel", "rmse", "a1", "abs_rel_median_scaled")
+    trained = load_trained(checkpoint, task=args.task, overrides=overrides)
+    metrics = evaluate_trained(trained, source=args.data, out_dir=args.out, progress=not args.quiet)
+    keys = trained.task.summary_metrics or tuple(sorted(metrics.get("dataset", {}))[:6])
     for section in ("dataset", "random_se3", "reference"):
         row = metrics.get(section, {})
         print(f"{section:<11} " + "  ".join(f"{k} {row[k]:.4f}" for k in keys if k in row))

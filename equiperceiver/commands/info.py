@@ -43,11 +43,11 @@ def describe(model) -> list[tuple[str, str, int]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from equiperceiver.model import build_model, count_parameters
+    from equiperceiver.model import RAY_DEPTH, build_model, count_parameters
     from equiperceiver.model.presets import load_model_config
 
     cfg = load_model_config(args.model, args.overrides)
-    model = build_model(cfg)
+    model = build_model(cfg, RAY_DEPTH)
     print(f"model {args.model}: {cfg.kind}, {count_parameters(model):,} parameters")
     rows = describe(model)
     w0 = max(len(r[0]) for r in rows)

@@ -4,15 +4,18 @@
 from equiperceiver.containers import FeatureQueries, ImageQueries, PointQueries, RayQueries, queries_for_cameras
 
 from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, ModelConfig
+from equiperceiver.model.contract import RAY_DEPTH, ModelContract
 from equiperceiver.model.heads import DepthHead, PoseHead, pose_from_output
 from equiperceiver.model.perceiver import ModelOutput, PerceiverIO, build_model, count_parameters
 
 __all__ = [
+    "RAY_DEPTH",
     "BackboneConfig",
     "DecoderConfig",
     "DepthHead",
     "EncodingConfig",
     "ModelConfig",
+    "ModelContract",
     "FeatureQueries",
     "ImageQueries",
     "ModelOutput",

@@ -79,23 +79,22 @@ class EncodingConfig:
 @dataclass
 class DecoderConfig:
     """``canonical``: frame + invariant latents + conventional Perceiver IO decoder (EPIO).
-    ``equivariant``: the appendix's EquiDecoder (ablation). DeFiNe always decodes conventionally."""
+    ``equivariant``: the appendix's EquiDecoder (ablation). DeFiNe always decodes conventionally.
+    What the queries are (rays, points, images) is the task's contract, not a model key."""
 
     kind: Literal["canonical", "equivariant"] = "canonical"
     width: int = 256
     num_heads: int = 1
     mlp_ratio: int = 1
     frame_channels: int = 0  # hidden 1o channels of the frame MLP; 0 = the latents' 1o multiplicity
-    # what the queries are: rays (depth), points (occupancy / SDF fields) or images (invariant image
-    # features, e.g. the image of a camera whose pose is predicted; pooled to query_pool x query_pool)
-    query: Literal["rays", "points", "image"] = "rays"
+    # image queries (the task's queries are ImageQueries): backbone features pooled to query_pool x query_pool
     query_pool: int = 4
     query_chunk: int = 8192  # decode at most this many queries at once (memory bound at evaluation)
 
 
 @dataclass
 class PointInputConfig:
-    """Point-cloud inputs (``ModelConfig.inputs: points``). EPIO tokens: ``Y^l(p - p̄)`` for the
+    """Point-cloud inputs (a task whose ``inputs`` are ``PointCloud``). EPIO tokens: ``Y^l(p - p̄)`` for the
     encoding's ``sh_orders`` (its ``radial`` treatment) plus ``Y^1(n)`` for normals, with invariant
     scalars (Gaussian bases of ``|p - p̄|``, and ``n . (p - p̄)/|p - p̄|`` with normals). DeFiNe tokens:
     Fourier features of absolute ``p`` (and raw normals).
@@ -103,9 +102,9 @@ class PointInputConfig:
     Without normals and with ``encoding.radial: power`` every token has ONE type-1 channel, so at
     initialisation all type-1 latents are nearly parallel and the canonical frame is close to
     degenerate (measured: invariance to 1e-7 in float64 instead of 1e-12); use ``radial: basis``
-    (``num_radial`` type-1 channels) for clouds without normals."""
+    (``num_radial`` type-1 channels) for clouds without normals. Whether the clouds carry normals is
+    the task's contract (``Task.point_normals``)."""
 
-    normals: bool = True
     radial_scalars: int = 8
     radial_max: float = 1.0  # metres: the Gaussian bases of |p - p̄| span [0, radial_max]
 
@@ -119,7 +118,6 @@ class ModelConfig:
     """
 
     kind: Literal["epio", "define"] = "epio"
-    inputs: Literal["views", "points"] = "views"  # posed images (Views) or point clouds (PointCloud)
     points: PointInputConfig = field(default_factory=PointInputConfig)
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     encoding: EncodingConfig = field(default_factory=EncodingConfig)
@@ -150,14 +148,8 @@ class ModelConfig:
             raise ValueError(f"hidden_irreps: expected exactly one scalar block first (e.g. '64x0e+16x1o'), got {irreps}")
         if self.kind == "epio" and not any(ir.l == 1 for _, ir in irreps):
             raise ValueError(f"hidden_irreps: EPIO needs type-1 latents for its canonical frame, got {irreps}")
-        if self.decoder.query == "image" and self.inputs != "views":
-            raise ValueError("decoder.query: image queries use the image backbone, which needs inputs: views")
-        if self.decoder.kind == "equivariant" and self.decoder.query != "rays":
-            raise ValueError(f"decoder.kind: the equivariant decoder answers ray queries only, got decoder.query: {self.decoder.query}")
         if self.decoder.query_pool < 1:
             raise ValueError(f"decoder.query_pool: expected >= 1, got {self.decoder.query_pool}")
-        if self.matching.hypotheses and (self.inputs != "views" or self.decoder.query != "rays"):
-            raise ValueError("matching: plane-sweep costs need posed views as inputs and ray queries")
         if self.matching.hypotheses and self.decoder.kind == "equivariant":
             raise ValueError("matching: the equivariant decoder ablation takes no plane-sweep costs (decoder.kind: canonical)")
         if any(l < 1 for l in self.encoding.sh_orders):

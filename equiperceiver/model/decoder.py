@@ -20,20 +20,20 @@ from equiperceiver.nn.layout_module import LayoutModule
 class PerceiverDecoder(nn.Module):
     """Query features -> linear -> 1 cross-attention block over latents -> ``(B, Q, width)``.
 
-    The query input processor follows ``decoder.query``: rays ``Fourier(origin) ⊕ Fourier(direction)``;
+    The query input processor follows ``query_kind`` (the task's queries): rays ``Fourier(origin) ⊕ Fourier(direction)``;
     points ``Fourier(point)``; image ``FeatureQueries`` as they are (``C0 * query_pool^2`` pooled
     backbone features). Coordinates are in whatever frame the caller chose. ``latents (B, N, latent_dim)``;
     queries are decoded in chunks of ``query_chunk``.
     """
 
-    def __init__(self, cfg: ModelConfig, *, latent_dim: int):
+    def __init__(self, cfg: ModelConfig, *, latent_dim: int, query_kind: str):
         super().__init__()
         dec = cfg.decoder
-        self.query_kind = dec.query
+        self.query_kind = query_kind
         self.fourier_origin, self.fourier_ray = absolute_fourier(cfg)
-        if dec.query == "rays":
+        if query_kind == "rays":
             query_dim = self.fourier_origin.output_dim(3) + self.fourier_ray.output_dim(3)
-        elif dec.query == "points":
+        elif query_kind == "points":
             query_dim = self.fourier_origin.output_dim(3)
         else:
             query_dim = image_query_dim(cfg)
@@ -50,7 +50,7 @@ class PerceiverDecoder(nn.Module):
         """``(B, q, query_dim)`` input features of a chunk of queries."""
         expected = _QUERY_TYPES[self.query_kind]
         if not isinstance(queries, expected):
-            raise TypeError(f"decoder.query is {self.query_kind!r}: expected {expected.__name__}, got {type(queries).__name__}")
+            raise TypeError(f"the task's queries are {self.query_kind!r}: expected {expected.__name__}, got {type(queries).__name__}")
         if self.query_kind == "rays":
             return torch.cat([self.fourier_origin(queries.origins), self.fourier_ray(queries.directions)], dim=-1)
         if self.query_kind == "points":
@@ -82,11 +82,11 @@ class CanonicalDecoder(nn.Module):
     queries in the canonical frame (``R^T r``, ``R^T (t - t̄)``; points ``R^T (x - t̄)``; invariant
     features as they are); then the conventional :class:`PerceiverDecoder`."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, *, query_kind: str):
         super().__init__()
         self.irreps = cfg.irreps
         self.frame = CanonicalFrame(self.irreps, channels=cfg.decoder.frame_channels)
-        self.decoder = PerceiverDecoder(cfg, latent_dim=self.irreps.dim)
+        self.decoder = PerceiverDecoder(cfg, latent_dim=self.irreps.dim, query_kind=query_kind)
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,9 +147,9 @@ class EquivariantDecoder(nn.Module):
 class DefineDecoder(nn.Module):
     """DeFiNe: the conventional decoder on absolute world-frame query coordinates (or invariant features)."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, *, query_kind: str):
         super().__init__()
-        self.decoder = PerceiverDecoder(cfg, latent_dim=cfg.irreps.dim)
+        self.decoder = PerceiverDecoder(cfg, latent_dim=cfg.irreps.dim, query_kind=query_kind)
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries: RayQueries) -> tuple[torch.Tensor, None]:

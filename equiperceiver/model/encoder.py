@@ -186,7 +186,7 @@ def _check_cloud(points: torch.Tensor, normals: torch.Tensor | None, expect_norm
     if points.dim() != 3 or points.shape[-1] != 3:
         raise ValueError(f"points: expected (B, N, 3), got {tuple(points.shape)}")
     if expect_normals and normals is None:
-        raise ValueError("normals: this model was configured with points.normals: true; got a cloud without normals")
+        raise ValueError("normals: the task declares point clouds with normals (point_normals); got a cloud without normals")
 
 
 class EPIOPointEncoder(nn.Module):
@@ -195,24 +195,25 @@ class EPIOPointEncoder(nn.Module):
     :class:`PointMomentEmbedding`; the same attention stack as :class:`EPIOEncoder`. ``t̄`` is ``p̄``.
     """
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, *, normals: bool):
         super().__init__()
         self.cfg = cfg
+        self.normals = normals
         self.irreps = cfg.irreps
         enc, pts = cfg.encoding, cfg.points
         self.embedding = PointEmbedding(orders=enc.sh_orders, radial=enc.radial, num_radial=enc.num_radial,
-                                        radial_max=enc.radial_max, normals=pts.normals)
+                                        radial_max=enc.radial_max, normals=normals)
         self.register_buffer("radial_centres", torch.linspace(0.0, pts.radial_max, pts.radial_scalars), persistent=False)
         self.radial_width = pts.radial_max / max(pts.radial_scalars - 1, 1)
-        scalars = pts.radial_scalars + int(pts.normals)
+        scalars = pts.radial_scalars + int(normals)
         self.irreps_tokens = o3.Irreps(f"{scalars}x0e") + self.embedding.irreps_out
-        moments = PointMomentEmbedding(orders=enc.sh_orders, normals=pts.normals)
+        moments = PointMomentEmbedding(orders=enc.sh_orders, normals=normals)
         self.latents = EquivariantLatents(num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders, embedding=moments)
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
-        _check_cloud(points, normals, self.cfg.points.normals)
-        normals = normals if self.cfg.points.normals else None
+        _check_cloud(points, normals, self.normals)
+        normals = normals if self.normals else None
         # p̄ over the whole cloud (B, 3); centred in float64 so a far-away cloud loses no more precision than its input rounding
         centre64 = points.double().mean(dim=1)
         index = token_subset(points.shape[1], self.cfg.max_tokens, self.training, points.device)
@@ -232,20 +233,21 @@ class DefinePointEncoder(nn.Module):
     """DeFiNe-style baseline on point clouds: tokens ``Fourier(p) ⊕ n`` in absolute world coordinates,
     learned latents, conventional attention stack (not equivariant: the negative control)."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, *, normals: bool):
         super().__init__()
         self.cfg = cfg
+        self.normals = normals
         self.fourier_point, _ = absolute_fourier(cfg)
-        token_dim = self.fourier_point.output_dim(3) + 3 * int(cfg.points.normals)
+        token_dim = self.fourier_point.output_dim(3) + 3 * int(normals)
         self.latent_array = nn.Parameter(torch.randn(cfg.num_latents, cfg.irreps.dim) * 0.02)
         self.cross, self.blocks = conventional_stack(cfg, cfg.irreps.dim, token_dim)
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
-        _check_cloud(points, normals, self.cfg.points.normals)
+        _check_cloud(points, normals, self.normals)
         centre = points.mean(dim=1)
         index = token_subset(points.shape[1], self.cfg.max_tokens, self.training, points.device)
         if index is not None:
             points, normals = points[:, index], None if normals is None else normals[:, index]
-        context = torch.cat([self.fourier_point(points)] + ([normals] if self.cfg.points.normals else []), dim=-1)
+        context = torch.cat([self.fourier_point(points)] + ([normals] if self.normals else []), dim=-1)
         x = self.latent_array.unsqueeze(0).expand(points.shape[0], -1, -1)
         return Encoded(latents=run_stack(self.cross, self.blocks, x, context), centre=centre)

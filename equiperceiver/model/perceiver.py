@@ -3,18 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
-
 import torch
 from torch import nn
 
-from equiperceiver.containers import Views
+from equiperceiver.containers import FeatureQueries, ImageQueries, PointCloud, Views
 from equiperceiver.model.config import ModelConfig
+from equiperceiver.model.contract import ModelContract, check_contract
 from equiperceiver.model.decoder import CanonicalDecoder, DefineDecoder, EquivariantDecoder
-from equiperceiver.containers import PointCloud
 from equiperceiver.model.encoder import DefineEncoder, DefinePointEncoder, Encoded, EPIOEncoder, EPIOPointEncoder
-from equiperceiver.model.heads import DepthHead
-from equiperceiver.containers import FeatureQueries, ImageQueries
 from equiperceiver.model.tokens import image_query_features
 
 
@@ -31,38 +27,42 @@ class ModelOutput:
 
 
 class PerceiverIO(nn.Module):
-    """EPIO or DeFiNe by configuration; ``head_factory(width) -> nn.Module`` comes from the task.
-
-    Inputs (``cfg.inputs``): posed images (:class:`Views`) or point clouds (:class:`PointCloud`).
-    Queries (``cfg.decoder.query``): :class:`RayQueries`, :class:`PointQueries`, or
-    :class:`ImageQueries` / :class:`FeatureQueries` (invariant image features).
+    """EPIO or DeFiNe by configuration, for the task's :class:`ModelContract`: its input container
+    (:class:`Views` or :class:`PointCloud`) picks the encoder, its query container
+    (:class:`RayQueries`, :class:`PointQueries`, :class:`ImageQueries`) the decoder's query features,
+    its ``head(width)`` the output module. ``forward`` checks that it is given those containers.
     """
 
-    def __init__(self, cfg: ModelConfig, *, head_factory: Callable[[int], nn.Module] | None = None):
+    def __init__(self, cfg: ModelConfig, contract: ModelContract):
         super().__init__()
-        self.cfg = cfg
+        check_contract(cfg, contract)
+        self.cfg, self.contract = cfg, contract
+        points, normals, query_kind = contract.input_kind == "points", contract.point_normals, contract.query_kind
         if cfg.kind == "epio":
-            self.encoder = EPIOEncoder(cfg) if cfg.inputs == "views" else EPIOPointEncoder(cfg)
-            self.decoder = CanonicalDecoder(cfg) if cfg.decoder.kind == "canonical" else EquivariantDecoder(cfg)
+            self.encoder = EPIOPointEncoder(cfg, normals=normals) if points else EPIOEncoder(cfg)
+            if cfg.decoder.kind == "canonical":
+                self.decoder = CanonicalDecoder(cfg, query_kind=query_kind)
+            else:
+                self.decoder = EquivariantDecoder(cfg)
         else:
-            self.encoder = DefineEncoder(cfg) if cfg.inputs == "views" else DefinePointEncoder(cfg)
-            self.decoder = DefineDecoder(cfg)
-        self.head = (head_factory or DepthHead)(self.decoder.width)
+            self.encoder = DefinePointEncoder(cfg, normals=normals) if points else DefineEncoder(cfg)
+            self.decoder = DefineDecoder(cfg, query_kind=query_kind)
+        self.head = contract.head(self.decoder.width)
 
     def encode(self, inputs: Views | PointCloud) -> Encoded:
-        if self.cfg.inputs == "points":
-            if not isinstance(inputs, PointCloud):
-                raise TypeError(f"model inputs: configured for point clouds (inputs: points), got {type(inputs).__name__}")
+        expected = self.contract.inputs
+        if not isinstance(inputs, expected):
+            raise TypeError(f"model inputs: the task declares {expected.__name__}, got {type(inputs).__name__}")
+        if isinstance(inputs, PointCloud):
             return self.encoder(inputs.points, inputs.normals)
-        if not isinstance(inputs, Views):
-            raise TypeError(f"model inputs: configured for posed views (inputs: views), got {type(inputs).__name__}")
         return self.encoder(inputs.images, inputs.intrinsics, inputs.cam_from_world)
 
     def decode(self, encoded: Encoded, queries) -> ModelOutput:
         if isinstance(queries, ImageQueries):
-            if self.cfg.decoder.query != "image":
-                raise TypeError(f"ImageQueries need decoder.query: image, got {self.cfg.decoder.query!r}")
-            queries = FeatureQueries(image_query_features(self.encoder.backbone, queries.images, pool=self.cfg.decoder.query_pool))
+            if self.contract.queries is not ImageQueries:
+                raise TypeError(f"model queries: the task declares {self.contract.queries.__name__}, got ImageQueries")
+            features = image_query_features(self.encoder.backbone, queries.images, pool=self.cfg.decoder.query_pool)
+            queries = FeatureQueries(features)
         if queries.batch_size != encoded.latents.shape[0]:
             raise ValueError(f"queries: batch {queries.batch_size} does not match the inputs' batch {encoded.latents.shape[0]}")
         features, frame = self.decoder(encoded, queries)
@@ -72,8 +72,9 @@ class PerceiverIO(nn.Module):
         return self.decode(self.encode(inputs), queries)
 
 
-def build_model(cfg: ModelConfig, *, head_factory: Callable[[int], nn.Module] | None = None) -> PerceiverIO:
-    return PerceiverIO(cfg, head_factory=head_factory)
+def build_model(cfg: ModelConfig, contract: ModelContract) -> PerceiverIO:
+    """The model of ``cfg`` for a task's ``contract`` (``task.model_contract()``)."""
+    return PerceiverIO(cfg, contract)
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -10,8 +10,9 @@ from pathlib import Path
 from equiperceiver.config import ConfigError, from_dict, load_yaml, merge, parse_overrides
 from equiperceiver.model.config import ModelConfig
 
-CONFIG_ROOT = Path(__file__).resolve().parents[2] / "configs"
-PRESET_DIRS = [CONFIG_ROOT / "model", CONFIG_ROOT / "model" / "ablations"]
+from equiperceiver.resources import CONFIGS_DIR
+
+PRESET_DIRS = [CONFIGS_DIR / "model", CONFIGS_DIR / "model" / "ablations"]
 
 
 def available_presets() -> list[str]:

@@ -1,74 +1,109 @@
-"""What a task plugin provides. A task is composition: data, queries, head, loss, metrics, exports."""
+"""What a task plugin provides: a :class:`TaskSpec` naming a :class:`Task` class and its typed config.
+
+A task writes at most five methods (``build_dataset``, ``head_factory``, ``training_loss``, ``predict``,
+``metrics``) and declares its model contract once with the class attributes ``inputs`` and
+``queries`` (plus ``head_factory``); everything else has a default here.
+"""
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal, Protocol, runtime_checkable
+from typing import Any, Callable, ClassVar, Literal
 
 import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from equiperceiver.containers import RayQueries, Views
+from equiperceiver.metrics.averages import mean_metrics
+from equiperceiver.model.contract import ModelContract
 
-@runtime_checkable
-class Task(Protocol):
-    """The object a :class:`TaskSpec` builds from its config. The run loop only calls these.
+#: the methods every task writes (abstract in :class:`Task`)
+REQUIRED_METHODS = ("build_dataset", "head_factory", "training_loss", "predict", "metrics")
+#: the methods the run loop also calls, with defaults in :class:`Task`
+DEFAULT_METHODS = ("collate", "train_statistics", "reference_metrics", "export", "aggregate_metrics",
+                   "apply_world_change", "model_contract")
+
+
+class Task(ABC):
+    """The object a :class:`TaskSpec` builds from its config; the run loop only calls these methods.
 
     ``batch`` is whatever :meth:`collate` returns (image tasks carry their input views as
-    ``batch["views"]``, a batched :class:`~equiperceiver.data.Views`); the task itself moves inputs and
-    queries to another world frame in :meth:`predict`.
-
-    Optional members the run loop uses when present:
-
-    * ``apply_world_change(prediction, g) -> prediction`` (required for ``output_kind = "equivariant"``):
-      the prediction as it must read after the world frame changes by ``g (4, 4)``;
-    * ``aggregate_metrics(rows) -> dict``: how per-image metrics become one number each (default:
-      the mean; e.g. a pose task adds medians).
+    ``batch["views"]``, a batched :class:`~equiperceiver.containers.Views`); the task itself moves inputs
+    and queries to another world frame in :meth:`predict`.
     """
 
-    #: how the task's main outputs respond to a world-frame change ``g``: ``"invariant"`` (depth,
-    #: occupancy: unchanged) or ``"equivariant"`` (poses: move with ``g``).
-    output_kind: Literal["invariant", "equivariant"]
-    #: keys of :meth:`predict`'s result that must not change under a world-frame change
-    invariant_outputs: tuple[str, ...]
-    #: for equivariant tasks: keys that move with ``g``, mapped by ``apply_world_change(prediction, g)``
+    #: the model contract: the input container the task feeds the model (``Views`` or ``PointCloud``)
+    inputs: ClassVar[type] = Views
+    #: ... and its query container (``RayQueries``, ``PointQueries`` or ``ImageQueries``); the head is
+    #: :meth:`head_factory`
+    queries: ClassVar[type] = RayQueries
+    #: point-cloud inputs only: the clouds carry normals (sizes the model's point tokens)
+    point_normals: bool = False
+    #: keys of :meth:`predict`'s result that must not change under a world-frame change (depth, occupancy)
+    invariant_outputs: tuple[str, ...] = ()
+    #: keys that move with a world-frame change ``g`` (poses), mapped by :meth:`apply_world_change`
     equivariant_outputs: tuple[str, ...] = ()
+    #: metric columns of the printed summaries (default: the first six metric names)
+    summary_metrics: tuple[str, ...] = ()
 
+    # --- what a task writes ---------------------------------------------------------------------
+    @abstractmethod
     def build_dataset(self, split: Literal["train", "eval"], source: str | None = None) -> Dataset:
         """``source`` overrides the configured data (``equiperceiver eval --data``)."""
-        ...
 
-    def collate(self, samples: list) -> dict: ...
-
+    @abstractmethod
     def head_factory(self, width: int) -> nn.Module:
         """The head on the decoder features ``(B, Q, width)``."""
-        ...
 
+    @abstractmethod
     def training_loss(self, model: nn.Module, batch: dict, *, step: int) -> tuple[torch.Tensor, dict[str, float]]:
         """Build the step's queries and targets (augmentations included), run the model, return the loss."""
-        ...
 
+    @abstractmethod
     def predict(self, model: nn.Module, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Evaluation forward pass. With ``new_from_old (4, 4)`` every input and query camera is first
         moved to that world frame; returned predictions are in the task's own output convention."""
-        ...
 
+    @abstractmethod
     def metrics(self, prediction: dict, batch: dict) -> list[dict[str, float]]:
-        """Per-image metrics (one dict per image; the run averages them)."""
-        ...
+        """Per-image metrics (one dict per image; :meth:`aggregate_metrics` makes one number each)."""
 
-    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict[str, float]]:
-        """Metrics of a trivial reference predictor (e.g. constant depth), to show learning happened."""
-        ...
+    # --- defaults -------------------------------------------------------------------------------
+    def model_contract(self) -> ModelContract:
+        """What the model is built for: ``inputs``, ``queries``, ``head_factory`` and ``point_normals``."""
+        return ModelContract(inputs=self.inputs, queries=self.queries, head=self.head_factory, point_normals=self.point_normals)
+
+    def collate(self, samples: list) -> dict:
+        """Stack samples; :class:`Views` values become batched views (``collate_views``)."""
+        from equiperceiver.data.collate import collate_views
+
+        return collate_views(samples)
 
     def train_statistics(self, dataset: Dataset) -> dict[str, float]:
-        """Statistics of the training data a reference predictor needs (e.g. the median depth)."""
-        ...
+        """Statistics of the training data a reference predictor needs (e.g. the median depth); none by default."""
+        return {}
+
+    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict[str, float]]:
+        """Metrics of a trivial reference predictor (e.g. constant depth), to show learning happened; none by default."""
+        return []
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
-        """Write what a person wants to look at (PNG previews, meshes); return the paths."""
-        ...
+        """Write what a person wants to look at (PNG previews, meshes); return the paths. Nothing by default."""
+        return []
+
+    def aggregate_metrics(self, rows: list[dict[str, float]]) -> dict[str, float]:
+        """Per-image metrics -> one number each: the mean (NaN skipped) by default; e.g. a pose task adds medians."""
+        return mean_metrics(rows)
+
+    def apply_world_change(self, prediction: dict, g: torch.Tensor) -> dict:
+        """The prediction as it must read after the world frame changes by ``g (4, 4)``: needed (and
+        checked at discovery) when ``equivariant_outputs`` is not empty."""
+        if self.equivariant_outputs:
+            raise NotImplementedError(f"{type(self).__name__}: equivariant_outputs {self.equivariant_outputs} need apply_world_change")
+        return prediction
 
 
 @dataclass(frozen=True)
@@ -85,3 +120,15 @@ class TaskSpec:
     build: Callable[[Any], Task]
     default_config: Path | None = None
     source: str = field(default="", compare=False)  # where it was found (folder path or entry point)
+
+
+def missing_members(cls: type) -> list[str]:
+    """What task class ``cls`` lacks, by name: abstract methods it did not write (a :class:`Task`
+    subclass) or, for a class that does not derive from :class:`Task`, every method the run loop calls
+    that it does not have; plus ``apply_world_change`` when it declares ``equivariant_outputs``."""
+    if isinstance(cls, type) and issubclass(cls, Task):
+        missing = [m for m in REQUIRED_METHODS if m in getattr(cls, "__abstractmethods__", ())]
+        if getattr(cls, "equivariant_outputs", ()) and cls.apply_world_change is Task.apply_world_change:
+            missing.append("apply_world_change")
+        return missing
+    return [m for m in REQUIRED_METHODS + DEFAULT_METHODS if not callable(getattr(cls, m, None))]

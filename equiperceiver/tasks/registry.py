@@ -2,24 +2,28 @@
 
 A folder task is a directory with ``task.py`` (or ``__init__.py``) defining ``TASK`` (a
 :class:`TaskSpec`); it is imported as a package of its own (relative imports work) under the module
-name ``equiperceiver_task_<folder>``: no ``sys.path`` changes. An entry point names a ``TaskSpec``
+name ``equiperceiver_task_<folder>_<hash of its path>`` (two folders of one name stay distinct): no
+``sys.path`` changes. Every plugin is validated when it loads: a task class that lacks a method the run
+loop calls is rejected with the names of what is missing. An entry point names a ``TaskSpec``
 object (``my_pkg.task:TASK``) or a function returning one. A plugin that fails to import or is
 malformed yields a :class:`TaskLoadError` naming the plugin and the cause; the others still load.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 import importlib.util
+import inspect
 import sys
+import typing
 import warnings
 from pathlib import Path
 
-from equiperceiver.tasks.interface import TaskSpec
+from equiperceiver.resources import BUILTIN_TASKS_DIR
+from equiperceiver.tasks.interface import TaskSpec, missing_members
 
 ENTRY_POINT_GROUP = "equiperceiver.tasks"
-#: built-in tasks shipped with a source checkout (``<repo>/tasks``)
-BUILTIN_TASKS_DIR = Path(__file__).resolve().parents[2] / "tasks"
 
 
 class TaskLoadError(RuntimeError):
@@ -44,7 +48,39 @@ def _check_spec(obj, plugin: str) -> TaskSpec:
             raise TaskLoadError(plugin, f"TaskSpec.{name} must be a non-empty string")
     if not callable(obj.build):
         raise TaskLoadError(plugin, "TaskSpec.build must be callable")
+    task_class = _built_class(obj.build)
+    if task_class is not None:
+        check_task_class(task_class, plugin)
     return obj
+
+
+def _built_class(build) -> type | None:
+    """The class ``build`` makes: ``build`` itself when it is a class, else its return annotation (if a class)."""
+    if inspect.isclass(build):
+        return build
+    try:
+        hint = typing.get_type_hints(build).get("return")
+    except Exception:  # noqa: BLE001 - unresolvable annotations: the task is checked when it is built
+        return None
+    return hint if inspect.isclass(hint) else None
+
+
+def check_task_class(cls: type, plugin: str) -> None:
+    """Raise :class:`TaskLoadError` naming ``plugin``, the class and every missing member."""
+    missing = missing_members(cls)
+    if missing:
+        raise TaskLoadError(plugin, f"task class {cls.__name__} does not implement {', '.join(missing)} "
+                                    "(see equiperceiver.tasks.Task)")
+    try:
+        if inspect.isclass(cls) and hasattr(cls, "inputs") and hasattr(cls, "queries"):
+            from equiperceiver.model.contract import INPUT_KINDS, QUERY_KINDS
+
+            if cls.inputs not in INPUT_KINDS or cls.queries not in QUERY_KINDS:
+                raise ValueError(f"inputs {cls.inputs!r} / queries {cls.queries!r}: expected a model input "
+                                 f"({', '.join(t.__name__ for t in INPUT_KINDS)}) and a query type "
+                                 f"({', '.join(t.__name__ for t in QUERY_KINDS)})")
+    except ValueError as err:
+        raise TaskLoadError(plugin, f"task class {cls.__name__}: {err}") from None
 
 
 def load_task_folder(path: str | Path) -> TaskSpec:
@@ -57,7 +93,8 @@ def load_task_folder(path: str | Path) -> TaskSpec:
     init = folder / "__init__.py"
     if not entry.is_file() and not init.is_file():
         raise TaskLoadError(plugin, "no task.py or __init__.py in the folder")
-    package = f"equiperceiver_task_{folder.name}"
+    # the path's hash keeps two folders of one name apart (each its own module, its own TASK)
+    package = f"equiperceiver_task_{folder.name}_{hashlib.sha1(str(folder).encode()).hexdigest()[:10]}"
     try:
         if package not in sys.modules:
             spec = importlib.util.spec_from_file_location(

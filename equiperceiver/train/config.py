@@ -107,11 +107,16 @@ class RunConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     task: dict[str, Any] = field(default_factory=dict)
 
-    def model_config(self) -> ModelConfig:
+    def model_config(self, contract=None) -> ModelConfig:
+        """The typed model config; keys a task's contract replaced (``inputs``, ``decoder.query``,
+        ``points.normals``, in older run folders) are dropped, and checked against ``contract`` when given."""
+        from equiperceiver.model.contract import drop_legacy_model_keys
+
         data = dict(self.model)
         preset = data.pop("preset", "epio")
         try:
-            cfg = from_dict(ModelConfig, merge(model_config_dict(preset), data), path="model")
+            merged = drop_legacy_model_keys(merge(model_config_dict(preset), data), contract)
+            cfg = from_dict(ModelConfig, merged, path="model")
         except ConfigError:
             raise
         except ValueError as err:

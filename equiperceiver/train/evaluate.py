@@ -2,26 +2,15 @@
 
 from __future__ import annotations
 
-from collections import defaultdict
 from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
 from equiperceiver.geometry.se3 import random_se3
+from equiperceiver.metrics.averages import mean_metrics  # noqa: F401 - re-exported for callers
 from equiperceiver.train.config import EvalConfig
 from equiperceiver.train.loop import move_to
-
-
-def mean_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
-    """Average per-image metric dicts (NaN rows, e.g. images without valid GT, are skipped per key)."""
-    sums, counts = defaultdict(float), defaultdict(int)
-    for row in rows:
-        for k, v in row.items():
-            if v == v:  # not NaN
-                sums[k] += float(v)
-                counts[k] += 1
-    return {k: sums[k] / counts[k] for k in sums}
 
 
 def random_frames(cfg: EvalConfig, dtype=torch.float64) -> list[torch.Tensor]:
@@ -38,7 +27,7 @@ def evaluate(task, model, dataset, *, cfg: EvalConfig, device: torch.device, tra
     per-frame means are kept under ``random_se3_per_frame``.
     """
     model.eval()
-    aggregate = getattr(task, "aggregate_metrics", None) or mean_metrics  # optional Task hook (e.g. medians)
+    aggregate = task.aggregate_metrics
     frames = random_frames(cfg)
     rows = {"dataset": [], "reference": []}
     per_frame = [[] for _ in frames]

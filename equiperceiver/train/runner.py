@@ -24,14 +24,15 @@ import yaml
 
 from equiperceiver.config import from_dict, to_dict
 from equiperceiver.data.files import write_json_atomic, write_text_atomic
-from equiperceiver.model import build_model, count_parameters
-from equiperceiver.tasks import TaskSpec, load_task
+from equiperceiver.model import count_parameters
+from equiperceiver.tasks import load_task
 from equiperceiver.train.checkpoint import load_weights
 from equiperceiver.train.config import RunConfig, load_run_config, resolved_dict
 from equiperceiver.train.distributed import init_distributed, shutdown_distributed
 from equiperceiver.train.evaluate import evaluate
 from equiperceiver.train.loop import train
 from equiperceiver.train.threads import apply_threads
+from equiperceiver.train.trained import build_task_and_model
 
 
 def choose_device(name: str, *, key: str = "train.device") -> torch.device:
@@ -61,9 +62,11 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def format_summary(name: str, model_kind: str, metrics: dict, *, steps: int, seconds: float) -> str:
-    keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1"]
-    keys = [k for k in keys if k in metrics["dataset"]] or sorted(metrics["dataset"])[:6]
+def format_summary(name: str, model_kind: str, metrics: dict, *, steps: int, seconds: float,
+                   columns: tuple[str, ...] = ()) -> str:
+    """The printed summary: ``columns`` (the task's ``summary_metrics``) of the dataset, random-frame and
+    reference rows; without any of them present, the first six metric names."""
+    keys = [k for k in columns if k in metrics["dataset"]] or sorted(metrics["dataset"])[:6]
     lines = [f"task {name}, model {model_kind}: {steps} steps in {seconds / 60:.1f} min, {metrics['num_images']} eval images"]
     widths = [max(11, len(k) + 2) for k in keys]
     head = f"  {'':<28}" + "".join(f"{k:>{w}}" for k, w in zip(keys, widths))
@@ -72,14 +75,6 @@ def format_summary(name: str, model_kind: str, metrics: dict, *, steps: int, sec
         row = metrics.get(section, {})
         lines.append(f"  {label:<28}" + "".join(f"{row.get(k, float('nan')):>{w}.4f}" for k, w in zip(keys, widths)))
     return "\n".join(lines)
-
-
-def build_task_and_model(spec: TaskSpec, run_cfg: RunConfig):
-    task_cfg = from_dict(spec.config_class, run_cfg.task, path="task")
-    model_cfg = run_cfg.model_config()
-    task = spec.build(task_cfg)
-    model = build_model(model_cfg, head_factory=task.head_factory)
-    return task, task_cfg, model, model_cfg
 
 
 RUN_ARTEFACTS = ("config.yaml", "metrics.json", "summary.txt", "checkpoint", "checkpoint.tmp", "checkpoint.old",
@@ -154,7 +149,8 @@ def run_task(
     threads = apply_threads(run_cfg.train.threads)
     dist_info = init_distributed(device)
     seed_everything(run_cfg.train.seed)
-    task, task_cfg, model, model_cfg = build_task_and_model(spec, run_cfg)
+    built = build_task_and_model(spec, run_cfg)
+    task, task_cfg, model, model_cfg = built.task, built.task_config, built.model, built.model_config
     model.to(device)
     if out_dir is None:
         out = Path(str(out).replace("{kind}", model_cfg.kind))
@@ -207,7 +203,8 @@ def run_task(
         metrics.update({"task": spec.name, "model": model_cfg.kind, "steps": result.step, "train_seconds": result.seconds,
                         "interrupted": result.interrupted, "final_loss": result.last_loss})
         write_json_atomic(out / "metrics.json", metrics)
-        summary = format_summary(spec.name, model_cfg.kind, metrics, steps=result.step, seconds=result.seconds)
+        summary = format_summary(spec.name, model_cfg.kind, metrics, steps=result.step, seconds=result.seconds,
+                                 columns=task.summary_metrics)
         write_text_atomic(out / "summary.txt", summary + "\n")
         if writer is not None:
             for section in ("dataset", "random_se3", "reference"):
@@ -235,16 +232,23 @@ def evaluate_run(task, model, run_cfg: RunConfig, stats: dict, *, device, out: P
 
 def evaluate_checkpoint(path: str | Path, *, source: str | None = None, out_dir: str | Path | None = None,
                         overrides: list[str] | None = None, progress: bool = True, task: str | Path | None = None) -> dict:
-    """Re-evaluate a saved checkpoint (run folder or checkpoint folder), optionally on another data source.
+    """Re-evaluate a saved checkpoint (run folder, checkpoint folder or ``pretrained:NAME``), optionally on
+    another data source: :func:`~equiperceiver.train.trained.load_trained` then :func:`evaluate_trained`.
 
-    The task is the checkpoint's registered task, or the folder ``task`` the user names (see
-    :func:`~equiperceiver.train.trained.load_trained`). Fails with a DataError naming the data when no
-    evaluation image has valid ground truth (the metrics would be empty)."""
-    from equiperceiver.data.errors import DataError
-    from equiperceiver.data.files import check_writable_dir
+    The task is the checkpoint's registered task, or the folder ``task`` the user names."""
     from equiperceiver.train.trained import load_trained
 
-    trained = load_trained(path, task=task, overrides=overrides)
+    return evaluate_trained(load_trained(path, task=task, overrides=overrides), source=source, out_dir=out_dir,
+                            progress=progress)
+
+
+def evaluate_trained(trained, *, source: str | None = None, out_dir: str | Path | None = None, progress: bool = True) -> dict:
+    """Evaluate a loaded :class:`~equiperceiver.train.trained.Trained` and write ``metrics.json`` to ``out_dir``
+    (default beside the checkpoint: ``RUN/eval``). Fails with a DataError naming the data when no evaluation
+    image has valid ground truth (the metrics would be empty)."""
+    from equiperceiver.data.errors import DataError
+    from equiperceiver.data.files import check_writable_dir
+
     device = choose_device(trained.run.train.device)
     model = trained.model.to(device)
     out = Path(out_dir) if out_dir is not None else trained.path.parent / "eval"

@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import torch
 
-from equiperceiver.containers import Views
-from equiperceiver.data.collate import collate_views
 from equiperceiver.model import DepthHead
 from equiperceiver.tasks import TaskSpec
 from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
 from equiperceiver.tasks.toolkit.depth_task import (
-    DepthTaskEvaluation,
+    DepthEvaluation,
+    DepthTask,
     two_part_log_l1,
     sample_depth_rays,
     stack_depth_rays,
@@ -29,19 +28,17 @@ from equiperceiver.tasks.toolkit.seeding import keyed_generator
 from .config import NovelViewDepthConfig
 
 
-class NovelViewDepthTask(DepthTaskEvaluation):
-    output_kind = "invariant"
-    invariant_outputs = ("depth",)
+class NovelViewDepthTask(DepthTask):
+    """Depth of the query camera (``batch["target"]``, never an input), scored there."""
 
     def __init__(self, cfg: NovelViewDepthConfig):
+        super().__init__(DepthEvaluation(min_depth=cfg.min_depth, max_depth=cfg.max_depth, stride=cfg.eval_stride,
+                                         target="target"))
         self.cfg = cfg
 
     def build_dataset(self, split: str, source: str | None = None):
         base = camera_sets(self.cfg.data, split, source)
         return InputsAndTarget(base, self.cfg.num_inputs)
-
-    def collate(self, samples: list[dict]) -> dict:
-        return collate_views(samples)
 
     def head_factory(self, width: int):
         return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
@@ -71,11 +68,6 @@ class NovelViewDepthTask(DepthTaskEvaluation):
         is_target[:, : cfg.target_queries] = True
         loss, loss_target, loss_inputs = two_part_log_l1(range_pred, rays, is_target, secondary_weight=cfg.input_weight, **kw)
         return loss, {"loss_target": float(loss_target.detach().mean()), "loss_inputs": float(loss_inputs.detach().mean())}
-
-    # --- evaluation -----------------------------------------------------------------------------
-    def depth_target(self, item: dict) -> Views:
-        """The views whose depth is predicted and scored: the query camera (never an input)."""
-        return item["target"]
 
 
 TASK = TaskSpec(

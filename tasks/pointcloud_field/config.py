@@ -24,7 +24,7 @@ class ShapeData:
 class PointcloudFieldConfig:
     data: ShapeData = field(default_factory=ShapeData)
     cloud_points: int = 512  # input points sampled on the surface
-    normals: bool = True  # give the model the points' normals (set model.points.normals to match)
+    normals: bool = True  # give the model the points' normals (the model's point tokens follow)
     noise: float = 0.005  # std (metres) of Gaussian noise on the input points
     query_pool: int = 8192  # training queries precomputed per shape (half uniform in the box, half near the surface)
     train_queries: int = 1024  # drawn from the pool per sample and step

@@ -3,9 +3,7 @@
 # `model=define` gives the non-equivariant baseline (Fourier features of absolute coordinates).
 model:
   preset: epio
-  inputs: points
-  points: {normals: true, radial_scalars: 8, radial_max: 1.0}
-  decoder: {query: points}
+  points: {radial_scalars: 8, radial_max: 1.0}
   max_tokens: 0
   # the paper's layer norm on the point tokens (measured with it; rms conditions the untrained smoke frame worse)
   token_norm: layer

@@ -23,7 +23,7 @@ from equiperceiver.data.depth_preview import colorize_depth
 from equiperceiver.geometry.fields import grid_points, marching_cubes
 from equiperceiver.metrics.surface import chamfer_l1, occupancy_iou, sample_surface
 from equiperceiver.containers import PointQueries
-from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks import Task, TaskSpec
 from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import PointcloudFieldConfig
@@ -60,12 +60,14 @@ class _ShapeDataset(torch.utils.data.Dataset):
         return item
 
 
-class PointcloudFieldTask:
-    output_kind = "invariant"
+class PointcloudFieldTask(Task):
+    inputs = PointCloud
+    queries = PointQueries
     invariant_outputs = ("logits",)
 
     def __init__(self, cfg: PointcloudFieldConfig):
         self.cfg = cfg
+        self.point_normals = cfg.normals
 
     def build_dataset(self, split: str, source: str | None = None):
         if source is not None:

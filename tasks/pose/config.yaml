@@ -1,9 +1,9 @@
 # Default run of tasks/pose: EPIO (CPU preset) on generated rooms: 2 posed views + 1 image of unknown
 # pose -> its world_from_cam; about 5 minutes on 2 cores. The query is the image's pooled backbone
-# features (decoder.query: image), so it carries no pose. `model=define task.jitter=true`: DeFiNe + CCJ.
+# features (the task's queries are ImageQueries), so it carries no pose. `model=define task.jitter=true`: DeFiNe + CCJ.
 model:
   preset: epio
-  decoder: {query: image, query_pool: 4}
+  decoder: {query_pool: 4}
 train:
   steps: 800
   batch_size: 8

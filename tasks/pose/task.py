@@ -16,13 +16,12 @@ import numpy as np
 import torch
 
 from equiperceiver.containers import Views
-from equiperceiver.data.collate import collate_views
 from equiperceiver.data.files import write_png_atomic
 from equiperceiver.geometry.se3 import make_se3
 from equiperceiver.metrics import pose_errors, summarize_pose_errors
 from equiperceiver.containers import ImageQueries
 from equiperceiver.model import PoseHead, pose_from_output
-from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks import Task, TaskSpec
 from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
 from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
 from equiperceiver.tasks.toolkit.seeding import keyed_generator
@@ -39,9 +38,8 @@ def mean_camera(world_from_cam: torch.Tensor) -> torch.Tensor:
     return make_se3(u @ torch.diag_embed(d) @ vh, world_from_cam[..., :3, 3].mean(dim=1))
 
 
-class PoseTask:
-    output_kind = "equivariant"
-    invariant_outputs = ()
+class PoseTask(Task):
+    queries = ImageQueries  # the unposed image's pooled backbone features: no ray, no pose
     equivariant_outputs = ("world_from_cam",)
 
     def __init__(self, cfg: PoseConfig):
@@ -50,9 +48,6 @@ class PoseTask:
     def build_dataset(self, split: str, source: str | None = None):
         base = camera_sets(self.cfg.data, split, source)
         return InputsAndTarget(base, self.cfg.num_inputs, depth=False)
-
-    def collate(self, samples: list[dict]) -> dict:
-        return collate_views(samples)
 
     def head_factory(self, width: int):
         return PoseHead(width)
@@ -96,9 +91,6 @@ class PoseTask:
 
     def aggregate_metrics(self, rows: list[dict]) -> dict:
         return summarize_pose_errors(rows)
-
-    def train_statistics(self, dataset) -> dict:
-        return {}
 
     def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
         """The mean input camera as the guess (the unposed image's camera sees the same scene part)."""

@@ -10,14 +10,14 @@ import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.data.augment import augment_batch
-from equiperceiver.data.collate import collate_views
 from equiperceiver.geometry.depth_maps import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
 from equiperceiver.tasks import TaskSpec
 from equiperceiver.tasks.toolkit.camera_sets import camera_sets
 from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
 from equiperceiver.tasks.toolkit.depth_task import (
-    DepthTaskEvaluation,
+    DepthEvaluation,
+    DepthTask,
     laplace_scale_nll,
     two_part_log_l1,
     sample_depth_rays,
@@ -201,14 +201,14 @@ def augment_training_views(views: Views, cfg: StereoDepthConfig, step: int, indi
     return dataclasses.replace(views, images=augment_batch(views.images, cfg.augment, gens))
 
 
-class StereoDepthTask(DepthTaskEvaluation):
-    output_kind = "invariant"
-    @property
-    def invariant_outputs(self) -> tuple[str, ...]:
-        return ("depth", "confidence") if self.cfg.confidence else ("depth",)
+class StereoDepthTask(DepthTask):
+    """Depth of both input views, scored on the input views themselves (``DepthEvaluation(target="views")``)."""
 
     def __init__(self, cfg: StereoDepthConfig):
+        super().__init__(DepthEvaluation(min_depth=cfg.min_depth, max_depth=cfg.max_depth, stride=cfg.eval_stride,
+                                         target="views"))
         self.cfg = cfg
+        self.invariant_outputs = ("depth", "confidence") if cfg.confidence else ("depth",)
 
     # --- data -----------------------------------------------------------------------------------
     def build_dataset(self, split: str, source: str | None = None):
@@ -216,10 +216,6 @@ class StereoDepthTask(DepthTaskEvaluation):
             d = self.cfg.data
             return _PairDataset(_recording_pairs(source, (d.height, d.width), max_pairs=self.cfg.external_max_pairs))
         return _PairDataset(camera_sets(self.cfg.data, split, source))
-
-    def collate(self, samples: list[dict]) -> dict:
-        batch = collate_views(samples)
-        return batch
 
     def head_factory(self, width: int):
         return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth, confidence=self.cfg.confidence)
@@ -282,10 +278,6 @@ class StereoDepthTask(DepthTaskEvaluation):
         return {"colmap_scale": sparse.scale,
                 "sparse_agreement": {"views": agree, "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
                                      "min_spearman": MIN_SPEARMAN, "warnings": agreement_warnings(agree)}}
-
-    def depth_target(self, item: dict) -> Views:
-        """The views whose depth is predicted and scored: the input views themselves."""
-        return item["views"]
 
 
 TASK = TaskSpec(

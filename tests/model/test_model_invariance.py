@@ -7,7 +7,8 @@ import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.geometry import invert_se3, make_se3, random_rotation, random_se3
-from equiperceiver.model import build_model, queries_for_cameras
+from equiperceiver.containers import queries_for_cameras
+from equiperceiver.model import RAY_DEPTH, build_model
 from equiperceiver.model.presets import load_model_config
 from equiperceiver.testing import random_views_and_queries, world_frame_check
 
@@ -46,7 +47,7 @@ TOL = {torch.float32: 1e-4, torch.float64: 1e-8}
 
 def _check(cfg, dtype, trials=3, **views_kw):
     torch.manual_seed(0)
-    model = build_model(cfg).to(dtype)
+    model = build_model(cfg, RAY_DEPTH).to(dtype)
     gen = torch.Generator().manual_seed(1)
     v, q = random_views_and_queries(height=32, width=32, query_stride=4, dtype=dtype, generator=gen, **views_kw)
     return world_frame_check(model, v, q, trials=trials, generator=gen)
@@ -67,7 +68,7 @@ def test_negative_controls_change_under_world_frames(name, dtype):
 
 
 def test_canonical_frame_is_a_rotation(float64):
-    model = build_model(INVARIANT["epio"]).eval()
+    model = build_model(INVARIANT["epio"], RAY_DEPTH).eval()
     v, q = random_views_and_queries(height=32, width=32, query_stride=8)
     frame = model(v, q).frame
     assert torch.allclose(frame.transpose(1, 2) @ frame, torch.eye(3).expand_as(frame), atol=1e-8)
@@ -78,7 +79,7 @@ def test_canonical_frame_is_a_rotation(float64):
 def test_gradients_reach_every_parameter(name):
     cfg = {**INVARIANT, **BREAKING}[name]
     torch.manual_seed(0)
-    model = build_model(cfg).train()
+    model = build_model(cfg, RAY_DEPTH).train()
     v, q = random_views_and_queries(height=32, width=32, query_stride=4, generator=torch.Generator().manual_seed(0))
     model(v, q).prediction.log().mean().backward()
     dead = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().max() == 0]
@@ -92,7 +93,7 @@ def test_gradients_reach_every_parameter(name):
 def test_outputs_finite_for_extreme_valid_inputs(case):
     cfg = INVARIANT["epio_radial_basis"] if case == "huge_baseline_radial_basis" else INVARIANT["epio"]
     torch.manual_seed(0)
-    model = build_model(cfg).eval()
+    model = build_model(cfg, RAY_DEPTH).eval()
     gen = torch.Generator().manual_seed(0)
     if case.startswith(("large", "huge")):
         v, q = random_views_and_queries(height=32, width=32, query_stride=4, baseline=100.0 if case.startswith("large") else 1e4, generator=gen)
@@ -111,7 +112,7 @@ def test_outputs_finite_for_extreme_valid_inputs(case):
 
 
 def test_bad_inputs_raise_clear_errors():
-    model = build_model(INVARIANT["epio"]).eval()
+    model = build_model(INVARIANT["epio"], RAY_DEPTH).eval()
     v, q = random_views_and_queries(height=32, width=32, query_stride=8)
     with pytest.raises(ValueError, match=r"intrinsics: expected \(B, V, 3, 3\)"):
         model.encoder(v.images, v.intrinsics[:, :1], v.cam_from_world)

@@ -10,10 +10,12 @@ import torch
 
 from equiperceiver.containers import PointCloud
 from equiperceiver.geometry.se3 import random_se3
-from equiperceiver.model import FeatureQueries, ImageQueries, ModelConfig, PointQueries, build_model
-from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, PointInputConfig
+from equiperceiver.containers import FeatureQueries, ImageQueries, PointQueries, RayQueries, Views
+from equiperceiver.model import DepthHead, ModelConfig, ModelContract, build_model
+from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig
 from equiperceiver.testing import random_views_and_queries, world_frame_check
 
+_head = DepthHead
 SMALL = dict(num_latents=8, hidden_irreps="16x0e+8x1o+8x2e+8x4e+8x8e", num_self_attention=1, decoder=DecoderConfig(width=32))
 
 
@@ -27,27 +29,27 @@ def _cloud(gen, batch=2, n=96):
 def test_point_model_is_invariant(float64, normals):
     gen = torch.Generator().manual_seed(0)
     # without normals, radial bases give the tokens several type-1 channels (see PointInputConfig)
-    cfg = ModelConfig(inputs="points", points=PointInputConfig(normals=normals), decoder=DecoderConfig(width=32, query="points"),
-                      encoding=EncodingConfig(radial="power" if normals else "basis", num_radial=3),
-                      **{k: v for k, v in SMALL.items() if k != "decoder"})
+    cfg = ModelConfig(encoding=EncodingConfig(radial="power" if normals else "basis", num_radial=3), **SMALL)
+    contract = ModelContract(PointCloud, PointQueries, _head, point_normals=normals)
     cloud = _cloud(gen)
     if not normals:
         cloud = PointCloud(cloud.points)
     queries = PointQueries(torch.randn(2, 50, 3, generator=gen))
-    check = world_frame_check(build_model(cfg).double(), cloud, queries, translation_scale=3.0, generator=gen)
+    check = world_frame_check(build_model(cfg, contract).double(), cloud, queries, translation_scale=3.0, generator=gen)
     assert check["max_rel_change"] < 1e-9 and check["frame_error"] < 1e-9
-    control = world_frame_check(build_model(dataclasses.replace(cfg, kind="define")).double(), cloud, queries, generator=gen)
+    control = world_frame_check(build_model(dataclasses.replace(cfg, kind="define"), contract).double(), cloud, queries, generator=gen)
     assert control["max_rel_change"] > 1e-3
 
 
 def test_image_queries_are_invariant_features(float64):
     gen = torch.Generator().manual_seed(1)
-    cfg = ModelConfig(backbone=BackboneConfig(widths=(8, 8, 8, 8), norm="group"), decoder=DecoderConfig(width=32, query="image", query_pool=2),
+    cfg = ModelConfig(backbone=BackboneConfig(widths=(8, 8, 8, 8), norm="group"), decoder=DecoderConfig(width=32, query_pool=2),
                       **{k: v for k, v in SMALL.items() if k != "decoder"})
     views, _ = random_views_and_queries(batch=2, height=32, width=32, generator=gen)
     queries = ImageQueries(torch.rand(2, 3, 3, 32, 32, generator=gen))
     assert queries.with_world_change(torch.eye(4)) is queries
-    model = build_model(cfg).double()
+    contract = ModelContract(Views, ImageQueries, _head)
+    model = build_model(cfg, contract).double()
     check = world_frame_check(model, views, queries, generator=gen)
     assert check["max_rel_change"] < 1e-9 and check["frame_error"] < 1e-9
     # the query carries the image: another image gives another answer
@@ -55,21 +57,23 @@ def test_image_queries_are_invariant_features(float64):
         a = model.eval()(views, queries).prediction
         b = model(views, ImageQueries(torch.rand(2, 3, 3, 32, 32, generator=gen))).prediction
     assert (a - b).abs().max() > 1e-4
-    control = world_frame_check(build_model(dataclasses.replace(cfg, kind="define")).double(), views, queries, generator=gen)
+    control = world_frame_check(build_model(dataclasses.replace(cfg, kind="define"), contract).double(), views, queries, generator=gen)
     assert control["max_rel_change"] > 1e-3
 
 
 def test_query_and_input_types_are_checked():
-    with pytest.raises(ValueError, match="image queries use the image backbone"):
-        ModelConfig(inputs="points", decoder=DecoderConfig(query="image"))
+    with pytest.raises(ValueError, match="ImageQueries use the image backbone"):
+        ModelContract(PointCloud, ImageQueries, _head)
+    with pytest.raises(ValueError, match="only point-cloud inputs"):
+        ModelContract(Views, RayQueries, _head, point_normals=True)
     with pytest.raises(ValueError, match="equivariant decoder answers ray queries only"):
-        ModelConfig(decoder=DecoderConfig(kind="equivariant", query="points"))
-    model = build_model(ModelConfig(inputs="points", decoder=DecoderConfig(width=32, query="points"), **{k: v for k, v in SMALL.items() if k != "decoder"}))
+        build_model(ModelConfig(decoder=DecoderConfig(kind="equivariant")), ModelContract(PointCloud, PointQueries, _head))
+    model = build_model(ModelConfig(**SMALL), ModelContract(PointCloud, PointQueries, _head, point_normals=True))
     cloud = _cloud(torch.Generator().manual_seed(0))
     with pytest.raises(TypeError, match="expected PointQueries, got FeatureQueries"):
         model(cloud, FeatureQueries(torch.zeros(2, 4, 8)))
     views, rays = random_views_and_queries(height=32, width=32)
-    with pytest.raises(TypeError, match="configured for point clouds"):
+    with pytest.raises(TypeError, match="the task declares PointCloud, got Views"):
         model(views, rays)
     with pytest.raises(ValueError, match="batch 1 does not match"):
         model(cloud, PointQueries(torch.zeros(1, 4, 3)))

@@ -11,14 +11,14 @@ import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.geometry.se3 import invert_se3, make_se3, random_se3
-from equiperceiver.model import build_model
+from equiperceiver.model import RAY_DEPTH, build_model
 from equiperceiver.model.presets import load_model_config
 from equiperceiver.testing import random_views_and_queries
 
 
 def _model(mode: str):
     torch.manual_seed(0)
-    return build_model(load_model_config("epio_small", [f"token_norm={mode}"])).eval()
+    return build_model(load_model_config("epio_small", [f"token_norm={mode}"]), RAY_DEPTH).eval()
 
 
 def _with_offsets(views: Views, half_baseline: float) -> Views:

@@ -13,9 +13,9 @@ from equiperceiver.config import from_dict
 from equiperceiver.geometry.fields import grid_points, marching_cubes
 from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.metrics.surface import chamfer_l1, occupancy_iou, sample_surface
-from equiperceiver.model import build_model
 from equiperceiver.tasks import load_task
 from equiperceiver.train.config import load_run_config
+from equiperceiver.train.trained import build_task_and_model
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -23,9 +23,9 @@ ROOT = Path(__file__).resolve().parents[2]
 def _setup(kind):
     spec = load_task(ROOT / "tasks" / "pointcloud_field")
     run_cfg, _ = load_run_config(spec.default_config, preset="smoke")
-    task = spec.build(from_dict(spec.config_class, run_cfg.task, path="task"))
     torch.manual_seed(0)
-    model = build_model(dataclasses.replace(run_cfg.model_config(), kind=kind), head_factory=task.head_factory).double().eval()
+    built = build_task_and_model(spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind))
+    task, model = built.task, built.model.double().eval()
     dataset = task.build_dataset("eval")
     batch = task.collate([dataset[i] for i in range(2)])
     batch = {k: v.double() if torch.is_tensor(v) and v.is_floating_point() else v for k, v in batch.items()}

@@ -9,9 +9,10 @@ import torch
 from equiperceiver.config import from_dict
 from equiperceiver.geometry.se3 import make_se3, random_rotation, random_se3
 from equiperceiver.metrics import pose_errors, rotation_error_deg, summarize_pose_errors
-from equiperceiver.model import build_model, pose_from_output
+from equiperceiver.model import pose_from_output
 from equiperceiver.tasks import load_task
 from equiperceiver.train.config import load_run_config
+from equiperceiver.train.trained import build_task_and_model
 from equiperceiver.train.loop import move_to
 
 from pathlib import Path
@@ -35,9 +36,9 @@ def _float64(batch):
 def _setup(kind):
     spec = load_task(ROOT / "tasks" / "pose")
     run_cfg, _ = load_run_config(spec.default_config, preset="smoke")
-    task = spec.build(from_dict(spec.config_class, run_cfg.task, path="task"))
     torch.manual_seed(0)
-    model = build_model(dataclasses.replace(run_cfg.model_config(), kind=kind), head_factory=task.head_factory).double().eval()
+    built = build_task_and_model(spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind))
+    task, model = built.task, built.model.double().eval()
     dataset = task.build_dataset("eval")
     batch = _float64(move_to(task.collate([dataset[i] for i in range(2)]), torch.device("cpu")))
     return task, model, batch

@@ -11,9 +11,9 @@ import torch
 
 from equiperceiver.config import from_dict
 from equiperceiver.geometry.se3 import random_se3
-from equiperceiver.model import build_model
 from equiperceiver.tasks import discover_tasks
 from equiperceiver.train.config import load_run_config
+from equiperceiver.train.trained import build_task_and_model
 from equiperceiver.train.loop import move_to
 
 TASKS, ERRORS = discover_tasks()
@@ -26,10 +26,9 @@ def test_every_builtin_task_loads():
 def _setup(name, kind):
     spec = TASKS[name]
     run_cfg, _ = load_run_config(spec.default_config, preset="smoke")
-    task = spec.build(from_dict(spec.config_class, run_cfg.task, path="task"))
-    model_cfg = dataclasses.replace(run_cfg.model_config(), kind=kind)
     torch.manual_seed(0)
-    model = build_model(model_cfg, head_factory=task.head_factory).eval()
+    built = build_task_and_model(spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind))
+    task, model = built.task, built.model.eval()
     dataset = task.build_dataset("eval")
     batch = move_to(task.collate([dataset[i] for i in range(min(2, len(dataset)))]), torch.device("cpu"))
     return task, model, batch
@@ -37,7 +36,7 @@ def _setup(name, kind):
 
 def _change(task, pred_a, pred_b, g):
     keys = list(task.invariant_outputs)
-    if task.output_kind == "equivariant":
+    if task.equivariant_outputs:
         pred_a = task.apply_world_change(pred_a, g)
         keys = list(task.equivariant_outputs)
     worst = 0.0

@@ -1,6 +1,7 @@
 """What depth-predicting task plugins share (stereo depth, novel-view depth): training rays sampled
 from posed GT depth maps, dense depth prediction for query cameras, the log-L1 loss, per-image
-metrics, the constant-depth reference predictor and PNG previews.
+metrics, the constant-depth reference predictor and PNG previews; :class:`DepthEvaluation` bundles the
+evaluation half and :class:`DepthTask` is the task base built on it.
 
 The model predicts depth along each ray (range, invariant); tasks convert it to z-depth with the
 ray's ``z / range`` factor (:func:`~equiperceiver.geometry.depth_maps.z_per_range`).
@@ -21,7 +22,8 @@ from equiperceiver.geometry.depth_maps import lookup, sample_pixels, z_per_range
 from equiperceiver.metrics import depth_metrics
 from equiperceiver.metrics.depth_metrics import scale_and_sparsification
 from equiperceiver.model.heads import confidence_from_scale
-from equiperceiver.containers import RayQueries, queries_for_cameras
+from equiperceiver.tasks.interface import Task
+from equiperceiver.containers import RayQueries, Views, queries_for_cameras
 
 
 @dataclass
@@ -178,20 +180,30 @@ def write_depth_previews(images: torch.Tensor, gt: torch.Tensor, depth: torch.Te
     return paths
 
 
-class DepthTaskEvaluation:
-    """The evaluation half of a depth task, for tasks whose :meth:`predict` returns ``depth``, ``gt`` and
-    ``valid`` maps ``(B, V, h, w)``: per-image metrics, training statistics, the constant-depth
-    reference and previews. A task mixes it in and says which views hold the GT with
-    ``depth_target(item_or_batch) -> Views``; its ``cfg`` has ``min_depth``, ``max_depth``, ``eval_stride``.
-    The default :meth:`predict` decodes those cameras' pixels from the input views ``batch["views"]``."""
+@dataclass(frozen=True)
+class DepthEvaluation:
+    """The evaluation half of a depth task, stated explicitly: GT depth range ``[min_depth, max_depth]``
+    (metres), evaluation ``stride`` (every ``stride``-th pixel) and ``target``, the batch key of the
+    :class:`~equiperceiver.containers.Views` whose depth is predicted and scored (with depth and mask).
 
-    def depth_target(self, item_or_batch: dict):
-        raise NotImplementedError
+    :meth:`predict` decodes those cameras' pixels from the input views ``batch["views"]`` and returns
+    ``depth``, ``gt``, ``valid`` maps ``(B, V, h, w)``, the model's ``frame`` and, for a head with a
+    confidence channel, ``confidence``; the other methods are the per-image metrics, the training
+    statistics, the constant-depth reference and the previews."""
+
+    min_depth: float
+    max_depth: float
+    stride: int = 1
+    target: str = "views"
+
+    def target_views(self, item_or_batch: dict):
+        """The views holding the GT of a sample or batch: ``item_or_batch[target]``."""
+        return item_or_batch[self.target]
 
     def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
-        target = self.depth_target(batch)
+        target = self.target_views(batch)
         h, w = target.image_size
-        s = self.cfg.eval_stride
+        s = self.stride
         depth, pixels, frame, confidence = predict_depth_maps(model, batch["views"], target.intrinsics, target.cam_from_world,
                                                               h, w, stride=s, new_from_old=new_from_old)
         gt, valid = gt_at_pixels(target.depth, target.mask, pixels, h // s, w // s)
@@ -204,24 +216,55 @@ class DepthTaskEvaluation:
         """Per image: the depth metrics, ``pred_over_gt`` and, with a confidence map, the sparsification
         abs_rel of the most confident 25/50/75/100% of the pixels."""
         depth, gt, valid = prediction["depth"], prediction["gt"], prediction["valid"]
-        rows = per_image_depth_metrics(depth, gt, valid, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+        rows = per_image_depth_metrics(depth, gt, valid, min_depth=self.min_depth, max_depth=self.max_depth)
         confidence = prediction.get("confidence")
         num_views = depth.shape[1]
         for i, row in enumerate(rows):
             b, v = divmod(i, num_views)
             row.update(scale_and_sparsification(depth[b, v], gt[b, v], valid[b, v], None if confidence is None else confidence[b, v],
-                                                min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth))
+                                                min_depth=self.min_depth, max_depth=self.max_depth))
         return rows
 
     def train_statistics(self, dataset) -> dict:
-        return {"median_depth": median_training_depth(dataset, self.depth_target, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)}
+        """``{"median_depth": ...}`` of the training data's GT views (the constant reference's value)."""
+        return {"median_depth": median_training_depth(dataset, self.target_views, min_depth=self.min_depth, max_depth=self.max_depth)}
 
     def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
-        target = self.depth_target(batch)
+        target = self.target_views(batch)
         return constant_depth_metrics(target.depth, target.mask, train_statistics["median_depth"],
-                                      min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
+                                      min_depth=self.min_depth, max_depth=self.max_depth)
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
         """Per sample a PNG: one row per GT view; columns image | GT depth | predicted depth | abs. rel. error."""
-        return write_depth_previews(self.depth_target(batch).images, prediction["gt"], prediction["depth"], prediction["valid"], out_dir,
-                                    prefix=prefix, stride=self.cfg.eval_stride)
+        return write_depth_previews(self.target_views(batch).images, prediction["gt"], prediction["depth"], prediction["valid"],
+                                    out_dir, prefix=prefix, stride=self.stride)
+
+
+class DepthTask(Task):
+    """A :class:`~equiperceiver.tasks.Task` predicting depth of posed views along rays, evaluated by the
+    :class:`DepthEvaluation` it passes to ``__init__``: a depth task writes ``build_dataset``,
+    ``head_factory`` and ``training_loss``; prediction, metrics, reference and previews come from
+    ``self.evaluation``."""
+
+    inputs = Views
+    queries = RayQueries
+    invariant_outputs = ("depth",)
+    summary_metrics = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "abs_rel_median_scaled")
+
+    def __init__(self, evaluation: DepthEvaluation):
+        self.evaluation = evaluation
+
+    def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
+        return self.evaluation.predict(model, batch, new_from_old=new_from_old)
+
+    def metrics(self, prediction: dict, batch: dict) -> list[dict]:
+        return self.evaluation.metrics(prediction, batch)
+
+    def train_statistics(self, dataset) -> dict:
+        return self.evaluation.train_statistics(dataset)
+
+    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
+        return self.evaluation.reference_metrics(batch, train_statistics)
+
+    def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
+        return self.evaluation.export(prediction, batch, out_dir, prefix=prefix)
