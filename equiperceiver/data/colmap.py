@@ -26,6 +26,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from equiperceiver.geometry.camera_arrays import project, transform_points
 from equiperceiver.data.checks import check_intrinsics_matrix, check_pose
 from equiperceiver.data.errors import (
     DataError,
@@ -241,8 +242,8 @@ class ColmapScene:
         k_all = self.views.intrinsics.double().numpy()
         pose_all = self.views.cam_from_world.double().numpy()
         for v, (index, xy) in enumerate(self.observations):
-            points_cam = self.points_xyz[index] @ pose_all[v, :3, :3].T + pose_all[v, :3, 3]
-            proj = points_cam @ k_all[v].T
+            points_cam = transform_points(self.points_xyz[index], pose_all[v])
+            proj = project(points_cam, k_all[v])
             out.append(np.linalg.norm(proj[:, :2] / proj[:, 2:3] - xy, axis=1))
         return out
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from equiperceiver.geometry.camera_arrays import backproject, invert_pose, project, transform_points
+
 
 def _pixel_centres(h: int, w: int) -> np.ndarray:
     """``(H*W, 3)`` homogeneous pixel centres ``(u + 0.5, v + 0.5, 1)``."""
@@ -48,27 +50,25 @@ def agreeing_neighbours(depths: np.ndarray, intrinsics: np.ndarray, cam_from_wor
     valid = d_ref > 0
     pix = _pixel_centres(h, w)[valid]
     k_ref = intrinsics[reference].astype(np.float64)
-    rays = pix @ np.linalg.inv(k_ref).T
-    cam_ref = rays * d_ref[valid, None]
-    world_from_ref = np.linalg.inv(cam_from_world[reference].astype(np.float64))
+    cam_ref = backproject(pix, k_ref, d_ref[valid])
+    world_from_ref = invert_pose(cam_from_world[reference].astype(np.float64))
     count = np.zeros(h * w, dtype=np.int32)
     for n in neighbours:
         k_n = intrinsics[n].astype(np.float64)
         n_from_ref = cam_from_world[n].astype(np.float64) @ world_from_ref
-        cam_n = cam_ref @ n_from_ref[:3, :3].T + n_from_ref[:3, 3]
+        cam_n = transform_points(cam_ref, n_from_ref)
         z_n = cam_n[:, 2]
         front = z_n > 1e-9
-        proj = cam_n @ k_n.T
+        proj = project(cam_n, k_n)
         xn = np.where(front, proj[:, 0] / np.where(front, proj[:, 2], 1.0), -1.0)
         yn = np.where(front, proj[:, 1] / np.where(front, proj[:, 2], 1.0), -1.0)
         d_n = _bilinear_valid(depths[n], xn, yn)
         ok = d_n > 0
-        back_n = np.stack([xn, yn, np.ones_like(xn)], axis=1) @ np.linalg.inv(k_n).T * d_n[:, None]
-        ref_from_n = np.linalg.inv(n_from_ref)
-        back_ref = back_n @ ref_from_n[:3, :3].T + ref_from_n[:3, 3]
+        back_n = backproject(np.stack([xn, yn, np.ones_like(xn)], axis=1), k_n, d_n)
+        back_ref = transform_points(back_n, invert_pose(n_from_ref))
         z_back = back_ref[:, 2]
         ok &= z_back > 1e-9
-        proj_back = back_ref @ k_ref.T
+        proj_back = project(back_ref, k_ref)
         safe = np.where(ok, z_back, 1.0)
         err = np.hypot(proj_back[:, 0] / safe - pix[:, 0], proj_back[:, 1] / safe - pix[:, 1])
         agree = ok & (err < px_tolerance) & (np.abs(z_back - d_ref[valid]) < depth_tolerance * d_ref[valid])

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from equiperceiver.geometry.camera_arrays import backproject, invert_pose, transform_points
+
 
 def lift_views(images: np.ndarray, depths: np.ndarray, masks: np.ndarray, intrinsics: np.ndarray,
                cam_from_world: np.ndarray, *, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -24,9 +26,9 @@ def lift_views(images: np.ndarray, depths: np.ndarray, masks: np.ndarray, intrin
         v, u = np.nonzero(masks[i])
         z = depths[i, v, u].astype(np.float64)
         pix = np.stack([u + 0.5, v + 0.5, np.ones_like(z)], axis=1)
-        cam = pix @ np.linalg.inv(intrinsics[i].astype(np.float64)).T * z[:, None]
-        world_from_cam = np.linalg.inv(cam_from_world[i].astype(np.float64))
-        world = cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+        cam = backproject(pix, intrinsics[i].astype(np.float64), z)
+        world_from_cam = invert_pose(cam_from_world[i].astype(np.float64))
+        world = transform_points(cam, world_from_cam)
         direction = world_from_cam[:3, 3] - world
         points.append(world)
         colours.append(images[i, v, u].astype(np.float64))

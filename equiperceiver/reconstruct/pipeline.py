@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from equiperceiver.geometry.camera_arrays import camera_centres
 from equiperceiver.data.colmap import (
     PINHOLE_MODELS,
     SfmOptions,
@@ -156,7 +157,7 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
 
     # --- view selection -----------------------------------------------------------------------------
     stages.start("select")
-    centres = np.stack([-p[:3, :3].T @ p[:3, 3] for p in cam_from_world])
+    centres = camera_centres(cam_from_world)
     axes = np.stack([p[2, :3] for p in cam_from_world])  # optical axis = third row of R_cw
     partners = selection.select_partners(centres, axes, [o[0] for o in scene.observations], scene.points_xyz,
                                          num=opt.partners, theta0_deg=opt.selection_angle_deg, min_shared=opt.min_shared_points)

@@ -115,6 +115,7 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     import numpy as np
 
     from equiperceiver.data.colmap import load_colmap
+    from equiperceiver.geometry.camera_arrays import invert_pose
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.pairs import PairDataset, ViewsSource
     from equiperceiver.reconstruct.depth_files import colmap_depth_folder, read_colmap_depth, read_gt_depth
@@ -158,7 +159,7 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     depth_t = torch.from_numpy(depth)
     views = Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=torch.from_numpy(poses).float(),
                   depth=depth_t, mask=depth_t > 0, names=names)
-    world_from_cam = np.linalg.inv(poses)
+    world_from_cam = invert_pose(poses)
     partners = select_partners(world_from_cam[:, :3, 3], world_from_cam[:, :3, 2], [o[0] for o in scene.observations],
                                scene.points_xyz, num=1)
     pairs = partners.pairs()[:max_pairs]

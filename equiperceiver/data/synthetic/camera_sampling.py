@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from equiperceiver.geometry.camera_arrays import backproject, invert_pose, transform_points
 from equiperceiver.data.synthetic.render import Renderer
 
 
@@ -199,9 +200,8 @@ def _covisibility(a, b, k_small, cam_from_world_a, cam_from_world_b, depth_toler
     v, u = np.nonzero(a.mask)
     z = a.depth[v, u]
     pix = np.stack([u + 0.5, v + 0.5, np.ones_like(z)], axis=1)
-    points_a = (pix @ np.linalg.inv(k_small).T) * z[:, None]
-    b_from_a = cam_from_world_b @ np.linalg.inv(cam_from_world_a)
-    points_b = points_a @ b_from_a[:3, :3].T + b_from_a[:3, 3]
+    points_a = backproject(pix, k_small, z)
+    points_b = transform_points(points_a, cam_from_world_b @ invert_pose(cam_from_world_a))
     zb = points_b[:, 2]
     in_front = zb > 1e-6
     proj = points_b[in_front] @ k_small.T
