@@ -107,7 +107,7 @@ def main(argv=None) -> None:
     from equiperceiver.containers import RayQueries
 
     def random_queries(n):
-        idx = torch.randint(0, views.num_views, (args.batch, n), generator=gen)
+        idx = torch.randint(0, views.num_views, (args.batch, n), generator=gen)  # noqa: F841
         from equiperceiver.model import queries_for_cameras
 
         q, _ = queries_for_cameras(views.intrinsics.cpu(), views.cam_from_world.cpu(), h, w, stride=1)

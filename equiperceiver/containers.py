@@ -289,7 +289,7 @@ class FeatureQueries:
 class ImageQueries:
     """Images as queries: ``images (B, Q, 3, H, W)``, one query per image. :class:`PerceiverIO` turns them
     into :class:`FeatureQueries` with the encoder's own backbone (average-pooled to a small grid), so
-    they carry image content only: no ray or pose. Needs ``decoder.query: image``."""
+    they carry image content only: no ray or pose. Needs a task whose ``queries`` are ImageQueries."""
 
     images: torch.Tensor
 

@@ -59,9 +59,8 @@ def random_views_and_queries(
 
     Returns ``(Views, RayQueries)`` with images ``(B, V, 3, H, W)``.
     """
-    from equiperceiver.containers import Views
+    from equiperceiver.containers import Views, queries_for_cameras
     from equiperceiver.geometry.se3 import invert_se3, make_se3, random_rotation
-    from equiperceiver.containers import queries_for_cameras
 
     dtype = dtype or torch.get_default_dtype()
     rot = random_rotation(batch, views, dtype=dtype, generator=generator)

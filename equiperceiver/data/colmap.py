@@ -26,7 +26,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from equiperceiver.geometry.camera_arrays import project, transform_points
+from equiperceiver.containers import Views
 from equiperceiver.data.checks import check_intrinsics_matrix, check_pose
 from equiperceiver.data.errors import (
     DataError,
@@ -37,7 +37,7 @@ from equiperceiver.data.errors import (
 )
 from equiperceiver.data.files import image_size, read_rgb, require_dir
 from equiperceiver.data.transforms import fit_size, resize_rgb, scale_intrinsics
-from equiperceiver.containers import Views
+from equiperceiver.geometry.camera_arrays import project, transform_points
 
 PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
 UNDISTORTABLE_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")

@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 from torch.utils.data import Dataset
 
+from equiperceiver.containers import Views
 from equiperceiver.data.errors import (
     DataError,
     OnBadFrame,
@@ -29,7 +30,6 @@ from equiperceiver.data.errors import (
     report_skipped,
 )
 from equiperceiver.data.files import read_text_lines
-from equiperceiver.containers import Views
 
 
 class ViewSource(Protocol):

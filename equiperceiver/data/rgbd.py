@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from equiperceiver.containers import Views
 from equiperceiver.data.checks import (
     check_intrinsics_matrix,
     check_pose,
@@ -56,7 +57,6 @@ from equiperceiver.data.transforms import (
     resize_rgb,
     scale_intrinsics,
 )
-from equiperceiver.containers import Views
 
 SCANNET_DEPTH_UNITS = 1000.0
 TUM_DEPTH_UNITS = 5000.0

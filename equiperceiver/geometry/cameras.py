@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import torch
-from kornia.geometry.camera.perspective import unproject_points
 from kornia.geometry import create_meshgrid
+from kornia.geometry.camera.perspective import unproject_points
 
 from equiperceiver.geometry.se3 import check_rotation, invert_se3
 

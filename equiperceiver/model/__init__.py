@@ -1,8 +1,13 @@
 """The task-agnostic model core: EPIO (equivariant Perceiver IO) and the DeFiNe baseline."""
 
 # the query containers live in equiperceiver.containers; re-exported here for one release
-from equiperceiver.containers import FeatureQueries, ImageQueries, PointQueries, RayQueries, queries_for_cameras
-
+from equiperceiver.containers import (
+    FeatureQueries,
+    ImageQueries,
+    PointQueries,
+    RayQueries,
+    queries_for_cameras,
+)
 from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, ModelConfig
 from equiperceiver.model.contract import RAY_DEPTH, ModelContract
 from equiperceiver.model.heads import DepthHead, PoseHead, pose_from_output

@@ -6,11 +6,11 @@ import torch
 from e3nn import o3
 from torch import nn
 
+from equiperceiver.containers import FeatureQueries, PointQueries, RayQueries
 from equiperceiver.encodings import RayCameraEmbedding
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.encoder import Encoded, absolute_fourier
 from equiperceiver.model.frame import CanonicalFrame, invariant_latents
-from equiperceiver.containers import FeatureQueries, PointQueries, RayQueries
 from equiperceiver.model.matching import MatchingContext, PlaneSweepCost
 from equiperceiver.model.tokens import image_query_dim
 from equiperceiver.nn import AttentionBlock, EquivariantAttention, EquivariantLinear

@@ -9,13 +9,13 @@ from e3nn import o3
 from torch import nn
 
 from equiperceiver.encodings import FourierEncoding, PointEmbedding, PointMomentEmbedding, RayCameraEmbedding
+from equiperceiver.geometry.se3 import invert_se3
 from equiperceiver.model.backbone import ProjectedFeatures, build_backbone
-from equiperceiver.model.matching import MatchingContext, MatchingFeatures
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.latents import EquivariantLatents
+from equiperceiver.model.matching import MatchingContext, MatchingFeatures
 from equiperceiver.model.tokens import PixelTokens, backbone_maps, check_inputs, pixel_tokens
 from equiperceiver.nn import AttentionBlock, EquivariantAttentionBlock
-from equiperceiver.geometry.se3 import invert_se3
 
 
 @dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import torch
 from torch import nn
 
@@ -10,7 +11,13 @@ from equiperceiver.containers import FeatureQueries, ImageQueries, PointCloud, V
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.contract import ModelContract, check_contract
 from equiperceiver.model.decoder import CanonicalDecoder, DefineDecoder, EquivariantDecoder
-from equiperceiver.model.encoder import DefineEncoder, DefinePointEncoder, Encoded, EPIOEncoder, EPIOPointEncoder
+from equiperceiver.model.encoder import (
+    DefineEncoder,
+    DefinePointEncoder,
+    Encoded,
+    EPIOEncoder,
+    EPIOPointEncoder,
+)
 from equiperceiver.model.tokens import image_query_features
 
 

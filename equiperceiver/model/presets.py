@@ -9,7 +9,6 @@ from pathlib import Path
 
 from equiperceiver.config import ConfigError, from_dict, load_yaml, merge, parse_overrides
 from equiperceiver.model.config import ModelConfig
-
 from equiperceiver.resources import CONFIGS_DIR
 
 PRESET_DIRS = [CONFIGS_DIR / "model", CONFIGS_DIR / "model" / "ablations"]

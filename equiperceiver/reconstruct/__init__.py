@@ -13,9 +13,9 @@ The core never imports a task: a checkpoint's task is loaded through the plugin 
 """
 
 from equiperceiver.reconstruct.colmap_array import read_colmap_array, write_colmap_array
-from equiperceiver.reconstruct.surface_accuracy import apply_sim3, surface_metrics, umeyama
 from equiperceiver.reconstruct.options import ReconstructOptions
 from equiperceiver.reconstruct.pipeline import ReconstructResult, reconstruct
+from equiperceiver.reconstruct.surface_accuracy import apply_sim3, surface_metrics, umeyama
 
 __all__ = [
     "ReconstructOptions",

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.files import write_bytes_atomic, write_png_atomic
 from equiperceiver.data.depth_preview import colorize_depth
+from equiperceiver.data.files import write_bytes_atomic, write_png_atomic
 
 MAX_UINT16 = 65535
 

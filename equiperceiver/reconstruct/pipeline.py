@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.geometry.camera_arrays import camera_centres
 from equiperceiver.data.colmap import (
     PINHOLE_MODELS,
     SfmOptions,
@@ -35,6 +34,7 @@ from equiperceiver.data.colmap import (
 )
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import write_json_atomic, write_png_atomic
+from equiperceiver.geometry.camera_arrays import camera_centres
 from equiperceiver.reconstruct import (
     agreement,
     consistency,

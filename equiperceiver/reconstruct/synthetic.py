@@ -20,9 +20,9 @@ from equiperceiver.data.synthetic.camera_sampling import (
     sample_camera_set,
 )
 from equiperceiver.data.synthetic.generate import views_from_renderings
-from equiperceiver.data.synthetic.scene_folder import write_scene_folder
 from equiperceiver.data.synthetic.render import Renderer
 from equiperceiver.data.synthetic.scene import make_scene
+from equiperceiver.data.synthetic.scene_folder import write_scene_folder
 from equiperceiver.geometry.depth_maps import unproject_depth
 
 CAPTURE_CAMERAS = CameraSamplingConfig(baseline_range=(0.2, 0.4), rotation_range_deg=(3, 20), min_overlap=0.6,

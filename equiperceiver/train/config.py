@@ -13,7 +13,6 @@ from equiperceiver.config import ConfigError, from_dict, load_yaml, merge, parse
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.presets import model_config_dict
 
-
 DEVICE_PATTERN = re.compile(r"auto|cpu|cuda(:\d+)?|mps")
 
 

@@ -8,21 +8,20 @@ camera only.
 
 from __future__ import annotations
 
-
 import torch
 
 from equiperceiver.model import DepthHead
 from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
 from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
 from equiperceiver.tasks.toolkit.depth_task import (
     DepthEvaluation,
     DepthTask,
-    two_part_log_l1,
     sample_depth_rays,
     stack_depth_rays,
+    two_part_log_l1,
     valid_depth,
 )
-from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
 from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import NovelViewDepthConfig

@@ -15,15 +15,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from equiperceiver.containers import Views
+from equiperceiver.containers import ImageQueries, Views
 from equiperceiver.data.files import write_png_atomic
 from equiperceiver.geometry.se3 import make_se3
 from equiperceiver.metrics import pose_errors, summarize_pose_errors
-from equiperceiver.containers import ImageQueries
 from equiperceiver.model import PoseHead, pose_from_output
 from equiperceiver.tasks import Task, TaskSpec
-from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
 from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
+from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
 from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import PoseConfig

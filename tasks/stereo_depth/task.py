@@ -13,15 +13,15 @@ from equiperceiver.data.augment import augment_batch
 from equiperceiver.geometry.depth_maps import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
 from equiperceiver.tasks import TaskSpec
-from equiperceiver.tasks.toolkit.camera_sets import camera_sets
 from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
+from equiperceiver.tasks.toolkit.camera_sets import camera_sets
 from equiperceiver.tasks.toolkit.depth_task import (
     DepthEvaluation,
     DepthTask,
     laplace_scale_nll,
-    two_part_log_l1,
     sample_depth_rays,
     stack_depth_rays,
+    two_part_log_l1,
     valid_depth,
 )
 from equiperceiver.tasks.toolkit.seeding import keyed_generator
@@ -115,9 +115,9 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     import numpy as np
 
     from equiperceiver.data.colmap import load_colmap
-    from equiperceiver.geometry.camera_arrays import invert_pose
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.pairs import PairDataset, ViewsSource
+    from equiperceiver.geometry.camera_arrays import invert_pose
     from equiperceiver.reconstruct.depth_files import colmap_depth_folder, read_colmap_depth, read_gt_depth
     from equiperceiver.reconstruct.normalise import scale_translations, scene_normalisation
     from equiperceiver.reconstruct.scale import estimate_scale

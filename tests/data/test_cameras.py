@@ -84,7 +84,7 @@ def test_sampled_sets_meet_baseline_rotation_overlap_and_clearance(renderer, sce
 
 def test_sampling_is_deterministic_given_the_generator(renderer):
     k = pinhole_intrinsics(height=24, width=32, hfov_deg=60)
-    draw = lambda seed: sample_camera_set(renderer, intrinsics=k, height=24, width=32, num_extra=1,
+    draw = lambda seed: sample_camera_set(renderer, intrinsics=k, height=24, width=32, num_extra=1,  # noqa: E731
                                           rng=np.random.default_rng(seed)).cam_from_world
     np.testing.assert_array_equal(draw(5), draw(5))
     assert not np.allclose(draw(5), draw(6))

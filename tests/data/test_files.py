@@ -7,6 +7,7 @@ import pytest
 from PIL import Image
 
 from equiperceiver.data import DataError
+from equiperceiver.data.depth_preview import colorize_depth, preview_grid
 from equiperceiver.data.files import (
     compact_json,
     read_depth_png,
@@ -15,7 +16,6 @@ from equiperceiver.data.files import (
     write_bytes_atomic,
     write_png_atomic,
 )
-from equiperceiver.data.depth_preview import colorize_depth, preview_grid
 from equiperceiver.data.transforms import (
     fit_size,
     opencv_to_pixel_corner,

@@ -8,7 +8,12 @@ import pytest
 import torch
 from data_helpers import camera_centre, rotation_angle_deg
 
-from equiperceiver.data.synthetic.camera_sampling import pitch_deg, photo_intrinsics, sample_camera_set, sample_intrinsics
+from equiperceiver.data.synthetic.camera_sampling import (
+    photo_intrinsics,
+    pitch_deg,
+    sample_camera_set,
+    sample_intrinsics,
+)
 from equiperceiver.data.synthetic.generate import PHOTO_CAMERAS, PHOTO_ROOM, photo_synth_config, render_set
 from equiperceiver.data.synthetic.render import Renderer
 from equiperceiver.data.synthetic.scene import make_scene
@@ -116,10 +121,9 @@ def test_photo_textures_are_deterministic_in_range_and_plain_walls_are_weak(patt
 
 
 def test_the_stereo_task_uses_the_photo_variety_and_augments_only_in_training():
+    from equiperceiver.containers import Views
     from tasks.stereo_depth.config import StereoDepthConfig
     from tasks.stereo_depth.task import augment_training_views
-
-    from equiperceiver.containers import Views
 
     cfg = StereoDepthConfig()
     assert cfg.data.photo_like and cfg.augment.enabled

@@ -4,7 +4,7 @@ import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.data.transforms import resize_views
-from equiperceiver.geometry import pixel_rays, random_se3, invert_se3
+from equiperceiver.geometry import invert_se3, pixel_rays, random_se3
 
 
 def test_resize_views_scales_intrinsics_consistently():

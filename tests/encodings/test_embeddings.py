@@ -5,7 +5,7 @@ import torch
 from e3nn import o3
 
 from equiperceiver.encodings import CameraRotationEmbedding, FourierEncoding, RayCameraEmbedding
-from equiperceiver.geometry import apply_world_change, camera_centers, invert_se3, pixel_rays, random_se3
+from equiperceiver.geometry import apply_world_change, invert_se3, pixel_rays, random_se3
 
 
 def _cameras(b=2, v=3):

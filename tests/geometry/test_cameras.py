@@ -5,10 +5,8 @@ import torch
 
 from equiperceiver.geometry import (
     apply_world_change,
-    camera_centers,
     check_rotation,
     invert_se3,
-    make_se3,
     pixel_grid,
     pixel_rays,
     random_rotation,

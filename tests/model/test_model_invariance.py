@@ -1,13 +1,10 @@
 """Whole-model behaviour: EPIO is invariant under world-frame changes, DeFiNe and the breaking ablations are not."""
 
-import dataclasses
 
 import pytest
 import torch
 
 from equiperceiver.containers import Views
-from equiperceiver.geometry import invert_se3, make_se3, random_rotation, random_se3
-from equiperceiver.containers import queries_for_cameras
 from equiperceiver.model import RAY_DEPTH, build_model
 from equiperceiver.model.presets import load_model_config
 from equiperceiver.testing import random_views_and_queries, world_frame_check

@@ -8,9 +8,8 @@ import dataclasses
 import pytest
 import torch
 
-from equiperceiver.containers import PointCloud
+from equiperceiver.containers import FeatureQueries, ImageQueries, PointCloud, PointQueries, RayQueries, Views
 from equiperceiver.geometry.se3 import random_se3
-from equiperceiver.containers import FeatureQueries, ImageQueries, PointQueries, RayQueries, Views
 from equiperceiver.model import DepthHead, ModelConfig, ModelContract, build_model
 from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig
 from equiperceiver.testing import random_views_and_queries, world_frame_check

@@ -4,7 +4,6 @@ import math
 
 import pytest
 import torch
-from e3nn import o3
 
 from equiperceiver.nn import EquivariantAttention
 

@@ -135,7 +135,7 @@ def test_fused_projection_parts_are_independent_equivariant_linears(float64):
     fused = FusedEquivariantLinear(HIDDEN, parts)
     assert fused.irreps_out == o3.Irreps("48x0e+24x1o+8x2e+8x3o+4x4e")
     for i, part in enumerate(parts):
-        func = lambda x, i=i: fused(x).index_select(-1, fused.part_index(i))
+        func = lambda x, i=i: fused(x).index_select(-1, fused.part_index(i))  # noqa: E731
         assert rotation_equivariance_error(func, HIDDEN, part, batch_shape=(9,)) <= 1e-10
     # parts use disjoint output channels
     idx = torch.cat([fused.part_index(i) for i in range(3)])

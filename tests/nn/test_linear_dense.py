@@ -2,7 +2,6 @@
 
 import pytest
 import torch
-from e3nn import o3
 
 from equiperceiver.nn import EquivariantAttention, EquivariantLinear
 from equiperceiver.testing import rotation_equivariance_error

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from equiperceiver.config import from_dict
 from equiperceiver.geometry.fields import grid_points, marching_cubes
 from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.metrics.surface import chamfer_l1, occupancy_iou, sample_surface

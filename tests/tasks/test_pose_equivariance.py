@@ -2,20 +2,18 @@
 (float64, tight tolerance); the DeFiNe baseline's does not (negative control)."""
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 import torch
 
-from equiperceiver.config import from_dict
 from equiperceiver.geometry.se3 import make_se3, random_rotation, random_se3
 from equiperceiver.metrics import pose_errors, rotation_error_deg, summarize_pose_errors
 from equiperceiver.model import pose_from_output
 from equiperceiver.tasks import load_task
 from equiperceiver.train.config import load_run_config
-from equiperceiver.train.trained import build_task_and_model
 from equiperceiver.train.loop import move_to
-
-from pathlib import Path
+from equiperceiver.train.trained import build_task_and_model
 
 ROOT = Path(__file__).resolve().parents[2]
 

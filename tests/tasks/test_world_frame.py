@@ -9,12 +9,11 @@ import dataclasses
 import pytest
 import torch
 
-from equiperceiver.config import from_dict
 from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.tasks import discover_tasks
 from equiperceiver.train.config import load_run_config
-from equiperceiver.train.trained import build_task_and_model
 from equiperceiver.train.loop import move_to
+from equiperceiver.train.trained import build_task_and_model
 
 TASKS, ERRORS = discover_tasks()
 

@@ -7,8 +7,7 @@ import textwrap
 import pytest
 
 from equiperceiver.cli import main
-from equiperceiver.tasks import TaskLoadError, discover_tasks, load_task
-from equiperceiver.tasks import registry
+from equiperceiver.tasks import TaskLoadError, discover_tasks, load_task, registry
 
 GOOD = '''
 from dataclasses import dataclass

@@ -164,10 +164,8 @@ def test_bf16_autocast_training_runs(tmp_path):
 
 def test_eval_checkpoint_on_a_colmap_model_with_depth(smoke_run, tmp_path):
     """A rendered capture, registered by SfM; GT depth files beside the images; pairs by co-visibility."""
-    from equiperceiver.data.colmap import run_sfm
+    from equiperceiver.data.colmap import SfmOptions, run_sfm
     from equiperceiver.reconstruct.synthetic import write_synthetic_capture
-
-    from equiperceiver.data.colmap import SfmOptions
 
     capture = write_synthetic_capture(tmp_path / "scene", num_views=6, height=120, width=160)
     # known pinhole intrinsics: an estimated radial distortion would be undistorted to another image size

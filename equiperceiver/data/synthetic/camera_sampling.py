@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from equiperceiver.geometry.camera_arrays import backproject, invert_pose, transform_points
 from equiperceiver.data.synthetic.render import Renderer
+from equiperceiver.geometry.camera_arrays import backproject, invert_pose, transform_points
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from torch.utils.data import Dataset
 
+from equiperceiver.containers import Views
 from equiperceiver.data.errors import OnBadFrame
 from equiperceiver.data.synthetic.generate import (
     SceneCache,
@@ -19,7 +20,6 @@ from equiperceiver.data.synthetic.generate import (
     generate_views,
 )
 from equiperceiver.data.synthetic.scene_folder import SyntheticSceneFolder, read_dataset_meta
-from equiperceiver.containers import Views
 
 
 class SyntheticDataset(Dataset):

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from equiperceiver.containers import Views
 from equiperceiver.data.synthetic.camera_sampling import (
     CameraSamplingConfig,
     CameraSet,
@@ -22,7 +23,6 @@ from equiperceiver.data.synthetic.camera_sampling import (
 from equiperceiver.data.synthetic.render import Renderer, Rendering, ShadingConfig
 from equiperceiver.data.synthetic.scene import ALL_SHAPES, RoomConfig, make_scene
 from equiperceiver.data.synthetic.texture import ALL_PATTERNS, TextureConfig
-from equiperceiver.containers import Views
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -23,11 +23,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from equiperceiver.containers import Views
 from equiperceiver.data.checks import (
     check_intrinsics_matrix,
     check_pose,
     check_same_size,
 )
+from equiperceiver.data.depth_preview import preview_grid
 from equiperceiver.data.errors import (
     DataError,
     OnBadFrame,
@@ -47,8 +49,6 @@ from equiperceiver.data.files import (
     write_npy_atomic,
     write_png_atomic,
 )
-from equiperceiver.data.depth_preview import preview_grid
-from equiperceiver.containers import Views
 
 FORMAT = "equiperceiver-synthetic"
 VERSION = 1

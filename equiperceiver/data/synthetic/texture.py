@@ -259,7 +259,7 @@ def value_noise(points: np.ndarray, *, seed: int) -> np.ndarray:
     corner = {(dx, dy, dz): _mix(terms[0][dx] ^ terms[1][dy] ^ terms[2][dz] ^ seed32)
               for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)}
     fx, fy, fz = fade[:, 0], fade[:, 1], fade[:, 2]
-    lerp = lambda a, b, t: a + t * (b - a)
+    lerp = lambda a, b, t: a + t * (b - a)  # noqa: E731
     x00 = lerp(corner[0, 0, 0], corner[1, 0, 0], fx)
     x10 = lerp(corner[0, 1, 0], corner[1, 1, 0], fx)
     x01 = lerp(corner[0, 0, 1], corner[1, 0, 1], fx)

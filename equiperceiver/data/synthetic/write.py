@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from equiperceiver.containers import Views
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import write_json_atomic
 from equiperceiver.data.synthetic.generate import (
@@ -21,7 +22,6 @@ from equiperceiver.data.synthetic.scene_folder import (
     VERSION,
     write_scene_folder,
 )
-from equiperceiver.containers import Views
 
 
 def set_roles(set_size: int) -> list[str]:
@@ -89,7 +89,7 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
 
 
 def _concat(sets: list[Views]) -> Views:
-    cat = lambda name: torch.cat([getattr(v, name) for v in sets])
+    cat = lambda name: torch.cat([getattr(v, name) for v in sets])  # noqa: E731
     return Views(images=cat("images"), intrinsics=cat("intrinsics"), cam_from_world=cat("cam_from_world"),
                  depth=cat("depth"), mask=cat("mask"), normals=cat("normals"),
                  names=[n for v in sets for n in v.names])

@@ -15,15 +15,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from equiperceiver.data.files import write_png_atomic
+from equiperceiver.containers import RayQueries, Views, queries_for_cameras
 from equiperceiver.data.depth_preview import colorize_depth
+from equiperceiver.data.files import write_png_atomic
 from equiperceiver.geometry.cameras import camera_centers, rays_from_pixels
 from equiperceiver.geometry.depth_maps import lookup, sample_pixels, z_per_range
 from equiperceiver.metrics import depth_metrics
 from equiperceiver.metrics.depth_metrics import scale_and_sparsification
 from equiperceiver.model.heads import confidence_from_scale
 from equiperceiver.tasks.interface import Task
-from equiperceiver.containers import RayQueries, Views, queries_for_cameras
 
 
 @dataclass
