@@ -49,10 +49,13 @@ def build_task_and_model(spec, run_cfg, *, model_cfg=None) -> TaskAndModel:
     elif isinstance(model_cfg, dict):
         from equiperceiver.model.config import ModelConfig
 
+        from equiperceiver.train.config import check_model_sizes
+
         try:
             model_cfg = from_dict(ModelConfig, drop_legacy_model_keys(model_cfg, contract), path="model")
         except ValueError as err:
             raise ConfigError(f"model: {err}") from None
+        check_model_sizes(model_cfg)  # before any module is built: a non-positive size names its key
     try:
         model = build_model(model_cfg, contract)
     except ValueError as err:
