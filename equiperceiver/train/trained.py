@@ -48,7 +48,6 @@ def build_task_and_model(spec, run_cfg, *, model_cfg=None) -> TaskAndModel:
         model_cfg = run_cfg.model_config(contract)
     elif isinstance(model_cfg, dict):
         from equiperceiver.model.config import ModelConfig
-
         from equiperceiver.train.config import check_model_sizes
 
         try:
