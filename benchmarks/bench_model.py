@@ -19,7 +19,7 @@ import time
 
 import torch
 
-from equiperceiver.model import build_model, count_parameters
+from equiperceiver.model import RAY_DEPTH, build_model, count_parameters
 from equiperceiver.model.presets import load_model_config
 from equiperceiver.testing import random_views_and_queries
 
@@ -104,10 +104,10 @@ def main(argv=None) -> None:
     gen = torch.Generator().manual_seed(0)
     views, _ = random_views_and_queries(batch=args.batch, views=args.views, height=h, width=w, query_stride=8, generator=gen)
     views = views.to(device=device)
-    from equiperceiver.model.inputs import RayQueries
+    from equiperceiver.containers import RayQueries
 
     def random_queries(n):
-        idx = torch.randint(0, views.num_views, (args.batch, n), generator=gen)
+        idx = torch.randint(0, views.num_views, (args.batch, n), generator=gen)  # noqa: F841
         from equiperceiver.model import queries_for_cameras
 
         q, _ = queries_for_cameras(views.intrinsics.cpu(), views.cam_from_world.cpu(), h, w, stride=1)
@@ -118,7 +118,7 @@ def main(argv=None) -> None:
     models = {}
     for name, spec in (("EPIO", args.epio), ("DeFiNe", args.define)):
         torch.manual_seed(0)
-        models[name] = build_model(load_model_config(spec, args.overrides)).to(device)
+        models[name] = build_model(load_model_config(spec, args.overrides), RAY_DEPTH).to(device)
     results = {name: {"train": [], "decode": []} for name in models}
     for _ in range(2):  # interleave so machine noise hits both alike
         for name, model in models.items():

@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 from torch.utils.data import Dataset
 
+from equiperceiver.containers import Views
 from equiperceiver.data.errors import (
     DataError,
     OnBadFrame,
@@ -29,12 +30,11 @@ from equiperceiver.data.errors import (
     report_skipped,
 )
 from equiperceiver.data.files import read_text_lines
-from equiperceiver.data.views import Views
 
 
 class ViewSource(Protocol):
     """What pair sampling needs from a recording (an :class:`~equiperceiver.data.rgbd.RGBDSequence`,
-    a :class:`~equiperceiver.data.synthetic.layout.SyntheticSceneFolder`, a :class:`ViewsSource`)."""
+    a :class:`~equiperceiver.data.synthetic.scene_folder.SyntheticSceneFolder`, a :class:`ViewsSource`)."""
 
     names: list[str]
     cam_from_world: np.ndarray  # (N, 4, 4)

@@ -34,6 +34,7 @@ from equiperceiver.data.colmap import (
 )
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import write_json_atomic, write_png_atomic
+from equiperceiver.geometry.camera_arrays import camera_centres
 from equiperceiver.reconstruct import (
     agreement,
     consistency,
@@ -156,7 +157,7 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
 
     # --- view selection -----------------------------------------------------------------------------
     stages.start("select")
-    centres = np.stack([-p[:3, :3].T @ p[:3, 3] for p in cam_from_world])
+    centres = camera_centres(cam_from_world)
     axes = np.stack([p[2, :3] for p in cam_from_world])  # optical axis = third row of R_cw
     partners = selection.select_partners(centres, axes, [o[0] for o in scene.observations], scene.points_xyz,
                                          num=opt.partners, theta0_deg=opt.selection_angle_deg, min_shared=opt.min_shared_points)

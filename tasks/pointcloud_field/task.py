@@ -16,15 +16,14 @@ import torch
 from torch import nn
 from torch.utils.data import default_collate
 
-from equiperceiver.data import PointCloud
+from equiperceiver.containers import PointCloud, PointQueries
 from equiperceiver.data.cache import CachedDataset
+from equiperceiver.data.depth_preview import colorize_depth
 from equiperceiver.data.files import write_png_atomic
-from equiperceiver.data.preview import colorize_depth
 from equiperceiver.geometry.fields import grid_points, marching_cubes
 from equiperceiver.metrics.surface import chamfer_l1, occupancy_iou, sample_surface
-from equiperceiver.model import PointQueries
-from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.seeding import keyed_generator
+from equiperceiver.tasks import Task, TaskSpec
+from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import PointcloudFieldConfig
 from .shapes import make_sample, make_shape
@@ -60,12 +59,14 @@ class _ShapeDataset(torch.utils.data.Dataset):
         return item
 
 
-class PointcloudFieldTask:
-    output_kind = "invariant"
+class PointcloudFieldTask(Task):
+    inputs = PointCloud
+    queries = PointQueries
     invariant_outputs = ("logits",)
 
     def __init__(self, cfg: PointcloudFieldConfig):
         self.cfg = cfg
+        self.point_normals = cfg.normals
 
     def build_dataset(self, split: str, source: str | None = None):
         if source is not None:

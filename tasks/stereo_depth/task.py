@@ -8,23 +8,23 @@ from pathlib import Path
 
 import torch
 
-from equiperceiver.data import Views
+from equiperceiver.containers import Views
 from equiperceiver.data.augment import augment_batch
-from equiperceiver.data.collate import collate_views
-from equiperceiver.geometry.depth import perturb_pose, unproject_depth, zbuffer_depth
+from equiperceiver.geometry.depth_maps import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
-from equiperceiver.plugins import TaskSpec
-from equiperceiver.plugins.data import camera_sets
-from equiperceiver.plugins.jitter import camera_jitter
-from equiperceiver.plugins.depth import (
-    DepthTaskEvaluation,
+from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
+from equiperceiver.tasks.toolkit.camera_sets import camera_sets
+from equiperceiver.tasks.toolkit.depth_task import (
+    DepthEvaluation,
+    DepthTask,
     laplace_scale_nll,
-    two_part_log_l1,
     sample_depth_rays,
     stack_depth_rays,
+    two_part_log_l1,
     valid_depth,
 )
-from equiperceiver.plugins.seeding import keyed_generator
+from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import StereoDepthConfig
 
@@ -117,6 +117,7 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     from equiperceiver.data.colmap import load_colmap
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.pairs import PairDataset, ViewsSource
+    from equiperceiver.geometry.camera_arrays import invert_pose
     from equiperceiver.reconstruct.depth_files import colmap_depth_folder, read_colmap_depth, read_gt_depth
     from equiperceiver.reconstruct.normalise import scale_translations, scene_normalisation
     from equiperceiver.reconstruct.scale import estimate_scale
@@ -158,7 +159,7 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     depth_t = torch.from_numpy(depth)
     views = Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=torch.from_numpy(poses).float(),
                   depth=depth_t, mask=depth_t > 0, names=names)
-    world_from_cam = np.linalg.inv(poses)
+    world_from_cam = invert_pose(poses)
     partners = select_partners(world_from_cam[:, :3, 3], world_from_cam[:, :3, 2], [o[0] for o in scene.observations],
                                scene.points_xyz, num=1)
     pairs = partners.pairs()[:max_pairs]
@@ -201,14 +202,14 @@ def augment_training_views(views: Views, cfg: StereoDepthConfig, step: int, indi
     return dataclasses.replace(views, images=augment_batch(views.images, cfg.augment, gens))
 
 
-class StereoDepthTask(DepthTaskEvaluation):
-    output_kind = "invariant"
-    @property
-    def invariant_outputs(self) -> tuple[str, ...]:
-        return ("depth", "confidence") if self.cfg.confidence else ("depth",)
+class StereoDepthTask(DepthTask):
+    """Depth of both input views, scored on the input views themselves (``DepthEvaluation(target="views")``)."""
 
     def __init__(self, cfg: StereoDepthConfig):
+        super().__init__(DepthEvaluation(min_depth=cfg.min_depth, max_depth=cfg.max_depth, stride=cfg.eval_stride,
+                                         target="views"))
         self.cfg = cfg
+        self.invariant_outputs = ("depth", "confidence") if cfg.confidence else ("depth",)
 
     # --- data -----------------------------------------------------------------------------------
     def build_dataset(self, split: str, source: str | None = None):
@@ -216,10 +217,6 @@ class StereoDepthTask(DepthTaskEvaluation):
             d = self.cfg.data
             return _PairDataset(_recording_pairs(source, (d.height, d.width), max_pairs=self.cfg.external_max_pairs))
         return _PairDataset(camera_sets(self.cfg.data, split, source))
-
-    def collate(self, samples: list[dict]) -> dict:
-        batch = collate_views(samples)
-        return batch
 
     def head_factory(self, width: int):
         return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth, confidence=self.cfg.confidence)
@@ -282,10 +279,6 @@ class StereoDepthTask(DepthTaskEvaluation):
         return {"colmap_scale": sparse.scale,
                 "sparse_agreement": {"views": agree, "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
                                      "min_spearman": MIN_SPEARMAN, "warnings": agreement_warnings(agree)}}
-
-    def depth_target(self, item: dict) -> Views:
-        """The views whose depth is predicted and scored: the input views themselves."""
-        return item["views"]
 
 
 TASK = TaskSpec(

@@ -12,14 +12,14 @@ from pathlib import Path
 
 from torch.utils.data import Dataset
 
+from equiperceiver.containers import Views
 from equiperceiver.data.errors import OnBadFrame
 from equiperceiver.data.synthetic.generate import (
     SceneCache,
     SynthConfig,
     generate_views,
 )
-from equiperceiver.data.synthetic.layout import SyntheticSceneFolder, read_dataset_meta
-from equiperceiver.data.views import Views
+from equiperceiver.data.synthetic.scene_folder import SyntheticSceneFolder, read_dataset_meta
 
 
 class SyntheticDataset(Dataset):
