@@ -1,15 +1,18 @@
-"""COLMAP through pycolmap, the one module that imports it: reading sparse models, and running SfM.
+"""COLMAP through pycolmap (with :mod:`~equiperceiver.data.undistort`): reading sparse models, and running SfM.
 
 Reading (:func:`read_colmap_model`, :func:`load_colmap`): binary or text models (``cameras``,
 ``images``, ``points3D``; pycolmap 4.x also writes ``rigs``/``frames``). Poses are COLMAP's
 ``cam_from_world`` (OpenCV axes); COLMAP's pixel convention (centre of pixel ``(u, v)`` at
 ``(u + 0.5, v + 0.5)``) is the project's, so intrinsics are used as they are.
 
-Camera models: ``SIMPLE_PINHOLE`` and ``PINHOLE`` (and any model whose distortion parameters are all
-zero) are used directly. ``SIMPLE_RADIAL``, ``RADIAL``, ``OPENCV`` and ``FULL_OPENCV`` are undistorted
-to ``PINHOLE`` through pycolmap (``distortion="undistort"``, the default) or refused
-(``distortion="refuse"``). Fisheye, spherical and the other models are refused: undistort them with
-COLMAP's ``image_undistorter`` first and load its output.
+Camera models: ``SIMPLE_PINHOLE`` and ``PINHOLE`` (and any model that projects like its calibration
+matrix, e.g. zero distortion parameters) are used directly. Every other model pycolmap can undistort
+(``SIMPLE_RADIAL``, ``RADIAL``, ``OPENCV``, ``FULL_OPENCV``, ``OPENCV_FISHEYE``, ``SIMPLE_RADIAL_FISHEYE``,
+``RADIAL_FISHEYE``, ``FOV``, ``THIN_PRISM_FISHEYE``, ``FISHEYE``, ...) is undistorted to ``PINHOLE``
+(:mod:`~equiperceiver.data.undistort`; ``distortion="undistort"``, the default, prints one line naming
+the cameras) or refused (``distortion="refuse"``); what pycolmap cannot undistort (non-perspective models
+such as ``EQUIRECTANGULAR``) is refused. Depth maps aligned with the original images follow the images
+through :meth:`ColmapScene.fit_depth`.
 
 SfM (:func:`run_sfm`): feature extraction, exhaustive or sequential matching and incremental mapping
 on the CPU, with a progress bar per stage.
@@ -18,6 +21,7 @@ on the CPU, with a progress bar per stage.
 from __future__ import annotations
 
 import shutil
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,11 +39,11 @@ from equiperceiver.data.errors import (
     report_skipped,
 )
 from equiperceiver.data.files import image_size, read_rgb, require_dir
-from equiperceiver.data.transforms import fit_size, resize_rgb, scale_intrinsics
+from equiperceiver.data.transforms import fit_size, resize_depth, resize_rgb, scale_intrinsics
+from equiperceiver.data.undistort import Undistortion, acts_as_pinhole
 from equiperceiver.data.views import Views
 
 PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
-UNDISTORTABLE_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
 
@@ -139,7 +143,11 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
     camera_problems: dict[int, str] = {}
     for camera_id, camera in rec.cameras.items():
         params = np.asarray(camera.params, dtype=np.float64)
-        if not np.isfinite(params).all():
+        is_perspective = getattr(camera, "is_perspective", None)
+        if is_perspective is not None and not is_perspective():  # no focal length to read (pycolmap would crash)
+            camera_problems[camera_id] = (f"camera {camera_id} uses the camera model {camera.model.name}, which pycolmap "
+                                          "cannot undistort to PINHOLE (not a perspective camera)")
+        elif not np.isfinite(params).all():
             camera_problems[camera_id] = f"camera {camera_id} ({camera.model.name}) has non-finite parameters {params.tolist()}"
         elif min(camera.focal_length_x, camera.focal_length_y) <= 0:
             camera_problems[camera_id] = (
@@ -214,6 +222,9 @@ class ColmapScene:
         observations: per view, ``(point_index (M,), xy (M, 2))``: which points it sees and where,
             in the loaded image's pixel coordinates.
         camera_models: per view, the model's original camera model name.
+        camera_sizes: per view, ``(H, W)`` of the original (distorted) image, as the model's camera says.
+        undistortions: per view, the :class:`~equiperceiver.data.undistort.Undistortion` its image went
+            through (None for a pinhole camera).
         skipped: images left out (unregistered in the model, bad data under ``on_bad_frame="skip"``,
             or image files in the folder that the model does not register).
     """
@@ -227,6 +238,25 @@ class ColmapScene:
     skipped: list[SkippedFrame]
     model_dir: Path
     image_dir: Path
+    camera_sizes: list[tuple[int, int]] = field(default_factory=list)
+    undistortions: list[Undistortion | None] = field(default_factory=list)
+
+    def fit_depth(self, view: int, depth: np.ndarray, source: str | Path) -> np.ndarray:
+        """A depth map aligned with view ``view``'s original image -> ``(H, W)`` aligned with its loaded image.
+
+        ``depth (h, w)`` may have any size of the original image's aspect ratio (else a DataError naming
+        ``source``); it is resized to the camera's size, undistorted like the image and resized to the
+        loaded size, all nearest neighbour (no depth is blended across an edge)."""
+        height, width = self.camera_sizes[view]
+        h, w = depth.shape
+        if abs(h / w - height / width) > 0.01 * height / width:
+            raise DataError(source, f"depth map is {w}x{h} (WxH) but its image is {width}x{height}: the aspect ratios "
+                                    "differ")
+        depth = resize_depth(depth, (height, width))
+        undistortion = self.undistortions[view]
+        if undistortion is not None:
+            depth = undistortion.depth(depth)
+        return resize_depth(depth, tuple(self.views.image_size))
 
     def visibility(self) -> torch.Tensor:
         """``(V, N)`` bool: which view observes which point."""
@@ -269,40 +299,50 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
     check_on_bad_frame(on_bad_frame)
     if distortion not in ("undistort", "refuse"):
         raise ValueError(f"distortion: expected 'undistort' or 'refuse', got {distortion!r}")
-    pycolmap = _pycolmap()
     model = _read_model(model_dir, on_bad_frame=on_bad_frame)
     image_dir = require_dir(image_dir, "image folder")
     cameras_file = _model_file(model.path, "cameras")
     skipped = list(model.skipped)
-    undistort_options = pycolmap.UndistortCameraOptions()
+    undistortions: dict[int, Undistortion | None] = {}  # camera_id -> its undistortion (None: pinhole)
+    refusals: dict[int, str] = {}  # camera_id -> why it cannot be used
 
-    images, intrinsics, poses, observations, models, names = [], [], [], [], [], []
+    def undistortion_of(camera_id: int):
+        if camera_id not in undistortions and camera_id not in refusals:
+            camera = model._cameras[camera_id]
+            if camera.model.name in PINHOLE_MODELS or acts_as_pinhole(camera):
+                undistortions[camera_id] = None
+            elif distortion == "refuse":
+                refusals[camera_id] = (f"uses the distorted model {camera.model.name}: refused (distortion='refuse'); "
+                                       "use distortion='undistort'")
+            else:
+                try:
+                    undistortions[camera_id] = Undistortion(camera)
+                except ValueError as exc:
+                    refusals[camera_id] = (f"uses the camera model {camera.model.name}, which pycolmap cannot "
+                                           f"undistort to PINHOLE ({exc})")
+        if camera_id in refusals:
+            return refusals[camera_id]
+        return undistortions[camera_id]
+
+    images, intrinsics, poses, observations, models, names, camera_sizes, used = [], [], [], [], [], [], [], []
     for image in model.images:
         path = image_dir / image.name
         try:
-            camera = model._cameras[image.camera_id]
-            needs_undistortion = image.model not in PINHOLE_MODELS and not camera.is_undistorted()
-            if needs_undistortion and (image.model not in UNDISTORTABLE_MODELS or distortion == "refuse"):
-                hint = ("refused (distortion='refuse'); use distortion='undistort'" if image.model in UNDISTORTABLE_MODELS
-                        else f"unsupported; supported: {', '.join(PINHOLE_MODELS + UNDISTORTABLE_MODELS)} (undistort "
-                             "others with COLMAP's image_undistorter first)")
-                raise DataError(cameras_file, f"camera {image.camera_id} of {image.name} uses the distorted model "
-                                              f"{image.model}: {hint}")
+            undistortion = undistortion_of(image.camera_id)
+            if isinstance(undistortion, str):
+                raise DataError(cameras_file, f"camera {image.camera_id} of {image.name} {undistortion}")
             hw = image_size(path)
             if hw != (image.height, image.width):
                 raise DataError(path, f"image is {hw[1]}x{hw[0]} (WxH) but its camera {image.camera_id} in "
                                       f"{cameras_file.name} is {image.width}x{image.height}")
             rgb = read_rgb(path)
             xy = image.xy
-            if needs_undistortion:
-                bitmap, pinhole = pycolmap.undistort_image(undistort_options, pycolmap.Bitmap.from_array(rgb), camera)
-                rgb = np.asarray(bitmap.to_array()).reshape(pinhole.height, pinhole.width, -1)[..., :3]
-                k = np.asarray(pinhole.calibration_matrix(), dtype=np.float64)
-                if len(xy):
-                    normalized = np.asarray(camera.cam_from_img(xy), dtype=np.float64).reshape(-1, 2)
-                    xy = normalized @ k[:2, :2].T + k[:2, 2]
+            if undistortion is not None:
+                rgb = undistortion.image(rgb)
+                k = undistortion.intrinsics
+                xy = undistortion.points(xy)
             else:
-                k = np.asarray(camera.calibration_matrix(), dtype=np.float64)
+                k = np.asarray(model._cameras[image.camera_id].calibration_matrix(), dtype=np.float64)
             k = check_intrinsics_matrix(k, source=cameras_file)
             h, w = rgb.shape[:2]
             size = fit_size(h, w, max_image_side)
@@ -320,6 +360,8 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
         observations.append((image.point_index, xy))
         models.append(image.model)
         names.append(image.name)
+        camera_sizes.append((image.height, image.width))
+        used.append(undistortion)
     if not images:
         raise DataError(model.path, f"no usable image: all {len(model.images)} registered images were skipped "
                                     f"({skipped[0].reason if skipped else ''})")
@@ -330,6 +372,10 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
         if name not in registered:
             skipped.append(SkippedFrame(name=name, reason=f"{path}: not registered in the COLMAP model"))
     report_skipped(model.path, skipped, len(images) + len(skipped), what="images")
+    undistorted = list({id(u): u for u in used if u is not None}.values())
+    if undistorted:
+        print(f"{cameras_file}: undistorting {', '.join(u.describe() for u in undistorted)} with pycolmap",
+              file=sys.stderr)
 
     sizes = {im.shape[:2] for im in images}
     if len(sizes) > 1:
@@ -343,7 +389,8 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
     )
     return ColmapScene(views=views, points_xyz=model.points_xyz, points_rgb=model.points_rgb,
                        points_error=model.points_error, observations=observations, camera_models=models,
-                       skipped=skipped, model_dir=model.path, image_dir=image_dir)
+                       skipped=skipped, model_dir=model.path, image_dir=image_dir, camera_sizes=camera_sizes,
+                       undistortions=used)
 
 
 # --- structure from motion ----------------------------------------------------------------------

@@ -1,13 +1,16 @@
 """Depth maps read from files: ground-truth depth beside the images (``gt``) and COLMAP dense depth (``colmap``).
 
 Both return ``(V, H, W)`` float32 z-depth at the loaded images' size (nearest-neighbour resized, so
-no depth is blended across an edge), 0 where unknown. ``gt`` depth is metric; COLMAP depth is in the
-model's units.
+no depth is blended across an edge), 0 where unknown. ``gt`` depth is metric and aligned with the
+original images: given the loaded :class:`~equiperceiver.data.colmap.ColmapScene`, it is undistorted
+with them (:meth:`~equiperceiver.data.colmap.ColmapScene.fit_depth`). COLMAP depth is in the model's
+units and aligned with the images of COLMAP's (undistorted) dense workspace.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -15,6 +18,9 @@ from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import read_depth_npy, read_depth_png, read_json
 from equiperceiver.data.transforms import resize_depth
 from equiperceiver.reconstruct.colmap_array import read_colmap_array
+
+if TYPE_CHECKING:
+    from equiperceiver.data.colmap import ColmapScene
 
 DEFAULT_DEPTH_UNITS = 1000.0  # 16-bit PNG in millimetres (ScanNet, the synthetic layout)
 
@@ -47,8 +53,11 @@ def gt_depth_units(image_dir: Path, units_per_metre: float | None) -> float:
 
 
 def read_gt_depth(names: list[str], size: tuple[int, int], *, image_dir: Path, depth_dir: Path | None = None,
-                  units_per_metre: float | None = None) -> np.ndarray:
-    """Metric depth ``(V, H, W)`` of images ``names`` from ``depth_dir/<name without suffix>.npy`` (metres) or ``.png`` (16 bit)."""
+                  units_per_metre: float | None = None, scene: ColmapScene | None = None) -> np.ndarray:
+    """Metric depth ``(V, H, W)`` of images ``names`` from ``depth_dir/<name without suffix>.npy`` (metres) or ``.png`` (16 bit).
+
+    With ``scene`` (whose views are ``names``, in order) each map follows its image through the scene's
+    undistortion and resizing; without it, it is resized to ``size``."""
     folder = gt_depth_folder(image_dir, depth_dir)
     units = gt_depth_units(image_dir, units_per_metre)
     out = np.zeros((len(names),) + tuple(size), dtype=np.float32)
@@ -62,7 +71,7 @@ def read_gt_depth(names: list[str], size: tuple[int, int], *, image_dir: Path, d
         else:
             raise DataError(png, f"no ground-truth depth for image {name} (looked for {npy.name} and {png.name})")
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
-        out[i] = _fit(depth, size, path)
+        out[i] = scene.fit_depth(i, depth, path) if scene is not None else _fit(depth, size, path)
     return out
 
 

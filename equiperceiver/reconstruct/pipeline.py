@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 
 from equiperceiver.data.colmap import (
-    PINHOLE_MODELS,
     SfmOptions,
     load_colmap,
     read_colmap_model,
@@ -113,8 +112,8 @@ def reconstruct(path: str | Path, *, images: str | Path | None = None, out_dir: 
         images: the folder the model's image names are relative to (default: ``images/`` beside the model).
         options: see :class:`ReconstructOptions`.
         overwrite: replace an earlier result in ``out_dir``.
-        sfm_options: for a folder of images (default: SIMPLE_PINHOLE cameras with ``gt`` depth, whose
-            files are aligned with the undistorted images, else SIMPLE_RADIAL).
+        sfm_options: for a folder of images (default: SIMPLE_PINHOLE cameras with ``gt`` depth, which
+            synthetic captures have, else SIMPLE_RADIAL).
 
     Raises :class:`DataError` (a ``ValueError``) naming the file or folder for bad input.
     """
@@ -150,9 +149,9 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     intrinsics = views.intrinsics.double().numpy()
     rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
     size = views.image_size
-    if opt.depth_source == "gt" and any(m not in PINHOLE_MODELS for m in scene.camera_models):
-        warnings.warn(f"{found.model_dir}: cameras use {sorted(set(scene.camera_models))}; ground-truth depth files are "
-                      "aligned with the original images, not the undistorted ones", stacklevel=3)
+    if opt.depth_source == "colmap" and any(u is not None for u in scene.undistortions):
+        warnings.warn(f"{found.model_dir}: cameras use {sorted(set(scene.camera_models))}; COLMAP dense depth maps "
+                      "belong to the undistorted workspace: load its sparse/ model and images/", stacklevel=3)
 
     # --- view selection -----------------------------------------------------------------------------
     stages.start("select")
@@ -168,7 +167,7 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     normalisation = None
     if opt.depth_source == "gt":
         depths = depth_files.read_gt_depth(names, size, image_dir=found.image_dir, depth_dir=opt.depth_dir,
-                                           units_per_metre=opt.depth_units_per_metre)
+                                           units_per_metre=opt.depth_units_per_metre, scene=scene)
         depth_info.update(folder=str(depth_files.gt_depth_folder(found.image_dir, opt.depth_dir)),
                           units_per_metre=depth_files.gt_depth_units(found.image_dir, opt.depth_units_per_metre))
     elif opt.depth_source == "colmap":

@@ -131,7 +131,7 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     names = list(views.names)
     poses = views.cam_from_world.double().numpy()
     try:
-        depth = read_gt_depth(names, views.image_size, image_dir=image_dir)
+        depth = read_gt_depth(names, views.image_size, image_dir=image_dir, scene=scene)
         kind = "gt"
     except DataError:
         try:

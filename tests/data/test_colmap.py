@@ -88,10 +88,13 @@ def test_distorted_model_is_undistorted_or_refused(tmp_path):
         load_colmap(tmp_path / "sparse", tmp_path / "images", distortion="refuse")
 
 
-def test_unsupported_camera_model(tmp_path):
-    write_colmap_text_model(tmp_path / "sparse", tmp_path / "images", model="OPENCV_FISHEYE")
-    with pytest.raises(DataError, match=r"cameras\.txt: .*OPENCV_FISHEYE: unsupported"):
+def test_what_pycolmap_cannot_undistort_is_refused_in_one_line(tmp_path):
+    write_colmap_text_model(tmp_path / "sparse", tmp_path / "images", model="PINHOLE")
+    (tmp_path / "sparse" / "cameras.txt").write_text("1 EQUIRECTANGULAR 64 48 32 24\n")
+    with pytest.raises(DataError, match=r"cameras\.txt: camera 1 uses the camera model EQUIRECTANGULAR, which "
+                                        r"pycolmap cannot undistort to PINHOLE \(.*\) \(used by im00\.png\)$") as err:
         load_colmap(tmp_path / "sparse", tmp_path / "images")
+    assert "\n" not in str(err.value)
 
 
 def test_empty_missing_and_unregistered_models(tmp_path):

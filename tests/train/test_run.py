@@ -162,6 +162,33 @@ def test_bf16_autocast_training_runs(tmp_path):
     assert abs(metrics["dataset"]["abs_rel"] - metrics["random_se3"]["abs_rel"]) <= 1e-4
 
 
+def test_eval_checkpoint_on_a_fisheye_colmap_model_with_depth(smoke_run, tmp_path):
+    """GT depth files beside the images of a fisheye (OPENCV_FISHEYE) model are undistorted with the images:
+    the sparse points (fisheye pixel coordinates) then measure the model's true scale (metres) against them."""
+    import numpy as np
+    import pycolmap
+    from data_helpers import write_camera_capture
+
+    from equiperceiver.data.synthetic.cameras import sample_camera_set
+    from equiperceiver.data.synthetic.render import Renderer
+    from equiperceiver.data.synthetic.scene import make_scene
+    from equiperceiver.reconstruct.synthetic import CAPTURE_CAMERAS
+
+    renderer = Renderer(make_scene(seed=3))
+    w, h, f = 128, 96, 80.0
+    k = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+    cams = sample_camera_set(renderer, intrinsics=k, height=h, width=w, num_extra=2, config=CAPTURE_CAMERAS,
+                             rng=np.random.default_rng(3))
+    fisheye = pycolmap.Camera.create_from_model_name(1, "OPENCV_FISHEYE", f, w, h)
+    fisheye.params = [f, f, w / 2, h / 2, 0.05, 0.01, 0.0, 0.0]
+    scene = write_camera_capture(tmp_path / "scene", fisheye, renderer=renderer, cam_from_world=np.stack(cams.cam_from_world))
+    metrics = evaluate_checkpoint(smoke_run, source=f"colmap:{scene['model_dir']}", out_dir=tmp_path / "eval",
+                                  progress=False)
+    assert metrics["num_images"] >= 4 and metrics["colmap_scale"]["method"] == "sparse points vs GT depth"
+    assert metrics["colmap_scale"]["metres_per_unit"] == pytest.approx(1.0, rel=0.01)
+    assert 0.0 < metrics["dataset"]["abs_rel_median_scaled"] < 2.0
+
+
 def test_eval_checkpoint_on_a_colmap_model_with_depth(smoke_run, tmp_path):
     """A rendered capture, registered by SfM; GT depth files beside the images; pairs by co-visibility."""
     from equiperceiver.data.colmap import run_sfm
