@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_device_argument, device_from_args
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("eval",
@@ -18,6 +20,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="load the task from this folder (trusted code you choose) instead of the checkpoint's "
                              "registered task name; a checkpoint never chooses code to import")
     parser.add_argument("--quiet", action="store_true")
+    add_device_argument(parser)
     parser.set_defaults(func=run)
     return parser
 
@@ -32,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.reconstruct.agreement import agreement_line
     from equiperceiver.train.run import evaluate_checkpoint
 
+    device = device_from_args(args)
     checkpoint, overrides = args.checkpoint, list(args.overrides)
     if checkpoint is not None and "=" in checkpoint and not Path(checkpoint).exists():
         checkpoint, overrides = None, [checkpoint, *overrides]  # `eval key=value ...` without a run folder
@@ -43,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
             args.out = str(Path("eval") / DEFAULT_STEREO.partition(":")[2])
         print(f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})")
     metrics = evaluate_checkpoint(checkpoint, source=args.data, out_dir=args.out, overrides=overrides,
-                                  progress=not args.quiet, task=args.task)
+                                  progress=not args.quiet, task=args.task, device=device)
     keys = ("abs_rel", "rmse", "a1", "abs_rel_median_scaled")
     for section in ("dataset", "random_se3", "reference"):
         row = metrics.get(section, {})

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_device_argument, device_from_args
+
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
 from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
 
@@ -74,7 +76,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--poisson-trim", type=float, default=0.02,
                         help="share of lowest-density Poisson vertices removed (default 0.02; 0 keeps it closed)")
     parser.add_argument("--batch-size", type=_positive_int, default=4, help="stereo pairs per forward pass (default 4)")
-    parser.add_argument("--device", default="cpu", help="cpu (default), cuda or auto")
+    add_device_argument(parser, what="the depth model")
     parser.add_argument("--camera-model", default=None,
                         help="SfM camera model for a folder of images (default SIMPLE_RADIAL; SIMPLE_PINHOLE with gt depth)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")
@@ -92,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.pretrained import DEFAULT_STEREO
     from equiperceiver.reconstruct import ReconstructOptions, reconstruct
 
+    device = device_from_args(args)
     source = args.depth_source or "model"
     checkpoint = args.checkpoint
     if source == "model" and checkpoint is None:
@@ -106,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
             colmap_depth_dir=Path(args.colmap_depth_dir) if args.colmap_depth_dir else None,
             min_consistent=args.min_consistent, consistency_px=args.consistency_px,
             consistency_depth=args.consistency_depth, poisson_depth=args.poisson_depth, poisson_trim=args.poisson_trim,
-            batch_size=args.batch_size, device=args.device, progress=not args.no_progress, task=args.task,
+            batch_size=args.batch_size, device=device, progress=not args.no_progress, task=args.task,
         )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None

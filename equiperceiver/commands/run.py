@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_device_argument, device_from_args
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("run", help="train and evaluate a task (folder path or registered name)")
@@ -15,6 +17,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     parser.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_device_argument(parser, default=None, what="training and evaluation")
     parser.set_defaults(func=run)
     return parser
 
@@ -25,7 +28,9 @@ def run(args: argparse.Namespace) -> int:
 
     from equiperceiver.train.run import run_task
 
-    out = run_task(args.task, preset=args.preset, config_file=args.config, overrides=args.overrides, out_dir=args.out,
+    device = device_from_args(args)
+    overrides = list(args.overrides) + ([f"train.device={device}"] if device is not None else [])
+    out = run_task(args.task, preset=args.preset, config_file=args.config, overrides=overrides, out_dir=args.out,
                    resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
     print(f"run folder: {out}")
     metrics = out / "metrics.json"

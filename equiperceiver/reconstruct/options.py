@@ -53,7 +53,7 @@ class ReconstructOptions:
             cannot be consistent to a fraction of its own pixel); see :meth:`consistency_settings`.
         poisson_depth: octree depth of Poisson reconstruction; poisson_trim: share of lowest-density
             vertices removed (0 keeps the closed surface).
-        batch_size: stereo pairs per model forward pass; device: ``cpu``, ``cuda`` or ``auto``.
+        batch_size: stereo pairs per model forward pass; device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
         preview_width: width of each panel of ``preview.png``.
         progress: tqdm bars per stage.
     """
@@ -80,7 +80,7 @@ class ReconstructOptions:
     poisson_depth: int = 9
     poisson_trim: float = 0.02
     batch_size: int = 4
-    device: str = "cpu"
+    device: str = "auto"
     preview_width: int = 480
     progress: bool = True
 

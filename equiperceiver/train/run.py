@@ -234,18 +234,20 @@ def evaluate_run(task, model, run_cfg: RunConfig, stats: dict, *, device, out: P
 
 
 def evaluate_checkpoint(path: str | Path, *, source: str | None = None, out_dir: str | Path | None = None,
-                        overrides: list[str] | None = None, progress: bool = True, task: str | Path | None = None) -> dict:
+                        overrides: list[str] | None = None, progress: bool = True, task: str | Path | None = None,
+                        device: str | None = None) -> dict:
     """Re-evaluate a saved checkpoint (run folder or checkpoint folder), optionally on another data source.
 
     The task is the checkpoint's registered task, or the folder ``task`` the user names (see
-    :func:`~equiperceiver.train.trained.load_trained`). Fails with a DataError naming the data when no
+    :func:`~equiperceiver.train.trained.load_trained`). ``device``: auto, cpu, cuda[:N] (``--device``); None = the
+    saved ``train.device``. Fails with a DataError naming the data when no
     evaluation image has valid ground truth (the metrics would be empty)."""
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.files import check_writable_dir
     from equiperceiver.train.trained import load_trained
 
     trained = load_trained(path, task=task, overrides=overrides)
-    device = choose_device(trained.run.train.device)
+    device = choose_device(device, key="--device") if device is not None else choose_device(trained.run.train.device)
     model = trained.model.to(device)
     out = Path(out_dir) if out_dir is not None else trained.path.parent / "eval"
     check_writable_dir(out, "--out")

@@ -1,0 +1,27 @@
+"""Flags shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_device_argument(parser: argparse.ArgumentParser, *, default: str | None = "auto", what: str = "") -> None:
+    """``--device auto|cpu|cuda`` (also ``cuda:N``, ``mps``); ``auto`` is CUDA when available, else the CPU.
+
+    ``default=None`` leaves the choice to the config (``run``: ``train.device``). Check the value with
+    :func:`device_from_args` before the work starts."""
+    shown = "train.device of the config, auto unless set" if default is None else default
+    parser.add_argument("--device", default=default, metavar="auto|cpu|cuda",
+                        help=f"where {what or 'the model'} runs: auto (CUDA when available), cpu or cuda[:N] "
+                             f"(default: {shown})")
+
+
+def device_from_args(args: argparse.Namespace) -> str | None:
+    """The ``--device`` value, checked: an unknown or unavailable device (``cuda`` on a CPU-only torch) is a
+    one-line ConfigError (exit code 2). None when the flag was left to the config."""
+    if getattr(args, "device", None) is None:
+        return None
+    from equiperceiver.train.run import choose_device
+
+    choose_device(args.device, key="--device")
+    return args.device
