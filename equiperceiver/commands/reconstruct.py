@@ -20,7 +20,8 @@ def _positive_int(text: str) -> int:
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "reconstruct",
-        help="dense reconstruction of a COLMAP model (or a folder of photos): points.ply, mesh.ply, preview.png",
+        help="dense reconstruction of a COLMAP model (or a folder of photos): points.ply, mesh.ply|glb|obj, "
+        "preview.png",
         description="For every registered image pick partner views (co-visibility of the sparse points, pose distance "
         "as fallback), get its depth (a trained stereo checkpoint, ground-truth depth files or COLMAP dense depth maps), "
         "show the model the poses in metres (scene scale from the sparse points, --metric or --scale) and map its "
@@ -45,6 +46,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--views", type=_positive_int, default=4, metavar="N",
                         help="partner views per image: stereo partners and consistency neighbours (default 4)")
     parser.add_argument("--mesh", choices=("tsdf", "poisson", "none"), default="tsdf", help="mesh method (default tsdf)")
+    parser.add_argument("--format", choices=("ply", "glb", "obj"), default="ply", dest="mesh_format",
+                        help="mesh file format: ply (default, Open3D), glb or obj (trimesh), all with vertex colours; "
+                             "the point cloud is always points.ply")
     parser.add_argument("--voxel", type=float, default=None, metavar="SIZE",
                         help="fusion voxel size in model units (default: median depth / 150)")
     parser.add_argument("--metric", action="store_true",
@@ -103,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         options = ReconstructOptions(
             depth_source=source, checkpoint=checkpoint, partners=args.views,
-            mesh=args.mesh, voxel=args.voxel, metric=args.metric, scale=args.scale, scene_depth=args.scene_depth,
+            mesh=args.mesh, mesh_format=args.mesh_format, voxel=args.voxel, metric=args.metric, scale=args.scale, scene_depth=args.scene_depth,
             min_confidence=args.min_confidence, max_image_side=args.max_image_side or None,
             depth_dir=Path(args.depth_dir) if args.depth_dir else None, depth_units_per_metre=args.depth_units,
             colmap_depth_dir=Path(args.colmap_depth_dir) if args.colmap_depth_dir else None,
@@ -138,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
           + (f", mesh {mesh['vertices']:,} vertices / {mesh['triangles']:,} triangles" if mesh["method"] != "none" else "")
           + f"; {rep['timings']['total']:.1f} s ({rep['timings']['per_view']:.2f} s per view)")
     if mesh["method"] != "none" and mesh["triangles"] == 0:
-        print(f"warning: the {mesh['method']} mesh is empty (too few consistent depths); mesh.ply holds no faces")
+        print(f"warning: the {mesh['method']} mesh is empty (too few consistent depths); {result.mesh.name} holds "
+              "no faces")
     print(f"wrote {result.points}" + (f", {result.mesh}" if result.mesh else "") + f", {result.preview}, {result.report_path}")
     return 0

@@ -1,7 +1,8 @@
 """Reading and writing the files datasets are made of, with :class:`DataError` on bad files and atomic writes.
 
 Writes go to a temporary file in the destination folder and are renamed over the target, so an
-interrupted run never leaves a half-written file under the final name.
+interrupted run never leaves a half-written file under the final name. Written files get the mode a
+plain ``open()`` gives (umask-respecting: 0644 under umask 022), not ``mkstemp``'s 0600.
 """
 
 from __future__ import annotations
@@ -26,6 +27,15 @@ def _umask() -> int:
     return mask
 
 
+def ordinary_permissions(path: str | Path) -> Path:
+    """Give ``path`` the mode a plain ``open()``/``mkdir()`` would: 0666 (folders 0777) minus the umask.
+
+    For files made by ``tempfile.mkstemp`` (0600) or by libraries that write like it (safetensors)."""
+    path = Path(path)
+    os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~_umask())
+    return path
+
+
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
     path = Path(path)
@@ -36,7 +46,7 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; give the usual permissions
+        ordinary_permissions(tmp)  # mkstemp makes 0600 files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

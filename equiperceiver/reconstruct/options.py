@@ -11,6 +11,7 @@ from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
 
 DepthSource = Literal["model", "gt", "colmap"]
 MeshMethod = Literal["tsdf", "poisson", "none"]
+MeshFormat = Literal["ply", "glb", "obj"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -28,6 +29,8 @@ class ReconstructOptions:
             (``--task``); None = the registered task (a checkpoint never chooses code to import).
         partners: views paired with each reference view (stereo partners and consistency neighbours).
         mesh: ``tsdf`` (Open3D voxel-block TSDF fusion), ``poisson`` (screened Poisson) or ``none``.
+        mesh_format: the mesh file, ``mesh.ply`` (Open3D), ``mesh.glb`` or ``mesh.obj`` (trimesh), all with vertex
+            colours; the point cloud is always ``points.ply``.
         voxel: fusion voxel size in model units; None = the median scene depth / 150.
         metric: the model frame is metric already: the model sees the poses as they are and depth is not
             rescaled (the sparse-point scale is still reported as a check).
@@ -63,6 +66,7 @@ class ReconstructOptions:
     task: Path | str | None = None
     partners: int = 4
     mesh: MeshMethod = "tsdf"
+    mesh_format: MeshFormat = "ply"
     voxel: float | None = None
     metric: bool = False
     scale: float | None = None
@@ -97,6 +101,8 @@ class ReconstructOptions:
             raise ValueError(f"depth_source: expected model, gt or colmap, got {self.depth_source!r}")
         if self.mesh not in ("tsdf", "poisson", "none"):
             raise ValueError(f"mesh: expected tsdf, poisson or none, got {self.mesh!r}")
+        if self.mesh_format not in ("ply", "glb", "obj"):
+            raise ValueError(f"mesh_format: expected ply, glb or obj, got {self.mesh_format!r}")
         if self.metric and self.scale is not None:
             raise ValueError("metric and scale exclude each other (--metric says the poses are metric, --scale gives "
                              "their metres per unit)")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.files import write_bytes_atomic, write_png_atomic
+from equiperceiver.data.files import ordinary_permissions, write_bytes_atomic, write_png_atomic
 from equiperceiver.data.preview import colorize_depth
 
 MAX_UINT16 = 65535
@@ -28,6 +28,7 @@ def _atomic_open3d(path: Path, write, verify) -> Path:
             raise OSError(f"{path}: writing failed, {problem} (disk full?); nothing was written")
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
+        ordinary_permissions(tmp)  # mkstemp makes 0600 files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -91,6 +92,29 @@ def write_mesh_ply(path: str | Path, mesh) -> Path:
         return write_bytes_atomic(path, EMPTY_MESH_PLY)
     return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_triangle_mesh(tmp, mesh, write_ascii=False),
                           _ply_check({"vertex": len(mesh.vertices), "face": len(mesh.triangles)}))
+
+
+MESH_FORMATS = ("ply", "glb", "obj")
+
+
+def write_mesh(path: str | Path, mesh, *, file_format: str = "ply") -> Path:
+    """The Open3D ``mesh`` as ``ply`` (:func:`write_mesh_ply`), or as ``glb``/``obj`` through trimesh, with vertex
+    colours (``obj``: ``v x y z r g b`` lines) and normals; vertices and faces as they are (no merging)."""
+    if file_format not in MESH_FORMATS:
+        raise ValueError(f"mesh format: expected one of {', '.join(MESH_FORMATS)}, got {file_format!r}")
+    if file_format == "ply":
+        return write_mesh_ply(path, mesh)
+    import trimesh
+
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    colours = None
+    if mesh.has_vertex_colors():
+        rgb = (np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0) * 255).round().astype(np.uint8)
+        colours = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1)
+    normals = np.asarray(mesh.vertex_normals) if mesh.has_vertex_normals() else None
+    tri = trimesh.Trimesh(vertices=vertices, faces=faces, vertex_colors=colours, vertex_normals=normals, process=False)
+    data = tri.export(file_type=file_format)
+    return write_bytes_atomic(path, data if isinstance(data, bytes) else data.encode())
 
 
 def depth_png_units(depths: np.ndarray, preferred: float) -> float:

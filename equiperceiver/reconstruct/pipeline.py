@@ -8,7 +8,7 @@ the whole scale) and a per-view agreement check (:mod:`~equiperceiver.reconstruc
 Low-confidence depth is dropped before the consistency filter. Outputs in ``out_dir``::
 
     points.ply            fused coloured point cloud with normals
-    mesh.ply              TSDF or Poisson mesh with vertex colours (unless mesh="none")
+    mesh.ply|glb|obj      TSDF or Poisson mesh with vertex colours (unless mesh="none"; ``mesh_format``)
     depth/<stem>.png      filtered per-view depth, 16 bit, ``depth_png_units`` per model unit; 0 = none
     depth/<stem>.color.png  the same, colour-mapped
     depth/<stem>.confidence.png  model confidence, colour-mapped with a colour bar (models with confidence only)
@@ -260,7 +260,8 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     # --- outputs ------------------------------------------------------------------------------------
     stages.start("write")
     points_path = outputs.write_point_cloud_ply(out_dir / "points.ply", cloud)
-    mesh_path = outputs.write_mesh_ply(out_dir / "mesh.ply", mesh) if mesh is not None else None
+    mesh_path = (outputs.write_mesh(out_dir / f"mesh.{opt.mesh_format}", mesh, file_format=opt.mesh_format)
+                 if mesh is not None else None)
     metric_source = opt.depth_source != "colmap"
     png_units = outputs.depth_png_units(filtered, 1000.0 / scale.scale if metric_source else 1000.0)
     depth_pngs = outputs.write_depth_pngs(out_dir, names, filtered, units=png_units)

@@ -35,10 +35,14 @@ class CheckpointError(ValueError):
 
 
 def _write_manifest(folder: Path) -> None:
-    """Record every file's size in ``manifest.json`` and fsync all files and the folder (the manifest last)."""
+    """Record every file's size in ``manifest.json`` and fsync all files and the folder (the manifest last).
+    Every file gets the umask's ordinary mode (safetensors writes 0600)."""
+    from equiperceiver.data.files import ordinary_permissions
+
     sizes = {f.name: f.stat().st_size for f in sorted(folder.iterdir()) if f.name != MANIFEST_FILE}
     (folder / MANIFEST_FILE).write_text(json.dumps({"files": sizes}, indent=1))
     for f in [*(folder / n for n in sizes), folder / MANIFEST_FILE]:
+        ordinary_permissions(f)
         with open(f, "rb") as fh:
             os.fsync(fh.fileno())
     _fsync_dir(folder)
