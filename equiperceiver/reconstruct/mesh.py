@@ -1,7 +1,7 @@
 """Meshes from the fused depth: TSDF fusion (Open3D's voxel-block grid) or screened Poisson.
 
-TSDF uses ``open3d.t.geometry.VoxelBlockGrid`` (``ScalableTSDFVolume`` returns empty meshes in
-Open3D 0.20, see FIELD-NOTES.md): each view's filtered depth is integrated with its colour, the
+TSDF uses ``open3d.t.geometry.VoxelBlockGrid`` (the legacy ``ScalableTSDFVolume`` returned empty meshes
+with Open3D 0.20 here): each view's filtered depth is integrated with its colour, the
 truncation is 4 voxels, and the zero level set is extracted where at least one view observed.
 Open3D's pinhole model puts pixel centres at integer coordinates: intrinsics move by -0.5 px.
 """

@@ -1,6 +1,6 @@
 """An offscreen picture of the result, without a display: the point cloud splatted with a z-buffer
-beside the mesh ray-cast with Open3D's ``RaycastingScene`` (``OffscreenRenderer`` needs a GPU
-context that headless machines lack, see FIELD-NOTES.md). Both are seen from one pinhole camera.
+beside the mesh ray-cast with Open3D's ``RaycastingScene`` (``OffscreenRenderer`` needs an OpenGL
+context that headless machines lack). Both are seen from one pinhole camera.
 """
 
 from __future__ import annotations

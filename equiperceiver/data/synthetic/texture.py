@@ -2,7 +2,7 @@
 
 Each surface gets a :class:`Texture` (a pattern, a 3-colour palette and frequencies). The basic
 :data:`PATTERNS` carry multi-scale value noise down to a few centimetres, because SIFT needs corners and
-blobs at several scales: FIELD-NOTES measured that smooth textures give too few keypoints for COLMAP.
+blobs at several scales: smooth textures gave COLMAP too few keypoints to register the views.
 The photo-like :data:`PHOTO_PATTERNS` add real-photo statistics: 1/f noise (``pink``), sharp-edged
 ``tiles``, ``planks``, ``bricks``, ``facade`` windows, ``poster`` prints of random shapes and text-like
 strokes, smooth ``gradient`` and weakly textured ``plain`` surfaces. The sharp-edged ones are laid out in
