@@ -107,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         options = ReconstructOptions(
             depth_source=source, checkpoint=checkpoint, partners=args.views,
-            mesh=args.mesh, mesh_format=args.mesh_format, voxel=args.voxel, metric=args.metric, scale=args.scale, scene_depth=args.scene_depth,
+            mesh=args.mesh, mesh_format=args.mesh_format, voxel=args.voxel, metric=args.metric, scale=args.scale,
+            scene_depth=args.scene_depth,
             min_confidence=args.min_confidence, max_image_side=args.max_image_side or None,
             depth_dir=Path(args.depth_dir) if args.depth_dir else None, depth_units_per_metre=args.depth_units,
             colmap_depth_dir=Path(args.colmap_depth_dir) if args.colmap_depth_dir else None,

@@ -145,8 +145,8 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
         params = np.asarray(camera.params, dtype=np.float64)
         is_perspective = getattr(camera, "is_perspective", None)
         if is_perspective is not None and not is_perspective():  # no focal length to read (pycolmap would crash)
-            camera_problems[camera_id] = (f"camera {camera_id} uses the camera model {camera.model.name}, which pycolmap "
-                                          "cannot undistort to PINHOLE (not a perspective camera)")
+            camera_problems[camera_id] = (f"camera {camera_id} uses the camera model {camera.model.name}, which "
+                                          "pycolmap cannot undistort to PINHOLE (not a perspective camera)")
         elif not np.isfinite(params).all():
             camera_problems[camera_id] = f"camera {camera_id} ({camera.model.name}) has non-finite parameters {params.tolist()}"
         elif min(camera.focal_length_x, camera.focal_length_y) <= 0:

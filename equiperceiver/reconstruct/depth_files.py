@@ -54,7 +54,8 @@ def gt_depth_units(image_dir: Path, units_per_metre: float | None) -> float:
 
 def read_gt_depth(names: list[str], size: tuple[int, int], *, image_dir: Path, depth_dir: Path | None = None,
                   units_per_metre: float | None = None, scene: ColmapScene | None = None) -> np.ndarray:
-    """Metric depth ``(V, H, W)`` of images ``names`` from ``depth_dir/<name without suffix>.npy`` (metres) or ``.png`` (16 bit).
+    """Metric depth ``(V, H, W)`` of images ``names`` from ``depth_dir/<name without suffix>.npy`` (metres) or
+    ``.png`` (16 bit).
 
     With ``scene`` (whose views are ``names``, in order) each map follows its image through the scene's
     undistortion and resizing; without it, it is resized to ``size``."""

@@ -126,7 +126,8 @@ def write_scannet_scene(root: Path, renderer, cam_from_world: np.ndarray, *, col
 
 
 # --- a rendered capture through any COLMAP camera model -----------------------------------------
-def write_camera_capture(out_dir: Path, camera, *, renderer, cam_from_world: np.ndarray, supersample: float | None = 1.5,
+def write_camera_capture(out_dir: Path, camera, *, renderer, cam_from_world: np.ndarray,
+                         supersample: float | None = 1.5,
                          points_per_view: int = 150, seed: int = 0) -> dict:
     """Render ``cam_from_world (V, 4, 4)`` through the pycolmap ``camera`` (any model) and write a COLMAP scene.
 

@@ -51,7 +51,8 @@ def test_images_and_depth_share_one_pixel_map(model):
     out = und.image(rgb).astype(np.float64)
     src = und.source_pixels()
     assert out.shape[:2] == src.shape[:2] == und.pinhole_size
-    inside = np.isfinite(src).all(-1) & (src[..., 0] > 1) & (src[..., 0] < W - 1) & (src[..., 1] > 1) & (src[..., 1] < H - 1)
+    inside = (np.isfinite(src).all(-1) & (src[..., 0] > 1) & (src[..., 0] < W - 1)
+              & (src[..., 1] > 1) & (src[..., 1] < H - 1))
     assert inside.mean() > 0.8
     errors = []
     for shift in (0.0, 0.5):

@@ -181,7 +181,8 @@ def test_eval_checkpoint_on_a_fisheye_colmap_model_with_depth(smoke_run, tmp_pat
                              rng=np.random.default_rng(3))
     fisheye = pycolmap.Camera.create_from_model_name(1, "OPENCV_FISHEYE", f, w, h)
     fisheye.params = [f, f, w / 2, h / 2, 0.05, 0.01, 0.0, 0.0]
-    scene = write_camera_capture(tmp_path / "scene", fisheye, renderer=renderer, cam_from_world=np.stack(cams.cam_from_world))
+    scene = write_camera_capture(tmp_path / "scene", fisheye, renderer=renderer,
+                                 cam_from_world=np.stack(cams.cam_from_world))
     metrics = evaluate_checkpoint(smoke_run, source=f"colmap:{scene['model_dir']}", out_dir=tmp_path / "eval",
                                   progress=False)
     assert metrics["num_images"] >= 4 and metrics["colmap_scale"]["method"] == "sparse points vs GT depth"
