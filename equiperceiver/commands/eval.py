@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_device_argument, device_from_args
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("eval",
@@ -18,6 +20,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="load the task from this folder (trusted code you choose) instead of the checkpoint's "
                              "registered task name; a checkpoint never chooses code to import")
     parser.add_argument("--quiet", action="store_true")
+    add_device_argument(parser)
     parser.set_defaults(func=run)
     return parser
 
@@ -33,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.train.runner import evaluate_trained
     from equiperceiver.train.trained import load_trained
 
+    device = device_from_args(args)
     checkpoint, overrides = args.checkpoint, list(args.overrides)
     if checkpoint is not None and "=" in checkpoint and not Path(checkpoint).exists():
         checkpoint, overrides = None, [checkpoint, *overrides]  # `eval key=value ...` without a run folder
@@ -44,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
             args.out = str(Path("eval") / DEFAULT_STEREO.partition(":")[2])
         print(f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})")
     trained = load_trained(checkpoint, task=args.task, overrides=overrides)
-    metrics = evaluate_trained(trained, source=args.data, out_dir=args.out, progress=not args.quiet)
+    metrics = evaluate_trained(trained, source=args.data, out_dir=args.out, progress=not args.quiet, device=device)
     keys = trained.task.summary_metrics or tuple(sorted(metrics.get("dataset", {}))[:6])
     for section in ("dataset", "random_se3", "reference"):
         row = metrics.get(section, {})

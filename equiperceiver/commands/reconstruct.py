@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_device_argument, device_from_args
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
 from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
 
@@ -18,7 +19,8 @@ def _positive_int(text: str) -> int:
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "reconstruct",
-        help="dense reconstruction of a COLMAP model (or a folder of photos): points.ply, mesh.ply, preview.png",
+        help="dense reconstruction of a COLMAP model (or a folder of photos): points.ply, mesh.ply|glb|obj, "
+        "preview.png",
         description="For every registered image pick partner views (co-visibility of the sparse points, pose distance "
         "as fallback), get its depth (a trained stereo checkpoint, ground-truth depth files or COLMAP dense depth maps), "
         "show the model the poses in metres (scene scale from the sparse points, --metric or --scale) and map its "
@@ -43,6 +45,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--views", type=_positive_int, default=4, metavar="N",
                         help="partner views per image: stereo partners and consistency neighbours (default 4)")
     parser.add_argument("--mesh", choices=("tsdf", "poisson", "none"), default="tsdf", help="mesh method (default tsdf)")
+    parser.add_argument("--format", choices=("ply", "glb", "obj"), default="ply", dest="mesh_format",
+                        help="mesh file format: ply (default, Open3D), glb or obj (trimesh), all with vertex colours; "
+                             "the point cloud is always points.ply")
     parser.add_argument("--voxel", type=float, default=None, metavar="SIZE",
                         help="fusion voxel size in model units (default: median depth / 150)")
     parser.add_argument("--metric", action="store_true",
@@ -74,7 +79,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--poisson-trim", type=float, default=0.02,
                         help="share of lowest-density Poisson vertices removed (default 0.02; 0 keeps it closed)")
     parser.add_argument("--batch-size", type=_positive_int, default=4, help="stereo pairs per forward pass (default 4)")
-    parser.add_argument("--device", default="cpu", help="cpu (default), cuda or auto")
+    add_device_argument(parser, what="the depth model")
     parser.add_argument("--camera-model", default=None,
                         help="SfM camera model for a folder of images (default SIMPLE_RADIAL; SIMPLE_PINHOLE with gt depth)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")
@@ -92,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.pretrained import DEFAULT_STEREO
     from equiperceiver.reconstruct import ReconstructOptions, reconstruct
 
+    device = device_from_args(args)
     source = args.depth_source or "model"
     checkpoint = args.checkpoint
     if source == "model" and checkpoint is None:
@@ -100,13 +106,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         options = ReconstructOptions(
             depth_source=source, checkpoint=checkpoint, partners=args.views,
-            mesh=args.mesh, voxel=args.voxel, metric=args.metric, scale=args.scale, scene_depth=args.scene_depth,
+            mesh=args.mesh, mesh_format=args.mesh_format, voxel=args.voxel, metric=args.metric, scale=args.scale,
+            scene_depth=args.scene_depth,
             min_confidence=args.min_confidence, max_image_side=args.max_image_side or None,
             depth_dir=Path(args.depth_dir) if args.depth_dir else None, depth_units_per_metre=args.depth_units,
             colmap_depth_dir=Path(args.colmap_depth_dir) if args.colmap_depth_dir else None,
             min_consistent=args.min_consistent, consistency_px=args.consistency_px,
             consistency_depth=args.consistency_depth, poisson_depth=args.poisson_depth, poisson_trim=args.poisson_trim,
-            batch_size=args.batch_size, device=args.device, progress=not args.no_progress, task=args.task,
+            batch_size=args.batch_size, device=device, progress=not args.no_progress, task=args.task,
         )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
@@ -135,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
           + (f", mesh {mesh['vertices']:,} vertices / {mesh['triangles']:,} triangles" if mesh["method"] != "none" else "")
           + f"; {rep['timings']['total']:.1f} s ({rep['timings']['per_view']:.2f} s per view)")
     if mesh["method"] != "none" and mesh["triangles"] == 0:
-        print(f"warning: the {mesh['method']} mesh is empty (too few consistent depths); mesh.ply holds no faces")
+        print(f"warning: the {mesh['method']} mesh is empty (too few consistent depths); {result.mesh.name} holds "
+              "no faces")
     print(f"wrote {result.points}" + (f", {result.mesh}" if result.mesh else "") + f", {result.preview}, {result.report_path}")
     return 0

@@ -8,7 +8,7 @@ the whole scale) and a per-view agreement check (:mod:`~equiperceiver.reconstruc
 Low-confidence depth is dropped before the consistency filter. Outputs in ``out_dir``::
 
     points.ply            fused coloured point cloud with normals
-    mesh.ply              TSDF or Poisson mesh with vertex colours (unless mesh="none")
+    mesh.ply|glb|obj      TSDF or Poisson mesh with vertex colours (unless mesh="none"; ``mesh_format``)
     depth/<stem>.png      filtered per-view depth, 16 bit, ``depth_png_units`` per model unit; 0 = none
     depth/<stem>.color.png  the same, colour-mapped
     depth/<stem>.confidence.png  model confidence, colour-mapped with a colour bar (models with confidence only)
@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 
 from equiperceiver.data.colmap import (
-    PINHOLE_MODELS,
     SfmOptions,
     load_colmap,
     read_colmap_model,
@@ -114,8 +113,8 @@ def reconstruct(path: str | Path, *, images: str | Path | None = None, out_dir: 
         images: the folder the model's image names are relative to (default: ``images/`` beside the model).
         options: see :class:`ReconstructOptions`.
         overwrite: replace an earlier result in ``out_dir``.
-        sfm_options: for a folder of images (default: SIMPLE_PINHOLE cameras with ``gt`` depth, whose
-            files are aligned with the undistorted images, else SIMPLE_RADIAL).
+        sfm_options: for a folder of images (default: SIMPLE_PINHOLE cameras with ``gt`` depth, which
+            synthetic captures have, else SIMPLE_RADIAL).
 
     Raises :class:`DataError` (a ``ValueError``) naming the file or folder for bad input.
     """
@@ -151,9 +150,9 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     intrinsics = views.intrinsics.double().numpy()
     rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
     size = views.image_size
-    if opt.depth_source == "gt" and any(m not in PINHOLE_MODELS for m in scene.camera_models):
-        warnings.warn(f"{found.model_dir}: cameras use {sorted(set(scene.camera_models))}; ground-truth depth files are "
-                      "aligned with the original images, not the undistorted ones", stacklevel=3)
+    if opt.depth_source == "colmap" and any(u is not None for u in scene.undistortions):
+        warnings.warn(f"{found.model_dir}: cameras use {sorted(set(scene.camera_models))}; COLMAP dense depth maps "
+                      "belong to the undistorted workspace: load its sparse/ model and images/", stacklevel=3)
 
     # --- view selection -----------------------------------------------------------------------------
     stages.start("select")
@@ -169,7 +168,7 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     normalisation = None
     if opt.depth_source == "gt":
         depths = depth_files.read_gt_depth(names, size, image_dir=found.image_dir, depth_dir=opt.depth_dir,
-                                           units_per_metre=opt.depth_units_per_metre)
+                                           units_per_metre=opt.depth_units_per_metre, scene=scene)
         depth_info.update(folder=str(depth_files.gt_depth_folder(found.image_dir, opt.depth_dir)),
                           units_per_metre=depth_files.gt_depth_units(found.image_dir, opt.depth_units_per_metre))
     elif opt.depth_source == "colmap":
@@ -262,7 +261,8 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     # --- outputs ------------------------------------------------------------------------------------
     stages.start("write")
     points_path = outputs.write_point_cloud_ply(out_dir / "points.ply", cloud)
-    mesh_path = outputs.write_mesh_ply(out_dir / "mesh.ply", mesh) if mesh is not None else None
+    mesh_path = (outputs.write_mesh(out_dir / f"mesh.{opt.mesh_format}", mesh, file_format=opt.mesh_format)
+                 if mesh is not None else None)
     metric_source = opt.depth_source != "colmap"
     png_units = outputs.depth_png_units(filtered, 1000.0 / scale.scale if metric_source else 1000.0)
     depth_pngs = outputs.write_depth_pngs(out_dir, names, filtered, units=png_units)

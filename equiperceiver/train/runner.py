@@ -231,25 +231,28 @@ def evaluate_run(task, model, run_cfg: RunConfig, stats: dict, *, device, out: P
 
 
 def evaluate_checkpoint(path: str | Path, *, source: str | None = None, out_dir: str | Path | None = None,
-                        overrides: list[str] | None = None, progress: bool = True, task: str | Path | None = None) -> dict:
+                        overrides: list[str] | None = None, progress: bool = True, task: str | Path | None = None,
+                        device: str | None = None) -> dict:
     """Re-evaluate a saved checkpoint (run folder, checkpoint folder or ``pretrained:NAME``), optionally on
     another data source: :func:`~equiperceiver.train.trained.load_trained` then :func:`evaluate_trained`.
 
-    The task is the checkpoint's registered task, or the folder ``task`` the user names."""
+    The task is the checkpoint's registered task, or the folder ``task`` the user names. ``device``: auto, cpu,
+    cuda[:N] (``--device``); None = the saved ``train.device``."""
     from equiperceiver.train.trained import load_trained
 
     return evaluate_trained(load_trained(path, task=task, overrides=overrides), source=source, out_dir=out_dir,
-                            progress=progress)
+                            progress=progress, device=device)
 
 
-def evaluate_trained(trained, *, source: str | None = None, out_dir: str | Path | None = None, progress: bool = True) -> dict:
+def evaluate_trained(trained, *, source: str | None = None, out_dir: str | Path | None = None, progress: bool = True,
+                     device: str | None = None) -> dict:
     """Evaluate a loaded :class:`~equiperceiver.train.trained.Trained` and write ``metrics.json`` to ``out_dir``
-    (default beside the checkpoint: ``RUN/eval``). Fails with a DataError naming the data when no evaluation
-    image has valid ground truth (the metrics would be empty)."""
+    (default beside the checkpoint: ``RUN/eval``) on ``device`` (None: the saved ``train.device``). Fails with a
+    DataError naming the data when no evaluation image has valid ground truth (the metrics would be empty)."""
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.files import check_writable_dir
 
-    device = choose_device(trained.run.train.device)
+    device = choose_device(device, key="--device") if device is not None else choose_device(trained.run.train.device)
     model = trained.model.to(device)
     out = Path(out_dir) if out_dir is not None else trained.path.parent / "eval"
     check_writable_dir(out, "--out")
