@@ -35,8 +35,8 @@ F_THRESHOLD = 0.02
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
     import pycolmap
-    from equiperceiver.data.synthetic.cameras import sample_camera_set
 
+    from equiperceiver.data.synthetic.camera_sampling import sample_camera_set
     from equiperceiver.data.synthetic.render import Renderer
     from equiperceiver.data.synthetic.scene import make_scene
     from equiperceiver.reconstruct.synthetic import CAPTURE_CAMERAS

@@ -168,8 +168,8 @@ def test_eval_checkpoint_on_a_fisheye_colmap_model_with_depth(smoke_run, tmp_pat
     import numpy as np
     import pycolmap
     from data_helpers import write_camera_capture
-    from equiperceiver.data.synthetic.cameras import sample_camera_set
 
+    from equiperceiver.data.synthetic.camera_sampling import sample_camera_set
     from equiperceiver.data.synthetic.render import Renderer
     from equiperceiver.data.synthetic.scene import make_scene
     from equiperceiver.reconstruct.synthetic import CAPTURE_CAMERAS
