@@ -45,10 +45,10 @@ def colmap_agreement(path: str, colmap: str, images: str, out: Path) -> dict:
 
 def load_and_predict_seconds(path: str, views) -> tuple[float, float]:
     """Seconds to build + load the model and predict one pair, and the prediction alone."""
-    from equiperceiver.reconstruct.depth_model import CheckpointDepth
+    from equiperceiver.predict import load
 
     t0 = time.perf_counter()
-    model = CheckpointDepth(path)
+    model = load(path, device="cpu")
     t1 = time.perf_counter()
     with torch.no_grad():
         model.predict_pairs(views, [(0, 1)])

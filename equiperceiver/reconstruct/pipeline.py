@@ -176,14 +176,11 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
         depths, kinds = depth_files.read_colmap_depth(names, size, folder=folder)
         depth_info.update(folder=str(folder), kinds={n: k for n, k in zip(names, kinds)})
     else:
+        from equiperceiver.predict import load
         from equiperceiver.pretrained import DEFAULT_STEREO
-        from equiperceiver.reconstruct.depth_model import (
-            CheckpointDepth,
-            depth_from_pairs,
-        )
 
-        predictor = CheckpointDepth(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=opt.device,
-                                    task=opt.task)
+        predictor = load(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=opt.device,
+                         task=opt.task)
         try:
             normalisation = scene_normalisation(cam_from_world, scene.points_xyz, scene.observations, metric=opt.metric,
                                                 metres_per_unit=opt.scale, scene_depth=opt.scene_depth)
@@ -191,10 +188,9 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
             raise DataError(found.model_dir, str(exc)) from None
         pairs = partners.pairs()
         bar = stages.inner(len(pairs), "stereo pairs")
-        predictions = predictor.predict_pairs(views, pairs, batch_size=opt.batch_size,
-                                              metres_per_unit=normalisation.metres_per_unit, progress=bar)
+        depths, confidence = predictor.predict_views(views, pairs, batch_size=opt.batch_size,  # model units
+                                                     metres_per_unit=normalisation.metres_per_unit, progress=bar)
         bar.close()
-        depths, confidence = depth_from_pairs(len(names), pairs, predictions)  # model units
         depth_info.update(checkpoint=str(predictor.path), task=predictor.spec.name, model=predictor.model_kind,
                           model_resolution=list(predictor.size), pairs=len(pairs), confidence=confidence is not None)
     valid_fraction = [float((d > 0).mean()) for d in depths]

@@ -28,6 +28,9 @@ MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.yaml"
 TRAINER_FILE = "trainer.pt"
 MANIFEST_FILE = "manifest.json"
+# The checkpoint layout this code reads and writes, recorded in manifest.json as "format_version". A manifest
+# without it (written before versions were recorded) is version 1: the same layout.
+FORMAT_VERSION = 1
 
 
 class CheckpointError(ValueError):
@@ -37,7 +40,7 @@ class CheckpointError(ValueError):
 def _write_manifest(folder: Path) -> None:
     """Record every file's size in ``manifest.json`` and fsync all files and the folder (the manifest last)."""
     sizes = {f.name: f.stat().st_size for f in sorted(folder.iterdir()) if f.name != MANIFEST_FILE}
-    (folder / MANIFEST_FILE).write_text(json.dumps({"files": sizes}, indent=1))
+    (folder / MANIFEST_FILE).write_text(json.dumps({"format_version": FORMAT_VERSION, "files": sizes}, indent=1))
     for f in [*(folder / n for n in sizes), folder / MANIFEST_FILE]:
         with open(f, "rb") as fh:
             os.fsync(fh.fileno())
@@ -150,9 +153,28 @@ def find_checkpoint(path: str | Path) -> Path:
     raise FileNotFoundError(f"{path}: no checkpoint here (expected {MODEL_FILE} and {CONFIG_FILE}, or a run folder with checkpoint/)")
 
 
+def check_format_version(folder: Path) -> int:
+    """The checkpoint's format version (``manifest.json``'s ``format_version``; 1 without a manifest or field);
+    a CheckpointError naming the manifest, the expected and the found version when this code cannot read it."""
+    manifest = folder / MANIFEST_FILE
+    if not manifest.is_file():
+        return 1
+    try:
+        found = json.loads(manifest.read_text()).get("format_version", 1)
+    except (OSError, ValueError, AttributeError):
+        raise CheckpointError(f"{manifest}: not a valid manifest (expected a JSON object)") from None
+    if found != FORMAT_VERSION:
+        hint = " (written by a newer equiperceiver: upgrade it)" if isinstance(found, int) and found > FORMAT_VERSION else ""
+        raise CheckpointError(f"{manifest}: checkpoint format version {found!r}, this equiperceiver reads version "
+                              f"{FORMAT_VERSION}{hint}")
+    return found
+
+
 def read_checkpoint_config(path: str | Path) -> dict:
-    """The checkpoint's ``config.yaml`` (plain YAML only: tags such as ``!!python/...`` are refused)."""
+    """The checkpoint's ``config.yaml`` (plain YAML only: tags such as ``!!python/...`` are refused), after
+    checking the checkpoint's format version (:func:`check_format_version`)."""
     ckpt = find_checkpoint(path)
+    check_format_version(ckpt)
     file = ckpt / CONFIG_FILE
     try:
         data = yaml.safe_load(file.read_text())

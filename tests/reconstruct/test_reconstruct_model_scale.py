@@ -106,10 +106,10 @@ def test_confidence_filter_and_pngs(scene, tmp_path, monkeypatch):
     check."""
     from PIL import Image
 
-    from equiperceiver.reconstruct.depth_model import CheckpointDepth
+    from equiperceiver.predict import DepthPredictor
 
     cap, metric, _, run = scene
-    original = CheckpointDepth.predict_pairs
+    original = DepthPredictor.predict_pairs
 
     def with_confidence(self, views, pairs, **kw):
         out = original(self, views, pairs, **kw)
@@ -119,7 +119,7 @@ def test_confidence_filter_and_pngs(scene, tmp_path, monkeypatch):
             p.confidence = ramp.copy()
         return out
 
-    monkeypatch.setattr(CheckpointDepth, "predict_pairs", with_confidence)
+    monkeypatch.setattr(DepthPredictor, "predict_pairs", with_confidence)
     result = _reconstruct(metric, cap, tmp_path / "conf", run, min_confidence=0.75)
     report = result.report
     assert report["depth"]["confidence"] is True and report["filter"]["confidence_note"] is None

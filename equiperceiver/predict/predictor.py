@@ -1,0 +1,204 @@
+"""Depth for posed images from a trained stereo checkpoint: ``equiperceiver.load(...)`` and its :class:`DepthPredictor`.
+
+The model is rebuilt by :func:`~equiperceiver.train.trained.load_trained` (the checkpoint names its task by
+registered name, never a folder to import; ``task=PATH`` is the user's explicit choice; the checkpoint's format
+version is checked). Each pair of views is resized the way the model was trained: squeezed to the checkpoint's
+training size ``run.task.data.height/width`` (intrinsics scaled per axis, so every pixel keeps its ray; the model
+was trained on squeezed photos, not letterboxed ones), through the task's own evaluation path
+(:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task returns
+z-depth for both views (``prediction["depth"] (B, 2, h, w)``), upsampled back (bilinear, pixel centres aligned).
+A view paired with several partners gets the per-pixel median of its depths.
+
+Confidence: when the task's ``predict`` also returns ``"confidence" (B, 2, h, w)`` in (0, 1] (higher = more
+reliable), it is resized like the depth; over several partners a view gets the per-pixel *mean* confidence
+(the median depth need not be any one partner's depth). Without it, confidence is None.
+
+Scale: ``metres_per_unit`` shows the model the poses in metres (translations multiplied by it); the returned
+depth is mapped back into the poses' units (divided by it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from equiperceiver.data.views import Views
+
+DEFAULT_PARTNERS = 2
+
+
+@dataclass(kw_only=True)
+class PairPrediction:
+    """One pair ``(i, j)``: ``depth (2, H, W)`` z-depth of views i and j at the views' size (views' units);
+    ``confidence (2, H, W)`` in (0, 1], or None when the model has no confidence output."""
+
+    depth: np.ndarray
+    confidence: np.ndarray | None = None
+
+
+@dataclass(kw_only=True)
+class DepthPrediction:
+    """``depth (V, H, W)`` z-depth per view at the input size, in the poses' units; ``confidence (V, H, W)`` in
+    (0, 1] or None (model without confidence); numpy for numpy images, torch (on the images' device) for torch.
+    ``pairs``: the view pairs ``(i, j)`` that were predicted."""
+
+    depth: np.ndarray | torch.Tensor
+    confidence: np.ndarray | torch.Tensor | None
+    pairs: list[tuple[int, int]]
+
+
+def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | None = None) -> "DepthPredictor":
+    """A :class:`DepthPredictor` for a shipped model (``pretrained:stereo-epio``), a run folder or a checkpoint folder.
+
+    ``device``: ``auto`` (CUDA when available), ``cpu``, ``cuda[:N]`` or ``mps``. ``task``: a task folder you trust
+    to use instead of the checkpoint's registered task name. Raises CheckpointError (a ValueError) naming the file
+    for a checkpoint that cannot be used (wrong format version, missing training size, weights that do not fit).
+    """
+    from equiperceiver.train.run import choose_device
+    from equiperceiver.train.trained import load_trained
+
+    chosen = choose_device(device, key="device")
+    return DepthPredictor(load_trained(name_or_path, task=task), device=chosen)
+
+
+class DepthPredictor:
+    """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``spec``/``task`` (the task),
+    ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the training resolution, ``model_kind``."""
+
+    def __init__(self, trained, *, device: torch.device):
+        from equiperceiver.train.checkpoint import CONFIG_FILE, CheckpointError
+
+        self.path, self.spec, self.task = trained.path, trained.spec, trained.task
+        data = (trained.saved["run"].get("task") or {}).get("data") or {}
+        if "height" not in data or "width" not in data:
+            raise CheckpointError(f"{self.path / CONFIG_FILE}: the checkpoint's config has no run.task.data.height/width "
+                                  "(training resolution)")
+        self.size = (int(data["height"]), int(data["width"]))
+        self.device = torch.device(device)
+        self.model = trained.model.to(self.device).eval()
+        self.model_kind = trained.saved["model"].get("kind", "?")
+
+    def __repr__(self) -> str:
+        return (f"DepthPredictor({self.path}, task={self.spec.name}, model={self.model_kind}, "
+                f"size={self.size[0]}x{self.size[1]}, device={self.device})")
+
+    # --- public ----------------------------------------------------------------------------------
+    def predict_depth(self, images, K, world_from_cam, *, pairs=None, partners: int = DEFAULT_PARTNERS,
+                      metres_per_unit: float = 1.0, batch_size: int = 4, progress=None) -> DepthPrediction:
+        """Per-view depth (and confidence) of two or more posed images of any size.
+
+        Args:
+            images: ``(V, H, W, 3)`` numpy uint8 or float in [0, 1], or ``(V, 3, H, W)`` torch float in [0, 1].
+            K: ``(V, 3, 3)`` pinhole intrinsics of the images as given (numpy or torch).
+            world_from_cam: ``(V, 4, 4)`` rigid camera-to-world poses, OpenCV axes (numpy or torch).
+            pairs: view index pairs ``(i, j)`` to predict; default: each view with up to ``partners`` views
+                chosen by pose (nearest centres among cameras looking the same way).
+            metres_per_unit: metres per unit of the poses' translations (1: metric poses).
+            batch_size: pairs per forward pass; progress: an optional tqdm-like bar (``update(n)`` per pair).
+        """
+        from equiperceiver.predict.inputs import check_pairs, views_from_arrays
+        from equiperceiver.predict.pairs import partners_by_pose
+
+        inputs = views_from_arrays(images, K, world_from_cam)
+        views = inputs.views
+        if pairs is None:
+            if not (isinstance(partners, int) and partners >= 1):
+                raise ValueError(f"partners: expected a positive integer, got {partners!r}")
+            pairs = partners_by_pose(views.cam_from_world.double().numpy(), num=partners).pairs()
+        else:
+            pairs = check_pairs(pairs, views.num_views)
+        depth, confidence = self.predict_views(views, pairs, metres_per_unit=metres_per_unit, batch_size=batch_size,
+                                               progress=progress)
+        if inputs.torch_out:
+            depth = torch.from_numpy(depth).to(inputs.device)
+            confidence = None if confidence is None else torch.from_numpy(confidence).to(inputs.device)
+        return DepthPrediction(depth=depth, confidence=confidence, pairs=pairs)
+
+    def predict_views(self, views: Views, pairs: list[tuple[int, int]], *, metres_per_unit: float = 1.0,
+                      batch_size: int = 4, progress=None) -> tuple[np.ndarray, np.ndarray | None]:
+        """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs`` (views'
+        units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a confidence output)."""
+        if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
+            raise ValueError(f"metres_per_unit: expected a positive number, got {metres_per_unit!r}")
+        if not (isinstance(batch_size, int) and batch_size >= 1):
+            raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
+        if not pairs:
+            raise ValueError("pairs: expected at least one pair of views")
+        predictions = self.predict_pairs(views, pairs, batch_size=batch_size, metres_per_unit=metres_per_unit,
+                                         progress=progress)
+        return depth_from_pairs(views.num_views, pairs, predictions)
+
+    # --- pairs -----------------------------------------------------------------------------------
+    def _pair_views(self, views: Views, i: int, j: int, metres_per_unit: float) -> Views:
+        """Views ``i, j`` squeezed to the training size, translations times ``metres_per_unit``; depth unknown."""
+        from equiperceiver.data.transforms import resize_views
+        from equiperceiver.reconstruct.normalise import scale_translations
+
+        pair = Views(images=views.images[[i, j]], intrinsics=views.intrinsics[[i, j]],
+                     cam_from_world=views.cam_from_world[[i, j]])
+        pair = resize_views(pair, self.size)
+        poses = pair.cam_from_world
+        if metres_per_unit != 1.0:
+            poses = scale_translations(poses.double(), metres_per_unit).to(poses.dtype)
+        th, tw = self.size
+        return Views(images=pair.images, intrinsics=pair.intrinsics, cam_from_world=poses,
+                     depth=torch.zeros(2, th, tw), mask=torch.zeros(2, th, tw, dtype=torch.bool))
+
+    @torch.no_grad()
+    def predict_pairs(self, views: Views, pairs: list[tuple[int, int]], *, batch_size: int = 4,
+                      metres_per_unit: float = 1.0, progress=None) -> list[PairPrediction]:
+        """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views' size.
+
+        The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views' units.
+        """
+        h, w = views.image_size
+        out = []
+        for start in range(0, len(pairs), batch_size):
+            chunk = pairs[start:start + batch_size]
+            samples = [{"views": self._pair_views(views, i, j, metres_per_unit), "index": start + k}
+                       for k, (i, j) in enumerate(chunk)]
+            batch = self.task.collate(samples)
+            batch["views"] = batch["views"].to(self.device)
+            prediction = self.task.predict(self.model, batch)
+            if "depth" not in prediction:
+                raise ValueError(f"task {self.spec.name} of {self.path} predicts no 'depth' (keys: {sorted(prediction)}): "
+                                 "depth prediction needs a depth task such as stereo_depth")
+            depth = prediction["depth"].float().cpu() / metres_per_unit  # (B, 2, h', w') z-depth, views' units
+            depth = F.interpolate(depth, size=(h, w), mode="bilinear", align_corners=False).numpy()
+            confidence = prediction.get("confidence")
+            if confidence is not None:
+                confidence = F.interpolate(confidence.float().cpu(), size=(h, w), mode="bilinear", align_corners=False)
+                confidence = confidence.clamp(0.0, 1.0).numpy()
+            out.extend(PairPrediction(depth=d, confidence=None if confidence is None else confidence[k])
+                       for k, d in enumerate(depth))
+            if progress is not None:
+                progress.update(len(chunk))
+        return out
+
+
+def depth_from_pairs(num_views: int, pairs: list[tuple[int, int]],
+                     predictions: list[PairPrediction]) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per view over its pairs: the per-pixel median depth ``(V, H, W)`` (0 if none) and the per-pixel mean
+    confidence ``(V, H, W)`` (0 if none; None when the predictions carry no confidence)."""
+    per_view: list[list[np.ndarray]] = [[] for _ in range(num_views)]
+    per_view_conf: list[list[np.ndarray]] = [[] for _ in range(num_views)]
+    has_confidence = all(p.confidence is not None for p in predictions)
+    for (i, j), p in zip(pairs, predictions):
+        per_view[i].append(p.depth[0])
+        per_view[j].append(p.depth[1])
+        if has_confidence:
+            per_view_conf[i].append(p.confidence[0])
+            per_view_conf[j].append(p.confidence[1])
+    shape = predictions[0].depth.shape[1:]
+    out = np.zeros((num_views,) + shape, dtype=np.float32)
+    conf = np.zeros((num_views,) + shape, dtype=np.float32) if has_confidence else None
+    for v, maps in enumerate(per_view):
+        if maps:
+            out[v] = np.median(np.stack(maps), axis=0)
+            if conf is not None:
+                conf[v] = np.mean(np.stack(per_view_conf[v]), axis=0)
+    return out, conf
