@@ -24,6 +24,7 @@ COMMAND_MODULES = [
     "equiperceiver.commands.bench",
     "equiperceiver.commands.synth",
     "equiperceiver.commands.sfm",
+    "equiperceiver.commands.predict",
     "equiperceiver.commands.reconstruct",
     "equiperceiver.commands.export",
 ]

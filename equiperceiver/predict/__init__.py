@@ -2,9 +2,16 @@
 
 ``predictor.py`` the loader and predictor (pairs resized the way the model was trained, the per-view median over
 partners); ``inputs.py`` checks of numpy/torch inputs; ``pairs.py`` partner choice and ``--pairs`` files;
-``cameras.py`` the ``predict`` command's ``cameras.json``; ``write.py`` its per-view output files.
+``cameras.py`` the ``predict`` command's ``cameras.json``; ``pipeline.py`` and ``write.py`` the command's flow and
+per-view files. Names are imported on first use (the CLI's ``--help`` does not load torch).
 """
 
-from equiperceiver.predict.predictor import DepthPrediction, DepthPredictor, load
-
 __all__ = ["DepthPrediction", "DepthPredictor", "load"]
+
+
+def __getattr__(name: str):
+    if name in __all__:
+        from equiperceiver.predict import predictor
+
+        return getattr(predictor, name)
+    raise AttributeError(f"module 'equiperceiver.predict' has no attribute {name!r}")

@@ -15,6 +15,8 @@ from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import read_text_lines
 from equiperceiver.reconstruct.selection import Partners, select_partners
 
+DEFAULT_PARTNERS = 2  # partner views per view when pairs are chosen automatically
+
 
 def centres_and_axes(cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera centres ``(V, 3)`` and unit optical axes ``(V, 3)`` in the world frame of ``cam_from_world (V, 4, 4)``."""

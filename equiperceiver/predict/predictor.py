@@ -27,8 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from equiperceiver.data.views import Views
-
-DEFAULT_PARTNERS = 2
+from equiperceiver.predict.pairs import DEFAULT_PARTNERS
 
 
 @dataclass(kw_only=True)

@@ -102,9 +102,10 @@ def depth_png_units(depths: np.ndarray, preferred: float) -> float:
     return units
 
 
-def colour_bar(height: int, *, cmap: str = "viridis", width: int = 56, labels=(1.0, 0.5, 0.0)) -> np.ndarray:
+def colour_bar(height: int, *, cmap: str = "viridis", width: int = 56, labels=(1.0, 0.5, 0.0),
+               texts: list[str] | None = None) -> np.ndarray:
     """``(height, width, 3)`` uint8: a vertical colour bar, value 1 at the top, 0 at the bottom, with
-    ``labels`` written beside it."""
+    ``labels`` (positions in [0, 1]) marked beside it and written as ``texts`` (default: the positions)."""
     from matplotlib import colormaps
     from PIL import Image, ImageDraw
 
@@ -114,10 +115,10 @@ def colour_bar(height: int, *, cmap: str = "viridis", width: int = 56, labels=(1
     out[:, 2:2 + bar_w] = (colormaps[cmap](t)[..., :3] * 255).round().astype(np.uint8)
     image = Image.fromarray(out)
     draw = ImageDraw.Draw(image)
-    for value in labels:
+    for value, text in zip(labels, texts if texts is not None else [f"{v:.1f}" for v in labels]):
         y = round((1.0 - value) * (height - 1))
         draw.line([(2 + bar_w, y), (6 + bar_w, y)], fill=(0, 0, 0))
-        draw.text((8 + bar_w, min(max(y - 5, 0), height - 11)), f"{value:.1f}", fill=(0, 0, 0))
+        draw.text((8 + bar_w, min(max(y - 5, 0), height - 11)), text, fill=(0, 0, 0))
     return np.asarray(image)
 
 
@@ -137,8 +138,10 @@ def view_file_stem(name: str) -> str:
     return Path(name).with_suffix("").as_posix().replace("/", "__")
 
 
-def write_depth_pngs(out_dir: Path, names: list[str], depths: np.ndarray, *, units: float) -> list[Path]:
-    """Per view ``depth/<stem>.png`` (16 bit, ``depth * units``, 0 = none) and ``depth/<stem>.color.png`` (turbo)."""
+def write_depth_pngs(out_dir: Path, names: list[str], depths: np.ndarray, *, units: float,
+                     bar: bool = False) -> list[Path]:
+    """Per view ``depth/<stem>.png`` (16 bit, ``depth * units``, 0 = none) and ``depth/<stem>.color.png`` (turbo,
+    one scale for all views: the 2nd-98th percentile of the depths; ``bar``: with a colour bar in depth units)."""
     values = depths[depths > 0]
     lo, hi = (float(np.percentile(values, 2)), float(np.percentile(values, 98))) if values.size else (0.0, 1.0)
     paths = []
@@ -146,5 +149,9 @@ def write_depth_pngs(out_dir: Path, names: list[str], depths: np.ndarray, *, uni
         stem = view_file_stem(name)
         raw = np.round(depth.astype(np.float64) * units).clip(0, MAX_UINT16).astype(np.uint16)
         paths.append(write_png_atomic(out_dir / "depth" / f"{stem}.png", raw))
-        write_png_atomic(out_dir / "depth" / f"{stem}.color.png", colorize_depth(depth, vmin=lo, vmax=hi))
+        picture = colorize_depth(depth, vmin=lo, vmax=hi)
+        if bar:
+            texts = [f"{hi:.3g}", f"{(lo + hi) / 2:.3g}", f"{lo:.3g}"]
+            picture = np.concatenate([picture, colour_bar(picture.shape[0], cmap="turbo", texts=texts)], axis=1)
+        write_png_atomic(out_dir / "depth" / f"{stem}.color.png", picture)
     return paths

@@ -1,0 +1,127 @@
+"""``equiperceiver predict``: per-view depth of posed images (a COLMAP model, or image files with cameras.json)."""
+
+from __future__ import annotations
+
+import argparse
+
+from equiperceiver.predict.pairs import DEFAULT_PARTNERS
+
+CAMERAS_HELP = ("cameras.json: {\"views\": [{\"image\": \"a.jpg\", \"K\": [[fx,0,cx],[0,fy,cy],[0,0,1]], "
+                "\"world_from_cam\": 4x4 (or \"cam_from_world\")}, ...]}; image paths relative to the file's folder, "
+                "K of the full-size image (pixel centres at +0.5), OpenCV axes, translations in metres unless --scale")
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "predict",
+        help="per-view depth of posed images (COLMAP model or images + cameras.json): 16-bit PNG, .npy, point clouds",
+        description="Predict depth for every posed image with a trained stereo model (default: the shipped "
+        "pretrained:stereo-epio), each image paired with partner views, and write per view: the depth as float32 .npy "
+        "and 16-bit PNG in millimetres, a colour-mapped PNG with a colour bar, the confidence (models that have it), "
+        "a JSON saying the units and the camera, and the view's point cloud (PLY); plus report.json. No fusion, no "
+        "filtering (that is `reconstruct`). Forms: `predict COLMAP_DIR [--images DIR]` or "
+        "`predict --image a.jpg --image b.jpg --cameras cameras.json`. " + CAMERAS_HELP + ".",
+    )
+    parser.add_argument("colmap_dir", nargs="?", default=None, metavar="COLMAP_DIR",
+                        help="COLMAP model folder, a project folder with sparse/0, or a folder of images (SfM runs "
+                             "first); leave out with --cameras")
+    parser.add_argument("--images", default=None, metavar="DIR",
+                        help="COLMAP: the images the model names (default: images/ beside the model)")
+    parser.add_argument("--image", action="append", default=None, metavar="FILE",
+                        help="an image listed in --cameras (repeat; default: every image cameras.json lists)")
+    parser.add_argument("--cameras", default=None, metavar="JSON", help="per-image K and pose (format above)")
+    parser.add_argument("--pairs", default="auto", metavar="auto|FILE",
+                        help="auto (default: COLMAP co-visibility, else pose) or a text file of 'name_a name_b' lines "
+                             "(image names as in the COLMAP model, or the image file names)")
+    parser.add_argument("--partners", type=_positive_int, default=DEFAULT_PARTNERS, metavar="N",
+                        help=f"auto pairs: partner views per image (default {DEFAULT_PARTNERS}); a view's depth is "
+                             "the per-pixel median over its pairs")
+    parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
+    parser.add_argument("--checkpoint", default=None, metavar="RUN_OR_CKPT",
+                        help="trained stereo run or checkpoint folder, or pretrained:NAME (default pretrained:stereo-epio)")
+    parser.add_argument("--task", default=None, metavar="PATH",
+                        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
+                             "registered task name")
+    parser.add_argument("--metric", action="store_true", help="COLMAP: the model is metric (no scale normalisation)")
+    parser.add_argument("--scale", type=float, default=None, metavar="METRES_PER_UNIT",
+                        help="metres per unit of the poses' translations (COLMAP: instead of --scene-depth; "
+                             "cameras.json: when its poses are not in metres)")
+    parser.add_argument("--scene-depth", type=float, default=None, metavar="METRES",
+                        help="COLMAP: scale the poses so the median sparse-point depth is this before inference "
+                             "(default 2.5)")
+    parser.add_argument("--max-image-side", type=int, default=640, metavar="PX",
+                        help="shrink images to this longer side (default 640; 0 = full size); outputs are at this size")
+    parser.add_argument("--batch-size", type=_positive_int, default=4, help="pairs per forward pass (default 4)")
+    parser.add_argument("--device", default="auto", metavar="auto|cpu|cuda",
+                        help="auto (default: CUDA when available), cpu or cuda[:N]")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _check_form(args: argparse.Namespace) -> None:
+    from equiperceiver.config import ConfigError
+
+    if (args.colmap_dir is None) == (args.cameras is None):
+        raise ConfigError("give either COLMAP_DIR or --cameras cameras.json (with --image files), not "
+                          + ("both" if args.colmap_dir else "neither"))
+    if args.cameras is not None:
+        for flag, value in (("--images", args.images), ("--metric", args.metric), ("--scene-depth", args.scene_depth)):
+            if value:
+                raise ConfigError(f"{flag} applies to a COLMAP model, not to --cameras")
+    elif args.image:
+        raise ConfigError("--image needs --cameras cameras.json (their K and poses)")
+    if args.metric and args.scale is not None:
+        raise ConfigError("--metric and --scale exclude each other")
+    if args.scale is not None and not args.scale > 0:
+        raise ConfigError(f"--scale: expected positive metres per unit, got {args.scale:g}")
+    if args.scene_depth is not None and not args.scene_depth > 0:
+        raise ConfigError(f"--scene-depth: expected a positive depth in metres, got {args.scene_depth:g}")
+    if args.max_image_side < 0:
+        raise ConfigError(f"--max-image-side: expected 0 (full size) or a positive number, got {args.max_image_side}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from equiperceiver.data.errors import DataError
+    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.predict import load
+    from equiperceiver.predict.pipeline import load_colmap_scene, load_file_scene, predict_scene
+    from equiperceiver.pretrained import DEFAULT_STEREO
+    from equiperceiver.train.run import choose_device
+
+    _check_form(args)
+    choose_device(args.device, key="--device")  # a one-line error before anything loads
+    out = check_writable_dir(args.out, "--out")
+    if (out / "report.json").exists() and not args.overwrite:
+        raise DataError(out, "already holds a prediction (report.json); pass --overwrite to replace it")
+    checkpoint = args.checkpoint
+    if checkpoint is None:
+        checkpoint = DEFAULT_STEREO
+        print(f"no --checkpoint: using the shipped model {DEFAULT_STEREO}")
+    predictor = load(checkpoint, device=args.device, task=args.task)
+    side = args.max_image_side or None
+    out.mkdir(parents=True, exist_ok=True)
+    if args.cameras is not None:
+        scene = load_file_scene(args.cameras, args.image, max_image_side=side)
+    else:
+        scene = load_colmap_scene(args.colmap_dir, args.images, out_dir=out, max_image_side=side,
+                                  progress=not args.no_progress)
+    report = predict_scene(scene, predictor, out, pairs=args.pairs, partners=args.partners, metric=args.metric,
+                           metres_per_unit=args.scale, scene_depth=args.scene_depth, batch_size=args.batch_size,
+                           progress=not args.no_progress)
+    scale = report["scale"]
+    print(f"{report['inputs']['num_views']} views, {len(report['pairs']['pairs'])} pairs ({report['pairs']['method']}); "
+          f"{scale['method']}; depth in {scale['units']} (.npy), millimetres (16-bit PNG); "
+          f"{report['timings']['total']:.1f} s")
+    print(f"wrote {Path(out) / 'depth'}, {Path(out) / 'points'}, {Path(out) / 'report.json'}")
+    return 0
