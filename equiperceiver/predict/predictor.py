@@ -65,13 +65,14 @@ def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | N
 
 
 class DepthPredictor:
-    """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``spec``/``task`` (the task),
-    ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the training resolution, ``model_kind``."""
+    """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``saved`` (its config.yaml),
+    ``spec``/``task`` (the task), ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the training resolution,
+    ``model_kind``."""
 
     def __init__(self, trained, *, device: torch.device):
         from equiperceiver.train.checkpoint import CONFIG_FILE, CheckpointError
 
-        self.path, self.spec, self.task = trained.path, trained.spec, trained.task
+        self.path, self.saved, self.spec, self.task = trained.path, trained.saved, trained.spec, trained.task
         data = (trained.saved["run"].get("task") or {}).get("data") or {}
         if "height" not in data or "width" not in data:
             raise CheckpointError(f"{self.path / CONFIG_FILE}: the checkpoint's config has no run.task.data.height/width "

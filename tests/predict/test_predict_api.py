@@ -1,0 +1,153 @@
+"""`equiperceiver.load(...).predict_depth(...)`: the shipped stereo model on a rendered pair at a size it was not
+trained at (120x160; it trains at 96x128) gives the task's own evaluation path's depth, for numpy and torch inputs,
+for three views (the per-pixel median over partners), and refuses bad inputs and checkpoints in one line."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+import equiperceiver
+from equiperceiver.data.synthetic.dataset import SyntheticDataset
+from equiperceiver.data.synthetic.generate import photo_synth_config
+from equiperceiver.data.transforms import resize_views
+from equiperceiver.data.views import Views
+from equiperceiver.metrics import depth_metrics
+from equiperceiver.train.checkpoint import FORMAT_VERSION, MANIFEST_FILE, CheckpointError
+
+SIZE = (120, 160)
+
+
+@pytest.fixture(scope="module")
+def predictor():
+    return equiperceiver.load("pretrained:stereo-epio", device="cpu")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Three views of a scene no shipped model trained on; views 0 and 1 are the stereo pair."""
+    return SyntheticDataset(config=photo_synth_config(height=SIZE[0], width=SIZE[1], num_extra_views=1), num_scenes=1,
+                            seed=987_700)[0]
+
+
+def _arrays(views: Views):
+    return views.images.permute(0, 2, 3, 1).numpy(), views.intrinsics.numpy(), views.world_from_cam.numpy()
+
+
+def _task_evaluation(predictor, views: Views):
+    """The task's own path: the pair squeezed to the training size, task.predict, depth upsampled back."""
+    small = resize_views(Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world),
+                         predictor.size)
+    h, w = predictor.size
+    small = Views(images=small.images, intrinsics=small.intrinsics, cam_from_world=small.cam_from_world,
+                  depth=torch.zeros(2, h, w), mask=torch.zeros(2, h, w, dtype=torch.bool))
+    with torch.no_grad():
+        pred = predictor.task.predict(predictor.model, predictor.task.collate([{"views": small, "index": 0}]))
+    up = {k: F.interpolate(pred[k], size=views.image_size, mode="bilinear", align_corners=False)[0].numpy()
+          for k in ("depth", "confidence")}
+    return up["depth"], up["confidence"]
+
+
+def test_predict_depth_matches_the_task_evaluation_at_another_size(predictor, scene):
+    pair = scene.select([0, 1])
+    out = predictor.predict_depth(*_arrays(pair))
+    assert isinstance(out.depth, np.ndarray) and out.depth.shape == (2, *SIZE) and out.pairs == [(0, 1)]
+    ref_depth, ref_conf = _task_evaluation(predictor, pair)
+    np.testing.assert_allclose(out.depth, ref_depth, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out.confidence, ref_conf, rtol=1e-5, atol=1e-6)
+    assert ((out.confidence > 0) & (out.confidence <= 1)).all()
+    # and it is depth: better than the training set's median depth as a constant, at the input resolution
+    median = predictor.saved["train_statistics"]["median_depth"]
+    for v in range(2):
+        gt, valid = pair.depth[v], pair.mask[v]
+        model = depth_metrics(torch.from_numpy(out.depth[v]), gt, valid)["abs_rel"]
+        constant = depth_metrics(torch.full_like(gt, median), gt, valid)["abs_rel"]
+        assert model < 0.8 * constant
+
+
+def test_numpy_and_torch_inputs_agree(predictor, scene):
+    pair = scene.select([0, 1])
+    images, k, pose = _arrays(pair)
+    as_uint8 = (images * 255).round().astype(np.uint8)
+    from_numpy = predictor.predict_depth(as_uint8, k, pose)
+    from_torch = predictor.predict_depth(torch.from_numpy(as_uint8).permute(0, 3, 1, 2).float() / 255.0,
+                                         torch.from_numpy(k), torch.from_numpy(pose))
+    assert isinstance(from_torch.depth, torch.Tensor) and isinstance(from_torch.confidence, torch.Tensor)
+    assert from_torch.depth.shape == (2, *SIZE)
+    np.testing.assert_allclose(from_torch.depth.numpy(), from_numpy.depth, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(from_torch.confidence.numpy(), from_numpy.confidence, rtol=1e-5, atol=1e-6)
+
+
+def test_three_views_take_the_median_over_partners(predictor, scene):
+    images, k, pose = _arrays(scene)
+    out = predictor.predict_depth(images, k, pose)  # 2 partners each: all three pairs
+    assert out.depth.shape == (3, *SIZE) and out.pairs == [(0, 1), (0, 2), (1, 2)]
+    a = predictor.predict_depth(images[[0, 1]], k[[0, 1]], pose[[0, 1]]).depth[0]
+    b = predictor.predict_depth(images[[0, 2]], k[[0, 2]], pose[[0, 2]]).depth[0]
+    np.testing.assert_allclose(out.depth[0], (a + b) / 2, rtol=1e-5, atol=1e-6)  # median of two = mean
+    one = predictor.predict_depth(images, k, pose, partners=1)
+    assert all(any(v in p for p in one.pairs) for v in range(3)) and len(one.pairs) < 3
+    # metres_per_unit: poses in centimetres give the same depth in centimetres
+    cm = pose.copy()
+    cm[:, :3, 3] *= 100.0
+    scaled = predictor.predict_depth(images[:2], k[:2], cm[:2], metres_per_unit=0.01)
+    np.testing.assert_allclose(scaled.depth / 100.0, predictor.predict_depth(images[:2], k[:2], pose[:2]).depth,
+                               rtol=1e-4)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda i, k, p: (i[:1], k[:1], p[:1]), r"images: expected two or more views, got 1"),
+    (lambda i, k, p: (i, k[0], p), r"K: expected \(V, 3, 3\) = \(2, 3, 3\) for 2 images, got shape \(3, 3\)"),
+    (lambda i, k, p: (i, k, p * np.array([2.0, 2.0, 2.0, 1.0])[:, None]), r"world_from_cam\[0\]: pose is not a rotation"),
+    (lambda i, k, p: (i * 255.0, k, p), r"images: float images must lie in \[0, 1\]"),
+    (lambda i, k, p: (i.transpose(0, 3, 1, 2), k, p), r"images: expected a numpy array \(V, H, W, 3\)"),
+    (lambda i, k, p: (i, -k, p), r"K\[0\]: focal length must be positive"),
+])
+def test_bad_inputs_are_one_line_errors(predictor, scene, change, message):
+    with pytest.raises(ValueError, match=message) as err:
+        predictor.predict_depth(*change(*_arrays(scene.select([0, 1]))))
+    assert "\n" not in str(err.value)
+
+
+def test_bad_pairs_and_cameras(predictor, scene):
+    images, k, pose = _arrays(scene)
+    with pytest.raises(ValueError, match=r"pairs: views \[2\] are in no pair"):
+        predictor.predict_depth(images, k, pose, pairs=[(0, 1)])
+    with pytest.raises(ValueError, match=r"pairs\[0\]: expected two different view indices"):
+        predictor.predict_depth(images, k, pose, pairs=[(1, 1)])
+    same = np.repeat(pose[:1], 2, axis=0)
+    with pytest.raises(ValueError, match=r"world_from_cam\[0\]: every other camera has the same centre"):
+        predictor.predict_depth(images[:2], k[:2], same)
+
+
+def test_wrong_checkpoint_format_version_is_one_line(tmp_path):
+    folder = tmp_path / "ckpt"
+    shutil.copytree(equiperceiver.load("pretrained:stereo-epio", device="cpu").path, folder)
+    manifest = json.loads((folder / MANIFEST_FILE).read_text())
+    manifest["format_version"] = FORMAT_VERSION + 1
+    (folder / MANIFEST_FILE).write_text(json.dumps(manifest))
+    with pytest.raises(CheckpointError) as err:
+        equiperceiver.load(folder, device="cpu")
+    assert str(err.value) == (f"{folder / MANIFEST_FILE}: checkpoint format version {FORMAT_VERSION + 1}, this "
+                              f"equiperceiver reads version {FORMAT_VERSION} (written by a newer equiperceiver: upgrade it)")
+
+
+def test_checkpoints_record_their_format_version(tmp_path):
+    from equiperceiver.train.checkpoint import save_checkpoint
+
+    save_checkpoint(tmp_path / "c", model=torch.nn.Linear(2, 2), config={"task": "x", "model": {}, "run": {}})
+    assert json.loads((tmp_path / "c" / MANIFEST_FILE).read_text())["format_version"] == FORMAT_VERSION
+
+
+def test_import_is_cheap():
+    import subprocess
+    import sys
+
+    code = "import sys, equiperceiver; assert 'torch' not in sys.modules; print(callable(equiperceiver.load))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.strip() == "True", done.stderr
