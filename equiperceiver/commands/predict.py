@@ -45,7 +45,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "the per-pixel median over its pairs")
     parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
     parser.add_argument("--checkpoint", default=None, metavar="RUN_OR_CKPT",
-                        help="trained stereo run or checkpoint folder, or pretrained:NAME (default pretrained:stereo-epio)")
+                        help="trained stereo run or checkpoint folder, or pretrained:NAME "
+                             "(default pretrained:stereo-epio)")
     parser.add_argument("--task", default=None, metavar="PATH",
                         help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
                              "registered task name")
@@ -95,12 +96,16 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.files import check_writable_dir
     from equiperceiver.predict import load
-    from equiperceiver.predict.pipeline import load_colmap_scene, load_file_scene, predict_scene
+    from equiperceiver.predict.pipeline import (
+        load_colmap_scene,
+        load_file_scene,
+        predict_scene,
+    )
     from equiperceiver.pretrained import DEFAULT_STEREO
     from equiperceiver.train.run import choose_device
 
     _check_form(args)
-    choose_device(args.device, key="--device")  # a one-line error before anything loads
+    device = choose_device(args.device, key="--device")  # a one-line error naming the flag, before anything loads
     out = check_writable_dir(args.out, "--out")
     if (out / "report.json").exists() and not args.overwrite:
         raise DataError(out, "already holds a prediction (report.json); pass --overwrite to replace it")
@@ -108,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     if checkpoint is None:
         checkpoint = DEFAULT_STEREO
         print(f"no --checkpoint: using the shipped model {DEFAULT_STEREO}")
-    predictor = load(checkpoint, device=args.device, task=args.task)
+    predictor = load(checkpoint, device=str(device), task=args.task)
     side = args.max_image_side or None
     out.mkdir(parents=True, exist_ok=True)
     if args.cameras is not None:
@@ -116,11 +121,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         scene = load_colmap_scene(args.colmap_dir, args.images, out_dir=out, max_image_side=side,
                                   progress=not args.no_progress)
-    report = predict_scene(scene, predictor, out, pairs=args.pairs, partners=args.partners, metric=args.metric,
+    report = predict_scene(scene, predictor, out, pairs=args.pairs, partners=args.partners,
+                           metric=args.metric,
                            metres_per_unit=args.scale, scene_depth=args.scene_depth, batch_size=args.batch_size,
                            progress=not args.no_progress)
     scale = report["scale"]
-    print(f"{report['inputs']['num_views']} views, {len(report['pairs']['pairs'])} pairs ({report['pairs']['method']}); "
+    pairs = report["pairs"]
+    print(f"{report['inputs']['num_views']} views, {len(pairs['pairs'])} pairs ({pairs['method']}); "
           f"{scale['method']}; depth in {scale['units']} (.npy), millimetres (16-bit PNG); "
           f"{report['timings']['total']:.1f} s")
     print(f"wrote {Path(out) / 'depth'}, {Path(out) / 'points'}, {Path(out) / 'report.json'}")

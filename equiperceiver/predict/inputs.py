@@ -34,7 +34,8 @@ def _as_numpy(value, name: str) -> np.ndarray:
     try:
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a numeric numpy array or torch tensor, got {type(value).__name__}") from None
+        raise ValueError(f"{name}: expected a numeric numpy array or torch tensor, "
+                         f"got {type(value).__name__}") from None
 
 
 def _images_chw(images) -> tuple[torch.Tensor, bool, torch.device | None]:

@@ -93,7 +93,11 @@ def load_file_scene(cameras: str | Path, images: list[str | Path] | None, *, max
 
 def choose_pairs(scene: Scene, pairs: str | Path, *, partners: int) -> tuple[list[tuple[int, int]], str]:
     """``pairs``: ``auto`` (co-visibility, then pose; pose only without sparse points) or a ``name_a name_b`` file."""
-    from equiperceiver.predict.pairs import partners_by_covisibility, partners_by_pose, read_pairs_file
+    from equiperceiver.predict.pairs import (
+        partners_by_covisibility,
+        partners_by_pose,
+        read_pairs_file,
+    )
 
     if str(pairs) != "auto":
         return read_pairs_file(pairs, list(scene.views.names)), f"file {pairs}"
@@ -108,7 +112,10 @@ def choose_pairs(scene: Scene, pairs: str | Path, *, partners: int) -> tuple[lis
 
 def choose_scale(scene: Scene, *, metric: bool, metres_per_unit: float | None, scene_depth: float | None) -> dict:
     """``metres_per_unit`` the model sees the poses times, ``units`` of the written depth, ``method``."""
-    from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH, scene_normalisation
+    from equiperceiver.reconstruct.normalise import (
+        DEFAULT_SCENE_DEPTH,
+        scene_normalisation,
+    )
 
     if scene.points is None:  # cameras.json: metric unless told
         if metres_per_unit is None:

@@ -50,7 +50,7 @@ class DepthPrediction:
     pairs: list[tuple[int, int]]
 
 
-def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | None = None) -> "DepthPredictor":
+def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | None = None) -> DepthPredictor:
     """A :class:`DepthPredictor` for a shipped model (``pretrained:stereo-epio``), a run folder or a checkpoint folder.
 
     ``device``: ``auto`` (CUDA when available), ``cpu``, ``cuda[:N]`` or ``mps``. ``task``: a task folder you trust
@@ -75,8 +75,8 @@ class DepthPredictor:
         self.path, self.saved, self.spec, self.task = trained.path, trained.saved, trained.spec, trained.task
         data = (trained.saved["run"].get("task") or {}).get("data") or {}
         if "height" not in data or "width" not in data:
-            raise CheckpointError(f"{self.path / CONFIG_FILE}: the checkpoint's config has no run.task.data.height/width "
-                                  "(training resolution)")
+            raise CheckpointError(f"{self.path / CONFIG_FILE}: the checkpoint's config has no "
+                                  "run.task.data.height/width (training resolution)")
         self.size = (int(data["height"]), int(data["width"]))
         self.device = torch.device(device)
         self.model = trained.model.to(self.device).eval()
@@ -165,8 +165,8 @@ class DepthPredictor:
             batch["views"] = batch["views"].to(self.device)
             prediction = self.task.predict(self.model, batch)
             if "depth" not in prediction:
-                raise ValueError(f"task {self.spec.name} of {self.path} predicts no 'depth' (keys: {sorted(prediction)}): "
-                                 "depth prediction needs a depth task such as stereo_depth")
+                raise ValueError(f"task {self.spec.name} of {self.path} predicts no 'depth' (keys: "
+                                 f"{sorted(prediction)}): depth prediction needs a depth task such as stereo_depth")
             depth = prediction["depth"].float().cpu() / metres_per_unit  # (B, 2, h', w') z-depth, views' units
             depth = F.interpolate(depth, size=(h, w), mode="bilinear", align_corners=False).numpy()
             confidence = prediction.get("confidence")

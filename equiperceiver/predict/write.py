@@ -70,7 +70,7 @@ def write_views(out_dir: Path, names: list[str], rgb: np.ndarray, depth: np.ndar
             "valid_fraction": float(valid[i].mean()),
             "depth_range": [float(depth[i][valid[i]].min()), float(depth[i][valid[i]].max())] if valid[i].any()
             else None,
-            "points": int(len(points)),
+            "points": len(points),
             "partners": [names[j] for j in partners[i]],
             "K": intrinsics[i].tolist(),
             "cam_from_world": cam_from_world[i].tolist(),

@@ -178,8 +178,10 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     else:
         from equiperceiver.predict import load
         from equiperceiver.pretrained import DEFAULT_STEREO
+        from equiperceiver.train.run import choose_device
 
-        predictor = load(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=opt.device,
+        device = choose_device(opt.device, key="--device")  # errors name the flag
+        predictor = load(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=str(device),
                          task=opt.task)
         try:
             normalisation = scene_normalisation(cam_from_world, scene.points_xyz, scene.observations, metric=opt.metric,

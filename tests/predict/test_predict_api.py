@@ -18,7 +18,11 @@ from equiperceiver.data.synthetic.generate import photo_synth_config
 from equiperceiver.data.transforms import resize_views
 from equiperceiver.data.views import Views
 from equiperceiver.metrics import depth_metrics
-from equiperceiver.train.checkpoint import FORMAT_VERSION, MANIFEST_FILE, CheckpointError
+from equiperceiver.train.checkpoint import (
+    FORMAT_VERSION,
+    MANIFEST_FILE,
+    CheckpointError,
+)
 
 SIZE = (120, 160)
 
@@ -103,7 +107,8 @@ def test_three_views_take_the_median_over_partners(predictor, scene):
 @pytest.mark.parametrize("change, message", [
     (lambda i, k, p: (i[:1], k[:1], p[:1]), r"images: expected two or more views, got 1"),
     (lambda i, k, p: (i, k[0], p), r"K: expected \(V, 3, 3\) = \(2, 3, 3\) for 2 images, got shape \(3, 3\)"),
-    (lambda i, k, p: (i, k, p * np.array([2.0, 2.0, 2.0, 1.0])[:, None]), r"world_from_cam\[0\]: pose is not a rotation"),
+    (lambda i, k, p: (i, k, p * np.array([2.0, 2.0, 2.0, 1.0])[:, None]),  # scaled: not rigid
+     r"world_from_cam\[0\]: pose is not a rotation"),
     (lambda i, k, p: (i * 255.0, k, p), r"images: float images must lie in \[0, 1\]"),
     (lambda i, k, p: (i.transpose(0, 3, 1, 2), k, p), r"images: expected a numpy array \(V, H, W, 3\)"),
     (lambda i, k, p: (i, -k, p), r"K\[0\]: focal length must be positive"),
@@ -134,7 +139,8 @@ def test_wrong_checkpoint_format_version_is_one_line(tmp_path):
     with pytest.raises(CheckpointError) as err:
         equiperceiver.load(folder, device="cpu")
     assert str(err.value) == (f"{folder / MANIFEST_FILE}: checkpoint format version {FORMAT_VERSION + 1}, this "
-                              f"equiperceiver reads version {FORMAT_VERSION} (written by a newer equiperceiver: upgrade it)")
+                              f"equiperceiver reads version {FORMAT_VERSION} "
+                              "(written by a newer equiperceiver: upgrade it)")
 
 
 def test_checkpoints_record_their_format_version(tmp_path):
@@ -149,5 +155,5 @@ def test_import_is_cheap():
     import sys
 
     code = "import sys, equiperceiver; assert 'torch' not in sys.modules; print(callable(equiperceiver.load))"
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert done.returncode == 0 and done.stdout.strip() == "True", done.stderr

@@ -9,10 +9,14 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 
 from equiperceiver.cli import main
 from equiperceiver.data.files import read_depth_png
-from equiperceiver.reconstruct.synthetic import write_capture_colmap_model, write_synthetic_capture
+from equiperceiver.reconstruct.synthetic import (
+    write_capture_colmap_model,
+    write_synthetic_capture,
+)
 
 H, W = 120, 160
 
@@ -27,7 +31,7 @@ def capture(tmp_path_factory):
 
 def _run(args, capsys):
     try:
-        code = main(["predict", *args, "--no-progress", "--device", "cpu"])
+        code = main(["predict", *args, "--no-progress", *([] if "--device" in args else ["--device", "cpu"])])
     except SystemExit as exc:
         code = exc.code
     return code, capsys.readouterr()
@@ -119,12 +123,14 @@ def test_predict_errors_are_one_line(capture, tmp_path, capsys):
     cases = [
         ([str(model), "--images", str(cap.image_dir), "--pairs", str(bad_pairs)], 1,
          f"{bad_pairs}: line 1: unknown image 'nope.png'"),
-        (["--cameras", str(bad_cams)], 1, f"{bad_cams}: views[1] (images/0001.png): expected exactly one of "
-                                          "world_from_cam / cam_from_world, got none"),
+        (["--cameras", str(bad_cams)], 1, (f"{bad_cams}: views[1] (images/0001.png): expected exactly one of "
+                                           "world_from_cam / cam_from_world, got none")),
         (["--cameras", str(cams), "--image", str(tmp_path / "other.png")], 1, "no view for --image"),
         ([], 2, "give either COLMAP_DIR or --cameras"),
         (["--cameras", str(cams), "--metric"], 2, "--metric applies to a COLMAP model"),
     ]
+    if not torch.cuda.is_available():
+        cases.append((["--cameras", str(cams), "--device", "cuda"], 2, "--device: cuda is not available"))
     for args, expected_code, message in cases:
         code, printed = _run([*args, "--out", str(tmp_path / "out")], capsys)
         lines = printed.err.strip().splitlines()
@@ -134,7 +140,7 @@ def test_predict_errors_are_one_line(capture, tmp_path, capsys):
 
 
 def test_wrong_format_version_is_one_line(capture, tmp_path, capsys):
-    import equiperceiver.pretrained as pretrained
+    from equiperceiver import pretrained
 
     cap, _ = capture
     folder = tmp_path / "ckpt"
