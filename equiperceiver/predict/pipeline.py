@@ -26,10 +26,12 @@ REPORT_VERSION = 1
 
 @dataclass(kw_only=True)
 class Scene:
-    """What was loaded: ``views`` (float32, names set), ``cam_from_world (V, 4, 4)`` float64, the sparse
-    ``points (N, 3)`` and per-view ``observations`` of a COLMAP model (else None), and a description."""
+    """What was loaded: ``views`` (float32, names set), ``intrinsics (V, 3, 3)`` and ``cam_from_world (V, 4, 4)``
+    float64, the sparse ``points (N, 3)`` and per-view ``observations`` of a COLMAP model (else None), and a
+    description of the source for report.json."""
 
     views: Views
+    intrinsics: np.ndarray
     cam_from_world: np.ndarray
     points: np.ndarray | None
     observations: list | None
@@ -52,7 +54,8 @@ def load_colmap_scene(path: str | Path, images: str | Path | None, *, out_dir: P
                                          f"{views.num_views}")
     poses = {im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images}
     cam_from_world = np.stack([poses[n] for n in views.names])
-    return Scene(views=views, cam_from_world=cam_from_world, points=scene.points_xyz, observations=scene.observations,
+    return Scene(views=views, intrinsics=views.intrinsics.double().numpy(), cam_from_world=cam_from_world,
+                 points=scene.points_xyz, observations=scene.observations,
                  source={"kind": "colmap", "model": str(found.model_dir), "images": str(found.image_dir),
                          "sfm_run": found.sfm is not None, "camera_models": sorted(set(scene.camera_models)),
                          "skipped": [s.name for s in scene.skipped], "warnings": [str(w.message) for w in caught]})
@@ -87,7 +90,8 @@ def load_file_scene(cameras: str | Path, images: list[str | Path] | None, *, max
     views = Views(images=torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2).float() / 255.0,
                   intrinsics=torch.from_numpy(np.stack(intrinsics)).float(),
                   cam_from_world=torch.from_numpy(cam_from_world).float(), names=names)
-    return Scene(views=views, cam_from_world=cam_from_world, points=None, observations=None,
+    return Scene(views=views, intrinsics=np.stack(intrinsics), cam_from_world=cam_from_world, points=None,
+                 observations=None,
                  source={"kind": "files", "cameras": str(cameras), "images": [str(e.path) for e in entries]})
 
 
@@ -154,7 +158,7 @@ def predict_scene(scene: Scene, predictor, out_dir: str | Path, *, pairs: str | 
     t_predict = time.perf_counter() - t0
     rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
     with tqdm(total=len(names), desc="write views", unit="view", disable=not progress) as bar:
-        records = write_views(out_dir, names, rgb, depth, confidence, views.intrinsics.double().numpy(),
+        records = write_views(out_dir, names, rgb, depth, confidence, scene.intrinsics,
                               scene.cam_from_world, partners=partners_of(pair_list, len(names)), scale=scale,
                               progress=bar)
     total = time.perf_counter() - t0
