@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
 
     script = BENCHMARKS_DIR / BENCHMARKS[args.name]
     if not script.is_file():
-        raise SystemExit(f"benchmark script {script} not found (benchmarks ship with a source checkout, not the wheel)")
+        raise SystemExit(f"benchmark script {script} not found (a source checkout has them in benchmarks/, an installed package in equiperceiver/_bundled/benchmarks/)")
     import sys
 
     sys.argv = [str(script), *args.args]
