@@ -20,8 +20,12 @@ class BuildPyWithResources(build_py):
         root = Path(__file__).resolve().parent
         target = Path(self.build_lib) / "equiperceiver" / "_bundled"
         for name in BUNDLED:
-            shutil.copytree(root / name, target / name, dirs_exist_ok=True,
-                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "runs", "outputs"))
+            shutil.copytree(
+                root / name,
+                target / name,
+                dirs_exist_ok=True,
+                ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "runs", "outputs"),
+            )
 
 
 setup(cmdclass={"build_py": BuildPyWithResources})

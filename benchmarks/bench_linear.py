@@ -44,7 +44,9 @@ def timed(fn, x, repeats):
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--repeats", type=int, default=20)
     args = parser.parse_args(argv)
@@ -65,8 +67,10 @@ def main(argv=None) -> None:
         lin.mode = "auto"
         pick = "dense" if lin.use_dense(rows, layout) else "per_type"
         best = min(result, key=result.get)
-        print(f"  {name:<22} rows {rows:>5}: dense {result['dense']:7.2f}  per-type {result['per_type']:7.2f}  "
-              f"auto picks {pick:<8} {'ok' if pick == best else 'WRONG'}")
+        print(
+            f"  {name:<22} rows {rows:>5}: dense {result['dense']:7.2f}  per-type {result['per_type']:7.2f}  "
+            f"auto picks {pick:<8} {'ok' if pick == best else 'WRONG'}"
+        )
 
 
 if __name__ == "__main__":

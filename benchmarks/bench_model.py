@@ -86,13 +86,17 @@ def measure_decode(model, views, queries, *, repeats, amp, device):
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--epio", default="epio_small")
     parser.add_argument("--define", default="define_small")
     parser.add_argument("--size", default="128x192")
     parser.add_argument("--batch", type=int, default=2)
     parser.add_argument("--views", type=int, default=2)
-    parser.add_argument("--train-queries", type=int, default=2048, help="query rays per sample in a training step")
+    parser.add_argument(
+        "--train-queries", type=int, default=2048, help="query rays per sample in a training step"
+    )
     parser.add_argument("--decode-queries", type=int, default=8192)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--device", default="cpu")
@@ -102,7 +106,9 @@ def main(argv=None) -> None:
     device = torch.device(args.device)
     h, w = (int(s) for s in args.size.split("x"))
     gen = torch.Generator().manual_seed(0)
-    views, _ = random_views_and_queries(batch=args.batch, views=args.views, height=h, width=w, query_stride=8, generator=gen)
+    views, _ = random_views_and_queries(
+        batch=args.batch, views=args.views, height=h, width=w, query_stride=8, generator=gen
+    )
     views = views.to(device=device)
     from equiperceiver.containers import RayQueries
 
@@ -125,17 +131,25 @@ def main(argv=None) -> None:
             t, mem = measure_train(model, views, train_q, repeats=args.repeats, amp=args.bf16, device=device)
             results[name]["train"].append(t)
             results[name]["memory"] = mem
-            results[name]["decode"].append(measure_decode(model, views, decode_q, repeats=args.repeats, amp=args.bf16, device=device))
+            results[name]["decode"].append(
+                measure_decode(model, views, decode_q, repeats=args.repeats, amp=args.bf16, device=device)
+            )
     mem_label = "peak CUDA memory" if device.type == "cuda" else "activation memory (saved for backward)"
-    print(f"{args.batch} x {args.views} views {h}x{w}, {args.train_queries} train queries/sample, {args.decode_queries} decode queries, "
-          f"device {device}{' bf16' if args.bf16 else ''}, {torch.get_num_threads()} threads")
+    print(
+        f"{args.batch} x {args.views} views {h}x{w}, {args.train_queries} train queries/sample, {args.decode_queries} decode queries, "
+        f"device {device}{' bf16' if args.bf16 else ''}, {torch.get_num_threads()} threads"
+    )
     for name, model in models.items():
         r = results[name]
-        print(f"  {name:<7} {count_parameters(model):>12,} params | train step {min(r['train']) * 1e3:9.1f} ms | "
-              f"{mem_label} {r['memory'] / 2**20:8.1f} MiB | decode {min(r['decode']) * 1e6:7.2f} us/query")
+        print(
+            f"  {name:<7} {count_parameters(model):>12,} params | train step {min(r['train']) * 1e3:9.1f} ms | "
+            f"{mem_label} {r['memory'] / 2**20:8.1f} MiB | decode {min(r['decode']) * 1e6:7.2f} us/query"
+        )
     e, d = results["EPIO"], results["DeFiNe"]
-    print(f"ratios EPIO/DeFiNe: training {min(e['train']) / min(d['train']):.2f}x, memory {e['memory'] / d['memory']:.2f}x, "
-          f"per-query decode {min(e['decode']) / min(d['decode']):.2f}x")
+    print(
+        f"ratios EPIO/DeFiNe: training {min(e['train']) / min(d['train']):.2f}x, memory {e['memory'] / d['memory']:.2f}x, "
+        f"per-query decode {min(e['decode']) / min(d['decode']):.2f}x"
+    )
 
 
 if __name__ == "__main__":

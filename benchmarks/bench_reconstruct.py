@@ -21,11 +21,15 @@ import numpy as np
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--views", type=int, default=20)
     parser.add_argument("--size", default="240x320", help="HxW")
     parser.add_argument("--seed", type=int, default=3)
-    parser.add_argument("--checkpoint", default=None, help="a trained stereo_depth run (default: train a smoke one)")
+    parser.add_argument(
+        "--checkpoint", default=None, help="a trained stereo_depth run (default: train a smoke one)"
+    )
     parser.add_argument("--threshold", type=float, default=0.02, help="F-score threshold in metres")
     parser.add_argument("--out", default=None, help="work folder (default: a temporary one)")
     parser.add_argument("--picture", default=None, help="write the README picture here (PNG)")
@@ -47,15 +51,25 @@ def main(argv=None) -> int:
     from equiperceiver.reconstruct.synthetic import write_synthetic_capture
 
     t = time.perf_counter()
-    cap = write_synthetic_capture(work / "scene", num_views=args.views, height=height, width=width, seed=args.seed)
+    cap = write_synthetic_capture(
+        work / "scene", num_views=args.views, height=height, width=width, seed=args.seed
+    )
     print(f"rendered {args.views} views at {width}x{height} in {time.perf_counter() - t:.1f} s")
     t = time.perf_counter()
-    sfm = run_sfm(cap.image_dir, work / "colmap", options=SfmOptions(camera_model="SIMPLE_PINHOLE"), progress=False, overwrite=True)
+    sfm = run_sfm(
+        cap.image_dir,
+        work / "colmap",
+        options=SfmOptions(camera_model="SIMPLE_PINHOLE"),
+        progress=False,
+        overwrite=True,
+    )
     sfm_seconds = time.perf_counter() - t
     model = read_colmap_model(sfm.model_dirs[0])
     print(f"sfm: {len(model.images)}/{args.views} registered, {sfm.num_points} points, {sfm_seconds:.1f} s")
     est = np.stack([-im.cam_from_world[:3, :3].T @ im.cam_from_world[:3, 3] for im in model.images])
-    gt = np.stack([-cap.cam_from_world[im.name][:3, :3].T @ cap.cam_from_world[im.name][:3, 3] for im in model.images])
+    gt = np.stack(
+        [-cap.cam_from_world[im.name][:3, :3].T @ cap.cam_from_world[im.name][:3, 3] for im in model.images]
+    )
     sim3 = umeyama(est, gt)
     samples = cap.surface_samples()
 
@@ -63,39 +77,82 @@ def main(argv=None) -> int:
     if checkpoint is None:
         from equiperceiver.train.runner import run_task
 
-        checkpoint = run_task("tasks/stereo_depth", preset="smoke", out_dir=work / "smoke_run", progress=False)
+        checkpoint = run_task(
+            "tasks/stereo_depth", preset="smoke", out_dir=work / "smoke_run", progress=False
+        )
 
     runs = {
         "gt depth": ReconstructOptions(depth_source="gt", progress=False),
-        "model (default filter)": ReconstructOptions(depth_source="model", checkpoint=Path(checkpoint), progress=False),
-        "model (1 view, 5%)": ReconstructOptions(depth_source="model", checkpoint=Path(checkpoint), progress=False,
-                                                 min_consistent=1, consistency_depth=0.05),
+        "model (default filter)": ReconstructOptions(
+            depth_source="model", checkpoint=Path(checkpoint), progress=False
+        ),
+        "model (1 view, 5%)": ReconstructOptions(
+            depth_source="model",
+            checkpoint=Path(checkpoint),
+            progress=False,
+            min_consistent=1,
+            consistency_depth=0.05,
+        ),
     }
     rows = []
     for label, options in runs.items():
-        out = work / label.split(" ")[0] / label.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "").replace("%", "pc")
-        result = reconstruct(sfm.model_dirs[0], images=cap.image_dir, out_dir=out, options=options, overwrite=True)
+        out = (
+            work
+            / label.split(" ")[0]
+            / label.replace(" ", "_").replace("(", "").replace(")", "").replace(",", "").replace("%", "pc")
+        )
+        result = reconstruct(
+            sfm.model_dirs[0], images=cap.image_dir, out_dir=out, options=options, overwrite=True
+        )
         rep = result.report
         points = np.asarray(o3d.io.read_point_cloud(str(result.points)).points)
-        acc = surface_metrics(apply_sim3(points, *sim3), cap.vertices, cap.triangles, samples, threshold=args.threshold)
-        rows.append({"run": label, "out": str(out), "seconds": rep["timings"]["total"], "per_view": rep["timings"]["per_view"],
-                     "timings": rep["timings"], "scale_ratio": rep["scale"]["scale"] * sim3[0],
-                     "kept": rep["filter"]["kept_fraction"], "points": rep["points"]["fused"],
-                     "triangles": rep["mesh"]["triangles"], **acc})
-    print(json.dumps({"views": len(model.images), "size": [height, width], "sfm_seconds": sfm_seconds,
-                      "checkpoint": str(checkpoint), "rows": rows}, indent=1))
-    print(f"\n| run | total s | s/view | scale / true | kept | points | accuracy | completeness | Chamfer | "
-          f"F@{100 * args.threshold:g}cm |")
+        acc = surface_metrics(
+            apply_sim3(points, *sim3), cap.vertices, cap.triangles, samples, threshold=args.threshold
+        )
+        rows.append(
+            {
+                "run": label,
+                "out": str(out),
+                "seconds": rep["timings"]["total"],
+                "per_view": rep["timings"]["per_view"],
+                "timings": rep["timings"],
+                "scale_ratio": rep["scale"]["scale"] * sim3[0],
+                "kept": rep["filter"]["kept_fraction"],
+                "points": rep["points"]["fused"],
+                "triangles": rep["mesh"]["triangles"],
+                **acc,
+            }
+        )
+    print(
+        json.dumps(
+            {
+                "views": len(model.images),
+                "size": [height, width],
+                "sfm_seconds": sfm_seconds,
+                "checkpoint": str(checkpoint),
+                "rows": rows,
+            },
+            indent=1,
+        )
+    )
+    print(
+        f"\n| run | total s | s/view | scale / true | kept | points | accuracy | completeness | Chamfer | "
+        f"F@{100 * args.threshold:g}cm |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['run']} | {r['seconds']:.1f} | {r['per_view']:.2f} | {r['scale_ratio']:.3f} | {100 * r['kept']:.1f}% | "
-              f"{r['points']:,} | {100 * r['accuracy_mean']:.2f} cm | {100 * r['completeness_mean']:.2f} cm | "
-              f"{100 * r['chamfer']:.2f} cm | {r['fscore']:.3f} |")
+        print(
+            f"| {r['run']} | {r['seconds']:.1f} | {r['per_view']:.2f} | {r['scale_ratio']:.3f} | {100 * r['kept']:.1f}% | "
+            f"{r['points']:,} | {100 * r['accuracy_mean']:.2f} cm | {100 * r['completeness_mean']:.2f} cm | "
+            f"{100 * r['chamfer']:.2f} cm | {r['fscore']:.3f} |"
+        )
     for r in rows:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in r["timings"].items() if k not in ("total", "per_view"))
         print(f"{r['run']}: {stages} s")
     if args.picture:
-        write_picture(Path(args.picture), cap, model, [Path(r["out"]) / "preview.png" for r in (rows[0], rows[-1])])
+        write_picture(
+            Path(args.picture), cap, model, [Path(r["out"]) / "preview.png" for r in (rows[0], rows[-1])]
+        )
     return 0
 
 
@@ -112,14 +169,23 @@ def write_picture(path: Path, cap, model, previews: list[Path]) -> None:
     poses = np.stack([cap.cam_from_world[n] for n in names])
     ks = np.repeat(cap.intrinsics[None], len(names), axis=0)
     k, pose, size = preview.preview_camera(ks, poses, cap.depth.shape[1:], width=w)
-    centre = int(np.argmin(np.linalg.norm(np.stack([-p[:3, :3].T @ p[:3, 3] for p in poses]) -
-                                          np.stack([-p[:3, :3].T @ p[:3, 3] for p in poses]).mean(0), axis=1)))
+    centre = int(
+        np.argmin(
+            np.linalg.norm(
+                np.stack([-p[:3, :3].T @ p[:3, 3] for p in poses])
+                - np.stack([-p[:3, :3].T @ p[:3, 3] for p in poses]).mean(0),
+                axis=1,
+            )
+        )
+    )
     photo = np.asarray(Image.open(cap.image_dir / names[centre]).convert("RGB").resize((w, h)))
     import trimesh
 
     gt_mesh = trimesh.load(cap.scene_dir / "mesh.ply", force="mesh")
     colours = np.asarray(gt_mesh.visual.vertex_colors)[:, :3] / 255.0
-    gt_render = preview.render_mesh(np.asarray(gt_mesh.vertices), np.asarray(gt_mesh.faces), colours, k, pose, size)
+    gt_render = preview.render_mesh(
+        np.asarray(gt_mesh.vertices), np.asarray(gt_mesh.faces), colours, k, pose, size
+    )
     top = preview.side_by_side([photo, rows[0]])
     bottom = preview.side_by_side([gt_render[:h, :w], rows[1]])
     grid = np.full((top.shape[0] + bottom.shape[0] + 4, max(top.shape[1], bottom.shape[1]), 3), 255, np.uint8)

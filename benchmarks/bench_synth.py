@@ -27,7 +27,9 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=3, help="scenes averaged over")
     parser.add_argument("--items", type=int, default=8, help="SyntheticDataset items timed end to end")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--photo", action="store_true", help="the handheld-photo variety (stereo task default)")
+    parser.add_argument(
+        "--photo", action="store_true", help="the handheld-photo variety (stereo task default)"
+    )
     args = parser.parse_args()
     height, width = (int(x) for x in args.size.lower().split("x"))
 
@@ -44,7 +46,11 @@ def main() -> None:
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
     from equiperceiver.data.synthetic.generate import photo_synth_config
 
-    config = photo_synth_config(height=height, width=width) if args.photo else SynthConfig(height=height, width=width)
+    config = (
+        photo_synth_config(height=height, width=width)
+        if args.photo
+        else SynthConfig(height=height, width=width)
+    )
     k = pinhole_intrinsics(height=height, width=width, hfov_deg=60)
     shaded_s, geometry_s, build_s, count = 0.0, 0.0, 0.0, 0
     for s in range(args.scenes):
@@ -54,15 +60,37 @@ def main() -> None:
         rng = np.random.default_rng(s)
         shots = []  # (K, pose, exposure, vignetting)
         while len(shots) < args.views:
-            cameras = sample_camera_set(renderer, intrinsics=k, height=height, width=width, num_extra=8,
-                                        config=config.cameras if args.photo else CameraSamplingConfig(), rng=rng)
-            exposure = cameras.exposure if cameras.exposure is not None else np.ones(len(cameras.cam_from_world))
-            shots.extend(zip(cameras.intrinsics, cameras.cam_from_world, exposure, [cameras.vignetting] * len(exposure)))
+            cameras = sample_camera_set(
+                renderer,
+                intrinsics=k,
+                height=height,
+                width=width,
+                num_extra=8,
+                config=config.cameras if args.photo else CameraSamplingConfig(),
+                rng=rng,
+            )
+            exposure = (
+                cameras.exposure if cameras.exposure is not None else np.ones(len(cameras.cam_from_world))
+            )
+            shots.extend(
+                zip(
+                    cameras.intrinsics, cameras.cam_from_world, exposure, [cameras.vignetting] * len(exposure)
+                )
+            )
         shots = shots[: args.views]
-        renderer.render(intrinsics=shots[0][0], cam_from_world=shots[0][1], height=height, width=width)  # warm-up
+        renderer.render(
+            intrinsics=shots[0][0], cam_from_world=shots[0][1], height=height, width=width
+        )  # warm-up
         t = time.perf_counter()
         for kk, pose, e, vig in shots:
-            renderer.render(intrinsics=kk, cam_from_world=pose, height=height, width=width, exposure=float(e), vignetting=vig)
+            renderer.render(
+                intrinsics=kk,
+                cam_from_world=pose,
+                height=height,
+                width=width,
+                exposure=float(e),
+                vignetting=vig,
+            )
         shaded_s += time.perf_counter() - t
         t = time.perf_counter()
         for kk, pose, _, _ in shots:
@@ -78,9 +106,13 @@ def main() -> None:
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
     print(f"scene + Embree BVH build: {1000 * build_s / args.scenes:.0f} ms per scene")
-    print(f"rendered views per second at {height}x{width}: {count / shaded_s:.1f} shaded (RGB + depth + normals + mask, "
-          f"with shadows), {count / geometry_s:.1f} geometry only")
-    print(f"SyntheticDataset end to end (new scene + camera sampling + 2 views per item): {len(dataset) / sets_s:.2f} items/s")
+    print(
+        f"rendered views per second at {height}x{width}: {count / shaded_s:.1f} shaded (RGB + depth + normals + mask, "
+        f"with shadows), {count / geometry_s:.1f} geometry only"
+    )
+    print(
+        f"SyntheticDataset end to end (new scene + camera sampling + 2 views per item): {len(dataset) / sets_s:.2f} items/s"
+    )
 
 
 if __name__ == "__main__":

@@ -20,7 +20,9 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=6)
     parser.add_argument("--size", default="192x256", help="HxW")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--augment", action="store_true", help="add a column: view 0 after training augmentation")
+    parser.add_argument(
+        "--augment", action="store_true", help="add a column: view 0 after training augmentation"
+    )
     args = parser.parse_args()
     height, width = (int(x) for x in args.size.lower().split("x"))
 
@@ -32,7 +34,9 @@ def main() -> None:
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
     from equiperceiver.data.synthetic.generate import photo_synth_config
 
-    dataset = SyntheticDataset(config=photo_synth_config(height=height, width=width), num_scenes=args.pairs, seed=args.seed)
+    dataset = SyntheticDataset(
+        config=photo_synth_config(height=height, width=width), num_scenes=args.pairs, seed=args.seed
+    )
     gap, rows = 4, []
     for i in range(len(dataset)):
         views = dataset[i]
@@ -41,14 +45,16 @@ def main() -> None:
         if args.augment:
             panels.append(augment_views(images[:1], AugmentConfig(), torch.Generator().manual_seed(i))[0])
         panels = [(p.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for p in panels]
-        panels.append(colorize_depth(views.depth[0].numpy(), valid=views.mask[0].numpy(), vmin=0.3, vmax=10.0))
+        panels.append(
+            colorize_depth(views.depth[0].numpy(), valid=views.mask[0].numpy(), vmin=0.3, vmax=10.0)
+        )
         row = np.full((height, len(panels) * (width + gap) - gap, 3), 255, np.uint8)
         for k, panel in enumerate(panels):
-            row[:, k * (width + gap): k * (width + gap) + width] = panel
+            row[:, k * (width + gap) : k * (width + gap) + width] = panel
         rows.append(row)
     grid = np.full((len(rows) * (height + gap) - gap, rows[0].shape[1], 3), 255, np.uint8)
     for r, row in enumerate(rows):
-        grid[r * (height + gap): r * (height + gap) + height] = row
+        grid[r * (height + gap) : r * (height + gap) + height] = row
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".png")

@@ -26,32 +26,59 @@ COLUMNS = [("abs_rel", "Abs.Rel."), ("rmse", "RMSE"), ("a1", "δ<1.25")]
 
 
 def table(results: dict) -> str:
-    head = "| model | " + " | ".join(f"{c} (dataset)" for _, c in COLUMNS) + " | " + " | ".join(f"{c} (random SE(3))" for _, c in COLUMNS) + " |"
+    head = (
+        "| model | "
+        + " | ".join(f"{c} (dataset)" for _, c in COLUMNS)
+        + " | "
+        + " | ".join(f"{c} (random SE(3))" for _, c in COLUMNS)
+        + " |"
+    )
     lines = [head, "|" + "---|" * (1 + 2 * len(COLUMNS))]
     for name, m in results.items():
-        cells = [f"{m['dataset'][k]:.3f}" for k, _ in COLUMNS] + [f"{m['random_se3'][k]:.3f}" for k, _ in COLUMNS]
+        cells = [f"{m['dataset'][k]:.3f}" for k, _ in COLUMNS] + [
+            f"{m['random_se3'][k]:.3f}" for k, _ in COLUMNS
+        ]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     ref = next(iter(results.values()))["reference"]
-    lines.append("| constant depth (train median) | " + " | ".join(f"{ref[k]:.3f}" for k, _ in COLUMNS) + " | " + " | ".join("—" for _ in COLUMNS) + " |")
+    lines.append(
+        "| constant depth (train median) | "
+        + " | ".join(f"{ref[k]:.3f}" for k, _ in COLUMNS)
+        + " | "
+        + " | ".join("—" for _ in COLUMNS)
+        + " |"
+    )
     return "\n".join(lines)
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--out", default="runs/compare")
-    parser.add_argument("--preset", default=None, help="task preset (e.g. smoke, to check the script quickly)")
-    parser.add_argument("overrides", nargs="*", help="key=value overrides applied to every model (the shared budget)")
+    parser.add_argument(
+        "--preset", default=None, help="task preset (e.g. smoke, to check the script quickly)"
+    )
+    parser.add_argument(
+        "overrides", nargs="*", help="key=value overrides applied to every model (the shared budget)"
+    )
     args = parser.parse_args(argv)
     out = Path(args.out)
     results = {}
     for name, extra in MODELS.items():
         folder = out / (name.split(" ")[0].lower() + ("_ccj" if "CCJ" in name else ""))
-        run = run_task(ROOT / "tasks" / "stereo_depth", preset=args.preset, overrides=[*args.overrides, *extra], out_dir=folder)
+        run = run_task(
+            ROOT / "tasks" / "stereo_depth",
+            preset=args.preset,
+            overrides=[*args.overrides, *extra],
+            out_dir=folder,
+        )
         results[name] = json.loads((run / "metrics.json").read_text())
     md = table(results)
     budget = {k: results[next(iter(results))][k] for k in ("steps",)}
     out.mkdir(parents=True, exist_ok=True)
-    (out / "compare.json").write_text(json.dumps({"budget": budget, "overrides": args.overrides, "results": results}, indent=1))
+    (out / "compare.json").write_text(
+        json.dumps({"budget": budget, "overrides": args.overrides, "results": results}, indent=1)
+    )
     (out / "compare.md").write_text(md + "\n")
     print(md)
 

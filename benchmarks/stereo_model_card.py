@@ -34,8 +34,20 @@ def synthetic_metrics(path: str, out: Path) -> dict:
 
 
 def colmap_agreement(path: str, colmap: str, images: str, out: Path) -> dict:
-    cmd = [sys.executable, "-m", "equiperceiver.cli", "reconstruct", colmap, "--images", images, "--checkpoint", path,
-           "--out", str(out), "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "equiperceiver.cli",
+        "reconstruct",
+        colmap,
+        "--images",
+        images,
+        "--checkpoint",
+        path,
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"reconstruct failed for {path}:\n{done.stderr[-2000:]}")
@@ -64,9 +76,13 @@ def test_pair(size: tuple[int, int]):
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--out", required=True)
-    parser.add_argument("--model", action="append", metavar="NAME=PATH", help="checkpoints (default: the shipped two)")
+    parser.add_argument(
+        "--model", action="append", metavar="NAME=PATH", help="checkpoints (default: the shipped two)"
+    )
     parser.add_argument("--colmap", help="a COLMAP model folder with real photos (sparse-point agreement)")
     parser.add_argument("--images", help="its images folder")
     args = parser.parse_args(argv)
@@ -92,20 +108,41 @@ def main(argv=None) -> None:
     for name, r in results.items():
         for frame in ("dataset", "random_se3"):
             row = r["synthetic"][frame]
-            lines.append(f"| {name} | {frame} | " + " | ".join(f"{row.get(k, float('nan')):.3f}" for k in COLUMNS) + " |")
+            lines.append(
+                f"| {name} | {frame} | "
+                + " | ".join(f"{row.get(k, float('nan')):.3f}" for k in COLUMNS)
+                + " |"
+            )
     ref = next(iter(results.values()))["synthetic"]["reference"]
-    lines.append("| constant (train median) | — | " + " | ".join(f"{ref.get(k, float('nan')):.3f}" for k in COLUMNS) + " |")
-    lines += ["", "| model | " + " | ".join(SPARSIFICATION) + " | load + predict (s) | predict (s) |", "|---|" + "---|" * (len(SPARSIFICATION) + 2)]
+    lines.append(
+        "| constant (train median) | — | "
+        + " | ".join(f"{ref.get(k, float('nan')):.3f}" for k in COLUMNS)
+        + " |"
+    )
+    lines += [
+        "",
+        "| model | " + " | ".join(SPARSIFICATION) + " | load + predict (s) | predict (s) |",
+        "|---|" + "---|" * (len(SPARSIFICATION) + 2),
+    ]
     for name, r in results.items():
         row = r["synthetic"]["dataset"]
-        lines.append(f"| {name} | " + " | ".join(f"{row.get(k, float('nan')):.3f}" for k in SPARSIFICATION)
-                     + f" | {r['load_and_predict_s']:.2f} | {r['predict_s']:.2f} |")
+        lines.append(
+            f"| {name} | "
+            + " | ".join(f"{row.get(k, float('nan')):.3f}" for k in SPARSIFICATION)
+            + f" | {r['load_and_predict_s']:.2f} | {r['predict_s']:.2f} |"
+        )
     if args.colmap:
-        lines += ["", "| model | view | points | abs_rel | abs_rel (median-scaled) | Spearman |", "|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "| model | view | points | abs_rel | abs_rel (median-scaled) | Spearman |",
+            "|---|---|---|---|---|---|",
+        ]
         for name, r in results.items():
             for view, a in r["colmap"]["views"].items():
-                lines.append(f"| {name} | {view} | {a['points']} | {a['abs_rel']:.3f} | {a['abs_rel_median_scaled']:.3f} | "
-                             f"{a['spearman']:.2f} |")
+                lines.append(
+                    f"| {name} | {view} | {a['points']} | {a['abs_rel']:.3f} | {a['abs_rel_median_scaled']:.3f} | "
+                    f"{a['spearman']:.2f} |"
+                )
     md = "\n".join(lines)
     (out / "card.json").write_text(json.dumps(results, indent=1, default=float))
     (out / "card.md").write_text(md + "\n")

@@ -70,7 +70,7 @@ def one_line(message: str, command: str) -> str:
     text = " ".join(str(message).split())
     for prefix in (f"equiperceiver {command}: error: ", f"equiperceiver {command}: ", f"{command}: "):
         while text.startswith(prefix):
-            text = text[len(prefix):]
+            text = text[len(prefix) :]
     return text
 
 
@@ -104,8 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     if extra:
         if not hasattr(args, "overrides") or any(e.startswith("-") or "=" not in e for e in extra):
             if getattr(args, "command", None):
-                raise _fail(args.command, f"unrecognized arguments: {' '.join(extra)} (expected key=value overrides "
-                            f"or options; see equiperceiver {args.command} --help)", 2)
+                raise _fail(
+                    args.command,
+                    f"unrecognized arguments: {' '.join(extra)} (expected key=value overrides "
+                    f"or options; see equiperceiver {args.command} --help)",
+                    2,
+                )
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
         args.overrides = list(args.overrides or []) + extra
     if not getattr(args, "func", None):
@@ -126,8 +130,12 @@ def main(argv: list[str] | None = None) -> int:
         if os.environ.get("EQUIPERCEIVER_TRACEBACK"):
             raise
         if code is None:
-            raise _fail(args.command, f"internal error: {type(err).__name__}: {err} "
-                        "(set EQUIPERCEIVER_TRACEBACK=1 to see the traceback)", 1) from None
+            raise _fail(
+                args.command,
+                f"internal error: {type(err).__name__}: {err} "
+                "(set EQUIPERCEIVER_TRACEBACK=1 to see the traceback)",
+                1,
+            ) from None
         raise _fail(args.command, str(err), code) from None
 
 

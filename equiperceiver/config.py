@@ -46,7 +46,9 @@ def _convert(value: Any, annotation: Any, path: str) -> Any:
         if isinstance(value, annotation):
             return value
         if not isinstance(value, dict):
-            raise ConfigError(f"{path}: expected a mapping for {annotation.__name__}, got {type(value).__name__}")
+            raise ConfigError(
+                f"{path}: expected a mapping for {annotation.__name__}, got {type(value).__name__}"
+            )
         return from_dict(annotation, value, path=path)
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):

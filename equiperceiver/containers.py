@@ -68,7 +68,9 @@ class Views:
             raise ValueError(f"{source}.images: expected (..., V, 3, H, W), got {tuple(im.shape)}")
         lead = im.shape[:-3]
         if self.intrinsics.shape != lead + (3, 3):
-            raise ValueError(f"{source}.intrinsics: expected {tuple(lead) + (3, 3)}, got {tuple(self.intrinsics.shape)}")
+            raise ValueError(
+                f"{source}.intrinsics: expected {tuple(lead) + (3, 3)}, got {tuple(self.intrinsics.shape)}"
+            )
         if self.cam_from_world.shape != lead + (4, 4):
             raise ValueError(
                 f"{source}.cam_from_world: expected {tuple(lead) + (4, 4)}, got {tuple(self.cam_from_world.shape)}"
@@ -80,7 +82,9 @@ class Views:
         for name in ("depth", "mask"):
             value = getattr(self, name)
             if value is not None and value.shape != lead + im.shape[-2:]:
-                raise ValueError(f"{source}.{name}: expected {tuple(lead) + tuple(im.shape[-2:])}, got {tuple(value.shape)}")
+                raise ValueError(
+                    f"{source}.{name}: expected {tuple(lead) + tuple(im.shape[-2:])}, got {tuple(value.shape)}"
+                )
         if self.normals is not None and self.normals.shape != im.shape:
             raise ValueError(f"{source}.normals: expected {tuple(im.shape)}, got {tuple(self.normals.shape)}")
         if self.names is not None:
@@ -110,8 +114,12 @@ class Views:
 
         Images, intrinsics and z-depth do not change; ``cam_from_world -> cam_from_world @ g^-1``.
         """
-        return replace(self, cam_from_world=cam_from_world_in_new_world(self.cam_from_world,
-                                                                        new_from_old.to(self.cam_from_world)))
+        return replace(
+            self,
+            cam_from_world=cam_from_world_in_new_world(
+                self.cam_from_world, new_from_old.to(self.cam_from_world)
+            ),
+        )
 
     def select(self, index) -> "Views":
         """Views along the view axis: ``index`` is a list/tensor of view indices."""
@@ -119,7 +127,11 @@ class Views:
         names = self.names
         if names is not None:
             pick = idx.tolist()
-            names = [[row[i] for i in pick] for row in names] if self.images.dim() == 5 else [names[i] for i in pick]
+            names = (
+                [[row[i] for i in pick] for row in names]
+                if self.images.dim() == 5
+                else [names[i] for i in pick]
+            )
         return Views(
             images=self.images.index_select(self.images.dim() - 4, idx),
             intrinsics=self.intrinsics.index_select(self.intrinsics.dim() - 3, idx),
@@ -149,14 +161,19 @@ class PointCloud:
         if not torch.isfinite(self.points).all():
             raise ValueError("PointCloud.points: expected finite values, got non-finite entries")
         if self.normals is not None and self.normals.shape != self.points.shape:
-            raise ValueError(f"PointCloud.normals: expected {tuple(self.points.shape)} like the points, got {tuple(self.normals.shape)}")
+            raise ValueError(
+                f"PointCloud.normals: expected {tuple(self.points.shape)} like the points, got {tuple(self.normals.shape)}"
+            )
 
     @property
     def num_points(self) -> int:
         return self.points.shape[-2]
 
     def to(self, *args, **kwargs) -> "PointCloud":
-        return PointCloud(self.points.to(*args, **kwargs), None if self.normals is None else self.normals.to(*args, **kwargs))
+        return PointCloud(
+            self.points.to(*args, **kwargs),
+            None if self.normals is None else self.normals.to(*args, **kwargs),
+        )
 
     def with_world_change(self, new_from_old: torch.Tensor) -> "PointCloud":
         """The same cloud in another world frame ``g`` (``(*batch, 4, 4)`` or ``(4, 4)``): ``p -> R_g p + t_g``, ``n -> R_g n``."""
@@ -169,7 +186,9 @@ class PointCloud:
 
     def subset(self, index: torch.Tensor) -> "PointCloud":
         """Points ``index`` (a 1-D index over ``N``) of every cloud of the batch."""
-        return PointCloud(self.points[..., index, :], None if self.normals is None else self.normals[..., index, :])
+        return PointCloud(
+            self.points[..., index, :], None if self.normals is None else self.normals[..., index, :]
+        )
 
 
 @dataclass
@@ -185,7 +204,11 @@ class RayQueries:
     directions: torch.Tensor
 
     def __post_init__(self) -> None:
-        if self.origins.shape != self.directions.shape or self.origins.dim() != 3 or self.origins.shape[-1] != 3:
+        if (
+            self.origins.shape != self.directions.shape
+            or self.origins.dim() != 3
+            or self.origins.shape[-1] != 3
+        ):
             raise ValueError(
                 f"RayQueries: expected origins and directions of one shape (B, Q, 3), got "
                 f"{tuple(self.origins.shape)} and {tuple(self.directions.shape)}"
@@ -210,11 +233,15 @@ class RayQueries:
         if g.dim() == 2:
             g = g.expand(self.origins.shape[0], 4, 4)
         rot, trans = g[:, :3, :3], g[:, :3, 3]
-        return RayQueries(self.origins @ rot.transpose(1, 2) + trans[:, None], self.directions @ rot.transpose(1, 2))
+        return RayQueries(
+            self.origins @ rot.transpose(1, 2) + trans[:, None], self.directions @ rot.transpose(1, 2)
+        )
 
     def canonical(self, centre: torch.Tensor, frame: torch.Tensor) -> "RayQueries":
         """``centre (B, 3)``, ``frame R (B, 3, 3)`` -> origins ``R^T (o - t̄)``, directions ``R^T r``."""
-        return RayQueries((self.origins - centre[:, None, :]) @ frame, self.directions @ frame)  # rows: x^T R = (R^T x)^T
+        return RayQueries(
+            (self.origins - centre[:, None, :]) @ frame, self.directions @ frame
+        )  # rows: x^T R = (R^T x)^T
 
 
 def _as_batch_transform(new_from_old: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -313,7 +340,13 @@ Queries = RayQueries | PointQueries | FeatureQueries | ImageQueries
 
 
 def queries_for_cameras(
-    intrinsics: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int, *, stride: int = 1, pixels: torch.Tensor | None = None
+    intrinsics: torch.Tensor,
+    cam_from_world: torch.Tensor,
+    height: int,
+    width: int,
+    *,
+    stride: int = 1,
+    pixels: torch.Tensor | None = None,
 ) -> tuple[RayQueries, torch.Tensor]:
     """Rays of cameras ``(B, V, 3, 3)``, ``(B, V, 4, 4)`` for all (strided) pixels or given ``pixels (B, V, P, 2)``.
 

@@ -42,12 +42,16 @@ def pretrained_folder(reference: str) -> Path:
     Raises ``FileNotFoundError`` for an unknown name (listing the known ones) and for a known name
     whose folder is not in this install.
     """
-    name = str(reference)[len(PREFIX):] if is_pretrained(reference) else str(reference)
+    name = str(reference)[len(PREFIX) :] if is_pretrained(reference) else str(reference)
     if name not in SHIPPED:
-        raise FileNotFoundError(f"{PREFIX}{name}: unknown shipped model; known names: "
-                                + ", ".join(f"{PREFIX}{n}" for n in sorted(SHIPPED)))
+        raise FileNotFoundError(
+            f"{PREFIX}{name}: unknown shipped model; known names: "
+            + ", ".join(f"{PREFIX}{n}" for n in sorted(SHIPPED))
+        )
     folder = weights_root() / SHIPPED[name][0]
     if not ((folder / "model.safetensors").is_file() and (folder / "config.yaml").is_file()):
-        raise FileNotFoundError(f"{PREFIX}{name}: not shipped in this install (expected model.safetensors and "
-                                f"config.yaml in {folder}); pass a run folder instead")
+        raise FileNotFoundError(
+            f"{PREFIX}{name}: not shipped in this install (expected model.safetensors and "
+            f"config.yaml in {folder}); pass a run folder instead"
+        )
     return folder

@@ -52,8 +52,15 @@ def _worst_rotation_error(func, irreps_in, irreps_out, batch_shape, trials, dtyp
 
 
 def random_views_and_queries(
-    *, batch: int = 1, views: int = 2, height: int = 64, width: int = 64, query_stride: int = 8, baseline: float = 0.5,
-    dtype: torch.dtype | None = None, generator: torch.Generator | None = None,
+    *,
+    batch: int = 1,
+    views: int = 2,
+    height: int = 64,
+    width: int = 64,
+    query_stride: int = 8,
+    baseline: float = 0.5,
+    dtype: torch.dtype | None = None,
+    generator: torch.Generator | None = None,
 ):
     """Random images and cameras (all looking roughly at the origin) plus the pixel queries of every camera.
 
@@ -69,14 +76,24 @@ def random_views_and_queries(
     centres = centres - 2.0 * rot[..., :, 2]
     world_from_cam = make_se3(rot, centres)
     f = 0.9 * width
-    k = torch.tensor([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]], dtype=dtype).expand(batch, views, 3, 3)
+    k = torch.tensor([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]], dtype=dtype).expand(
+        batch, views, 3, 3
+    )
     images = torch.rand(batch, views, 3, height, width, dtype=dtype, generator=generator)
     v = Views(images=images, intrinsics=k.clone(), cam_from_world=invert_se3(world_from_cam))
     queries, _ = queries_for_cameras(v.intrinsics, v.cam_from_world, height, width, stride=query_stride)
     return v, queries
 
 
-def world_frame_check(model, views, queries, *, trials: int = 3, translation_scale: float = 2.0, generator: torch.Generator | None = None) -> dict:
+def world_frame_check(
+    model,
+    views,
+    queries,
+    *,
+    trials: int = 3,
+    translation_scale: float = 2.0,
+    generator: torch.Generator | None = None,
+) -> dict:
     """Apply ``trials`` random SE(3) world-frame changes ``g`` to the inputs (views or point cloud) and the queries.
 
     Returns ``{"max_rel_change": max_g |f(g x) - f(x)| / |f(x)|, "frame_error": max_g |R(g x) - g R(x)|}``
@@ -89,7 +106,9 @@ def world_frame_check(model, views, queries, *, trials: int = 3, translation_sca
         ref = model(views, queries)
         worst, frame_err = 0.0, None if ref.frame is None else 0.0
         for _ in range(trials):
-            dtype = views.images.dtype if hasattr(views, "images") else views.points.dtype  # Views or PointCloud inputs
+            dtype = (
+                views.images.dtype if hasattr(views, "images") else views.points.dtype
+            )  # Views or PointCloud inputs
             g = random_se3(translation_scale=translation_scale, dtype=dtype, generator=generator)
             out = model(views.with_world_change(g), queries.with_world_change(g))
             worst = max(worst, relative_change(ref.prediction, out.prediction))

@@ -76,8 +76,12 @@ def _set_model(env: Env, **values) -> None:
     """Change the checkpoint's saved model config (the ``model:`` section weights are built from)."""
     import yaml
 
-    _edit_config(env, lambda t: yaml.safe_dump(
-        {**(d := yaml.safe_load(t)), "model": {**d["model"], **values}}, sort_keys=False))
+    _edit_config(
+        env,
+        lambda t: yaml.safe_dump(
+            {**(d := yaml.safe_load(t)), "model": {**d["model"], **values}}, sort_keys=False
+        ),
+    )
 
 
 def _truncate(file: Path, keep: float = 0.5) -> None:
@@ -113,14 +117,31 @@ def _unreadable_images(env: Env) -> Path:
     folder = env.root / "photos"
     folder.mkdir()
     for i in range(3):
-        Image.fromarray(np.random.default_rng(i).integers(0, 255, (48, 64, 3), np.uint8)).save(folder / f"{i}.png")
+        Image.fromarray(np.random.default_rng(i).integers(0, 255, (48, 64, 3), np.uint8)).save(
+            folder / f"{i}.png"
+        )
     (folder / "1.png").write_bytes(b"\x89PNG\r\n\x1a\n not really a png")
     return folder
 
 
 def _invalid_gt(env: Env) -> Path:
-    assert main(["synth", "--out", str(env.root / "syn"), "--scenes", "1", "--views-per-scene", "2",
-                 "--size", "32x32", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--out",
+                str(env.root / "syn"),
+                "--scenes",
+                "1",
+                "--views-per-scene",
+                "2",
+                "--size",
+                "32x32",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     for f in (env.root / "syn").glob("scene_*/depth/*.png"):
         Image.fromarray(np.zeros((32, 32), np.uint16)).save(f)
     return env.root / "syn"
@@ -141,125 +162,435 @@ R = "--quiet"
 ROWS = [
     # --- run: config values, named by key --------------------------------------------------------------
     ("run-unknown-task", _nothing, lambda e, x: ["run", "no_such_task", R], 2, ["no_such_task"]),
-    ("run-lr-negative", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "train.lr=-1", R], 2, ["train.lr"]),
-    ("run-lr-zero", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "train.lr=0", R], 2, ["train.lr"]),
-    ("run-batch-zero", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "train.batch_size=0", R], 2,
-     ["train.batch_size"]),
-    ("run-eval-batch-zero", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "eval.batch_size=0", R], 2,
-     ["eval.batch_size"]),
-    ("run-latents-zero", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "model.num_latents=0", R], 2,
-     ["model.num_latents"]),
-    ("run-latents-negative", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "model.num_latents=-4", R], 2,
-     ["model.num_latents"]),
-    ("run-backbone-width-zero", _nothing,
-     lambda e, x: ["run", TASK, "--preset", "smoke", "model.backbone.widths=[0,8,8,8]", R], 2, ["model.backbone.widths"]),
-    ("run-height-zero", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "task.data.height=0", R], 2,
-     ["task.data.height"]),
-    ("run-width-negative", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "task.data.width=-8", R], 2,
-     ["task.data.width"]),
-    ("run-steps-negative", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "train.steps=-1", R], 2,
-     ["train.steps"]),
-    ("run-device-unknown", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "train.device=gpu", R], 2,
-     ["train.device"]),
-    ("run-device-unavailable", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "train.device=cuda:99", R], 2,
-     ["train.device", "not available"]),
-    ("run-unknown-key", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "train.stepz=3", R], 2, ["stepz"]),
-    ("run-wrong-type", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "train.steps=many", R], 2,
-     ["train.steps"]),
-    ("run-unknown-model-kind", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "model.kind=transformer", R],
-     2, ["model.kind"]),
-    ("run-override-not-key-value", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "banana", R], 2,
-     ["banana"]),
+    (
+        "run-lr-negative",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "train.lr=-1", R],
+        2,
+        ["train.lr"],
+    ),
+    (
+        "run-lr-zero",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "train.lr=0", R],
+        2,
+        ["train.lr"],
+    ),
+    (
+        "run-batch-zero",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "train.batch_size=0", R],
+        2,
+        ["train.batch_size"],
+    ),
+    (
+        "run-eval-batch-zero",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "eval.batch_size=0", R],
+        2,
+        ["eval.batch_size"],
+    ),
+    (
+        "run-latents-zero",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "model.num_latents=0", R],
+        2,
+        ["model.num_latents"],
+    ),
+    (
+        "run-latents-negative",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "model.num_latents=-4", R],
+        2,
+        ["model.num_latents"],
+    ),
+    (
+        "run-backbone-width-zero",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "model.backbone.widths=[0,8,8,8]", R],
+        2,
+        ["model.backbone.widths"],
+    ),
+    (
+        "run-height-zero",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "task.data.height=0", R],
+        2,
+        ["task.data.height"],
+    ),
+    (
+        "run-width-negative",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "task.data.width=-8", R],
+        2,
+        ["task.data.width"],
+    ),
+    (
+        "run-steps-negative",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "train.steps=-1", R],
+        2,
+        ["train.steps"],
+    ),
+    (
+        "run-device-unknown",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "train.device=gpu", R],
+        2,
+        ["train.device"],
+    ),
+    (
+        "run-device-unavailable",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "train.device=cuda:99", R],
+        2,
+        ["train.device", "not available"],
+    ),
+    (
+        "run-unknown-key",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "train.stepz=3", R],
+        2,
+        ["stepz"],
+    ),
+    (
+        "run-wrong-type",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "train.steps=many", R],
+        2,
+        ["train.steps"],
+    ),
+    (
+        "run-unknown-model-kind",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "model.kind=transformer", R],
+        2,
+        ["model.kind"],
+    ),
+    (
+        "run-override-not-key-value",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "banana", R],
+        2,
+        ["banana"],
+    ),
     ("run-unknown-preset", _nothing, lambda e, x: ["run", TASK, "--preset", "nope", R], 2, ["nope"]),
-    ("run-config-missing", _nothing, lambda e, x: ["run", TASK, "--config", str(e.root / "missing.yaml"), R], 2,
-     ["missing.yaml"]),
-    ("run-config-python-tag", _evil_yaml, lambda e, x: ["run", TASK, "--config", str(x), R], 2, ["evil.yaml"]),
+    (
+        "run-config-missing",
+        _nothing,
+        lambda e, x: ["run", TASK, "--config", str(e.root / "missing.yaml"), R],
+        2,
+        ["missing.yaml"],
+    ),
+    (
+        "run-config-python-tag",
+        _evil_yaml,
+        lambda e, x: ["run", TASK, "--config", str(x), R],
+        2,
+        ["evil.yaml"],
+    ),
     ("run-unknown-option", _nothing, lambda e, x: ["run", TASK, "--bogus", R], 2, ["--bogus"]),
     # --- run: the run folder ------------------------------------------------------------------------------
     ("run-resume-without-out", _nothing, lambda e, x: ["run", TASK, "--resume", R], 2, ["--resume", "--out"]),
-    ("run-resume-and-overwrite", _nothing, lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", "--overwrite", R],
-     2, ["--overwrite"]),
-    ("run-resume-with-preset", _nothing, lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", "--preset", "smoke",
-                                                       R], 2, ["--preset"]),
-    ("run-out-is-a-file", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "--out", str(e.afile), R], 2,
-     ["afile.txt", "not a folder"]),
-    ("run-out-below-a-file", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "--out", str(e.afile / "x"), R],
-     2, ["afile.txt"]),
-    ("run-existing-run", _nothing, lambda e, x: ["run", TASK, "--preset", "smoke", "--out", str(e.run), R], 2,
-     ["already holds a run", "--resume", "--overwrite"]),
-    ("run-overwrite-bad-override", _nothing,
-     lambda e, x: ["run", TASK, "--preset", "smoke", "--out", str(e.run), "--overwrite", "train.lr=-1", R], 2,
-     ["train.lr"]),
-    ("run-resume-missing-folder", _nothing, lambda e, x: ["run", TASK, "--out", str(e.root / "nowhere"), "--resume", R],
-     2, ["nowhere"]),
-    ("run-resume-not-a-run", lambda e: (e.root / "empty").mkdir(),
-     lambda e, x: ["run", TASK, "--out", str(e.root / "empty"), "--resume", R], 1, ["config.yaml"]),
-    ("run-resume-other-shapes", _nothing,
-     lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", "model.num_latents=16", R], 1,
-     ["model.safetensors", "do not fit"]),
-    ("run-resume-truncated-trainer", lambda e: _truncate(e.ckpt / "trainer.pt"),
-     lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", R], 1, ["trainer.pt", "not a valid checkpoint"]),
-    ("run-resume-malicious-trainer", _malicious_trainer,
-     lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", R], 1, ["trainer.pt", "not a valid checkpoint"]),
-    ("run-resume-truncated-weights", lambda e: _truncate(e.ckpt / "model.safetensors"),
-     lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", R], 1, ["model.safetensors"]),
+    (
+        "run-resume-and-overwrite",
+        _nothing,
+        lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", "--overwrite", R],
+        2,
+        ["--overwrite"],
+    ),
+    (
+        "run-resume-with-preset",
+        _nothing,
+        lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", "--preset", "smoke", R],
+        2,
+        ["--preset"],
+    ),
+    (
+        "run-out-is-a-file",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "--out", str(e.afile), R],
+        2,
+        ["afile.txt", "not a folder"],
+    ),
+    (
+        "run-out-below-a-file",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "--out", str(e.afile / "x"), R],
+        2,
+        ["afile.txt"],
+    ),
+    (
+        "run-existing-run",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "--out", str(e.run), R],
+        2,
+        ["already holds a run", "--resume", "--overwrite"],
+    ),
+    (
+        "run-overwrite-bad-override",
+        _nothing,
+        lambda e, x: ["run", TASK, "--preset", "smoke", "--out", str(e.run), "--overwrite", "train.lr=-1", R],
+        2,
+        ["train.lr"],
+    ),
+    (
+        "run-resume-missing-folder",
+        _nothing,
+        lambda e, x: ["run", TASK, "--out", str(e.root / "nowhere"), "--resume", R],
+        2,
+        ["nowhere"],
+    ),
+    (
+        "run-resume-not-a-run",
+        lambda e: (e.root / "empty").mkdir(),
+        lambda e, x: ["run", TASK, "--out", str(e.root / "empty"), "--resume", R],
+        1,
+        ["config.yaml"],
+    ),
+    (
+        "run-resume-other-shapes",
+        _nothing,
+        lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", "model.num_latents=16", R],
+        1,
+        ["model.safetensors", "do not fit"],
+    ),
+    (
+        "run-resume-truncated-trainer",
+        lambda e: _truncate(e.ckpt / "trainer.pt"),
+        lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", R],
+        1,
+        ["trainer.pt", "not a valid checkpoint"],
+    ),
+    (
+        "run-resume-malicious-trainer",
+        _malicious_trainer,
+        lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", R],
+        1,
+        ["trainer.pt", "not a valid checkpoint"],
+    ),
+    (
+        "run-resume-truncated-weights",
+        lambda e: _truncate(e.ckpt / "model.safetensors"),
+        lambda e, x: ["run", TASK, "--out", str(e.run), "--resume", R],
+        1,
+        ["model.safetensors"],
+    ),
     # --- eval ----------------------------------------------------------------------------------------------
-    ("eval-missing", _nothing, lambda e, x: ["eval", str(e.root / "nowhere"), R], 1, ["nowhere", "no checkpoint"]),
-    ("eval-truncated-weights", lambda e: _truncate(e.ckpt / "model.safetensors"),
-     lambda e, x: ["eval", str(e.run), R], 1, ["model.safetensors", "truncated"]),
-    ("eval-yaml-python-tag", lambda e: _edit_config(e, lambda t: "evil: !!python/object/apply:os.system ['true']\n" + t),
-     lambda e, x: ["eval", str(e.run), R], 1, ["config.yaml", "plain YAML"]),
-    ("eval-config-not-a-mapping", lambda e: _edit_config(e, lambda t: "- just\n- a list\n"),
-     lambda e, x: ["eval", str(e.run), R], 1, ["config.yaml", "mapping"]),
-    ("eval-other-shapes", lambda e: _set_model(e, num_latents=16),
-     lambda e, x: ["eval", str(e.run), R], 1, ["model.safetensors", "do not fit"]),
-    ("eval-bad-model-config", lambda e: _set_model(e, num_latents=-1),
-     lambda e, x: ["eval", str(e.run), R], 1, ["config.yaml", "num_latents"]),
-    ("eval-unregistered-task", lambda e: _edit_config(e, lambda t: t.replace("task: stereo_depth", "task: nope", 1)),
-     lambda e, x: ["eval", str(e.run), R], 2, ["nope", "registered"]),
-    ("eval-task-names-a-path", lambda e: _edit_config(e, lambda t: t.replace(
-        "task: stereo_depth", f"task: {_evil_folder(e)}", 1)), lambda e, x: ["eval", str(e.run), R], 2, ["registered"]),
-    ("eval-task-names-a-cwd-folder", lambda e: _edit_config(e, lambda t: (_evil_folder(e), t.replace(
-        "task: stereo_depth", "task: evil", 1))[1]), lambda e, x: ["eval", str(e.run), R], 2, ["evil", "registered"]),
-    ("eval-bad-override", _nothing, lambda e, x: ["eval", str(e.run), "eval.batch_size=0", R], 2, ["eval.batch_size"]),
-    ("eval-out-is-a-file", _nothing, lambda e, x: ["eval", str(e.run), "--out", str(e.afile), R], 2, ["afile.txt"]),
-    ("eval-unknown-pretrained", _nothing, lambda e, x: ["eval", "pretrained:nope", R], 1, ["pretrained:nope"]),
+    (
+        "eval-missing",
+        _nothing,
+        lambda e, x: ["eval", str(e.root / "nowhere"), R],
+        1,
+        ["nowhere", "no checkpoint"],
+    ),
+    (
+        "eval-truncated-weights",
+        lambda e: _truncate(e.ckpt / "model.safetensors"),
+        lambda e, x: ["eval", str(e.run), R],
+        1,
+        ["model.safetensors", "truncated"],
+    ),
+    (
+        "eval-yaml-python-tag",
+        lambda e: _edit_config(e, lambda t: "evil: !!python/object/apply:os.system ['true']\n" + t),
+        lambda e, x: ["eval", str(e.run), R],
+        1,
+        ["config.yaml", "plain YAML"],
+    ),
+    (
+        "eval-config-not-a-mapping",
+        lambda e: _edit_config(e, lambda t: "- just\n- a list\n"),
+        lambda e, x: ["eval", str(e.run), R],
+        1,
+        ["config.yaml", "mapping"],
+    ),
+    (
+        "eval-other-shapes",
+        lambda e: _set_model(e, num_latents=16),
+        lambda e, x: ["eval", str(e.run), R],
+        1,
+        ["model.safetensors", "do not fit"],
+    ),
+    (
+        "eval-bad-model-config",
+        lambda e: _set_model(e, num_latents=-1),
+        lambda e, x: ["eval", str(e.run), R],
+        1,
+        ["config.yaml", "num_latents"],
+    ),
+    (
+        "eval-unregistered-task",
+        lambda e: _edit_config(e, lambda t: t.replace("task: stereo_depth", "task: nope", 1)),
+        lambda e, x: ["eval", str(e.run), R],
+        2,
+        ["nope", "registered"],
+    ),
+    (
+        "eval-task-names-a-path",
+        lambda e: _edit_config(e, lambda t: t.replace("task: stereo_depth", f"task: {_evil_folder(e)}", 1)),
+        lambda e, x: ["eval", str(e.run), R],
+        2,
+        ["registered"],
+    ),
+    (
+        "eval-task-names-a-cwd-folder",
+        lambda e: _edit_config(
+            e, lambda t: (_evil_folder(e), t.replace("task: stereo_depth", "task: evil", 1))[1]
+        ),
+        lambda e, x: ["eval", str(e.run), R],
+        2,
+        ["evil", "registered"],
+    ),
+    (
+        "eval-bad-override",
+        _nothing,
+        lambda e, x: ["eval", str(e.run), "eval.batch_size=0", R],
+        2,
+        ["eval.batch_size"],
+    ),
+    (
+        "eval-out-is-a-file",
+        _nothing,
+        lambda e, x: ["eval", str(e.run), "--out", str(e.afile), R],
+        2,
+        ["afile.txt"],
+    ),
+    (
+        "eval-unknown-pretrained",
+        _nothing,
+        lambda e, x: ["eval", "pretrained:nope", R],
+        1,
+        ["pretrained:nope"],
+    ),
     ("eval-default-needs-data", _nothing, lambda e, x: ["eval", R], 2, ["--data"]),
-    ("eval-data-missing", _nothing, lambda e, x: ["eval", str(e.run), "--data", str(e.root / "nodata"), R], 1,
-     ["nodata"]),
-    ("eval-no-valid-gt", _invalid_gt, lambda e, x: ["eval", str(e.run), "--data", str(x), "--out",
-                                                    str(e.root / "ev"), R], 1, ["syn", "valid ground-truth"]),
-    ("eval-task-folder-of-another-task", lambda e: shutil.copytree(ROOT / "tasks" / "pose", e.root / "pose"),
-     lambda e, x: ["eval", str(e.run), "--task", str(e.root / "pose"), R], 2, ["pose", "stereo_depth"]),
+    (
+        "eval-data-missing",
+        _nothing,
+        lambda e, x: ["eval", str(e.run), "--data", str(e.root / "nodata"), R],
+        1,
+        ["nodata"],
+    ),
+    (
+        "eval-no-valid-gt",
+        _invalid_gt,
+        lambda e, x: ["eval", str(e.run), "--data", str(x), "--out", str(e.root / "ev"), R],
+        1,
+        ["syn", "valid ground-truth"],
+    ),
+    (
+        "eval-task-folder-of-another-task",
+        lambda e: shutil.copytree(ROOT / "tasks" / "pose", e.root / "pose"),
+        lambda e, x: ["eval", str(e.run), "--task", str(e.root / "pose"), R],
+        2,
+        ["pose", "stereo_depth"],
+    ),
     # --- reconstruct, export, sfm -------------------------------------------------------------------------
-    ("reconstruct-missing", _nothing, lambda e, x: ["reconstruct", str(e.root / "nowhere"), "--out", str(e.root / "o"),
-                                                    "--no-progress"], 1, ["nowhere"]),
-    ("reconstruct-zero-quaternion", lambda e: _colmap(e, "0 0 0 0"),
-     lambda e, x: ["reconstruct", str(x), "--depth-source", "gt", "--out", str(e.root / "o"), "--no-progress"], 1,
-     ["images.txt", "quaternion"]),
-    ("reconstruct-truncated-checkpoint", lambda e: (_colmap(e), _truncate(e.ckpt / "model.safetensors"))[0],
-     lambda e, x: ["reconstruct", str(x), "--checkpoint", str(e.run), "--out", str(e.root / "o"), "--no-progress"], 1,
-     ["model.safetensors"]),
-    ("reconstruct-device-unavailable", _colmap,
-     lambda e, x: ["reconstruct", str(x), "--checkpoint", str(e.run), "--device", "cuda:99", "--out", str(e.root / "o"),
-                   "--no-progress"], 2, ["--device"]),
-    ("reconstruct-views-zero", _colmap, lambda e, x: ["reconstruct", str(x), "--views", "0", "--out", str(e.root / "o")],
-     2, ["--views"]),
-    ("reconstruct-metric-and-scale", _colmap,
-     lambda e, x: ["reconstruct", str(x), "--metric", "--scale", "2", "--out", str(e.root / "o")], 2, ["scale"]),
-    ("reconstruct-out-is-a-file", _colmap,
-     lambda e, x: ["reconstruct", str(x), "--depth-source", "gt", "--out", str(e.afile)], 2, ["afile.txt"]),
-    ("export-truncated", lambda e: _truncate(e.ckpt / "model.safetensors"),
-     lambda e, x: ["export", str(e.run), "--out", str(e.root / "x")], 1, ["model.safetensors"]),
-    ("export-missing", _nothing, lambda e, x: ["export", str(e.root / "nowhere"), "--out", str(e.root / "x")], 1,
-     ["nowhere"]),
-    ("sfm-unreadable-images", _unreadable_images,
-     lambda e, x: ["sfm", str(x), "--out", str(e.root / "sfm"), "--no-progress"], 1, ["1.png", "unreadable"]),
+    (
+        "reconstruct-missing",
+        _nothing,
+        lambda e, x: ["reconstruct", str(e.root / "nowhere"), "--out", str(e.root / "o"), "--no-progress"],
+        1,
+        ["nowhere"],
+    ),
+    (
+        "reconstruct-zero-quaternion",
+        lambda e: _colmap(e, "0 0 0 0"),
+        lambda e, x: [
+            "reconstruct",
+            str(x),
+            "--depth-source",
+            "gt",
+            "--out",
+            str(e.root / "o"),
+            "--no-progress",
+        ],
+        1,
+        ["images.txt", "quaternion"],
+    ),
+    (
+        "reconstruct-truncated-checkpoint",
+        lambda e: (_colmap(e), _truncate(e.ckpt / "model.safetensors"))[0],
+        lambda e, x: [
+            "reconstruct",
+            str(x),
+            "--checkpoint",
+            str(e.run),
+            "--out",
+            str(e.root / "o"),
+            "--no-progress",
+        ],
+        1,
+        ["model.safetensors"],
+    ),
+    (
+        "reconstruct-device-unavailable",
+        _colmap,
+        lambda e, x: [
+            "reconstruct",
+            str(x),
+            "--checkpoint",
+            str(e.run),
+            "--device",
+            "cuda:99",
+            "--out",
+            str(e.root / "o"),
+            "--no-progress",
+        ],
+        2,
+        ["--device"],
+    ),
+    (
+        "reconstruct-views-zero",
+        _colmap,
+        lambda e, x: ["reconstruct", str(x), "--views", "0", "--out", str(e.root / "o")],
+        2,
+        ["--views"],
+    ),
+    (
+        "reconstruct-metric-and-scale",
+        _colmap,
+        lambda e, x: ["reconstruct", str(x), "--metric", "--scale", "2", "--out", str(e.root / "o")],
+        2,
+        ["scale"],
+    ),
+    (
+        "reconstruct-out-is-a-file",
+        _colmap,
+        lambda e, x: ["reconstruct", str(x), "--depth-source", "gt", "--out", str(e.afile)],
+        2,
+        ["afile.txt"],
+    ),
+    (
+        "export-truncated",
+        lambda e: _truncate(e.ckpt / "model.safetensors"),
+        lambda e, x: ["export", str(e.run), "--out", str(e.root / "x")],
+        1,
+        ["model.safetensors"],
+    ),
+    (
+        "export-missing",
+        _nothing,
+        lambda e, x: ["export", str(e.root / "nowhere"), "--out", str(e.root / "x")],
+        1,
+        ["nowhere"],
+    ),
+    (
+        "sfm-unreadable-images",
+        _unreadable_images,
+        lambda e, x: ["sfm", str(x), "--out", str(e.root / "sfm"), "--no-progress"],
+        1,
+        ["1.png", "unreadable"],
+    ),
 ]
 
 
 def _snapshot(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in root.rglob("*") if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in root.rglob("*")
+        if p.is_file()
+    }
 
 
 @pytest.mark.parametrize("setup, argv, code, texts", [r[1:] for r in ROWS], ids=[r[0] for r in ROWS])
@@ -306,12 +637,16 @@ def test_a_checkpoint_never_chooses_code_to_import(smoke_run, tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     import yaml
 
-    _edit_config(env, lambda t: yaml.safe_dump({**yaml.safe_load(t), "task_source": str(evil)}, sort_keys=False))
+    _edit_config(
+        env, lambda t: yaml.safe_dump({**yaml.safe_load(t), "task_source": str(evil)}, sort_keys=False)
+    )
     assert main(["eval", str(env.run), "--out", str(tmp_path / "ev"), "--quiet"]) == 0
     assert not env.marker.exists()
     with pytest.raises(SystemExit) as exc:
         main(["eval", str(env.run), "--task", str(evil), "--quiet"])
-    assert exc.value.code == 2 and env.marker.exists()  # the user's explicit choice is imported (and lacks TASK)
+    assert (
+        exc.value.code == 2 and env.marker.exists()
+    )  # the user's explicit choice is imported (and lacks TASK)
     assert "defines no TASK" in capsys.readouterr().err
 
 
@@ -357,7 +692,10 @@ def test_ctrl_c_saves_evaluates_and_exits_130(tmp_path, monkeypatch, capsys):
         return original(task_self, model, batch, step=step)
 
     monkeypatch.setattr(module.StereoDepthTask, "training_loss", interrupted)
-    assert main(["run", TASK, "--preset", "smoke", "--out", str(tmp_path / "run"), "--quiet", "train.steps=4"]) == 130
+    assert (
+        main(["run", TASK, "--preset", "smoke", "--out", str(tmp_path / "run"), "--quiet", "train.steps=4"])
+        == 130
+    )
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["interrupted"] is True and metrics["steps"] == 2 and metrics["dataset"]
     assert "interrupted" in capsys.readouterr().err

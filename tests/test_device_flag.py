@@ -17,13 +17,23 @@ def cpu_only(monkeypatch):
     monkeypatch.setattr(torch.cuda, "device_count", lambda: 0)
 
 
-@pytest.mark.parametrize("argv, key", [
-    (["run", "stereo_depth", "--preset", "smoke", "--device", "cuda", "--quiet"], "--device"),
-    (["run", "stereo_depth", "--preset", "smoke", "train.device=cuda", "--quiet"], "train.device"),
-    (["eval", "pretrained:stereo-epio", "--data", "synthetic", "--device", "cuda", "--quiet"], "--device"),
-    (["reconstruct", "COLMAP_DIR", "--depth-source", "gt", "--device", "cuda", "--no-progress"], "--device"),
-    (["reconstruct", "COLMAP_DIR", "--device", "cuda:1", "--no-progress"], "--device"),
-], ids=["run", "run-train.device", "eval", "reconstruct-gt", "reconstruct-model"])
+@pytest.mark.parametrize(
+    "argv, key",
+    [
+        (["run", "stereo_depth", "--preset", "smoke", "--device", "cuda", "--quiet"], "--device"),
+        (["run", "stereo_depth", "--preset", "smoke", "train.device=cuda", "--quiet"], "train.device"),
+        (
+            ["eval", "pretrained:stereo-epio", "--data", "synthetic", "--device", "cuda", "--quiet"],
+            "--device",
+        ),
+        (
+            ["reconstruct", "COLMAP_DIR", "--depth-source", "gt", "--device", "cuda", "--no-progress"],
+            "--device",
+        ),
+        (["reconstruct", "COLMAP_DIR", "--device", "cuda:1", "--no-progress"], "--device"),
+    ],
+    ids=["run", "run-train.device", "eval", "reconstruct-gt", "reconstruct-model"],
+)
 def test_cuda_without_cuda_is_one_line_exit_2(argv, key, cpu_only, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     argv = [str(tmp_path / "model") if a == "COLMAP_DIR" else a for a in argv]
@@ -34,7 +44,9 @@ def test_cuda_without_cuda_is_one_line_exit_2(argv, key, cpu_only, tmp_path, mon
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in err, err
-    assert lines[0].startswith(f"equiperceiver {argv[0]}: error: {key}: cuda") and "not available" in lines[0], lines
+    assert (
+        lines[0].startswith(f"equiperceiver {argv[0]}: error: {key}: cuda") and "not available" in lines[0]
+    ), lines
     assert not out.exists()
 
 

@@ -14,7 +14,9 @@ BENCHMARKS = {
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("bench", help="run a benchmark (prints ratios against a baseline in the same process)")
+    parser = subparsers.add_parser(
+        "bench", help="run a benchmark (prints ratios against a baseline in the same process)"
+    )
     parser.add_argument("name", choices=sorted(BENCHMARKS), help="which benchmark")
     parser.add_argument("args", nargs=argparse.REMAINDER, help="arguments passed to the benchmark script")
     parser.set_defaults(func=run)
@@ -26,7 +28,9 @@ def run(args: argparse.Namespace) -> int:
 
     script = BENCHMARKS_DIR / BENCHMARKS[args.name]
     if not script.is_file():
-        raise SystemExit(f"benchmark script {script} not found (a source checkout has them in benchmarks/, an installed package in equiperceiver/_bundled/benchmarks/)")
+        raise SystemExit(
+            f"benchmark script {script} not found (a source checkout has them in benchmarks/, an installed package in equiperceiver/_bundled/benchmarks/)"
+        )
     import sys
 
     sys.argv = [str(script), *args.args]

@@ -13,7 +13,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "check-equivariance",
         help="apply random SE(3) world-frame changes and report how much EPIO's and DeFiNe's outputs move",
     )
-    parser.add_argument("--model", default="epio_small", help="EPIO preset name or YAML path; DeFiNe is built at the same sizes")
+    parser.add_argument(
+        "--model",
+        default="epio_small",
+        help="EPIO preset name or YAML path; DeFiNe is built at the same sizes",
+    )
     parser.add_argument("--dtype", choices=sorted(TOLERANCE), default="float64")
     parser.add_argument("--trials", type=int, default=3)
     parser.add_argument("--size", default="64x64", help="input image size HxW")
@@ -25,7 +29,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return parser
 
 
-def check(model_spec, *, dtype: str = "float64", trials: int = 3, size=(64, 64), views: int = 2, seed: int = 0, overrides=None) -> dict:
+def check(
+    model_spec,
+    *,
+    dtype: str = "float64",
+    trials: int = 3,
+    size=(64, 64),
+    views: int = 2,
+    seed: int = 0,
+    overrides=None,
+) -> dict:
     """``{"epio": {...}, "define": {...}}`` with ``max_rel_change``, ``frame_error``, ``tolerance``, ``passed``."""
     import dataclasses
 
@@ -44,7 +57,9 @@ def check(model_spec, *, dtype: str = "float64", trials: int = 3, size=(64, 64),
         torch.manual_seed(seed)
         model = build_model(dataclasses.replace(cfg, kind=kind), RAY_DEPTH).to(torch_dtype)
         gen = torch.Generator().manual_seed(seed)
-        v, q = random_views_and_queries(views=views, height=size[0], width=size[1], dtype=torch_dtype, generator=gen)
+        v, q = random_views_and_queries(
+            views=views, height=size[0], width=size[1], dtype=torch_dtype, generator=gen
+        )
         res = world_frame_check(model, v, q, trials=trials, generator=gen)
         res["tolerance"] = TOLERANCE[dtype]
         res["passed"] = res["max_rel_change"] <= TOLERANCE[dtype]
@@ -54,11 +69,21 @@ def check(model_spec, *, dtype: str = "float64", trials: int = 3, size=(64, 64),
 
 def run(args: argparse.Namespace) -> int:
     h, w = (int(s) for s in args.size.lower().split("x"))
-    results = check(args.model, dtype=args.dtype, trials=args.trials, size=(h, w), views=args.views, seed=args.seed, overrides=args.overrides)
+    results = check(
+        args.model,
+        dtype=args.dtype,
+        trials=args.trials,
+        size=(h, w),
+        views=args.views,
+        seed=args.seed,
+        overrides=args.overrides,
+    )
     if args.json:
         print(json.dumps(results))
     else:
-        print(f"model {args.model}, {args.dtype}, {args.trials} random SE(3) world frames, {args.views} views {h}x{w}")
+        print(
+            f"model {args.model}, {args.dtype}, {args.trials} random SE(3) world frames, {args.views} views {h}x{w}"
+        )
         print(f"  {'model':<8} {'max rel. change of outputs':>28} {'frame error |R(gx) - gR(x)|':>30}")
         for name, r in results.items():
             frame = "n/a (no frame)" if r["frame_error"] is None else f"{r['frame_error']:.3e}"

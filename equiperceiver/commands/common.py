@@ -5,15 +5,21 @@ from __future__ import annotations
 import argparse
 
 
-def add_device_argument(parser: argparse.ArgumentParser, *, default: str | None = "auto", what: str = "") -> None:
+def add_device_argument(
+    parser: argparse.ArgumentParser, *, default: str | None = "auto", what: str = ""
+) -> None:
     """``--device auto|cpu|cuda`` (also ``cuda:N``, ``mps``); ``auto`` is CUDA when available, else the CPU.
 
     ``default=None`` leaves the choice to the config (``run``: ``train.device``). Check the value with
     :func:`device_from_args` before the work starts."""
     shown = "train.device of the config, auto unless set" if default is None else default
-    parser.add_argument("--device", default=default, metavar="auto|cpu|cuda",
-                        help=f"where {what or 'the model'} runs: auto (CUDA when available), cpu or cuda[:N] "
-                             f"(default: {shown})")
+    parser.add_argument(
+        "--device",
+        default=default,
+        metavar="auto|cpu|cuda",
+        help=f"where {what or 'the model'} runs: auto (CUDA when available), cpu or cuda[:N] "
+        f"(default: {shown})",
+    )
 
 
 def device_from_args(args: argparse.Namespace) -> str | None:

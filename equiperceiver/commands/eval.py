@@ -8,17 +8,30 @@ from equiperceiver.commands.common import add_device_argument, device_from_args
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("eval",
-                                   help="re-evaluate a checkpoint (run folder, checkpoint folder or pretrained:NAME)")
-    parser.add_argument("checkpoint", nargs="?", default=None,
-                        help="run folder, its checkpoint/ folder or pretrained:NAME (default: the shipped "
-                             "pretrained:stereo-epio, which needs --data)")
-    parser.add_argument("--data", help="data source for the task (e.g. synthetic, or a folder the task's loaders read)")
+    parser = subparsers.add_parser(
+        "eval", help="re-evaluate a checkpoint (run folder, checkpoint folder or pretrained:NAME)"
+    )
+    parser.add_argument(
+        "checkpoint",
+        nargs="?",
+        default=None,
+        help="run folder, its checkpoint/ folder or pretrained:NAME (default: the shipped "
+        "pretrained:stereo-epio, which needs --data)",
+    )
+    parser.add_argument(
+        "--data", help="data source for the task (e.g. synthetic, or a folder the task's loaders read)"
+    )
     parser.add_argument("--out", help="where to write metrics.json and previews (default RUN/eval)")
-    parser.add_argument("overrides", nargs="*", help="key=value overrides of the saved run config (e.g. eval.random_frames=5)")
-    parser.add_argument("--task", default=None, metavar="PATH",
-                        help="load the task from this folder (trusted code you choose) instead of the checkpoint's "
-                             "registered task name; a checkpoint never chooses code to import")
+    parser.add_argument(
+        "overrides", nargs="*", help="key=value overrides of the saved run config (e.g. eval.random_frames=5)"
+    )
+    parser.add_argument(
+        "--task",
+        default=None,
+        metavar="PATH",
+        help="load the task from this folder (trusted code you choose) instead of the checkpoint's "
+        "registered task name; a checkpoint never chooses code to import",
+    )
     parser.add_argument("--quiet", action="store_true")
     add_device_argument(parser)
     parser.set_defaults(func=run)
@@ -42,20 +55,26 @@ def run(args: argparse.Namespace) -> int:
         checkpoint, overrides = None, [checkpoint, *overrides]  # `eval key=value ...` without a run folder
     if checkpoint is None:
         if not args.data:
-            raise ConfigError(f"without a run folder the shipped {DEFAULT_STEREO} is evaluated, which needs --data SOURCE")
+            raise ConfigError(
+                f"without a run folder the shipped {DEFAULT_STEREO} is evaluated, which needs --data SOURCE"
+            )
         checkpoint = DEFAULT_STEREO
         if args.out is None:  # not beside the checkpoint: that folder is part of the install
             args.out = str(Path("eval") / DEFAULT_STEREO.partition(":")[2])
         print(f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})")
     trained = load_trained(checkpoint, task=args.task, overrides=overrides)
-    metrics = evaluate_trained(trained, source=args.data, out_dir=args.out, progress=not args.quiet, device=device)
+    metrics = evaluate_trained(
+        trained, source=args.data, out_dir=args.out, progress=not args.quiet, device=device
+    )
     keys = trained.task.summary_metrics or tuple(sorted(metrics.get("dataset", {}))[:6])
     for section in ("dataset", "random_se3", "reference"):
         row = metrics.get(section, {})
         print(f"{section:<11} " + "  ".join(f"{k} {row[k]:.4f}" for k in keys if k in row))
     if "sparse_agreement" in metrics:
-        print(f"agreement with the sparse points (model units x {metrics['colmap_scale']['metres_per_unit']:.6g} "
-              f"-> metres, {metrics['colmap_scale']['method']}):")
+        print(
+            f"agreement with the sparse points (model units x {metrics['colmap_scale']['metres_per_unit']:.6g} "
+            f"-> metres, {metrics['colmap_scale']['method']}):"
+        )
         for name, a in metrics["sparse_agreement"]["views"].items():
             print(agreement_line(name, a))
         for line in metrics["sparse_agreement"]["warnings"]:

@@ -6,8 +6,11 @@ import argparse
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("export", help="write a compact inference checkpoint (float16, no trainer state, "
-                                                  "no frozen pretrained backbone weights)")
+    parser = subparsers.add_parser(
+        "export",
+        help="write a compact inference checkpoint (float16, no trainer state, "
+        "no frozen pretrained backbone weights)",
+    )
     parser.add_argument("checkpoint", help="run folder or its checkpoint/ folder")
     parser.add_argument("--out", required=True, help="folder to write (model.safetensors + config.yaml)")
     parser.add_argument("--dtype", choices=("float16", "float32"), default="float16")
@@ -23,8 +26,15 @@ def run(args: argparse.Namespace) -> int:
 
     trained = load_trained(args.checkpoint)
     # the compact checkpoint names its task only by its registered name: loading it never imports a folder
-    out = export_checkpoint(trained.path, args.out, model=trained.model, dtype=getattr(torch, args.dtype),
-                            extra_config={"task_source": "", "exported_from": str(trained.path)})
+    out = export_checkpoint(
+        trained.path,
+        args.out,
+        model=trained.model,
+        dtype=getattr(torch, args.dtype),
+        extra_config={"task_source": "", "exported_from": str(trained.path)},
+    )
     size = (out / MODEL_FILE).stat().st_size
-    print(f"exported {trained.spec.name} ({trained.saved['model'].get('kind', '?')}) to {out}: {size / 1e6:.2f} MB")
+    print(
+        f"exported {trained.spec.name} ({trained.saved['model'].get('kind', '?')}) to {out}: {size / 1e6:.2f} MB"
+    )
     return 0

@@ -6,7 +6,9 @@ import argparse
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("info", help="print a model's parameter count and the irreps of every stage")
+    parser = subparsers.add_parser(
+        "info", help="print a model's parameter count and the irreps of every stage"
+    )
     parser.add_argument("--model", default="epio_small", help="preset name (configs/model/) or YAML path")
     parser.add_argument("overrides", nargs="*", help="key=value overrides of the model config")
     parser.set_defaults(func=run)
@@ -18,26 +20,103 @@ def describe(model) -> list[tuple[str, str, int]]:
     from equiperceiver.model import count_parameters
 
     cfg, enc, dec = model.cfg, model.encoder, model.decoder
-    rows = [(f"backbone ({type(getattr(enc.backbone, 'inner', enc.backbone)).__name__}, 1/4 res.)",
-             f"{enc.backbone.out_channels} channels", count_parameters(enc.backbone))]
+    rows = [
+        (
+            f"backbone ({type(getattr(enc.backbone, 'inner', enc.backbone)).__name__}, 1/4 res.)",
+            f"{enc.backbone.out_channels} channels",
+            count_parameters(enc.backbone),
+        )
+    ]
     if cfg.kind == "epio":
-        rows.append(("encoder tokens", str(enc.irreps_tokens), sum(count_parameters(m) for n, m in enc.named_children() if n in ("embedding", "fourier_origin", "fourier_ray"))))
-        rows.append((f"latent array R'_0 ({cfg.num_latents} latents)", str(enc.latents.irreps_out), count_parameters(enc.latents)))
+        rows.append(
+            (
+                "encoder tokens",
+                str(enc.irreps_tokens),
+                sum(
+                    count_parameters(m)
+                    for n, m in enc.named_children()
+                    if n in ("embedding", "fourier_origin", "fourier_ray")
+                ),
+            )
+        )
+        rows.append(
+            (
+                f"latent array R'_0 ({cfg.num_latents} latents)",
+                str(enc.latents.irreps_out),
+                count_parameters(enc.latents),
+            )
+        )
         qk = getattr(enc.cross, "attn", None)
-        rows.append((f"cross-attention ({cfg.cross_heads} head)", f"qk {qk.irreps_qk}" if qk is not None else f"conventional, width {cfg.irreps.dim}", count_parameters(enc.cross)))
-        rows.append((f"self-attention x{cfg.num_self_attention} ({cfg.self_heads} heads)", str(cfg.irreps) if cfg.attention == "equivariant" else f"conventional, width {cfg.irreps.dim}", count_parameters(enc.blocks)))
+        rows.append(
+            (
+                f"cross-attention ({cfg.cross_heads} head)",
+                f"qk {qk.irreps_qk}" if qk is not None else f"conventional, width {cfg.irreps.dim}",
+                count_parameters(enc.cross),
+            )
+        )
+        rows.append(
+            (
+                f"self-attention x{cfg.num_self_attention} ({cfg.self_heads} heads)",
+                str(cfg.irreps)
+                if cfg.attention == "equivariant"
+                else f"conventional, width {cfg.irreps.dim}",
+                count_parameters(enc.blocks),
+            )
+        )
         if cfg.decoder.kind == "canonical":
-            rows.append(("canonical frame (1o MLP + Gram-Schmidt)", f"{dec.frame.mul}x1o -> 2x1o -> SO(3)", count_parameters(dec.frame)))
+            rows.append(
+                (
+                    "canonical frame (1o MLP + Gram-Schmidt)",
+                    f"{dec.frame.mul}x1o -> 2x1o -> SO(3)",
+                    count_parameters(dec.frame),
+                )
+            )
             q = dec.decoder
-            rows.append(("invariant decoder (Perceiver IO)", f"queries {q.fourier_origin.output_dim(3) + q.fourier_ray.output_dim(3)}-d Fourier -> {q.width}; latents {cfg.irreps.dim} invariants", count_parameters(q)))
+            rows.append(
+                (
+                    "invariant decoder (Perceiver IO)",
+                    f"queries {q.fourier_origin.output_dim(3) + q.fourier_ray.output_dim(3)}-d Fourier -> {q.width}; latents {cfg.irreps.dim} invariants",
+                    count_parameters(q),
+                )
+            )
         else:
-            rows.append(("EquiDecoder", f"queries {dec.embedding.irreps_out}, qk {dec.attn.irreps_qk}", count_parameters(dec)))
+            rows.append(
+                (
+                    "EquiDecoder",
+                    f"queries {dec.embedding.irreps_out}, qk {dec.attn.irreps_qk}",
+                    count_parameters(dec),
+                )
+            )
     else:
-        rows.append((f"latent array ({cfg.num_latents} x {cfg.irreps.dim})", "0e only (conventional)", enc.latent_array.numel()))
-        rows.append((f"cross-attention ({cfg.cross_heads} head)", f"tokens {enc.cross.to_k.in_features}-d", count_parameters(enc.cross)))
-        rows.append((f"self-attention x{cfg.num_self_attention} ({cfg.self_heads} heads)", f"width {cfg.irreps.dim}", count_parameters(enc.blocks)))
+        rows.append(
+            (
+                f"latent array ({cfg.num_latents} x {cfg.irreps.dim})",
+                "0e only (conventional)",
+                enc.latent_array.numel(),
+            )
+        )
+        rows.append(
+            (
+                f"cross-attention ({cfg.cross_heads} head)",
+                f"tokens {enc.cross.to_k.in_features}-d",
+                count_parameters(enc.cross),
+            )
+        )
+        rows.append(
+            (
+                f"self-attention x{cfg.num_self_attention} ({cfg.self_heads} heads)",
+                f"width {cfg.irreps.dim}",
+                count_parameters(enc.blocks),
+            )
+        )
         q = dec.decoder
-        rows.append(("decoder (Perceiver IO)", f"queries {q.fourier_origin.output_dim(3) + q.fourier_ray.output_dim(3)}-d Fourier -> {q.width}", count_parameters(q)))
+        rows.append(
+            (
+                "decoder (Perceiver IO)",
+                f"queries {q.fourier_origin.output_dim(3) + q.fourier_ray.output_dim(3)}-d Fourier -> {q.width}",
+                count_parameters(q),
+            )
+        )
     rows.append(("head", type(model.head).__name__, count_parameters(model.head)))
     return rows
 

@@ -7,9 +7,11 @@ import argparse
 from equiperceiver.commands.common import add_device_argument, device_from_args
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
 
-CAMERAS_HELP = ("cameras.json: {\"views\": [{\"image\": \"a.jpg\", \"K\": [[fx,0,cx],[0,fy,cy],[0,0,1]], "
-                "\"world_from_cam\": 4x4 (or \"cam_from_world\")}, ...]}; image paths relative to the file's folder, "
-                "K of the full-size image (pixel centres at +0.5), OpenCV axes, translations in metres unless --scale")
+CAMERAS_HELP = (
+    'cameras.json: {"views": [{"image": "a.jpg", "K": [[fx,0,cx],[0,fy,cy],[0,0,1]], '
+    '"world_from_cam": 4x4 (or "cam_from_world")}, ...]}; image paths relative to the file\'s folder, '
+    "K of the full-size image (pixel centres at +0.5), OpenCV axes, translations in metres unless --scale"
+)
 
 
 def _positive_int(text: str) -> int:
@@ -30,37 +32,86 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "filtering (that is `reconstruct`). Forms: `predict COLMAP_DIR [--images DIR]` or "
         "`predict --image a.jpg --image b.jpg --cameras cameras.json`. " + CAMERAS_HELP + ".",
     )
-    parser.add_argument("colmap_dir", nargs="?", default=None, metavar="COLMAP_DIR",
-                        help="COLMAP model folder, a project folder with sparse/0, or a folder of images (SfM runs "
-                             "first); leave out with --cameras")
-    parser.add_argument("--images", default=None, metavar="DIR",
-                        help="COLMAP: the images the model names (default: images/ beside the model)")
-    parser.add_argument("--image", action="append", default=None, metavar="FILE",
-                        help="an image listed in --cameras (repeat; default: every image cameras.json lists)")
+    parser.add_argument(
+        "colmap_dir",
+        nargs="?",
+        default=None,
+        metavar="COLMAP_DIR",
+        help="COLMAP model folder, a project folder with sparse/0, or a folder of images (SfM runs "
+        "first); leave out with --cameras",
+    )
+    parser.add_argument(
+        "--images",
+        default=None,
+        metavar="DIR",
+        help="COLMAP: the images the model names (default: images/ beside the model)",
+    )
+    parser.add_argument(
+        "--image",
+        action="append",
+        default=None,
+        metavar="FILE",
+        help="an image listed in --cameras (repeat; default: every image cameras.json lists)",
+    )
     parser.add_argument("--cameras", default=None, metavar="JSON", help="per-image K and pose (format above)")
-    parser.add_argument("--pairs", default="auto", metavar="auto|FILE",
-                        help="auto (default: COLMAP co-visibility, else pose) or a text file of 'name_a name_b' lines "
-                             "(image names as in the COLMAP model, or the image file names)")
-    parser.add_argument("--partners", type=_positive_int, default=DEFAULT_PARTNERS, metavar="N",
-                        help=f"auto pairs: partner views per image (default {DEFAULT_PARTNERS}); a view's depth is "
-                             "the per-pixel median over its pairs")
+    parser.add_argument(
+        "--pairs",
+        default="auto",
+        metavar="auto|FILE",
+        help="auto (default: COLMAP co-visibility, else pose) or a text file of 'name_a name_b' lines "
+        "(image names as in the COLMAP model, or the image file names)",
+    )
+    parser.add_argument(
+        "--partners",
+        type=_positive_int,
+        default=DEFAULT_PARTNERS,
+        metavar="N",
+        help=f"auto pairs: partner views per image (default {DEFAULT_PARTNERS}); a view's depth is "
+        "the per-pixel median over its pairs",
+    )
     parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
-    parser.add_argument("--checkpoint", default=None, metavar="RUN_OR_CKPT",
-                        help="trained stereo run or checkpoint folder, or pretrained:NAME "
-                             "(default pretrained:stereo-epio)")
-    parser.add_argument("--task", default=None, metavar="PATH",
-                        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
-                             "registered task name")
-    parser.add_argument("--metric", action="store_true", help="COLMAP: the model is metric (no scale normalisation)")
-    parser.add_argument("--scale", type=float, default=None, metavar="METRES_PER_UNIT",
-                        help="metres per unit of the poses' translations (COLMAP: instead of --scene-depth; "
-                             "cameras.json: when its poses are not in metres)")
-    parser.add_argument("--scene-depth", type=float, default=None, metavar="METRES",
-                        help="COLMAP: scale the poses so the median sparse-point depth is this before inference "
-                             "(default 2.5)")
-    parser.add_argument("--max-image-side", type=int, default=640, metavar="PX",
-                        help="shrink images to this longer side (default 640; 0 = full size); outputs are at this size")
-    parser.add_argument("--batch-size", type=_positive_int, default=4, help="pairs per forward pass (default 4)")
+    parser.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="RUN_OR_CKPT",
+        help="trained stereo run or checkpoint folder, or pretrained:NAME (default pretrained:stereo-epio)",
+    )
+    parser.add_argument(
+        "--task",
+        default=None,
+        metavar="PATH",
+        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
+        "registered task name",
+    )
+    parser.add_argument(
+        "--metric", action="store_true", help="COLMAP: the model is metric (no scale normalisation)"
+    )
+    parser.add_argument(
+        "--scale",
+        type=float,
+        default=None,
+        metavar="METRES_PER_UNIT",
+        help="metres per unit of the poses' translations (COLMAP: instead of --scene-depth; "
+        "cameras.json: when its poses are not in metres)",
+    )
+    parser.add_argument(
+        "--scene-depth",
+        type=float,
+        default=None,
+        metavar="METRES",
+        help="COLMAP: scale the poses so the median sparse-point depth is this before inference "
+        "(default 2.5)",
+    )
+    parser.add_argument(
+        "--max-image-side",
+        type=int,
+        default=640,
+        metavar="PX",
+        help="shrink images to this longer side (default 640; 0 = full size); outputs are at this size",
+    )
+    parser.add_argument(
+        "--batch-size", type=_positive_int, default=4, help="pairs per forward pass (default 4)"
+    )
     add_device_argument(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -72,10 +123,16 @@ def _check_form(args: argparse.Namespace) -> None:
     from equiperceiver.config import ConfigError
 
     if (args.colmap_dir is None) == (args.cameras is None):
-        raise ConfigError("give either COLMAP_DIR or --cameras cameras.json (with --image files), not "
-                          + ("both" if args.colmap_dir else "neither"))
+        raise ConfigError(
+            "give either COLMAP_DIR or --cameras cameras.json (with --image files), not "
+            + ("both" if args.colmap_dir else "neither")
+        )
     if args.cameras is not None:
-        for flag, value in (("--images", args.images), ("--metric", args.metric), ("--scene-depth", args.scene_depth)):
+        for flag, value in (
+            ("--images", args.images),
+            ("--metric", args.metric),
+            ("--scene-depth", args.scene_depth),
+        ):
             if value:
                 raise ConfigError(f"{flag} applies to a COLMAP model, not to --cameras")
     elif args.image:
@@ -87,7 +144,9 @@ def _check_form(args: argparse.Namespace) -> None:
     if args.scene_depth is not None and not args.scene_depth > 0:
         raise ConfigError(f"--scene-depth: expected a positive depth in metres, got {args.scene_depth:g}")
     if args.max_image_side < 0:
-        raise ConfigError(f"--max-image-side: expected 0 (full size) or a positive number, got {args.max_image_side}")
+        raise ConfigError(
+            f"--max-image-side: expected 0 (full size) or a positive number, got {args.max_image_side}"
+        )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -118,16 +177,27 @@ def run(args: argparse.Namespace) -> int:
     if args.cameras is not None:
         scene = load_file_scene(args.cameras, args.image, max_image_side=side)
     else:
-        scene = load_colmap_scene(args.colmap_dir, args.images, out_dir=out, max_image_side=side,
-                                  progress=not args.no_progress)
-    report = predict_scene(scene, predictor, out, pairs=args.pairs, partners=args.partners,
-                           metric=args.metric,
-                           metres_per_unit=args.scale, scene_depth=args.scene_depth, batch_size=args.batch_size,
-                           progress=not args.no_progress)
+        scene = load_colmap_scene(
+            args.colmap_dir, args.images, out_dir=out, max_image_side=side, progress=not args.no_progress
+        )
+    report = predict_scene(
+        scene,
+        predictor,
+        out,
+        pairs=args.pairs,
+        partners=args.partners,
+        metric=args.metric,
+        metres_per_unit=args.scale,
+        scene_depth=args.scene_depth,
+        batch_size=args.batch_size,
+        progress=not args.no_progress,
+    )
     scale = report["scale"]
     pairs = report["pairs"]
-    print(f"{report['inputs']['num_views']} views, {len(pairs['pairs'])} pairs ({pairs['method']}); "
-          f"{scale['method']}; depth in {scale['units']} (.npy), millimetres (16-bit PNG); "
-          f"{report['timings']['total']:.1f} s")
+    print(
+        f"{report['inputs']['num_views']} views, {len(pairs['pairs'])} pairs ({pairs['method']}); "
+        f"{scale['method']}; depth in {scale['units']} (.npy), millimetres (16-bit PNG); "
+        f"{report['timings']['total']:.1f} s"
+    )
     print(f"wrote {Path(out) / 'depth'}, {Path(out) / 'points'}, {Path(out) / 'report.json'}")
     return 0

@@ -29,59 +29,149 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "fuse them into a coloured point cloud and a mesh (Open3D). Outputs live in the COLMAP model's frame and units. "
         "A folder of images without a model goes through SfM first (OUT_DIR/colmap).",
     )
-    parser.add_argument("colmap_dir", metavar="COLMAP_DIR",
-                        help="COLMAP model folder, a project folder with sparse/0, or a folder of images (SfM runs first)")
-    parser.add_argument("--images", default=None, metavar="DIR", help="the images the model names (default: images/ beside the model)")
-    parser.add_argument("--checkpoint", default=None, metavar="RUN_OR_CKPT",
-                        help="trained stereo run or checkpoint folder, or pretrained:NAME (default with --depth-source "
-                             "model or none given: pretrained:stereo-epio, the shipped model)")
-    parser.add_argument("--task", default=None, metavar="PATH",
-                        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
-                             "registered task name; a checkpoint never chooses code to import")
+    parser.add_argument(
+        "colmap_dir",
+        metavar="COLMAP_DIR",
+        help="COLMAP model folder, a project folder with sparse/0, or a folder of images (SfM runs first)",
+    )
+    parser.add_argument(
+        "--images",
+        default=None,
+        metavar="DIR",
+        help="the images the model names (default: images/ beside the model)",
+    )
+    parser.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="RUN_OR_CKPT",
+        help="trained stereo run or checkpoint folder, or pretrained:NAME (default with --depth-source "
+        "model or none given: pretrained:stereo-epio, the shipped model)",
+    )
+    parser.add_argument(
+        "--task",
+        default=None,
+        metavar="PATH",
+        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
+        "registered task name; a checkpoint never chooses code to import",
+    )
     parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
-    parser.add_argument("--depth-source", choices=("model", "gt", "colmap"), default=None,
-                        help="model (default), gt (depth files beside the images) or colmap "
-                             "(stereo/depth_maps/*.geometric.bin)")
-    parser.add_argument("--views", type=_positive_int, default=4, metavar="N",
-                        help="partner views per image: stereo partners and consistency neighbours (default 4)")
-    parser.add_argument("--mesh", choices=("tsdf", "poisson", "none"), default="tsdf", help="mesh method (default tsdf)")
-    parser.add_argument("--format", choices=("ply", "glb", "obj"), default="ply", dest="mesh_format",
-                        help="mesh file format: ply (default, Open3D), glb or obj (trimesh), all with vertex colours; "
-                             "the point cloud is always points.ply")
-    parser.add_argument("--voxel", type=float, default=None, metavar="SIZE",
-                        help="fusion voxel size in model units (default: median depth / 150)")
-    parser.add_argument("--metric", action="store_true",
-                        help="the model frame is metric: no scale normalisation, no scale estimate "
-                             "(reported as a check)")
-    parser.add_argument("--scale", type=float, default=None, metavar="METRES_PER_UNIT",
-                        help="metres per model unit, if known: the model sees the poses times this "
-                             "(instead of --scene-depth)")
-    parser.add_argument("--scene-depth", type=float, default=DEFAULT_SCENE_DEPTH, metavar="METRES",
-                        help="model depth: scale the poses so the median sparse-point depth is this before inference "
-                             f"(default {DEFAULT_SCENE_DEPTH:g}, the middle of the indoor training range)")
-    parser.add_argument("--min-confidence", type=float, default=DEFAULT_MIN_CONFIDENCE, metavar="C",
-                        help="drop depths whose model confidence (0-1) is below C before the consistency filter "
-                             f"(default {DEFAULT_MIN_CONFIDENCE:g}; needs a model with a confidence output)")
-    parser.add_argument("--max-image-side", type=int, default=640, metavar="PX",
-                        help="shrink images to this longer side (default 640; 0 = full size)")
-    parser.add_argument("--depth-dir", default=None, metavar="DIR", help="gt: depth files folder (default IMAGES/../depth)")
-    parser.add_argument("--depth-units", type=float, default=None, metavar="PER_METRE",
-                        help="gt: 16-bit PNG depth units per metre (default: cameras.json beside the images, else 1000)")
-    parser.add_argument("--colmap-depth-dir", default=None, metavar="DIR", help="colmap: the stereo/depth_maps folder")
-    parser.add_argument("--min-consistent", type=int, default=None, metavar="K",
-                        help="neighbours that must agree with a depth to keep it (0 = no filtering; default 2 for gt/colmap "
-                             "depth, 1 for model depth)")
-    parser.add_argument("--consistency-px", type=float, default=None,
-                        help="reprojection tolerance in pixels (default 1; model depth: one pixel of the model's resolution)")
-    parser.add_argument("--consistency-depth", type=float, default=None,
-                        help="relative depth tolerance (default 0.01; model depth 0.05)")
+    parser.add_argument(
+        "--depth-source",
+        choices=("model", "gt", "colmap"),
+        default=None,
+        help="model (default), gt (depth files beside the images) or colmap "
+        "(stereo/depth_maps/*.geometric.bin)",
+    )
+    parser.add_argument(
+        "--views",
+        type=_positive_int,
+        default=4,
+        metavar="N",
+        help="partner views per image: stereo partners and consistency neighbours (default 4)",
+    )
+    parser.add_argument(
+        "--mesh", choices=("tsdf", "poisson", "none"), default="tsdf", help="mesh method (default tsdf)"
+    )
+    parser.add_argument(
+        "--format",
+        choices=("ply", "glb", "obj"),
+        default="ply",
+        dest="mesh_format",
+        help="mesh file format: ply (default, Open3D), glb or obj (trimesh), all with vertex colours; "
+        "the point cloud is always points.ply",
+    )
+    parser.add_argument(
+        "--voxel",
+        type=float,
+        default=None,
+        metavar="SIZE",
+        help="fusion voxel size in model units (default: median depth / 150)",
+    )
+    parser.add_argument(
+        "--metric",
+        action="store_true",
+        help="the model frame is metric: no scale normalisation, no scale estimate (reported as a check)",
+    )
+    parser.add_argument(
+        "--scale",
+        type=float,
+        default=None,
+        metavar="METRES_PER_UNIT",
+        help="metres per model unit, if known: the model sees the poses times this "
+        "(instead of --scene-depth)",
+    )
+    parser.add_argument(
+        "--scene-depth",
+        type=float,
+        default=DEFAULT_SCENE_DEPTH,
+        metavar="METRES",
+        help="model depth: scale the poses so the median sparse-point depth is this before inference "
+        f"(default {DEFAULT_SCENE_DEPTH:g}, the middle of the indoor training range)",
+    )
+    parser.add_argument(
+        "--min-confidence",
+        type=float,
+        default=DEFAULT_MIN_CONFIDENCE,
+        metavar="C",
+        help="drop depths whose model confidence (0-1) is below C before the consistency filter "
+        f"(default {DEFAULT_MIN_CONFIDENCE:g}; needs a model with a confidence output)",
+    )
+    parser.add_argument(
+        "--max-image-side",
+        type=int,
+        default=640,
+        metavar="PX",
+        help="shrink images to this longer side (default 640; 0 = full size)",
+    )
+    parser.add_argument(
+        "--depth-dir", default=None, metavar="DIR", help="gt: depth files folder (default IMAGES/../depth)"
+    )
+    parser.add_argument(
+        "--depth-units",
+        type=float,
+        default=None,
+        metavar="PER_METRE",
+        help="gt: 16-bit PNG depth units per metre (default: cameras.json beside the images, else 1000)",
+    )
+    parser.add_argument(
+        "--colmap-depth-dir", default=None, metavar="DIR", help="colmap: the stereo/depth_maps folder"
+    )
+    parser.add_argument(
+        "--min-consistent",
+        type=int,
+        default=None,
+        metavar="K",
+        help="neighbours that must agree with a depth to keep it (0 = no filtering; default 2 for gt/colmap "
+        "depth, 1 for model depth)",
+    )
+    parser.add_argument(
+        "--consistency-px",
+        type=float,
+        default=None,
+        help="reprojection tolerance in pixels (default 1; model depth: one pixel of the model's resolution)",
+    )
+    parser.add_argument(
+        "--consistency-depth",
+        type=float,
+        default=None,
+        help="relative depth tolerance (default 0.01; model depth 0.05)",
+    )
     parser.add_argument("--poisson-depth", type=int, default=9, help="Poisson octree depth (default 9)")
-    parser.add_argument("--poisson-trim", type=float, default=0.02,
-                        help="share of lowest-density Poisson vertices removed (default 0.02; 0 keeps it closed)")
-    parser.add_argument("--batch-size", type=_positive_int, default=4, help="stereo pairs per forward pass (default 4)")
+    parser.add_argument(
+        "--poisson-trim",
+        type=float,
+        default=0.02,
+        help="share of lowest-density Poisson vertices removed (default 0.02; 0 keeps it closed)",
+    )
+    parser.add_argument(
+        "--batch-size", type=_positive_int, default=4, help="stereo pairs per forward pass (default 4)"
+    )
     add_device_argument(parser, what="the depth model")
-    parser.add_argument("--camera-model", default=None,
-                        help="SfM camera model for a folder of images (default SIMPLE_RADIAL; SIMPLE_PINHOLE with gt depth)")
+    parser.add_argument(
+        "--camera-model",
+        default=None,
+        help="SfM camera model for a folder of images (default SIMPLE_RADIAL; SIMPLE_PINHOLE with gt depth)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
@@ -105,15 +195,29 @@ def run(args: argparse.Namespace) -> int:
         print(f"no --checkpoint: using the shipped model {DEFAULT_STEREO}")
     try:
         options = ReconstructOptions(
-            depth_source=source, checkpoint=checkpoint, partners=args.views,
-            mesh=args.mesh, mesh_format=args.mesh_format, voxel=args.voxel, metric=args.metric, scale=args.scale,
+            depth_source=source,
+            checkpoint=checkpoint,
+            partners=args.views,
+            mesh=args.mesh,
+            mesh_format=args.mesh_format,
+            voxel=args.voxel,
+            metric=args.metric,
+            scale=args.scale,
             scene_depth=args.scene_depth,
-            min_confidence=args.min_confidence, max_image_side=args.max_image_side or None,
-            depth_dir=Path(args.depth_dir) if args.depth_dir else None, depth_units_per_metre=args.depth_units,
+            min_confidence=args.min_confidence,
+            max_image_side=args.max_image_side or None,
+            depth_dir=Path(args.depth_dir) if args.depth_dir else None,
+            depth_units_per_metre=args.depth_units,
             colmap_depth_dir=Path(args.colmap_depth_dir) if args.colmap_depth_dir else None,
-            min_consistent=args.min_consistent, consistency_px=args.consistency_px,
-            consistency_depth=args.consistency_depth, poisson_depth=args.poisson_depth, poisson_trim=args.poisson_trim,
-            batch_size=args.batch_size, device=device, progress=not args.no_progress, task=args.task,
+            min_consistent=args.min_consistent,
+            consistency_px=args.consistency_px,
+            consistency_depth=args.consistency_depth,
+            poisson_depth=args.poisson_depth,
+            poisson_trim=args.poisson_trim,
+            batch_size=args.batch_size,
+            device=device,
+            progress=not args.no_progress,
+            task=args.task,
         )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
@@ -121,8 +225,14 @@ def run(args: argparse.Namespace) -> int:
     sfm = None
     if args.camera_model:
         sfm = SfmOptions(camera_model=args.camera_model)
-    result = reconstruct(args.colmap_dir, images=args.images, out_dir=args.out, options=options,
-                         overwrite=args.overwrite, sfm_options=sfm)
+    result = reconstruct(
+        args.colmap_dir,
+        images=args.images,
+        out_dir=args.out,
+        options=options,
+        overwrite=args.overwrite,
+        sfm_options=sfm,
+    )
     from equiperceiver.reconstruct.agreement import agreement_line
     from equiperceiver.reconstruct.normalise import SceneNormalisation
 
@@ -130,19 +240,36 @@ def run(args: argparse.Namespace) -> int:
     mesh = rep["mesh"]
     norm = rep["scale"]["normalisation"]
     if norm is not None:
-        print(SceneNormalisation(metres_per_unit=norm["metres_per_unit"], method=norm["method"],
-                                 median_sparse_depth=norm["median_sparse_depth_units"],
-                                 scene_depth=norm["scene_depth_m"]).describe())
+        print(
+            SceneNormalisation(
+                metres_per_unit=norm["metres_per_unit"],
+                method=norm["method"],
+                median_sparse_depth=norm["median_sparse_depth_units"],
+                scene_depth=norm["scene_depth_m"],
+            ).describe()
+        )
     print("agreement with the sparse points (" + rep["sparse_agreement"]["depth"] + "):")
     for name, a in rep["sparse_agreement"]["views"].items():
         print(agreement_line(name, a))
-    print(f"{rep['num_views']} views, scale {rep['scale']['scale']:.6g} model units per depth unit "
-          f"({rep['scale']['method']}), kept {100 * rep['filter']['kept_fraction']:.1f}% of the depths; "
-          f"{rep['points']['fused']:,} points"
-          + (f", mesh {mesh['vertices']:,} vertices / {mesh['triangles']:,} triangles" if mesh["method"] != "none" else "")
-          + f"; {rep['timings']['total']:.1f} s ({rep['timings']['per_view']:.2f} s per view)")
+    print(
+        f"{rep['num_views']} views, scale {rep['scale']['scale']:.6g} model units per depth unit "
+        f"({rep['scale']['method']}), kept {100 * rep['filter']['kept_fraction']:.1f}% of the depths; "
+        f"{rep['points']['fused']:,} points"
+        + (
+            f", mesh {mesh['vertices']:,} vertices / {mesh['triangles']:,} triangles"
+            if mesh["method"] != "none"
+            else ""
+        )
+        + f"; {rep['timings']['total']:.1f} s ({rep['timings']['per_view']:.2f} s per view)"
+    )
     if mesh["method"] != "none" and mesh["triangles"] == 0:
-        print(f"warning: the {mesh['method']} mesh is empty (too few consistent depths); {result.mesh.name} holds "
-              "no faces")
-    print(f"wrote {result.points}" + (f", {result.mesh}" if result.mesh else "") + f", {result.preview}, {result.report_path}")
+        print(
+            f"warning: the {mesh['method']} mesh is empty (too few consistent depths); {result.mesh.name} holds "
+            "no faces"
+        )
+    print(
+        f"wrote {result.points}"
+        + (f", {result.mesh}" if result.mesh else "")
+        + f", {result.preview}, {result.report_path}"
+    )
     return 0

@@ -10,11 +10,15 @@ from equiperceiver.commands.common import add_device_argument, device_from_args
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("run", help="train and evaluate a task (folder path or registered name)")
     parser.add_argument("task", help="task folder (tasks/stereo_depth) or registered name (stereo_depth)")
-    parser.add_argument("overrides", nargs="*", help="key=value config overrides, e.g. model=define train.steps=100")
+    parser.add_argument(
+        "overrides", nargs="*", help="key=value config overrides, e.g. model=define train.steps=100"
+    )
     parser.add_argument("--config", help="YAML file merged over the task's default config")
     parser.add_argument("--preset", help="a preset of the task's config (e.g. smoke: runs in seconds)")
     parser.add_argument("--out", help="run folder (default runs/<task>-<model>-<time>)")
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_device_argument(parser, default=None, what="training and evaluation")
@@ -30,11 +34,22 @@ def run(args: argparse.Namespace) -> int:
 
     device = device_from_args(args)
     overrides = list(args.overrides) + ([f"train.device={device}"] if device is not None else [])
-    out = run_task(args.task, preset=args.preset, config_file=args.config, overrides=overrides, out_dir=args.out,
-                   resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
+    out = run_task(
+        args.task,
+        preset=args.preset,
+        config_file=args.config,
+        overrides=overrides,
+        out_dir=args.out,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+    )
     print(f"run folder: {out}")
     metrics = out / "metrics.json"
     if metrics.is_file() and json.loads(metrics.read_text()).get("interrupted"):
-        print("equiperceiver run: interrupted (checkpoint saved; continue with --resume)", file=__import__("sys").stderr)
+        print(
+            "equiperceiver run: interrupted (checkpoint saved; continue with --resume)",
+            file=__import__("sys").stderr,
+        )
         return 130
     return 0

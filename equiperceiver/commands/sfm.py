@@ -14,18 +14,36 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument("images", metavar="IMAGES_DIR", help="folder of images (searched recursively)")
     parser.add_argument("--out", required=True, metavar="COLMAP_DIR", help="output folder")
-    parser.add_argument("--matcher", choices=("exhaustive", "sequential"), default="exhaustive",
-                        help="exhaustive: all pairs (default); sequential: neighbours in file-name order (videos)")
-    parser.add_argument("--overlap", type=int, default=10, help="sequential matcher: successors matched per image")
-    parser.add_argument("--camera-model", default="SIMPLE_RADIAL", help="COLMAP camera model (default SIMPLE_RADIAL)")
-    parser.add_argument("--camera-params", default=None, metavar="P1,P2,...",
-                        help="known camera parameters in COLMAP order, kept fixed (e.g. 'f,cx,cy' for SIMPLE_PINHOLE)")
-    parser.add_argument("--multiple-cameras", action="store_true", help="one camera per image instead of one shared")
-    parser.add_argument("--max-features", type=int, default=8192, help="SIFT features per image (default 8192)")
+    parser.add_argument(
+        "--matcher",
+        choices=("exhaustive", "sequential"),
+        default="exhaustive",
+        help="exhaustive: all pairs (default); sequential: neighbours in file-name order (videos)",
+    )
+    parser.add_argument(
+        "--overlap", type=int, default=10, help="sequential matcher: successors matched per image"
+    )
+    parser.add_argument(
+        "--camera-model", default="SIMPLE_RADIAL", help="COLMAP camera model (default SIMPLE_RADIAL)"
+    )
+    parser.add_argument(
+        "--camera-params",
+        default=None,
+        metavar="P1,P2,...",
+        help="known camera parameters in COLMAP order, kept fixed (e.g. 'f,cx,cy' for SIMPLE_PINHOLE)",
+    )
+    parser.add_argument(
+        "--multiple-cameras", action="store_true", help="one camera per image instead of one shared"
+    )
+    parser.add_argument(
+        "--max-features", type=int, default=8192, help="SIFT features per image (default 8192)"
+    )
     parser.add_argument("--threads", type=int, default=-1, help="threads (default: all cores)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--text", action="store_true", help="also write the model in text format")
-    parser.add_argument("--overwrite", action="store_true", help="replace database.db and sparse/ in COLMAP_DIR")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace database.db and sparse/ in COLMAP_DIR"
+    )
     parser.add_argument("--verbose", action="store_true", help="show COLMAP's own log")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
@@ -37,17 +55,33 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.data.errors import DataError
 
     try:
-        params = None if args.camera_params is None else tuple(float(p) for p in args.camera_params.split(","))
+        params = (
+            None if args.camera_params is None else tuple(float(p) for p in args.camera_params.split(","))
+        )
     except ValueError:
-        raise SystemExit(f"equiperceiver sfm: --camera-params must be comma-separated numbers, got {args.camera_params!r}") from None
+        raise SystemExit(
+            f"equiperceiver sfm: --camera-params must be comma-separated numbers, got {args.camera_params!r}"
+        ) from None
     options = SfmOptions(
-        matcher=args.matcher, camera_model=args.camera_model, camera_params=params,
-        single_camera=not args.multiple_cameras, max_num_features=args.max_features,
-        sequential_overlap=args.overlap, num_threads=args.threads, seed=args.seed, write_text=args.text,
+        matcher=args.matcher,
+        camera_model=args.camera_model,
+        camera_params=params,
+        single_camera=not args.multiple_cameras,
+        max_num_features=args.max_features,
+        sequential_overlap=args.overlap,
+        num_threads=args.threads,
+        seed=args.seed,
+        write_text=args.text,
     )
     try:
-        result = run_sfm(args.images, args.out, options=options, progress=not args.no_progress,
-                         verbose=args.verbose, overwrite=args.overwrite)
+        result = run_sfm(
+            args.images,
+            args.out,
+            options=options,
+            progress=not args.no_progress,
+            verbose=args.verbose,
+            overwrite=args.overwrite,
+        )
     except DataError as exc:
         raise SystemExit(f"equiperceiver sfm: {exc}") from None
     print(

@@ -24,14 +24,29 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--scenes", type=int, required=True, metavar="N", help="number of scenes")
-    parser.add_argument("--views-per-scene", type=int, required=True, metavar="K",
-                        help="views per scene; a multiple of 2 + --extra-views (each camera set is a stereo pair plus extras)")
-    parser.add_argument("--size", type=_size, default=(240, 320), metavar="HxW", help="image size (default 240x320)")
+    parser.add_argument(
+        "--views-per-scene",
+        type=int,
+        required=True,
+        metavar="K",
+        help="views per scene; a multiple of 2 + --extra-views (each camera set is a stereo pair plus extras)",
+    )
+    parser.add_argument(
+        "--size", type=_size, default=(240, 320), metavar="HxW", help="image size (default 240x320)"
+    )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
-    parser.add_argument("--extra-views", type=int, default=0, metavar="E", help="extra views per camera set (default 0)")
-    parser.add_argument("--hfov", type=float, default=60.0, metavar="DEG", help="horizontal field of view (default 60)")
-    parser.add_argument("--depth-format", choices=("png16", "npy"), default="png16",
-                        help="png16: 16-bit PNG in millimetres (default); npy: float32 metres")
+    parser.add_argument(
+        "--extra-views", type=int, default=0, metavar="E", help="extra views per camera set (default 0)"
+    )
+    parser.add_argument(
+        "--hfov", type=float, default=60.0, metavar="DEG", help="horizontal field of view (default 60)"
+    )
+    parser.add_argument(
+        "--depth-format",
+        choices=("png16", "npy"),
+        default="png16",
+        help="png16: 16-bit PNG in millimetres (default); npy: float32 metres",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace a dataset already in DIR")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
@@ -47,10 +62,18 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = SynthConfig(height=height, width=width, hfov_deg=args.hfov, num_extra_views=args.extra_views)
         out = write_synthetic_dataset(
-            args.out, num_scenes=args.scenes, views_per_scene=args.views_per_scene, config=config, seed=args.seed,
-            depth_format=args.depth_format, overwrite=args.overwrite, progress=not args.no_progress,
+            args.out,
+            num_scenes=args.scenes,
+            views_per_scene=args.views_per_scene,
+            config=config,
+            seed=args.seed,
+            depth_format=args.depth_format,
+            overwrite=args.overwrite,
+            progress=not args.no_progress,
         )
     except (DataError, ValueError) as exc:
         raise SystemExit(f"equiperceiver synth: {exc}") from None
-    print(f"wrote {args.scenes} scenes x {args.views_per_scene} views to {out} (previews: {out}/scene_*/preview.png)")
+    print(
+        f"wrote {args.scenes} scenes x {args.views_per_scene} views to {out} (previews: {out}/scene_*/preview.png)"
+    )
     return 0

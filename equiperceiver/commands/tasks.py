@@ -6,8 +6,12 @@ import argparse
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("tasks", help="list the task plugins found, with a one-line description each")
-    parser.add_argument("--folder", action="append", help="also scan this folder of task folders (repeatable)")
+    parser = subparsers.add_parser(
+        "tasks", help="list the task plugins found, with a one-line description each"
+    )
+    parser.add_argument(
+        "--folder", action="append", help="also scan this folder of task folders (repeatable)"
+    )
     parser.set_defaults(func=run)
     return parser
 

@@ -48,14 +48,25 @@ class AugmentConfig:
     def __post_init__(self) -> None:
         for name in ("p_none", "p_blur", "p_jpeg", "brightness", "contrast", "saturation"):
             if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"AugmentConfig.{name}: expected a value in [0, 1], got {getattr(self, name)}")
+                raise ValueError(
+                    f"AugmentConfig.{name}: expected a value in [0, 1], got {getattr(self, name)}"
+                )
         if not 0 <= self.hue <= 0.5:
             raise ValueError(f"AugmentConfig.hue: expected a shift in [0, 0.5] turns, got {self.hue}")
-        for name in ("gamma_range", "blur_sigma_range", "noise_std_range", "shot_noise_range", "jpeg_quality_range"):
+        for name in (
+            "gamma_range",
+            "blur_sigma_range",
+            "noise_std_range",
+            "shot_noise_range",
+            "jpeg_quality_range",
+        ):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(f"AugmentConfig.{name}: expected 0 <= lo <= hi, got {(lo, hi)}")
-        if self.gamma_range[0] <= 0 or not 1 <= self.jpeg_quality_range[0] <= self.jpeg_quality_range[1] <= 100:
+        if (
+            self.gamma_range[0] <= 0
+            or not 1 <= self.jpeg_quality_range[0] <= self.jpeg_quality_range[1] <= 100
+        ):
             raise ValueError("AugmentConfig: gamma must be positive and JPEG quality within 1..100")
 
 
@@ -70,11 +81,15 @@ def augment_views(images: torch.Tensor, cfg: AugmentConfig, generator: torch.Gen
     return torch.stack([_augment_one(view, cfg, generator) for view in images])
 
 
-def augment_batch(images: torch.Tensor, cfg: AugmentConfig, generators: list[torch.Generator]) -> torch.Tensor:
+def augment_batch(
+    images: torch.Tensor, cfg: AugmentConfig, generators: list[torch.Generator]
+) -> torch.Tensor:
     """:func:`augment_views` per sample of a batch ``(B, V, 3, H, W)``, sample ``b`` with ``generators[b]``."""
     if not cfg.enabled:
         return images
-    return torch.stack([augment_views(sample, cfg, gen) for sample, gen in zip(images, generators, strict=True)])
+    return torch.stack(
+        [augment_views(sample, cfg, gen) for sample, gen in zip(images, generators, strict=True)]
+    )
 
 
 def _uniform(generator: torch.Generator, lo: float, hi: float) -> float:

@@ -23,6 +23,8 @@ class CachedDataset(Dataset):
         return self._items[index]
 
     def fill(self, *, progress: bool = True) -> "CachedDataset":
-        for i in tqdm(range(len(self)), desc=self.description, unit="sample", disable=not progress, dynamic_ncols=True):
+        for i in tqdm(
+            range(len(self)), desc=self.description, unit="sample", disable=not progress, dynamic_ncols=True
+        ):
             self[i]
         return self

@@ -28,9 +28,13 @@ def check_pose(cam_from_world: np.ndarray, *, source: str | Path, what: str = "p
     rotation = matrix[:3, :3]
     deviation = np.abs(rotation.T @ rotation - np.eye(3)).max()
     if deviation > ROTATION_ATOL:
-        raise DataError(source, f"{what} is not a rotation (R^T R deviates from I by {deviation:.3g} > {ROTATION_ATOL:g})")
+        raise DataError(
+            source, f"{what} is not a rotation (R^T R deviates from I by {deviation:.3g} > {ROTATION_ATOL:g})"
+        )
     if np.linalg.det(rotation) <= 0:
-        raise DataError(source, f"{what} is not a rotation (det R = {np.linalg.det(rotation):.3g}, a reflection)")
+        raise DataError(
+            source, f"{what} is not a rotation (det R = {np.linalg.det(rotation):.3g}, a reflection)"
+        )
     # Re-orthonormalise so downstream float checks (1e-4 in float32) pass on 6-digit text poses.
     u, _, vt = np.linalg.svd(rotation)
     matrix = matrix.copy()
@@ -48,7 +52,10 @@ def check_intrinsics_matrix(intrinsics: np.ndarray, *, source: str | Path) -> np
     if k[0, 0] <= 0 or k[1, 1] <= 0:
         raise DataError(source, f"focal length must be positive, got fx={k[0, 0]:g}, fy={k[1, 1]:g}")
     if np.abs(k[2] - [0.0, 0.0, 1.0]).max() > 1e-9 or abs(k[1, 0]) > 1e-9:
-        raise DataError(source, f"intrinsics: expected an upper-triangular pinhole matrix with last row [0 0 1], got {k.tolist()}")
+        raise DataError(
+            source,
+            f"intrinsics: expected an upper-triangular pinhole matrix with last row [0 0 1], got {k.tolist()}",
+        )
     return k
 
 

@@ -41,20 +41,26 @@ def collate_views(samples: Sequence[Views | Mapping[str, Any]]) -> Views | dict[
 def _stack_views(samples: list[Views]) -> Views:
     ref = samples[0]
     if ref.images.dim() != 4:
-        raise ValueError(f"collate_views: expected unbatched Views (V, 3, H, W), got images {tuple(ref.images.shape)}")
+        raise ValueError(
+            f"collate_views: expected unbatched Views (V, 3, H, W), got images {tuple(ref.images.shape)}"
+        )
     fields: dict[str, Any] = {}
     for name in _TENSOR_FIELDS:
         values = [getattr(s, name) for s in samples]
         present = [v is not None for v in values]
         if any(present) and not all(present):
-            raise ValueError(f"collate_views: sample {present.index(not present[0])} {'lacks' if present[0] else 'has'} "
-                             f"{name} unlike sample 0")
+            raise ValueError(
+                f"collate_views: sample {present.index(not present[0])} {'lacks' if present[0] else 'has'} "
+                f"{name} unlike sample 0"
+            )
         if not present[0]:
             fields[name] = None
             continue
         for i, v in enumerate(values):
             if v.shape != values[0].shape:
-                raise ValueError(f"collate_views: sample {i} has {name} {tuple(v.shape)}, sample 0 has {tuple(values[0].shape)}")
+                raise ValueError(
+                    f"collate_views: sample {i} has {name} {tuple(v.shape)}, sample 0 has {tuple(values[0].shape)}"
+                )
         fields[name] = torch.stack(values)
     names = [s.names for s in samples]
     fields["names"] = None if any(n is None for n in names) else [list(n) for n in names]

@@ -119,9 +119,18 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
     check_on_bad_frame(on_bad_frame)
     pycolmap = _pycolmap()
     model_dir = require_dir(model_dir, "COLMAP model folder")
-    present = [p.name for p in model_dir.iterdir() if p.stem in ("cameras", "images", "points3D") and p.suffix in (".bin", ".txt")]
-    if not any(name.startswith("cameras") for name in present) or not any(name.startswith("images") for name in present):
-        raise DataError(model_dir, "no COLMAP model here: expected cameras.bin/.txt, images.bin/.txt and points3D.bin/.txt")
+    present = [
+        p.name
+        for p in model_dir.iterdir()
+        if p.stem in ("cameras", "images", "points3D") and p.suffix in (".bin", ".txt")
+    ]
+    if not any(name.startswith("cameras") for name in present) or not any(
+        name.startswith("images") for name in present
+    ):
+        raise DataError(
+            model_dir,
+            "no COLMAP model here: expected cameras.bin/.txt, images.bin/.txt and points3D.bin/.txt",
+        )
     try:
         rec = pycolmap.Reconstruction(model_dir)
     except Exception as exc:  # pycolmap raises ValueError/RuntimeError with its parser's message
@@ -131,8 +140,11 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
     frames_file = _model_file(model_dir, "frames")
     poses_file = frames_file if frames_file.exists() else images_file
     if rec.num_images() == 0:
-        raise DataError(images_file, f"the COLMAP model is empty: no registered images ({rec.num_cameras()} cameras, "
-                                     f"{rec.num_points3D()} points)")
+        raise DataError(
+            images_file,
+            f"the COLMAP model is empty: no registered images ({rec.num_cameras()} cameras, "
+            f"{rec.num_points3D()} points)",
+        )
 
     point_ids = np.array(sorted(rec.points3D.keys()), dtype=np.int64)
     index_of = {int(pid): i for i, pid in enumerate(point_ids)}
@@ -145,11 +157,17 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
     for camera_id, camera in rec.cameras.items():
         params = np.asarray(camera.params, dtype=np.float64)
         is_perspective = getattr(camera, "is_perspective", None)
-        if is_perspective is not None and not is_perspective():  # no focal length to read (pycolmap would crash)
-            camera_problems[camera_id] = (f"camera {camera_id} uses the camera model {camera.model.name}, which "
-                                          "pycolmap cannot undistort to PINHOLE (not a perspective camera)")
+        if (
+            is_perspective is not None and not is_perspective()
+        ):  # no focal length to read (pycolmap would crash)
+            camera_problems[camera_id] = (
+                f"camera {camera_id} uses the camera model {camera.model.name}, which "
+                "pycolmap cannot undistort to PINHOLE (not a perspective camera)"
+            )
         elif not np.isfinite(params).all():
-            camera_problems[camera_id] = f"camera {camera_id} ({camera.model.name}) has non-finite parameters {params.tolist()}"
+            camera_problems[camera_id] = (
+                f"camera {camera_id} ({camera.model.name}) has non-finite parameters {params.tolist()}"
+            )
         elif min(camera.focal_length_x, camera.focal_length_y) <= 0:
             camera_problems[camera_id] = (
                 f"camera {camera_id} ({camera.model.name}) has a non-positive focal length "
@@ -162,7 +180,9 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
     for image in sorted(rec.images.values(), key=lambda im: im.name):
         if not _is_registered(image):
             unregistered += 1
-            skipped.append(SkippedFrame(name=image.name, reason=f"{images_file}: {image.name}: not registered (no pose)"))
+            skipped.append(
+                SkippedFrame(name=image.name, reason=f"{images_file}: {image.name}: not registered (no pose)")
+            )
             continue
         try:
             if image.camera_id in camera_problems:
@@ -170,7 +190,9 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
             pose = _cam_from_world(image)
             quat = np.asarray(pose.rotation.quat, dtype=np.float64)  # as stored (x, y, z, w), not normalised
             if np.isfinite(quat).all() and np.linalg.norm(quat) < 1e-12:
-                raise DataError(poses_file, f"pose of {image.name}: quaternion is 0 0 0 0 (no rotation can be read)")
+                raise DataError(
+                    poses_file, f"pose of {image.name}: quaternion is 0 0 0 0 (no rotation can be read)"
+                )
             cam_from_world = np.eye(4)
             cam_from_world[:3, :] = pose.matrix()
             cam_from_world = check_pose(cam_from_world, source=poses_file, what=f"pose of {image.name}")
@@ -181,22 +203,35 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
             continue
         camera = rec.cameras[image.camera_id]
         observed = [(index_of[p.point3D_id], p.xy) for p in image.points2D if p.has_point3D()]
-        images.append(ColmapImage(
-            name=image.name,
-            camera_id=image.camera_id,
-            model=camera.model.name,
-            width=camera.width,
-            height=camera.height,
-            params=np.asarray(camera.params, dtype=np.float64),
-            cam_from_world=cam_from_world,
-            point_index=np.array([i for i, _ in observed], dtype=np.int64),
-            xy=np.array([xy for _, xy in observed], dtype=np.float64).reshape(-1, 2),
-        ))
+        images.append(
+            ColmapImage(
+                name=image.name,
+                camera_id=image.camera_id,
+                model=camera.model.name,
+                width=camera.width,
+                height=camera.height,
+                params=np.asarray(camera.params, dtype=np.float64),
+                cam_from_world=cam_from_world,
+                point_index=np.array([i for i, _ in observed], dtype=np.int64),
+                xy=np.array([xy for _, xy in observed], dtype=np.float64).reshape(-1, 2),
+            )
+        )
     if not images:
         what = "registered" if unregistered == rec.num_images() else "usable"
-        raise DataError(images_file, f"the COLMAP model has no {what} images ({rec.num_images()} images, {unregistered} unregistered)")
-    return ColmapModel(path=model_dir, images=images, points_xyz=xyz, points_rgb=rgb, points_error=err,
-                       point_ids=point_ids, skipped=skipped, _cameras={cid: rec.cameras[cid] for cid in rec.cameras})
+        raise DataError(
+            images_file,
+            f"the COLMAP model has no {what} images ({rec.num_images()} images, {unregistered} unregistered)",
+        )
+    return ColmapModel(
+        path=model_dir,
+        images=images,
+        points_xyz=xyz,
+        points_rgb=rgb,
+        points_error=err,
+        point_ids=point_ids,
+        skipped=skipped,
+        _cameras={cid: rec.cameras[cid] for cid in rec.cameras},
+    )
 
 
 def _is_registered(image) -> bool:
@@ -251,8 +286,10 @@ class ColmapScene:
         height, width = self.camera_sizes[view]
         h, w = depth.shape
         if abs(h / w - height / width) > 0.01 * height / width:
-            raise DataError(source, f"depth map is {w}x{h} (WxH) but its image is {width}x{height}: the aspect ratios "
-                                    "differ")
+            raise DataError(
+                source,
+                f"depth map is {w}x{h} (WxH) but its image is {width}x{height}: the aspect ratios differ",
+            )
         depth = resize_depth(depth, (height, width))
         undistortion = self.undistortions[view]
         if undistortion is not None:
@@ -284,9 +321,14 @@ class ColmapScene:
         return ViewsSource(self.views)
 
 
-def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
-                distortion: Literal["undistort", "refuse"] = "undistort", max_image_side: int | None = None,
-                on_bad_frame: OnBadFrame = "raise") -> ColmapScene:
+def load_colmap(
+    model_dir: str | Path,
+    image_dir: str | Path,
+    *,
+    distortion: Literal["undistort", "refuse"] = "undistort",
+    max_image_side: int | None = None,
+    on_bad_frame: OnBadFrame = "raise",
+) -> ColmapScene:
     """Read a COLMAP model and its images into :class:`ColmapScene` (views + sparse points + visibility).
 
     Args:
@@ -313,19 +355,32 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
             if camera.model.name in PINHOLE_MODELS or acts_as_pinhole(camera):
                 undistortions[camera_id] = None
             elif distortion == "refuse":
-                refusals[camera_id] = (f"uses the distorted model {camera.model.name}: refused (distortion='refuse'); "
-                                       "use distortion='undistort'")
+                refusals[camera_id] = (
+                    f"uses the distorted model {camera.model.name}: refused (distortion='refuse'); "
+                    "use distortion='undistort'"
+                )
             else:
                 try:
                     undistortions[camera_id] = Undistortion(camera)
                 except ValueError as exc:
-                    refusals[camera_id] = (f"uses the camera model {camera.model.name}, which pycolmap cannot "
-                                           f"undistort to PINHOLE ({exc})")
+                    refusals[camera_id] = (
+                        f"uses the camera model {camera.model.name}, which pycolmap cannot "
+                        f"undistort to PINHOLE ({exc})"
+                    )
         if camera_id in refusals:
             return refusals[camera_id]
         return undistortions[camera_id]
 
-    images, intrinsics, poses, observations, models, names, camera_sizes, used = [], [], [], [], [], [], [], []
+    images, intrinsics, poses, observations, models, names, camera_sizes, used = (
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+    )
     for image in model.images:
         path = image_dir / image.name
         try:
@@ -334,8 +389,11 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
                 raise DataError(cameras_file, f"camera {image.camera_id} of {image.name} {undistortion}")
             hw = image_size(path)
             if hw != (image.height, image.width):
-                raise DataError(path, f"image is {hw[1]}x{hw[0]} (WxH) but its camera {image.camera_id} in "
-                                      f"{cameras_file.name} is {image.width}x{image.height}")
+                raise DataError(
+                    path,
+                    f"image is {hw[1]}x{hw[0]} (WxH) but its camera {image.camera_id} in "
+                    f"{cameras_file.name} is {image.width}x{image.height}",
+                )
             rgb = read_rgb(path)
             xy = image.xy
             if undistortion is not None:
@@ -364,8 +422,11 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
         camera_sizes.append((image.height, image.width))
         used.append(undistortion)
     if not images:
-        raise DataError(model.path, f"no usable image: all {len(model.images)} registered images were skipped "
-                                    f"({skipped[0].reason if skipped else ''})")
+        raise DataError(
+            model.path,
+            f"no usable image: all {len(model.images)} registered images were skipped "
+            f"({skipped[0].reason if skipped else ''})",
+        )
 
     registered = {im.name for im in model.images} | {s.name for s in model.skipped}
     for path in sorted(p for p in image_dir.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES):
@@ -375,23 +436,37 @@ def load_colmap(model_dir: str | Path, image_dir: str | Path, *,
     report_skipped(model.path, skipped, len(images) + len(skipped), what="images")
     undistorted = list({id(u): u for u in used if u is not None}.values())
     if undistorted:
-        print(f"{cameras_file}: undistorting {', '.join(u.describe() for u in undistorted)} with pycolmap",
-              file=sys.stderr)
+        print(
+            f"{cameras_file}: undistorting {', '.join(u.describe() for u in undistorted)} with pycolmap",
+            file=sys.stderr,
+        )
 
     sizes = {im.shape[:2] for im in images}
     if len(sizes) > 1:
-        raise DataError(model.path, f"images of different sizes {sorted(sizes)} cannot share one Views; "
-                                    "pass max_image_side or load a single-camera model")
+        raise DataError(
+            model.path,
+            f"images of different sizes {sorted(sizes)} cannot share one Views; "
+            "pass max_image_side or load a single-camera model",
+        )
     views = Views(
         images=torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0,
         intrinsics=torch.from_numpy(np.stack(intrinsics)).float(),
         cam_from_world=torch.from_numpy(np.stack(poses)).float(),
         names=names,
     )
-    return ColmapScene(views=views, points_xyz=model.points_xyz, points_rgb=model.points_rgb,
-                       points_error=model.points_error, observations=observations, camera_models=models,
-                       skipped=skipped, model_dir=model.path, image_dir=image_dir, camera_sizes=camera_sizes,
-                       undistortions=used)
+    return ColmapScene(
+        views=views,
+        points_xyz=model.points_xyz,
+        points_rgb=model.points_rgb,
+        points_error=model.points_error,
+        observations=observations,
+        camera_models=models,
+        skipped=skipped,
+        model_dir=model.path,
+        image_dir=image_dir,
+        camera_sizes=camera_sizes,
+        undistortions=used,
+    )
 
 
 # --- structure from motion ----------------------------------------------------------------------
@@ -433,8 +508,15 @@ class SfmResult:
     num_points: int
 
 
-def run_sfm(image_dir: str | Path, out_dir: str | Path, *, options: SfmOptions = SfmOptions(),
-            progress: bool = True, verbose: bool = False, overwrite: bool = False) -> SfmResult:
+def run_sfm(
+    image_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    options: SfmOptions = SfmOptions(),
+    progress: bool = True,
+    verbose: bool = False,
+    overwrite: bool = False,
+) -> SfmResult:
     """COLMAP SfM on the CPU: writes ``out_dir/database.db`` and ``out_dir/sparse/<k>/`` (``0`` = largest model).
 
     Raises :class:`DataError` when the image folder is missing or empty, or when no model could be
@@ -444,9 +526,15 @@ def run_sfm(image_dir: str | Path, out_dir: str | Path, *, options: SfmOptions =
 
     pycolmap = _pycolmap()
     image_dir = require_dir(image_dir, "image folder")
-    names = sorted(p.relative_to(image_dir).as_posix() for p in image_dir.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+    names = sorted(
+        p.relative_to(image_dir).as_posix()
+        for p in image_dir.rglob("*")
+        if p.suffix.lower() in IMAGE_SUFFIXES
+    )
     if len(names) < 2:
-        raise DataError(image_dir, f"SfM needs at least 2 images ({', '.join(IMAGE_SUFFIXES)}), found {len(names)}")
+        raise DataError(
+            image_dir, f"SfM needs at least 2 images ({', '.join(IMAGE_SUFFIXES)}), found {len(names)}"
+        )
     if options.matcher not in ("exhaustive", "sequential"):
         raise ValueError(f"matcher: expected 'exhaustive' or 'sequential', got {options.matcher!r}")
     unreadable = []
@@ -456,13 +544,19 @@ def run_sfm(image_dir: str | Path, out_dir: str | Path, *, options: SfmOptions =
         except DataError as exc:
             unreadable.append(f"{name} ({exc.problem})")
     if unreadable:
-        raise DataError(image_dir, f"{len(unreadable)} of {len(names)} images are unreadable: "
-                                   + "; ".join(unreadable[:5]) + ("; ..." if len(unreadable) > 5 else ""))
+        raise DataError(
+            image_dir,
+            f"{len(unreadable)} of {len(names)} images are unreadable: "
+            + "; ".join(unreadable[:5])
+            + ("; ..." if len(unreadable) > 5 else ""),
+        )
     out_dir = Path(out_dir)
     database = out_dir / "database.db"
     sparse = out_dir / "sparse"
     if (database.exists() or sparse.exists()) and not overwrite:
-        raise DataError(out_dir, "already holds database.db or sparse/; pass overwrite=True (--overwrite) to replace them")
+        raise DataError(
+            out_dir, "already holds database.db or sparse/; pass overwrite=True (--overwrite) to replace them"
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     database.unlink(missing_ok=True)
     shutil.rmtree(sparse, ignore_errors=True)
@@ -481,9 +575,13 @@ def run_sfm(image_dir: str | Path, out_dir: str | Path, *, options: SfmOptions =
         stages = tqdm(total=3, desc="sfm", unit="stage", disable=not progress)
         stages.set_postfix_str(f"extracting SIFT from {len(names)} images")
         pycolmap.extract_features(
-            database, image_dir, image_names=names,
+            database,
+            image_dir,
+            image_names=names,
             camera_mode=pycolmap.CameraMode.SINGLE if options.single_camera else pycolmap.CameraMode.AUTO,
-            reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu,
+            reader_options=reader,
+            extraction_options=extraction,
+            device=pycolmap.Device.cpu,
         )
         stages.update()
         stages.set_postfix_str(f"{options.matcher} matching")
@@ -502,10 +600,15 @@ def run_sfm(image_dir: str | Path, out_dir: str | Path, *, options: SfmOptions =
             mapping.ba_refine_focal_length = False
             mapping.ba_refine_extra_params = False
             mapping.ba_refine_principal_point = False
-        registered_bar = tqdm(total=len(names), desc="registered", unit="image", leave=False, disable=not progress)
+        registered_bar = tqdm(
+            total=len(names), desc="registered", unit="image", leave=False, disable=not progress
+        )
         with tempfile.TemporaryDirectory(dir=out_dir, prefix=".mapping-") as scratch:
             reconstructions = pycolmap.incremental_mapping(
-                database, image_dir, scratch, options=mapping,
+                database,
+                image_dir,
+                scratch,
+                options=mapping,
                 initial_image_pair_callback=lambda: registered_bar.update(2),
                 next_image_callback=lambda: registered_bar.update(),
             )
@@ -516,8 +619,11 @@ def run_sfm(image_dir: str | Path, out_dir: str | Path, *, options: SfmOptions =
         pycolmap.logging.minloglevel = log_level
     models = sorted(reconstructions.values(), key=lambda r: r.num_reg_images(), reverse=True)
     if not models or models[0].num_reg_images() == 0:
-        raise DataError(image_dir, f"SfM reconstructed no model from {len(names)} images (too few matches: "
-                                   "textureless images, too little overlap, or too wide baselines)")
+        raise DataError(
+            image_dir,
+            f"SfM reconstructed no model from {len(names)} images (too few matches: "
+            "textureless images, too little overlap, or too wide baselines)",
+        )
     model_dirs = []
     for rank, rec in enumerate(models):
         model_dir = sparse / str(rank)
@@ -528,5 +634,10 @@ def run_sfm(image_dir: str | Path, out_dir: str | Path, *, options: SfmOptions =
         model_dirs.append(model_dir)
     largest = models[0]
     registered = sorted(im.name for im in largest.images.values() if _is_registered(im))
-    return SfmResult(database=database, model_dirs=model_dirs, num_images=len(names), registered=registered,
-                     num_points=largest.num_points3D())
+    return SfmResult(
+        database=database,
+        model_dirs=model_dirs,
+        num_images=len(names),
+        registered=registered,
+        num_points=largest.num_points3D(),
+    )

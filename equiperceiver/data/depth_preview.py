@@ -5,8 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 
-def colorize_depth(depth: np.ndarray, *, valid: np.ndarray | None = None, vmin: float | None = None,
-                   vmax: float | None = None, cmap: str = "turbo") -> np.ndarray:
+def colorize_depth(
+    depth: np.ndarray,
+    *,
+    valid: np.ndarray | None = None,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    cmap: str = "turbo",
+) -> np.ndarray:
     """``(H, W)`` depth -> ``(H, W, 3)`` uint8 through a matplotlib colormap; invalid pixels are black.
 
     ``vmin``/``vmax`` default to the 2nd/98th percentiles of the valid depths.
@@ -27,8 +33,14 @@ def colorize_depth(depth: np.ndarray, *, valid: np.ndarray | None = None, vmin: 
     return out
 
 
-def preview_grid(images: np.ndarray, depths: np.ndarray, *, valid: np.ndarray | None = None,
-                 max_views: int = 8, gap: int = 4) -> np.ndarray:
+def preview_grid(
+    images: np.ndarray,
+    depths: np.ndarray,
+    *,
+    valid: np.ndarray | None = None,
+    max_views: int = 8,
+    gap: int = 4,
+) -> np.ndarray:
     """A grid ``(rows*(H+gap)-gap, 2W+gap, 3)`` uint8: per view (up to ``max_views``) image | depth.
 
     Args:
@@ -45,7 +57,9 @@ def preview_grid(images: np.ndarray, depths: np.ndarray, *, valid: np.ndarray | 
     count = min(len(images), max_views)
     masks = (depths > 0) & np.isfinite(depths) if valid is None else np.asarray(valid, bool)
     values = depths[:count][masks[:count]]
-    vmin, vmax = (float(np.percentile(values, 2)), float(np.percentile(values, 98))) if values.size else (0.0, 1.0)
+    vmin, vmax = (
+        (float(np.percentile(values, 2)), float(np.percentile(values, 98))) if values.size else (0.0, 1.0)
+    )
     h, w = images.shape[1:3]
     grid = np.full((count * (h + gap) - gap, 2 * w + gap, 3), 255, dtype=np.uint8)
     for i in range(count):

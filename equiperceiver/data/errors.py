@@ -52,7 +52,9 @@ def check_on_bad_frame(on_bad_frame: str) -> None:
         raise ValueError(f"on_bad_frame: expected 'raise' or 'skip', got {on_bad_frame!r}")
 
 
-def report_skipped(source: str | Path, skipped: list[SkippedFrame], total: int, *, what: str = "frames") -> None:
+def report_skipped(
+    source: str | Path, skipped: list[SkippedFrame], total: int, *, what: str = "frames"
+) -> None:
     """Warn (and log) how many of ``total`` items (``what``) of ``source`` were skipped, grouped by reason."""
     if not skipped:
         return

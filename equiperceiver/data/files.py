@@ -62,8 +62,11 @@ def write_json_atomic(path: str | Path, obj: Any) -> Path:
 def compact_json(obj: Any) -> str:
     text = json.dumps(obj, indent=1)
     # Collapse "[\n  1.0,\n  2.0\n ]" (a list holding only numbers) onto one line.
-    return re.sub(r"\[\s*((?:-?[\d.eE+-]+|null|NaN|-?Infinity)(?:,\s*(?:-?[\d.eE+-]+|null|NaN|-?Infinity))*)\s*\]",
-                  lambda m: "[" + re.sub(r",\s*", ", ", m.group(1)) + "]", text)
+    return re.sub(
+        r"\[\s*((?:-?[\d.eE+-]+|null|NaN|-?Infinity)(?:,\s*(?:-?[\d.eE+-]+|null|NaN|-?Infinity))*)\s*\]",
+        lambda m: "[" + re.sub(r",\s*", ", ", m.group(1)) + "]",
+        text,
+    )
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:
@@ -151,8 +154,11 @@ def read_rgb(path: str | Path) -> np.ndarray:
             if image.mode in ("I;16", "I;16B", "I;16L", "I"):
                 raw = np.asarray(image).astype(np.float64)
                 if raw.min(initial=0) < 0 or raw.max(initial=0) > 65535:
-                    raise DataError(path, f"32-bit integer image with values outside 0..65535 ({image.mode}); "
-                                          "expected an 8- or 16-bit photo")
+                    raise DataError(
+                        path,
+                        f"32-bit integer image with values outside 0..65535 ({image.mode}); "
+                        "expected an 8- or 16-bit photo",
+                    )
                 grey = np.round(raw * (255.0 / 65535.0)).astype(np.uint8)
                 return np.repeat(grey[..., None], 3, axis=-1)
             return np.asarray(image.convert("RGB"))
@@ -216,5 +222,8 @@ def read_matrix_txt(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise DataError(path, f"unreadable matrix file ({exc})") from exc
     if values.size != shape[0] * shape[1]:
-        raise DataError(path, f"expected a {shape[0]}x{shape[1]} matrix ({shape[0] * shape[1]} numbers), got {values.size} numbers")
+        raise DataError(
+            path,
+            f"expected a {shape[0]}x{shape[1]} matrix ({shape[0] * shape[1]} numbers), got {values.size} numbers",
+        )
     return values.reshape(shape)

@@ -49,9 +49,13 @@ class ViewsSource:
 
     def __init__(self, views: Views):
         if views.images.dim() != 4:
-            raise ValueError(f"ViewsSource: expected unbatched views (V, 3, H, W), got {tuple(views.images.shape)}")
+            raise ValueError(
+                f"ViewsSource: expected unbatched views (V, 3, H, W), got {tuple(views.images.shape)}"
+            )
         self.views = views
-        self.names = list(views.names) if views.names is not None else [str(i) for i in range(views.num_views)]
+        self.names = (
+            list(views.names) if views.names is not None else [str(i) for i in range(views.num_views)]
+        )
         self.cam_from_world = views.cam_from_world.double().numpy()
 
     def __len__(self) -> int:
@@ -69,9 +73,14 @@ def pairs_by_frame_gap(num_frames: int, *, gap: int, stride: int = 1) -> list[tu
     return [(i, i + gap) for i in range(0, num_frames - gap, stride)]
 
 
-def pairs_by_pose_distance(cam_from_world: np.ndarray, *, translation_range: tuple[float, float] = (0.1, 0.6),
-                           rotation_range_deg: tuple[float, float] = (0.0, 30.0), max_frame_gap: int | None = None,
-                           max_pairs_per_frame: int | None = None) -> list[tuple[int, int]]:
+def pairs_by_pose_distance(
+    cam_from_world: np.ndarray,
+    *,
+    translation_range: tuple[float, float] = (0.1, 0.6),
+    rotation_range_deg: tuple[float, float] = (0.0, 30.0),
+    max_frame_gap: int | None = None,
+    max_pairs_per_frame: int | None = None,
+) -> list[tuple[int, int]]:
     """Pairs ``(i, j)``, ``i < j``, whose camera centres are ``translation_range`` apart (pose units, e.g. metres)
     and whose orientations differ by an angle in ``rotation_range_deg``.
 
@@ -128,7 +137,10 @@ def read_pair_list(path: str | Path) -> list[PairEntry]:
         elif len(fields) == 3:
             entries.append(PairEntry(scene=fields[0], first=fields[1], second=fields[2], line=number))
         else:
-            raise DataError(path, f"line {number}: expected 'first second' or 'scene first second', got {len(fields)} fields")
+            raise DataError(
+                path,
+                f"line {number}: expected 'first second' or 'scene first second', got {len(fields)} fields",
+            )
     if not entries:
         raise DataError(path, "the pair list holds no pairs")
     return entries
@@ -143,8 +155,13 @@ class ScenePair:
     second: int
 
 
-def resolve_pairs(entries: Sequence[PairEntry], sources: Mapping[str, ViewSource], *, path: str | Path,
-                  on_bad_frame: OnBadFrame = "raise") -> tuple[list[ScenePair], list[SkippedFrame]]:
+def resolve_pairs(
+    entries: Sequence[PairEntry],
+    sources: Mapping[str, ViewSource],
+    *,
+    path: str | Path,
+    on_bad_frame: OnBadFrame = "raise",
+) -> tuple[list[ScenePair], list[SkippedFrame]]:
     """Turn pair-list entries into :class:`ScenePair` indices.
 
     An entry without a scene column needs exactly one source. A scene or frame that is not there
@@ -159,14 +176,21 @@ def resolve_pairs(entries: Sequence[PairEntry], sources: Mapping[str, ViewSource
             scene = entry.scene
             if scene is None:
                 if len(sources) != 1:
-                    raise DataError(path, f"line {entry.line}: no scene column, but {len(sources)} recordings were given")
+                    raise DataError(
+                        path, f"line {entry.line}: no scene column, but {len(sources)} recordings were given"
+                    )
                 scene = next(iter(sources))
             if scene not in lookup:
                 raise DataError(path, f"line {entry.line}: unknown scene {scene!r}")
             missing = [n for n in (entry.first, entry.second) if n not in lookup[scene]]
             if missing:
-                raise DataError(path, f"line {entry.line}: scene {scene!r} has no frame {missing[0]!r} (missing or skipped)")
-            pairs.append(ScenePair(scene=scene, first=lookup[scene][entry.first], second=lookup[scene][entry.second]))
+                raise DataError(
+                    path,
+                    f"line {entry.line}: scene {scene!r} has no frame {missing[0]!r} (missing or skipped)",
+                )
+            pairs.append(
+                ScenePair(scene=scene, first=lookup[scene][entry.first], second=lookup[scene][entry.second])
+            )
         except DataError as exc:
             if on_bad_frame == "raise":
                 raise
@@ -190,12 +214,17 @@ class PairDataset(Dataset):
         self.skipped: list[SkippedFrame] = []
 
     @classmethod
-    def from_source(cls, source: ViewSource, pairs: Sequence[tuple[int, int]], *, scene: str = "scene") -> PairDataset:
-        return cls(sources={scene: source}, pairs=[ScenePair(scene=scene, first=i, second=j) for i, j in pairs])
+    def from_source(
+        cls, source: ViewSource, pairs: Sequence[tuple[int, int]], *, scene: str = "scene"
+    ) -> PairDataset:
+        return cls(
+            sources={scene: source}, pairs=[ScenePair(scene=scene, first=i, second=j) for i, j in pairs]
+        )
 
     @classmethod
-    def from_pair_list(cls, path: str | Path, sources: Mapping[str, ViewSource], *,
-                       on_bad_frame: OnBadFrame = "raise") -> PairDataset:
+    def from_pair_list(
+        cls, path: str | Path, sources: Mapping[str, ViewSource], *, on_bad_frame: OnBadFrame = "raise"
+    ) -> PairDataset:
         pairs, skipped = resolve_pairs(read_pair_list(path), sources, path=path, on_bad_frame=on_bad_frame)
         dataset = cls(sources=sources, pairs=pairs)
         dataset.skipped = skipped

@@ -91,9 +91,18 @@ class RGBDSequence:
         skipped: frames left out and why (see :mod:`equiperceiver.data.errors`).
     """
 
-    def __init__(self, *, layout: str, root: Path, frames: list[RGBDFrame], intrinsics: np.ndarray,
-                 image_size: tuple[int, int], color_size: tuple[int, int], depth_units_per_metre: float,
-                 skipped: list[SkippedFrame]):
+    def __init__(
+        self,
+        *,
+        layout: str,
+        root: Path,
+        frames: list[RGBDFrame],
+        intrinsics: np.ndarray,
+        image_size: tuple[int, int],
+        color_size: tuple[int, int],
+        depth_units_per_metre: float,
+        skipped: list[SkippedFrame],
+    ):
         self.layout, self.root, self.frames = layout, root, frames
         self.intrinsics, self.image_size, self.color_size = intrinsics, image_size, color_size
         self.depth_units_per_metre, self.skipped = depth_units_per_metre, skipped
@@ -125,9 +134,14 @@ class RGBDSequence:
             rgb = read_rgb(f.image_path)
             depth = read_depth_png(f.depth_path, units_per_metre=self.depth_units_per_metre)
             if rgb.shape[:2] != self.color_size:
-                raise DataError(f.image_path, f"image is {rgb.shape[1]}x{rgb.shape[0]}, the sequence's colour size is "
-                                              f"{self.color_size[1]}x{self.color_size[0]}")
-            check_same_size(self.image_size, depth.shape, image_path=f"{f.image_path} (resized)", depth_path=f.depth_path)
+                raise DataError(
+                    f.image_path,
+                    f"image is {rgb.shape[1]}x{rgb.shape[0]}, the sequence's colour size is "
+                    f"{self.color_size[1]}x{self.color_size[0]}",
+                )
+            check_same_size(
+                self.image_size, depth.shape, image_path=f"{f.image_path} (resized)", depth_path=f.depth_path
+            )
             images.append(resize_rgb(rgb, self.image_size))
             depths.append(depth)
         depth_t = torch.from_numpy(np.stack(depths))
@@ -147,7 +161,9 @@ def load_scannet(scene_dir: str | Path, *, on_bad_frame: OnBadFrame = "raise") -
     """Open a ScanNet exported scene. Real exports contain ``-inf`` poses: pass ``on_bad_frame="skip"`` to drop them."""
     check_on_bad_frame(on_bad_frame)
     root = require_dir(scene_dir, "ScanNet scene folder")
-    color_dir, depth_dir, pose_dir = (require_dir(root / d, f"ScanNet {d} folder") for d in ("color", "depth", "pose"))
+    color_dir, depth_dir, pose_dir = (
+        require_dir(root / d, f"ScanNet {d} folder") for d in ("color", "depth", "pose")
+    )
     color_files = {p.stem: p for p in color_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png")}
     if not color_files:
         raise DataError(color_dir, "no colour images (*.jpg, *.png)")
@@ -158,16 +174,27 @@ def load_scannet(scene_dir: str | Path, *, on_bad_frame: OnBadFrame = "raise") -
     first = _reference_frame(names, color_files, depth_dir)
     color_size = image_size(color_files[first])
     depth_size = image_size(depth_dir / f"{first}.png")
-    if abs(color_size[1] / color_size[0] - depth_size[1] / depth_size[0]) > 0.01 * depth_size[1] / depth_size[0]:
-        raise DataError(depth_dir / f"{first}.png",
-                        f"image/depth size mismatch: depth {depth_size[1]}x{depth_size[0]} and colour {color_files[first].name} "
-                        f"{color_size[1]}x{color_size[0]} (WxH) differ in aspect ratio")
+    if (
+        abs(color_size[1] / color_size[0] - depth_size[1] / depth_size[0])
+        > 0.01 * depth_size[1] / depth_size[0]
+    ):
+        raise DataError(
+            depth_dir / f"{first}.png",
+            f"image/depth size mismatch: depth {depth_size[1]}x{depth_size[0]} and colour {color_files[first].name} "
+            f"{color_size[1]}x{color_size[0]} (WxH) differ in aspect ratio",
+        )
     # The colour image is resized onto the depth grid, so its own (scaled) intrinsics describe the views.
     if color_k_path.exists():
         k = _read_k(color_k_path)
-        k = scale_intrinsics(opencv_to_pixel_corner(k), depth_size[1] / color_size[1], depth_size[0] / color_size[0])
+        k = scale_intrinsics(
+            opencv_to_pixel_corner(k), depth_size[1] / color_size[1], depth_size[0] / color_size[0]
+        )
     else:
-        k = opencv_to_pixel_corner(_read_k(require_file(depth_k_path, "ScanNet intrinsics (intrinsic_color.txt or intrinsic_depth.txt)")))
+        k = opencv_to_pixel_corner(
+            _read_k(
+                require_file(depth_k_path, "ScanNet intrinsics (intrinsic_color.txt or intrinsic_depth.txt)")
+            )
+        )
 
     frames, skipped = [], []
     for name in names:
@@ -177,18 +204,40 @@ def load_scannet(scene_dir: str | Path, *, on_bad_frame: OnBadFrame = "raise") -
             pose_path = pose_dir / f"{name}.txt"
             if image_size(image_path) != color_size:
                 hw = image_size(image_path)
-                raise DataError(image_path, f"colour image is {hw[1]}x{hw[0]}, the first frame's is {color_size[1]}x{color_size[0]}")
-            check_same_size(depth_size, image_size(depth_path), image_path=f"depth of frame {first}", depth_path=depth_path)
+                raise DataError(
+                    image_path,
+                    f"colour image is {hw[1]}x{hw[0]}, the first frame's is {color_size[1]}x{color_size[0]}",
+                )
+            check_same_size(
+                depth_size,
+                image_size(depth_path),
+                image_path=f"depth of frame {first}",
+                depth_path=depth_path,
+            )
             world_from_cam = check_pose(read_matrix_txt(pose_path, (4, 4)), source=pose_path)
-            frames.append(RGBDFrame(name=name, image_path=image_path, depth_path=depth_path,
-                                    cam_from_world=_invert(world_from_cam)))
+            frames.append(
+                RGBDFrame(
+                    name=name,
+                    image_path=image_path,
+                    depth_path=depth_path,
+                    cam_from_world=_invert(world_from_cam),
+                )
+            )
         except DataError as exc:
             if on_bad_frame == "raise":
                 raise
             skipped.append(SkippedFrame(name=name, reason=str(exc)))
     report_skipped(root, skipped, len(names))
-    return RGBDSequence(layout="scannet", root=root, frames=frames, intrinsics=k, image_size=depth_size,
-                        color_size=color_size, depth_units_per_metre=SCANNET_DEPTH_UNITS, skipped=skipped)
+    return RGBDSequence(
+        layout="scannet",
+        root=root,
+        frames=frames,
+        intrinsics=k,
+        image_size=depth_size,
+        color_size=color_size,
+        depth_units_per_metre=SCANNET_DEPTH_UNITS,
+        skipped=skipped,
+    )
 
 
 def _reference_frame(names: list[str], color_files: dict[str, Path], depth_dir: Path) -> str:
@@ -200,7 +249,10 @@ def _reference_frame(names: list[str], color_files: dict[str, Path], depth_dir: 
             return name
         except DataError:
             continue
-    raise DataError(depth_dir, f"no frame has both a readable colour image and a readable depth/<name>.png ({len(names)} frames)")
+    raise DataError(
+        depth_dir,
+        f"no frame has both a readable colour image and a readable depth/<name>.png ({len(names)} frames)",
+    )
 
 
 def _read_k(path: Path) -> np.ndarray:
@@ -216,8 +268,13 @@ def _frame_key(name: str):
 
 
 # --- TUM RGB-D ----------------------------------------------------------------------------------
-def load_tum(sequence_dir: str | Path, *, intrinsics: np.ndarray | None = None, max_time_difference: float = 0.02,
-             on_bad_frame: OnBadFrame = "raise") -> RGBDSequence:
+def load_tum(
+    sequence_dir: str | Path,
+    *,
+    intrinsics: np.ndarray | None = None,
+    max_time_difference: float = 0.02,
+    on_bad_frame: OnBadFrame = "raise",
+) -> RGBDSequence:
     """Open a TUM RGB-D sequence.
 
     Each colour frame is paired with the nearest depth frame and given the ground-truth pose
@@ -241,7 +298,10 @@ def load_tum(sequence_dir: str | Path, *, intrinsics: np.ndarray | None = None, 
     if intrinsics is None:
         match = re.search(r"freiburg([123])", root.name) or re.search(r"freiburg([123])", str(root))
         if match is None:
-            raise DataError(root, "cannot tell which TUM camera recorded this (no freiburg1/2/3 in the path); pass intrinsics=")
+            raise DataError(
+                root,
+                "cannot tell which TUM camera recorded this (no freiburg1/2/3 in the path); pass intrinsics=",
+            )
         fx, fy, cx, cy = TUM_INTRINSICS[f"freiburg{match.group(1)}"]
         intrinsics = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
     k = opencv_to_pixel_corner(check_intrinsics_matrix(intrinsics, source=root / "intrinsics"))
@@ -257,11 +317,22 @@ def load_tum(sequence_dir: str | Path, *, intrinsics: np.ndarray | None = None, 
                 raise DataError(root / "depth.txt", "lists no depth frames")
             j = int(np.argmin(np.abs(depth_times - timestamp)))
             if abs(depth_times[j] - timestamp) > max_time_difference:
-                skipped.append(SkippedFrame(name=name, reason=f"{root / 'depth.txt'}: no depth frame within {max_time_difference} s"))
+                skipped.append(
+                    SkippedFrame(
+                        name=name,
+                        reason=f"{root / 'depth.txt'}: no depth frame within {max_time_difference} s",
+                    )
+                )
                 continue
-            pose = _interpolate_pose(timestamp, gt_times, ground_truth, max_time_difference, gt_path, Rotation, Slerp)
+            pose = _interpolate_pose(
+                timestamp, gt_times, ground_truth, max_time_difference, gt_path, Rotation, Slerp
+            )
             if pose is None:
-                skipped.append(SkippedFrame(name=name, reason=f"{gt_path}: no ground-truth pose within {max_time_difference} s"))
+                skipped.append(
+                    SkippedFrame(
+                        name=name, reason=f"{gt_path}: no ground-truth pose within {max_time_difference} s"
+                    )
+                )
                 continue
             image_path, depth_path = root / rel, root / depth_list[j][1][0]
             hw_image, hw_depth = image_size(image_path), image_size(depth_path)
@@ -269,18 +340,38 @@ def load_tum(sequence_dir: str | Path, *, intrinsics: np.ndarray | None = None, 
             if color_size is None:
                 color_size = depth_size = hw_image
             elif hw_image != color_size:
-                raise DataError(image_path, f"image is {hw_image[1]}x{hw_image[0]}, earlier frames are {color_size[1]}x{color_size[0]}")
-            frames.append(RGBDFrame(name=name, image_path=image_path, depth_path=depth_path,
-                                    cam_from_world=_invert(pose), timestamp=timestamp))
+                raise DataError(
+                    image_path,
+                    f"image is {hw_image[1]}x{hw_image[0]}, earlier frames are {color_size[1]}x{color_size[0]}",
+                )
+            frames.append(
+                RGBDFrame(
+                    name=name,
+                    image_path=image_path,
+                    depth_path=depth_path,
+                    cam_from_world=_invert(pose),
+                    timestamp=timestamp,
+                )
+            )
         except DataError as exc:
             if on_bad_frame == "raise":
                 raise
             skipped.append(SkippedFrame(name=name, reason=str(exc)))
     report_skipped(root, skipped, len(rgb_list))
     if not frames:
-        raise DataError(root, f"no usable frame among {len(rgb_list)} ({skipped[0].reason if skipped else ''})")
-    return RGBDSequence(layout="tum", root=root, frames=frames, intrinsics=k, image_size=depth_size,
-                        color_size=color_size, depth_units_per_metre=TUM_DEPTH_UNITS, skipped=skipped)
+        raise DataError(
+            root, f"no usable frame among {len(rgb_list)} ({skipped[0].reason if skipped else ''})"
+        )
+    return RGBDSequence(
+        layout="tum",
+        root=root,
+        frames=frames,
+        intrinsics=k,
+        image_size=depth_size,
+        color_size=color_size,
+        depth_units_per_metre=TUM_DEPTH_UNITS,
+        skipped=skipped,
+    )
 
 
 def _read_timestamped(path: Path, *, columns: int) -> list[tuple[float, tuple, int]]:
@@ -321,7 +412,9 @@ def _interpolate_pose(t, gt_times, ground_truth, max_dt, gt_path, Rotation, Sler
         if not np.isfinite(q).all() or not np.isfinite([tx, ty, tz]).all():
             raise DataError(source, "pose is not finite (contains inf or nan)")
         if abs(np.linalg.norm(q) - 1.0) > 1e-2:
-            raise DataError(source, f"pose is not a rotation: quaternion norm {np.linalg.norm(q):.4g} is not 1")
+            raise DataError(
+                source, f"pose is not a rotation: quaternion norm {np.linalg.norm(q):.4g} is not 1"
+            )
         poses[i] = (Rotation.from_quat(q), np.array([tx, ty, tz]))
     if len(candidates) == 1 or gt_times[hi] == gt_times[lo]:
         rotation, translation = poses[candidates[0]]

@@ -66,13 +66,26 @@ def resize_views(views, size: tuple[int, int]):
     H, W = views.image_size
     if (H, W) == (h, w):
         return views
-    images = F.interpolate(views.images, size=(h, w), mode="bilinear", align_corners=False, antialias=(h < H or w < W))
+    images = F.interpolate(
+        views.images, size=(h, w), mode="bilinear", align_corners=False, antialias=(h < H or w < W)
+    )
     sx, sy = w / W, h / H
     scale = torch.tensor([[sx, 0.0, 0.0], [0.0, sy, 0.0], [0.0, 0.0, 1.0]], dtype=views.intrinsics.dtype)
     depth = mask = None
     if views.depth is not None:
         depth = torch.from_numpy(np.stack([resize_depth(d.numpy(), (h, w)) for d in views.depth]))
     if views.mask is not None:
-        mask = torch.from_numpy(np.stack([resize_depth(m.numpy().astype(np.float32), (h, w)) for m in views.mask])) > 0.5
-    return Views(images=images.clamp(0, 1), intrinsics=scale @ views.intrinsics, cam_from_world=views.cam_from_world,
-                 depth=depth, mask=mask, names=views.names)
+        mask = (
+            torch.from_numpy(
+                np.stack([resize_depth(m.numpy().astype(np.float32), (h, w)) for m in views.mask])
+            )
+            > 0.5
+        )
+    return Views(
+        images=images.clamp(0, 1),
+        intrinsics=scale @ views.intrinsics,
+        cam_from_world=views.cam_from_world,
+        depth=depth,
+        mask=mask,
+        names=views.names,
+    )

@@ -78,8 +78,9 @@ class Undistortion:
     def image(self, rgb: np.ndarray) -> np.ndarray:
         """``(H, W, 3)`` uint8 distorted image -> ``(H', W', 3)`` uint8 (pycolmap's bilinear undistorter; 0 outside)."""
         pycolmap = _pycolmap()
-        bitmap, _ = pycolmap.undistort_image(self._options, pycolmap.Bitmap.from_array(np.ascontiguousarray(rgb)),
-                                             self.camera)
+        bitmap, _ = pycolmap.undistort_image(
+            self._options, pycolmap.Bitmap.from_array(np.ascontiguousarray(rgb)), self.camera
+        )
         hp, wp = self.pinhole_size
         return np.asarray(bitmap.to_array()).reshape(hp, wp, -1)[..., :3]
 

@@ -9,4 +9,11 @@ from equiperceiver.encodings.spherical import (
     spherical_harmonics,
 )
 
-__all__ = ["CameraRotationEmbedding", "FourierEncoding", "PointEmbedding", "PointMomentEmbedding", "RayCameraEmbedding", "spherical_harmonics"]
+__all__ = [
+    "CameraRotationEmbedding",
+    "FourierEncoding",
+    "PointEmbedding",
+    "PointMomentEmbedding",
+    "RayCameraEmbedding",
+    "spherical_harmonics",
+]

@@ -16,7 +16,9 @@ class FourierEncoding(nn.Module):
     ``[x, sin(pi f_k x), cos(pi f_k x)]``, grouped per input coordinate.
     """
 
-    def __init__(self, *, num_bands: int, max_frequency: float, include_input: bool = True, spacing: str = "linear"):
+    def __init__(
+        self, *, num_bands: int, max_frequency: float, include_input: bool = True, spacing: str = "linear"
+    ):
         super().__init__()
         if num_bands < 1:
             raise ValueError(f"num_bands: expected >= 1, got {num_bands}")

@@ -77,7 +77,9 @@ class RayCameraEmbedding(nn.Module):
         self.radial_width = radial_max / max(num_radial - 1, 1)
         total, start, index = sum(2 * l + 1 for l in self.orders), 0, []
         for l in self.orders:  # [ray | offset] harmonics (2, total) flattened -> per order [ray, offset]
-            index += list(range(start, start + 2 * l + 1)) + list(range(total + start, total + start + 2 * l + 1))
+            index += list(range(start, start + 2 * l + 1)) + list(
+                range(total + start, total + start + 2 * l + 1)
+            )
             start += 2 * l + 1
         self.interleave = ColumnPermutation(torch.tensor(index))
 
@@ -110,10 +112,19 @@ class PointEmbedding(nn.Module):
     ``offsets (..., 3)`` = ``p - p̄``, ``normals (..., 3)`` or None -> ``(..., irreps_out.dim)``.
     """
 
-    def __init__(self, *, orders: Sequence[int] = (1, 2, 4, 8), radial: str = "power", num_radial: int = 2,
-                 radial_max: float = 2.0, normals: bool = True):
+    def __init__(
+        self,
+        *,
+        orders: Sequence[int] = (1, 2, 4, 8),
+        radial: str = "power",
+        num_radial: int = 2,
+        radial_max: float = 2.0,
+        normals: bool = True,
+    ):
         super().__init__()
-        self.offsets = RayCameraEmbedding(orders=orders, radial=radial, num_radial=num_radial, radial_max=radial_max)
+        self.offsets = RayCameraEmbedding(
+            orders=orders, radial=radial, num_radial=num_radial, radial_max=radial_max
+        )
         self.orders, self.normals = self.offsets.orders, normals
         n = self.offsets.num_camera_channels
         self.irreps_out = o3.Irreps([(n + int(normals and l == 1), sh_irrep(l)) for l in self.orders])
@@ -121,11 +132,15 @@ class PointEmbedding(nn.Module):
     def forward(self, offsets: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
         _check_points(offsets, "point offsets")
         if self.normals != (normals is not None):
-            raise ValueError(f"point embedding: built with normals={self.normals}, called with{'out' if normals is None else ''} normals")
+            raise ValueError(
+                f"point embedding: built with normals={self.normals}, called with{'out' if normals is None else ''} normals"
+            )
         blocks = self.offsets.offset_harmonics(offsets)
         if normals is not None:
-            blocks = [torch.cat([y, spherical_harmonics([1], normals, normalize=True)[0]], dim=-1) if l == 1 else y
-                      for l, y in zip(self.orders, blocks)]
+            blocks = [
+                torch.cat([y, spherical_harmonics([1], normals, normalize=True)[0]], dim=-1) if l == 1 else y
+                for l, y in zip(self.orders, blocks)
+            ]
         return torch.cat(blocks, dim=-1)
 
 
@@ -144,7 +159,9 @@ class PointMomentEmbedding(nn.Module):
         if normals is None:
             return torch.cat([y.mean(dim=-2) for y in sh], dim=-1)
         nsh = spherical_harmonics(self.orders, normals, normalize=True)
-        return torch.cat([torch.cat([y.mean(dim=-2), yn.mean(dim=-2)], dim=-1) for y, yn in zip(sh, nsh)], dim=-1)
+        return torch.cat(
+            [torch.cat([y.mean(dim=-2), yn.mean(dim=-2)], dim=-1) for y, yn in zip(sh, nsh)], dim=-1
+        )
 
 
 class CameraRotationEmbedding(nn.Module):
@@ -162,7 +179,11 @@ class CameraRotationEmbedding(nn.Module):
 
     def forward(self, world_from_cam_rotation: torch.Tensor) -> torch.Tensor:
         if world_from_cam_rotation.shape[-2:] != (3, 3) or world_from_cam_rotation.dim() < 3:
-            raise ValueError(f"rotations: expected (..., V, 3, 3), got {tuple(world_from_cam_rotation.shape)}")
+            raise ValueError(
+                f"rotations: expected (..., V, 3, 3), got {tuple(world_from_cam_rotation.shape)}"
+            )
         columns = world_from_cam_rotation.transpose(-1, -2)  # (..., V, 3 columns, 3)
-        blocks = [y.mean(dim=-3).flatten(-2) for y in spherical_harmonics(self.orders, columns, normalize=False)]
+        blocks = [
+            y.mean(dim=-3).flatten(-2) for y in spherical_harmonics(self.orders, columns, normalize=False)
+        ]
         return torch.cat(blocks, dim=-1)

@@ -34,7 +34,9 @@ def pixel_grid(height: int, width: int, *, stride: int = 1, dtype=None, device=N
     feature map at 1/stride resolution lines up with the image it came from.
     """
     h, w = height // stride, width // stride
-    grid = create_meshgrid(h, w, normalized_coordinates=False, device=device, dtype=dtype or torch.get_default_dtype())
+    grid = create_meshgrid(
+        h, w, normalized_coordinates=False, device=device, dtype=dtype or torch.get_default_dtype()
+    )
     return (grid[0] + 0.5) * stride
 
 
@@ -43,7 +45,9 @@ def full_precision(device: torch.device):
     return torch.autocast(device_type=device.type, enabled=False)
 
 
-def rays_from_pixels(pixels: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> torch.Tensor:
+def rays_from_pixels(
+    pixels: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor
+) -> torch.Tensor:
     """World-frame unit ray directions through given pixels.
 
     Args:

@@ -40,18 +40,29 @@ def sample_pixels(valid: torch.Tensor, count: int, generator: torch.Generator) -
     return torch.stack([(flat % w).float() + 0.5, (flat // w).float() + 0.5], dim=-1)
 
 
-def unproject_depth(depth: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+def unproject_depth(
+    depth: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, valid: torch.Tensor
+) -> torch.Tensor:
     """World points ``(N, 3)`` of the valid pixels of one view: ``depth (H, W)``, ``K (3, 3)``, ``(4, 4)``, ``valid (H, W)``."""
     h, w = depth.shape
     grid = pixel_grid(h, w, dtype=depth.dtype, device=depth.device).reshape(-1, 2)
     keep = valid.reshape(-1)
-    pts_cam = unproject_points(grid[keep], depth.reshape(-1, 1)[keep], intrinsics.expand(int(keep.sum()), 3, 3))
+    pts_cam = unproject_points(
+        grid[keep], depth.reshape(-1, 1)[keep], intrinsics.expand(int(keep.sum()), 3, 3)
+    )
     world_from_cam = invert_se3(cam_from_world)
     return pts_cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
 
 
-def zbuffer_depth(points: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int,
-                  *, min_depth: float = 1e-3) -> torch.Tensor:
+def zbuffer_depth(
+    points: torch.Tensor,
+    intrinsics: torch.Tensor,
+    cam_from_world: torch.Tensor,
+    height: int,
+    width: int,
+    *,
+    min_depth: float = 1e-3,
+) -> torch.Tensor:
     """Z-buffered depth ``(H, W)`` of world ``points (N, 3)`` seen by a camera; 0 where no point lands."""
     cam = points @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
     z = cam[:, 2]
@@ -68,7 +79,9 @@ def zbuffer_depth(points: torch.Tensor, intrinsics: torch.Tensor, cam_from_world
     return out.view(height, width)
 
 
-def perturb_pose(cam_from_world: torch.Tensor, *, rotation_deg: float, translation: float, generator: torch.Generator) -> torch.Tensor:
+def perturb_pose(
+    cam_from_world: torch.Tensor, *, rotation_deg: float, translation: float, generator: torch.Generator
+) -> torch.Tensor:
     """A camera near ``cam_from_world (4, 4)``: rotated by up to ``rotation_deg`` about a random axis and
     moved by up to ``translation`` metres (uniform in a ball), both in its own frame."""
     dtype = cam_from_world.dtype

@@ -14,7 +14,9 @@ def grid_points(lower: torch.Tensor, upper: torch.Tensor, resolution: int) -> to
     return lower[:, None, :] + unit[None] * (upper - lower)[:, None, :]
 
 
-def marching_cubes(values: np.ndarray, *, level: float, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def marching_cubes(
+    values: np.ndarray, *, level: float, lower: np.ndarray, upper: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
     """Iso-surface of ``values (R, R, R)`` sampled by :func:`grid_points` on the box ``lower, upper (3,)``.
 
     Returns ``vertices (N, 3)`` in the box's coordinates and ``faces (M, 3)``, or None when the field
@@ -30,4 +32,6 @@ def marching_cubes(values: np.ndarray, *, level: float, lower: np.ndarray, upper
     step = (np.asarray(upper, np.float64) - np.asarray(lower, np.float64)) / r
     verts, faces, _, _ = skimage_marching_cubes(values, level=level, spacing=tuple(step))
     # sample (i, j, k) sits at lower + (i + 0.5) * step
-    return verts + np.asarray(lower, np.float64) + 0.5 * step, faces[:, ::-1].copy()  # skimage winds them inwards here
+    return verts + np.asarray(lower, np.float64) + 0.5 * step, faces[
+        :, ::-1
+    ].copy()  # skimage winds them inwards here

@@ -51,7 +51,9 @@ def _plan(orders: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
 _cache: dict = {}
 
 
-def _plan_on(orders: tuple[int, ...], dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+def _plan_on(
+    orders: tuple[int, ...], dtype: torch.dtype, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor]:
     key = (orders, dtype, device)
     if key not in _cache:
         index, coeff = _plan(orders)

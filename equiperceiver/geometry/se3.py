@@ -19,7 +19,9 @@ def check_rotation(rotation: torch.Tensor, *, name: str = "rotation", atol: floa
     eye = torch.eye(3, dtype=r.dtype, device=r.device)
     err = (r.transpose(-1, -2) @ r - eye).abs().amax() if r.numel() else 0.0
     if err > atol:
-        raise ValueError(f"{name}: expected an orthonormal matrix (R^T R = I), max deviation {float(err):.3g} > {atol:g}")
+        raise ValueError(
+            f"{name}: expected an orthonormal matrix (R^T R = I), max deviation {float(err):.3g} > {atol:g}"
+        )
     det = torch.linalg.det(r)
     if (det <= 0).any():
         raise ValueError(f"{name}: expected det(R) = +1 (a proper rotation), got det {float(det.min()):.3g}")
@@ -67,9 +69,9 @@ def random_se3(
 ) -> torch.Tensor:
     """Random rigid transforms ``(*shape, 4, 4)``: Haar rotation, Gaussian translation (std ``translation_scale``)."""
     rotation = random_rotation(*shape, dtype=dtype, device=device, generator=generator)
-    translation = translation_scale * torch.randn(
-        *shape, 3, generator=generator, dtype=rotation.dtype
-    ).to(rotation.device)
+    translation = translation_scale * torch.randn(*shape, 3, generator=generator, dtype=rotation.dtype).to(
+        rotation.device
+    )
     return make_se3(rotation, translation)
 
 

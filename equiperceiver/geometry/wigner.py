@@ -47,7 +47,9 @@ def irreps_wigner_blocks(irreps: o3.Irreps, rotation: torch.Tensor) -> dict[int,
     return {l: wigner_d(l, rotation) for l in sorted({ir.l for _, ir in o3.Irreps(irreps)})}
 
 
-def rotate_irreps(x: torch.Tensor, irreps: o3.Irreps, rotation: torch.Tensor, *, transpose: bool = False) -> torch.Tensor:
+def rotate_irreps(
+    x: torch.Tensor, irreps: o3.Irreps, rotation: torch.Tensor, *, transpose: bool = False
+) -> torch.Tensor:
     """Apply ``D^l(R)`` (or ``D^l(R)^T`` with ``transpose=True``) to every type-``l`` block, per type.
 
     Args:
@@ -73,7 +75,9 @@ def rotate_irreps(x: torch.Tensor, irreps: o3.Irreps, rotation: torch.Tensor, *,
 
 @functools.lru_cache(maxsize=None)
 def _l1_to_cartesian() -> torch.Tensor:
-    y = o3.spherical_harmonics(1, torch.eye(3, dtype=torch.float64), normalize=False, normalization="component")
+    y = o3.spherical_harmonics(
+        1, torch.eye(3, dtype=torch.float64), normalize=False, normalization="component"
+    )
     return torch.linalg.inv(y.T)  # Y^1(x) = A x with A = Y^1(I)^T
 
 

@@ -33,7 +33,14 @@ def _metrics(pred: torch.Tensor, gt: torch.Tensor) -> dict[str, float]:
     }
 
 
-def depth_metrics(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None = None, *, min_depth: float = 0.1, max_depth: float = 10.0) -> dict[str, float]:
+def depth_metrics(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    valid: torch.Tensor | None = None,
+    *,
+    min_depth: float = 0.1,
+    max_depth: float = 10.0,
+) -> dict[str, float]:
     """One image: ``pred``, ``gt`` any shape (same), ``valid`` optional bool mask. NaN metrics if no valid pixel."""
     pred = pred.detach().double().reshape(-1)
     gt = gt.detach().double().reshape(-1)
@@ -52,8 +59,15 @@ def depth_metrics(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | No
 SPARSIFICATION_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
 
-def scale_and_sparsification(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None, confidence: torch.Tensor | None, *,
-                             min_depth: float = 0.1, max_depth: float = 10.0) -> dict[str, float]:
+def scale_and_sparsification(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    valid: torch.Tensor | None,
+    confidence: torch.Tensor | None,
+    *,
+    min_depth: float = 0.1,
+    max_depth: float = 10.0,
+) -> dict[str, float]:
     """One image: ``pred_over_gt`` = median of ``pred / gt`` (1 for metric depth, below 1 when the model predicts
     too short), and with a ``confidence`` map ``abs_rel_conf_{25,50,75,100}``: abs_rel of the most confident
     25/50/75/100% of the valid pixels (a useful confidence makes it fall from 100% to 25%)."""
@@ -62,7 +76,9 @@ def scale_and_sparsification(pred: torch.Tensor, gt: torch.Tensor, valid: torch.
     mask = torch.isfinite(gt) & (gt > min_depth) & (gt < max_depth) & torch.isfinite(pred)
     if valid is not None:
         mask &= valid.reshape(-1).bool()
-    keys = ["pred_over_gt"] + ([f"abs_rel_conf_{round(100 * f)}" for f in SPARSIFICATION_FRACTIONS] if confidence is not None else [])
+    keys = ["pred_over_gt"] + (
+        [f"abs_rel_conf_{round(100 * f)}" for f in SPARSIFICATION_FRACTIONS] if confidence is not None else []
+    )
     if not mask.any():
         return {k: float("nan") for k in keys}
     p, g = pred[mask].clamp(min_depth, max_depth), gt[mask]

@@ -18,7 +18,10 @@ def rotation_error_deg(rot_a: torch.Tensor, rot_b: torch.Tensor) -> torch.Tensor
     """Geodesic angle between rotations ``(..., 3, 3)`` in degrees, ``(...)``; stable near 0 and 180 degrees."""
     rel = rot_a.transpose(-1, -2) @ rot_b
     cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1.0, 1.0)
-    skew = torch.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]], dim=-1)
+    skew = torch.stack(
+        [rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]],
+        dim=-1,
+    )
     sin = skew.norm(dim=-1) / 2.0
     return torch.atan2(sin, cos) * (180.0 / math.pi)
 

@@ -23,7 +23,9 @@ class BackboneConfig:
     kind: Literal["resnet", "efficientnet_lite0"] = "resnet"
     widths: tuple[int, int, int, int] = (64, 128, 256, 512)
     blocks_per_stage: int = 2
-    norm: Literal["batch", "group"] = "batch"  # group: per-image statistics (small CPU batches, exact DDP equivalence)
+    norm: Literal["batch", "group"] = (
+        "batch"  # group: per-image statistics (small CPU batches, exact DDP equivalence)
+    )
     weights: str | None = None  # optional safetensors file on disk to initialise from (resnet)
     pretrained: bool = True  # efficientnet_lite0: start from the shipped ImageNet weights
     trainable: Literal["all", "late", "none"] = "all"
@@ -50,9 +52,13 @@ class MatchingConfig:
 
     def __post_init__(self) -> None:
         if self.hypotheses < 0 or self.channels < 1:
-            raise ValueError(f"matching: expected hypotheses >= 0 and channels >= 1, got {self.hypotheses}, {self.channels}")
+            raise ValueError(
+                f"matching: expected hypotheses >= 0 and channels >= 1, got {self.hypotheses}, {self.channels}"
+            )
         if not 0 < self.min_depth < self.max_depth:
-            raise ValueError(f"matching depth range: expected 0 < min_depth < max_depth, got [{self.min_depth}, {self.max_depth}]")
+            raise ValueError(
+                f"matching depth range: expected 0 < min_depth < max_depth, got [{self.min_depth}, {self.max_depth}]"
+            )
 
 
 @dataclass
@@ -145,13 +151,19 @@ class ModelConfig:
             raise ValueError(f"hidden_irreps: not an irreps string: {self.hidden_irreps!r} ({err})") from None
         scalars = [m for m, ir in irreps if ir.l == 0]
         if len(scalars) != 1 or irreps[0].ir.l != 0:
-            raise ValueError(f"hidden_irreps: expected exactly one scalar block first (e.g. '64x0e+16x1o'), got {irreps}")
+            raise ValueError(
+                f"hidden_irreps: expected exactly one scalar block first (e.g. '64x0e+16x1o'), got {irreps}"
+            )
         if self.kind == "epio" and not any(ir.l == 1 for _, ir in irreps):
-            raise ValueError(f"hidden_irreps: EPIO needs type-1 latents for its canonical frame, got {irreps}")
+            raise ValueError(
+                f"hidden_irreps: EPIO needs type-1 latents for its canonical frame, got {irreps}"
+            )
         if self.decoder.query_pool < 1:
             raise ValueError(f"decoder.query_pool: expected >= 1, got {self.decoder.query_pool}")
         if self.matching.hypotheses and self.decoder.kind == "equivariant":
-            raise ValueError("matching: the equivariant decoder ablation takes no plane-sweep costs (decoder.kind: canonical)")
+            raise ValueError(
+                "matching: the equivariant decoder ablation takes no plane-sweep costs (decoder.kind: canonical)"
+            )
         if any(l < 1 for l in self.encoding.sh_orders):
             raise ValueError(f"encoding.sh_orders: expected orders >= 1, got {self.encoding.sh_orders}")
 

@@ -30,13 +30,21 @@ class ModelContract:
 
     def __post_init__(self) -> None:
         if self.inputs not in INPUT_KINDS:
-            raise ValueError(f"task inputs: expected one of {', '.join(t.__name__ for t in INPUT_KINDS)}, got {self.inputs!r}")
+            raise ValueError(
+                f"task inputs: expected one of {', '.join(t.__name__ for t in INPUT_KINDS)}, got {self.inputs!r}"
+            )
         if self.queries not in QUERY_KINDS:
-            raise ValueError(f"task queries: expected one of {', '.join(t.__name__ for t in QUERY_KINDS)}, got {self.queries!r}")
+            raise ValueError(
+                f"task queries: expected one of {', '.join(t.__name__ for t in QUERY_KINDS)}, got {self.queries!r}"
+            )
         if not callable(self.head):
-            raise ValueError(f"task head: expected a callable head_factory(width) -> nn.Module, got {self.head!r}")
+            raise ValueError(
+                f"task head: expected a callable head_factory(width) -> nn.Module, got {self.head!r}"
+            )
         if self.point_normals and self.inputs is not PointCloud:
-            raise ValueError("task point_normals: only point-cloud inputs (inputs = PointCloud) carry normals")
+            raise ValueError(
+                "task point_normals: only point-cloud inputs (inputs = PointCloud) carry normals"
+            )
         if self.queries is ImageQueries and self.inputs is not Views:
             raise ValueError("task queries: ImageQueries use the image backbone, which needs inputs = Views")
 
@@ -54,24 +62,37 @@ class ModelContract:
 def check_contract(cfg, contract: ModelContract) -> None:
     """Raise ``ValueError`` naming the model key when the model config ``cfg`` cannot serve ``contract``."""
     if cfg.decoder.kind == "equivariant" and contract.query_kind != "rays":
-        raise ValueError(f"model.decoder.kind: the equivariant decoder answers ray queries only, the task asks "
-                         f"{contract.queries.__name__}")
+        raise ValueError(
+            f"model.decoder.kind: the equivariant decoder answers ray queries only, the task asks "
+            f"{contract.queries.__name__}"
+        )
     if cfg.matching.hypotheses and (contract.input_kind != "views" or contract.query_kind != "rays"):
-        raise ValueError("model.matching: plane-sweep costs need posed views as inputs and ray queries, the task has "
-                         f"{contract.inputs.__name__} and {contract.queries.__name__}")
+        raise ValueError(
+            "model.matching: plane-sweep costs need posed views as inputs and ray queries, the task has "
+            f"{contract.inputs.__name__} and {contract.queries.__name__}"
+        )
 
 
 #: keys an older checkpoint or run config may hold that the task's contract now states
 LEGACY_MODEL_KEYS = ("inputs", "decoder.query", "points.normals")
 
 
-def drop_legacy_model_keys(model: dict, contract: ModelContract | None = None, *, where: str = "model") -> dict:
+def drop_legacy_model_keys(
+    model: dict, contract: ModelContract | None = None, *, where: str = "model"
+) -> dict:
     """``model`` without the keys the task's contract replaced (``inputs``, ``decoder.query``,
     ``points.normals``). With a ``contract``, a legacy value that contradicts it is a ``ValueError`` naming
     ``where`` and the key (e.g. a checkpoint trained on point clouds loaded into an image task)."""
     out = dict(model)
-    expected = {} if contract is None else {"inputs": contract.input_kind, "decoder.query": contract.query_kind,
-                                            "points.normals": contract.point_normals}
+    expected = (
+        {}
+        if contract is None
+        else {
+            "inputs": contract.input_kind,
+            "decoder.query": contract.query_kind,
+            "points.normals": contract.point_normals,
+        }
+    )
     for key in LEGACY_MODEL_KEYS:
         section, _, leaf = key.rpartition(".")
         holder = out
@@ -86,7 +107,9 @@ def drop_legacy_model_keys(model: dict, contract: ModelContract | None = None, *
         if key == "points.normals" and expected.get("inputs") != "points":
             continue
         if key in expected and value != expected[key]:
-            raise ValueError(f"{where}.{key}: {value!r} contradicts the task, which declares {expected[key]!r}")
+            raise ValueError(
+                f"{where}.{key}: {value!r} contradicts the task, which declares {expected[key]!r}"
+            )
     return out
 
 

@@ -38,11 +38,17 @@ class PerceiverDecoder(nn.Module):
         else:
             query_dim = image_query_dim(cfg)
         m = cfg.matching
-        self.cost = PlaneSweepCost(hypotheses=m.hypotheses, min_depth=m.min_depth, max_depth=m.max_depth) if m.hypotheses else None
+        self.cost = (
+            PlaneSweepCost(hypotheses=m.hypotheses, min_depth=m.min_depth, max_depth=m.max_depth)
+            if m.hypotheses
+            else None
+        )
         if self.cost is not None:
             query_dim += self.cost.out_dim
         self.query_proj = nn.Linear(query_dim, dec.width)
-        self.attn = AttentionBlock(dec.width, num_heads=dec.num_heads, context_dim=latent_dim, mlp_ratio=dec.mlp_ratio)
+        self.attn = AttentionBlock(
+            dec.width, num_heads=dec.num_heads, context_dim=latent_dim, mlp_ratio=dec.mlp_ratio
+        )
         self.width = dec.width
         self.chunk = dec.query_chunk
 
@@ -50,26 +56,40 @@ class PerceiverDecoder(nn.Module):
         """``(B, q, query_dim)`` input features of a chunk of queries."""
         expected = _QUERY_TYPES[self.query_kind]
         if not isinstance(queries, expected):
-            raise TypeError(f"the task's queries are {self.query_kind!r}: expected {expected.__name__}, got {type(queries).__name__}")
+            raise TypeError(
+                f"the task's queries are {self.query_kind!r}: expected {expected.__name__}, got {type(queries).__name__}"
+            )
         if self.query_kind == "rays":
-            return torch.cat([self.fourier_origin(queries.origins), self.fourier_ray(queries.directions)], dim=-1)
+            return torch.cat(
+                [self.fourier_origin(queries.origins), self.fourier_ray(queries.directions)], dim=-1
+            )
         if self.query_kind == "points":
             return self.fourier_origin(queries.points)
         return queries.features
 
-    def forward(self, latents: torch.Tensor, queries, *, matching: MatchingContext | None = None,
-                world_queries: RayQueries | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        latents: torch.Tensor,
+        queries,
+        *,
+        matching: MatchingContext | None = None,
+        world_queries: RayQueries | None = None,
+    ) -> torch.Tensor:
         """``queries`` in the decoder's frame; the plane-sweep costs (when configured) read ``matching``
         with ``world_queries``, the same rays in the input cameras' world frame (default ``queries``)."""
         if self.cost is not None and matching is None:
-            raise ValueError("decoder: configured with matching.hypotheses but the encoder gave no matching context")
+            raise ValueError(
+                "decoder: configured with matching.hypotheses but the encoder gave no matching context"
+            )
         world_queries = queries if world_queries is None else world_queries
         out = []
         for start in range(0, queries.num_queries, self.chunk):
             embedded = self.embed(queries.chunk(start, start + self.chunk))
             if self.cost is not None:
                 world = world_queries.chunk(start, start + self.chunk)
-                embedded = torch.cat([embedded, self.cost(matching, world.origins, world.directions).to(embedded)], dim=-1)
+                embedded = torch.cat(
+                    [embedded, self.cost(matching, world.origins, world.directions).to(embedded)], dim=-1
+                )
             out.append(self.attn(self.query_proj(embedded), latents))
         return torch.cat(out, dim=1)
 
@@ -122,16 +142,28 @@ class EquivariantDecoder(nn.Module):
         super().__init__()
         self.irreps = cfg.irreps
         enc = cfg.encoding
-        self.embedding = RayCameraEmbedding(orders=enc.sh_orders, radial=enc.radial, num_radial=enc.num_radial, radial_max=enc.radial_max)
+        self.embedding = RayCameraEmbedding(
+            orders=enc.sh_orders, radial=enc.radial, num_radial=enc.num_radial, radial_max=enc.radial_max
+        )
         query_types = {ir for _, ir in self.embedding.irreps_out}
         irreps_qk = o3.Irreps([(m, ir) for m, ir in self.irreps if ir in query_types])
         if not irreps_qk:
-            raise ValueError(f"EquiDecoder: latents {self.irreps} share no type with the query embedding {self.embedding.irreps_out}")
+            raise ValueError(
+                f"EquiDecoder: latents {self.irreps} share no type with the query embedding {self.embedding.irreps_out}"
+            )
         self.attn = EquivariantAttention(
-            irreps_query=self.embedding.irreps_out, irreps_key=self.irreps, irreps_qk=irreps_qk, irreps_out=self.irreps, num_heads=1
+            irreps_query=self.embedding.irreps_out,
+            irreps_key=self.irreps,
+            irreps_qk=irreps_qk,
+            irreps_out=self.irreps,
+            num_heads=1,
         )
         self.invariant = InvariantLayer(self.irreps)
-        self.proj = nn.Sequential(nn.Linear(self.invariant.out_dim, cfg.decoder.width), nn.GELU(), nn.Linear(cfg.decoder.width, cfg.decoder.width))
+        self.proj = nn.Sequential(
+            nn.Linear(self.invariant.out_dim, cfg.decoder.width),
+            nn.GELU(),
+            nn.Linear(cfg.decoder.width, cfg.decoder.width),
+        )
         self.width = cfg.decoder.width
         self.chunk = cfg.decoder.query_chunk
 

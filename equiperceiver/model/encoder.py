@@ -35,7 +35,11 @@ class ImageTokenizer(nn.Module):
         super().__init__()
         self.backbone = build_backbone(cfg.backbone)
         self.sampler = TokenSampler(cfg.max_tokens)
-        raw = self.backbone.raw_channels if isinstance(self.backbone, ProjectedFeatures) else self.backbone.out_channels
+        raw = (
+            self.backbone.raw_channels
+            if isinstance(self.backbone, ProjectedFeatures)
+            else self.backbone.out_channels
+        )
         self.matching = MatchingFeatures(raw, cfg.matching.channels) if cfg.matching.hypotheses else None
 
     def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor):
@@ -47,8 +51,12 @@ class ImageTokenizer(nn.Module):
         if self.matching is not None:
             b, v = images.shape[:2]
             feats = self.matching(raw)
-            matching = MatchingContext(features=feats.view(b, v, *feats.shape[1:]), intrinsics=intrinsics,
-                                       cam_from_world=cam_from_world, image_size=tuple(images.shape[-2:]))
+            matching = MatchingContext(
+                features=feats.view(b, v, *feats.shape[1:]),
+                intrinsics=intrinsics,
+                cam_from_world=cam_from_world,
+                image_size=tuple(images.shape[-2:]),
+            )
         return tokens, matching
 
 
@@ -65,20 +73,38 @@ def equivariant_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Mo
     """EPIO's cross-attention block (latents <- tokens) and self-attention blocks (or their conventional ablation)."""
     irreps = cfg.irreps
     if cfg.attention == "equivariant":
-        kw = dict(mlp_ratio=cfg.mlp_ratio, nonlinearity=cfg.nonlinearity, activation=cfg.activation, norm_mode=cfg.norm_mode)
-        cross = EquivariantAttentionBlock(irreps, num_heads=cfg.cross_heads, irreps_context=irreps_tokens,
-                                          context_norm_mode=cfg.token_norm, **kw)
-        return cross, nn.ModuleList(EquivariantAttentionBlock(irreps, num_heads=cfg.self_heads, **kw) for _ in range(cfg.num_self_attention))
+        kw = dict(
+            mlp_ratio=cfg.mlp_ratio,
+            nonlinearity=cfg.nonlinearity,
+            activation=cfg.activation,
+            norm_mode=cfg.norm_mode,
+        )
+        cross = EquivariantAttentionBlock(
+            irreps,
+            num_heads=cfg.cross_heads,
+            irreps_context=irreps_tokens,
+            context_norm_mode=cfg.token_norm,
+            **kw,
+        )
+        return cross, nn.ModuleList(
+            EquivariantAttentionBlock(irreps, num_heads=cfg.self_heads, **kw)
+            for _ in range(cfg.num_self_attention)
+        )
     # ablation: conventional attention on the flattened irrep features
     return conventional_stack(cfg, irreps.dim, irreps_tokens.dim)
 
 
 def conventional_stack(cfg: ModelConfig, width: int, token_dim: int) -> tuple[nn.Module, nn.ModuleList]:
     cross = AttentionBlock(width, num_heads=cfg.cross_heads, context_dim=token_dim, mlp_ratio=cfg.mlp_ratio)
-    return cross, nn.ModuleList(AttentionBlock(width, num_heads=cfg.self_heads, mlp_ratio=cfg.mlp_ratio) for _ in range(cfg.num_self_attention))
+    return cross, nn.ModuleList(
+        AttentionBlock(width, num_heads=cfg.self_heads, mlp_ratio=cfg.mlp_ratio)
+        for _ in range(cfg.num_self_attention)
+    )
 
 
-def run_stack(cross: nn.Module, blocks: nn.ModuleList, latents: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+def run_stack(
+    cross: nn.Module, blocks: nn.ModuleList, latents: torch.Tensor, context: torch.Tensor
+) -> torch.Tensor:
     x = cross(latents, context)
     for block in blocks:
         x = block(x)
@@ -120,7 +146,9 @@ class EPIOEncoder(nn.Module):
         c0 = self.backbone.out_channels
         enc = cfg.encoding
         if enc.kind == "sh":
-            self.embedding = RayCameraEmbedding(orders=enc.sh_orders, radial=enc.radial, num_radial=enc.num_radial, radial_max=enc.radial_max)
+            self.embedding = RayCameraEmbedding(
+                orders=enc.sh_orders, radial=enc.radial, num_radial=enc.num_radial, radial_max=enc.radial_max
+            )
             self.irreps_tokens = o3.Irreps(f"{c0}x0e") + self.embedding.irreps_out
         elif enc.kind == "fourier":
             self.fourier_origin, self.fourier_ray = absolute_fourier(cfg)
@@ -128,7 +156,9 @@ class EPIOEncoder(nn.Module):
             self.irreps_tokens = o3.Irreps(f"{c0 + extra}x0e")
         else:
             self.irreps_tokens = o3.Irreps(f"{c0}x0e")
-        self.latents = EquivariantLatents(num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders)
+        self.latents = EquivariantLatents(
+            num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders
+        )
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
 
     def token_features(self, tokens: PixelTokens, centre: torch.Tensor) -> torch.Tensor:
@@ -147,7 +177,9 @@ class EPIOEncoder(nn.Module):
     def backbone(self) -> nn.Module:
         return self.tokenizer.backbone
 
-    def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> Encoded:
+    def forward(
+        self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor
+    ) -> Encoded:
         tokens, matching = self.tokenizer(images, intrinsics, cam_from_world)
         centre = tokens.centres.mean(dim=1)  # t̄ (B, 3)
         tokens = self.tokenizer.sampler(tokens)
@@ -166,7 +198,9 @@ class DefineEncoder(nn.Module):
         self.cfg = cfg
         self.tokenizer = ImageTokenizer(cfg)
         self.fourier_origin, self.fourier_ray = absolute_fourier(cfg)
-        token_dim = self.backbone.out_channels + self.fourier_origin.output_dim(3) + self.fourier_ray.output_dim(3)
+        token_dim = (
+            self.backbone.out_channels + self.fourier_origin.output_dim(3) + self.fourier_ray.output_dim(3)
+        )
         self.latent_array = nn.Parameter(torch.randn(cfg.num_latents, cfg.irreps.dim) * 0.02)
         self.cross, self.blocks = conventional_stack(cfg, cfg.irreps.dim, token_dim)
 
@@ -174,19 +208,29 @@ class DefineEncoder(nn.Module):
     def backbone(self) -> nn.Module:
         return self.tokenizer.backbone
 
-    def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> Encoded:
+    def forward(
+        self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor
+    ) -> Encoded:
         tokens, matching = self.tokenizer(images, intrinsics, cam_from_world)
         tokens = self.tokenizer.sampler(tokens)
-        context = torch.cat([tokens.features, self.fourier_origin(tokens.origins), self.fourier_ray(tokens.rays)], dim=-1)
+        context = torch.cat(
+            [tokens.features, self.fourier_origin(tokens.origins), self.fourier_ray(tokens.rays)], dim=-1
+        )
         x = self.latent_array.unsqueeze(0).expand(images.shape[0], -1, -1)
-        return Encoded(latents=run_stack(self.cross, self.blocks, x, context), centre=tokens.centres.mean(dim=1), matching=matching)
+        return Encoded(
+            latents=run_stack(self.cross, self.blocks, x, context),
+            centre=tokens.centres.mean(dim=1),
+            matching=matching,
+        )
 
 
 def _check_cloud(points: torch.Tensor, normals: torch.Tensor | None, expect_normals: bool) -> None:
     if points.dim() != 3 or points.shape[-1] != 3:
         raise ValueError(f"points: expected (B, N, 3), got {tuple(points.shape)}")
     if expect_normals and normals is None:
-        raise ValueError("normals: the task declares point clouds with normals (point_normals); got a cloud without normals")
+        raise ValueError(
+            "normals: the task declares point clouds with normals (point_normals); got a cloud without normals"
+        )
 
 
 class EPIOPointEncoder(nn.Module):
@@ -201,14 +245,23 @@ class EPIOPointEncoder(nn.Module):
         self.normals = normals
         self.irreps = cfg.irreps
         enc, pts = cfg.encoding, cfg.points
-        self.embedding = PointEmbedding(orders=enc.sh_orders, radial=enc.radial, num_radial=enc.num_radial,
-                                        radial_max=enc.radial_max, normals=normals)
-        self.register_buffer("radial_centres", torch.linspace(0.0, pts.radial_max, pts.radial_scalars), persistent=False)
+        self.embedding = PointEmbedding(
+            orders=enc.sh_orders,
+            radial=enc.radial,
+            num_radial=enc.num_radial,
+            radial_max=enc.radial_max,
+            normals=normals,
+        )
+        self.register_buffer(
+            "radial_centres", torch.linspace(0.0, pts.radial_max, pts.radial_scalars), persistent=False
+        )
         self.radial_width = pts.radial_max / max(pts.radial_scalars - 1, 1)
         scalars = pts.radial_scalars + int(normals)
         self.irreps_tokens = o3.Irreps(f"{scalars}x0e") + self.embedding.irreps_out
         moments = PointMomentEmbedding(orders=enc.sh_orders, normals=normals)
-        self.latents = EquivariantLatents(num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders, embedding=moments)
+        self.latents = EquivariantLatents(
+            num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders, embedding=moments
+        )
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
@@ -226,7 +279,9 @@ class EPIOPointEncoder(nn.Module):
         if normals is not None:
             scalars.append((normals * offsets).sum(-1, keepdim=True) / torch.sqrt(dist * dist + 1e-12))
         context = torch.cat([*scalars, self.embedding(offsets, normals)], dim=-1)
-        return Encoded(latents=run_stack(self.cross, self.blocks, self.latents(offsets, normals), context), centre=centre)
+        return Encoded(
+            latents=run_stack(self.cross, self.blocks, self.latents(offsets, normals), context), centre=centre
+        )
 
 
 class DefinePointEncoder(nn.Module):

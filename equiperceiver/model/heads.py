@@ -20,10 +20,14 @@ class DepthHead(nn.Module):
 
     min_scale = 0.01
 
-    def __init__(self, width: int, *, min_depth: float = 0.1, max_depth: float = 10.0, confidence: bool = False):
+    def __init__(
+        self, width: int, *, min_depth: float = 0.1, max_depth: float = 10.0, confidence: bool = False
+    ):
         super().__init__()
         if not 0 < min_depth < max_depth:
-            raise ValueError(f"depth range: expected 0 < min_depth < max_depth, got [{min_depth}, {max_depth}]")
+            raise ValueError(
+                f"depth range: expected 0 < min_depth < max_depth, got [{min_depth}, {max_depth}]"
+            )
         self.min_depth, self.max_depth = min_depth, max_depth
         self.confidence = confidence
         self.mlp = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, 2 if confidence else 1))
@@ -60,7 +64,9 @@ class PoseHead(nn.Module):
         return self.mlp(features)
 
 
-def pose_from_output(prediction: torch.Tensor, frame: torch.Tensor | None, centre: torch.Tensor) -> torch.Tensor:
+def pose_from_output(
+    prediction: torch.Tensor, frame: torch.Tensor | None, centre: torch.Tensor
+) -> torch.Tensor:
     """:class:`PoseHead` output ``(B, Q, 9)`` -> ``world_from_cam (B, Q, 4, 4)``.
 
     The head's ``(R̃, t̃)`` live in the canonical frame ``R (B, 3, 3)`` centred at ``t̄ (B, 3)``:

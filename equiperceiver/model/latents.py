@@ -22,17 +22,23 @@ class EquivariantLatents(nn.Module):
     :class:`~equiperceiver.encodings.PointMomentEmbedding`); ``forward`` passes its arguments on.
     """
 
-    def __init__(self, *, num_latents: int, irreps: o3.Irreps, orders: list[int], embedding: nn.Module | None = None):
+    def __init__(
+        self, *, num_latents: int, irreps: o3.Irreps, orders: list[int], embedding: nn.Module | None = None
+    ):
         super().__init__()
         self.irreps_out = o3.Irreps(irreps)
         self.num_latents = num_latents
-        self.rotation_embedding = embedding if embedding is not None else CameraRotationEmbedding(orders=orders)
+        self.rotation_embedding = (
+            embedding if embedding is not None else CameraRotationEmbedding(orders=orders)
+        )
         c0 = self.irreps_out[0].mul
         self.invariant = nn.Parameter(torch.randn(num_latents, c0) * 0.02)
         available = {ir for _, ir in self.rotation_embedding.irreps_out}
         self.geometric = [(mul, ir) for mul, ir in self.irreps_out[1:] if ir in available]
         out = o3.Irreps([(num_latents * mul, ir) for mul, ir in self.geometric])
-        self.linear = EquivariantLinear(self.rotation_embedding.irreps_out, out, bias=False) if self.geometric else None
+        self.linear = (
+            EquivariantLinear(self.rotation_embedding.irreps_out, out, bias=False) if self.geometric else None
+        )
 
     def forward(self, *geometry: torch.Tensor) -> torch.Tensor:
         """``geometry``: the embedding's inputs (default: world_from_cam rotations ``(B, V, 3, 3)``)."""

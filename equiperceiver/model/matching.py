@@ -50,7 +50,9 @@ class PlaneSweepCost(nn.Module):
         self.register_buffer("depths", 1.0 / inverse.flip(0), persistent=False)  # ascending metres
         self.out_dim = 2 * hypotheses
 
-    def forward(self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor
+    ) -> torch.Tensor:
         b, q, _ = origins.shape
         feats = context.features.to(origins)  # (B, V, C, h, w)
         v, c = feats.shape[1], feats.shape[2]
@@ -68,11 +70,18 @@ class PlaneSweepCost(nn.Module):
         grid = pix[..., :2] / zsafe[..., None] * scale - 1.0  # (B, V, Q*K, 2) in grid_sample's [-1, 1]
         inside = (z > 1e-6) & (grid.abs() <= 1.0).all(-1)
         grid = torch.where(inside[..., None], grid, torch.full_like(grid, 2.0))  # outside: zero padding
-        sampled = F.grid_sample(feats.flatten(0, 1), grid.view(b * v, q, -1, 2), mode="bilinear", padding_mode="zeros",
-                                align_corners=False).view(b, v, c, q, -1)  # (B, V, C, Q, K)
+        sampled = F.grid_sample(
+            feats.flatten(0, 1),
+            grid.view(b * v, q, -1, 2),
+            mode="bilinear",
+            padding_mode="zeros",
+            align_corners=False,
+        ).view(b, v, c, q, -1)  # (B, V, C, Q, K)
         total = sampled.sum(1)
         squares = (sampled * sampled).sum((1, 2))
         seen = inside.to(origins).view(b, v, q, -1).sum(1)  # (B, Q, K)
         pairs = seen * (seen - 1.0)
-        cost = torch.where(pairs > 0, ((total * total).sum(1) - squares) / pairs.clamp_min(1.0), torch.zeros_like(pairs))
+        cost = torch.where(
+            pairs > 0, ((total * total).sum(1) - squares) / pairs.clamp_min(1.0), torch.zeros_like(pairs)
+        )
         return torch.cat([cost, seen / v], dim=-1)

@@ -44,7 +44,11 @@ class PerceiverIO(nn.Module):
         super().__init__()
         check_contract(cfg, contract)
         self.cfg, self.contract = cfg, contract
-        points, normals, query_kind = contract.input_kind == "points", contract.point_normals, contract.query_kind
+        points, normals, query_kind = (
+            contract.input_kind == "points",
+            contract.point_normals,
+            contract.query_kind,
+        )
         if cfg.kind == "epio":
             self.encoder = EPIOPointEncoder(cfg, normals=normals) if points else EPIOEncoder(cfg)
             if cfg.decoder.kind == "canonical":
@@ -59,7 +63,9 @@ class PerceiverIO(nn.Module):
     def encode(self, inputs: Views | PointCloud) -> Encoded:
         expected = self.contract.inputs
         if not isinstance(inputs, expected):
-            raise TypeError(f"model inputs: the task declares {expected.__name__}, got {type(inputs).__name__}")
+            raise TypeError(
+                f"model inputs: the task declares {expected.__name__}, got {type(inputs).__name__}"
+            )
         if isinstance(inputs, PointCloud):
             return self.encoder(inputs.points, inputs.normals)
         return self.encoder(inputs.images, inputs.intrinsics, inputs.cam_from_world)
@@ -67,13 +73,21 @@ class PerceiverIO(nn.Module):
     def decode(self, encoded: Encoded, queries) -> ModelOutput:
         if isinstance(queries, ImageQueries):
             if self.contract.queries is not ImageQueries:
-                raise TypeError(f"model queries: the task declares {self.contract.queries.__name__}, got ImageQueries")
-            features = image_query_features(self.encoder.backbone, queries.images, pool=self.cfg.decoder.query_pool)
+                raise TypeError(
+                    f"model queries: the task declares {self.contract.queries.__name__}, got ImageQueries"
+                )
+            features = image_query_features(
+                self.encoder.backbone, queries.images, pool=self.cfg.decoder.query_pool
+            )
             queries = FeatureQueries(features)
         if queries.batch_size != encoded.latents.shape[0]:
-            raise ValueError(f"queries: batch {queries.batch_size} does not match the inputs' batch {encoded.latents.shape[0]}")
+            raise ValueError(
+                f"queries: batch {queries.batch_size} does not match the inputs' batch {encoded.latents.shape[0]}"
+            )
         features, frame = self.decoder(encoded, queries)
-        return ModelOutput(prediction=self.head(features), features=features, frame=frame, centre=encoded.centre)
+        return ModelOutput(
+            prediction=self.head(features), features=features, frame=frame, centre=encoded.centre
+        )
 
     def forward(self, inputs: Views | PointCloud, queries) -> ModelOutput:
         return self.decode(self.encode(inputs), queries)

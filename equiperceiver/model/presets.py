@@ -29,7 +29,9 @@ def preset_path(spec: str | Path) -> Path:
         candidate = d / f"{spec}.yaml"
         if candidate.is_file():
             return candidate
-    raise ConfigError(f"model preset {spec!r} not found; available: {', '.join(available_presets()) or '(none: configs/ missing)'}")
+    raise ConfigError(
+        f"model preset {spec!r} not found; available: {', '.join(available_presets()) or '(none: configs/ missing)'}"
+    )
 
 
 def model_config_dict(spec: str | Path, _seen: tuple[str, ...] = ()) -> dict:
@@ -45,7 +47,9 @@ def model_config_dict(spec: str | Path, _seen: tuple[str, ...] = ()) -> dict:
     return data
 
 
-def load_model_config(spec: str | Path | dict | ModelConfig, overrides: list[str] | None = None) -> ModelConfig:
+def load_model_config(
+    spec: str | Path | dict | ModelConfig, overrides: list[str] | None = None
+) -> ModelConfig:
     """Preset name, YAML path, dict or config (+ optional ``key=value`` overrides) -> :class:`ModelConfig`."""
     if isinstance(spec, ModelConfig) and not overrides:
         return spec

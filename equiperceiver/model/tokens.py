@@ -34,9 +34,13 @@ def check_inputs(images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world:
         raise ValueError(f"images: expected (B, V, 3, H, W), got {tuple(images.shape)}")
     b, v = images.shape[:2]
     if intrinsics.shape != (b, v, 3, 3):
-        raise ValueError(f"intrinsics: expected (B, V, 3, 3) = {(b, v, 3, 3)} to match {v} images, got {tuple(intrinsics.shape)}")
+        raise ValueError(
+            f"intrinsics: expected (B, V, 3, 3) = {(b, v, 3, 3)} to match {v} images, got {tuple(intrinsics.shape)}"
+        )
     if cam_from_world.shape != (b, v, 4, 4):
-        raise ValueError(f"cam_from_world: expected (B, V, 4, 4) = {(b, v, 4, 4)} to match {v} images, got {tuple(cam_from_world.shape)}")
+        raise ValueError(
+            f"cam_from_world: expected (B, V, 4, 4) = {(b, v, 4, 4)} to match {v} images, got {tuple(cam_from_world.shape)}"
+        )
 
 
 def backbone_maps(backbone, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -50,8 +54,14 @@ def backbone_maps(backbone, images: torch.Tensor) -> tuple[torch.Tensor, torch.T
     return maps, maps
 
 
-def pixel_tokens(maps: torch.Tensor, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, *,
-                 stride: int) -> PixelTokens:
+def pixel_tokens(
+    maps: torch.Tensor,
+    images: torch.Tensor,
+    intrinsics: torch.Tensor,
+    cam_from_world: torch.Tensor,
+    *,
+    stride: int,
+) -> PixelTokens:
     """Backbone ``maps (B*V, C, H/stride, W/stride)`` of ``images (B, V, 3, H, W)`` (checked by the caller with
     :func:`check_inputs`), ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)`` -> tokens."""
     b, v, _, h, w = images.shape

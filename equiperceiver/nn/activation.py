@@ -33,14 +33,20 @@ class EquivariantActivation(LayoutModule):
     Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``.
     """
 
-    def __init__(self, irreps: o3.Irreps, *, activation: str = "gelu", projection: str = "unit", eps: float = 1e-6):
+    def __init__(
+        self, irreps: o3.Irreps, *, activation: str = "gelu", projection: str = "unit", eps: float = 1e-6
+    ):
         super().__init__(irreps)
         if projection not in ("unit", "paper"):
             raise ValueError(f"projection: expected 'unit' or 'paper', got {projection!r}")
         self.act = activation_fn(activation)
         self.projection = projection
         self.eps = eps
-        self.direction = EquivariantLinear(self.layout.irreps_vector, self.layout.irreps_vector, bias=False) if self.layout.num_channels else None
+        self.direction = (
+            EquivariantLinear(self.layout.irreps_vector, self.layout.irreps_vector, bias=False)
+            if self.layout.num_channels
+            else None
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         scalars, vectors = self.split(x)
@@ -75,7 +81,9 @@ class GateActivation(nn.Module):
         return self.gate(self.pre(x))
 
 
-def build_activation(irreps: o3.Irreps, *, kind: str = "vector_neuron", activation: str = "gelu") -> nn.Module:
+def build_activation(
+    irreps: o3.Irreps, *, kind: str = "vector_neuron", activation: str = "gelu"
+) -> nn.Module:
     """``kind``: ``"vector_neuron"`` (the paper's layer) or ``"gate"`` (e3nn ``Gate``)."""
     if kind == "vector_neuron":
         return EquivariantActivation(irreps, activation=activation)

@@ -55,15 +55,21 @@ class EquivariantAttention(nn.Module):
         # "heads" layouts: the projections emit Q, K, V head-major and the output linear reads V
         # head-major, so the dense products absorb the permutations (no gathers in the hot path)
         if self.is_self:
-            self.qkv = FusedEquivariantLinear(self.irreps_query, [self.irreps_qk, self.irreps_qk, self.irreps_value])
+            self.qkv = FusedEquivariantLinear(
+                self.irreps_query, [self.irreps_qk, self.irreps_qk, self.irreps_value]
+            )
             parts = [self.qkv.part_index(i) for i in range(3)]
-            self.qkv.linear.add_layout("heads", output_order=torch.cat([parts[0][qk_heads], parts[1][qk_heads], parts[2][v_heads]]))
+            self.qkv.linear.add_layout(
+                "heads", output_order=torch.cat([parts[0][qk_heads], parts[1][qk_heads], parts[2][v_heads]])
+            )
         else:
             self.query = EquivariantLinear(self.irreps_query, self.irreps_qk)
             self.query.add_layout("heads", output_order=qk_heads)
             self.kv = FusedEquivariantLinear(self.irreps_key, [self.irreps_qk, self.irreps_value])
             parts = [self.kv.part_index(i) for i in range(2)]
-            self.kv.linear.add_layout("heads", output_order=torch.cat([parts[0][qk_heads], parts[1][v_heads]]))
+            self.kv.linear.add_layout(
+                "heads", output_order=torch.cat([parts[0][qk_heads], parts[1][v_heads]])
+            )
         self.output = EquivariantLinear(self.irreps_value, self.irreps_out)
         self.output.add_layout("heads", input_order=v_heads)
         self.d_qk = self.irreps_qk.dim // num_heads
@@ -75,20 +81,30 @@ class EquivariantAttention(nn.Module):
         b, n, _ = x.shape
         return x.view(b, n, self.num_heads, d).transpose(1, 2)
 
-    def project(self, x_q: torch.Tensor, x_kv: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def project(
+        self, x_q: torch.Tensor, x_kv: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Q, K, V in e3nn layout (``(B, N, irreps.dim)`` each); used by tests and the reference implementation."""
         if self.is_self:
             qkv = self.qkv(x_q)
             return tuple(qkv.index_select(-1, self.qkv.part_index(i)) for i in range(3))
         kv = self.kv(x_kv)
-        return self.query(x_q), kv.index_select(-1, self.kv.part_index(0)), kv.index_select(-1, self.kv.part_index(1))
+        return (
+            self.query(x_q),
+            kv.index_select(-1, self.kv.part_index(0)),
+            kv.index_select(-1, self.kv.part_index(1)),
+        )
 
-    def forward(self, x_q: torch.Tensor, x_kv: torch.Tensor | None = None, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, x_q: torch.Tensor, x_kv: torch.Tensor | None = None, key_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         check_irreps(x_q, self.irreps_query, "attention query input")
         dq, dv = self.irreps_qk.dim, self.irreps_value.dim
         if self.is_self:
             if x_kv is not None:
-                raise ValueError("self-attention: got a key/value input; build with irreps_key for cross-attention")
+                raise ValueError(
+                    "self-attention: got a key/value input; build with irreps_key for cross-attention"
+                )
             qkv = self.qkv(x_q, "heads")  # (B, N, [Q | K | V] head-major)
             q, k, v = qkv.split([dq, dq, dv], dim=-1)  # split, not slices: the backward is one cat
         else:

@@ -19,7 +19,15 @@ def scale_irreps(irreps: o3.Irreps, factor: int) -> o3.Irreps:
 class EquivariantMLP(nn.Module):
     """``Lin -> nonlinearity -> Lin`` with hidden irreps ``mlp_ratio x irreps``; ``(..., irreps.dim)`` in and out."""
 
-    def __init__(self, irreps: o3.Irreps, *, mlp_ratio: int = 1, nonlinearity: str = "vector_neuron", activation: str = "gelu", irreps_out: o3.Irreps | None = None):
+    def __init__(
+        self,
+        irreps: o3.Irreps,
+        *,
+        mlp_ratio: int = 1,
+        nonlinearity: str = "vector_neuron",
+        activation: str = "gelu",
+        irreps_out: o3.Irreps | None = None,
+    ):
         super().__init__()
         self.irreps_in = o3.Irreps(irreps)
         self.irreps_out = o3.Irreps(irreps_out) if irreps_out is not None else self.irreps_in
@@ -62,7 +70,11 @@ class EquivariantAttentionBlock(nn.Module):
             ctx_types = {ir for _, ir in (self.irreps_context or self.irreps_in)}
             irreps_qk = o3.Irreps([(m, ir) for m, ir in self.irreps_in if ir in ctx_types])
         self.norm_q = EquivariantLayerNorm(self.irreps_in, vector_mode=norm_mode)
-        self.norm_kv = EquivariantLayerNorm(self.irreps_context, vector_mode=context_norm_mode or norm_mode) if self.irreps_context is not None else None
+        self.norm_kv = (
+            EquivariantLayerNorm(self.irreps_context, vector_mode=context_norm_mode or norm_mode)
+            if self.irreps_context is not None
+            else None
+        )
         self.attn = EquivariantAttention(
             irreps_query=self.irreps_in,
             irreps_key=self.irreps_context,
@@ -71,9 +83,13 @@ class EquivariantAttentionBlock(nn.Module):
             num_heads=num_heads,
         )
         self.norm_mlp = EquivariantLayerNorm(self.irreps_in, vector_mode=norm_mode)
-        self.mlp = EquivariantMLP(self.irreps_in, mlp_ratio=mlp_ratio, nonlinearity=nonlinearity, activation=activation)
+        self.mlp = EquivariantMLP(
+            self.irreps_in, mlp_ratio=mlp_ratio, nonlinearity=nonlinearity, activation=activation
+        )
 
-    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, context: torch.Tensor | None = None, key_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         q = self.norm_q(x)
         kv = None if self.norm_kv is None else self.norm_kv(context)
         x = x + self.attn(q, kv, key_mask)

@@ -16,7 +16,16 @@ class AttentionBlock(nn.Module):
     attention residual (Perceiver IO's decoder, whose queries have another meaning than its output).
     """
 
-    def __init__(self, dim: int, *, num_heads: int, context_dim: int | None = None, mlp_ratio: int = 1, qk_dim: int | None = None, residual: bool = True):
+    def __init__(
+        self,
+        dim: int,
+        *,
+        num_heads: int,
+        context_dim: int | None = None,
+        mlp_ratio: int = 1,
+        qk_dim: int | None = None,
+        residual: bool = True,
+    ):
         super().__init__()
         if dim % num_heads:
             raise ValueError(f"dim {dim} is not divisible by num_heads {num_heads}")
@@ -33,7 +42,9 @@ class AttentionBlock(nn.Module):
         self.norm_mlp = nn.LayerNorm(dim)
         self.mlp = nn.Sequential(nn.Linear(dim, dim * mlp_ratio), nn.GELU(), nn.Linear(dim * mlp_ratio, dim))
 
-    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, context: torch.Tensor | None = None, key_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         q_in = self.norm_q(x)
         kv_in = q_in if self.norm_kv is None else self.norm_kv(context)
         h = self.num_heads

@@ -30,7 +30,9 @@ def head_major_permutation(irreps: o3.Irreps, num_heads: int) -> torch.Tensor:
     offset = 0
     for mul, ir in irreps:
         if mul % num_heads:
-            raise ValueError(f"irreps {irreps}: multiplicity {mul} of {ir} is not divisible by {num_heads} heads")
+            raise ValueError(
+                f"irreps {irreps}: multiplicity {mul} of {ir} is not divisible by {num_heads} heads"
+            )
         per_head, d = mul // num_heads, ir.dim
         for h in range(num_heads):
             start = offset + h * per_head * d

@@ -24,7 +24,9 @@ class LayoutModule(nn.Module):
         for name in ("scalar_index", "vector_index", "channel_of_entry", "group_of_channel", "merge_index"):
             self.register_buffer(name, getattr(layout, name), persistent=False)
         self.register_buffer("channel_sum", layout.channel_sum, persistent=False)  # (n_vec, n_c)
-        self.register_buffer("channel_expand", layout.channel_sum.T.contiguous(), persistent=False)  # (n_c, n_vec)
+        self.register_buffer(
+            "channel_expand", layout.channel_sum.T.contiguous(), persistent=False
+        )  # (n_c, n_vec)
         self.register_buffer("group_sum", layout.group_sum, persistent=False)  # (n_c, n_groups)
 
     def split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -93,21 +93,32 @@ class EquivariantLinear(nn.Module):
         self.register_buffer("dense_src", torch.cat(src) if src else empty, persistent=False)
         self.register_buffer("weight_scale", torch.cat(scale) if scale else torch.zeros(0), persistent=False)
         self.bias_cols = torch.cat(bias_cols) if bias_cols else empty
-        self.register_buffer("bias_scale", torch.cat(bias_scale) if bias_scale else torch.zeros(0), persistent=False)
+        self.register_buffer(
+            "bias_scale", torch.cat(bias_scale) if bias_scale else torch.zeros(0), persistent=False
+        )
         self.n_paths, self.block_macs = n_paths, block_macs
 
-    def add_layout(self, name: str, *, input_order: torch.Tensor | None = None, output_order: torch.Tensor | None = None) -> None:
+    def add_layout(
+        self, name: str, *, input_order: torch.Tensor | None = None, output_order: torch.Tensor | None = None
+    ) -> None:
         """Register a layout: the input is ``x_e3nn[..., input_order]``, the output ``y_e3nn[..., output_order]``.
 
         Both orders must be permutations (``None`` = e3nn's order).
         """
-        for order, irreps, side in ((input_order, self.irreps_in, "input"), (output_order, self.irreps_out, "output")):
+        for order, irreps, side in (
+            (input_order, self.irreps_in, "input"),
+            (output_order, self.irreps_out, "output"),
+        ):
             if order is not None and not torch.equal(torch.sort(order).values, torch.arange(irreps.dim)):
-                raise ValueError(f"layout {name!r}: {side}_order must be a permutation of range({irreps.dim})")
+                raise ValueError(
+                    f"layout {name!r}: {side}_order must be a permutation of range({irreps.dim})"
+                )
         n_in, n_out = self.irreps_in.dim, self.irreps_out.dim
         inv_in = torch.argsort(input_order) if input_order is not None else torch.arange(n_in)
         inv_out = torch.argsort(output_order) if output_order is not None else torch.arange(n_out)
-        self.register_buffer(f"pos_{name}", inv_in[self.dense_rows] * n_out + inv_out[self.dense_cols], persistent=False)
+        self.register_buffer(
+            f"pos_{name}", inv_in[self.dense_rows] * n_out + inv_out[self.dense_cols], persistent=False
+        )
         self.register_buffer(f"bias_pos_{name}", inv_out[self.bias_cols], persistent=False)
         # the per-type path reorders columns explicitly (split + cat of contiguous runs)
         self.reorder[name] = (
@@ -130,7 +141,11 @@ class EquivariantLinear(nn.Module):
         weight = self.linear.weight
         values = (weight * self.weight_scale.to(weight.dtype))[self.dense_src]
         n_in, n_out = self.irreps_in.dim, self.irreps_out.dim
-        w = weight.new_zeros(n_in * n_out).index_copy(0, getattr(self, f"pos_{layout}"), values).view(n_in, n_out)
+        w = (
+            weight.new_zeros(n_in * n_out)
+            .index_copy(0, getattr(self, f"pos_{layout}"), values)
+            .view(n_in, n_out)
+        )
         if not self.linear.bias_numel:
             return w, None
         bias = self.linear.bias * self.bias_scale.to(weight.dtype)
@@ -139,7 +154,9 @@ class EquivariantLinear(nn.Module):
     def forward(self, x: torch.Tensor, layout: str = "e3nn") -> torch.Tensor:
         check_irreps(x, self.irreps_in, "EquivariantLinear input")
         if layout not in self.reorder:
-            raise ValueError(f"EquivariantLinear: unknown layout {layout!r}; registered: {sorted(self.reorder)}")
+            raise ValueError(
+                f"EquivariantLinear: unknown layout {layout!r}; registered: {sorted(self.reorder)}"
+            )
         if self.use_dense(x.numel() // max(x.shape[-1], 1), layout):
             w, b = self.dense_weight(layout)
             return F.linear(x, w.t(), b)  # autocast runs this in its dtype
@@ -164,7 +181,9 @@ class FusedEquivariantLinear(nn.Module):
     in its own e3nn layout. About 2x faster than separate layers for Q, K, V.
     """
 
-    def __init__(self, irreps_in: o3.Irreps, parts: list[o3.Irreps], *, bias: bool = True, mode: str = "auto"):
+    def __init__(
+        self, irreps_in: o3.Irreps, parts: list[o3.Irreps], *, bias: bool = True, mode: str = "auto"
+    ):
         super().__init__()
         self.irreps_in = o3.Irreps(irreps_in)
         self.parts = [o3.Irreps(p) for p in parts]

@@ -22,7 +22,9 @@ class EquivariantLayerNorm(LayoutModule):
     Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``.
     """
 
-    def __init__(self, irreps: o3.Irreps, *, eps: float = 1e-6, affine: bool = True, vector_mode: str = "layer"):
+    def __init__(
+        self, irreps: o3.Irreps, *, eps: float = 1e-6, affine: bool = True, vector_mode: str = "layer"
+    ):
         super().__init__(irreps)
         if vector_mode not in ("layer", "rms", "none"):
             raise ValueError(f"vector_mode: expected 'layer', 'rms' or 'none', got {vector_mode!r}")
@@ -32,7 +34,9 @@ class EquivariantLayerNorm(LayoutModule):
         self.scalar_weight = nn.Parameter(torch.ones(n_s)) if affine and n_s else None
         self.scalar_bias = nn.Parameter(torch.zeros(n_s)) if affine and n_s else None
         self.vector_weight = nn.Parameter(torch.ones(n_c)) if affine and n_c else None
-        self.vector_bias = nn.Parameter(torch.zeros(n_c)) if affine and n_c and vector_mode == "layer" else None
+        self.vector_bias = (
+            nn.Parameter(torch.zeros(n_c)) if affine and n_c and vector_mode == "layer" else None
+        )
         counts = self.layout.group_sum.sum(0).clamp(min=1.0)
         group_mean = self.layout.group_sum / counts  # (n_c, n_groups)
         # (n_c, n_c): per channel, the mean over its type's channels (mean and broadcast in one product)
@@ -41,7 +45,9 @@ class EquivariantLayerNorm(LayoutModule):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         scalars, vectors = self.split(x)
         if self.layout.num_scalar:
-            scalars = F.layer_norm(scalars, (self.layout.num_scalar,), self.scalar_weight, self.scalar_bias, self.eps)
+            scalars = F.layer_norm(
+                scalars, (self.layout.num_scalar,), self.scalar_weight, self.scalar_bias, self.eps
+            )
         if self.layout.num_channels and self.vector_mode == "none":
             if self.vector_weight is not None:
                 vectors = vectors * self.per_entry(self.vector_weight.to(x.dtype))

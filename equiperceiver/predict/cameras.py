@@ -42,8 +42,11 @@ class CameraEntry:
 def _one_of(entry: dict, keys: tuple[str, ...], file: Path, where: str):
     present = [k for k in keys if k in entry]
     if len(present) != 1:
-        raise DataError(file, f"{where}: expected exactly one of {' / '.join(keys)}, got "
-                              f"{', '.join(present) if present else 'none'}")
+        raise DataError(
+            file,
+            f"{where}: expected exactly one of {' / '.join(keys)}, got "
+            f"{', '.join(present) if present else 'none'}",
+        )
     return present[0], entry[present[0]]
 
 
@@ -53,7 +56,9 @@ def read_cameras_json(path: str | Path) -> list[CameraEntry]:
     meta = read_json(file)
     views = meta.get("views") if isinstance(meta, dict) else None
     if not isinstance(views, list) or not views:
-        raise DataError(file, "expected an object with a non-empty list 'views' (see equiperceiver predict --help)")
+        raise DataError(
+            file, "expected an object with a non-empty list 'views' (see equiperceiver predict --help)"
+        )
     out = []
     for n, entry in enumerate(views):
         where = f"views[{n}]"
@@ -72,12 +77,19 @@ def read_cameras_json(path: str | Path) -> list[CameraEntry]:
         pose = check_pose(pose, source=f"{file} {where}", what=pose_key)
         cam_from_world = pose if pose_key == "cam_from_world" else np.linalg.inv(pose)
         image = Path(entry["image"])
-        out.append(CameraEntry(path=image if image.is_absolute() else file.parent / image, intrinsics=k,
-                               cam_from_world=cam_from_world))
+        out.append(
+            CameraEntry(
+                path=image if image.is_absolute() else file.parent / image,
+                intrinsics=k,
+                cam_from_world=cam_from_world,
+            )
+        )
     return out
 
 
-def select_images(entries: list[CameraEntry], images: list[str | Path] | None, cameras_file: Path) -> list[CameraEntry]:
+def select_images(
+    entries: list[CameraEntry], images: list[str | Path] | None, cameras_file: Path
+) -> list[CameraEntry]:
     """The entries of the ``--image`` files (matched by resolved path, else by unique file name), in their
     order; all entries when ``images`` is None."""
     if not images:
@@ -93,11 +105,19 @@ def select_images(entries: list[CameraEntry], images: list[str | Path] | None, c
         if entry is None:
             matches = by_name.get(image.name, [])
             if len(matches) > 1:
-                raise DataError(cameras_file, f"{len(matches)} views are named {image.name}; give --image as the path "
-                                              "cameras.json lists (relative to its folder)")
+                raise DataError(
+                    cameras_file,
+                    f"{len(matches)} views are named {image.name}; give --image as the path "
+                    "cameras.json lists (relative to its folder)",
+                )
             if not matches:
-                raise DataError(cameras_file, f"no view for --image {image} (its 'image' entries: "
-                                              f"{', '.join(e.path.name for e in entries[:6])})")
+                raise DataError(
+                    cameras_file,
+                    f"no view for --image {image} (its 'image' entries: "
+                    f"{', '.join(e.path.name for e in entries[:6])})",
+                )
             entry = matches[0]
-        chosen.append(CameraEntry(path=image, intrinsics=entry.intrinsics, cam_from_world=entry.cam_from_world))
+        chosen.append(
+            CameraEntry(path=image, intrinsics=entry.intrinsics, cam_from_world=entry.cam_from_world)
+        )
     return chosen

@@ -34,8 +34,9 @@ def _as_numpy(value, name: str) -> np.ndarray:
     try:
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a numeric numpy array or torch tensor, "
-                         f"got {type(value).__name__}") from None
+        raise ValueError(
+            f"{name}: expected a numeric numpy array or torch tensor, got {type(value).__name__}"
+        ) from None
 
 
 def _images_chw(images) -> tuple[torch.Tensor, bool, torch.device | None]:
@@ -49,7 +50,11 @@ def _images_chw(images) -> tuple[torch.Tensor, bool, torch.device | None]:
         array = np.asarray(images)
         if array.ndim != 4 or array.shape[-1] != 3:
             raise ValueError(f"images: expected a numpy array (V, H, W, 3), got shape {array.shape}")
-        data, torch_in, device = torch.from_numpy(np.ascontiguousarray(array)).permute(0, 3, 1, 2), False, None
+        data, torch_in, device = (
+            torch.from_numpy(np.ascontiguousarray(array)).permute(0, 3, 1, 2),
+            False,
+            None,
+        )
         layout = "(V, H, W, 3)"
     if data.dtype == torch.uint8:
         data = data.float() / 255.0
@@ -59,15 +64,19 @@ def _images_chw(images) -> tuple[torch.Tensor, bool, torch.device | None]:
             raise ValueError("images: expected finite values, got inf or nan")
         lo, hi = float(data.min()), float(data.max())
         if lo < -RANGE_SLACK or hi > 1.0 + RANGE_SLACK:
-            raise ValueError(f"images: float images must lie in [0, 1], got values in [{lo:.4g}, {hi:.4g}] "
-                             "(pass uint8 for 0-255 images)")
+            raise ValueError(
+                f"images: float images must lie in [0, 1], got values in [{lo:.4g}, {hi:.4g}] "
+                "(pass uint8 for 0-255 images)"
+            )
         data = data.clamp(0.0, 1.0)
     else:
         raise ValueError(f"images: expected uint8 or float {layout}, got dtype {data.dtype}")
     if data.shape[0] < 2:
         raise ValueError(f"images: expected two or more views, got {data.shape[0]}")
     if min(data.shape[-2:]) < 2:
-        raise ValueError(f"images: expected images of at least 2x2 pixels, got {data.shape[-1]}x{data.shape[-2]} (WxH)")
+        raise ValueError(
+            f"images: expected images of at least 2x2 pixels, got {data.shape[-1]}x{data.shape[-2]} (WxH)"
+        )
     return data.contiguous(), torch_in, device
 
 
@@ -80,12 +89,17 @@ def views_from_arrays(images, K, world_from_cam) -> ArrayInputs:
         raise ValueError(f"K: expected (V, 3, 3) = ({v}, 3, 3) for {v} images, got shape {k.shape}")
     pose = _as_numpy(world_from_cam, "world_from_cam")
     if pose.shape != (v, 4, 4):
-        raise ValueError(f"world_from_cam: expected (V, 4, 4) = ({v}, 4, 4) for {v} images, got shape {pose.shape}")
+        raise ValueError(
+            f"world_from_cam: expected (V, 4, 4) = ({v}, 4, 4) for {v} images, got shape {pose.shape}"
+        )
     k = np.stack([check_intrinsics_matrix(k[i], source=f"K[{i}]") for i in range(v)])
     pose = np.stack([check_pose(pose[i], source=f"world_from_cam[{i}]", what="pose") for i in range(v)])
     cam_from_world = np.linalg.inv(pose)
-    views = Views(images=chw, intrinsics=torch.from_numpy(k).float(),
-                  cam_from_world=torch.from_numpy(cam_from_world).float())
+    views = Views(
+        images=chw,
+        intrinsics=torch.from_numpy(k).float(),
+        cam_from_world=torch.from_numpy(cam_from_world).float(),
+    )
     return ArrayInputs(views=views, torch_out=torch_out, device=device)
 
 
@@ -98,7 +112,9 @@ def check_pairs(pairs, num_views: int) -> list[tuple[int, int]]:
         except (TypeError, ValueError):
             raise ValueError(f"pairs[{n}]: expected two view indices, got {pair!r}") from None
         if not (0 <= i < num_views and 0 <= j < num_views) or i == j:
-            raise ValueError(f"pairs[{n}]: expected two different view indices in 0..{num_views - 1}, got {(i, j)}")
+            raise ValueError(
+                f"pairs[{n}]: expected two different view indices in 0..{num_views - 1}, got {(i, j)}"
+            )
         out.add((min(i, j), max(i, j)))
     covered = {i for p in out for i in p}
     missing = [i for i in range(num_views) if i not in covered]

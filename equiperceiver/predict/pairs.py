@@ -32,12 +32,15 @@ def partners_by_pose(cam_from_world: np.ndarray, *, num: int) -> Partners:
     found = select_partners(centres, axes, [np.zeros(0, np.int64)] * v, np.zeros((0, 3)), num=num)
     for i, row in enumerate(found.partners):
         if not row:
-            raise ValueError(f"world_from_cam[{i}]: every other camera has the same centre (no baseline for stereo)")
+            raise ValueError(
+                f"world_from_cam[{i}]: every other camera has the same centre (no baseline for stereo)"
+            )
     return found
 
 
-def partners_by_covisibility(cam_from_world: np.ndarray, points: np.ndarray, observations: list, *,
-                             num: int) -> Partners:
+def partners_by_covisibility(
+    cam_from_world: np.ndarray, points: np.ndarray, observations: list, *, num: int
+) -> Partners:
     """Partners as ``reconstruct`` picks them: shared sparse points weighted by triangulation angle, then pose."""
     centres, axes = centres_and_axes(np.asarray(cam_from_world, dtype=np.float64))
     return select_partners(centres, axes, [o[0] for o in observations], points, num=num)
@@ -57,11 +60,16 @@ def read_pairs_file(path: str | Path, names: list[str]) -> list[tuple[int, int]]
         if not words:
             continue
         if len(words) != 2:
-            raise DataError(path, f"line {number}: expected two image names 'name_a name_b', got {len(words)} words")
+            raise DataError(
+                path, f"line {number}: expected two image names 'name_a name_b', got {len(words)} words"
+            )
         unknown = [w for w in words if w not in index]
         if unknown:
-            raise DataError(path, f"line {number}: unknown image {unknown[0]!r} (known: {', '.join(names[:6])}"
-                                  f"{', ...' if len(names) > 6 else ''})")
+            raise DataError(
+                path,
+                f"line {number}: unknown image {unknown[0]!r} (known: {', '.join(names[:6])}"
+                f"{', ...' if len(names) > 6 else ''})",
+            )
         i, j = index[words[0]], index[words[1]]
         if i == j:
             raise DataError(path, f"line {number}: a pair needs two different images, got {words[0]!r} twice")
@@ -69,8 +77,11 @@ def read_pairs_file(path: str | Path, names: list[str]) -> list[tuple[int, int]]
     covered = {i for p in pairs for i in p}
     missing = [n for i, n in enumerate(names) if i not in covered]
     if missing:
-        raise DataError(path, f"images in no pair: {', '.join(missing[:6])}{', ...' if len(missing) > 6 else ''} "
-                              "(every image needs a partner)")
+        raise DataError(
+            path,
+            f"images in no pair: {', '.join(missing[:6])}{', ...' if len(missing) > 6 else ''} "
+            "(every image needs a partner)",
+        )
     return sorted(pairs)
 
 

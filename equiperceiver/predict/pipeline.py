@@ -38,8 +38,9 @@ class Scene:
     source: dict
 
 
-def load_colmap_scene(path: str | Path, images: str | Path | None, *, out_dir: Path, max_image_side: int | None,
-                      progress: bool) -> Scene:
+def load_colmap_scene(
+    path: str | Path, images: str | Path | None, *, out_dir: Path, max_image_side: int | None, progress: bool
+) -> Scene:
     """A COLMAP model (or project, or a folder of photos after SfM into ``out_dir/colmap``) with its images."""
     from equiperceiver.data.colmap import SfmOptions, load_colmap, read_colmap_model
     from equiperceiver.reconstruct.inputs import resolve_inputs
@@ -50,18 +51,35 @@ def load_colmap_scene(path: str | Path, images: str | Path | None, *, out_dir: P
         scene = load_colmap(found.model_dir, found.image_dir, max_image_side=max_image_side)
     views = scene.views
     if views.num_views < 2:
-        raise DataError(found.model_dir, f"depth prediction needs at least 2 registered images, the model has "
-                                         f"{views.num_views}")
-    poses = {im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images}
+        raise DataError(
+            found.model_dir,
+            f"depth prediction needs at least 2 registered images, the model has {views.num_views}",
+        )
+    poses = {
+        im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images
+    }
     cam_from_world = np.stack([poses[n] for n in views.names])
-    return Scene(views=views, intrinsics=views.intrinsics.double().numpy(), cam_from_world=cam_from_world,
-                 points=scene.points_xyz, observations=scene.observations,
-                 source={"kind": "colmap", "model": str(found.model_dir), "images": str(found.image_dir),
-                         "sfm_run": found.sfm is not None, "camera_models": sorted(set(scene.camera_models)),
-                         "skipped": [s.name for s in scene.skipped], "warnings": [str(w.message) for w in caught]})
+    return Scene(
+        views=views,
+        intrinsics=views.intrinsics.double().numpy(),
+        cam_from_world=cam_from_world,
+        points=scene.points_xyz,
+        observations=scene.observations,
+        source={
+            "kind": "colmap",
+            "model": str(found.model_dir),
+            "images": str(found.image_dir),
+            "sfm_run": found.sfm is not None,
+            "camera_models": sorted(set(scene.camera_models)),
+            "skipped": [s.name for s in scene.skipped],
+            "warnings": [str(w.message) for w in caught],
+        },
+    )
 
 
-def load_file_scene(cameras: str | Path, images: list[str | Path] | None, *, max_image_side: int | None) -> Scene:
+def load_file_scene(
+    cameras: str | Path, images: list[str | Path] | None, *, max_image_side: int | None
+) -> Scene:
     """The ``images`` (default: every view of ``cameras``) with their cameras from ``cameras.json``."""
     from equiperceiver.data.transforms import fit_size, resize_rgb, scale_intrinsics
     from equiperceiver.predict.cameras import read_cameras_json, select_images
@@ -73,7 +91,9 @@ def load_file_scene(cameras: str | Path, images: list[str | Path] | None, *, max
     names = [e.path.name for e in entries]
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
-        raise DataError(cameras, f"two images share the file name {repeated[0]} (output files are named by it)")
+        raise DataError(
+            cameras, f"two images share the file name {repeated[0]} (output files are named by it)"
+        )
     rgb, intrinsics = [], []
     for e in entries:
         image = read_rgb(e.path)
@@ -84,15 +104,26 @@ def load_file_scene(cameras: str | Path, images: list[str | Path] | None, *, max
         intrinsics.append(k)
     sizes = {im.shape[:2] for im in rgb}
     if len(sizes) > 1:
-        raise DataError(cameras, f"images of different sizes {sorted(sizes)} (as loaded): predict takes images of one "
-                                 "size; resize them first")
+        raise DataError(
+            cameras,
+            f"images of different sizes {sorted(sizes)} (as loaded): predict takes images of one "
+            "size; resize them first",
+        )
     cam_from_world = np.stack([e.cam_from_world for e in entries])
-    views = Views(images=torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2).float() / 255.0,
-                  intrinsics=torch.from_numpy(np.stack(intrinsics)).float(),
-                  cam_from_world=torch.from_numpy(cam_from_world).float(), names=names)
-    return Scene(views=views, intrinsics=np.stack(intrinsics), cam_from_world=cam_from_world, points=None,
-                 observations=None,
-                 source={"kind": "files", "cameras": str(cameras), "images": [str(e.path) for e in entries]})
+    views = Views(
+        images=torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2).float() / 255.0,
+        intrinsics=torch.from_numpy(np.stack(intrinsics)).float(),
+        cam_from_world=torch.from_numpy(cam_from_world).float(),
+        names=names,
+    )
+    return Scene(
+        views=views,
+        intrinsics=np.stack(intrinsics),
+        cam_from_world=cam_from_world,
+        points=None,
+        observations=None,
+        source={"kind": "files", "cameras": str(cameras), "images": [str(e.path) for e in entries]},
+    )
 
 
 def choose_pairs(scene: Scene, pairs: str | Path, *, partners: int) -> tuple[list[tuple[int, int]], str]:
@@ -114,7 +145,9 @@ def choose_pairs(scene: Scene, pairs: str | Path, *, partners: int) -> tuple[lis
         raise DataError(scene.source.get("cameras"), str(exc)) from None
 
 
-def choose_scale(scene: Scene, *, metric: bool, metres_per_unit: float | None, scene_depth: float | None) -> dict:
+def choose_scale(
+    scene: Scene, *, metric: bool, metres_per_unit: float | None, scene_depth: float | None
+) -> dict:
     """``metres_per_unit`` the model sees the poses times, ``units`` of the written depth, ``method``."""
     from equiperceiver.reconstruct.normalise import (
         DEFAULT_SCENE_DEPTH,
@@ -123,23 +156,49 @@ def choose_scale(scene: Scene, *, metric: bool, metres_per_unit: float | None, s
 
     if scene.points is None:  # cameras.json: metric unless told
         if metres_per_unit is None:
-            return {"metres_per_unit": 1.0, "units": "metres", "method": "metric (cameras.json poses in metres)"}
-        return {"metres_per_unit": float(metres_per_unit), "units": "pose units",
-                "method": f"given (--scale {metres_per_unit:g} m per unit)"}
+            return {
+                "metres_per_unit": 1.0,
+                "units": "metres",
+                "method": "metric (cameras.json poses in metres)",
+            }
+        return {
+            "metres_per_unit": float(metres_per_unit),
+            "units": "pose units",
+            "method": f"given (--scale {metres_per_unit:g} m per unit)",
+        }
     try:
-        norm = scene_normalisation(scene.cam_from_world, scene.points, scene.observations, metric=metric,
-                                   metres_per_unit=metres_per_unit,
-                                   scene_depth=DEFAULT_SCENE_DEPTH if scene_depth is None else scene_depth)
+        norm = scene_normalisation(
+            scene.cam_from_world,
+            scene.points,
+            scene.observations,
+            metric=metric,
+            metres_per_unit=metres_per_unit,
+            scene_depth=DEFAULT_SCENE_DEPTH if scene_depth is None else scene_depth,
+        )
     except ValueError as exc:
         raise DataError(scene.source["model"], str(exc)) from None
     units = "metres" if norm.method == "metric" else "COLMAP model units"
-    return {"metres_per_unit": norm.metres_per_unit, "units": units, "method": norm.describe(),
-            "normalisation": norm.to_json()}
+    return {
+        "metres_per_unit": norm.metres_per_unit,
+        "units": units,
+        "method": norm.describe(),
+        "normalisation": norm.to_json(),
+    }
 
 
-def predict_scene(scene: Scene, predictor, out_dir: str | Path, *, pairs: str | Path = "auto", partners: int = 2,
-                  metric: bool = False, metres_per_unit: float | None = None, scene_depth: float | None = None,
-                  batch_size: int = 4, progress: bool = True) -> dict:
+def predict_scene(
+    scene: Scene,
+    predictor,
+    out_dir: str | Path,
+    *,
+    pairs: str | Path = "auto",
+    partners: int = 2,
+    metric: bool = False,
+    metres_per_unit: float | None = None,
+    scene_depth: float | None = None,
+    batch_size: int = 4,
+    progress: bool = True,
+) -> dict:
     """Predict every view of ``scene`` with ``predictor`` and write the files into ``out_dir``; returns the report."""
     from tqdm import tqdm
 
@@ -153,25 +212,44 @@ def predict_scene(scene: Scene, predictor, out_dir: str | Path, *, pairs: str | 
     pair_list, pair_method = choose_pairs(scene, pairs, partners=partners)
     scale = choose_scale(scene, metric=metric, metres_per_unit=metres_per_unit, scene_depth=scene_depth)
     with tqdm(total=len(pair_list), desc="predict pairs", unit="pair", disable=not progress) as bar:
-        depth, confidence = predictor.predict_views(views, pair_list, metres_per_unit=scale["metres_per_unit"],
-                                                    batch_size=batch_size, progress=bar)
+        depth, confidence = predictor.predict_views(
+            views, pair_list, metres_per_unit=scale["metres_per_unit"], batch_size=batch_size, progress=bar
+        )
     t_predict = time.perf_counter() - t0
     rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
     with tqdm(total=len(names), desc="write views", unit="view", disable=not progress) as bar:
-        records = write_views(out_dir, names, rgb, depth, confidence, scene.intrinsics,
-                              scene.cam_from_world, partners=partners_of(pair_list, len(names)), scale=scale,
-                              progress=bar)
+        records = write_views(
+            out_dir,
+            names,
+            rgb,
+            depth,
+            confidence,
+            scene.intrinsics,
+            scene.cam_from_world,
+            partners=partners_of(pair_list, len(names)),
+            scale=scale,
+            progress=bar,
+        )
     total = time.perf_counter() - t0
     report = {
         "version": REPORT_VERSION,
         "inputs": {**scene.source, "image_size": list(views.image_size), "num_views": len(names)},
-        "model": {"checkpoint": str(predictor.path), "task": predictor.spec.name, "kind": predictor.model_kind,
-                  "resolution": list(predictor.size), "device": str(predictor.device),
-                  "confidence": confidence is not None},
+        "model": {
+            "checkpoint": str(predictor.path),
+            "task": predictor.spec.name,
+            "kind": predictor.model_kind,
+            "resolution": list(predictor.size),
+            "device": str(predictor.device),
+            "confidence": confidence is not None,
+        },
         "pairs": {"method": pair_method, "pairs": [[names[i], names[j]] for i, j in pair_list]},
         "scale": scale,
         "views": records,
-        "timings": {"predict": round(t_predict, 4), "total": round(total, 4), "per_view": round(total / len(names), 4)},
+        "timings": {
+            "predict": round(t_predict, 4),
+            "total": round(total, 4),
+            "per_view": round(total / len(names), 4),
+        },
     }
     write_json_atomic(out_dir / "report.json", report)
     return report

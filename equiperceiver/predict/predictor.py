@@ -75,20 +75,34 @@ class DepthPredictor:
         self.path, self.saved, self.spec, self.task = trained.path, trained.saved, trained.spec, trained.task
         data = (trained.saved["run"].get("task") or {}).get("data") or {}
         if "height" not in data or "width" not in data:
-            raise CheckpointError(f"{self.path / CONFIG_FILE}: the checkpoint's config has no "
-                                  "run.task.data.height/width (training resolution)")
+            raise CheckpointError(
+                f"{self.path / CONFIG_FILE}: the checkpoint's config has no "
+                "run.task.data.height/width (training resolution)"
+            )
         self.size = (int(data["height"]), int(data["width"]))
         self.device = torch.device(device)
         self.model = trained.model.to(self.device).eval()
         self.model_kind = trained.saved["model"].get("kind", "?")
 
     def __repr__(self) -> str:
-        return (f"DepthPredictor({self.path}, task={self.spec.name}, model={self.model_kind}, "
-                f"size={self.size[0]}x{self.size[1]}, device={self.device})")
+        return (
+            f"DepthPredictor({self.path}, task={self.spec.name}, model={self.model_kind}, "
+            f"size={self.size[0]}x{self.size[1]}, device={self.device})"
+        )
 
     # --- public ----------------------------------------------------------------------------------
-    def predict_depth(self, images, K, world_from_cam, *, pairs=None, partners: int = DEFAULT_PARTNERS,
-                      metres_per_unit: float = 1.0, batch_size: int = 4, progress=None) -> DepthPrediction:
+    def predict_depth(
+        self,
+        images,
+        K,
+        world_from_cam,
+        *,
+        pairs=None,
+        partners: int = DEFAULT_PARTNERS,
+        metres_per_unit: float = 1.0,
+        batch_size: int = 4,
+        progress=None,
+    ) -> DepthPrediction:
         """Per-view depth (and confidence) of two or more posed images of any size.
 
         Args:
@@ -111,15 +125,23 @@ class DepthPredictor:
             pairs = partners_by_pose(views.cam_from_world.double().numpy(), num=partners).pairs()
         else:
             pairs = check_pairs(pairs, views.num_views)
-        depth, confidence = self.predict_views(views, pairs, metres_per_unit=metres_per_unit, batch_size=batch_size,
-                                               progress=progress)
+        depth, confidence = self.predict_views(
+            views, pairs, metres_per_unit=metres_per_unit, batch_size=batch_size, progress=progress
+        )
         if inputs.torch_out:
             depth = torch.from_numpy(depth).to(inputs.device)
             confidence = None if confidence is None else torch.from_numpy(confidence).to(inputs.device)
         return DepthPrediction(depth=depth, confidence=confidence, pairs=pairs)
 
-    def predict_views(self, views: Views, pairs: list[tuple[int, int]], *, metres_per_unit: float = 1.0,
-                      batch_size: int = 4, progress=None) -> tuple[np.ndarray, np.ndarray | None]:
+    def predict_views(
+        self,
+        views: Views,
+        pairs: list[tuple[int, int]],
+        *,
+        metres_per_unit: float = 1.0,
+        batch_size: int = 4,
+        progress=None,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs`` (views'
         units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a confidence output)."""
         if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
@@ -128,8 +150,9 @@ class DepthPredictor:
             raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
         if not pairs:
             raise ValueError("pairs: expected at least one pair of views")
-        predictions = self.predict_pairs(views, pairs, batch_size=batch_size, metres_per_unit=metres_per_unit,
-                                         progress=progress)
+        predictions = self.predict_pairs(
+            views, pairs, batch_size=batch_size, metres_per_unit=metres_per_unit, progress=progress
+        )
         return depth_from_pairs(views.num_views, pairs, predictions)
 
     # --- pairs -----------------------------------------------------------------------------------
@@ -138,19 +161,34 @@ class DepthPredictor:
         from equiperceiver.data.transforms import resize_views
         from equiperceiver.reconstruct.normalise import scale_translations
 
-        pair = Views(images=views.images[[i, j]], intrinsics=views.intrinsics[[i, j]],
-                     cam_from_world=views.cam_from_world[[i, j]])
+        pair = Views(
+            images=views.images[[i, j]],
+            intrinsics=views.intrinsics[[i, j]],
+            cam_from_world=views.cam_from_world[[i, j]],
+        )
         pair = resize_views(pair, self.size)
         poses = pair.cam_from_world
         if metres_per_unit != 1.0:
             poses = scale_translations(poses.double(), metres_per_unit).to(poses.dtype)
         th, tw = self.size
-        return Views(images=pair.images, intrinsics=pair.intrinsics, cam_from_world=poses,
-                     depth=torch.zeros(2, th, tw), mask=torch.zeros(2, th, tw, dtype=torch.bool))
+        return Views(
+            images=pair.images,
+            intrinsics=pair.intrinsics,
+            cam_from_world=poses,
+            depth=torch.zeros(2, th, tw),
+            mask=torch.zeros(2, th, tw, dtype=torch.bool),
+        )
 
     @torch.no_grad()
-    def predict_pairs(self, views: Views, pairs: list[tuple[int, int]], *, batch_size: int = 4,
-                      metres_per_unit: float = 1.0, progress=None) -> list[PairPrediction]:
+    def predict_pairs(
+        self,
+        views: Views,
+        pairs: list[tuple[int, int]],
+        *,
+        batch_size: int = 4,
+        metres_per_unit: float = 1.0,
+        progress=None,
+    ) -> list[PairPrediction]:
         """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views' size.
 
         The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views' units.
@@ -158,30 +196,41 @@ class DepthPredictor:
         h, w = views.image_size
         out = []
         for start in range(0, len(pairs), batch_size):
-            chunk = pairs[start:start + batch_size]
-            samples = [{"views": self._pair_views(views, i, j, metres_per_unit), "index": start + k}
-                       for k, (i, j) in enumerate(chunk)]
+            chunk = pairs[start : start + batch_size]
+            samples = [
+                {"views": self._pair_views(views, i, j, metres_per_unit), "index": start + k}
+                for k, (i, j) in enumerate(chunk)
+            ]
             batch = self.task.collate(samples)
             batch["views"] = batch["views"].to(self.device)
             prediction = self.task.predict(self.model, batch)
             if "depth" not in prediction:
-                raise ValueError(f"task {self.spec.name} of {self.path} predicts no 'depth' (keys: "
-                                 f"{sorted(prediction)}): depth prediction needs a depth task such as stereo_depth")
-            depth = prediction["depth"].float().cpu() / metres_per_unit  # (B, 2, h', w') z-depth, views' units
+                raise ValueError(
+                    f"task {self.spec.name} of {self.path} predicts no 'depth' (keys: "
+                    f"{sorted(prediction)}): depth prediction needs a depth task such as stereo_depth"
+                )
+            depth = (
+                prediction["depth"].float().cpu() / metres_per_unit
+            )  # (B, 2, h', w') z-depth, views' units
             depth = F.interpolate(depth, size=(h, w), mode="bilinear", align_corners=False).numpy()
             confidence = prediction.get("confidence")
             if confidence is not None:
-                confidence = F.interpolate(confidence.float().cpu(), size=(h, w), mode="bilinear", align_corners=False)
+                confidence = F.interpolate(
+                    confidence.float().cpu(), size=(h, w), mode="bilinear", align_corners=False
+                )
                 confidence = confidence.clamp(0.0, 1.0).numpy()
-            out.extend(PairPrediction(depth=d, confidence=None if confidence is None else confidence[k])
-                       for k, d in enumerate(depth))
+            out.extend(
+                PairPrediction(depth=d, confidence=None if confidence is None else confidence[k])
+                for k, d in enumerate(depth)
+            )
             if progress is not None:
                 progress.update(len(chunk))
         return out
 
 
-def depth_from_pairs(num_views: int, pairs: list[tuple[int, int]],
-                     predictions: list[PairPrediction]) -> tuple[np.ndarray, np.ndarray | None]:
+def depth_from_pairs(
+    num_views: int, pairs: list[tuple[int, int]], predictions: list[PairPrediction]
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Per view over its pairs: the per-pixel median depth ``(V, H, W)`` (0 if none) and the per-pixel mean
     confidence ``(V, H, W)`` (0 if none; None when the predictions carry no confidence)."""
     per_view: list[list[np.ndarray]] = [[] for _ in range(num_views)]

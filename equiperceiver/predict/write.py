@@ -1,11 +1,11 @@
 """The ``predict`` command's files, per view, unfused and unfiltered; every file written atomically::
 
-    depth/<stem>.npy              float32 z-depth (H, W) in the poses' units (see <stem>.json), 0 = none
-    depth/<stem>.png              the same as 16-bit PNG in millimetres (of the metric scale the model saw)
-    depth/<stem>.color.png        colour-mapped depth (turbo, one scale for all views) with a colour bar
-    depth/<stem>.confidence.png   model confidence 0-1 with a colour bar (models with a confidence output)
-    depth/<stem>.json             units, scale, PNG units, camera (K, cam_from_world), partners, file names
-    points/<stem>.ply             the view's depth lifted to world points with the image's colours (Open3D)
+depth/<stem>.npy              float32 z-depth (H, W) in the poses' units (see <stem>.json), 0 = none
+depth/<stem>.png              the same as 16-bit PNG in millimetres (of the metric scale the model saw)
+depth/<stem>.color.png        colour-mapped depth (turbo, one scale for all views) with a colour bar
+depth/<stem>.confidence.png   model confidence 0-1 with a colour bar (models with a confidence output)
+depth/<stem>.json             units, scale, PNG units, camera (K, cam_from_world), partners, file names
+points/<stem>.ply             the view's depth lifted to world points with the image's colours (Open3D)
 """
 
 from __future__ import annotations
@@ -26,9 +26,19 @@ from equiperceiver.reconstruct.outputs import (
 MILLIMETRES = 1000.0
 
 
-def write_views(out_dir: Path, names: list[str], rgb: np.ndarray, depth: np.ndarray, confidence: np.ndarray | None,
-                intrinsics: np.ndarray, cam_from_world: np.ndarray, *, partners: list[list[int]], scale: dict,
-                progress=None) -> list[dict]:
+def write_views(
+    out_dir: Path,
+    names: list[str],
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    confidence: np.ndarray | None,
+    intrinsics: np.ndarray,
+    cam_from_world: np.ndarray,
+    *,
+    partners: list[list[int]],
+    scale: dict,
+    progress=None,
+) -> list[dict]:
     """Write every view's files (module docstring); returns per view its ``<stem>.json`` content.
 
     Args:
@@ -50,14 +60,23 @@ def write_views(out_dir: Path, names: list[str], rgb: np.ndarray, depth: np.ndar
     for i, name in enumerate(names):
         stem = view_file_stem(name)
         write_npy_atomic(out_dir / "depth" / f"{stem}.npy", depth[i].astype(np.float32))
-        points, colours, _ = lift_views(rgb[i:i + 1], depth[i:i + 1], valid[i:i + 1], intrinsics[i:i + 1],
-                                        cam_from_world[i:i + 1])
+        points, colours, _ = lift_views(
+            rgb[i : i + 1],
+            depth[i : i + 1],
+            valid[i : i + 1],
+            intrinsics[i : i + 1],
+            cam_from_world[i : i + 1],
+        )
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
         cloud.colors = o3d.utility.Vector3dVector(np.clip(colours, 0.0, 1.0))
         write_point_cloud_ply(out_dir / "points" / f"{stem}.ply", cloud)
-        files = {"npy": f"depth/{stem}.npy", "png": f"depth/{stem}.png", "color": f"depth/{stem}.color.png",
-                 "confidence": f"depth/{stem}.confidence.png" if confidence is not None else None,
-                 "points": f"points/{stem}.ply"}
+        files = {
+            "npy": f"depth/{stem}.npy",
+            "png": f"depth/{stem}.png",
+            "color": f"depth/{stem}.color.png",
+            "confidence": f"depth/{stem}.confidence.png" if confidence is not None else None,
+            "points": f"points/{stem}.ply",
+        }
         record = {
             "image": name,
             "size": [int(depth.shape[1]), int(depth.shape[2])],
@@ -68,7 +87,8 @@ def write_views(out_dir: Path, names: list[str], rgb: np.ndarray, depth: np.ndar
             "png_units_per_npy_unit": png_units,
             "png": "16-bit millimetres of the metric scale the model saw (npy x png_units_per_npy_unit), 0 = none",
             "valid_fraction": float(valid[i].mean()),
-            "depth_range": [float(depth[i][valid[i]].min()), float(depth[i][valid[i]].max())] if valid[i].any()
+            "depth_range": [float(depth[i][valid[i]].min()), float(depth[i][valid[i]].max())]
+            if valid[i].any()
             else None,
             "points": len(points),
             "partners": [names[j] for j in partners[i]],

@@ -26,7 +26,9 @@ def depth_at(depth: np.ndarray, xy: np.ndarray) -> np.ndarray:
     if inside.any():
         i = np.flatnonzero(inside)
         a, b, ax, ay = x0[i], y0[i], x[i] - x0[i], y[i] - y0[i]
-        taps = np.stack([depth[b, a], depth[b, a + 1], depth[b + 1, a], depth[b + 1, a + 1]]).astype(np.float64)
+        taps = np.stack([depth[b, a], depth[b, a + 1], depth[b + 1, a], depth[b + 1, a + 1]]).astype(
+            np.float64
+        )
         value = (1 - ay) * ((1 - ax) * taps[0] + ax * taps[1]) + ay * ((1 - ax) * taps[2] + ax * taps[3])
         out[i] = np.where((taps > 0).all(axis=0), value, 0.0)
     # nearest pixel where bilinear had no 4 valid taps
@@ -50,25 +52,41 @@ def view_agreement(depth: np.ndarray, cam_from_world: np.ndarray, points: np.nda
     ok = np.isfinite(z) & (z > 0) & np.isfinite(pred) & (pred > 0)
     z, pred = z[ok], pred[ok]
     if len(z) < MIN_POINTS:
-        return {"points": len(z), "abs_rel": None, "abs_rel_median_scaled": None, "spearman": None,
-                "trustworthy": None}
+        return {
+            "points": len(z),
+            "abs_rel": None,
+            "abs_rel_median_scaled": None,
+            "spearman": None,
+            "trustworthy": None,
+        }
     scaled = pred * (np.median(z) / np.median(pred))
     rho = float(spearmanr(pred, z)[0]) if np.ptp(pred) > 0 and np.ptp(z) > 0 else float("nan")
     rho = 0.0 if not np.isfinite(rho) else rho
-    return {"points": len(z), "abs_rel": float(np.mean(np.abs(pred - z) / z)),
-            "abs_rel_median_scaled": float(np.mean(np.abs(scaled - z) / z)), "spearman": rho,
-            "trustworthy": bool(rho >= MIN_SPEARMAN)}
+    return {
+        "points": len(z),
+        "abs_rel": float(np.mean(np.abs(pred - z) / z)),
+        "abs_rel_median_scaled": float(np.mean(np.abs(scaled - z) / z)),
+        "spearman": rho,
+        "trustworthy": bool(rho >= MIN_SPEARMAN),
+    }
 
 
-def sparse_agreement(depths: np.ndarray, cam_from_world: np.ndarray, points: np.ndarray,
-                     observations: list[tuple[np.ndarray, np.ndarray]], names: list[str]) -> dict[str, dict]:
+def sparse_agreement(
+    depths: np.ndarray,
+    cam_from_world: np.ndarray,
+    points: np.ndarray,
+    observations: list[tuple[np.ndarray, np.ndarray]],
+    names: list[str],
+) -> dict[str, dict]:
     """Per view name, :func:`view_agreement` of ``depths (V, H, W)`` with the sparse points.
 
     ``cam_from_world (V, 4, 4)``; ``points (N, 3)``; ``observations[i] = (point_index (M,), xy (M, 2))`` in
     the depth maps' pixels.
     """
-    return {name: view_agreement(depths[i], cam_from_world[i], points[index], xy)
-            for i, (name, (index, xy)) in enumerate(zip(names, observations))}
+    return {
+        name: view_agreement(depths[i], cam_from_world[i], points[index], xy)
+        for i, (name, (index, xy)) in enumerate(zip(names, observations))
+    }
 
 
 def agreement_warnings(agreement: dict[str, dict]) -> list[str]:
@@ -76,12 +94,16 @@ def agreement_warnings(agreement: dict[str, dict]) -> list[str]:
     lines = []
     for name, a in agreement.items():
         if a["trustworthy"] is None:
-            lines.append(f"warning: {name}: depth not checked against the sparse points "
-                         f"({a['points']} usable points, need {MIN_POINTS})")
+            lines.append(
+                f"warning: {name}: depth not checked against the sparse points "
+                f"({a['points']} usable points, need {MIN_POINTS})"
+            )
         elif not a["trustworthy"]:
-            lines.append(f"warning: {name}: depth not trustworthy: rank correlation with the sparse points "
-                         f"{a['spearman']:.2f} < {MIN_SPEARMAN} ({a['points']} points, "
-                         f"abs_rel {a['abs_rel']:.3f}, median-scaled {a['abs_rel_median_scaled']:.3f})")
+            lines.append(
+                f"warning: {name}: depth not trustworthy: rank correlation with the sparse points "
+                f"{a['spearman']:.2f} < {MIN_SPEARMAN} ({a['points']} points, "
+                f"abs_rel {a['abs_rel']:.3f}, median-scaled {a['abs_rel_median_scaled']:.3f})"
+            )
     return lines
 
 
@@ -89,6 +111,8 @@ def agreement_line(name: str, a: dict) -> str:
     """One line of per-view numbers for the terminal."""
     if a["trustworthy"] is None:
         return f"  {name}: {a['points']} points, not checked"
-    return (f"  {name}: {a['points']} points, abs_rel {a['abs_rel']:.3f}, "
-            f"median-scaled {a['abs_rel_median_scaled']:.3f}, "
-            f"rank correlation {a['spearman']:.3f}" + ("" if a["trustworthy"] else "  (not trustworthy)"))
+    return (
+        f"  {name}: {a['points']} points, abs_rel {a['abs_rel']:.3f}, "
+        f"median-scaled {a['abs_rel_median_scaled']:.3f}, "
+        f"rank correlation {a['spearman']:.3f}" + ("" if a["trustworthy"] else "  (not trustworthy)")
+    )

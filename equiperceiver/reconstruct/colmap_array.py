@@ -34,8 +34,11 @@ def read_colmap_array(path: str | Path) -> np.ndarray:
         raise DataError(path, f"COLMAP dense array of size {width}x{height}x{channels}")
     count = width * height * channels
     if len(data) - start != 4 * count:
-        raise DataError(path, f"COLMAP dense array {width}x{height}x{channels} needs {4 * count} bytes of data, "
-                              f"found {len(data) - start}")
+        raise DataError(
+            path,
+            f"COLMAP dense array {width}x{height}x{channels} needs {4 * count} bytes of data, "
+            f"found {len(data) - start}",
+        )
     values = np.frombuffer(data, dtype="<f4", count=count, offset=start)
     array = values.reshape(channels, height, width).transpose(1, 2, 0).astype(np.float32)
     return array[..., 0] if channels == 1 else array

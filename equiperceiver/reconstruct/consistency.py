@@ -38,8 +38,16 @@ def _bilinear_valid(depth: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarr
     return out
 
 
-def agreeing_neighbours(depths: np.ndarray, intrinsics: np.ndarray, cam_from_world: np.ndarray, reference: int,
-                        neighbours: list[int], *, px_tolerance: float = 1.0, depth_tolerance: float = 0.01) -> np.ndarray:
+def agreeing_neighbours(
+    depths: np.ndarray,
+    intrinsics: np.ndarray,
+    cam_from_world: np.ndarray,
+    reference: int,
+    neighbours: list[int],
+    *,
+    px_tolerance: float = 1.0,
+    depth_tolerance: float = 0.01,
+) -> np.ndarray:
     """``(H, W)`` int: how many of ``neighbours`` agree with each pixel of view ``reference``.
 
     Args:
@@ -76,9 +84,17 @@ def agreeing_neighbours(depths: np.ndarray, intrinsics: np.ndarray, cam_from_wor
     return count.reshape(h, w)
 
 
-def consistency_masks(depths: np.ndarray, intrinsics: np.ndarray, cam_from_world: np.ndarray, partners: list[list[int]], *,
-                      min_consistent: int = 2, px_tolerance: float = 1.0, depth_tolerance: float = 0.01,
-                      progress=None) -> np.ndarray:
+def consistency_masks(
+    depths: np.ndarray,
+    intrinsics: np.ndarray,
+    cam_from_world: np.ndarray,
+    partners: list[list[int]],
+    *,
+    min_consistent: int = 2,
+    px_tolerance: float = 1.0,
+    depth_tolerance: float = 0.01,
+    progress=None,
+) -> np.ndarray:
     """``(V, H, W)`` bool: the pixels kept in every view (valid depth, enough agreeing neighbours)."""
     masks = np.zeros(depths.shape, dtype=bool)
     for r, neighbours in enumerate(partners):
@@ -86,8 +102,15 @@ def consistency_masks(depths: np.ndarray, intrinsics: np.ndarray, cam_from_world
         if need == 0:
             masks[r] = depths[r] > 0
         else:
-            count = agreeing_neighbours(depths, intrinsics, cam_from_world, r, neighbours,
-                                        px_tolerance=px_tolerance, depth_tolerance=depth_tolerance)
+            count = agreeing_neighbours(
+                depths,
+                intrinsics,
+                cam_from_world,
+                r,
+                neighbours,
+                px_tolerance=px_tolerance,
+                depth_tolerance=depth_tolerance,
+            )
             masks[r] = (depths[r] > 0) & (count >= need)
         if progress is not None:
             progress.update()

@@ -28,15 +28,20 @@ DEFAULT_DEPTH_UNITS = 1000.0  # 16-bit PNG in millimetres (ScanNet, the syntheti
 def _fit(depth: np.ndarray, size: tuple[int, int], path: Path) -> np.ndarray:
     h, w = depth.shape
     if abs(h / w - size[0] / size[1]) > 0.01 * size[0] / size[1]:
-        raise DataError(path, f"depth map is {w}x{h} (WxH) but its image is {size[1]}x{size[0]}: the aspect ratios differ")
+        raise DataError(
+            path, f"depth map is {w}x{h} (WxH) but its image is {size[1]}x{size[0]}: the aspect ratios differ"
+        )
     return resize_depth(depth, size)
 
 
 def gt_depth_folder(image_dir: Path, depth_dir: Path | None) -> Path:
     folder = Path(depth_dir) if depth_dir is not None else Path(image_dir).parent / "depth"
     if not folder.is_dir():
-        raise DataError(folder, "ground-truth depth folder not found (--depth-source gt reads depth files named like the "
-                                "images, .npy in metres or 16-bit .png; pass --depth-dir)")
+        raise DataError(
+            folder,
+            "ground-truth depth folder not found (--depth-source gt reads depth files named like the "
+            "images, .npy in metres or 16-bit .png; pass --depth-dir)",
+        )
     return folder
 
 
@@ -52,8 +57,15 @@ def gt_depth_units(image_dir: Path, units_per_metre: float | None) -> float:
     return DEFAULT_DEPTH_UNITS
 
 
-def read_gt_depth(names: list[str], size: tuple[int, int], *, image_dir: Path, depth_dir: Path | None = None,
-                  units_per_metre: float | None = None, scene: ColmapScene | None = None) -> np.ndarray:
+def read_gt_depth(
+    names: list[str],
+    size: tuple[int, int],
+    *,
+    image_dir: Path,
+    depth_dir: Path | None = None,
+    units_per_metre: float | None = None,
+    scene: ColmapScene | None = None,
+) -> np.ndarray:
     """Metric depth ``(V, H, W)`` of images ``names`` from ``depth_dir/<name without suffix>.npy`` (metres) or
     ``.png`` (16 bit).
 
@@ -70,7 +82,9 @@ def read_gt_depth(names: list[str], size: tuple[int, int], *, image_dir: Path, d
         elif png.is_file():
             depth, path = read_depth_png(png, units_per_metre=units), png
         else:
-            raise DataError(png, f"no ground-truth depth for image {name} (looked for {npy.name} and {png.name})")
+            raise DataError(
+                png, f"no ground-truth depth for image {name} (looked for {npy.name} and {png.name})"
+            )
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
         out[i] = scene.fit_depth(i, depth, path) if scene is not None else _fit(depth, size, path)
     return out
@@ -83,16 +97,25 @@ def colmap_depth_folder(model_dir: Path, image_dir: Path, given: Path | None) ->
             raise DataError(given, "COLMAP depth-map folder not found")
         return Path(given)
     model_dir, image_dir = Path(model_dir).resolve(), Path(image_dir).resolve()
-    candidates = [model_dir / "stereo" / "depth_maps", model_dir.parent / "stereo" / "depth_maps",
-                  model_dir.parent.parent / "stereo" / "depth_maps", image_dir.parent / "stereo" / "depth_maps"]
+    candidates = [
+        model_dir / "stereo" / "depth_maps",
+        model_dir.parent / "stereo" / "depth_maps",
+        model_dir.parent.parent / "stereo" / "depth_maps",
+        image_dir.parent / "stereo" / "depth_maps",
+    ]
     for folder in candidates:
         if folder.is_dir():
             return folder
-    raise DataError(model_dir, "no COLMAP dense depth maps found (looked for stereo/depth_maps beside the model and the "
-                               "images; run COLMAP's patch_match_stereo, or pass the folder)")
+    raise DataError(
+        model_dir,
+        "no COLMAP dense depth maps found (looked for stereo/depth_maps beside the model and the "
+        "images; run COLMAP's patch_match_stereo, or pass the folder)",
+    )
 
 
-def read_colmap_depth(names: list[str], size: tuple[int, int], *, folder: Path) -> tuple[np.ndarray, list[str]]:
+def read_colmap_depth(
+    names: list[str], size: tuple[int, int], *, folder: Path
+) -> tuple[np.ndarray, list[str]]:
     """Depth ``(V, H, W)`` in model units from ``<name>.geometric.bin`` (else ``.photometric.bin``); also the kind used per view."""
     out = np.zeros((len(names),) + tuple(size), dtype=np.float32)
     kinds = []

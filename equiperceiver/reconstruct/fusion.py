@@ -13,8 +13,15 @@ import numpy as np
 from equiperceiver.geometry.camera_arrays import backproject, invert_pose, transform_points
 
 
-def lift_views(images: np.ndarray, depths: np.ndarray, masks: np.ndarray, intrinsics: np.ndarray,
-               cam_from_world: np.ndarray, *, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lift_views(
+    images: np.ndarray,
+    depths: np.ndarray,
+    masks: np.ndarray,
+    intrinsics: np.ndarray,
+    cam_from_world: np.ndarray,
+    *,
+    progress=None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World points ``(N, 3)``, colours ``(N, 3)`` in [0, 1] and unit point-to-camera directions ``(N, 3)``.
 
     Args:

@@ -35,8 +35,14 @@ def _has_images(folder: Path) -> bool:
     return any(p.suffix.lower() in IMAGE_SUFFIXES for p in folder.rglob("*") if p.is_file())
 
 
-def resolve_inputs(path: str | Path, images: str | Path | None, *, out_dir: Path, sfm_options: SfmOptions,
-                   progress: bool = True) -> Inputs:
+def resolve_inputs(
+    path: str | Path,
+    images: str | Path | None,
+    *,
+    out_dir: Path,
+    sfm_options: SfmOptions,
+    progress: bool = True,
+) -> Inputs:
     """Find the model and images; run SfM into ``out_dir/colmap`` when ``path`` is a folder of images without a model."""
     path = Path(path)
     if not path.exists():
@@ -48,7 +54,9 @@ def resolve_inputs(path: str | Path, images: str | Path | None, *, out_dir: Path
         if images is not None:
             image_dir = Path(images)
             if not image_dir.is_dir():
-                raise DataError(image_dir, "image folder not found" if not image_dir.exists() else "not a folder")
+                raise DataError(
+                    image_dir, "image folder not found" if not image_dir.exists() else "not a folder"
+                )
         else:
             candidates = [model_dir.parent / "images", model_dir.parent.parent / "images", path / "images"]
             image_dir = next((c for c in candidates if c.is_dir()), None)
@@ -56,10 +64,17 @@ def resolve_inputs(path: str | Path, images: str | Path | None, *, out_dir: Path
                 raise DataError(model_dir, "no image folder given (--images) and none found beside the model")
         return Inputs(model_dir=model_dir, image_dir=image_dir)
     if (path / "sparse").is_dir():
-        raise DataError(path / "sparse", "the COLMAP model is empty: no cameras.bin/.txt in sparse/ or sparse/0")
+        raise DataError(
+            path / "sparse", "the COLMAP model is empty: no cameras.bin/.txt in sparse/ or sparse/0"
+        )
     if not _has_images(path):
-        raise DataError(path, f"neither a COLMAP model (cameras.bin/.txt) nor a folder of images ({', '.join(IMAGE_SUFFIXES)})")
+        raise DataError(
+            path,
+            f"neither a COLMAP model (cameras.bin/.txt) nor a folder of images ({', '.join(IMAGE_SUFFIXES)})",
+        )
     if images is not None and Path(images).resolve() != path.resolve():
-        raise DataError(path, f"is a folder of images without a model; --images {images} would not be used (leave it out)")
+        raise DataError(
+            path, f"is a folder of images without a model; --images {images} would not be used (leave it out)"
+        )
     sfm = run_sfm(path, out_dir / "colmap", options=sfm_options, progress=progress, overwrite=True)
     return Inputs(model_dir=sfm.model_dirs[0], image_dir=path, sfm=sfm)

@@ -22,8 +22,16 @@ def open3d_intrinsics(intrinsics: np.ndarray) -> np.ndarray:
     return k
 
 
-def tsdf_mesh(images: np.ndarray, depths: np.ndarray, intrinsics: np.ndarray, cam_from_world: np.ndarray, *,
-              voxel: float, points: np.ndarray, progress=None):
+def tsdf_mesh(
+    images: np.ndarray,
+    depths: np.ndarray,
+    intrinsics: np.ndarray,
+    cam_from_world: np.ndarray,
+    *,
+    voxel: float,
+    points: np.ndarray,
+    progress=None,
+):
     """``open3d.geometry.TriangleMesh`` (vertex colours) fused from ``depths (V, H, W)`` (0 = skip) and
     ``images (V, H, W, 3)`` in [0, 1]; ``points (N, 3)``, the fused cloud, sizes the block hash map."""
     import open3d as o3d
@@ -31,9 +39,13 @@ def tsdf_mesh(images: np.ndarray, depths: np.ndarray, intrinsics: np.ndarray, ca
     core = o3d.core
     blocks = np.unique(np.floor(points / (voxel * BLOCK_RESOLUTION)).astype(np.int64), axis=0)
     grid = o3d.t.geometry.VoxelBlockGrid(
-        attr_names=("tsdf", "weight", "color"), attr_dtypes=(core.float32, core.float32, core.float32),
-        attr_channels=((1), (1), (3)), voxel_size=float(voxel), block_resolution=BLOCK_RESOLUTION,
-        block_count=int(max(1000, 8 * len(blocks))), device=core.Device("CPU:0"),
+        attr_names=("tsdf", "weight", "color"),
+        attr_dtypes=(core.float32, core.float32, core.float32),
+        attr_channels=((1), (1), (3)),
+        voxel_size=float(voxel),
+        block_resolution=BLOCK_RESOLUTION,
+        block_count=int(max(1000, 8 * len(blocks))),
+        device=core.Device("CPU:0"),
     )
     depth_max = float(depths.max()) * 1.01 + voxel
     for i in range(len(depths)):
@@ -44,14 +56,23 @@ def tsdf_mesh(images: np.ndarray, depths: np.ndarray, intrinsics: np.ndarray, ca
         k = core.Tensor(open3d_intrinsics(intrinsics[i]), core.float64)
         pose = core.Tensor(np.asarray(cam_from_world[i], dtype=np.float64), core.float64)
         try:
-            coords = grid.compute_unique_block_coordinates(depth, k, pose, depth_scale=1.0, depth_max=depth_max,
-                                                           trunc_voxel_multiplier=TRUNCATION_VOXELS)
+            coords = grid.compute_unique_block_coordinates(
+                depth, k, pose, depth_scale=1.0, depth_max=depth_max, trunc_voxel_multiplier=TRUNCATION_VOXELS
+            )
         except RuntimeError as err:  # Open3D aborts when a view's few kept depths touch no voxel block
             if "No block is touched" not in str(err):
                 raise
             continue
-        grid.integrate(coords, depth, colour, k, pose, depth_scale=1.0, depth_max=depth_max,
-                       trunc_voxel_multiplier=TRUNCATION_VOXELS)
+        grid.integrate(
+            coords,
+            depth,
+            colour,
+            k,
+            pose,
+            depth_scale=1.0,
+            depth_max=depth_max,
+            trunc_voxel_multiplier=TRUNCATION_VOXELS,
+        )
         if progress is not None:
             progress.update()
     mesh = grid.extract_triangle_mesh(weight_threshold=1.0).to_legacy()

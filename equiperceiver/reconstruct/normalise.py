@@ -30,22 +30,29 @@ class SceneNormalisation:
     scene_depth: float | None = None
 
     def to_json(self) -> dict:
-        return {"metres_per_unit": self.metres_per_unit, "method": self.method,
-                "median_sparse_depth_units": self.median_sparse_depth, "scene_depth_m": self.scene_depth}
+        return {
+            "metres_per_unit": self.metres_per_unit,
+            "method": self.method,
+            "median_sparse_depth_units": self.median_sparse_depth,
+            "scene_depth_m": self.scene_depth,
+        }
 
     def describe(self) -> str:
         """One line for the terminal."""
         f = self.metres_per_unit
         if self.method == "scene-depth":
-            return (f"scale before inference: poses x {f:.6g} (median sparse depth {self.median_sparse_depth:.4g} "
-                    f"units -> {self.scene_depth:g} m)")
+            return (
+                f"scale before inference: poses x {f:.6g} (median sparse depth {self.median_sparse_depth:.4g} "
+                f"units -> {self.scene_depth:g} m)"
+            )
         if self.method == "given":
             return f"scale before inference: poses x {f:.6g} (--scale)"
         return "scale before inference: none (--metric, poses are metric)"
 
 
-def median_sparse_depth(cam_from_world: np.ndarray, points: np.ndarray,
-                        observations: list[tuple[np.ndarray, np.ndarray]]) -> tuple[float | None, list[float | None]]:
+def median_sparse_depth(
+    cam_from_world: np.ndarray, points: np.ndarray, observations: list[tuple[np.ndarray, np.ndarray]]
+) -> tuple[float | None, list[float | None]]:
     """The median over views of each view's median sparse-point depth (points in front only), and the per-view medians.
 
     ``cam_from_world (V, 4, 4)``, ``points (N, 3)``, ``observations[i] = (point_index (M,), xy (M, 2))``.
@@ -59,9 +66,15 @@ def median_sparse_depth(cam_from_world: np.ndarray, points: np.ndarray,
     return (float(np.median(known)) if known else None), per_view
 
 
-def scene_normalisation(cam_from_world: np.ndarray, points: np.ndarray,
-                        observations: list[tuple[np.ndarray, np.ndarray]], *, metric: bool = False,
-                        metres_per_unit: float | None = None, scene_depth: float = DEFAULT_SCENE_DEPTH) -> SceneNormalisation:
+def scene_normalisation(
+    cam_from_world: np.ndarray,
+    points: np.ndarray,
+    observations: list[tuple[np.ndarray, np.ndarray]],
+    *,
+    metric: bool = False,
+    metres_per_unit: float | None = None,
+    scene_depth: float = DEFAULT_SCENE_DEPTH,
+) -> SceneNormalisation:
     """The factor that puts the model frame into metres (see the module docstring).
 
     Raises ``ValueError`` when ``scene-depth`` is asked for but no view sees a sparse point in front of it.
@@ -72,14 +85,22 @@ def scene_normalisation(cam_from_world: np.ndarray, points: np.ndarray,
     if metres_per_unit is not None:
         if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
             raise ValueError(f"scale: expected positive metres per model unit, got {metres_per_unit}")
-        return SceneNormalisation(metres_per_unit=float(metres_per_unit), method="given", median_sparse_depth=median)
+        return SceneNormalisation(
+            metres_per_unit=float(metres_per_unit), method="given", median_sparse_depth=median
+        )
     if not scene_depth > 0:
         raise ValueError(f"scene_depth: expected a positive depth in metres, got {scene_depth}")
     if median is None or not median > 0:
-        raise ValueError("cannot normalise the scene scale: no view sees a sparse point in front of it; "
-                         "pass --metric (metric poses) or --scale METRES_PER_UNIT")
-    return SceneNormalisation(metres_per_unit=scene_depth / median, method="scene-depth", median_sparse_depth=median,
-                              scene_depth=scene_depth)
+        raise ValueError(
+            "cannot normalise the scene scale: no view sees a sparse point in front of it; "
+            "pass --metric (metric poses) or --scale METRES_PER_UNIT"
+        )
+    return SceneNormalisation(
+        metres_per_unit=scene_depth / median,
+        method="scene-depth",
+        median_sparse_depth=median,
+        scene_depth=scene_depth,
+    )
 
 
 def scale_translations(cam_from_world, factor: float):

@@ -92,9 +92,11 @@ class ReconstructOptions:
         """``(min_consistent, px_tolerance, depth_tolerance)``: the given values, else the depth source's defaults;
         ``model_pixel``: image pixels per pixel of the model's resolution."""
         model = self.depth_source == "model"
-        return (self.min_consistent if self.min_consistent is not None else (1 if model else 2),
-                self.consistency_px if self.consistency_px is not None else (model_pixel if model else 1.0),
-                self.consistency_depth if self.consistency_depth is not None else (0.05 if model else 0.01))
+        return (
+            self.min_consistent if self.min_consistent is not None else (1 if model else 2),
+            self.consistency_px if self.consistency_px is not None else (model_pixel if model else 1.0),
+            self.consistency_depth if self.consistency_depth is not None else (0.05 if model else 0.01),
+        )
 
     def __post_init__(self) -> None:
         if self.depth_source not in ("model", "gt", "colmap"):
@@ -104,8 +106,10 @@ class ReconstructOptions:
         if self.mesh_format not in ("ply", "glb", "obj"):
             raise ValueError(f"mesh_format: expected ply, glb or obj, got {self.mesh_format!r}")
         if self.metric and self.scale is not None:
-            raise ValueError("metric and scale exclude each other (--metric says the poses are metric, --scale gives "
-                             "their metres per unit)")
+            raise ValueError(
+                "metric and scale exclude each other (--metric says the poses are metric, --scale gives "
+                "their metres per unit)"
+            )
         if self.scale is not None and not self.scale > 0:
             raise ValueError(f"scale: expected positive metres per model unit, got {self.scale}")
         if not self.scene_depth > 0:

@@ -36,14 +36,31 @@ def _atomic_open3d(path: Path, write, verify) -> Path:
     return path
 
 
-_PLY_TYPE_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
-                   "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+_PLY_TYPE_BYTES = {
+    "char": 1,
+    "uchar": 1,
+    "int8": 1,
+    "uint8": 1,
+    "short": 2,
+    "ushort": 2,
+    "int16": 2,
+    "uint16": 2,
+    "int": 4,
+    "uint": 4,
+    "int32": 4,
+    "uint32": 4,
+    "float": 4,
+    "float32": 4,
+    "double": 8,
+    "float64": 8,
+}
 
 
 def _ply_check(expected: dict[str, int], list_length: int = 3):
     """A ``verify`` for :func:`_atomic_open3d`: a binary PLY's header names ``expected`` element counts and the
     file is exactly as long as the header says (list properties hold ``list_length`` items, Open3D's triangles).
     Reading back is no check: Open3D returns the header's count of points even from a truncated file."""
+
     def verify(tmp: str) -> str | None:
         size = os.path.getsize(tmp)
         with open(tmp, "rb") as fh:
@@ -60,7 +77,9 @@ def _ply_check(expected: dict[str, int], list_length: int = 3):
                 current = words[1]
                 counts[current] = int(words[2])
             elif words[:2] == ["property", "list"]:
-                total += counts[current] * (_PLY_TYPE_BYTES[words[2]] + list_length * _PLY_TYPE_BYTES[words[3]])
+                total += counts[current] * (
+                    _PLY_TYPE_BYTES[words[2]] + list_length * _PLY_TYPE_BYTES[words[3]]
+                )
             elif words[:1] == ["property"]:
                 total += counts[current] * _PLY_TYPE_BYTES[words[1]]
         for what, n in expected.items():
@@ -69,18 +88,24 @@ def _ply_check(expected: dict[str, int], list_length: int = 3):
         if size != total:
             return f"{size:,} of {total:,} bytes on disk"
         return None
+
     return verify
 
 
 def write_point_cloud_ply(path: str | Path, cloud) -> Path:
     import open3d as o3d
 
-    return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_point_cloud(tmp, cloud, write_ascii=False),
-                          _ply_check({"vertex": len(cloud.points)}))
+    return _atomic_open3d(
+        Path(path),
+        lambda tmp: o3d.io.write_point_cloud(tmp, cloud, write_ascii=False),
+        _ply_check({"vertex": len(cloud.points)}),
+    )
 
 
-EMPTY_MESH_PLY = (b"ply\nformat ascii 1.0\ncomment empty: no surface was extracted\nelement vertex 0\nproperty float x\n"
-                  b"property float y\nproperty float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
+EMPTY_MESH_PLY = (
+    b"ply\nformat ascii 1.0\ncomment empty: no surface was extracted\nelement vertex 0\nproperty float x\n"
+    b"property float y\nproperty float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+)
 
 
 def write_mesh_ply(path: str | Path, mesh) -> Path:
@@ -90,8 +115,11 @@ def write_mesh_ply(path: str | Path, mesh) -> Path:
 
     if len(mesh.vertices) == 0:
         return write_bytes_atomic(path, EMPTY_MESH_PLY)
-    return _atomic_open3d(Path(path), lambda tmp: o3d.io.write_triangle_mesh(tmp, mesh, write_ascii=False),
-                          _ply_check({"vertex": len(mesh.vertices), "face": len(mesh.triangles)}))
+    return _atomic_open3d(
+        Path(path),
+        lambda tmp: o3d.io.write_triangle_mesh(tmp, mesh, write_ascii=False),
+        _ply_check({"vertex": len(mesh.vertices), "face": len(mesh.triangles)}),
+    )
 
 
 MESH_FORMATS = ("ply", "glb", "obj")
@@ -112,7 +140,9 @@ def write_mesh(path: str | Path, mesh, *, file_format: str = "ply") -> Path:
         rgb = (np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0) * 255).round().astype(np.uint8)
         colours = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], axis=1)
     normals = np.asarray(mesh.vertex_normals) if mesh.has_vertex_normals() else None
-    tri = trimesh.Trimesh(vertices=vertices, faces=faces, vertex_colors=colours, vertex_normals=normals, process=False)
+    tri = trimesh.Trimesh(
+        vertices=vertices, faces=faces, vertex_colors=colours, vertex_normals=normals, process=False
+    )
     data = tri.export(file_type=file_format)
     return write_bytes_atomic(path, data if isinstance(data, bytes) else data.encode())
 
@@ -126,8 +156,14 @@ def depth_png_units(depths: np.ndarray, preferred: float) -> float:
     return units
 
 
-def colour_bar(height: int, *, cmap: str = "viridis", width: int = 56, labels=(1.0, 0.5, 0.0),
-               texts: list[str] | None = None) -> np.ndarray:
+def colour_bar(
+    height: int,
+    *,
+    cmap: str = "viridis",
+    width: int = 56,
+    labels=(1.0, 0.5, 0.0),
+    texts: list[str] | None = None,
+) -> np.ndarray:
     """``(height, width, 3)`` uint8: a vertical colour bar, value 1 at the top, 0 at the bottom, with
     ``labels`` (positions in [0, 1]) marked beside it and written as ``texts`` (default: the positions)."""
     from matplotlib import colormaps
@@ -136,7 +172,7 @@ def colour_bar(height: int, *, cmap: str = "viridis", width: int = 56, labels=(1
     bar_w = max(6, width // 4)
     t = np.linspace(1.0, 0.0, height)[:, None].repeat(bar_w, axis=1)
     out = np.full((height, width, 3), 255, dtype=np.uint8)
-    out[:, 2:2 + bar_w] = (colormaps[cmap](t)[..., :3] * 255).round().astype(np.uint8)
+    out[:, 2 : 2 + bar_w] = (colormaps[cmap](t)[..., :3] * 255).round().astype(np.uint8)
     image = Image.fromarray(out)
     draw = ImageDraw.Draw(image)
     for value, text in zip(labels, texts if texts is not None else [f"{v:.1f}" for v in labels]):
@@ -146,7 +182,9 @@ def colour_bar(height: int, *, cmap: str = "viridis", width: int = 56, labels=(1
     return np.asarray(image)
 
 
-def write_confidence_pngs(out_dir: Path, names: list[str], confidence: np.ndarray, valid: np.ndarray) -> list[Path]:
+def write_confidence_pngs(
+    out_dir: Path, names: list[str], confidence: np.ndarray, valid: np.ndarray
+) -> list[Path]:
     """Per view ``depth/<stem>.confidence.png``: confidence ``(V, H, W)`` in [0, 1] colour-mapped (viridis, fixed
     0-1 scale, black where ``valid`` is False) with a colour bar on the right."""
     paths = []
@@ -162,12 +200,15 @@ def view_file_stem(name: str) -> str:
     return Path(name).with_suffix("").as_posix().replace("/", "__")
 
 
-def write_depth_pngs(out_dir: Path, names: list[str], depths: np.ndarray, *, units: float,
-                     bar: bool = False) -> list[Path]:
+def write_depth_pngs(
+    out_dir: Path, names: list[str], depths: np.ndarray, *, units: float, bar: bool = False
+) -> list[Path]:
     """Per view ``depth/<stem>.png`` (16 bit, ``depth * units``, 0 = none) and ``depth/<stem>.color.png`` (turbo,
     one scale for all views: the 2nd-98th percentile of the depths; ``bar``: with a colour bar in depth units)."""
     values = depths[depths > 0]
-    lo, hi = (float(np.percentile(values, 2)), float(np.percentile(values, 98))) if values.size else (0.0, 1.0)
+    lo, hi = (
+        (float(np.percentile(values, 2)), float(np.percentile(values, 98))) if values.size else (0.0, 1.0)
+    )
     paths = []
     for name, depth in zip(names, depths):
         stem = view_file_stem(name)
@@ -176,6 +217,8 @@ def write_depth_pngs(out_dir: Path, names: list[str], depths: np.ndarray, *, uni
         picture = colorize_depth(depth, vmin=lo, vmax=hi)
         if bar:
             texts = [f"{hi:.3g}", f"{(lo + hi) / 2:.3g}", f"{lo:.3g}"]
-            picture = np.concatenate([picture, colour_bar(picture.shape[0], cmap="turbo", texts=texts)], axis=1)
+            picture = np.concatenate(
+                [picture, colour_bar(picture.shape[0], cmap="turbo", texts=texts)], axis=1
+            )
         write_png_atomic(out_dir / "depth" / f"{stem}.color.png", picture)
     return paths

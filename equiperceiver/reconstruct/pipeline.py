@@ -103,8 +103,15 @@ class _Stages:
 STAGES = ["inputs", "load", "select", "depth", "scale", "filter", "fuse", "mesh", "write"]
 
 
-def reconstruct(path: str | Path, *, images: str | Path | None = None, out_dir: str | Path,
-                options: ReconstructOptions, overwrite: bool = False, sfm_options: SfmOptions | None = None) -> ReconstructResult:
+def reconstruct(
+    path: str | Path,
+    *,
+    images: str | Path | None = None,
+    out_dir: str | Path,
+    options: ReconstructOptions,
+    overwrite: bool = False,
+    sfm_options: SfmOptions | None = None,
+) -> ReconstructResult:
     """Reconstruct a COLMAP-posed image set (or a folder of photos, after SfM) into ``out_dir``.
 
     Args:
@@ -121,7 +128,10 @@ def reconstruct(path: str | Path, *, images: str | Path | None = None, out_dir: 
     t_total = time.perf_counter()
     out_dir = Path(out_dir)
     if (out_dir / "report.json").exists() and not overwrite:
-        raise DataError(out_dir, "already holds a reconstruction (report.json); pass overwrite=True (--overwrite) to replace it")
+        raise DataError(
+            out_dir,
+            "already holds a reconstruction (report.json); pass overwrite=True (--overwrite) to replace it",
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     stages = _Stages(STAGES, options.progress)
     try:
@@ -130,11 +140,15 @@ def reconstruct(path: str | Path, *, images: str | Path | None = None, out_dir: 
         stages.close()
 
 
-def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stages: _Stages, t_total: float) -> ReconstructResult:
+def _run(
+    path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stages: _Stages, t_total: float
+) -> ReconstructResult:
     # --- inputs and loading ------------------------------------------------------------------------
     stages.start("inputs")
     if sfm_options is None:
-        sfm_options = SfmOptions(camera_model="SIMPLE_PINHOLE" if opt.depth_source == "gt" else "SIMPLE_RADIAL")
+        sfm_options = SfmOptions(
+            camera_model="SIMPLE_PINHOLE" if opt.depth_source == "gt" else "SIMPLE_RADIAL"
+        )
     found = resolve_inputs(path, images, out_dir=out_dir, sfm_options=sfm_options, progress=opt.progress)
     stages.start("load", str(found.model_dir))
     with warnings.catch_warnings(record=True) as caught:
@@ -144,22 +158,37 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     views = scene.views
     names = list(views.names)
     if views.num_views < 2:
-        raise DataError(found.model_dir, f"reconstruction needs at least 2 registered images, the model has {views.num_views}")
-    poses64 = {im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images}
+        raise DataError(
+            found.model_dir,
+            f"reconstruction needs at least 2 registered images, the model has {views.num_views}",
+        )
+    poses64 = {
+        im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images
+    }
     cam_from_world = np.stack([poses64[n] for n in names])
     intrinsics = views.intrinsics.double().numpy()
     rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
     size = views.image_size
     if opt.depth_source == "colmap" and any(u is not None for u in scene.undistortions):
-        warnings.warn(f"{found.model_dir}: cameras use {sorted(set(scene.camera_models))}; COLMAP dense depth maps "
-                      "belong to the undistorted workspace: load its sparse/ model and images/", stacklevel=3)
+        warnings.warn(
+            f"{found.model_dir}: cameras use {sorted(set(scene.camera_models))}; COLMAP dense depth maps "
+            "belong to the undistorted workspace: load its sparse/ model and images/",
+            stacklevel=3,
+        )
 
     # --- view selection -----------------------------------------------------------------------------
     stages.start("select")
     centres = camera_centres(cam_from_world)
     axes = np.stack([p[2, :3] for p in cam_from_world])  # optical axis = third row of R_cw
-    partners = selection.select_partners(centres, axes, [o[0] for o in scene.observations], scene.points_xyz,
-                                         num=opt.partners, theta0_deg=opt.selection_angle_deg, min_shared=opt.min_shared_points)
+    partners = selection.select_partners(
+        centres,
+        axes,
+        [o[0] for o in scene.observations],
+        scene.points_xyz,
+        num=opt.partners,
+        theta0_deg=opt.selection_angle_deg,
+        min_shared=opt.min_shared_points,
+    )
 
     # --- depth --------------------------------------------------------------------------------------
     stages.start("depth", opt.depth_source)
@@ -167,10 +196,18 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     confidence = None
     normalisation = None
     if opt.depth_source == "gt":
-        depths = depth_files.read_gt_depth(names, size, image_dir=found.image_dir, depth_dir=opt.depth_dir,
-                                           units_per_metre=opt.depth_units_per_metre, scene=scene)
-        depth_info.update(folder=str(depth_files.gt_depth_folder(found.image_dir, opt.depth_dir)),
-                          units_per_metre=depth_files.gt_depth_units(found.image_dir, opt.depth_units_per_metre))
+        depths = depth_files.read_gt_depth(
+            names,
+            size,
+            image_dir=found.image_dir,
+            depth_dir=opt.depth_dir,
+            units_per_metre=opt.depth_units_per_metre,
+            scene=scene,
+        )
+        depth_info.update(
+            folder=str(depth_files.gt_depth_folder(found.image_dir, opt.depth_dir)),
+            units_per_metre=depth_files.gt_depth_units(found.image_dir, opt.depth_units_per_metre),
+        )
     elif opt.depth_source == "colmap":
         folder = depth_files.colmap_depth_folder(found.model_dir, found.image_dir, opt.colmap_depth_dir)
         depths, kinds = depth_files.read_colmap_depth(names, size, folder=folder)
@@ -181,20 +218,40 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
         from equiperceiver.train.runner import choose_device
 
         device = choose_device(opt.device, key="--device")  # errors name the flag
-        predictor = load(opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO, device=str(device),
-                         task=opt.task)
+        predictor = load(
+            opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO,
+            device=str(device),
+            task=opt.task,
+        )
         try:
-            normalisation = scene_normalisation(cam_from_world, scene.points_xyz, scene.observations, metric=opt.metric,
-                                                metres_per_unit=opt.scale, scene_depth=opt.scene_depth)
+            normalisation = scene_normalisation(
+                cam_from_world,
+                scene.points_xyz,
+                scene.observations,
+                metric=opt.metric,
+                metres_per_unit=opt.scale,
+                scene_depth=opt.scene_depth,
+            )
         except ValueError as exc:
             raise DataError(found.model_dir, str(exc)) from None
         pairs = partners.pairs()
         bar = stages.inner(len(pairs), "stereo pairs")
-        depths, confidence = predictor.predict_views(views, pairs, batch_size=opt.batch_size,  # model units
-                                                     metres_per_unit=normalisation.metres_per_unit, progress=bar)
+        depths, confidence = predictor.predict_views(
+            views,
+            pairs,
+            batch_size=opt.batch_size,  # model units
+            metres_per_unit=normalisation.metres_per_unit,
+            progress=bar,
+        )
         bar.close()
-        depth_info.update(checkpoint=str(predictor.path), task=predictor.spec.name, model=predictor.model_kind,
-                          model_resolution=list(predictor.size), pairs=len(pairs), confidence=confidence is not None)
+        depth_info.update(
+            checkpoint=str(predictor.path),
+            task=predictor.spec.name,
+            model=predictor.model_kind,
+            model_resolution=list(predictor.size),
+            pairs=len(pairs),
+            confidence=confidence is not None,
+        )
     valid_fraction = [float((d > 0).mean()) for d in depths]
     if not any(v > 0 for v in valid_fraction):
         raise DataError(found.image_dir, f"the {opt.depth_source} depth maps hold no valid depth")
@@ -202,11 +259,17 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     # --- scale --------------------------------------------------------------------------------------
     stages.start("scale")
     scale, applied = _scale(opt, depths, cam_from_world, scene, normalisation)
-    if opt.depth_source == "model":  # the model's own scale (after the normalisation, before the fine alignment)
-        agree = agreement.sparse_agreement(depths, cam_from_world, scene.points_xyz, scene.observations, names)
+    if (
+        opt.depth_source == "model"
+    ):  # the model's own scale (after the normalisation, before the fine alignment)
+        agree = agreement.sparse_agreement(
+            depths, cam_from_world, scene.points_xyz, scene.observations, names
+        )
     depths = depths * np.float32(applied)
     if opt.depth_source != "model":  # gt needs the sparse scale to be comparable at all
-        agree = agreement.sparse_agreement(depths, cam_from_world, scene.points_xyz, scene.observations, names)
+        agree = agreement.sparse_agreement(
+            depths, cam_from_world, scene.points_xyz, scene.observations, names
+        )
     agreement_warnings = agreement.agreement_warnings(agree)
     for line in agreement_warnings:
         print(line, file=sys.stderr)
@@ -215,34 +278,49 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     stages.start("filter")
     confidence_note = None
     if opt.min_confidence > 0 and confidence is None:
-        confidence_note = (f"min_confidence {opt.min_confidence:g} ignored: the {opt.depth_source} depth has no "
-                           "confidence"
-                           + (" (the checkpoint has no confidence output)" if opt.depth_source == "model" else ""))
+        confidence_note = (
+            f"min_confidence {opt.min_confidence:g} ignored: the {opt.depth_source} depth has no "
+            "confidence"
+            + (" (the checkpoint has no confidence output)" if opt.depth_source == "model" else "")
+        )
         print(f"warning: {confidence_note}", file=sys.stderr)
     confident = confidence_filter(depths, confidence, opt.min_confidence)
     bar = stages.inner(len(names), "consistency")
     model_pixel = depths.shape[-1] / depth_info["model_resolution"][1] if opt.depth_source == "model" else 1.0
     min_consistent, px_tolerance, depth_tolerance = opt.consistency_settings(model_pixel)
-    masks = consistency.consistency_masks(confident, intrinsics, cam_from_world, partners.partners,
-                                          min_consistent=min_consistent, px_tolerance=px_tolerance,
-                                          depth_tolerance=depth_tolerance, progress=bar)
+    masks = consistency.consistency_masks(
+        confident,
+        intrinsics,
+        cam_from_world,
+        partners.partners,
+        min_consistent=min_consistent,
+        px_tolerance=px_tolerance,
+        depth_tolerance=depth_tolerance,
+        progress=bar,
+    )
     bar.close()
     valid = depths > 0
     kept = [float(m.sum() / max(v.sum(), 1)) for m, v in zip(masks, valid)]
     kept_total = float(masks.sum() / max(valid.sum(), 1))
-    stage_kept, stage_kept_per_view = kept_fractions({"depth": valid, "confidence": confident > 0,
-                                                      "consistency": masks})
+    stage_kept, stage_kept_per_view = kept_fractions(
+        {"depth": valid, "confidence": confident > 0, "consistency": masks}
+    )
     if not masks.any():
-        raise DataError(found.model_dir, "no pixel passed the confidence and multi-view consistency checks: the "
-                                         "depth maps disagree (wrong scale? try --min-consistent 0 and "
-                                         "--min-confidence 0 to see the unfiltered depth)")
+        raise DataError(
+            found.model_dir,
+            "no pixel passed the confidence and multi-view consistency checks: the "
+            "depth maps disagree (wrong scale? try --min-consistent 0 and "
+            "--min-confidence 0 to see the unfiltered depth)",
+        )
     filtered = np.where(masks, depths, 0.0).astype(np.float32)
 
     # --- fusion -------------------------------------------------------------------------------------
     stages.start("fuse")
     voxel = opt.voxel if opt.voxel is not None else float(np.median(filtered[masks])) / AUTO_VOXEL_DIVISOR
     bar = stages.inner(len(names), "lift")
-    points, colours, to_camera = fusion.lift_views(rgb, filtered, masks, intrinsics, cam_from_world, progress=bar)
+    points, colours, to_camera = fusion.lift_views(
+        rgb, filtered, masks, intrinsics, cam_from_world, progress=bar
+    )
     bar.close()
     cloud = fusion.fuse_point_cloud(points, colours, to_camera, voxel=voxel)
 
@@ -251,7 +329,15 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     mesh = None
     if opt.mesh == "tsdf":
         bar = stages.inner(len(names), "tsdf")
-        mesh = meshing.tsdf_mesh(rgb, filtered, intrinsics, cam_from_world, voxel=voxel, points=np.asarray(cloud.points), progress=bar)
+        mesh = meshing.tsdf_mesh(
+            rgb,
+            filtered,
+            intrinsics,
+            cam_from_world,
+            voxel=voxel,
+            points=np.asarray(cloud.points),
+            progress=bar,
+        )
         bar.close()
     elif opt.mesh == "poisson":
         mesh = meshing.poisson_mesh(cloud, depth=opt.poisson_depth, trim=opt.poisson_trim)
@@ -259,57 +345,104 @@ def _run(path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stag
     # --- outputs ------------------------------------------------------------------------------------
     stages.start("write")
     points_path = outputs.write_point_cloud_ply(out_dir / "points.ply", cloud)
-    mesh_path = (outputs.write_mesh(out_dir / f"mesh.{opt.mesh_format}", mesh, file_format=opt.mesh_format)
-                 if mesh is not None else None)
+    mesh_path = (
+        outputs.write_mesh(out_dir / f"mesh.{opt.mesh_format}", mesh, file_format=opt.mesh_format)
+        if mesh is not None
+        else None
+    )
     metric_source = opt.depth_source != "colmap"
     png_units = outputs.depth_png_units(filtered, 1000.0 / scale.scale if metric_source else 1000.0)
     depth_pngs = outputs.write_depth_pngs(out_dir, names, filtered, units=png_units)
-    confidence_pngs = outputs.write_confidence_pngs(out_dir, names, confidence, valid) if confidence is not None else []
-    preview_path = _write_preview(out_dir / "preview.png", cloud, mesh, intrinsics, cam_from_world, size, voxel, opt.preview_width)
+    confidence_pngs = (
+        outputs.write_confidence_pngs(out_dir, names, confidence, valid) if confidence is not None else []
+    )
+    preview_path = _write_preview(
+        out_dir / "preview.png", cloud, mesh, intrinsics, cam_from_world, size, voxel, opt.preview_width
+    )
     mesh_stats = _mesh_stats(mesh)
     stages.close()
     total = time.perf_counter() - t_total
     report = {
         "version": REPORT_VERSION,
-        "inputs": {"model": str(found.model_dir), "images": str(found.image_dir), "sfm_run": found.sfm is not None,
-                   "image_size": [int(size[0]), int(size[1])], "skipped": [s.name for s in scene.skipped],
-                   "warnings": skipped_warning},
+        "inputs": {
+            "model": str(found.model_dir),
+            "images": str(found.image_dir),
+            "sfm_run": found.sfm is not None,
+            "image_size": [int(size[0]), int(size[1])],
+            "skipped": [s.name for s in scene.skipped],
+            "warnings": skipped_warning,
+        },
         "options": _options_json(opt),
         "views_used": names,
         "num_views": len(names),
-        "partners": {n: {"views": [names[j] for j in p], "method": m, "score": s, "shared_points": c}
-                     for n, p, m, s, c in zip(names, partners.partners, partners.method, partners.score, partners.shared)},
+        "partners": {
+            n: {"views": [names[j] for j in p], "method": m, "score": s, "shared_points": c}
+            for n, p, m, s, c in zip(
+                names, partners.partners, partners.method, partners.score, partners.shared
+            )
+        },
         "depth": {**depth_info, "valid_fraction": dict(zip(names, valid_fraction))},
-        "scale": {**scale.to_json(names), "applied": applied,
-                  "normalisation": normalisation.to_json() if normalisation else None},
-        "sparse_agreement": {"views": agree, "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
-                             "min_spearman": agreement.MIN_SPEARMAN, "warnings": agreement_warnings,
-                             "depth": "model depth after the normalisation, before the fine alignment"
-                                      if opt.depth_source == "model" else "depth after the scale"},
-        "filter": {"kept_fraction": kept_total, "kept_fraction_per_view": dict(zip(names, kept)),
-                   "kept_fraction_of_pixels": stage_kept,
-                   "kept_fraction_of_pixels_per_view": {k: dict(zip(names, v)) for k, v in stage_kept_per_view.items()},
-                   "min_confidence": opt.min_confidence, "confidence_note": confidence_note,
-                   "min_consistent": min_consistent, "px_tolerance": px_tolerance,
-                   "depth_tolerance": depth_tolerance},
+        "scale": {
+            **scale.to_json(names),
+            "applied": applied,
+            "normalisation": normalisation.to_json() if normalisation else None,
+        },
+        "sparse_agreement": {
+            "views": agree,
+            "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
+            "min_spearman": agreement.MIN_SPEARMAN,
+            "warnings": agreement_warnings,
+            "depth": "model depth after the normalisation, before the fine alignment"
+            if opt.depth_source == "model"
+            else "depth after the scale",
+        },
+        "filter": {
+            "kept_fraction": kept_total,
+            "kept_fraction_per_view": dict(zip(names, kept)),
+            "kept_fraction_of_pixels": stage_kept,
+            "kept_fraction_of_pixels_per_view": {
+                k: dict(zip(names, v)) for k, v in stage_kept_per_view.items()
+            },
+            "min_confidence": opt.min_confidence,
+            "confidence_note": confidence_note,
+            "min_consistent": min_consistent,
+            "px_tolerance": px_tolerance,
+            "depth_tolerance": depth_tolerance,
+        },
         "voxel": voxel,
         "points": {"lifted": len(points), "fused": len(cloud.points)},
         "mesh": {"method": opt.mesh, **mesh_stats},
         "depth_png_units": png_units,
-        "outputs": {"points": points_path.name, "mesh": mesh_path.name if mesh_path else None, "preview": preview_path.name,
-                    "depth": [str(p.relative_to(out_dir)) for p in depth_pngs],
-                    "confidence": [str(p.relative_to(out_dir)) for p in confidence_pngs]},
-        "timings": {**{k: round(v, 4) for k, v in stages.timings.items()}, "total": round(total, 4),
-                    "per_view": round(total / len(names), 4)},
+        "outputs": {
+            "points": points_path.name,
+            "mesh": mesh_path.name if mesh_path else None,
+            "preview": preview_path.name,
+            "depth": [str(p.relative_to(out_dir)) for p in depth_pngs],
+            "confidence": [str(p.relative_to(out_dir)) for p in confidence_pngs],
+        },
+        "timings": {
+            **{k: round(v, 4) for k, v in stages.timings.items()},
+            "total": round(total, 4),
+            "per_view": round(total / len(names), 4),
+        },
     }
     report_path = write_json_atomic(out_dir / "report.json", report)
-    return ReconstructResult(out_dir=out_dir, points=points_path, mesh=mesh_path, preview=preview_path,
-                             report_path=report_path, depth_pngs=depth_pngs, report=report, depth=filtered,
-                             confidence=confidence)
+    return ReconstructResult(
+        out_dir=out_dir,
+        points=points_path,
+        mesh=mesh_path,
+        preview=preview_path,
+        report_path=report_path,
+        depth_pngs=depth_pngs,
+        report=report,
+        depth=filtered,
+        confidence=confidence,
+    )
 
 
-def _scale(opt: ReconstructOptions, depths, cam_from_world, scene,
-           normalisation: SceneNormalisation | None) -> tuple[ScaleEstimate, float]:
+def _scale(
+    opt: ReconstructOptions, depths, cam_from_world, scene, normalisation: SceneNormalisation | None
+) -> tuple[ScaleEstimate, float]:
     """The scale report (``scale``: model units per unit of the source's metric depth) and the factor applied to
     ``depths``. Model depth arrives in model units already (mapped back by the normalisation): with the
     ``scene-depth`` normalisation the sparse points align it (fine alignment), else only a check is reported.
@@ -318,8 +451,12 @@ def _scale(opt: ReconstructOptions, depths, cam_from_world, scene,
         check = estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
     except ValueError:
         check = None
-    fixed = (opt.depth_source == "colmap" or opt.metric or opt.scale is not None
-             or (normalisation is not None and normalisation.method != "scene-depth"))
+    fixed = (
+        opt.depth_source == "colmap"
+        or opt.metric
+        or opt.scale is not None
+        or (normalisation is not None and normalisation.method != "scene-depth")
+    )
     if not fixed:
         if check is None:  # raises the clear error
             estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
@@ -327,10 +464,14 @@ def _scale(opt: ReconstructOptions, depths, cam_from_world, scene,
             return check, check.scale
         # report in model units per metre of predicted depth: fine alignment c over the normalisation s
         f = normalisation.metres_per_unit
-        return ScaleEstimate(scale=check.scale / f, per_view=[None if v is None else v / f for v in check.per_view],
-                             counts=check.counts, log_mad=check.log_mad,
-                             method=f"scene-depth normalisation (poses x {f:.6g}), then sparse-point fine alignment "
-                                    f"x {check.scale:.6g}"), check.scale
+        return ScaleEstimate(
+            scale=check.scale / f,
+            per_view=[None if v is None else v / f for v in check.per_view],
+            counts=check.counts,
+            log_mad=check.log_mad,
+            method=f"scene-depth normalisation (poses x {f:.6g}), then sparse-point fine alignment "
+            f"x {check.scale:.6g}",
+        ), check.scale
     if opt.depth_source == "colmap":
         method, overall, applied = "none (COLMAP depth is in model units)", 1.0, 1.0
     elif opt.metric:
@@ -342,10 +483,15 @@ def _scale(opt: ReconstructOptions, depths, cam_from_world, scene,
     per_unit = 1.0 / normalisation.metres_per_unit if normalisation is not None else 1.0
     if check is not None:
         method += f"; sparse points measure {check.scale * per_unit:.6g}"
-    return ScaleEstimate(scale=overall, per_view=[None if v is None else v * per_unit for v in check.per_view] if check
-                         else [None] * len(depths),
-                         counts=check.counts if check else [0] * len(depths), log_mad=check.log_mad if check else None,
-                         method=method), applied
+    return ScaleEstimate(
+        scale=overall,
+        per_view=[None if v is None else v * per_unit for v in check.per_view]
+        if check
+        else [None] * len(depths),
+        counts=check.counts if check else [0] * len(depths),
+        log_mad=check.log_mad if check else None,
+        method=method,
+    ), applied
 
 
 def _mesh_stats(mesh) -> dict:
@@ -354,16 +500,28 @@ def _mesh_stats(mesh) -> dict:
     import trimesh
 
     vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
-    watertight = bool(trimesh.Trimesh(vertices, triangles, process=True).is_watertight) if len(triangles) else False
+    watertight = (
+        bool(trimesh.Trimesh(vertices, triangles, process=True).is_watertight) if len(triangles) else False
+    )
     return {"vertices": len(vertices), "triangles": len(triangles), "watertight": watertight}
 
 
-def _write_preview(path: Path, cloud, mesh, intrinsics, cam_from_world, size, voxel: float, width: int) -> Path:
+def _write_preview(
+    path: Path, cloud, mesh, intrinsics, cam_from_world, size, voxel: float, width: int
+) -> Path:
     k, pose, out_size = preview.preview_camera(intrinsics, cam_from_world, size, width=width)
-    panels = [preview.render_points(np.asarray(cloud.points), np.asarray(cloud.colors), k, pose, out_size, voxel=voxel)]
+    panels = [
+        preview.render_points(
+            np.asarray(cloud.points), np.asarray(cloud.colors), k, pose, out_size, voxel=voxel
+        )
+    ]
     if mesh is not None:
         colours = np.asarray(mesh.vertex_colors) if mesh.has_vertex_colors() else None
-        panels.append(preview.render_mesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles), colours, k, pose, out_size))
+        panels.append(
+            preview.render_mesh(
+                np.asarray(mesh.vertices), np.asarray(mesh.triangles), colours, k, pose, out_size
+            )
+        )
     return write_png_atomic(path, preview.side_by_side(panels))
 
 

@@ -10,8 +10,14 @@ import numpy as np
 BACKGROUND = 235
 
 
-def preview_camera(intrinsics: np.ndarray, cam_from_world: np.ndarray, size: tuple[int, int], *, width: int,
-                   widen: float = 1.35) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+def preview_camera(
+    intrinsics: np.ndarray,
+    cam_from_world: np.ndarray,
+    size: tuple[int, int],
+    *,
+    width: int,
+    widen: float = 1.35,
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """The input camera nearest the mean camera centre, resized to ``width`` and with ``widen`` x its field of view.
 
     Args: ``intrinsics (V, 3, 3)``, ``cam_from_world (V, 4, 4)`` of images of ``size = (H, W)``.
@@ -28,8 +34,15 @@ def preview_camera(intrinsics: np.ndarray, cam_from_world: np.ndarray, size: tup
     return k, np.asarray(cam_from_world[best], dtype=np.float64), (out_h, width)
 
 
-def render_points(points: np.ndarray, colours: np.ndarray, intrinsics: np.ndarray, cam_from_world: np.ndarray,
-                  size: tuple[int, int], *, voxel: float) -> np.ndarray:
+def render_points(
+    points: np.ndarray,
+    colours: np.ndarray,
+    intrinsics: np.ndarray,
+    cam_from_world: np.ndarray,
+    size: tuple[int, int],
+    *,
+    voxel: float,
+) -> np.ndarray:
     """``(H, W, 3)`` uint8: each point a square splat about one voxel wide, nearest point wins."""
     h, w = size
     image = np.full((h, w, 3), BACKGROUND, np.uint8)
@@ -62,8 +75,14 @@ def render_points(points: np.ndarray, colours: np.ndarray, intrinsics: np.ndarra
     return image
 
 
-def render_mesh(vertices: np.ndarray, triangles: np.ndarray, vertex_colours: np.ndarray | None,
-                intrinsics: np.ndarray, cam_from_world: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def render_mesh(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    vertex_colours: np.ndarray | None,
+    intrinsics: np.ndarray,
+    cam_from_world: np.ndarray,
+    size: tuple[int, int],
+) -> np.ndarray:
     """``(H, W, 3)`` uint8: ray-cast mesh, vertex colours (grey if none) times ``0.35 + 0.65 |n . ray|``."""
     import open3d as o3d
 
@@ -72,7 +91,9 @@ def render_mesh(vertices: np.ndarray, triangles: np.ndarray, vertex_colours: np.
     if len(triangles) == 0:
         return image
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(triangles, np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(triangles, np.uint32))
+    )
     v, u = np.mgrid[0:h, 0:w]
     pix = np.stack([u.ravel() + 0.5, v.ravel() + 0.5, np.ones(h * w)], axis=1)
     world_from_cam = np.linalg.inv(cam_from_world)
@@ -88,11 +109,17 @@ def render_mesh(vertices: np.ndarray, triangles: np.ndarray, vertex_colours: np.
     if vertex_colours is not None and len(vertex_colours):
         bary = hit["primitive_uvs"].numpy()[ok].astype(np.float64)  # P = (1-a-b) V0 + a V1 + b V2
         a, b = bary[:, :1], bary[:, 1:2]
-        colour = (1 - a - b) * vertex_colours[tri[:, 0]] + a * vertex_colours[tri[:, 1]] + b * vertex_colours[tri[:, 2]]
+        colour = (
+            (1 - a - b) * vertex_colours[tri[:, 0]]
+            + a * vertex_colours[tri[:, 1]]
+            + b * vertex_colours[tri[:, 2]]
+        )
     else:
         colour = np.full((len(tri), 3), 0.8)
     normals = hit["primitive_normals"].numpy()[ok].astype(np.float64)
-    shade = 0.35 + 0.65 * np.abs((normals * dirs[ok]).sum(1) / np.maximum(np.linalg.norm(normals, axis=1), 1e-12))
+    shade = 0.35 + 0.65 * np.abs(
+        (normals * dirs[ok]).sum(1) / np.maximum(np.linalg.norm(normals, axis=1), 1e-12)
+    )
     out = image.reshape(-1, 3)
     out[np.flatnonzero(ok)] = (np.clip(colour * shade[:, None], 0, 1) * 255).round().astype(np.uint8)
     return image

@@ -27,12 +27,18 @@ class ScaleEstimate:
     method: str
 
     def to_json(self, names: list[str]) -> dict:
-        return {"scale": self.scale, "method": self.method, "log_mad": self.log_mad,
-                "per_view": {n: s for n, s in zip(names, self.per_view)},
-                "ratios_per_view": {n: c for n, c in zip(names, self.counts)}}
+        return {
+            "scale": self.scale,
+            "method": self.method,
+            "log_mad": self.log_mad,
+            "per_view": {n: s for n, s in zip(names, self.per_view)},
+            "ratios_per_view": {n: c for n, c in zip(names, self.counts)},
+        }
 
 
-def depth_ratios(depth: np.ndarray, cam_from_world: np.ndarray, points: np.ndarray, xy: np.ndarray) -> np.ndarray:
+def depth_ratios(
+    depth: np.ndarray, cam_from_world: np.ndarray, points: np.ndarray, xy: np.ndarray
+) -> np.ndarray:
     """``z_model / depth`` at the observations ``xy (M, 2)`` of ``points (M, 3)`` in one view; invalid ones dropped."""
     h, w = depth.shape
     z = points @ cam_from_world[2, :3] + cam_from_world[2, 3]
@@ -45,8 +51,12 @@ def depth_ratios(depth: np.ndarray, cam_from_world: np.ndarray, points: np.ndarr
     return z[ok] / d[ok]
 
 
-def estimate_scale(depths: np.ndarray, cam_from_world: np.ndarray, points: np.ndarray,
-                   observations: list[tuple[np.ndarray, np.ndarray]]) -> ScaleEstimate:
+def estimate_scale(
+    depths: np.ndarray,
+    cam_from_world: np.ndarray,
+    points: np.ndarray,
+    observations: list[tuple[np.ndarray, np.ndarray]],
+) -> ScaleEstimate:
     """Scale of ``depths (V, H, W)`` into the model of ``cam_from_world (V, 4, 4)`` and ``points (N, 3)``.
 
     ``observations[i] = (point_index (M,), xy (M, 2))`` in the depth maps' pixels. Raises ``ValueError``
@@ -64,9 +74,13 @@ def estimate_scale(depths: np.ndarray, cam_from_world: np.ndarray, points: np.nd
             per_view.append(None)
     known = [s for s in per_view if s is not None]
     if not known:
-        raise ValueError(f"cannot estimate the scale: no view has {MIN_RATIOS_PER_VIEW} sparse points with valid depth "
-                         f"(ratios per view: {counts}); pass --metric if the model is metric")
+        raise ValueError(
+            f"cannot estimate the scale: no view has {MIN_RATIOS_PER_VIEW} sparse points with valid depth "
+            f"(ratios per view: {counts}); pass --metric if the model is metric"
+        )
     scale = float(np.median(known))
     all_logs = np.concatenate(logs)
     log_mad = float(np.median(np.abs(all_logs - np.log(scale))))
-    return ScaleEstimate(scale=scale, per_view=per_view, counts=counts, log_mad=log_mad, method="sparse-point depth ratios")
+    return ScaleEstimate(
+        scale=scale, per_view=per_view, counts=counts, log_mad=log_mad, method="sparse-point depth ratios"
+    )

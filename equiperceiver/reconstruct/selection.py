@@ -39,8 +39,16 @@ def angle_weight(theta_deg: np.ndarray, theta0_deg: float) -> np.ndarray:
     return np.exp(-((theta_deg - theta0_deg) ** 2) / (2 * sigma**2))
 
 
-def select_partners(centres: np.ndarray, axes: np.ndarray, observations: list[np.ndarray], points: np.ndarray, *,
-                    num: int, theta0_deg: float = 10.0, min_shared: int = 10) -> Partners:
+def select_partners(
+    centres: np.ndarray,
+    axes: np.ndarray,
+    observations: list[np.ndarray],
+    points: np.ndarray,
+    *,
+    num: int,
+    theta0_deg: float = 10.0,
+    min_shared: int = 10,
+) -> Partners:
     """Partners of every view.
 
     Args:
@@ -75,10 +83,13 @@ def select_partners(centres: np.ndarray, axes: np.ndarray, observations: list[np
         method = ["covisibility"] * len(ranked)
         if len(ranked) < num:
             near = np.degrees(np.arccos(axis_cos[i])) < MAX_AXIS_ANGLE_DEG
-            order = [j for j in np.argsort(distance[i], kind="stable")
-                     if j != i and j not in ranked and distance[i, j] > 0]
+            order = [
+                j
+                for j in np.argsort(distance[i], kind="stable")
+                if j != i and j not in ranked and distance[i, j] > 0
+            ]
             fill = [j for j in order if near[j]] + [j for j in order if not near[j]]
-            extra = fill[:num - len(ranked)]
+            extra = fill[: num - len(ranked)]
             ranked += extra
             method += ["pose"] * len(extra)
         out.partners.append([int(j) for j in ranked])

@@ -39,12 +39,20 @@ def distance_to_mesh(points: np.ndarray, vertices: np.ndarray, triangles: np.nda
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(triangles, np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(triangles, np.uint32))
+    )
     return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy().astype(np.float64)
 
 
-def surface_metrics(points: np.ndarray, gt_vertices: np.ndarray, gt_triangles: np.ndarray, gt_samples: np.ndarray, *,
-                    threshold: float) -> dict:
+def surface_metrics(
+    points: np.ndarray,
+    gt_vertices: np.ndarray,
+    gt_triangles: np.ndarray,
+    gt_samples: np.ndarray,
+    *,
+    threshold: float,
+) -> dict:
     """Accuracy, completeness, Chamfer and F-score (at ``threshold``) of ``points (N, 3)`` against a GT mesh
     and GT surface samples ``(M, 3)``, all in the same (metric) frame."""
     from scipy.spatial import cKDTree
@@ -58,9 +66,14 @@ def surface_metrics(points: np.ndarray, gt_vertices: np.ndarray, gt_triangles: n
     fscore = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
     return {
         "threshold": threshold,
-        "accuracy_mean": float(accuracy.mean()), "accuracy_median": float(np.median(accuracy)),
-        "completeness_mean": float(completeness.mean()), "completeness_median": float(np.median(completeness)),
+        "accuracy_mean": float(accuracy.mean()),
+        "accuracy_median": float(np.median(accuracy)),
+        "completeness_mean": float(completeness.mean()),
+        "completeness_median": float(np.median(completeness)),
         "chamfer": float(0.5 * (accuracy.mean() + completeness.mean())),
-        "precision": precision, "recall": recall, "fscore": fscore,
-        "num_points": len(points), "num_gt_samples": len(gt_samples),
+        "precision": precision,
+        "recall": recall,
+        "fscore": fscore,
+        "num_points": len(points),
+        "num_gt_samples": len(gt_samples),
     }

@@ -25,8 +25,14 @@ from equiperceiver.data.synthetic.scene import make_scene
 from equiperceiver.data.synthetic.scene_folder import write_scene_folder
 from equiperceiver.geometry.depth_maps import unproject_depth
 
-CAPTURE_CAMERAS = CameraSamplingConfig(baseline_range=(0.2, 0.4), rotation_range_deg=(3, 20), min_overlap=0.6,
-                                       extra_baseline_range=(0.2, 0.7), extra_min_overlap=0.6, min_visible_parts=3)
+CAPTURE_CAMERAS = CameraSamplingConfig(
+    baseline_range=(0.2, 0.4),
+    rotation_range_deg=(3, 20),
+    min_overlap=0.6,
+    extra_baseline_range=(0.2, 0.7),
+    extra_min_overlap=0.6,
+    min_visible_parts=3,
+)
 
 
 @dataclass(kw_only=True)
@@ -47,34 +53,69 @@ class SyntheticCapture:
         out = []
         k = torch.from_numpy(np.diag([1 / stride, 1 / stride, 1.0]) @ self.intrinsics)
         for (name, pose), depth in zip(sorted(self.cam_from_world.items()), self.depth):
-            d = torch.from_numpy(depth[stride // 2::stride, stride // 2::stride].astype(np.float64))
+            d = torch.from_numpy(depth[stride // 2 :: stride, stride // 2 :: stride].astype(np.float64))
             out.append(unproject_depth(d, k, torch.from_numpy(pose), d > 0).numpy())
         return np.concatenate(out)
 
 
-def write_synthetic_capture(out_dir: str | Path, *, num_views: int = 12, height: int = 240, width: int = 320,
-                            hfov_deg: float = 60.0, seed: int = 3) -> SyntheticCapture:
+def write_synthetic_capture(
+    out_dir: str | Path,
+    *,
+    num_views: int = 12,
+    height: int = 240,
+    width: int = 320,
+    hfov_deg: float = 60.0,
+    seed: int = 3,
+) -> SyntheticCapture:
     """Render ``num_views`` views of ``make_scene(seed=seed)`` and write them to ``out_dir``."""
     renderer = Renderer(make_scene(seed=seed))
     k = pinhole_intrinsics(height=height, width=width, hfov_deg=hfov_deg)
-    cameras = sample_camera_set(renderer, intrinsics=k, height=height, width=width, num_extra=num_views - 2,
-                                config=CAPTURE_CAMERAS, rng=np.random.default_rng(seed))
-    renderings = [renderer.render(intrinsics=k, cam_from_world=p, height=height, width=width) for p in cameras.cam_from_world]
+    cameras = sample_camera_set(
+        renderer,
+        intrinsics=k,
+        height=height,
+        width=width,
+        num_extra=num_views - 2,
+        config=CAPTURE_CAMERAS,
+        rng=np.random.default_rng(seed),
+    )
+    renderings = [
+        renderer.render(intrinsics=k, cam_from_world=p, height=height, width=width)
+        for p in cameras.cam_from_world
+    ]
     views = views_from_renderings(renderings, cameras)
     out_dir = Path(out_dir)
     mesh_ply = renderer.scene.coloured_mesh().export(file_type="ply")
-    write_scene_folder(out_dir, views=views, sets=[list(range(num_views))], roles=["extra"] * num_views,
-                       mesh_ply=mesh_ply, intrinsics=cameras.intrinsics, cam_from_world=cameras.cam_from_world)
+    write_scene_folder(
+        out_dir,
+        views=views,
+        sets=[list(range(num_views))],
+        roles=["extra"] * num_views,
+        mesh_ply=mesh_ply,
+        intrinsics=cameras.intrinsics,
+        cam_from_world=cameras.cam_from_world,
+    )
     names = [f"{i:04d}.png" for i in range(num_views)]
     mesh = renderer.scene.mesh
-    return SyntheticCapture(scene_dir=out_dir, image_dir=out_dir / "images",
-                            cam_from_world=dict(zip(names, cameras.cam_from_world)), intrinsics=k,
-                            depth=np.stack([r.depth for r in renderings]),
-                            vertices=np.asarray(mesh.vertices), triangles=np.asarray(mesh.faces))
+    return SyntheticCapture(
+        scene_dir=out_dir,
+        image_dir=out_dir / "images",
+        cam_from_world=dict(zip(names, cameras.cam_from_world)),
+        intrinsics=k,
+        depth=np.stack([r.depth for r in renderings]),
+        vertices=np.asarray(mesh.vertices),
+        triangles=np.asarray(mesh.faces),
+    )
 
 
-def write_capture_colmap_model(capture: SyntheticCapture, model_dir: str | Path, *, units_per_metre: float = 1.0,
-                               points_per_view: int = 150, seed: int = 0) -> Path:
+def write_capture_colmap_model(
+    capture: SyntheticCapture,
+    model_dir: str | Path,
+    *,
+    units_per_metre: float = 1.0,
+    points_per_view: int = 150,
+    seed: int = 0,
+) -> Path:
     """A COLMAP text model of ``capture`` with its GT cameras, the world scaled by ``units_per_metre``.
 
     Sparse points: per view ``points_per_view`` random pixel centres with GT depth, lifted to 3D; each is
@@ -123,7 +164,11 @@ def write_capture_colmap_model(capture: SyntheticCapture, model_dir: str | Path,
     (model_dir / "cameras.txt").write_text(f"1 PINHOLE {w} {h} {params}\n")
     (model_dir / "images.txt").write_text("".join(lines))
     scaled = points * units_per_metre
-    (model_dir / "points3D.txt").write_text("".join(
-        f"{i + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} 128 128 128 0.1 {' '.join(tr)}\n"
-        for i, (p, tr) in enumerate(zip(scaled, tracks)) if tr))
+    (model_dir / "points3D.txt").write_text(
+        "".join(
+            f"{i + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} 128 128 128 0.1 {' '.join(tr)}\n"
+            for i, (p, tr) in enumerate(zip(scaled, tracks))
+            if tr
+        )
+    )
     return model_dir

@@ -14,4 +14,12 @@ from equiperceiver.tasks.registry import (
     load_task,
 )
 
-__all__ = ["Task", "TaskLoadError", "TaskSpec", "check_task_class", "discover_tasks", "load_registered_task", "load_task"]
+__all__ = [
+    "Task",
+    "TaskLoadError",
+    "TaskSpec",
+    "check_task_class",
+    "discover_tasks",
+    "load_registered_task",
+    "load_task",
+]

@@ -23,8 +23,15 @@ from equiperceiver.model.contract import ModelContract
 #: the methods every task writes (abstract in :class:`Task`)
 REQUIRED_METHODS = ("build_dataset", "head_factory", "training_loss", "predict", "metrics")
 #: the methods the run loop also calls, with defaults in :class:`Task`
-DEFAULT_METHODS = ("collate", "train_statistics", "reference_metrics", "export", "aggregate_metrics",
-                   "apply_world_change", "model_contract")
+DEFAULT_METHODS = (
+    "collate",
+    "train_statistics",
+    "reference_metrics",
+    "export",
+    "aggregate_metrics",
+    "apply_world_change",
+    "model_contract",
+)
 
 
 class Task(ABC):
@@ -59,11 +66,15 @@ class Task(ABC):
         """The head on the decoder features ``(B, Q, width)``."""
 
     @abstractmethod
-    def training_loss(self, model: nn.Module, batch: dict, *, step: int) -> tuple[torch.Tensor, dict[str, float]]:
+    def training_loss(
+        self, model: nn.Module, batch: dict, *, step: int
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         """Build the step's queries and targets (augmentations included), run the model, return the loss."""
 
     @abstractmethod
-    def predict(self, model: nn.Module, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    def predict(
+        self, model: nn.Module, batch: dict, *, new_from_old: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
         """Evaluation forward pass. With ``new_from_old (4, 4)`` every input and query camera is first
         moved to that world frame; returned predictions are in the task's own output convention."""
 
@@ -74,7 +85,9 @@ class Task(ABC):
     # --- defaults -------------------------------------------------------------------------------
     def model_contract(self) -> ModelContract:
         """What the model is built for: ``inputs``, ``queries``, ``head_factory`` and ``point_normals``."""
-        return ModelContract(inputs=self.inputs, queries=self.queries, head=self.head_factory, point_normals=self.point_normals)
+        return ModelContract(
+            inputs=self.inputs, queries=self.queries, head=self.head_factory, point_normals=self.point_normals
+        )
 
     def collate(self, samples: list) -> dict:
         """Stack samples; :class:`Views` values become batched views (``collate_views``)."""
@@ -102,7 +115,9 @@ class Task(ABC):
         """The prediction as it must read after the world frame changes by ``g (4, 4)``: needed (and
         checked at discovery) when ``equivariant_outputs`` is not empty."""
         if self.equivariant_outputs:
-            raise NotImplementedError(f"{type(self).__name__}: equivariant_outputs {self.equivariant_outputs} need apply_world_change")
+            raise NotImplementedError(
+                f"{type(self).__name__}: equivariant_outputs {self.equivariant_outputs} need apply_world_change"
+            )
         return prediction
 
 

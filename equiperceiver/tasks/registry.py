@@ -40,7 +40,9 @@ def _check_spec(obj, plugin: str) -> TaskSpec:
         try:
             obj = obj()
         except Exception as err:  # noqa: BLE001 - report any plugin failure with its cause
-            raise TaskLoadError(plugin, f"calling its task factory failed: {type(err).__name__}: {err}") from err
+            raise TaskLoadError(
+                plugin, f"calling its task factory failed: {type(err).__name__}: {err}"
+            ) from err
     if not isinstance(obj, TaskSpec):
         raise TaskLoadError(plugin, f"expected a TaskSpec, got {type(obj).__name__}")
     for name in ("name", "description"):
@@ -69,16 +71,21 @@ def check_task_class(cls: type, plugin: str) -> None:
     """Raise :class:`TaskLoadError` naming ``plugin``, the class and every missing member."""
     missing = missing_members(cls)
     if missing:
-        raise TaskLoadError(plugin, f"task class {cls.__name__} does not implement {', '.join(missing)} "
-                                    "(see equiperceiver.tasks.Task)")
+        raise TaskLoadError(
+            plugin,
+            f"task class {cls.__name__} does not implement {', '.join(missing)} "
+            "(see equiperceiver.tasks.Task)",
+        )
     try:
         if inspect.isclass(cls) and hasattr(cls, "inputs") and hasattr(cls, "queries"):
             from equiperceiver.model.contract import INPUT_KINDS, QUERY_KINDS
 
             if cls.inputs not in INPUT_KINDS or cls.queries not in QUERY_KINDS:
-                raise ValueError(f"inputs {cls.inputs!r} / queries {cls.queries!r}: expected a model input "
-                                 f"({', '.join(t.__name__ for t in INPUT_KINDS)}) and a query type "
-                                 f"({', '.join(t.__name__ for t in QUERY_KINDS)})")
+                raise ValueError(
+                    f"inputs {cls.inputs!r} / queries {cls.queries!r}: expected a model input "
+                    f"({', '.join(t.__name__ for t in INPUT_KINDS)}) and a query type "
+                    f"({', '.join(t.__name__ for t in QUERY_KINDS)})"
+                )
     except ValueError as err:
         raise TaskLoadError(plugin, f"task class {cls.__name__}: {err}") from None
 
@@ -115,8 +122,17 @@ def load_task_folder(path: str | Path) -> TaskSpec:
     if not hasattr(module, "TASK"):
         raise TaskLoadError(plugin, "defines no TASK (a TaskSpec)")
     spec_obj = _check_spec(module.TASK, plugin)
-    default = spec_obj.default_config or (folder / "config.yaml" if (folder / "config.yaml").is_file() else None)
-    return TaskSpec(spec_obj.name, spec_obj.description, spec_obj.config_class, spec_obj.build, default, source=str(folder))
+    default = spec_obj.default_config or (
+        folder / "config.yaml" if (folder / "config.yaml").is_file() else None
+    )
+    return TaskSpec(
+        spec_obj.name,
+        spec_obj.description,
+        spec_obj.config_class,
+        spec_obj.build,
+        default,
+        source=str(folder),
+    )
 
 
 def _entry_points():
@@ -130,7 +146,14 @@ def load_entry_point(ep) -> TaskSpec:
     except Exception as err:  # noqa: BLE001
         raise TaskLoadError(plugin, f"import failed: {type(err).__name__}: {err}") from err
     spec = _check_spec(obj, plugin)
-    return TaskSpec(spec.name, spec.description, spec.config_class, spec.build, spec.default_config, source=f"entry point {ep.value}")
+    return TaskSpec(
+        spec.name,
+        spec.description,
+        spec.config_class,
+        spec.build,
+        spec.default_config,
+        source=f"entry point {ep.value}",
+    )
 
 
 def discover_tasks(folders: list[Path] | None = None) -> tuple[dict[str, TaskSpec], list[TaskLoadError]]:
@@ -145,7 +168,11 @@ def discover_tasks(folders: list[Path] | None = None) -> tuple[dict[str, TaskSpe
         if not Path(root).is_dir():
             continue
         for sub in sorted(Path(root).iterdir()):
-            if not sub.is_dir() or sub.name.startswith((".", "_")) or not ((sub / "task.py").is_file() or (sub / "__init__.py").is_file()):
+            if (
+                not sub.is_dir()
+                or sub.name.startswith((".", "_"))
+                or not ((sub / "task.py").is_file() or (sub / "__init__.py").is_file())
+            ):
                 continue
             try:
                 _add(found, load_task_folder(sub))
@@ -161,7 +188,10 @@ def discover_tasks(folders: list[Path] | None = None) -> tuple[dict[str, TaskSpe
 
 def _add(found: dict, spec: TaskSpec) -> None:
     if spec.name in found:
-        warnings.warn(f"task {spec.name!r} from {spec.source} ignored: already registered from {found[spec.name].source}", stacklevel=3)
+        warnings.warn(
+            f"task {spec.name!r} from {spec.source} ignored: already registered from {found[spec.name].source}",
+            stacklevel=3,
+        )
         return
     found[spec.name] = spec
 
@@ -190,8 +220,11 @@ def load_registered_task(name: str) -> TaskSpec:
     never a folder named by a path: what loading a checkpoint uses, so a checkpoint cannot choose code to run."""
     name = str(name)
     if not name or not all(c.isalnum() or c in "_-" for c in name):
-        raise TaskLoadError(name, "not a registered task name (a checkpoint names its task by name only; "
-                                  "pass --task PATH to load a task folder you trust)")
+        raise TaskLoadError(
+            name,
+            "not a registered task name (a checkpoint names its task by name only; "
+            "pass --task PATH to load a task folder you trust)",
+        )
     if BUILTIN_TASKS_DIR.is_dir() and (BUILTIN_TASKS_DIR / name).is_dir():
         return load_task_folder(BUILTIN_TASKS_DIR / name)
     for ep in _entry_points():
@@ -200,6 +233,9 @@ def load_registered_task(name: str) -> TaskSpec:
     known, _ = discover_tasks()
     if name in known:
         return known[name]
-    raise TaskLoadError(name, "no such registered task (known: " + (", ".join(sorted(known)) or "none")
-                        + "); pass --task PATH to load a task folder you trust")
-
+    raise TaskLoadError(
+        name,
+        "no such registered task (known: "
+        + (", ".join(sorted(known)) or "none")
+        + "); pass --task PATH to load a task folder you trust",
+    )

@@ -43,7 +43,9 @@ def _write_manifest(folder: Path) -> None:
     from equiperceiver.data.files import ordinary_permissions
 
     sizes = {f.name: f.stat().st_size for f in sorted(folder.iterdir()) if f.name != MANIFEST_FILE}
-    (folder / MANIFEST_FILE).write_text(json.dumps({"format_version": FORMAT_VERSION, "files": sizes}, indent=1))
+    (folder / MANIFEST_FILE).write_text(
+        json.dumps({"format_version": FORMAT_VERSION, "files": sizes}, indent=1)
+    )
     for f in [*(folder / n for n in sizes), folder / MANIFEST_FILE]:
         ordinary_permissions(f)
         with open(f, "rb") as fh:
@@ -74,7 +76,10 @@ def checkpoint_complete(folder: Path) -> bool | None:
         return None
     try:
         sizes = json.loads(manifest.read_text())["files"]
-        return all((folder / name).is_file() and (folder / name).stat().st_size == size for name, size in sizes.items())
+        return all(
+            (folder / name).is_file() and (folder / name).stat().st_size == size
+            for name, size in sizes.items()
+        )
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return False
 
@@ -91,8 +96,10 @@ def recover_checkpoint(directory: str | Path) -> bool:
         if candidate.is_dir() and ok(checkpoint_complete(candidate)):
             os.replace(candidate, directory)
             _fsync_dir(directory.parent)
-            print(f"recovered {directory} from {candidate.name} (an earlier checkpoint write was interrupted)",
-                  file=sys.stderr)
+            print(
+                f"recovered {directory} from {candidate.name} (an earlier checkpoint write was interrupted)",
+                file=sys.stderr,
+            )
             return True
     return False
 
@@ -101,7 +108,12 @@ def rng_state() -> dict:
     np_state = np.random.get_state()
     return {
         "torch": torch.get_rng_state(),
-        "numpy": {"key": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]), "has_gauss": int(np_state[3]), "cached": float(np_state[4])},
+        "numpy": {
+            "key": torch.from_numpy(np_state[1].astype(np.int64)),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached": float(np_state[4]),
+        },
         "python": [list(random.getstate()[1]), random.getstate()[0], random.getstate()[2]],
     }
 
@@ -109,12 +121,16 @@ def rng_state() -> dict:
 def set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
     n = state["numpy"]
-    np.random.set_state(("MT19937", n["key"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+    np.random.set_state(
+        ("MT19937", n["key"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"])
+    )
     py = state["python"]
     random.setstate((py[1], tuple(py[0]), py[2]))
 
 
-def save_checkpoint(directory: str | Path, *, model: torch.nn.Module, config: dict, trainer_state: dict | None = None) -> Path:
+def save_checkpoint(
+    directory: str | Path, *, model: torch.nn.Module, config: dict, trainer_state: dict | None = None
+) -> Path:
     """Write ``directory`` (a folder) atomically; returns it."""
     directory = Path(directory)
     tmp = directory.with_name(directory.name + ".tmp")
@@ -152,9 +168,13 @@ def find_checkpoint(path: str | Path) -> Path:
         recover_checkpoint(candidate)
         if (candidate / MODEL_FILE).is_file() and (candidate / CONFIG_FILE).is_file():
             if checkpoint_complete(candidate) is False:
-                raise CheckpointError(f"{candidate}: incomplete checkpoint (its files do not match {MANIFEST_FILE})")
+                raise CheckpointError(
+                    f"{candidate}: incomplete checkpoint (its files do not match {MANIFEST_FILE})"
+                )
             return candidate
-    raise FileNotFoundError(f"{path}: no checkpoint here (expected {MODEL_FILE} and {CONFIG_FILE}, or a run folder with checkpoint/)")
+    raise FileNotFoundError(
+        f"{path}: no checkpoint here (expected {MODEL_FILE} and {CONFIG_FILE}, or a run folder with checkpoint/)"
+    )
 
 
 def check_format_version(folder: Path) -> int:
@@ -168,9 +188,15 @@ def check_format_version(folder: Path) -> int:
     except (OSError, ValueError, AttributeError):
         raise CheckpointError(f"{manifest}: not a valid manifest (expected a JSON object)") from None
     if found != FORMAT_VERSION:
-        hint = " (written by a newer equiperceiver: upgrade it)" if isinstance(found, int) and found > FORMAT_VERSION else ""
-        raise CheckpointError(f"{manifest}: checkpoint format version {found!r}, this equiperceiver reads version "
-                              f"{FORMAT_VERSION}{hint}")
+        hint = (
+            " (written by a newer equiperceiver: upgrade it)"
+            if isinstance(found, int) and found > FORMAT_VERSION
+            else ""
+        )
+        raise CheckpointError(
+            f"{manifest}: checkpoint format version {found!r}, this equiperceiver reads version "
+            f"{FORMAT_VERSION}{hint}"
+        )
     return found
 
 
@@ -184,12 +210,18 @@ def read_checkpoint_config(path: str | Path) -> dict:
         data = yaml.safe_load(file.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as err:
         problem = " ".join(str(err).split())
-        raise CheckpointError(f"{file}: not a valid checkpoint config (plain YAML expected: {problem[:200]})") from None
+        raise CheckpointError(
+            f"{file}: not a valid checkpoint config (plain YAML expected: {problem[:200]})"
+        ) from None
     if not isinstance(data, dict):
-        raise CheckpointError(f"{file}: not a valid checkpoint config (expected a mapping, got {type(data).__name__})")
+        raise CheckpointError(
+            f"{file}: not a valid checkpoint config (expected a mapping, got {type(data).__name__})"
+        )
     for key, kind in (("task", str), ("model", dict), ("run", dict)):
         if not isinstance(data.get(key), kind):
-            raise CheckpointError(f"{file}: not a valid checkpoint config ({key!r} missing or not a {kind.__name__})")
+            raise CheckpointError(
+                f"{file}: not a valid checkpoint config ({key!r} missing or not a {kind.__name__})"
+            )
     return data
 
 
@@ -209,19 +241,29 @@ def load_weights(model: torch.nn.Module, path: str | Path) -> None:
         state = load_file(str(file))
     except Exception as err:  # noqa: BLE001 - safetensors raises several types for a bad file
         problem = " ".join(str(err).split())
-        raise CheckpointError(f"{file}: not a readable safetensors file (truncated or corrupt: {problem[:200]})") from None
+        raise CheckpointError(
+            f"{file}: not a readable safetensors file (truncated or corrupt: {problem[:200]})"
+        ) from None
     own = model.state_dict()
     missing = sorted(set(own) - set(state) - pretrained_state_keys(model))
     unexpected = sorted(set(state) - set(own))
     wrong = sorted(k for k in state if k in own and state[k].shape != own[k].shape)
     if missing or unexpected or wrong:
-        raise CheckpointError(f"{file}: weights do not fit the model in {CONFIG_FILE} (missing {missing[:5]}, unexpected {unexpected[:5]}, "
-                         f"wrong shapes {wrong[:5]})")
+        raise CheckpointError(
+            f"{file}: weights do not fit the model in {CONFIG_FILE} (missing {missing[:5]}, unexpected {unexpected[:5]}, "
+            f"wrong shapes {wrong[:5]})"
+        )
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=False)
 
 
-def export_checkpoint(source: str | Path, out_dir: str | Path, *, model: torch.nn.Module, dtype: torch.dtype = torch.float16,
-                      extra_config: dict | None = None) -> Path:
+def export_checkpoint(
+    source: str | Path,
+    out_dir: str | Path,
+    *,
+    model: torch.nn.Module,
+    dtype: torch.dtype = torch.float16,
+    extra_config: dict | None = None,
+) -> Path:
     """Write a compact inference checkpoint of ``model`` (loaded from ``source``) to ``out_dir``: weights in
     ``dtype`` without the frozen pretrained backbone weights, the source's ``config.yaml`` (plus
     ``extra_config``), no trainer state. Written atomically like :func:`save_checkpoint`."""
@@ -232,12 +274,20 @@ def export_checkpoint(source: str | Path, out_dir: str | Path, *, model: torch.n
     config = read_checkpoint_config(source)
     config.update(extra_config or {})
     skip = pretrained_state_keys(model)
-    state = {k: (v.to(dtype) if v.is_floating_point() else v).contiguous() for k, v in model.state_dict().items() if k not in skip}
+    state = {
+        k: (v.to(dtype) if v.is_floating_point() else v).contiguous()
+        for k, v in model.state_dict().items()
+        if k not in skip
+    }
     out_dir = Path(out_dir)
     tmp = out_dir.with_name(out_dir.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    save_file(state, str(tmp / MODEL_FILE), metadata={"format": "equiperceiver-compact", "dtype": str(dtype).replace("torch.", "")})
+    save_file(
+        state,
+        str(tmp / MODEL_FILE),
+        metadata={"format": "equiperceiver-compact", "dtype": str(dtype).replace("torch.", "")},
+    )
     (tmp / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
     _write_manifest(tmp)
     _swap_in(tmp, out_dir)
@@ -255,11 +305,15 @@ def load_trainer_state(path: str | Path) -> dict:
         state = torch.load(f, weights_only=True)
     except pickle.UnpicklingError:
         # torch's own message explains how to load the file unsafely: never that
-        raise CheckpointError(f"{f}: not a valid checkpoint (it holds objects other than tensors and plain "
-                              "containers, which are never unpickled)") from None
+        raise CheckpointError(
+            f"{f}: not a valid checkpoint (it holds objects other than tensors and plain "
+            "containers, which are never unpickled)"
+        ) from None
     except (RuntimeError, EOFError, OSError, ValueError) as err:
         problem = " ".join(str(err).split())
-        raise CheckpointError(f"{f}: not a valid checkpoint (truncated or corrupt: {problem[:160]})") from None
+        raise CheckpointError(
+            f"{f}: not a valid checkpoint (truncated or corrupt: {problem[:160]})"
+        ) from None
     if not isinstance(state, dict) or not {"optimizer", "scheduler", "rng", "step"} <= set(state):
         raise CheckpointError(f"{f}: not a valid checkpoint (expected optimizer, scheduler, rng and step)")
     return state

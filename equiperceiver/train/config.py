@@ -24,8 +24,20 @@ def _require(obj, section: str, **checks: tuple[bool, str]) -> None:
 
 
 # ModelConfig integers (any section) that must be >= 1; every other integer must be >= 0
-_POSITIVE_MODEL_INTS = {"num_latents", "cross_heads", "self_heads", "mlp_ratio", "width", "num_heads", "widths",
-                        "blocks_per_stage", "channels", "query_chunk", "query_pool", "sh_orders"}
+_POSITIVE_MODEL_INTS = {
+    "num_latents",
+    "cross_heads",
+    "self_heads",
+    "mlp_ratio",
+    "width",
+    "num_heads",
+    "widths",
+    "blocks_per_stage",
+    "channels",
+    "query_chunk",
+    "query_pool",
+    "sh_orders",
+}
 
 
 def check_model_sizes(cfg, path: str = "model") -> None:
@@ -69,15 +81,24 @@ class TrainConfig:
     threads: int = 0  # torch intra-op threads per process; 0 = auto (cores left free by other load)
 
     def __post_init__(self) -> None:
-        _require(self, "train", steps=(self.steps >= 0, ">= 0"), batch_size=(self.batch_size >= 1, ">= 1"),
-                 lr=(self.lr > 0 and math.isfinite(self.lr), "a finite number > 0"),
-                 betas=(all(0.0 <= b < 1.0 for b in self.betas), "two numbers in [0, 1)"),
-                 weight_decay=(self.weight_decay >= 0, ">= 0"), lr_halve_every=(self.lr_halve_every >= 0, ">= 0"),
-                 warmup_steps=(self.warmup_steps >= 0, ">= 0"), grad_clip=(self.grad_clip >= 0, ">= 0 (0 = no clipping)"),
-                 log_every=(self.log_every >= 1, ">= 1"), checkpoint_every=(self.checkpoint_every >= 0, ">= 0"),
-                 max_minutes=(self.max_minutes >= 0, ">= 0 (0 = no limit)"), num_workers=(self.num_workers >= 0, ">= 0"),
-                 threads=(self.threads >= 0, ">= 0 (0 = auto)"),
-                 device=(DEVICE_PATTERN.fullmatch(self.device) is not None, "auto, cpu, cuda, cuda:N or mps"))
+        _require(
+            self,
+            "train",
+            steps=(self.steps >= 0, ">= 0"),
+            batch_size=(self.batch_size >= 1, ">= 1"),
+            lr=(self.lr > 0 and math.isfinite(self.lr), "a finite number > 0"),
+            betas=(all(0.0 <= b < 1.0 for b in self.betas), "two numbers in [0, 1)"),
+            weight_decay=(self.weight_decay >= 0, ">= 0"),
+            lr_halve_every=(self.lr_halve_every >= 0, ">= 0"),
+            warmup_steps=(self.warmup_steps >= 0, ">= 0"),
+            grad_clip=(self.grad_clip >= 0, ">= 0 (0 = no clipping)"),
+            log_every=(self.log_every >= 1, ">= 1"),
+            checkpoint_every=(self.checkpoint_every >= 0, ">= 0"),
+            max_minutes=(self.max_minutes >= 0, ">= 0 (0 = no limit)"),
+            num_workers=(self.num_workers >= 0, ">= 0"),
+            threads=(self.threads >= 0, ">= 0 (0 = auto)"),
+            device=(DEVICE_PATTERN.fullmatch(self.device) is not None, "auto, cpu, cuda, cuda:N or mps"),
+        )
 
 
 @dataclass
@@ -92,9 +113,15 @@ class EvalConfig:
     seed: int = 1234
 
     def __post_init__(self) -> None:
-        _require(self, "eval", random_frames=(self.random_frames >= 0, ">= 0"),
-                 translation_scale=(self.translation_scale >= 0, ">= 0"), batch_size=(self.batch_size >= 1, ">= 1"),
-                 max_batches=(self.max_batches >= 0, ">= 0 (0 = all)"), previews=(self.previews >= 0, ">= 0"))
+        _require(
+            self,
+            "eval",
+            random_frames=(self.random_frames >= 0, ">= 0"),
+            translation_scale=(self.translation_scale >= 0, ">= 0"),
+            batch_size=(self.batch_size >= 1, ">= 1"),
+            max_batches=(self.max_batches >= 0, ">= 0 (0 = all)"),
+            previews=(self.previews >= 0, ">= 0"),
+        )
 
 
 @dataclass
@@ -131,7 +158,11 @@ def _normalise_model(section: dict) -> dict:
 
 
 def load_run_config(
-    default: Path | None, *, preset: str | None = None, config_file: str | Path | None = None, overrides: list[str] | None = None
+    default: Path | None,
+    *,
+    preset: str | None = None,
+    config_file: str | Path | None = None,
+    overrides: list[str] | None = None,
 ) -> tuple[RunConfig, dict]:
     """Task default YAML -> its ``presets: {NAME: ...}`` section -> ``--config`` file -> ``key=value`` overrides.
 

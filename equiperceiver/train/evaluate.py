@@ -15,12 +15,24 @@ from equiperceiver.train.loop import move_to
 
 def random_frames(cfg: EvalConfig, dtype=torch.float64) -> list[torch.Tensor]:
     gen = torch.Generator().manual_seed(cfg.seed)
-    return [random_se3(translation_scale=cfg.translation_scale, dtype=dtype, generator=gen) for _ in range(cfg.random_frames)]
+    return [
+        random_se3(translation_scale=cfg.translation_scale, dtype=dtype, generator=gen)
+        for _ in range(cfg.random_frames)
+    ]
 
 
 @torch.no_grad()
-def evaluate(task, model, dataset, *, cfg: EvalConfig, device: torch.device, train_statistics: dict,
-             preview_dir: Path | None = None, progress: bool = True) -> dict:
+def evaluate(
+    task,
+    model,
+    dataset,
+    *,
+    cfg: EvalConfig,
+    device: torch.device,
+    train_statistics: dict,
+    preview_dir: Path | None = None,
+    progress: bool = True,
+) -> dict:
     """``{"dataset": metrics, "random_se3": metrics, "reference": metrics, "num_images": n, "previews": [...]}``.
 
     ``random_se3`` averages over ``cfg.random_frames`` frames (the same frames for every batch);
@@ -36,7 +48,9 @@ def evaluate(task, model, dataset, *, cfg: EvalConfig, device: torch.device, tra
     batches = [list(range(i, min(i + cfg.batch_size, n))) for i in range(0, n, cfg.batch_size)]
     if cfg.max_batches:
         batches = batches[: cfg.max_batches]
-    for b, indices in enumerate(tqdm(batches, desc="eval", unit="batch", disable=not progress, dynamic_ncols=True)):
+    for b, indices in enumerate(
+        tqdm(batches, desc="eval", unit="batch", disable=not progress, dynamic_ncols=True)
+    ):
         batch = move_to(task.collate([dataset[i] for i in indices]), device)
         pred = task.predict(model, batch)
         rows["dataset"] += task.metrics(pred, batch)
@@ -46,7 +60,9 @@ def evaluate(task, model, dataset, *, cfg: EvalConfig, device: torch.device, tra
         if preview_dir is not None and b < cfg.previews:
             previews += [str(p) for p in task.export(pred, batch, preview_dir, prefix=f"eval_{b:03d}")]
     frame_means = [aggregate(r) for r in per_frame]
-    random = {k: sum(m[k] for m in frame_means) / len(frame_means) for k in frame_means[0]} if frame_means else {}
+    random = (
+        {k: sum(m[k] for m in frame_means) / len(frame_means) for k in frame_means[0]} if frame_means else {}
+    )
     return {
         "dataset": aggregate(rows["dataset"]),
         "random_se3": random,

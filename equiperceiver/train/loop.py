@@ -20,7 +20,9 @@ from equiperceiver.train.distributed import DistInfo, local_slice
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig):
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
+    optimizer = torch.optim.AdamW(
+        model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay
+    )
     every = cfg.lr_halve_every or max(1, int(0.4 * cfg.steps))
     warmup = cfg.warmup_steps
 
@@ -36,9 +38,11 @@ def batch_indices(num_samples: int, batch_size: int, step: int, seed: int) -> li
     """The global batch of ``step``: epochs of a seeded permutation, so it depends on (seed, step) only."""
     per_epoch = max(1, num_samples // batch_size)
     epoch, k = divmod(step, per_epoch)
-    perm = torch.randperm(num_samples, generator=torch.Generator().manual_seed(seed * 100003 + epoch)).tolist()
+    perm = torch.randperm(
+        num_samples, generator=torch.Generator().manual_seed(seed * 100003 + epoch)
+    ).tolist()
     if num_samples < batch_size:  # tiny datasets: repeat
-        perm = (perm * math.ceil(batch_size / num_samples))[: batch_size]
+        perm = (perm * math.ceil(batch_size / num_samples))[:batch_size]
         return perm
     return perm[k * batch_size : (k + 1) * batch_size]
 
@@ -89,8 +93,9 @@ def train(
             start = int(state["step"])
         except (ValueError, KeyError, TypeError, RuntimeError, IndexError) as err:
             problem = " ".join(str(err).split())
-            raise CheckpointError(f"{checkpoint_dir / TRAINER_FILE}: optimiser state does not fit this model "
-                                  f"({problem[:160]})") from None
+            raise CheckpointError(
+                f"{checkpoint_dir / TRAINER_FILE}: optimiser state does not fit this model ({problem[:160]})"
+            ) from None
     if on_start is not None:
         writer = on_start() or writer
     trained = DistributedDataParallel(model) if dist_info.enabled else model
@@ -101,13 +106,29 @@ def train(
                 checkpoint_dir,
                 model=model,
                 config=checkpoint_config,
-                trainer_state={"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng_state(), "step": step},
+                trainer_state={
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "rng": rng_state(),
+                    "step": step,
+                },
             )
 
     t0 = time.perf_counter()
-    bar = tqdm(total=cfg.steps, initial=start, desc="train", unit="step", disable=not (progress and dist_info.is_main), dynamic_ncols=True)
+    bar = tqdm(
+        total=cfg.steps,
+        initial=start,
+        desc="train",
+        unit="step",
+        disable=not (progress and dist_info.is_main),
+        dynamic_ncols=True,
+    )
     step, loss_value, interrupted = start, float("nan"), False
-    autocast = (lambda: torch.autocast(device_type=device.type, dtype=torch.bfloat16)) if cfg.bf16 else contextlib.nullcontext
+    autocast = (
+        (lambda: torch.autocast(device_type=device.type, dtype=torch.bfloat16))
+        if cfg.bf16
+        else contextlib.nullcontext
+    )
     try:
         while step < cfg.steps:
             if cfg.max_minutes and (time.perf_counter() - t0) / 60.0 > cfg.max_minutes:
@@ -120,7 +141,11 @@ def train(
                 loss, logs = loss_fn(trained, batch, step)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip) if cfg.grad_clip > 0 else torch.tensor(0.0)
+            grad_norm = (
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                if cfg.grad_clip > 0
+                else torch.tensor(0.0)
+            )
             optimizer.step()
             scheduler.step()
             step += 1
@@ -145,8 +170,13 @@ def train(
     if dist_info.enabled:
         check_ranks_in_sync(model)
     save(step)
-    return TrainResult(step=step, interrupted=interrupted, seconds=time.perf_counter() - t0, last_loss=loss_value,
-                       writer=writer)
+    return TrainResult(
+        step=step,
+        interrupted=interrupted,
+        seconds=time.perf_counter() - t0,
+        last_loss=loss_value,
+        writer=writer,
+    )
 
 
 def move_to(obj, device: torch.device):

@@ -49,8 +49,9 @@ def choose_device(name: str, *, key: str = "train.device") -> torch.device:
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
         index = int(name.partition(":")[2] or 0)
         if index >= count:
-            raise ConfigError(f"{key}: {name} is not available on this machine ({count} CUDA device(s)); "
-                              "use cpu or auto")
+            raise ConfigError(
+                f"{key}: {name} is not available on this machine ({count} CUDA device(s)); use cpu or auto"
+            )
     if name == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
         raise ConfigError(f"{key}: mps is not available on this machine; use cpu or auto")
     return torch.device(name)
@@ -62,28 +63,47 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def format_summary(name: str, model_kind: str, metrics: dict, *, steps: int, seconds: float,
-                   columns: tuple[str, ...] = ()) -> str:
+def format_summary(
+    name: str, model_kind: str, metrics: dict, *, steps: int, seconds: float, columns: tuple[str, ...] = ()
+) -> str:
     """The printed summary: ``columns`` (the task's ``summary_metrics``) of the dataset, random-frame and
     reference rows; without any of them present, the first six metric names."""
     keys = [k for k in columns if k in metrics["dataset"]] or sorted(metrics["dataset"])[:6]
-    lines = [f"task {name}, model {model_kind}: {steps} steps in {seconds / 60:.1f} min, {metrics['num_images']} eval images"]
+    lines = [
+        f"task {name}, model {model_kind}: {steps} steps in {seconds / 60:.1f} min, {metrics['num_images']} eval images"
+    ]
     widths = [max(11, len(k) + 2) for k in keys]
     head = f"  {'':<28}" + "".join(f"{k:>{w}}" for k, w in zip(keys, widths))
     lines.append(head)
-    for label, section in (("model, dataset frame", "dataset"), ("model, random SE(3) frames", "random_se3"), ("reference", "reference")):
+    for label, section in (
+        ("model, dataset frame", "dataset"),
+        ("model, random SE(3) frames", "random_se3"),
+        ("reference", "reference"),
+    ):
         row = metrics.get(section, {})
-        lines.append(f"  {label:<28}" + "".join(f"{row.get(k, float('nan')):>{w}.4f}" for k, w in zip(keys, widths)))
+        lines.append(
+            f"  {label:<28}" + "".join(f"{row.get(k, float('nan')):>{w}.4f}" for k, w in zip(keys, widths))
+        )
     return "\n".join(lines)
 
 
-RUN_ARTEFACTS = ("config.yaml", "metrics.json", "summary.txt", "checkpoint", "checkpoint.tmp", "checkpoint.old",
-                 "tb", "previews")
+RUN_ARTEFACTS = (
+    "config.yaml",
+    "metrics.json",
+    "summary.txt",
+    "checkpoint",
+    "checkpoint.tmp",
+    "checkpoint.old",
+    "tb",
+    "previews",
+)
 
 
 def holds_run(folder: Path) -> bool:
     """True when ``folder`` holds a run's config or checkpoint (what --resume / --overwrite are about)."""
-    return any((folder / name).exists() for name in ("config.yaml", "checkpoint", "checkpoint.tmp", "checkpoint.old"))
+    return any(
+        (folder / name).exists() for name in ("config.yaml", "checkpoint", "checkpoint.tmp", "checkpoint.old")
+    )
 
 
 def run_task(
@@ -112,8 +132,10 @@ def run_task(
     if resume and out_dir is None:
         raise ConfigError("--resume needs --out RUN_DIR (the run to continue)")
     if resume and (preset is not None or config_file is not None):
-        raise ConfigError("--resume continues the run's saved config.yaml: --preset and --config do not apply "
-                          "(key=value overrides do)")
+        raise ConfigError(
+            "--resume continues the run's saved config.yaml: --preset and --config do not apply "
+            "(key=value overrides do)"
+        )
     spec = load_task(task_ref)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"{spec.name}-{{kind}}-{stamp}"
@@ -142,9 +164,12 @@ def run_task(
         trainer_state = load_trainer_state(checkpoint_dir)
     else:
         if out_dir is not None and holds_run(out) and not overwrite:
-            raise ConfigError(f"--out {out}: already holds a run; pass --resume to continue it or --overwrite to "
-                              "replace it")
-        run_cfg, _ = load_run_config(spec.default_config, preset=preset, config_file=config_file, overrides=overrides)
+            raise ConfigError(
+                f"--out {out}: already holds a run; pass --resume to continue it or --overwrite to replace it"
+            )
+        run_cfg, _ = load_run_config(
+            spec.default_config, preset=preset, config_file=config_file, overrides=overrides
+        )
     device = choose_device(run_cfg.train.device)
     threads = apply_threads(run_cfg.train.threads)
     dist_info = init_distributed(device)
@@ -160,7 +185,13 @@ def run_task(
     resolved = resolved_dict(run_cfg, task_cfg)
     train_ds = task.build_dataset("train")
     stats = task.train_statistics(train_ds)
-    ckpt_config = {"task": spec.name, "task_source": spec.source, "run": resolved, "model": to_dict(model_cfg), "train_statistics": stats}
+    ckpt_config = {
+        "task": spec.name,
+        "task_source": spec.source,
+        "run": resolved,
+        "model": to_dict(model_cfg),
+        "train_statistics": stats,
+    }
 
     def start_writing():
         """Called by the loop once the resume state has loaded: from here on the run folder is written."""
@@ -180,8 +211,10 @@ def run_task(
         return SummaryWriter(str(out / "tb"))
 
     if dist_info.is_main and progress:
-        print(f"{spec.name}: {model_cfg.kind} model, {count_parameters(model):,} parameters, {len(train_ds)} training samples, "
-              f"{threads} threads, run folder {out}")
+        print(
+            f"{spec.name}: {model_cfg.kind} model, {count_parameters(model):,} parameters, {len(train_ds)} training samples, "
+            f"{threads} threads, run folder {out}"
+        )
     result = train(
         model=model,
         loss_fn=lambda m, batch, step: task.training_loss(m, batch, step=step),
@@ -200,11 +233,25 @@ def run_task(
     writer = result.writer
     if dist_info.is_main:
         metrics = evaluate_run(task, model, run_cfg, stats, device=device, out=out, progress=progress)
-        metrics.update({"task": spec.name, "model": model_cfg.kind, "steps": result.step, "train_seconds": result.seconds,
-                        "interrupted": result.interrupted, "final_loss": result.last_loss})
+        metrics.update(
+            {
+                "task": spec.name,
+                "model": model_cfg.kind,
+                "steps": result.step,
+                "train_seconds": result.seconds,
+                "interrupted": result.interrupted,
+                "final_loss": result.last_loss,
+            }
+        )
         write_json_atomic(out / "metrics.json", metrics)
-        summary = format_summary(spec.name, model_cfg.kind, metrics, steps=result.step, seconds=result.seconds,
-                                 columns=task.summary_metrics)
+        summary = format_summary(
+            spec.name,
+            model_cfg.kind,
+            metrics,
+            steps=result.step,
+            seconds=result.seconds,
+            columns=task.summary_metrics,
+        )
         write_text_atomic(out / "summary.txt", summary + "\n")
         if writer is not None:
             for section in ("dataset", "random_se3", "reference"):
@@ -217,11 +264,29 @@ def run_task(
     return out
 
 
-def evaluate_run(task, model, run_cfg: RunConfig, stats: dict, *, device, out: Path, progress: bool, source: str | None = None) -> dict:
+def evaluate_run(
+    task,
+    model,
+    run_cfg: RunConfig,
+    stats: dict,
+    *,
+    device,
+    out: Path,
+    progress: bool,
+    source: str | None = None,
+) -> dict:
     eval_ds = task.build_dataset("eval", source=source)
     t0 = time.perf_counter()
-    metrics = evaluate(task, model, eval_ds, cfg=run_cfg.eval, device=device, train_statistics=stats,
-                       preview_dir=out / "previews", progress=progress)
+    metrics = evaluate(
+        task,
+        model,
+        eval_ds,
+        cfg=run_cfg.eval,
+        device=device,
+        train_statistics=stats,
+        preview_dir=out / "previews",
+        progress=progress,
+    )
     report = getattr(task, "dataset_report", None)  # optional Task hook: source-specific extra output
     if report is not None:
         metrics.update(report(model, eval_ds, device=device))
@@ -230,9 +295,16 @@ def evaluate_run(task, model, run_cfg: RunConfig, stats: dict, *, device, out: P
     return metrics
 
 
-def evaluate_checkpoint(path: str | Path, *, source: str | None = None, out_dir: str | Path | None = None,
-                        overrides: list[str] | None = None, progress: bool = True, task: str | Path | None = None,
-                        device: str | None = None) -> dict:
+def evaluate_checkpoint(
+    path: str | Path,
+    *,
+    source: str | None = None,
+    out_dir: str | Path | None = None,
+    overrides: list[str] | None = None,
+    progress: bool = True,
+    task: str | Path | None = None,
+    device: str | None = None,
+) -> dict:
     """Re-evaluate a saved checkpoint (run folder, checkpoint folder or ``pretrained:NAME``), optionally on
     another data source: :func:`~equiperceiver.train.trained.load_trained` then :func:`evaluate_trained`.
 
@@ -240,30 +312,57 @@ def evaluate_checkpoint(path: str | Path, *, source: str | None = None, out_dir:
     cuda[:N] (``--device``); None = the saved ``train.device``."""
     from equiperceiver.train.trained import load_trained
 
-    return evaluate_trained(load_trained(path, task=task, overrides=overrides), source=source, out_dir=out_dir,
-                            progress=progress, device=device)
+    return evaluate_trained(
+        load_trained(path, task=task, overrides=overrides),
+        source=source,
+        out_dir=out_dir,
+        progress=progress,
+        device=device,
+    )
 
 
-def evaluate_trained(trained, *, source: str | None = None, out_dir: str | Path | None = None, progress: bool = True,
-                     device: str | None = None) -> dict:
+def evaluate_trained(
+    trained,
+    *,
+    source: str | None = None,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    device: str | None = None,
+) -> dict:
     """Evaluate a loaded :class:`~equiperceiver.train.trained.Trained` and write ``metrics.json`` to ``out_dir``
     (default beside the checkpoint: ``RUN/eval``) on ``device`` (None: the saved ``train.device``). Fails with a
     DataError naming the data when no evaluation image has valid ground truth (the metrics would be empty)."""
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.files import check_writable_dir
 
-    device = choose_device(device, key="--device") if device is not None else choose_device(trained.run.train.device)
+    device = (
+        choose_device(device, key="--device")
+        if device is not None
+        else choose_device(trained.run.train.device)
+    )
     model = trained.model.to(device)
     out = Path(out_dir) if out_dir is not None else trained.path.parent / "eval"
     check_writable_dir(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
-    stats = trained.saved.get("train_statistics") or trained.task.train_statistics(trained.task.build_dataset("train"))
-    metrics = evaluate_run(trained.task, model, trained.run, stats, device=device, out=out, progress=progress,
-                           source=source)
+    stats = trained.saved.get("train_statistics") or trained.task.train_statistics(
+        trained.task.build_dataset("train")
+    )
+    metrics = evaluate_run(
+        trained.task, model, trained.run, stats, device=device, out=out, progress=progress, source=source
+    )
     if not metrics.get("dataset") and "sparse_agreement" not in metrics:
-        raise DataError(source or "the task's evaluation data", f"no evaluation image has valid ground-truth depth "
-                        f"({metrics.get('num_images', 0)} images read): nothing to evaluate")
-    metrics.update({"task": trained.spec.name, "model": trained.saved["model"].get("kind", "?"),
-                    "checkpoint": str(trained.path), "data": source or "task default"})
+        raise DataError(
+            source or "the task's evaluation data",
+            f"no evaluation image has valid ground-truth depth "
+            f"({metrics.get('num_images', 0)} images read): nothing to evaluate",
+        )
+    metrics.update(
+        {
+            "task": trained.spec.name,
+            "model": trained.saved["model"].get("kind", "?"),
+            "checkpoint": str(trained.path),
+            "data": source or "task default",
+        }
+    )
     write_json_atomic(out / "metrics.json", metrics)
     return metrics

@@ -41,8 +41,11 @@ def build_task_and_model(spec, run_cfg, *, model_cfg=None) -> TaskAndModel:
     task = spec.build(task_cfg)
     missing = missing_members(type(task))
     if missing:
-        raise TaskLoadError(spec.source or spec.name, f"task class {type(task).__name__} does not implement "
-                                                      f"{', '.join(missing)} (see equiperceiver.tasks.Task)")
+        raise TaskLoadError(
+            spec.source or spec.name,
+            f"task class {type(task).__name__} does not implement "
+            f"{', '.join(missing)} (see equiperceiver.tasks.Task)",
+        )
     contract = task.model_contract()
     if model_cfg is None:
         model_cfg = run_cfg.model_config(contract)
@@ -75,7 +78,9 @@ class Trained:
     model: torch.nn.Module
 
 
-def load_trained(path: str | Path, *, task: str | Path | None = None, overrides: list[str] | None = None) -> Trained:
+def load_trained(
+    path: str | Path, *, task: str | Path | None = None, overrides: list[str] | None = None
+) -> Trained:
     """Rebuild the model of checkpoint ``path`` (run folder, checkpoint folder or ``pretrained:NAME``): the one
     loader (``eval``, ``export``, ``reconstruct``, tests). Model keys of older checkpoints that the task's
     contract now states (``inputs``, ``decoder.query``, ``points.normals``) are checked against it and dropped.
@@ -100,18 +105,24 @@ def load_trained(path: str | Path, *, task: str | Path | None = None, overrides:
     if task is not None:
         spec = load_task(task)
         if spec.name != saved["task"]:
-            raise TaskLoadError(str(task), f"defines task {spec.name!r}, but {ckpt / CONFIG_FILE} was trained on "
-                                           f"{saved['task']!r}")
+            raise TaskLoadError(
+                str(task),
+                f"defines task {spec.name!r}, but {ckpt / CONFIG_FILE} was trained on {saved['task']!r}",
+            )
     else:
         spec = load_registered_task(saved["task"])
     run_data = merge(saved["run"], parse_overrides(overrides)) if overrides else saved["run"]
     try:
         run_cfg = from_dict(RunConfig, run_data)
-        from_dict(spec.config_class, run_cfg.task, path="task")  # checked here: a bad task section names the run config
+        from_dict(
+            spec.config_class, run_cfg.task, path="task"
+        )  # checked here: a bad task section names the run config
     except ConfigError as err:
         if overrides:
             raise  # most likely the user's override: exit 2, named by its key
-        raise CheckpointError(f"{ckpt / CONFIG_FILE}: run config does not fit task {spec.name}: {err}") from None
+        raise CheckpointError(
+            f"{ckpt / CONFIG_FILE}: run config does not fit task {spec.name}: {err}"
+        ) from None
     try:
         built = build_task_and_model(spec, run_cfg, model_cfg=saved["model"])
         check_model_sizes(built.model_config)

@@ -31,8 +31,11 @@ class NovelViewDepthTask(DepthTask):
     """Depth of the query camera (``batch["target"]``, never an input), scored there."""
 
     def __init__(self, cfg: NovelViewDepthConfig):
-        super().__init__(DepthEvaluation(min_depth=cfg.min_depth, max_depth=cfg.max_depth, stride=cfg.eval_stride,
-                                         target="target"))
+        super().__init__(
+            DepthEvaluation(
+                min_depth=cfg.min_depth, max_depth=cfg.max_depth, stride=cfg.eval_stride, target="target"
+            )
+        )
         self.cfg = cfg
 
     def build_dataset(self, split: str, source: str | None = None):
@@ -50,23 +53,47 @@ class NovelViewDepthTask(DepthTask):
         kw = dict(min_depth=cfg.min_depth, max_depth=cfg.max_depth)
         per_sample = []
         for b, gen in enumerate(gens):
-            rays = [sample_depth_rays(target.depth[b, 0], valid_depth(target.depth[b, 0], target.mask[b, 0], **kw), target.intrinsics[b, 0],
-                                      target.cam_from_world[b, 0], count=cfg.target_queries, generator=gen)]
+            rays = [
+                sample_depth_rays(
+                    target.depth[b, 0],
+                    valid_depth(target.depth[b, 0], target.mask[b, 0], **kw),
+                    target.intrinsics[b, 0],
+                    target.cam_from_world[b, 0],
+                    count=cfg.target_queries,
+                    generator=gen,
+                )
+            ]
             if cfg.input_queries:
                 for v in range(views.num_views):
                     valid = valid_depth(views.depth[b, v], views.mask[b, v], **kw)
-                    rays.append(sample_depth_rays(views.depth[b, v], valid, views.intrinsics[b, v], views.cam_from_world[b, v],
-                                                  count=cfg.input_queries, generator=gen, weight=cfg.input_weight))
+                    rays.append(
+                        sample_depth_rays(
+                            views.depth[b, v],
+                            valid,
+                            views.intrinsics[b, v],
+                            views.cam_from_world[b, v],
+                            count=cfg.input_queries,
+                            generator=gen,
+                            weight=cfg.input_weight,
+                        )
+                    )
             per_sample.append(rays)
         queries, rays = stack_depth_rays(per_sample)
         if cfg.jitter:
-            g = camera_jitter(views, gens, rotation_deg=cfg.jitter_rotation_deg, translation=cfg.jitter_translation)
+            g = camera_jitter(
+                views, gens, rotation_deg=cfg.jitter_rotation_deg, translation=cfg.jitter_translation
+            )
             views, queries = views.with_world_change(g), queries.with_world_change(g)
         range_pred = model(views, queries).prediction[..., 0]
         is_target = torch.zeros_like(rays.weight, dtype=torch.bool)
         is_target[:, : cfg.target_queries] = True
-        loss, loss_target, loss_inputs = two_part_log_l1(range_pred, rays, is_target, secondary_weight=cfg.input_weight, **kw)
-        return loss, {"loss_target": float(loss_target.detach().mean()), "loss_inputs": float(loss_inputs.detach().mean())}
+        loss, loss_target, loss_inputs = two_part_log_l1(
+            range_pred, rays, is_target, secondary_weight=cfg.input_weight, **kw
+        )
+        return loss, {
+            "loss_target": float(loss_target.detach().mean()),
+            "loss_inputs": float(loss_inputs.detach().mean()),
+        }
 
 
 TASK = TaskSpec(

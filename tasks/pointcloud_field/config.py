@@ -10,7 +10,9 @@ class ShapeData:
     """Generated shapes: one trimesh primitive per sample (box, ellipsoid, cylinder, capsule, cone, torus)
     with random proportions, a random rotation and a random offset up to ``max_offset`` metres."""
 
-    kinds: list[str] = field(default_factory=lambda: ["box", "ellipsoid", "cylinder", "capsule", "cone", "torus"])
+    kinds: list[str] = field(
+        default_factory=lambda: ["box", "ellipsoid", "cylinder", "capsule", "cone", "torus"]
+    )
     min_size: float = 0.3  # metres: smallest / largest extent of a shape
     max_size: float = 1.0
     max_offset: float = 1.0
@@ -26,7 +28,9 @@ class PointcloudFieldConfig:
     cloud_points: int = 512  # input points sampled on the surface
     normals: bool = True  # give the model the points' normals (the model's point tokens follow)
     noise: float = 0.005  # std (metres) of Gaussian noise on the input points
-    query_pool: int = 8192  # training queries precomputed per shape (half uniform in the box, half near the surface)
+    query_pool: int = (
+        8192  # training queries precomputed per shape (half uniform in the box, half near the surface)
+    )
     train_queries: int = 1024  # drawn from the pool per sample and step
     near_surface_std: float = 0.05
     padding: float = 0.1  # the query box is the cloud's bounding box grown by this fraction per side

@@ -52,7 +52,9 @@ def make_shape(data: ShapeData, rng: np.random.Generator) -> Shape:
     return Shape(vertices=vertices, faces=np.asarray(mesh.faces), kind=kind)
 
 
-def surface_cloud(shape: Shape, count: int, rng: np.random.Generator, *, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def surface_cloud(
+    shape: Shape, count: int, rng: np.random.Generator, *, noise: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """``count`` points uniformly on the surface (plus Gaussian ``noise``) and their outward unit normals."""
     mesh = trimesh.Trimesh(shape.vertices, shape.faces, process=False)
     points, face = trimesh.sample.sample_surface(mesh, count, seed=int(rng.integers(2**31)))
@@ -65,7 +67,9 @@ def occupancy(shape: Shape, points: np.ndarray) -> np.ndarray:
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(shape.vertices.astype(np.float32)), o3d.core.Tensor(shape.faces.astype(np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(shape.vertices.astype(np.float32)), o3d.core.Tensor(shape.faces.astype(np.uint32))
+    )
     return scene.compute_occupancy(o3d.core.Tensor(np.asarray(points, np.float32))).numpy().astype(np.float32)
 
 
@@ -88,12 +92,21 @@ def make_sample(cfg: PointcloudFieldConfig, shape: Shape, rng: np.random.Generat
     if split == "train":
         half = cfg.query_pool // 2
         surface, _ = surface_cloud(shape, cfg.query_pool - half, rng)
-        queries = np.concatenate([rng.uniform(lower, upper, (half, 3)), surface + cfg.near_surface_std * rng.standard_normal(surface.shape)])
+        queries = np.concatenate(
+            [
+                rng.uniform(lower, upper, (half, 3)),
+                surface + cfg.near_surface_std * rng.standard_normal(surface.shape),
+            ]
+        )
     else:
         queries = rng.uniform(lower, upper, (cfg.eval_queries, 3))
-        item["surface"] = sample_surface(shape.vertices, shape.faces, cfg.surface_samples, seed=int(rng.integers(2**31)))
+        item["surface"] = sample_surface(
+            shape.vertices, shape.faces, cfg.surface_samples, seed=int(rng.integers(2**31))
+        )
         r = cfg.grid
-        grid = grid_points(torch.from_numpy(lower)[None], torch.from_numpy(upper)[None], r)[0].reshape(r, r, r, 3)[:, :, r // 2]
+        grid = grid_points(torch.from_numpy(lower)[None], torch.from_numpy(upper)[None], r)[0].reshape(
+            r, r, r, 3
+        )[:, :, r // 2]
         item["slice_occupancy"] = occupancy(shape, grid.reshape(-1, 3).numpy()).reshape(r, r)  # for previews
     item["queries"], item["occupancy"] = queries, occupancy(shape, queries)
     return {k: np.asarray(v, np.float32) for k, v in item.items()}

@@ -54,7 +54,9 @@ class _ShapeDataset(torch.utils.data.Dataset):
     def __getitem__(self, index):
         rng = np.random.default_rng([self.seed, index])
         shape = make_shape(self.cfg.data, rng)
-        item = {k: torch.from_numpy(v) for k, v in make_sample(self.cfg, shape, rng, split=self.split).items()}
+        item = {
+            k: torch.from_numpy(v) for k, v in make_sample(self.cfg, shape, rng, split=self.split).items()
+        }
         item["index"] = index
         return item
 
@@ -70,7 +72,9 @@ class PointcloudFieldTask(Task):
 
     def build_dataset(self, split: str, source: str | None = None):
         if source is not None:
-            raise ValueError("pointcloud_field generates its shapes: --data is not supported (set task.data.* instead)")
+            raise ValueError(
+                "pointcloud_field generates its shapes: --data is not supported (set task.data.* instead)"
+            )
         return CachedDataset(_ShapeDataset(self.cfg, split), description=f"generate {split} shapes").fill()
 
     def collate(self, samples: list[dict]) -> dict:
@@ -83,8 +87,14 @@ class PointcloudFieldTask(Task):
 
     def training_loss(self, model, batch: dict, *, step: int):
         pool, occ = batch["queries"], batch["occupancy"]
-        picks = torch.stack([torch.randint(0, pool.shape[1], (self.cfg.train_queries,), generator=keyed_generator(step, int(i)))
-                             for i in batch["index"]]).to(pool.device)
+        picks = torch.stack(
+            [
+                torch.randint(
+                    0, pool.shape[1], (self.cfg.train_queries,), generator=keyed_generator(step, int(i))
+                )
+                for i in batch["index"]
+            ]
+        ).to(pool.device)
         queries = torch.gather(pool, 1, picks[..., None].expand(-1, -1, 3))
         target = torch.gather(occ, 1, picks)
         logits = model(batch["cloud"], PointQueries(queries)).prediction[..., 0]
@@ -106,13 +116,21 @@ class PointcloudFieldTask(Task):
     def _mesh(self, grid_logits: torch.Tensor, lower, upper):
         r = self.cfg.grid
         prob = torch.sigmoid(grid_logits.double()).reshape(r, r, r).cpu().numpy()
-        return marching_cubes(prob, level=self.cfg.threshold, lower=lower.cpu().numpy(), upper=upper.cpu().numpy())
+        return marching_cubes(
+            prob, level=self.cfg.threshold, lower=lower.cpu().numpy(), upper=upper.cpu().numpy()
+        )
 
-    def _shape_metrics(self, logits: torch.Tensor, occupancy: torch.Tensor, mesh, surface: np.ndarray) -> dict:
+    def _shape_metrics(
+        self, logits: torch.Tensor, occupancy: torch.Tensor, mesh, surface: np.ndarray
+    ) -> dict:
         threshold = float(np.log(self.cfg.threshold / (1 - self.cfg.threshold)))
         inside = logits > threshold
-        row = {"iou": occupancy_iou(inside, occupancy > 0.5), "accuracy": float((inside == (occupancy > 0.5)).float().mean()),
-               "mesh_empty": float(mesh is None), "chamfer_l1": float("nan")}
+        row = {
+            "iou": occupancy_iou(inside, occupancy > 0.5),
+            "accuracy": float((inside == (occupancy > 0.5)).float().mean()),
+            "mesh_empty": float(mesh is None),
+            "chamfer_l1": float("nan"),
+        }
         if mesh is not None:
             row["chamfer_l1"] = chamfer_l1(sample_surface(*mesh, len(surface), seed=0), surface)
         return row
@@ -122,7 +140,14 @@ class PointcloudFieldTask(Task):
         rows = []
         for b in range(prediction["logits"].shape[0]):
             mesh = self._mesh(prediction["logits"][b, q:], batch["lower"][b], batch["upper"][b])
-            rows.append(self._shape_metrics(prediction["logits"][b, :q], batch["occupancy"][b], mesh, batch["surface"][b].cpu().numpy()))
+            rows.append(
+                self._shape_metrics(
+                    prediction["logits"][b, :q],
+                    batch["occupancy"][b],
+                    mesh,
+                    batch["surface"][b].cpu().numpy(),
+                )
+            )
         return rows
 
     def train_statistics(self, dataset) -> dict:
@@ -139,7 +164,11 @@ class PointcloudFieldTask(Task):
         for b in range(cloud.points.shape[0]):
             ball = lambda x: (radius[b] - (x - centre[b]).norm(dim=-1)) * 100.0  # noqa: E731 - a sharp logit
             mesh = self._mesh(ball(grid[b]), batch["lower"][b], batch["upper"][b])
-            rows.append(self._shape_metrics(ball(batch["queries"][b]), batch["occupancy"][b], mesh, batch["surface"][b].cpu().numpy()))
+            rows.append(
+                self._shape_metrics(
+                    ball(batch["queries"][b]), batch["occupancy"][b], mesh, batch["surface"][b].cpu().numpy()
+                )
+            )
         return rows
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
@@ -156,14 +185,20 @@ class PointcloudFieldTask(Task):
             mesh = self._mesh(prediction["logits"][b, q:], lower, upper)
             if mesh is not None:
                 path = out_dir / f"{prefix}_{b}.ply"
-                tri = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh[0]), o3d.utility.Vector3iVector(mesh[1].astype(np.int32)))
+                tri = o3d.geometry.TriangleMesh(
+                    o3d.utility.Vector3dVector(mesh[0]), o3d.utility.Vector3iVector(mesh[1].astype(np.int32))
+                )
                 tri.compute_vertex_normals()
                 tmp = path.with_name(path.name + ".tmp.ply")
                 if not o3d.io.write_triangle_mesh(str(tmp), tri):
                     raise OSError(f"Open3D could not write {tmp}")
                 tmp.replace(path)
                 paths.append(path)
-            paths.append(self._preview(prediction["logits"][b, q:].reshape(r, r, r), batch, b, out_dir / f"{prefix}_{b}.png"))
+            paths.append(
+                self._preview(
+                    prediction["logits"][b, q:].reshape(r, r, r), batch, b, out_dir / f"{prefix}_{b}.png"
+                )
+            )
         return paths
 
     def _preview(self, grid_logits: torch.Tensor, batch: dict, b: int, path: Path, *, scale: int = 4) -> Path:
@@ -176,10 +211,28 @@ class PointcloudFieldTask(Task):
         ij = np.clip(((pts[:, :2] - lower[:2]) / (upper[:2] - lower[:2]) * r).astype(int), 0, r - 1)
         np.add.at(density, (ij[:, 0], ij[:, 1]), 1.0)
         ones = np.ones((r, r), bool)
-        panels = [colorize_depth(np.log1p(density), valid=density > 0, vmin=0.0, vmax=float(np.log1p(density).max()), cmap="viridis"),
-                  colorize_depth(batch["slice_occupancy"][b].cpu().numpy(), valid=ones, vmin=0.0, vmax=1.0, cmap="gray"),
-                  colorize_depth(torch.sigmoid(grid_logits[:, :, r // 2].double()).cpu().numpy(), valid=ones, vmin=0.0, vmax=1.0, cmap="gray")]
-        return write_png_atomic(path, np.concatenate([np.kron(p, np.ones((scale, scale, 1), np.uint8)) for p in panels], axis=1))
+        panels = [
+            colorize_depth(
+                np.log1p(density),
+                valid=density > 0,
+                vmin=0.0,
+                vmax=float(np.log1p(density).max()),
+                cmap="viridis",
+            ),
+            colorize_depth(
+                batch["slice_occupancy"][b].cpu().numpy(), valid=ones, vmin=0.0, vmax=1.0, cmap="gray"
+            ),
+            colorize_depth(
+                torch.sigmoid(grid_logits[:, :, r // 2].double()).cpu().numpy(),
+                valid=ones,
+                vmin=0.0,
+                vmax=1.0,
+                cmap="gray",
+            ),
+        ]
+        return write_png_atomic(
+            path, np.concatenate([np.kron(p, np.ones((scale, scale, 1), np.uint8)) for p in panels], axis=1)
+        )
 
 
 TASK = TaskSpec(

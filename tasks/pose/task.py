@@ -61,12 +61,20 @@ class PoseTask(Task):
         gt = query.world_from_cam[:, 0]
         if self.cfg.jitter:
             gens = [keyed_generator(step, int(i)) for i in batch["index"]]
-            g = camera_jitter(views, gens, rotation_deg=self.cfg.jitter_rotation_deg, translation=self.cfg.jitter_translation)
+            g = camera_jitter(
+                views,
+                gens,
+                rotation_deg=self.cfg.jitter_rotation_deg,
+                translation=self.cfg.jitter_translation,
+            )
             views, gt = views.with_world_change(g), g @ gt
         pred = self._forward(model, views, query)
         rot = (pred[:, :3, :3] - gt[:, :3, :3]).square().sum((-1, -2)).mean()
         trans = (pred[:, :3, 3] - gt[:, :3, 3]).norm(dim=-1).mean()
-        return rot + self.cfg.translation_weight * trans, {"loss_rotation": float(rot.detach()), "loss_translation": float(trans.detach())}
+        return rot + self.cfg.translation_weight * trans, {
+            "loss_rotation": float(rot.detach()),
+            "loss_translation": float(trans.detach()),
+        }
 
     def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
         """Poses in the (possibly changed) world frame: predicted and GT query pose ``(B, 4, 4)``, input poses ``(B, V, 4, 4)``."""
@@ -74,15 +82,20 @@ class PoseTask(Task):
         if new_from_old is not None:
             g = new_from_old.to(gt)
             views, gt = views.with_world_change(g), g @ gt
-        return {"world_from_cam": self._forward(model, views, batch["target"]), "gt_world_from_cam": gt,
-                "inputs_world_from_cam": views.world_from_cam}
+        return {
+            "world_from_cam": self._forward(model, views, batch["target"]),
+            "gt_world_from_cam": gt,
+            "inputs_world_from_cam": views.world_from_cam,
+        }
 
     def apply_world_change(self, prediction: dict, g: torch.Tensor) -> dict:
         """Every pose moves with the world: ``world_from_cam -> g @ world_from_cam``."""
         out = dict(prediction)
         for key in ("world_from_cam", "gt_world_from_cam"):
             out[key] = g.to(prediction[key]) @ prediction[key]
-        out["inputs_world_from_cam"] = g.to(prediction["inputs_world_from_cam"]) @ prediction["inputs_world_from_cam"]
+        out["inputs_world_from_cam"] = (
+            g.to(prediction["inputs_world_from_cam"]) @ prediction["inputs_world_from_cam"]
+        )
         return out
 
     def metrics(self, prediction: dict, batch: dict) -> list[dict]:
@@ -111,19 +124,31 @@ class PoseTask(Task):
             fig = plt.figure(figsize=(2.2 * max(n, 3), 5.2), dpi=80)
             for i in range(n):
                 ax = fig.add_subplot(2, n, i + 1)
-                img = (views.images[b, i] if i < views.num_views else query.images[b, 0]).permute(1, 2, 0).clamp(0, 1).cpu().numpy()
+                img = (
+                    (views.images[b, i] if i < views.num_views else query.images[b, 0])
+                    .permute(1, 2, 0)
+                    .clamp(0, 1)
+                    .cpu()
+                    .numpy()
+                )
                 ax.imshow(img)
                 ax.set_title(f"input {i}" if i < views.num_views else "unposed", fontsize=8)
                 ax.axis("off")
             ax = fig.add_subplot(2, 1, 2, projection="3d")
             poses = [(p, "tab:blue") for p in prediction["inputs_world_from_cam"][b]]
-            poses += [(prediction["gt_world_from_cam"][b], "tab:green"), (prediction["world_from_cam"][b], "tab:red")]
+            poses += [
+                (prediction["gt_world_from_cam"][b], "tab:green"),
+                (prediction["world_from_cam"][b], "tab:red"),
+            ]
             for pose, colour in poses:
                 c, z = pose[:3, 3].cpu().numpy(), pose[:3, 2].cpu().numpy()
                 ax.scatter(*c, color=colour, s=20)
                 ax.quiver(*c, *(0.3 * z), color=colour)
             e = errors[b]
-            ax.set_title(f"rotation error {e['rotation_error_deg']:.1f} deg, centre error {e['translation_error']:.2f} m", fontsize=8)
+            ax.set_title(
+                f"rotation error {e['rotation_error_deg']:.1f} deg, centre error {e['translation_error']:.2f} m",
+                fontsize=8,
+            )
             buf = io.BytesIO()
             fig.savefig(buf, format="png")
             plt.close(fig)

@@ -31,9 +31,14 @@ from .config import StereoDepthConfig
 
 def _stereo_views(views: Views) -> Views:
     """Views 0 and 1 (the stereo pair) of a camera set; depth/mask kept, extra fields dropped."""
-    return Views(images=views.images[:2], intrinsics=views.intrinsics[:2], cam_from_world=views.cam_from_world[:2],
-                 depth=views.depth[:2], mask=views.mask[:2] if views.mask is not None else None,
-                 names=views.names[:2] if views.names else None)
+    return Views(
+        images=views.images[:2],
+        intrinsics=views.intrinsics[:2],
+        cam_from_world=views.cam_from_world[:2],
+        depth=views.depth[:2],
+        mask=views.mask[:2] if views.mask is not None else None,
+        names=views.names[:2] if views.names else None,
+    )
 
 
 class _PairDataset(torch.utils.data.Dataset):
@@ -49,7 +54,11 @@ class _PairDataset(torch.utils.data.Dataset):
 
 def _is_recording(source: str) -> bool:
     folder = Path(source.partition(":")[2] if source.startswith(("scannet:", "tum:", "colmap:")) else source)
-    return source.startswith(("scannet:", "tum:", "colmap:")) or (folder / "pose").is_dir() or (folder / "rgb.txt").is_file()
+    return (
+        source.startswith(("scannet:", "tum:", "colmap:"))
+        or (folder / "pose").is_dir()
+        or (folder / "rgb.txt").is_file()
+    )
 
 
 class _Resized(torch.utils.data.Dataset):
@@ -75,7 +84,9 @@ def _recording_pairs(source: str, size: tuple[int, int], *, max_pairs: int):
     from equiperceiver.data.pairs import PairDataset, pairs_by_pose_distance
     from equiperceiver.data.rgbd import load_scannet, load_tum
 
-    kind, _, path = source.partition(":") if source.startswith(("scannet:", "tum:", "colmap:")) else ("", "", source)
+    kind, _, path = (
+        source.partition(":") if source.startswith(("scannet:", "tum:", "colmap:")) else ("", "", source)
+    )
     folder = Path(path)
     if kind == "colmap":
         pairs, sparse = _colmap_pairs(folder, max_pairs=max_pairs)
@@ -123,7 +134,11 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
     from equiperceiver.reconstruct.scale import estimate_scale
     from equiperceiver.reconstruct.selection import select_partners
 
-    candidates = [model_dir.parent / "images", model_dir.parent.parent / "images", model_dir.parent.parent.parent / "images"]
+    candidates = [
+        model_dir.parent / "images",
+        model_dir.parent.parent / "images",
+        model_dir.parent.parent.parent / "images",
+    ]
     image_dir = next((c for c in candidates if c.is_dir()), None)
     if image_dir is None:
         raise DataError(model_dir, "no images/ folder beside the COLMAP model or its project")
@@ -140,8 +155,11 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
             depth, _ = read_colmap_depth(names, views.image_size, folder=folder)
             kind = "colmap"
         except DataError as exc:
-            warnings.warn(f"{model_dir}: no depth to evaluate against ({exc}); only the agreement with the sparse "
-                          "points is measured", stacklevel=2)
+            warnings.warn(
+                f"{model_dir}: no depth to evaluate against ({exc}); only the agreement with the sparse "
+                "points is measured",
+                stacklevel=2,
+            )
             depth, kind = np.zeros((len(names),) + tuple(views.image_size), np.float32), "none"
     try:
         if kind == "gt":
@@ -157,16 +175,34 @@ def _colmap_pairs(model_dir: Path, *, max_pairs: int):
         depth = depth * np.float32(metres_per_unit)
     poses = scale_translations(poses, metres_per_unit)
     depth_t = torch.from_numpy(depth)
-    views = Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=torch.from_numpy(poses).float(),
-                  depth=depth_t, mask=depth_t > 0, names=names)
+    views = Views(
+        images=views.images,
+        intrinsics=views.intrinsics,
+        cam_from_world=torch.from_numpy(poses).float(),
+        depth=depth_t,
+        mask=depth_t > 0,
+        names=names,
+    )
     world_from_cam = invert_pose(poses)
-    partners = select_partners(world_from_cam[:, :3, 3], world_from_cam[:, :3, 2], [o[0] for o in scene.observations],
-                               scene.points_xyz, num=1)
+    partners = select_partners(
+        world_from_cam[:, :3, 3],
+        world_from_cam[:, :3, 2],
+        [o[0] for o in scene.observations],
+        scene.points_xyz,
+        num=1,
+    )
     pairs = partners.pairs()[:max_pairs]
     if not pairs:
         raise DataError(model_dir, "no co-visible image pairs in the model: nothing to evaluate")
-    sparse = _ColmapSparse(pairs=pairs, names=names, cam_from_world=poses, points=scene.points_xyz * metres_per_unit,
-                           observations=scene.observations, image_size=tuple(views.image_size), scale=scale)
+    sparse = _ColmapSparse(
+        pairs=pairs,
+        names=names,
+        cam_from_world=poses,
+        points=scene.points_xyz * metres_per_unit,
+        observations=scene.observations,
+        image_size=tuple(views.image_size),
+        scale=scale,
+    )
     return PairDataset.from_source(ViewsSource(views), pairs), sparse
 
 
@@ -188,8 +224,9 @@ def _colmap_agreement(task, model, dataset, sparse: _ColmapSparse, *, device, ba
             for slot, v in enumerate(pair):
                 index, xy = sparse.observations[v]
                 dh, dw = depth.shape[2:]
-                a = view_agreement(depth[b, slot], sparse.cam_from_world[v], sparse.points[index],
-                                   xy * [dw / w, dh / h])
+                a = view_agreement(
+                    depth[b, slot], sparse.cam_from_world[v], sparse.points[index], xy * [dw / w, dh / h]
+                )
                 out[f"{sparse.names[v]} (with {sparse.names[pair[1 - slot]]})"] = a
     return out
 
@@ -206,8 +243,11 @@ class StereoDepthTask(DepthTask):
     """Depth of both input views, scored on the input views themselves (``DepthEvaluation(target="views")``)."""
 
     def __init__(self, cfg: StereoDepthConfig):
-        super().__init__(DepthEvaluation(min_depth=cfg.min_depth, max_depth=cfg.max_depth, stride=cfg.eval_stride,
-                                         target="views"))
+        super().__init__(
+            DepthEvaluation(
+                min_depth=cfg.min_depth, max_depth=cfg.max_depth, stride=cfg.eval_stride, target="views"
+            )
+        )
         self.cfg = cfg
         self.invariant_outputs = ("depth", "confidence") if cfg.confidence else ("depth",)
 
@@ -215,11 +255,15 @@ class StereoDepthTask(DepthTask):
     def build_dataset(self, split: str, source: str | None = None):
         if source is not None and _is_recording(source):
             d = self.cfg.data
-            return _PairDataset(_recording_pairs(source, (d.height, d.width), max_pairs=self.cfg.external_max_pairs))
+            return _PairDataset(
+                _recording_pairs(source, (d.height, d.width), max_pairs=self.cfg.external_max_pairs)
+            )
         return _PairDataset(camera_sets(self.cfg.data, split, source))
 
     def head_factory(self, width: int):
-        return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth, confidence=self.cfg.confidence)
+        return DepthHead(
+            width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth, confidence=self.cfg.confidence
+        )
 
     # --- training -------------------------------------------------------------------------------
     def _queries(self, views: Views, gens: list[torch.Generator]):
@@ -230,20 +274,53 @@ class StereoDepthTask(DepthTask):
         for b, gen in enumerate(gens):
             rays = []
             for v in range(views.num_views):
-                valid = valid_depth(views.depth[b, v], views.mask[b, v], min_depth=cfg.min_depth, max_depth=cfg.max_depth)
-                rays.append(sample_depth_rays(views.depth[b, v], valid, views.intrinsics[b, v], views.cam_from_world[b, v],
-                                              count=cfg.train_queries, generator=gen))
+                valid = valid_depth(
+                    views.depth[b, v], views.mask[b, v], min_depth=cfg.min_depth, max_depth=cfg.max_depth
+                )
+                rays.append(
+                    sample_depth_rays(
+                        views.depth[b, v],
+                        valid,
+                        views.intrinsics[b, v],
+                        views.cam_from_world[b, v],
+                        count=cfg.train_queries,
+                        generator=gen,
+                    )
+                )
             if cfg.virtual_views:
-                points = torch.cat([unproject_depth(views.depth[b, v], views.intrinsics[b, v], views.cam_from_world[b, v],
-                                                    views.mask[b, v] & (views.depth[b, v] > 0)) for v in range(views.num_views)])
+                points = torch.cat(
+                    [
+                        unproject_depth(
+                            views.depth[b, v],
+                            views.intrinsics[b, v],
+                            views.cam_from_world[b, v],
+                            views.mask[b, v] & (views.depth[b, v] > 0),
+                        )
+                        for v in range(views.num_views)
+                    ]
+                )
                 for _ in range(cfg.virtual_views):
                     i = int(torch.randint(0, views.num_views, (), generator=gen))
                     k = views.intrinsics[b, i]
-                    c2w = perturb_pose(views.cam_from_world[b, i].double(), rotation_deg=cfg.virtual_rotation_deg,
-                                       translation=cfg.virtual_translation, generator=gen).to(k)
+                    c2w = perturb_pose(
+                        views.cam_from_world[b, i].double(),
+                        rotation_deg=cfg.virtual_rotation_deg,
+                        translation=cfg.virtual_translation,
+                        generator=gen,
+                    ).to(k)
                     zbuf = zbuffer_depth(points, k, c2w, h, w)
                     valid = valid_depth(zbuf, None, min_depth=cfg.min_depth, max_depth=cfg.max_depth)
-                    rays.append(sample_depth_rays(zbuf, valid, k, c2w, count=cfg.virtual_queries, generator=gen, weight=cfg.virtual_weight))
+                    rays.append(
+                        sample_depth_rays(
+                            zbuf,
+                            valid,
+                            k,
+                            c2w,
+                            count=cfg.virtual_queries,
+                            generator=gen,
+                            weight=cfg.virtual_weight,
+                        )
+                    )
             per_sample.append(rays)
         return stack_depth_rays(per_sample)
 
@@ -253,16 +330,35 @@ class StereoDepthTask(DepthTask):
         queries, rays = self._queries(views, gens)
         views = augment_training_views(views, self.cfg, step, batch["index"])
         if self.cfg.jitter:
-            g = camera_jitter(views, gens, rotation_deg=self.cfg.jitter_rotation_deg, translation=self.cfg.jitter_translation)
+            g = camera_jitter(
+                views,
+                gens,
+                rotation_deg=self.cfg.jitter_rotation_deg,
+                translation=self.cfg.jitter_translation,
+            )
             views, queries = views.with_world_change(g), queries.with_world_change(g)
         out = model(views, queries)
         # per sample: mean over real rays + virtual_weight x mean over virtual rays; then mean over samples
-        loss, loss_real, loss_virtual = two_part_log_l1(out.prediction[..., 0], rays, rays.weight == 1.0, secondary_weight=self.cfg.virtual_weight,
-                                                        min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
-        logs = {"loss_real": float(loss_real.detach().mean()), "loss_virtual": float(loss_virtual.detach().mean())}
+        loss, loss_real, loss_virtual = two_part_log_l1(
+            out.prediction[..., 0],
+            rays,
+            rays.weight == 1.0,
+            secondary_weight=self.cfg.virtual_weight,
+            min_depth=self.cfg.min_depth,
+            max_depth=self.cfg.max_depth,
+        )
+        logs = {
+            "loss_real": float(loss_real.detach().mean()),
+            "loss_virtual": float(loss_virtual.detach().mean()),
+        }
         if self.cfg.confidence:
-            nll = laplace_scale_nll(out.prediction[..., 1], out.prediction[..., 0], rays, min_depth=self.cfg.min_depth,
-                                    max_depth=self.cfg.max_depth)
+            nll = laplace_scale_nll(
+                out.prediction[..., 1],
+                out.prediction[..., 0],
+                rays,
+                min_depth=self.cfg.min_depth,
+                max_depth=self.cfg.max_depth,
+            )
             loss = loss + self.cfg.confidence_weight * nll
             logs["loss_confidence"] = float(nll.detach())
         return loss, logs
@@ -276,9 +372,15 @@ class StereoDepthTask(DepthTask):
         if sparse is None:
             return {}
         agree = _colmap_agreement(self, model, dataset, sparse, device=device)
-        return {"colmap_scale": sparse.scale,
-                "sparse_agreement": {"views": agree, "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
-                                     "min_spearman": MIN_SPEARMAN, "warnings": agreement_warnings(agree)}}
+        return {
+            "colmap_scale": sparse.scale,
+            "sparse_agreement": {
+                "views": agree,
+                "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
+                "min_spearman": MIN_SPEARMAN,
+                "warnings": agreement_warnings(agree),
+            },
+        }
 
 
 TASK = TaskSpec(

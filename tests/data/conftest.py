@@ -28,6 +28,13 @@ def renderer(scene):
 def small_set(renderer):
     """A camera set (pair + 2 extra views) at 48x64."""
     k = pinhole_intrinsics(height=48, width=64, hfov_deg=60)
-    cameras = sample_camera_set(renderer, intrinsics=k, height=48, width=64, num_extra=2,
-                                rng=np.random.default_rng(3), config=CameraSamplingConfig())
+    cameras = sample_camera_set(
+        renderer,
+        intrinsics=k,
+        height=48,
+        width=64,
+        num_extra=2,
+        rng=np.random.default_rng(3),
+        config=CameraSamplingConfig(),
+    )
     return cameras

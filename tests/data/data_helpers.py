@@ -27,9 +27,19 @@ def quaternion_wxyz(rotation: np.ndarray) -> np.ndarray:
     return np.array([w, x, y, z])
 
 
-def write_colmap_text_model(model_dir: Path, image_dir: Path, *, model: str = "PINHOLE", params=None,
-                            width: int = 64, height: int = 48, num_images: int = 3, num_points: int = 40,
-                            seed: int = 0, write_images: bool = True):
+def write_colmap_text_model(
+    model_dir: Path,
+    image_dir: Path,
+    *,
+    model: str = "PINHOLE",
+    params=None,
+    width: int = 64,
+    height: int = 48,
+    num_images: int = 3,
+    num_points: int = 40,
+    seed: int = 0,
+    write_images: bool = True,
+):
     """A small consistent COLMAP text model: cameras on an arc looking at random points.
 
     Observations are exact projections (with SIMPLE_RADIAL distortion ``k`` when ``model`` is it).
@@ -42,8 +52,12 @@ def write_colmap_text_model(model_dir: Path, image_dir: Path, *, model: str = "P
     rng = np.random.default_rng(seed)
     f, cx, cy = 50.0, width / 2, height / 2
     if params is None:
-        params = {"SIMPLE_PINHOLE": [f, cx, cy], "PINHOLE": [f, f * 1.02, cx, cy], "SIMPLE_RADIAL": [f, cx, cy, 0.08],
-                  "OPENCV_FISHEYE": [f, f, cx, cy, 0.01, 0, 0, 0]}[model]
+        params = {
+            "SIMPLE_PINHOLE": [f, cx, cy],
+            "PINHOLE": [f, f * 1.02, cx, cy],
+            "SIMPLE_RADIAL": [f, cx, cy, 0.08],
+            "OPENCV_FISHEYE": [f, f, cx, cy, 0.01, 0, 0, 0],
+        }[model]
     if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL"):
         fx = fy = params[0]
         cx, cy = params[1], params[2]
@@ -73,8 +87,11 @@ def write_colmap_text_model(model_dir: Path, image_dir: Path, *, model: str = "P
         q = quaternion_wxyz(pose[:3, :3])
         t = pose[:3, 3]
         name = f"im{j:02d}.png"
-        image_lines.append(f"{j + 1} {' '.join(f'{x:.12f}' for x in q)} {' '.join(f'{x:.12f}' for x in t)} 1 {name}\n"
-                           + " ".join(obs) + "\n")
+        image_lines.append(
+            f"{j + 1} {' '.join(f'{x:.12f}' for x in q)} {' '.join(f'{x:.12f}' for x in t)} 1 {name}\n"
+            + " ".join(obs)
+            + "\n"
+        )
         if write_images:
             Image.fromarray(rng.integers(0, 255, (height, width, 3), dtype=np.uint8)).save(image_dir / name)
     (model_dir / "cameras.txt").write_text(f"1 {model} {width} {height} {' '.join(str(p) for p in params)}\n")
@@ -83,7 +100,9 @@ def write_colmap_text_model(model_dir: Path, image_dir: Path, *, model: str = "P
     for i in range(num_points):
         if tracks[i]:
             track = " ".join(f"{a} {b}" for a, b in tracks[i])
-            point_lines.append(f"{i + 1} {' '.join(f'{x:.12f}' for x in points[i])} 128 128 128 0.1 {track}\n")
+            point_lines.append(
+                f"{i + 1} {' '.join(f'{x:.12f}' for x in points[i])} 128 128 128 0.1 {track}\n"
+            )
     (model_dir / "points3D.txt").write_text("".join(point_lines))
     return points, poses, k
 
@@ -94,8 +113,15 @@ def write_matrix(path: Path, matrix: np.ndarray) -> None:
     path.write_text("\n".join(" ".join(f"{x:.9g}" for x in row) for row in matrix) + "\n")
 
 
-def write_scannet_scene(root: Path, renderer, cam_from_world: np.ndarray, *, color_size=(96, 128), depth_size=(48, 64),
-                        hfov_deg: float = 60.0) -> np.ndarray:
+def write_scannet_scene(
+    root: Path,
+    renderer,
+    cam_from_world: np.ndarray,
+    *,
+    color_size=(96, 128),
+    depth_size=(48, 64),
+    hfov_deg: float = 60.0,
+) -> np.ndarray:
     """A ScanNet exported scene of rendered frames (colour JPG at ``color_size``, depth PNG mm at ``depth_size``).
 
     Returns the project-convention K at the depth resolution that the loader should recover.
@@ -116,19 +142,31 @@ def write_scannet_scene(root: Path, renderer, cam_from_world: np.ndarray, *, col
     for sub in ("color", "depth", "pose"):
         (root / sub).mkdir(parents=True, exist_ok=True)
     for i, pose in enumerate(cam_from_world):
-        colour = renderer.render(intrinsics=k_color, cam_from_world=pose, height=color_size[0], width=color_size[1])
-        depth = renderer.render(intrinsics=k_depth, cam_from_world=pose, height=depth_size[0], width=depth_size[1],
-                                shade=False).depth
-        Image.fromarray((colour.rgb * 255).round().astype(np.uint8)).save(root / "color" / f"{i}.jpg", quality=95)
+        colour = renderer.render(
+            intrinsics=k_color, cam_from_world=pose, height=color_size[0], width=color_size[1]
+        )
+        depth = renderer.render(
+            intrinsics=k_depth, cam_from_world=pose, height=depth_size[0], width=depth_size[1], shade=False
+        ).depth
+        Image.fromarray((colour.rgb * 255).round().astype(np.uint8)).save(
+            root / "color" / f"{i}.jpg", quality=95
+        )
         Image.fromarray(np.round(depth * 1000).astype(np.uint16)).save(root / "depth" / f"{i}.png")
         write_matrix(root / "pose" / f"{i}.txt", np.linalg.inv(pose))
     return k_depth
 
 
 # --- a rendered capture through any COLMAP camera model -----------------------------------------
-def write_camera_capture(out_dir: Path, camera, *, renderer, cam_from_world: np.ndarray,
-                         supersample: float | None = 1.5,
-                         points_per_view: int = 150, seed: int = 0) -> dict:
+def write_camera_capture(
+    out_dir: Path,
+    camera,
+    *,
+    renderer,
+    cam_from_world: np.ndarray,
+    supersample: float | None = 1.5,
+    points_per_view: int = 150,
+    seed: int = 0,
+) -> dict:
     """Render ``cam_from_world (V, 4, 4)`` through the pycolmap ``camera`` (any model) and write a COLMAP scene.
 
     With ``supersample`` each view is rendered by a pinhole camera ``supersample`` times finer than ``camera``
@@ -165,10 +203,17 @@ def write_camera_capture(out_dir: Path, camera, *, renderer, cam_from_world: np.
             rgb, depth = r.rgb, r.depth
         else:  # source pixel coordinates of each target pixel centre (centres at +0.5)
             su, sv = k_src[0, 0] * rays[..., 0] + k_src[0, 2], k_src[1, 1] * rays[..., 1] + k_src[1, 2]
-            rgb = np.stack([map_coordinates(r.rgb[..., c], [sv - 0.5, su - 0.5], order=1, mode="nearest")
-                            for c in range(3)], axis=-1)
-            depth = r.depth[np.clip(np.floor(sv).astype(int), 0, size_src[0] - 1),
-                            np.clip(np.floor(su).astype(int), 0, size_src[1] - 1)]
+            rgb = np.stack(
+                [
+                    map_coordinates(r.rgb[..., c], [sv - 0.5, su - 0.5], order=1, mode="nearest")
+                    for c in range(3)
+                ],
+                axis=-1,
+            )
+            depth = r.depth[
+                np.clip(np.floor(sv).astype(int), 0, size_src[0] - 1),
+                np.clip(np.floor(su).astype(int), 0, size_src[1] - 1),
+            ]
         name = f"{i:04d}.png"
         Image.fromarray((np.clip(rgb, 0, 1) * 255).round().astype(np.uint8)).save(image_dir / name)
         np.save(depth_dir / f"{i:04d}.npy", depth.astype(np.float32))
@@ -213,8 +258,17 @@ def write_camera_capture(out_dir: Path, camera, *, renderer, cam_from_world: np.
     params = " ".join(f"{p:.17g}" for p in camera.params)
     (model_dir / "cameras.txt").write_text(f"1 {camera.model.name} {w} {h} {params}\n")
     (model_dir / "images.txt").write_text("".join(image_lines))
-    (model_dir / "points3D.txt").write_text("".join(
-        f"{i + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} 128 128 128 0.1 {' '.join(tr)}\n"
-        for i, (p, tr) in enumerate(zip(points, tracks)) if tr))
-    return {"image_dir": image_dir, "depth_dir": depth_dir, "model_dir": model_dir, "depth": depths,
-            "surface": np.concatenate(surface)}
+    (model_dir / "points3D.txt").write_text(
+        "".join(
+            f"{i + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} 128 128 128 0.1 {' '.join(tr)}\n"
+            for i, (p, tr) in enumerate(zip(points, tracks))
+            if tr
+        )
+    )
+    return {
+        "image_dir": image_dir,
+        "depth_dir": depth_dir,
+        "model_dir": model_dir,
+        "depth": depths,
+        "surface": np.concatenate(surface),
+    }

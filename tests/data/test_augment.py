@@ -41,15 +41,25 @@ def test_disabled_is_the_identity_and_batches_use_their_generators():
     batch = torch.stack([x, _images(1)])
     gens = lambda: [torch.Generator().manual_seed(s) for s in (5, 6)]  # noqa: E731
     out = augment_batch(batch, AugmentConfig(), gens())
-    torch.testing.assert_close(out[1], augment_views(batch[1], AugmentConfig(), torch.Generator().manual_seed(6)))
+    torch.testing.assert_close(
+        out[1], augment_views(batch[1], AugmentConfig(), torch.Generator().manual_seed(6))
+    )
     none = dataclasses.replace(AugmentConfig(), p_none=1.0)
     torch.testing.assert_close(augment_batch(batch, none, gens()), batch)
 
 
 def test_blur_lowers_local_contrast_and_noise_raises_it():
     x = _images(v=1, h=48, w=48)
-    quiet = dict(p_none=0.0, brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0, gamma_range=(1.0, 1.0), p_jpeg=0.0)
-    blur = AugmentConfig(**quiet, p_blur=1.0, blur_sigma_range=(1.0, 1.0), noise_std_range=(0.0, 0.0), shot_noise_range=(0.0, 0.0))
+    quiet = dict(
+        p_none=0.0, brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0, gamma_range=(1.0, 1.0), p_jpeg=0.0
+    )
+    blur = AugmentConfig(
+        **quiet,
+        p_blur=1.0,
+        blur_sigma_range=(1.0, 1.0),
+        noise_std_range=(0.0, 0.0),
+        shot_noise_range=(0.0, 0.0),
+    )
     noise = AugmentConfig(**quiet, p_blur=0.0, noise_std_range=(0.05, 0.05), shot_noise_range=(0.0, 0.0))
     tv = lambda y: (y[..., 1:] - y[..., :-1]).abs().mean()  # noqa: E731
     g = lambda: torch.Generator().manual_seed(0)  # noqa: E731

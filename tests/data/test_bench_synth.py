@@ -11,7 +11,9 @@ from data_helpers import REPO_ROOT
 
 def test_bench_synth_prints_views_per_second(monkeypatch, capsys):
     script = REPO_ROOT / "benchmarks" / "bench_synth.py"
-    monkeypatch.setattr(sys, "argv", [str(script), "--size", "24x32", "--views", "3", "--scenes", "1", "--items", "1"])
+    monkeypatch.setattr(
+        sys, "argv", [str(script), "--size", "24x32", "--views", "3", "--scenes", "1", "--items", "1"]
+    )
     runpy.run_path(str(script), run_name="__main__")
     out = capsys.readouterr().out
     match = re.search(r"rendered views per second at 24x32: ([\d.]+) shaded", out)

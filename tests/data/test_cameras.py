@@ -61,8 +61,15 @@ def test_sampled_sets_meet_baseline_rotation_overlap_and_clearance(renderer, sce
     h, w = 48, 64
     k = pinhole_intrinsics(height=h, width=w, hfov_deg=60)
     for seed in range(4):
-        cameras = sample_camera_set(renderer, intrinsics=k, height=h, width=w, num_extra=2, config=config,
-                                    rng=np.random.default_rng(seed))
+        cameras = sample_camera_set(
+            renderer,
+            intrinsics=k,
+            height=h,
+            width=w,
+            num_extra=2,
+            config=config,
+            rng=np.random.default_rng(seed),
+        )
         poses = cameras.cam_from_world
         assert poses.shape == (4, 4, 4) and cameras.intrinsics.shape == (4, 3, 3)
         centres = np.stack([camera_centre(p) for p in poses])
@@ -84,8 +91,16 @@ def test_sampled_sets_meet_baseline_rotation_overlap_and_clearance(renderer, sce
 
 def test_sampling_is_deterministic_given_the_generator(renderer):
     k = pinhole_intrinsics(height=24, width=32, hfov_deg=60)
-    draw = lambda seed: sample_camera_set(renderer, intrinsics=k, height=24, width=32, num_extra=1,  # noqa: E731
-                                          rng=np.random.default_rng(seed)).cam_from_world
+    draw = lambda seed: (  # noqa: E731
+        sample_camera_set(
+            renderer,
+            intrinsics=k,
+            height=24,
+            width=32,
+            num_extra=1,
+            rng=np.random.default_rng(seed),
+        ).cam_from_world
+    )
     np.testing.assert_array_equal(draw(5), draw(5))
     assert not np.allclose(draw(5), draw(6))
 
@@ -93,17 +108,25 @@ def test_sampling_is_deterministic_given_the_generator(renderer):
 def test_covisibility_of_a_view_with_itself_is_its_coverage(renderer, small_set):
     k = small_set.intrinsics[0]
     a = small_set.cam_from_world[0]
-    assert covisibility(renderer, intrinsics=k, cam_from_world_a=a, cam_from_world_b=a, height=48, width=64) == 1.0
+    assert (
+        covisibility(renderer, intrinsics=k, cam_from_world_a=a, cam_from_world_b=a, height=48, width=64)
+        == 1.0
+    )
     turned = a.copy()
     turned[:3, :3] = np.diag([-1.0, 1.0, -1.0]) @ a[:3, :3]  # looking backwards
     turned[:3, 3] = np.diag([-1.0, 1.0, -1.0]) @ a[:3, 3]
-    assert covisibility(renderer, intrinsics=k, cam_from_world_a=a, cam_from_world_b=turned, height=48, width=64) < 0.05
+    assert (
+        covisibility(renderer, intrinsics=k, cam_from_world_a=a, cam_from_world_b=turned, height=48, width=64)
+        < 0.05
+    )
 
 
 def test_impossible_constraints_raise_sampling_error_with_reasons(renderer):
     k = pinhole_intrinsics(height=24, width=32, hfov_deg=60)
     config = CameraSamplingConfig(baseline_range=(0.3, 0.4), rotation_range_deg=(80.0, 90.0), max_tries=30)
     with pytest.raises(SamplingError, match="relative rotation out of range"):
-        sample_camera_set(renderer, intrinsics=k, height=24, width=32, config=config, rng=np.random.default_rng(0))
+        sample_camera_set(
+            renderer, intrinsics=k, height=24, width=32, config=config, rng=np.random.default_rng(0)
+        )
     with pytest.raises(ValueError, match="baseline_range"):
         CameraSamplingConfig(baseline_range=(1.0, 0.5))

@@ -37,7 +37,9 @@ def test_views_are_stacked_along_a_new_batch_dim():
 
 
 def test_dict_samples_collate_views_and_other_values():
-    batch = collate_views([{"views": _views(seed=s), "scene": s, "weight": torch.tensor(0.5)} for s in range(3)])
+    batch = collate_views(
+        [{"views": _views(seed=s), "scene": s, "weight": torch.tensor(0.5)} for s in range(3)]
+    )
     assert batch["views"].images.shape == (3, 2, 3, 4, 5)
     assert batch["scene"].tolist() == [0, 1, 2] and batch["weight"].shape == (3,)
 
@@ -57,10 +59,19 @@ def test_mismatched_samples_are_refused_with_the_reason():
 def test_views_validate_normals_and_batched_names():
     v = _views()
     with pytest.raises(ValueError, match="normals"):
-        Views(images=v.images, intrinsics=v.intrinsics, cam_from_world=v.cam_from_world, normals=v.normals[:, :, :2])
+        Views(
+            images=v.images,
+            intrinsics=v.intrinsics,
+            cam_from_world=v.cam_from_world,
+            normals=v.normals[:, :, :2],
+        )
     with pytest.raises(ValueError, match="names"):
-        Views(images=v.images[None], intrinsics=v.intrinsics[None], cam_from_world=v.cam_from_world[None],
-              names=[["a"]])
+        Views(
+            images=v.images[None],
+            intrinsics=v.intrinsics[None],
+            cam_from_world=v.cam_from_world[None],
+            names=[["a"]],
+        )
     # normals are camera-frame: a world change leaves them (and depth) unchanged
     moved = v.with_world_change(random_se3(generator=torch.Generator().manual_seed(3)))
     torch.testing.assert_close(moved.normals, v.normals)

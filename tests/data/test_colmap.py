@@ -17,8 +17,10 @@ from equiperceiver.data import (
     read_colmap_model,
 )
 
-needs_kapture = pytest.mark.skipif(not (KAPTURE_MODEL / "sparse" / "0").is_dir(),
-                                   reason=f"real COLMAP model not found beside the repository at {KAPTURE_MODEL}")
+needs_kapture = pytest.mark.skipif(
+    not (KAPTURE_MODEL / "sparse" / "0").is_dir(),
+    reason=f"real COLMAP model not found beside the repository at {KAPTURE_MODEL}",
+)
 
 
 @needs_kapture
@@ -28,8 +30,10 @@ def test_real_model_loads_with_sub_pixel_reprojection_error():
     assert views.names == ["00.jpg", "01.jpg", "02.jpg", "03.jpg"]  # by name, not by COLMAP image id
     assert views.images.shape == (4, 3, 1079, 1919)
     assert scene.camera_models == ["SIMPLE_PINHOLE"] * 4
-    torch.testing.assert_close(views.intrinsics[0].double(), torch.tensor(
-        [[1847.53, 0, 959.5], [0, 1847.53, 539.5], [0, 0, 1]], dtype=torch.float64))
+    torch.testing.assert_close(
+        views.intrinsics[0].double(),
+        torch.tensor([[1847.53, 0, 959.5], [0, 1847.53, 539.5], [0, 0, 1]], dtype=torch.float64),
+    )
     assert scene.points_xyz.shape == (1039, 3)
     assert sum(len(index) for index, _ in scene.observations) == 3355
     assert scene.visibility().any(dim=0).all(), "every point is seen by some view"
@@ -74,7 +78,9 @@ def test_pinhole_model_round_trip_from_a_hand_written_text_model(tmp_path):
 
 
 def test_distorted_model_is_undistorted_or_refused(tmp_path):
-    write_colmap_text_model(tmp_path / "sparse", tmp_path / "images", model="SIMPLE_RADIAL", width=80, height=60)
+    write_colmap_text_model(
+        tmp_path / "sparse", tmp_path / "images", model="SIMPLE_RADIAL", width=80, height=60
+    )
     scene = load_colmap(tmp_path / "sparse", tmp_path / "images")
     assert scene.camera_models == ["SIMPLE_RADIAL"] * 3
     k = scene.views.intrinsics[0]
@@ -84,15 +90,21 @@ def test_distorted_model_is_undistorted_or_refused(tmp_path):
     # pycolmap picks the undistorted image size; the principal point stays at its centre
     h, w = scene.views.image_size
     assert abs(float(k[0, 2]) - w / 2) < 2 and abs(float(k[1, 2]) - h / 2) < 2
-    with pytest.raises(DataError, match=r"cameras\.txt: camera 1 of im00\.png uses the distorted model SIMPLE_RADIAL: refused"):
+    with pytest.raises(
+        DataError,
+        match=r"cameras\.txt: camera 1 of im00\.png uses the distorted model SIMPLE_RADIAL: refused",
+    ):
         load_colmap(tmp_path / "sparse", tmp_path / "images", distortion="refuse")
 
 
 def test_what_pycolmap_cannot_undistort_is_refused_in_one_line(tmp_path):
     write_colmap_text_model(tmp_path / "sparse", tmp_path / "images", model="PINHOLE")
     (tmp_path / "sparse" / "cameras.txt").write_text("1 EQUIRECTANGULAR 64 48 32 24\n")
-    with pytest.raises(DataError, match=r"cameras\.txt: camera 1 uses the camera model EQUIRECTANGULAR, which "
-                                        r"pycolmap cannot undistort to PINHOLE \(.*\) \(used by im00\.png\)$") as err:
+    with pytest.raises(
+        DataError,
+        match=r"cameras\.txt: camera 1 uses the camera model EQUIRECTANGULAR, which "
+        r"pycolmap cannot undistort to PINHOLE \(.*\) \(used by im00\.png\)$",
+    ) as err:
         load_colmap(tmp_path / "sparse", tmp_path / "images")
     assert "\n" not in str(err.value)
 
@@ -135,7 +147,9 @@ def test_images_the_model_does_not_register_are_reported(tmp_path):
 def test_non_positive_focal_length(tmp_path, focal):
     write_colmap_text_model(tmp_path / "sparse", tmp_path / "images")
     (tmp_path / "sparse" / "cameras.txt").write_text(f"1 PINHOLE 64 48 {focal} 50 32 24\n")
-    with pytest.raises(DataError, match=r"cameras\.txt: camera 1 \(PINHOLE\) has a non-positive focal length"):
+    with pytest.raises(
+        DataError, match=r"cameras\.txt: camera 1 \(PINHOLE\) has a non-positive focal length"
+    ):
         read_colmap_model(tmp_path / "sparse")
 
 
@@ -163,7 +177,9 @@ def test_missing_or_wrong_size_image_files(tmp_path):
     with pytest.raises(DataError, match=r"im02\.png: image not found"):
         load_colmap(tmp_path / "sparse", tmp_path / "images")
     Image.fromarray(np.zeros((24, 32, 3), np.uint8)).save(tmp_path / "images" / "im02.png")
-    with pytest.raises(DataError, match=r"im02\.png: image is 32x24 \(WxH\) but its camera 1 in cameras\.txt is 64x48"):
+    with pytest.raises(
+        DataError, match=r"im02\.png: image is 32x24 \(WxH\) but its camera 1 in cameras\.txt is 64x48"
+    ):
         load_colmap(tmp_path / "sparse", tmp_path / "images")
     with pytest.warns(SkippedFramesWarning, match="skipped 1 of 3"):
         scene = load_colmap(tmp_path / "sparse", tmp_path / "images", on_bad_frame="skip")

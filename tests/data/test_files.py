@@ -57,7 +57,7 @@ def test_png_round_trips_and_depth_reader_checks(tmp_path):
 
 def test_compact_json_keeps_matrix_rows_on_one_line():
     text = compact_json({"k": [[1.0, 0.0], [0.0, -2.5e-3]], "names": ["a", "b"]})
-    assert '[1.0, 0.0]' in text and '[0.0, -0.0025]' in text and '"a"' in text
+    assert "[1.0, 0.0]" in text and "[0.0, -0.0025]" in text and '"a"' in text
 
 
 def test_resizing_scales_intrinsics_with_the_pixel_corner_convention():

@@ -44,14 +44,19 @@ def test_pairs_by_frame_gap():
 def test_pairs_by_pose_distance_respect_translation_and_rotation_ranges():
     poses = _trajectory()
     pairs = pairs_by_pose_distance(poses, translation_range=(0.25, 0.45), rotation_range_deg=(0, 10))
-    assert pairs and all(3 <= j - i <= 3 for i, j in pairs)  # 0.3 m and 9 deg: only gap 3 (gap 4 turns 12 deg)
+    assert pairs and all(
+        3 <= j - i <= 3 for i, j in pairs
+    )  # 0.3 m and 9 deg: only gap 3 (gap 4 turns 12 deg)
     for i, j in pairs:
         assert 0.25 <= np.linalg.norm(camera_centre(poses[i]) - camera_centre(poses[j])) <= 0.45
     wide = pairs_by_pose_distance(poses, translation_range=(0.25, 0.85), rotation_range_deg=(0, 30))
     assert {j - i for i, j in wide} == {3, 4, 5, 6, 7, 8}
-    assert pairs_by_pose_distance(poses, translation_range=(0.25, 0.85), rotation_range_deg=(0, 30),
-                                  max_frame_gap=4) == [(i, j) for i, j in wide if j - i <= 4]
-    capped = pairs_by_pose_distance(poses, translation_range=(0.0, 10.0), rotation_range_deg=(0, 180), max_pairs_per_frame=2)
+    assert pairs_by_pose_distance(
+        poses, translation_range=(0.25, 0.85), rotation_range_deg=(0, 30), max_frame_gap=4
+    ) == [(i, j) for i, j in wide if j - i <= 4]
+    capped = pairs_by_pose_distance(
+        poses, translation_range=(0.0, 10.0), rotation_range_deg=(0, 180), max_pairs_per_frame=2
+    )
     assert capped[:2] == [(0, 1), (0, 2)] and len(capped) == 2 * 10 + 1
 
 
@@ -60,7 +65,10 @@ def test_pair_list_file_format_and_errors(tmp_path):
     path.write_text("# scene first second\nscene0000_00 0 2\n\n  scene0000_00 1 3  # trailing comment\n0 3\n")
     entries = read_pair_list(path)
     assert [(e.scene, e.first, e.second, e.line) for e in entries] == [
-        ("scene0000_00", "0", "2", 2), ("scene0000_00", "1", "3", 4), (None, "0", "3", 5)]
+        ("scene0000_00", "0", "2", 2),
+        ("scene0000_00", "1", "3", 4),
+        (None, "0", "3", 5),
+    ]
     bad = tmp_path / "bad.txt"
     bad.write_text("a b\na b c d\n")
     with pytest.raises(DataError, match=r"bad\.txt: line 2: expected 'first second' or 'scene first second'"):
@@ -95,7 +103,9 @@ def test_pair_dataset_from_a_pair_list_over_a_scannet_scene(tmp_path, renderer, 
     assert len(dataset) == 1 and [s.name for s in dataset.skipped] == ["line 2", "line 3"]
     assert "unknown scene 'other'" in dataset.skipped[1].reason
     # pose-distance pairs over the same recording
-    pairs = pairs_by_pose_distance(seq.cam_from_world, translation_range=(0.0, 5.0), rotation_range_deg=(0, 180))
+    pairs = pairs_by_pose_distance(
+        seq.cam_from_world, translation_range=(0.0, 5.0), rotation_range_deg=(0, 180)
+    )
     assert PairDataset.from_source(seq, pairs)[0].num_views == 2
 
 
@@ -104,8 +114,12 @@ def test_pairs_without_scene_column_need_one_source_and_views_source(tmp_path, s
 
     from equiperceiver.data import Views
 
-    views = Views(images=torch.rand(4, 3, 6, 8), intrinsics=torch.eye(3).expand(4, 3, 3).clone(),
-                  cam_from_world=torch.from_numpy(small_set.cam_from_world).float(), names=["a", "b", "c", "d"])
+    views = Views(
+        images=torch.rand(4, 3, 6, 8),
+        intrinsics=torch.eye(3).expand(4, 3, 3).clone(),
+        cam_from_world=torch.from_numpy(small_set.cam_from_world).float(),
+        names=["a", "b", "c", "d"],
+    )
     source = ViewsSource(views)
     path = tmp_path / "p.txt"
     path.write_text("a c\nb d\n")

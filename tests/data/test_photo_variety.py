@@ -28,7 +28,9 @@ def test_photo_intrinsics_fov_and_anisotropic_pixels_of_a_resized_photo():
     assert k[0, 0] / k[1, 1] == pytest.approx((128 / 96) / (16 / 9))
     f_photo = 960 / np.tan(np.radians(35))
     assert k[1, 1] == pytest.approx(f_photo * 96 / 1080)  # what resizing the photo's K gives
-    portrait = photo_intrinsics(height=96, width=128, fov_deg=70.0, sensor_aspect=3 / 4, principal_offset=(0.03, -0.03))
+    portrait = photo_intrinsics(
+        height=96, width=128, fov_deg=70.0, sensor_aspect=3 / 4, principal_offset=(0.03, -0.03)
+    )
     assert 2 * np.degrees(np.arctan(48 / portrait[1, 1])) == pytest.approx(70.0)  # long side vertical
     assert portrait[0, 0] / portrait[1, 1] == pytest.approx((128 / 96) / 0.75)
     assert (portrait[0, 2], portrait[1, 2]) == pytest.approx((128 * 0.53, 96 * 0.47))
@@ -55,8 +57,14 @@ def photo_renderers():
 def test_rendered_depth_with_sampled_intrinsics_unprojects_onto_the_mesh(photo_renderers):
     h, w = 30, 40
     for seed, renderer in enumerate(photo_renderers[:3]):
-        cameras = sample_camera_set(renderer, intrinsics=np.eye(3), height=h, width=w, config=PHOTO_CAMERAS,
-                                    rng=np.random.default_rng(seed))
+        cameras = sample_camera_set(
+            renderer,
+            intrinsics=np.eye(3),
+            height=h,
+            width=w,
+            config=PHOTO_CAMERAS,
+            rng=np.random.default_rng(seed),
+        )
         k, pose = cameras.intrinsics[0], cameras.cam_from_world[0]
         assert k[0, 0] != pytest.approx(k[1, 1]) or cameras.sensor_aspect == pytest.approx(w / h)
         out = renderer.render(intrinsics=k, cam_from_world=pose, height=h, width=w)
@@ -71,8 +79,14 @@ def test_rendered_depth_with_sampled_intrinsics_unprojects_onto_the_mesh(photo_r
 def test_sampled_pairs_meet_the_handheld_ranges(photo_renderers):
     h, w = 24, 32
     for seed, renderer in enumerate(photo_renderers):
-        cameras = sample_camera_set(renderer, intrinsics=np.eye(3), height=h, width=w, config=PHOTO_CAMERAS,
-                                    rng=np.random.default_rng(seed))
+        cameras = sample_camera_set(
+            renderer,
+            intrinsics=np.eye(3),
+            height=h,
+            width=w,
+            config=PHOTO_CAMERAS,
+            rng=np.random.default_rng(seed),
+        )
         poses = cameras.cam_from_world
         np.testing.assert_array_equal(cameras.intrinsics[0], cameras.intrinsics[1])  # one camera per set
         centres = np.stack([camera_centre(p) for p in poses])
@@ -82,7 +96,9 @@ def test_sampled_pairs_meet_the_handheld_ranges(photo_renderers):
         assert (0.6 <= centres[:, 2]).all() and (centres[:, 2] <= 2.0).all()
         assert (renderer.distance_to_surface(centres) >= PHOTO_CAMERAS.min_clearance - 1e-4).all()
         assert cameras.overlap[1] >= 0.5
-        assert ((0.7 <= cameras.exposure) & (cameras.exposure <= 1.3)).all() and 0 <= cameras.vignetting <= 0.3
+        assert (
+            (0.7 <= cameras.exposure) & (cameras.exposure <= 1.3)
+        ).all() and 0 <= cameras.vignetting <= 0.3
         renders = render_set(renderer, cameras, height=h, width=w)
         assert all(0 <= r.rgb.min() and r.rgb.max() <= 1 for r in renders)
 
@@ -106,7 +122,9 @@ def test_outdoor_scenes_have_no_ceiling_and_a_sky_with_invalid_depth():
 
 @pytest.mark.parametrize("pattern", PHOTO_PATTERNS)
 def test_photo_textures_are_deterministic_in_range_and_plain_walls_are_weak(pattern):
-    texture = random_texture(np.random.default_rng(2), pattern=pattern, config=TextureConfig(gradient_range=(0.1, 0.2)))
+    texture = random_texture(
+        np.random.default_rng(2), pattern=pattern, config=TextureConfig(gradient_range=(0.1, 0.2))
+    )
     rng = np.random.default_rng(0)
     points = np.stack([np.zeros(400), rng.uniform(0, 2, 400), rng.uniform(0, 2, 400)], 1)  # on a wall x = 0
     normals = np.broadcast_to([1.0, 0.0, 0.0], points.shape)
@@ -129,7 +147,11 @@ def test_the_stereo_task_uses_the_photo_variety_and_augments_only_in_training():
     assert cfg.data.photo_like and cfg.augment.enabled
     assert photo_synth_config(height=96, width=128).cameras.hfov_range_deg == (50.0, 90.0)
     images = torch.rand(2, 2, 3, 16, 16, generator=torch.Generator().manual_seed(0))
-    views = Views(images=images, intrinsics=torch.eye(3).expand(2, 2, 3, 3), cam_from_world=torch.eye(4).expand(2, 2, 4, 4))
+    views = Views(
+        images=images,
+        intrinsics=torch.eye(3).expand(2, 2, 3, 3),
+        cam_from_world=torch.eye(4).expand(2, 2, 4, 4),
+    )
     a = augment_training_views(views, cfg, 7, torch.tensor([0, 1]))
     b = augment_training_views(views, cfg, 7, torch.tensor([0, 1]))
     torch.testing.assert_close(a.images, b.images)

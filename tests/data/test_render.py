@@ -23,14 +23,19 @@ def test_depth_unprojected_with_intrinsics_and_pose_lands_on_the_mesh(renderer, 
     out = renderer.render(intrinsics=k, cam_from_world=cam_from_world, height=h, width=w)
     assert out.mask.all(), "a closed room: every ray must hit"
     # Unproject with the project's own geometry (pixel centres at +0.5), in float64.
-    rays, centres = pixel_rays(torch.from_numpy(k)[None, None], torch.from_numpy(cam_from_world)[None, None], h, w)
+    rays, centres = pixel_rays(
+        torch.from_numpy(k)[None, None], torch.from_numpy(cam_from_world)[None, None], h, w
+    )
     rays, centre = rays[0, 0].numpy(), centres[0, 0].numpy()
     optical_axis = np.linalg.inv(cam_from_world)[:3, 2]
     points = centre + rays * (out.depth[..., None] / (rays @ optical_axis)[..., None])
     distance = renderer.distance_to_surface(points.reshape(-1, 3))
     assert distance.max() < 2e-4, f"unprojected depth is {distance.max():.2e} m off the mesh"
     # A half-pixel shift of the rays moves the unprojected points off the surface where depth varies.
-    shifted = points.reshape(-1, 3) + 0.5 / k[0, 0] * out.depth.reshape(-1, 1) * np.linalg.inv(cam_from_world)[:3, 0]
+    shifted = (
+        points.reshape(-1, 3)
+        + 0.5 / k[0, 0] * out.depth.reshape(-1, 1) * np.linalg.inv(cam_from_world)[:3, 0]
+    )
     assert renderer.distance_to_surface(shifted).max() > 10 * distance.max()
 
 
@@ -81,4 +86,9 @@ def test_shading_textures_and_misses(renderer, scene):
     # a camera outside the room looking away sees nothing: mask False, depth 0, normals 0
     away = look_at(scene.room_max + 5.0, scene.room_max + 10.0)
     miss = renderer.render(intrinsics=k, cam_from_world=away, height=8, width=8)
-    assert not miss.mask.any() and (miss.depth == 0).all() and (miss.normals == 0).all() and (miss.part_ids == -1).all()
+    assert (
+        not miss.mask.any()
+        and (miss.depth == 0).all()
+        and (miss.normals == 0).all()
+        and (miss.part_ids == -1).all()
+    )

@@ -111,11 +111,17 @@ def _write_tum(root, *, num_frames=5, t0=1305031102.0, gt_gap=None, size=(12, 16
     root.mkdir(parents=True, exist_ok=True)
     (root / "rgb").mkdir()
     (root / "depth").mkdir()
-    rgb_lines, depth_lines, gt_lines = ["# color images"], ["# depth maps"], ["# timestamp tx ty tz qx qy qz qw"]
+    rgb_lines, depth_lines, gt_lines = (
+        ["# color images"],
+        ["# depth maps"],
+        ["# timestamp tx ty tz qx qy qz qw"],
+    )
     for i in range(num_frames):
         t = t0 + i / 30
         Image.fromarray(np.full(size + (3,), 40 * i, np.uint8)).save(root / "rgb" / f"{t:.6f}.png")
-        Image.fromarray(np.full(size, 5000 * (i + 1), np.uint16)).save(root / "depth" / f"{t + 0.004:.6f}.png")
+        Image.fromarray(np.full(size, 5000 * (i + 1), np.uint16)).save(
+            root / "depth" / f"{t + 0.004:.6f}.png"
+        )
         rgb_lines.append(f"{t:.6f} rgb/{t:.6f}.png")
         depth_lines.append(f"{t + 0.004:.6f} depth/{t + 0.004:.6f}.png")
     for j in range(int(num_frames / 30 * 100) + 10):
@@ -124,7 +130,9 @@ def _write_tum(root, *, num_frames=5, t0=1305031102.0, gt_gap=None, size=(12, 16
             continue
         pose = _true_world_from_cam(t - t0)
         q = Rotation.from_matrix(pose[:3, :3]).as_quat()  # x y z w
-        gt_lines.append(f"{t:.4f} {' '.join(f'{x:.9f}' for x in pose[:3, 3])} {' '.join(f'{x:.9f}' for x in q)}")
+        gt_lines.append(
+            f"{t:.4f} {' '.join(f'{x:.9f}' for x in pose[:3, 3])} {' '.join(f'{x:.9f}' for x in q)}"
+        )
     (root / "rgb.txt").write_text("\n".join(rgb_lines) + "\n")
     (root / "depth.txt").write_text("\n".join(depth_lines) + "\n")
     (root / "groundtruth.txt").write_text("\n".join(gt_lines) + "\n")
@@ -154,8 +162,11 @@ def test_tum_frames_without_pose_or_depth_are_skipped_and_reported(tmp_path):
         seq = load_tum(root)
     assert len(seq) == 2
     reasons = sorted(s.reason.rsplit(": ", 1)[-1] for s in seq.skipped)
-    assert reasons == ["no depth frame within 0.02 s", "no ground-truth pose within 0.02 s",
-                       "no ground-truth pose within 0.02 s"]
+    assert reasons == [
+        "no depth frame within 0.02 s",
+        "no ground-truth pose within 0.02 s",
+        "no ground-truth pose within 0.02 s",
+    ]
 
 
 def test_tum_bad_inputs(tmp_path):

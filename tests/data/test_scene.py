@@ -67,7 +67,9 @@ def test_textures_have_colour_and_fine_detail(pattern):
 def test_unknown_pattern_is_refused():
     with pytest.raises(ValueError, match="pattern"):
         random_texture(np.random.default_rng(0), pattern="plaid")
-    bad = Texture(pattern="plaid", palette=np.eye(3), frequency=1.0, detail_frequency=8.0, axis=np.eye(3)[0], seed=0)
+    bad = Texture(
+        pattern="plaid", palette=np.eye(3), frequency=1.0, detail_frequency=8.0, axis=np.eye(3)[0], seed=0
+    )
     with pytest.raises(ValueError, match="plaid"):
         evaluate(bad, np.zeros((1, 3)))
 

@@ -26,10 +26,23 @@ def rendered(tmp_path_factory):
     root = tmp_path_factory.mktemp("sfm")
     renderer = Renderer(make_scene(seed=3))
     k = pinhole_intrinsics(height=H, width=W, hfov_deg=60)
-    config = CameraSamplingConfig(baseline_range=(0.2, 0.4), rotation_range_deg=(3, 20), min_overlap=0.6,
-                                  extra_baseline_range=(0.2, 0.7), extra_min_overlap=0.6, min_visible_parts=3)
-    cameras = sample_camera_set(renderer, intrinsics=k, height=H, width=W, num_extra=NUM_VIEWS - 2, config=config,
-                                rng=np.random.default_rng(3))
+    config = CameraSamplingConfig(
+        baseline_range=(0.2, 0.4),
+        rotation_range_deg=(3, 20),
+        min_overlap=0.6,
+        extra_baseline_range=(0.2, 0.7),
+        extra_min_overlap=0.6,
+        min_visible_parts=3,
+    )
+    cameras = sample_camera_set(
+        renderer,
+        intrinsics=k,
+        height=H,
+        width=W,
+        num_extra=NUM_VIEWS - 2,
+        config=config,
+        rng=np.random.default_rng(3),
+    )
     (root / "images").mkdir()
     truth = {}
     for i, pose in enumerate(cameras.cam_from_world):
@@ -52,17 +65,33 @@ def _sim3(source: np.ndarray, target: np.ndarray):
 
 def test_sfm_registers_the_views_and_recovers_rotations(rendered, capsys):
     root, truth = rendered
-    code = main(["sfm", str(root / "images"), "--out", str(root / "colmap"), "--max-features", "2048", "--no-progress"])
+    code = main(
+        [
+            "sfm",
+            str(root / "images"),
+            "--out",
+            str(root / "colmap"),
+            "--max-features",
+            "2048",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     assert "registered" in capsys.readouterr().out
-    assert (root / "colmap" / "database.db").exists() and (root / "colmap" / "sparse" / "0" / "cameras.bin").exists()
+    assert (root / "colmap" / "database.db").exists() and (
+        root / "colmap" / "sparse" / "0" / "cameras.bin"
+    ).exists()
     scene = load_colmap(root / "colmap" / "sparse" / "0", root / "images")
     names = scene.views.names
     assert len(names) >= 8, f"only {len(names)}/{NUM_VIEWS} images registered"
     est = dict(zip(names, scene.views.cam_from_world.double().numpy()))
     # relative rotations do not depend on the (unknown) similarity between the frames
-    worst = max(rotation_angle_deg((est[b][:3, :3] @ est[a][:3, :3].T) @ (truth[b][:3, :3] @ truth[a][:3, :3].T).T)
-                for a in names for b in names if a < b)
+    worst = max(
+        rotation_angle_deg((est[b][:3, :3] @ est[a][:3, :3].T) @ (truth[b][:3, :3] @ truth[a][:3, :3].T).T)
+        for a in names
+        for b in names
+        if a < b
+    )
     assert worst < 2.0, f"relative rotation error {worst:.2f} deg"
     # after a Sim(3) fit of the camera centres, absolute rotations and centres agree too
     est_c = np.stack([camera_centre(est[n]) for n in names])
@@ -80,9 +109,26 @@ def test_sfm_registers_the_views_and_recovers_rotations(rendered, capsys):
 def test_sfm_sequential_matching_and_bad_input(rendered, tmp_path):
     root, _ = rendered
     k = pinhole_intrinsics(height=H, width=W, hfov_deg=60)  # known intrinsics, kept fixed
-    code = main(["sfm", str(root / "images"), "--out", str(tmp_path / "seq"), "--matcher", "sequential",
-                 "--overlap", "5", "--max-features", "2048", "--no-progress", "--text",
-                 "--camera-model", "SIMPLE_PINHOLE", "--camera-params", f"{k[0, 0]},{k[0, 2]},{k[1, 2]}"])
+    code = main(
+        [
+            "sfm",
+            str(root / "images"),
+            "--out",
+            str(tmp_path / "seq"),
+            "--matcher",
+            "sequential",
+            "--overlap",
+            "5",
+            "--max-features",
+            "2048",
+            "--no-progress",
+            "--text",
+            "--camera-model",
+            "SIMPLE_PINHOLE",
+            "--camera-params",
+            f"{k[0, 0]},{k[0, 2]},{k[1, 2]}",
+        ]
+    )
     assert code == 0
     scene = load_colmap(tmp_path / "seq" / "sparse" / "0", root / "images")
     assert scene.views.num_views >= 8 and scene.camera_models[0] == "SIMPLE_PINHOLE"

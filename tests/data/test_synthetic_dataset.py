@@ -28,8 +28,24 @@ CONFIG = SynthConfig(height=36, width=48, num_extra_views=1)
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("synth")
-    code = main(["synth", "--out", str(out), "--scenes", "2", "--views-per-scene", "6", "--size", "36x48",
-                 "--seed", "5", "--extra-views", "1", "--no-progress"])
+    code = main(
+        [
+            "synth",
+            "--out",
+            str(out),
+            "--scenes",
+            "2",
+            "--views-per-scene",
+            "6",
+            "--size",
+            "36x48",
+            "--seed",
+            "5",
+            "--extra-views",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     return out
 
@@ -43,7 +59,9 @@ def test_on_the_fly_samples_are_views_with_depth_normals_and_deterministic():
     assert views.normals.shape == (3, 3, 36, 48)
     torch.testing.assert_close(views.normals.norm(dim=1), torch.ones(3, 36, 48))
     assert views.names == ["scene0001_set001_view0", "scene0001_set001_view1", "scene0001_set001_view2"]
-    again = SyntheticDataset(config=CONFIG, num_scenes=2, sets_per_scene=2, seed=5)[3]  # fresh object, same item
+    again = SyntheticDataset(config=CONFIG, num_scenes=2, sets_per_scene=2, seed=5)[
+        3
+    ]  # fresh object, same item
     torch.testing.assert_close(views.images, again.images, rtol=0, atol=0)
     torch.testing.assert_close(views.cam_from_world, again.cam_from_world, rtol=0, atol=0)
     other = SyntheticDataset(config=CONFIG, num_scenes=2, sets_per_scene=2, seed=6)[3]
@@ -99,16 +117,21 @@ def test_folder_reads_back_what_the_generator_renders(folder):
 
 def test_float_depth_is_exact_and_existing_dataset_is_protected(tmp_path):
     config = SynthConfig(height=12, width=16)
-    write_synthetic_dataset(tmp_path, num_scenes=1, views_per_scene=2, config=config, seed=2, depth_format="npy",
-                            progress=False)
+    write_synthetic_dataset(
+        tmp_path, num_scenes=1, views_per_scene=2, config=config, seed=2, depth_format="npy", progress=False
+    )
     a = SyntheticFolderDataset(tmp_path)[0]
     b = SyntheticDataset(config=config, num_scenes=1, seed=2)[0]
     torch.testing.assert_close(a.depth, b.depth, rtol=0, atol=0)
     with pytest.raises(DataError, match="already holds a dataset"):
         write_synthetic_dataset(tmp_path, num_scenes=1, views_per_scene=2, config=config, progress=False)
-    write_synthetic_dataset(tmp_path, num_scenes=1, views_per_scene=2, config=config, seed=3, overwrite=True, progress=False)
+    write_synthetic_dataset(
+        tmp_path, num_scenes=1, views_per_scene=2, config=config, seed=3, overwrite=True, progress=False
+    )
     with pytest.raises(ValueError, match="multiple of the camera-set size 2"):
-        write_synthetic_dataset(tmp_path / "x", num_scenes=1, views_per_scene=3, config=config, progress=False)
+        write_synthetic_dataset(
+            tmp_path / "x", num_scenes=1, views_per_scene=3, config=config, progress=False
+        )
 
 
 def test_synth_command_rejects_bad_arguments(tmp_path, capsys):
@@ -116,15 +139,35 @@ def test_synth_command_rejects_bad_arguments(tmp_path, capsys):
         main(["synth", "--out", str(tmp_path), "--scenes", "1", "--views-per-scene", "2", "--size", "big"])
     assert "expected HxW" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="multiple of the camera-set size 3"):
-        main(["synth", "--out", str(tmp_path), "--scenes", "1", "--views-per-scene", "4", "--extra-views", "1",
-              "--size", "12x16", "--no-progress"])
+        main(
+            [
+                "synth",
+                "--out",
+                str(tmp_path),
+                "--scenes",
+                "1",
+                "--views-per-scene",
+                "4",
+                "--extra-views",
+                "1",
+                "--size",
+                "12x16",
+                "--no-progress",
+            ]
+        )
 
 
 # --- bad folders --------------------------------------------------------------------------------
 @pytest.fixture
 def tiny(tmp_path):
-    write_synthetic_dataset(tmp_path / "ds", num_scenes=1, views_per_scene=4, config=SynthConfig(height=12, width=16),
-                            seed=4, progress=False)
+    write_synthetic_dataset(
+        tmp_path / "ds",
+        num_scenes=1,
+        views_per_scene=4,
+        config=SynthConfig(height=12, width=16),
+        seed=4,
+        progress=False,
+    )
     return tmp_path / "ds"
 
 

@@ -17,7 +17,9 @@ def _cameras(b=2, v=3):
 def _embed(embedding, k, world_from_cam):
     """Geometry in float64 (so the check isolates the embedding's own error), embedding in the test dtype."""
     dtype = torch.get_default_dtype()
-    rays, centres = pixel_rays(k.double(), invert_se3(world_from_cam.double()), 24, 32, stride=4)  # (B,V,h,w,3), (B,V,3)
+    rays, centres = pixel_rays(
+        k.double(), invert_se3(world_from_cam.double()), 24, 32, stride=4
+    )  # (B,V,h,w,3), (B,V,3)
     offsets = centres - centres.mean(dim=1, keepdim=True)
     return embedding(rays.to(dtype), offsets[:, :, None, None, :].to(dtype))
 
@@ -56,7 +58,10 @@ def test_embedding_layout_matches_the_paper(float64):
 def test_basis_radial_stays_bounded_where_power_explodes(float64):
     ray = torch.nn.functional.normalize(torch.randn(4, 3), dim=-1)
     far = torch.randn(4, 3) * 50.0
-    power, basis = RayCameraEmbedding(radial="power"), RayCameraEmbedding(radial="basis", num_radial=4, radial_max=100.0)
+    power, basis = (
+        RayCameraEmbedding(radial="power"),
+        RayCameraEmbedding(radial="basis", num_radial=4, radial_max=100.0),
+    )
     assert power(ray, far).abs().max() > 1e10
     assert basis(ray, far).abs().max() < 100.0
     assert torch.isfinite(basis(ray, torch.zeros(4, 3))).all()
@@ -110,4 +115,7 @@ def test_embedding_of_float32_cameras_end_to_end():
 
     out = embed(world_from_cam)
     d = emb.irreps_out.D_from_matrix(g[:3, :3])
-    assert float((embed(apply_world_change(world_from_cam, g)) - out @ d.T).abs().max() / out.abs().max()) <= 1e-4
+    assert (
+        float((embed(apply_world_change(world_from_cam, g)) - out @ d.T).abs().max() / out.abs().max())
+        <= 1e-4
+    )

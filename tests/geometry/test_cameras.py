@@ -47,7 +47,9 @@ def test_rays_point_at_the_pixel_they_come_from(float64):
 def test_strided_grid_samples_block_centres():
     grid = pixel_grid(8, 12, stride=4)
     assert grid.shape == (2, 3, 2)
-    assert torch.allclose(grid[0, 0], torch.tensor([2.0, 2.0])) and torch.allclose(grid[1, 2], torch.tensor([10.0, 6.0]))
+    assert torch.allclose(grid[0, 0], torch.tensor([2.0, 2.0])) and torch.allclose(
+        grid[1, 2], torch.tensor([10.0, 6.0])
+    )
 
 
 def test_world_change_moves_rays_and_centres(float64):

@@ -11,7 +11,9 @@ ORDERS = (0, 1, 2, 3, 4, 5, 6, 7, 8)
 def test_equals_e3nn_on_and_off_the_sphere(float64):
     x = torch.randn(500, 3)
     x[:250] = x[:250] / x[:250].norm(dim=-1, keepdim=True)
-    ref = torch.cat([o3.spherical_harmonics(l, x, normalize=False, normalization="component") for l in ORDERS], dim=-1)
+    ref = torch.cat(
+        [o3.spherical_harmonics(l, x, normalize=False, normalization="component") for l in ORDERS], dim=-1
+    )
     ours = spherical_harmonics_cat(ORDERS, x)
     assert ours.shape == ref.shape
     assert (ours - ref).abs().max() <= 1e-12 * max(1.0, float(ref.abs().max()))
@@ -21,7 +23,9 @@ def test_equals_e3nn_on_and_off_the_sphere(float64):
 def test_any_order_subset_and_batch_shape(float64):
     x = torch.randn(2, 3, 4, 3)
     ours = spherical_harmonics_cat((8, 1, 4), x)
-    ref = torch.cat([o3.spherical_harmonics(l, x, normalize=False, normalization="component") for l in (8, 1, 4)], -1)
+    ref = torch.cat(
+        [o3.spherical_harmonics(l, x, normalize=False, normalization="component") for l in (8, 1, 4)], -1
+    )
     assert ours.shape == (2, 3, 4, 17 + 3 + 9)
     assert (ours - ref).abs().max() <= 1e-12 * float(ref.abs().max())
 

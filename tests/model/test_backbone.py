@@ -39,7 +39,9 @@ import numpy as np  # noqa: E402
 
 from equiperceiver.model.backbone import EfficientNetLiteFeatures, lite0_imagenet_state, pretrained_state_keys  # noqa: E402
 
-KAPTURE_IMAGES = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kapture_maupertuis_colmap" / "images"
+KAPTURE_IMAGES = (
+    Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kapture_maupertuis_colmap" / "images"
+)
 
 
 def _classifier(pretrained: bool):
@@ -64,8 +66,11 @@ def test_lite0_taps_equal_the_reference_network():
         for i, block in enumerate(ref._blocks):
             h = block(h)
             if i in ours.taps:
-                taps.append(torch.nn.functional.interpolate(h, size=(16, 24), mode="bilinear", align_corners=False)
-                            if h.shape[-2:] != (16, 24) else h)
+                taps.append(
+                    torch.nn.functional.interpolate(h, size=(16, 24), mode="bilinear", align_corners=False)
+                    if h.shape[-2:] != (16, 24)
+                    else h
+                )
     assert feats.shape == (1, 496, 16, 24)
     assert torch.allclose(feats, torch.cat(taps, 1), atol=1e-5)
 

@@ -38,7 +38,9 @@ def test_invariant_latents_do_not_depend_on_the_world_frame(float64):
     frame = o3.rand_matrix(2)
     g = o3.rand_matrix()
     x_g = x @ irreps.D_from_matrix(g).T
-    assert torch.allclose(invariant_latents(x_g, irreps, g @ frame), invariant_latents(x, irreps, frame), atol=1e-12)
+    assert torch.allclose(
+        invariant_latents(x_g, irreps, g @ frame), invariant_latents(x, irreps, frame), atol=1e-12
+    )
 
 
 def test_gram_schmidt_equivariant_and_safe(float64):
@@ -47,7 +49,11 @@ def test_gram_schmidt_equivariant_and_safe(float64):
     r = gram_schmidt(v1, v2)
     assert torch.allclose(gram_schmidt(v1 @ g.T, v2 @ g.T), g @ r, atol=1e-12)
     assert torch.allclose(torch.linalg.det(r), torch.ones(4))
-    degenerate = [(torch.zeros(2, 3), torch.randn(2, 3)), (v1[:2], 3.0 * v1[:2]), (torch.zeros(2, 3), torch.zeros(2, 3))]
+    degenerate = [
+        (torch.zeros(2, 3), torch.randn(2, 3)),
+        (v1[:2], 3.0 * v1[:2]),
+        (torch.zeros(2, 3), torch.zeros(2, 3)),
+    ]
     for a, b in degenerate:
         a, b = a.clone().requires_grad_(True), b.clone().requires_grad_(True)
         out = gram_schmidt(a, b)

@@ -1,6 +1,5 @@
 """Whole-model behaviour: EPIO is invariant under world-frame changes, DeFiNe and the breaking ablations are not."""
 
-
 import pytest
 import torch
 
@@ -46,7 +45,9 @@ def _check(cfg, dtype, trials=3, **views_kw):
     torch.manual_seed(0)
     model = build_model(cfg, RAY_DEPTH).to(dtype)
     gen = torch.Generator().manual_seed(1)
-    v, q = random_views_and_queries(height=32, width=32, query_stride=4, dtype=dtype, generator=gen, **views_kw)
+    v, q = random_views_and_queries(
+        height=32, width=32, query_stride=4, dtype=dtype, generator=gen, **views_kw
+    )
     return world_frame_check(model, v, q, trials=trials, generator=gen)
 
 
@@ -77,9 +78,15 @@ def test_gradients_reach_every_parameter(name):
     cfg = {**INVARIANT, **BREAKING}[name]
     torch.manual_seed(0)
     model = build_model(cfg, RAY_DEPTH).train()
-    v, q = random_views_and_queries(height=32, width=32, query_stride=4, generator=torch.Generator().manual_seed(0))
+    v, q = random_views_and_queries(
+        height=32, width=32, query_stride=4, generator=torch.Generator().manual_seed(0)
+    )
     model(v, q).prediction.log().mean().backward()
-    dead = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().max() == 0]
+    dead = [
+        n
+        for n, p in model.named_parameters()
+        if p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().max() == 0
+    ]
     assert not dead, f"parameters without gradient: {dead}"
 
 
@@ -93,12 +100,22 @@ def test_outputs_finite_for_extreme_valid_inputs(case):
     model = build_model(cfg, RAY_DEPTH).eval()
     gen = torch.Generator().manual_seed(0)
     if case.startswith(("large", "huge")):
-        v, q = random_views_and_queries(height=32, width=32, query_stride=4, baseline=100.0 if case.startswith("large") else 1e4, generator=gen)
+        v, q = random_views_and_queries(
+            height=32,
+            width=32,
+            query_stride=4,
+            baseline=100.0 if case.startswith("large") else 1e4,
+            generator=gen,
+        )
     elif case == "single_camera":  # 64 px: batch norm needs > 1 value per channel at the deepest stage
         v, q = random_views_and_queries(views=1, height=64, width=64, query_stride=8, generator=gen)
     else:
         v, q = random_views_and_queries(views=1, height=32, width=32, query_stride=4, generator=gen)
-        v = Views(images=v.images.repeat(1, 2, 1, 1, 1), intrinsics=v.intrinsics.repeat(1, 2, 1, 1), cam_from_world=v.cam_from_world.repeat(1, 2, 1, 1))
+        v = Views(
+            images=v.images.repeat(1, 2, 1, 1, 1),
+            intrinsics=v.intrinsics.repeat(1, 2, 1, 1),
+            cam_from_world=v.cam_from_world.repeat(1, 2, 1, 1),
+        )
     model.train()  # token subsampling and batch-norm statistics paths too
     out_train = model(v, q)
     model.eval()

@@ -15,11 +15,18 @@ from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingCo
 from equiperceiver.testing import random_views_and_queries, world_frame_check
 
 _head = DepthHead
-SMALL = dict(num_latents=8, hidden_irreps="16x0e+8x1o+8x2e+8x4e+8x8e", num_self_attention=1, decoder=DecoderConfig(width=32))
+SMALL = dict(
+    num_latents=8,
+    hidden_irreps="16x0e+8x1o+8x2e+8x4e+8x8e",
+    num_self_attention=1,
+    decoder=DecoderConfig(width=32),
+)
 
 
 def _cloud(gen, batch=2, n=96):
-    points = torch.randn(batch, n, 3, generator=gen) * torch.tensor([0.5, 0.3, 0.2]) + torch.randn(batch, 1, 3, generator=gen)
+    points = torch.randn(batch, n, 3, generator=gen) * torch.tensor([0.5, 0.3, 0.2]) + torch.randn(
+        batch, 1, 3, generator=gen
+    )
     normals = torch.randn(batch, n, 3, generator=gen)
     return PointCloud(points, normals / normals.norm(dim=-1, keepdim=True))
 
@@ -34,16 +41,23 @@ def test_point_model_is_invariant(float64, normals):
     if not normals:
         cloud = PointCloud(cloud.points)
     queries = PointQueries(torch.randn(2, 50, 3, generator=gen))
-    check = world_frame_check(build_model(cfg, contract).double(), cloud, queries, translation_scale=3.0, generator=gen)
+    check = world_frame_check(
+        build_model(cfg, contract).double(), cloud, queries, translation_scale=3.0, generator=gen
+    )
     assert check["max_rel_change"] < 1e-9 and check["frame_error"] < 1e-9
-    control = world_frame_check(build_model(dataclasses.replace(cfg, kind="define"), contract).double(), cloud, queries, generator=gen)
+    control = world_frame_check(
+        build_model(dataclasses.replace(cfg, kind="define"), contract).double(), cloud, queries, generator=gen
+    )
     assert control["max_rel_change"] > 1e-3
 
 
 def test_image_queries_are_invariant_features(float64):
     gen = torch.Generator().manual_seed(1)
-    cfg = ModelConfig(backbone=BackboneConfig(widths=(8, 8, 8, 8), norm="group"), decoder=DecoderConfig(width=32, query_pool=2),
-                      **{k: v for k, v in SMALL.items() if k != "decoder"})
+    cfg = ModelConfig(
+        backbone=BackboneConfig(widths=(8, 8, 8, 8), norm="group"),
+        decoder=DecoderConfig(width=32, query_pool=2),
+        **{k: v for k, v in SMALL.items() if k != "decoder"},
+    )
     views, _ = random_views_and_queries(batch=2, height=32, width=32, generator=gen)
     queries = ImageQueries(torch.rand(2, 3, 3, 32, 32, generator=gen))
     assert queries.with_world_change(torch.eye(4)) is queries
@@ -56,7 +70,9 @@ def test_image_queries_are_invariant_features(float64):
         a = model.eval()(views, queries).prediction
         b = model(views, ImageQueries(torch.rand(2, 3, 3, 32, 32, generator=gen))).prediction
     assert (a - b).abs().max() > 1e-4
-    control = world_frame_check(build_model(dataclasses.replace(cfg, kind="define"), contract).double(), views, queries, generator=gen)
+    control = world_frame_check(
+        build_model(dataclasses.replace(cfg, kind="define"), contract).double(), views, queries, generator=gen
+    )
     assert control["max_rel_change"] > 1e-3
 
 
@@ -66,8 +82,13 @@ def test_query_and_input_types_are_checked():
     with pytest.raises(ValueError, match="only point-cloud inputs"):
         ModelContract(Views, RayQueries, _head, point_normals=True)
     with pytest.raises(ValueError, match="equivariant decoder answers ray queries only"):
-        build_model(ModelConfig(decoder=DecoderConfig(kind="equivariant")), ModelContract(PointCloud, PointQueries, _head))
-    model = build_model(ModelConfig(**SMALL), ModelContract(PointCloud, PointQueries, _head, point_normals=True))
+        build_model(
+            ModelConfig(decoder=DecoderConfig(kind="equivariant")),
+            ModelContract(PointCloud, PointQueries, _head),
+        )
+    model = build_model(
+        ModelConfig(**SMALL), ModelContract(PointCloud, PointQueries, _head, point_normals=True)
+    )
     cloud = _cloud(torch.Generator().manual_seed(0))
     with pytest.raises(TypeError, match="expected PointQueries, got FeatureQueries"):
         model(cloud, FeatureQueries(torch.zeros(2, 4, 8)))
@@ -85,7 +106,12 @@ def test_point_structures_move_with_the_world(float64):
     torch.testing.assert_close(moved.points, cloud.points @ g[:3, :3].T + g[:3, 3])
     torch.testing.assert_close(moved.normals, cloud.normals @ g[:3, :3].T)
     q = PointQueries(cloud.points)
-    centre, frame = torch.randn(2, 3, generator=gen), random_se3(2, dtype=torch.float64, generator=gen)[:, :3, :3]
-    torch.testing.assert_close(q.canonical(centre, frame).points, torch.einsum("bji,bnj->bni", frame, cloud.points - centre[:, None]))
+    centre, frame = (
+        torch.randn(2, 3, generator=gen),
+        random_se3(2, dtype=torch.float64, generator=gen)[:, :3, :3],
+    )
+    torch.testing.assert_close(
+        q.canonical(centre, frame).points, torch.einsum("bji,bnj->bni", frame, cloud.points - centre[:, None])
+    )
     with pytest.raises(ValueError, match="normals"):
         PointCloud(torch.zeros(5, 3), torch.zeros(4, 3))

@@ -34,7 +34,9 @@ def _with_offsets(views: Views, half_baseline: float) -> Views:
 def _consecutive_changes(mode: str) -> torch.Tensor:
     """Max change of the predictions between offsets 4 mm apart, across |t - t̄| = 1 m."""
     model = _model(mode)
-    views, queries = random_views_and_queries(height=32, width=32, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    views, queries = random_views_and_queries(
+        height=32, width=32, dtype=torch.float64, generator=torch.Generator().manual_seed(3)
+    )
     model.double()
     preds = []
     with torch.no_grad():
@@ -61,13 +63,17 @@ def test_float32_invariance_at_millimetre_baselines(half_baseline):
 
 def _float32_frame_error(mode: str, half_baseline: float) -> float:
     model = _model(mode)
-    views, queries = random_views_and_queries(height=32, width=32, dtype=torch.float32, generator=torch.Generator().manual_seed(5))
+    views, queries = random_views_and_queries(
+        height=32, width=32, dtype=torch.float32, generator=torch.Generator().manual_seed(5)
+    )
     views = _with_offsets(views, half_baseline)
     with torch.no_grad():
         ref = model(views, queries).prediction
         worst = 0.0
         for seed in range(3):
-            g = random_se3(translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)).float()
+            g = random_se3(
+                translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+            ).float()
             out = model(views.with_world_change(g), queries.with_world_change(g)).prediction
             worst = max(worst, float((out - ref).abs().max() / ref.abs().max()))
     return worst

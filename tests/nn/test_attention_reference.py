@@ -38,15 +38,34 @@ def reference_attention(attn: EquivariantAttention, x_q, x_kv, key_mask=None):
         weights = logits.softmax(dim=-1)
         for (mul, ir), v, o in zip(attn.irreps_value, vs, out_blocks):
             c = mul // heads
-            o[:, :, h * c : (h + 1) * c] = torch.einsum("bij,bjcm->bicm", weights, v[:, :, h * c : (h + 1) * c])
+            o[:, :, h * c : (h + 1) * c] = torch.einsum(
+                "bij,bjcm->bicm", weights, v[:, :, h * c : (h + 1) * c]
+            )
     merged = torch.cat([o.flatten(-2) for o in out_blocks], dim=-1)
     return attn.output(merged)
 
 
 CASES = {
-    "self_8_heads": dict(irreps_query="64x0e+16x1o+8x2e+8x3o", irreps_qk="64x0e+16x1o+8x2e+8x3o", irreps_out="64x0e+16x1o+8x2e+8x3o", num_heads=8),
-    "cross_1_head": dict(irreps_query="16x0e+4x1o+4x2e", irreps_key="20x0e+2x1o+2x2e+2x8e", irreps_qk="16x0e+4x1o+4x2e", irreps_out="16x0e+4x1o+4x2e", num_heads=1),
-    "decoder_no_scalar_qk": dict(irreps_query="2x1o+2x2e", irreps_key="16x0e+4x1o+4x2e", irreps_qk="4x1o+4x2e", irreps_out="16x0e+4x1o+4x2e", num_heads=2),
+    "self_8_heads": dict(
+        irreps_query="64x0e+16x1o+8x2e+8x3o",
+        irreps_qk="64x0e+16x1o+8x2e+8x3o",
+        irreps_out="64x0e+16x1o+8x2e+8x3o",
+        num_heads=8,
+    ),
+    "cross_1_head": dict(
+        irreps_query="16x0e+4x1o+4x2e",
+        irreps_key="20x0e+2x1o+2x2e+2x8e",
+        irreps_qk="16x0e+4x1o+4x2e",
+        irreps_out="16x0e+4x1o+4x2e",
+        num_heads=1,
+    ),
+    "decoder_no_scalar_qk": dict(
+        irreps_query="2x1o+2x2e",
+        irreps_key="16x0e+4x1o+4x2e",
+        irreps_qk="4x1o+4x2e",
+        irreps_out="16x0e+4x1o+4x2e",
+        num_heads=2,
+    ),
 }
 
 
@@ -71,4 +90,6 @@ def test_key_mask_matches_reference(float64):
 
 def test_heads_must_divide_every_multiplicity():
     with pytest.raises(ValueError, match="not divisible by 8 heads"):
-        EquivariantAttention(irreps_query="64x0e+4x1o", irreps_qk="64x0e+4x1o", irreps_out="64x0e+4x1o", num_heads=8)
+        EquivariantAttention(
+            irreps_query="64x0e+4x1o", irreps_qk="64x0e+4x1o", irreps_out="64x0e+4x1o", num_heads=8
+        )

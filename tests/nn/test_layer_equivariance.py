@@ -29,7 +29,9 @@ LAYERS = {
     "vector_neuron_paper": lambda: EquivariantActivation(HIDDEN, projection="paper", activation="relu"),
     "gate": lambda: GateActivation(HIDDEN),
     "mlp": lambda: EquivariantMLP(HIDDEN, mlp_ratio=2),
-    "self_attention": lambda: EquivariantAttention(irreps_query=HIDDEN, irreps_qk=HIDDEN, irreps_out=HIDDEN, num_heads=4),
+    "self_attention": lambda: EquivariantAttention(
+        irreps_query=HIDDEN, irreps_qk=HIDDEN, irreps_out=HIDDEN, num_heads=4
+    ),
     "self_attention_block": lambda: EquivariantAttentionBlock(HIDDEN, num_heads=4),
     "self_attention_block_gate": lambda: EquivariantAttentionBlock(HIDDEN, num_heads=4, nonlinearity="gate"),
 }
@@ -44,14 +46,22 @@ def _as_func(module, irreps_in):
 @pytest.mark.parametrize("name", sorted(LAYERS))
 def test_layer_is_rotation_equivariant(name, dtype, tol):
     module = LAYERS[name]().to(dtype)
-    err = rotation_equivariance_error(_as_func(module, module.irreps_in), module.irreps_in, module.irreps_out, batch_shape=(28,), dtype=dtype)
+    err = rotation_equivariance_error(
+        _as_func(module, module.irreps_in),
+        module.irreps_in,
+        module.irreps_out,
+        batch_shape=(28,),
+        dtype=dtype,
+    )
     assert err <= tol, f"{name}: relative equivariance error {err:.3g} > {tol:g}"
 
 
 @pytest.mark.parametrize("name", ["linear", "layer_norm", "vector_neuron", "gate", "mlp"])
 def test_layer_passes_e3nn_assert_equivariant(name, float64):
     module = LAYERS[name]()
-    errors = assert_equivariant(module, irreps_in=[module.irreps_in], irreps_out=[module.irreps_out], tolerance=1e-10)
+    errors = assert_equivariant(
+        module, irreps_in=[module.irreps_in], irreps_out=[module.irreps_out], tolerance=1e-10
+    )
     assert max(float(e.abs().max()) for e in errors.values()) <= 1e-10
 
 
@@ -73,7 +83,11 @@ def test_decoder_variant_attention_without_scalar_qk(dtype, tol):
     """Q and K without type 0 (the paper's EquiDecoder): logits from l >= 1 only, V keeps every type."""
     queries = o3.Irreps("2x1o+2x2e+2x4e+2x8e")
     attn = EquivariantAttention(
-        irreps_query=queries, irreps_key=HIDDEN, irreps_qk=o3.Irreps("4x1o+4x2e+4x4e"), irreps_out=HIDDEN, num_heads=1
+        irreps_query=queries,
+        irreps_key=HIDDEN,
+        irreps_qk=o3.Irreps("4x1o+4x2e+4x4e"),
+        irreps_out=HIDDEN,
+        num_heads=1,
     ).to(dtype)
     g = o3.rand_matrix()
     dq, dh = queries.D_from_matrix(g), HIDDEN.D_from_matrix(g)
@@ -96,7 +110,9 @@ NON_EQUIVARIANT = {
 @pytest.mark.parametrize("name", sorted(NON_EQUIVARIANT))
 def test_negative_control_fails_the_same_check(name, dtype):
     module = NON_EQUIVARIANT[name]().to(dtype)
-    func = (lambda x: module(x.reshape(4, 7, -1)).reshape(28, -1)) if name.startswith("conventional") else module
+    func = (
+        (lambda x: module(x.reshape(4, 7, -1)).reshape(28, -1)) if name.startswith("conventional") else module
+    )
     err = rotation_equivariance_error(func, HIDDEN, HIDDEN, batch_shape=(28,), dtype=dtype)
     assert err > 1e-2, f"{name} unexpectedly passed the equivariance check (error {err:.3g})"
 
@@ -123,7 +139,11 @@ def test_layer_norm_matches_the_paper_formula(float64):
     for start, mul, d in [(6, 5, 3), (21, 3, 5)]:
         block = x[:, start : start + mul * d].reshape(4, mul, d)
         norms = block.norm(dim=-1)
-        expect = torch.nn.functional.layer_norm(norms, (mul,), eps=1e-12).unsqueeze(-1) * block / norms.unsqueeze(-1)
+        expect = (
+            torch.nn.functional.layer_norm(norms, (mul,), eps=1e-12).unsqueeze(-1)
+            * block
+            / norms.unsqueeze(-1)
+        )
         assert torch.allclose(out[:, start : start + mul * d].reshape(4, mul, d), expect, atol=1e-9)
 
 

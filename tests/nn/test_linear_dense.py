@@ -57,7 +57,9 @@ def test_permuted_layouts_equal_permuted_e3nn(mode, float64):
 @pytest.mark.parametrize("name", sorted(PAIRS))
 def test_dense_linear_is_equivariant(name, float64):
     lin = EquivariantLinear(*PAIRS[name], mode="dense")
-    err = rotation_equivariance_error(lin, lin.irreps_in, lin.irreps_out, batch_shape=(9,), dtype=torch.float64)
+    err = rotation_equivariance_error(
+        lin, lin.irreps_in, lin.irreps_out, batch_shape=(9,), dtype=torch.float64
+    )
     assert err <= 1e-10
 
 
@@ -67,7 +69,9 @@ def test_auto_mode_picks_dense_for_few_rows_and_per_type_for_many():
 
 
 def test_attention_is_the_same_in_both_modes(float64):
-    kw = dict(irreps_query="16x0e+8x1o+4x2e", irreps_qk="16x0e+8x1o+4x2e", irreps_out="16x0e+8x1o+4x2e", num_heads=4)
+    kw = dict(
+        irreps_query="16x0e+8x1o+4x2e", irreps_qk="16x0e+8x1o+4x2e", irreps_out="16x0e+8x1o+4x2e", num_heads=4
+    )
     attn = EquivariantAttention(**kw)
     x = attn.irreps_query.randn(2, 6, -1)
     dense = attn(x)

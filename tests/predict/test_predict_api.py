@@ -35,8 +35,11 @@ def predictor():
 @pytest.fixture(scope="module")
 def scene():
     """Three views of a scene no shipped model trained on; views 0 and 1 are the stereo pair."""
-    return SyntheticDataset(config=photo_synth_config(height=SIZE[0], width=SIZE[1], num_extra_views=1), num_scenes=1,
-                            seed=987_700)[0]
+    return SyntheticDataset(
+        config=photo_synth_config(height=SIZE[0], width=SIZE[1], num_extra_views=1),
+        num_scenes=1,
+        seed=987_700,
+    )[0]
 
 
 def _arrays(views: Views):
@@ -45,15 +48,24 @@ def _arrays(views: Views):
 
 def _task_evaluation(predictor, views: Views):
     """The task's own path: the pair squeezed to the training size, task.predict, depth upsampled back."""
-    small = resize_views(Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world),
-                         predictor.size)
+    small = resize_views(
+        Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world),
+        predictor.size,
+    )
     h, w = predictor.size
-    small = Views(images=small.images, intrinsics=small.intrinsics, cam_from_world=small.cam_from_world,
-                  depth=torch.zeros(2, h, w), mask=torch.zeros(2, h, w, dtype=torch.bool))
+    small = Views(
+        images=small.images,
+        intrinsics=small.intrinsics,
+        cam_from_world=small.cam_from_world,
+        depth=torch.zeros(2, h, w),
+        mask=torch.zeros(2, h, w, dtype=torch.bool),
+    )
     with torch.no_grad():
         pred = predictor.task.predict(predictor.model, predictor.task.collate([{"views": small, "index": 0}]))
-    up = {k: F.interpolate(pred[k], size=views.image_size, mode="bilinear", align_corners=False)[0].numpy()
-          for k in ("depth", "confidence")}
+    up = {
+        k: F.interpolate(pred[k], size=views.image_size, mode="bilinear", align_corners=False)[0].numpy()
+        for k in ("depth", "confidence")
+    }
     return up["depth"], up["confidence"]
 
 
@@ -79,8 +91,11 @@ def test_numpy_and_torch_inputs_agree(predictor, scene):
     images, k, pose = _arrays(pair)
     as_uint8 = (images * 255).round().astype(np.uint8)
     from_numpy = predictor.predict_depth(as_uint8, k, pose)
-    from_torch = predictor.predict_depth(torch.from_numpy(as_uint8).permute(0, 3, 1, 2).float() / 255.0,
-                                         torch.from_numpy(k), torch.from_numpy(pose))
+    from_torch = predictor.predict_depth(
+        torch.from_numpy(as_uint8).permute(0, 3, 1, 2).float() / 255.0,
+        torch.from_numpy(k),
+        torch.from_numpy(pose),
+    )
     assert isinstance(from_torch.depth, torch.Tensor) and isinstance(from_torch.confidence, torch.Tensor)
     assert from_torch.depth.shape == (2, *SIZE)
     np.testing.assert_allclose(from_torch.depth.numpy(), from_numpy.depth, rtol=1e-5, atol=1e-6)
@@ -100,19 +115,28 @@ def test_three_views_take_the_median_over_partners(predictor, scene):
     cm = pose.copy()
     cm[:, :3, 3] *= 100.0
     scaled = predictor.predict_depth(images[:2], k[:2], cm[:2], metres_per_unit=0.01)
-    np.testing.assert_allclose(scaled.depth / 100.0, predictor.predict_depth(images[:2], k[:2], pose[:2]).depth,
-                               rtol=1e-4)
+    np.testing.assert_allclose(
+        scaled.depth / 100.0, predictor.predict_depth(images[:2], k[:2], pose[:2]).depth, rtol=1e-4
+    )
 
 
-@pytest.mark.parametrize("change, message", [
-    (lambda i, k, p: (i[:1], k[:1], p[:1]), r"images: expected two or more views, got 1"),
-    (lambda i, k, p: (i, k[0], p), r"K: expected \(V, 3, 3\) = \(2, 3, 3\) for 2 images, got shape \(3, 3\)"),
-    (lambda i, k, p: (i, k, p * np.array([2.0, 2.0, 2.0, 1.0])[:, None]),  # scaled: not rigid
-     r"world_from_cam\[0\]: pose is not a rotation"),
-    (lambda i, k, p: (i * 255.0, k, p), r"images: float images must lie in \[0, 1\]"),
-    (lambda i, k, p: (i.transpose(0, 3, 1, 2), k, p), r"images: expected a numpy array \(V, H, W, 3\)"),
-    (lambda i, k, p: (i, -k, p), r"K\[0\]: focal length must be positive"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda i, k, p: (i[:1], k[:1], p[:1]), r"images: expected two or more views, got 1"),
+        (
+            lambda i, k, p: (i, k[0], p),
+            r"K: expected \(V, 3, 3\) = \(2, 3, 3\) for 2 images, got shape \(3, 3\)",
+        ),
+        (
+            lambda i, k, p: (i, k, p * np.array([2.0, 2.0, 2.0, 1.0])[:, None]),  # scaled: not rigid
+            r"world_from_cam\[0\]: pose is not a rotation",
+        ),
+        (lambda i, k, p: (i * 255.0, k, p), r"images: float images must lie in \[0, 1\]"),
+        (lambda i, k, p: (i.transpose(0, 3, 1, 2), k, p), r"images: expected a numpy array \(V, H, W, 3\)"),
+        (lambda i, k, p: (i, -k, p), r"K\[0\]: focal length must be positive"),
+    ],
+)
 def test_bad_inputs_are_one_line_errors(predictor, scene, change, message):
     with pytest.raises(ValueError, match=message) as err:
         predictor.predict_depth(*change(*_arrays(scene.select([0, 1]))))
@@ -138,9 +162,11 @@ def test_wrong_checkpoint_format_version_is_one_line(tmp_path):
     (folder / MANIFEST_FILE).write_text(json.dumps(manifest))
     with pytest.raises(CheckpointError) as err:
         equiperceiver.load(folder, device="cpu")
-    assert str(err.value) == (f"{folder / MANIFEST_FILE}: checkpoint format version {FORMAT_VERSION + 1}, this "
-                              f"equiperceiver reads version {FORMAT_VERSION} "
-                              "(written by a newer equiperceiver: upgrade it)")
+    assert str(err.value) == (
+        f"{folder / MANIFEST_FILE}: checkpoint format version {FORMAT_VERSION + 1}, this "
+        f"equiperceiver reads version {FORMAT_VERSION} "
+        "(written by a newer equiperceiver: upgrade it)"
+    )
 
 
 def test_checkpoints_record_their_format_version(tmp_path):

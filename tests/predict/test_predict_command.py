@@ -51,7 +51,9 @@ def _check_view_files(out, stem, *, png_per_unit):
     from PIL import Image
 
     colour = np.asarray(Image.open(depth_dir / f"{stem}.color.png"))
-    assert colour.shape[0] == H and colour.shape[1] > W and colour[:, :W].std() > 10  # the map and its colour bar
+    assert (
+        colour.shape[0] == H and colour.shape[1] > W and colour[:, :W].std() > 10
+    )  # the map and its colour bar
     return meta, depth
 
 
@@ -72,8 +74,19 @@ def test_predict_image_files_with_cameras_json(capture, tmp_path, capsys):
     cap, _ = capture
     out = tmp_path / "out"
     images = [str(cap.image_dir / "0000.png"), str(cap.image_dir / "0002.png")]
-    code, printed = _run(["--image", images[0], "--image", images[1], "--cameras", str(cap.scene_dir / "cameras.json"),
-                          "--out", str(out)], capsys)
+    code, printed = _run(
+        [
+            "--image",
+            images[0],
+            "--image",
+            images[1],
+            "--cameras",
+            str(cap.scene_dir / "cameras.json"),
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
     assert code == 0, printed.err
     report = json.loads((out / "report.json").read_text())
     assert report["inputs"]["num_views"] == 2 and report["pairs"]["pairs"] == [["0000.png", "0002.png"]]
@@ -96,7 +109,9 @@ def test_predict_colmap_model_with_a_pairs_file(capture, tmp_path, capsys):
     pairs = tmp_path / "pairs.txt"
     pairs.write_text("# two pairs\n0000.png 0001.png\n\n0001.png 0002.png\n")
     out = tmp_path / "out"
-    code, printed = _run([str(model), "--images", str(cap.image_dir), "--pairs", str(pairs), "--out", str(out)], capsys)
+    code, printed = _run(
+        [str(model), "--images", str(cap.image_dir), "--pairs", str(pairs), "--out", str(out)], capsys
+    )
     assert code == 0, printed.err
     report = json.loads((out / "report.json").read_text())
     assert report["pairs"]["pairs"] == [["0000.png", "0001.png"], ["0001.png", "0002.png"]]
@@ -121,10 +136,19 @@ def test_predict_errors_are_one_line(capture, tmp_path, capsys):
     del meta["views"][1]["cam_from_world"]
     bad_cams.write_text(json.dumps(meta))
     cases = [
-        ([str(model), "--images", str(cap.image_dir), "--pairs", str(bad_pairs)], 1,
-         f"{bad_pairs}: line 1: unknown image 'nope.png'"),
-        (["--cameras", str(bad_cams)], 1, (f"{bad_cams}: views[1] (images/0001.png): expected exactly one of "
-                                           "world_from_cam / cam_from_world, got none")),
+        (
+            [str(model), "--images", str(cap.image_dir), "--pairs", str(bad_pairs)],
+            1,
+            f"{bad_pairs}: line 1: unknown image 'nope.png'",
+        ),
+        (
+            ["--cameras", str(bad_cams)],
+            1,
+            (
+                f"{bad_cams}: views[1] (images/0001.png): expected exactly one of "
+                "world_from_cam / cam_from_world, got none"
+            ),
+        ),
         (["--cameras", str(cams), "--image", str(tmp_path / "other.png")], 1, "no view for --image"),
         ([], 2, "give either COLMAP_DIR or --cameras"),
         (["--cameras", str(cams), "--metric"], 2, "--metric applies to a COLMAP model"),
@@ -148,9 +172,20 @@ def test_wrong_format_version_is_one_line(capture, tmp_path, capsys):
     manifest = json.loads((folder / "manifest.json").read_text())
     manifest["format_version"] = 99
     (folder / "manifest.json").write_text(json.dumps(manifest))
-    code, printed = _run(["--cameras", str(cap.scene_dir / "cameras.json"), "--checkpoint", str(folder),
-                          "--out", str(tmp_path / "out")], capsys)
+    code, printed = _run(
+        [
+            "--cameras",
+            str(cap.scene_dir / "cameras.json"),
+            "--checkpoint",
+            str(folder),
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        capsys,
+    )
     lines = printed.err.strip().splitlines()
     assert code == 1 and len(lines) == 1
-    assert lines[0] == (f"equiperceiver predict: error: {folder / 'manifest.json'}: checkpoint format version 99, "
-                        "this equiperceiver reads version 1 (written by a newer equiperceiver: upgrade it)")
+    assert lines[0] == (
+        f"equiperceiver predict: error: {folder / 'manifest.json'}: checkpoint format version 99, "
+        "this equiperceiver reads version 1 (written by a newer equiperceiver: upgrade it)"
+    )

@@ -38,7 +38,9 @@ def _scene(num_views: int = 3, points_per_view: int = 40, seed: int = 0):
         xy = np.stack([pu + 0.5, pv + 0.5], axis=1)
         cam = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ np.linalg.inv(K).T * depth[pv, pu, None]
         world_from_cam = np.linalg.inv(pose)
-        observations.append((np.arange(len(points) * points_per_view, (len(points) + 1) * points_per_view), xy))
+        observations.append(
+            (np.arange(len(points) * points_per_view, (len(points) + 1) * points_per_view), xy)
+        )
         points.append(cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3])
     return np.stack(depths), np.stack(poses), np.concatenate(points), observations
 
@@ -57,7 +59,9 @@ def test_exact_depth_agrees_exactly():
 def test_scaled_depth_is_off_raw_but_not_median_scaled():
     depths, poses, points, observations = _scene()
     a = view_agreement(2.0 * depths[0], poses[0], points[observations[0][0]], observations[0][1])
-    assert a["abs_rel"] == pytest.approx(1.0, abs=1e-6) and a["abs_rel_median_scaled"] == pytest.approx(0.0, abs=1e-6)
+    assert a["abs_rel"] == pytest.approx(1.0, abs=1e-6) and a["abs_rel_median_scaled"] == pytest.approx(
+        0.0, abs=1e-6
+    )
     assert a["spearman"] == pytest.approx(1.0) and a["trustworthy"]
 
 
@@ -84,7 +88,9 @@ def test_too_few_points_are_not_checked_and_holes_are_skipped():
     holes = depths[0].copy()
     holes[:, : W // 2] = 0.0  # no depth on the left half: those points are not compared
     a = view_agreement(holes, poses[0], points[index], xy)
-    assert a["points"] == int((xy[:, 0] >= W // 2 + 0.5).sum()) and a["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+    assert a["points"] == int((xy[:, 0] >= W // 2 + 0.5).sum()) and a["abs_rel"] == pytest.approx(
+        0.0, abs=1e-6
+    )
 
 
 def test_depth_at_is_bilinear_between_pixel_centres():
@@ -102,8 +108,9 @@ def test_scene_normalisation_puts_the_median_sparse_depth_at_the_scene_depth():
     norm = scene_normalisation(poses, points, observations, scene_depth=2.5)
     assert norm.method == "scene-depth" and norm.metres_per_unit == pytest.approx(2.5 / median)
     # the same cameras in the scaled world see the points at scaled depths
-    scaled_median, _ = median_sparse_depth(scale_translations(poses, norm.metres_per_unit),
-                                           points * norm.metres_per_unit, observations)
+    scaled_median, _ = median_sparse_depth(
+        scale_translations(poses, norm.metres_per_unit), points * norm.metres_per_unit, observations
+    )
     assert scaled_median == pytest.approx(2.5)
     assert scene_normalisation(poses, points, observations, metric=True).metres_per_unit == 1.0
     assert scene_normalisation(poses, points, observations, metres_per_unit=0.2).method == "given"
@@ -125,5 +132,7 @@ def test_confidence_filter_drops_low_confidence_only():
     with pytest.raises(ValueError, match="does not match depth"):
         confidence_filter(depths, confidence[:1], 0.4)
     total, per_view = kept_fractions({"depth": depths > 0, "confidence": out > 0})
-    assert total["depth"] == pytest.approx(1 - 1 / (2 * H * W)) and total["confidence"] == pytest.approx(keep.mean())
+    assert total["depth"] == pytest.approx(1 - 1 / (2 * H * W)) and total["confidence"] == pytest.approx(
+        keep.mean()
+    )
     assert per_view["confidence"] == pytest.approx([keep[0].mean(), keep[1].mean()])

@@ -35,22 +35,36 @@ def capture(tmp_path_factory):
     """12 rendered views written as a synthetic scene folder, and a COLMAP model from `equiperceiver sfm`."""
     root = tmp_path_factory.mktemp("recon")
     cap = write_synthetic_capture(root / "scene", num_views=NUM_VIEWS, seed=3)
-    code = main(["sfm", str(cap.image_dir), "--out", str(root / "colmap"), "--camera-model", "SIMPLE_PINHOLE",
-                 "--max-features", "2048", "--no-progress"])
+    code = main(
+        [
+            "sfm",
+            str(cap.image_dir),
+            "--out",
+            str(root / "colmap"),
+            "--camera-model",
+            "SIMPLE_PINHOLE",
+            "--max-features",
+            "2048",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     model_dir = root / "colmap" / "sparse" / "0"
     model = read_colmap_model(model_dir)
     assert len(model.images) >= NUM_VIEWS - 1, f"SfM registered {len(model.images)}/{NUM_VIEWS}"
     est = np.stack([-im.cam_from_world[:3, :3].T @ im.cam_from_world[:3, 3] for im in model.images])
-    gt = np.stack([-cap.cam_from_world[im.name][:3, :3].T @ cap.cam_from_world[im.name][:3, 3] for im in model.images])
+    gt = np.stack(
+        [-cap.cam_from_world[im.name][:3, :3].T @ cap.cam_from_world[im.name][:3, 3] for im in model.images]
+    )
     sim3 = umeyama(est, gt)
     return cap, model_dir, sim3, model
 
 
 def _accuracy(cap, out, sim3) -> dict:
     points = np.asarray(o3d.io.read_point_cloud(str(out / "points.ply")).points)
-    return surface_metrics(apply_sim3(points, *sim3), cap.vertices, cap.triangles, cap.surface_samples(),
-                           threshold=F_THRESHOLD)
+    return surface_metrics(
+        apply_sim3(points, *sim3), cap.vertices, cap.triangles, cap.surface_samples(), threshold=F_THRESHOLD
+    )
 
 
 def _check_outputs(out, num_views: int, *, mesh: bool = True) -> dict:
@@ -71,15 +85,32 @@ def _check_outputs(out, num_views: int, *, mesh: bool = True) -> dict:
     preview = np.asarray(Image.open(out / "preview.png"))
     assert preview.ndim == 3 and preview.std() > 10  # something was drawn
     assert 0 < report["filter"]["kept_fraction"] <= 1
-    assert report["timings"]["total"] > 0 and set(report["timings"]) >= {"depth", "filter", "fuse", "mesh", "per_view"}
+    assert report["timings"]["total"] > 0 and set(report["timings"]) >= {
+        "depth",
+        "filter",
+        "fuse",
+        "mesh",
+        "per_view",
+    }
     return report
 
 
 def test_gt_depth_reconstruction_is_accurate(capture, tmp_path, capsys):
     cap, model_dir, sim3, model = capture
     out = tmp_path / "gt"
-    code = main(["reconstruct", str(model_dir), "--images", str(cap.image_dir), "--depth-source", "gt",
-                 "--out", str(out), "--no-progress"])
+    code = main(
+        [
+            "reconstruct",
+            str(model_dir),
+            "--images",
+            str(cap.image_dir),
+            "--depth-source",
+            "gt",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     assert "points" in capsys.readouterr().out
     report = _check_outputs(out, len(model.images))
@@ -100,8 +131,19 @@ def test_gt_depth_reconstruction_is_accurate(capture, tmp_path, capsys):
     kept = png > 0
     assert np.median(np.abs(png[kept] / 1000.0 - gt[kept]) / gt[kept]) < 0.01
     with pytest.raises(SystemExit, match="already holds a reconstruction"):
-        main(["reconstruct", str(model_dir), "--images", str(cap.image_dir), "--depth-source", "gt",
-              "--out", str(out), "--no-progress"])
+        main(
+            [
+                "reconstruct",
+                str(model_dir),
+                "--images",
+                str(cap.image_dir),
+                "--depth-source",
+                "gt",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
 
 
 def test_smoke_checkpoint_reconstruction_runs(capture, tmp_path):
@@ -112,8 +154,23 @@ def test_smoke_checkpoint_reconstruction_runs(capture, tmp_path):
     cap, model_dir, sim3, model = capture
     run = run_task("tasks/stereo_depth", preset="smoke", out_dir=tmp_path / "run", progress=False)
     out = tmp_path / "model"
-    code = main(["reconstruct", str(model_dir), "--images", str(cap.image_dir), "--checkpoint", str(run),
-                 "--out", str(out), "--views", "3", "--min-consistent", "0", "--no-progress"])
+    code = main(
+        [
+            "reconstruct",
+            str(model_dir),
+            "--images",
+            str(cap.image_dir),
+            "--checkpoint",
+            str(run),
+            "--out",
+            str(out),
+            "--views",
+            "3",
+            "--min-consistent",
+            "0",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     report = _check_outputs(out, len(model.images), mesh=False)
     assert report["depth"]["source"] == "model" and report["depth"]["task"] == "stereo_depth"
@@ -135,8 +192,23 @@ def test_colmap_depth_maps_and_poisson(capture, tmp_path):
     for i, name in enumerate(sorted(cap.cam_from_world)):
         write_colmap_array(depth_maps / f"{name}.geometric.bin", cap.depth[i] * units_per_metre)
     out = tmp_path / "colmap"
-    code = main(["reconstruct", str(model_dir), "--images", str(cap.image_dir), "--depth-source", "colmap",
-                 "--mesh", "poisson", "--poisson-depth", "7", "--out", str(out), "--no-progress"])
+    code = main(
+        [
+            "reconstruct",
+            str(model_dir),
+            "--images",
+            str(cap.image_dir),
+            "--depth-source",
+            "colmap",
+            "--mesh",
+            "poisson",
+            "--poisson-depth",
+            "7",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     report = _check_outputs(out, len(model.images))
     assert report["scale"]["scale"] == 1.0 and "model units" in report["scale"]["method"]
@@ -148,8 +220,21 @@ def test_colmap_depth_maps_and_poisson(capture, tmp_path):
 def test_image_folder_runs_sfm_first(capture, tmp_path):
     cap, _, _, _ = capture
     out = tmp_path / "folder"
-    code = main(["reconstruct", str(cap.image_dir), "--depth-source", "gt", "--mesh", "none", "--views", "2",
-                 "--out", str(out), "--no-progress"])
+    code = main(
+        [
+            "reconstruct",
+            str(cap.image_dir),
+            "--depth-source",
+            "gt",
+            "--mesh",
+            "none",
+            "--views",
+            "2",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     registered = len(read_colmap_model(out / "colmap" / "sparse" / "0").images)
     report = _check_outputs(out, registered, mesh=False)

@@ -35,11 +35,18 @@ def _write_model(root, *, num_images: int = 3, image_size=(W, H), write_images: 
         t = pose[:3, 3]
         lines.append(f"{j + 1} {w} {x} {y} {z} {t[0]} {t[1]} {t[2]} 1 im{j:02d}.png\n{' '.join(obs)}\n")
         if write_images:
-            Image.fromarray(rng.integers(0, 255, (image_size[1], image_size[0], 3), dtype=np.uint8)).save(images / f"im{j:02d}.png")
+            Image.fromarray(rng.integers(0, 255, (image_size[1], image_size[0], 3), dtype=np.uint8)).save(
+                images / f"im{j:02d}.png"
+            )
     (model / "cameras.txt").write_text(f"1 PINHOLE {W} {H} 50 50 {W / 2} {H / 2}\n")
     (model / "images.txt").write_text("".join(lines))
-    (model / "points3D.txt").write_text("".join(f"{i + 1} {p[0]} {p[1]} {p[2]} 128 128 128 0.1 {' '.join(tr)}\n"
-                                                for i, (p, tr) in enumerate(zip(points, tracks.values())) if tr))
+    (model / "points3D.txt").write_text(
+        "".join(
+            f"{i + 1} {p[0]} {p[1]} {p[2]} 128 128 128 0.1 {' '.join(tr)}\n"
+            for i, (p, tr) in enumerate(zip(points, tracks.values()))
+            if tr
+        )
+    )
     return model, images
 
 
@@ -69,14 +76,20 @@ def test_missing_images_and_wrong_sizes(tmp_path):
     with pytest.raises(SystemExit, match=r"im01.png: image not found"):
         _run(model, "--images", images, "--depth-source", "gt", "--out", tmp_path / "out")
     model, images = _write_model(tmp_path / "b", image_size=(80, 60))
-    with pytest.raises(SystemExit, match=r"im00.png: image is 80x60 \(WxH\) but its camera 1 in cameras.txt is 64x48"):
+    with pytest.raises(
+        SystemExit, match=r"im00.png: image is 80x60 \(WxH\) but its camera 1 in cameras.txt is 64x48"
+    ):
         _run(model, "--images", images, "--depth-source", "gt", "--out", tmp_path / "out")
     with pytest.raises(SystemExit, match="missing_images: image folder not found"):
-        _run(model, "--images", tmp_path / "missing_images", "--depth-source", "gt", "--out", tmp_path / "out")
+        _run(
+            model, "--images", tmp_path / "missing_images", "--depth-source", "gt", "--out", tmp_path / "out"
+        )
 
 
 def test_missing_depth_and_checkpoint(tmp_path, monkeypatch):
-    monkeypatch.setenv("EQUIPERCEIVER_WEIGHTS", str(tmp_path / "no_weights"))  # as an install without shipped weights
+    monkeypatch.setenv(
+        "EQUIPERCEIVER_WEIGHTS", str(tmp_path / "no_weights")
+    )  # as an install without shipped weights
     model, images = _write_model(tmp_path / "a")
     with pytest.raises(SystemExit, match=r"a/depth: ground-truth depth folder not found"):
         _run(model, "--images", images, "--depth-source", "gt", "--out", tmp_path / "out")
@@ -93,8 +106,11 @@ def test_missing_depth_and_checkpoint(tmp_path, monkeypatch):
         _run(model, "--images", images, "--out", tmp_path / "out")
     with pytest.raises(SystemExit, match=r"pretrained:stereo-epio: not shipped in this install"):
         _run(model, "--images", images, "--depth-source", "model", "--out", tmp_path / "out")
-    with pytest.raises(SystemExit, match=r"pretrained:nope: unknown shipped model; known names: "
-                                         r"pretrained:stereo-define-ccj, pretrained:stereo-epio"):
+    with pytest.raises(
+        SystemExit,
+        match=r"pretrained:nope: unknown shipped model; known names: "
+        r"pretrained:stereo-define-ccj, pretrained:stereo-epio",
+    ):
         _run(model, "--images", images, "--checkpoint", "pretrained:nope", "--out", tmp_path / "out")
     with pytest.raises(SystemExit, match="metric and scale exclude each other"):
         _run(model, "--images", images, "--metric", "--scale", "0.5", "--out", tmp_path / "out")
@@ -109,8 +125,23 @@ def test_tiny_model_with_metric_depth_files(tmp_path):
     # the depth of a plane z_cam = 5 in every camera is not the random points' depth: filter off, pipeline only
     for j in range(3):
         np.save(tmp_path / "a" / "depth" / f"im{j:02d}.npy", np.full((H, W), 5.0, np.float32))
-    assert _run(model, "--images", images, "--depth-source", "gt", "--metric", "--min-consistent", "0",
-                "--mesh", "none", "--out", tmp_path / "out") == 0
+    assert (
+        _run(
+            model,
+            "--images",
+            images,
+            "--depth-source",
+            "gt",
+            "--metric",
+            "--min-consistent",
+            "0",
+            "--mesh",
+            "none",
+            "--out",
+            tmp_path / "out",
+        )
+        == 0
+    )
     import json
 
     report = json.loads((tmp_path / "out" / "report.json").read_text())

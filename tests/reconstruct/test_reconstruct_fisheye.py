@@ -44,38 +44,72 @@ def scenes(tmp_path_factory):
     root = tmp_path_factory.mktemp("fisheye")
     renderer = Renderer(make_scene(seed=3))
     k = np.array([[FOCAL, 0, WIDTH / 2], [0, FOCAL, HEIGHT / 2], [0, 0, 1.0]])
-    cameras = sample_camera_set(renderer, intrinsics=k, height=HEIGHT, width=WIDTH, num_extra=NUM_VIEWS - 2,
-                                config=CAPTURE_CAMERAS, rng=np.random.default_rng(3))
+    cameras = sample_camera_set(
+        renderer,
+        intrinsics=k,
+        height=HEIGHT,
+        width=WIDTH,
+        num_extra=NUM_VIEWS - 2,
+        config=CAPTURE_CAMERAS,
+        rng=np.random.default_rng(3),
+    )
     poses = np.stack(cameras.cam_from_world)
     pinhole = pycolmap.Camera.create_from_model_name(1, "PINHOLE", FOCAL, WIDTH, HEIGHT)
     fisheye = pycolmap.Camera.create_from_model_name(1, "OPENCV_FISHEYE", FOCAL, WIDTH, HEIGHT)
     fisheye.params = [FOCAL, FOCAL, WIDTH / 2, HEIGHT / 2, 0.05, 0.01, 0.0, 0.0]
-    out = {"pinhole": write_camera_capture(root / "pinhole", pinhole, renderer=renderer, cam_from_world=poses,
-                                           supersample=None),
-           "fisheye": write_camera_capture(root / "fisheye", fisheye, renderer=renderer, cam_from_world=poses)}
+    out = {
+        "pinhole": write_camera_capture(
+            root / "pinhole", pinhole, renderer=renderer, cam_from_world=poses, supersample=None
+        ),
+        "fisheye": write_camera_capture(root / "fisheye", fisheye, renderer=renderer, cam_from_world=poses),
+    }
     mesh = renderer.scene.mesh
     return out, np.asarray(mesh.vertices), np.asarray(mesh.faces)
 
 
 def _metrics(scene, out, capsys, vertices, triangles) -> tuple[dict, dict, list[str]]:
-    code = main(["reconstruct", str(scene["model_dir"]), "--images", str(scene["image_dir"]), "--depth-source", "gt",
-                 "--mesh", "none", "--out", str(out), "--no-progress"])
+    code = main(
+        [
+            "reconstruct",
+            str(scene["model_dir"]),
+            "--images",
+            str(scene["image_dir"]),
+            "--depth-source",
+            "gt",
+            "--mesh",
+            "none",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     lines = [line for line in capsys.readouterr().err.splitlines() if "undistorting" in line]
     report = json.loads((out / "report.json").read_text())
     points = np.asarray(o3d.io.read_point_cloud(str(out / "points.ply")).points)
-    return surface_metrics(points, vertices, triangles, scene["surface"], threshold=F_THRESHOLD), report, lines
+    return (
+        surface_metrics(points, vertices, triangles, scene["surface"], threshold=F_THRESHOLD),
+        report,
+        lines,
+    )
 
 
 def _within_tolerance(fish: dict, pin: dict, half_pixel: float) -> bool:
-    return (fish["accuracy_mean"] <= pin["accuracy_mean"] + half_pixel and fish["chamfer"] <= 1.5 * pin["chamfer"]
-            and fish["fscore"] >= pin["fscore"] - 0.05)
+    return (
+        fish["accuracy_mean"] <= pin["accuracy_mean"] + half_pixel
+        and fish["chamfer"] <= 1.5 * pin["chamfer"]
+        and fish["fscore"] >= pin["fscore"] - 0.05
+    )
 
 
 def test_fisheye_scene_reconstructs_like_its_pinhole_twin(scenes, tmp_path, capsys, monkeypatch):
     captures, vertices, triangles = scenes
-    pin, pin_report, pin_lines = _metrics(captures["pinhole"], tmp_path / "pinhole", capsys, vertices, triangles)
-    fish, fish_report, fish_lines = _metrics(captures["fisheye"], tmp_path / "fisheye", capsys, vertices, triangles)
+    pin, pin_report, pin_lines = _metrics(
+        captures["pinhole"], tmp_path / "pinhole", capsys, vertices, triangles
+    )
+    fish, fish_report, fish_lines = _metrics(
+        captures["fisheye"], tmp_path / "fisheye", capsys, vertices, triangles
+    )
     assert not pin_lines
     assert len(fish_lines) == 1 and "camera 1 (OPENCV_FISHEYE 256x192 -> PINHOLE" in fish_lines[0], fish_lines
     # pycolmap keeps the valid pixels: the undistorted image is larger than the fisheye one
@@ -84,7 +118,9 @@ def test_fisheye_scene_reconstructs_like_its_pinhole_twin(scenes, tmp_path, caps
     # the sparse points (observed at fisheye pixel coordinates, undistorted with the images) give the GT scale
     for report in (pin_report, fish_report):
         assert report["scale"]["scale"] == pytest.approx(1.0, rel=0.01) and report["scale"]["log_mad"] < 0.01
-    half_pixel = 0.5 * float(np.median(captures["fisheye"]["depth"][captures["fisheye"]["depth"] > 0])) / FOCAL
+    half_pixel = (
+        0.5 * float(np.median(captures["fisheye"]["depth"][captures["fisheye"]["depth"] > 0])) / FOCAL
+    )
     with capsys.disabled():
         for kind, m in (("pinhole", pin), ("fisheye", fish)):
             print(f"\n{kind}:", json.dumps({k: round(v, 5) for k, v in m.items()}))

@@ -32,10 +32,17 @@ def scene(tmp_path_factory):
     root = tmp_path_factory.mktemp("scale")
     cap = write_synthetic_capture(root / "scene", num_views=5, height=96, width=128, seed=3)
     metric = write_capture_colmap_model(cap, root / "scene" / "metric" / "sparse" / "0")
-    scaled = write_capture_colmap_model(cap, root / "scene" / "scaled" / "sparse" / "0", units_per_metre=UNITS)
+    scaled = write_capture_colmap_model(
+        cap, root / "scene" / "scaled" / "sparse" / "0", units_per_metre=UNITS
+    )
     # a model without a confidence output: the CLI test below checks that such a model still works
-    run = run_task("tasks/stereo_depth", preset="smoke", overrides=["task.confidence=false"], out_dir=root / "run",
-                   progress=False)
+    run = run_task(
+        "tasks/stereo_depth",
+        preset="smoke",
+        overrides=["task.confidence=false"],
+        out_dir=root / "run",
+        progress=False,
+    )
     return cap, metric, scaled, run
 
 
@@ -80,9 +87,25 @@ def test_without_normalisation_the_units_change_the_depth(scene, tmp_path):
 def test_cli_prints_scale_and_agreement_and_a_model_without_confidence_works(scene, tmp_path, capsys):
     cap, _, scaled, run = scene
     out = tmp_path / "cli"
-    code = main(["reconstruct", str(scaled), "--images", str(cap.image_dir), "--checkpoint", str(run),
-                 "--out", str(out),
-                 "--min-confidence", "0.5", "--min-consistent", "0", "--mesh", "none", "--no-progress"])
+    code = main(
+        [
+            "reconstruct",
+            str(scaled),
+            "--images",
+            str(cap.image_dir),
+            "--checkpoint",
+            str(run),
+            "--out",
+            str(out),
+            "--min-confidence",
+            "0.5",
+            "--min-consistent",
+            "0",
+            "--mesh",
+            "none",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     printed = capsys.readouterr()
     assert "scale before inference: poses x" in printed.out and "-> 2.5 m" in printed.out
@@ -96,7 +119,9 @@ def test_cli_prints_scale_and_agreement_and_a_model_without_confidence_works(sce
     # the smoke model's depth does not order the points: each untrusted view is warned about (stderr, report)
     agreement = report["sparse_agreement"]
     for name, trusted in agreement["trustworthy"].items():
-        warned = any(line.startswith(f"warning: {name}: depth not trustworthy") for line in agreement["warnings"])
+        warned = any(
+            line.startswith(f"warning: {name}: depth not trustworthy") for line in agreement["warnings"]
+        )
         assert (trusted is False) == warned
     assert all(line in printed.err for line in agreement["warnings"])
 
@@ -114,7 +139,9 @@ def test_confidence_filter_and_pngs(scene, tmp_path, monkeypatch):
     def with_confidence(self, views, pairs, **kw):
         out = original(self, views, pairs, **kw)
         w = out[0].depth.shape[-1]
-        ramp = np.broadcast_to(((np.arange(w) + 0.5) / w).astype(np.float32), out[0].depth.shape)  # 0 left .. 1 right
+        ramp = np.broadcast_to(
+            ((np.arange(w) + 0.5) / w).astype(np.float32), out[0].depth.shape
+        )  # 0 left .. 1 right
         for p in out:
             p.confidence = ramp.copy()
         return out
@@ -125,7 +152,7 @@ def test_confidence_filter_and_pngs(scene, tmp_path, monkeypatch):
     assert report["depth"]["confidence"] is True and report["filter"]["confidence_note"] is None
     stages = report["filter"]["kept_fraction_of_pixels"]
     assert stages["confidence"] == pytest.approx(0.25 * stages["depth"], abs=0.01)
-    assert (result.depth[:, :, : 96] == 0).all() and (result.depth[:, :, 97:] > 0).mean() > 0.99
+    assert (result.depth[:, :, :96] == 0).all() and (result.depth[:, :, 97:] > 0).mean() > 0.99
     assert result.confidence.shape == result.depth.shape
     assert len(report["outputs"]["confidence"]) == 5
     picture = np.asarray(Image.open(tmp_path / "conf" / report["outputs"]["confidence"][0]))
@@ -138,27 +165,64 @@ def test_shipped_default_is_used_without_a_checkpoint(scene, tmp_path, monkeypat
     weights = tmp_path / "weights"
     shutil.copytree(run / "checkpoint", weights / "stereo-epio")
     monkeypatch.setenv("EQUIPERCEIVER_WEIGHTS", str(weights))
-    code = main(["reconstruct", str(metric), "--images", str(cap.image_dir), "--out", str(tmp_path / "out"),
-                 "--min-consistent", "0", "--mesh", "none", "--no-progress"])
+    code = main(
+        [
+            "reconstruct",
+            str(metric),
+            "--images",
+            str(cap.image_dir),
+            "--out",
+            str(tmp_path / "out"),
+            "--min-consistent",
+            "0",
+            "--mesh",
+            "none",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     assert "no --checkpoint: using the shipped model pretrained:stereo-epio" in capsys.readouterr().out
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["depth"]["checkpoint"] == str(weights / "stereo-epio")
 
 
-KAPTURE = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kapture_maupertuis_colmap"
+KAPTURE = (
+    __import__("pathlib").Path(__file__).resolve().parents[2].parent
+    / "shared"
+    / "data"
+    / "kapture_maupertuis_colmap"
+)
 
 
-@pytest.mark.skipif(not (KAPTURE / "sparse" / "0").is_dir(), reason="the real COLMAP test scene is not on this machine")
+@pytest.mark.skipif(
+    not (KAPTURE / "sparse" / "0").is_dir(), reason="the real COLMAP test scene is not on this machine"
+)
 def test_real_colmap_scene_runs_and_reports_agreement(scene, tmp_path, capsys):
     """4 aerial photos, SIMPLE_PINHOLE, arbitrary SfM units (median sparse depth ~15): the pipeline runs and checks
     every view."""
     _, _, _, run = scene
     out = tmp_path / "kapture"
-    code = main(["reconstruct", str(KAPTURE / "sparse" / "0"), "--images", str(KAPTURE / "images"),
-                 "--checkpoint", str(run),
-                 "--out", str(out), "--max-image-side", "320", "--min-consistent", "1", "--consistency-depth", "0.05",
-                 "--mesh", "none", "--no-progress"])
+    code = main(
+        [
+            "reconstruct",
+            str(KAPTURE / "sparse" / "0"),
+            "--images",
+            str(KAPTURE / "images"),
+            "--checkpoint",
+            str(run),
+            "--out",
+            str(out),
+            "--max-image-side",
+            "320",
+            "--min-consistent",
+            "1",
+            "--consistency-depth",
+            "0.05",
+            "--mesh",
+            "none",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     report = json.loads((out / "report.json").read_text())
     norm = report["scale"]["normalisation"]

@@ -32,7 +32,7 @@ def test_colmap_array_layout_and_round_trip(tmp_path):
     np.testing.assert_array_equal(read_colmap_array(tmp_path / "n.bin"), normals)
     # channel-planar on disk: the first H*W values are channel 0
     raw = (tmp_path / "n.bin").read_bytes()
-    first = np.frombuffer(raw[raw.index(b"3&") + 2:], "<f4", count=H * W).reshape(H, W)
+    first = np.frombuffer(raw[raw.index(b"3&") + 2 :], "<f4", count=H * W).reshape(H, W)
     np.testing.assert_array_equal(first, normals[..., 0])
 
 

@@ -10,11 +10,23 @@ from PIL import Image
 from equiperceiver.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
-COMMON = ["config.yaml", "metrics.json", "summary.txt", "checkpoint/model.safetensors", "checkpoint/config.yaml", "checkpoint/trainer.pt"]
+COMMON = [
+    "config.yaml",
+    "metrics.json",
+    "summary.txt",
+    "checkpoint/model.safetensors",
+    "checkpoint/config.yaml",
+    "checkpoint/trainer.pt",
+]
 
 
 def _run(task: str, out: Path, *overrides: str) -> dict:
-    assert main(["run", str(ROOT / "tasks" / task), "--preset", "smoke", "--out", str(out), "--quiet", *overrides]) == 0
+    assert (
+        main(
+            ["run", str(ROOT / "tasks" / task), "--preset", "smoke", "--out", str(out), "--quiet", *overrides]
+        )
+        == 0
+    )
     for rel in COMMON:
         assert (out / rel).is_file(), rel
     assert list((out / "tb").glob("events.out.tfevents.*"))
@@ -34,7 +46,12 @@ def test_novel_view_depth_smoke(tmp_path):
 
 def test_pose_smoke(tmp_path):
     metrics = _run("pose", tmp_path / "run")
-    names = {"rotation_error_deg", "rotation_error_deg_median", "translation_error", "translation_error_median"}
+    names = {
+        "rotation_error_deg",
+        "rotation_error_deg_median",
+        "translation_error",
+        "translation_error_median",
+    }
     for section in ("dataset", "random_se3", "reference"):
         assert names <= set(metrics[section]), section
     assert 0 <= metrics["dataset"]["rotation_error_deg"] <= 180
@@ -49,7 +66,9 @@ def test_pointcloud_field_smoke(tmp_path):
     for section in ("dataset", "random_se3", "reference"):
         assert {"iou", "chamfer_l1", "accuracy", "mesh_empty"} <= set(metrics[section])
     assert 0 <= metrics["dataset"]["iou"] <= 1
-    assert metrics["dataset"]["iou"] == pytest.approx(metrics["random_se3"]["iou"], abs=0.02)  # float32 flips at the threshold
+    assert metrics["dataset"]["iou"] == pytest.approx(
+        metrics["random_se3"]["iou"], abs=0.02
+    )  # float32 flips at the threshold
     # the ball reference is a real shape guess: positive IoU, finite Chamfer
     assert metrics["reference"]["iou"] > 0.2 and metrics["reference"]["chamfer_l1"] < 0.5
     previews = tmp_path / "run" / "previews"

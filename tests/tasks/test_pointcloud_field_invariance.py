@@ -23,7 +23,9 @@ def _setup(kind):
     spec = load_task(ROOT / "tasks" / "pointcloud_field")
     run_cfg, _ = load_run_config(spec.default_config, preset="smoke")
     torch.manual_seed(0)
-    built = build_task_and_model(spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind))
+    built = build_task_and_model(
+        spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind)
+    )
     task, model = built.task, built.model.double().eval()
     dataset = task.build_dataset("eval")
     batch = task.collate([dataset[i] for i in range(2)])
@@ -37,7 +39,9 @@ def _worst_change(task, model, batch, seeds=(0, 1, 2)):
     with torch.no_grad():
         ref = task.predict(model, batch)["logits"]
         for seed in seeds:
-            g = random_se3(translation_scale=3.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+            g = random_se3(
+                translation_scale=3.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+            )
             moved = task.predict(model, batch, new_from_old=g)["logits"]
             worst = max(worst, float((moved - ref).abs().max() / ref.abs().max()))
     return worst
@@ -59,7 +63,14 @@ def test_moving_only_the_queries_changes_the_prediction(float64):
     with torch.no_grad():
         ref = task.predict(model, batch)["logits"]
         moved = dict(batch, queries=batch["queries"] + 0.2)
-        assert float((task.predict(model, moved)["logits"][:, : ref.shape[1] // 2] - ref[:, : ref.shape[1] // 2]).abs().max()) > 1e-3
+        assert (
+            float(
+                (task.predict(model, moved)["logits"][:, : ref.shape[1] // 2] - ref[:, : ref.shape[1] // 2])
+                .abs()
+                .max()
+            )
+            > 1e-3
+        )
 
 
 def test_generated_shapes_have_consistent_ground_truth():
@@ -81,7 +92,9 @@ def test_marching_cubes_iou_and_chamfer_recover_a_ball():
     lower, upper = torch.tensor([[-1.0, -1.0, -1.0]]), torch.tensor([[1.0, 1.0, 1.0]])
     grid = grid_points(lower, upper, 24)[0]
     field = 0.6 - grid.norm(dim=-1)  # signed distance of a ball of radius 0.6
-    verts, faces = marching_cubes(field.reshape(24, 24, 24).numpy(), level=0.0, lower=lower[0].numpy(), upper=upper[0].numpy())
+    verts, faces = marching_cubes(
+        field.reshape(24, 24, 24).numpy(), level=0.0, lower=lower[0].numpy(), upper=upper[0].numpy()
+    )
     assert np.abs(np.linalg.norm(verts, axis=1) - 0.6).max() < 0.02
     sphere = np.random.default_rng(0).standard_normal((4000, 3))
     sphere = 0.6 * sphere / np.linalg.norm(sphere, axis=1, keepdims=True)

@@ -35,7 +35,9 @@ def _setup(kind):
     spec = load_task(ROOT / "tasks" / "pose")
     run_cfg, _ = load_run_config(spec.default_config, preset="smoke")
     torch.manual_seed(0)
-    built = build_task_and_model(spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind))
+    built = build_task_and_model(
+        spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind)
+    )
     task, model = built.task, built.model.double().eval()
     dataset = task.build_dataset("eval")
     batch = _float64(move_to(task.collate([dataset[i] for i in range(2)]), torch.device("cpu")))
@@ -53,7 +55,9 @@ def _pose_change(task, model, batch, g):
 def test_predicted_pose_moves_exactly_with_the_world(float64):
     task, model, batch = _setup("epio")
     for seed in range(3):
-        g = random_se3(translation_scale=3.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+        g = random_se3(
+            translation_scale=3.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+        )
         err, ref, moved = _pose_change(task, model, batch, g)
         assert err < 1e-9, err
         # and the errors against GT (moved with g too) are the same numbers
@@ -73,7 +77,9 @@ def test_define_pose_does_not_follow_the_world(float64):
 def test_pose_from_output_maps_the_canonical_pose(float64):
     frame, centre = random_rotation(2, dtype=torch.float64), torch.randn(2, 3)
     rot_c, t_c = random_rotation(2, dtype=torch.float64), torch.randn(2, 3)
-    pred = torch.cat([rot_c[..., :, 0], rot_c[..., :, 1], t_c], dim=-1)[:, None]  # (B, 1, 9): two columns + centre
+    pred = torch.cat([rot_c[..., :, 0], rot_c[..., :, 1], t_c], dim=-1)[
+        :, None
+    ]  # (B, 1, 9): two columns + centre
     pose = pose_from_output(pred, frame, centre)[:, 0]
     torch.testing.assert_close(pose, make_se3(frame @ rot_c, (frame @ t_c[..., None])[..., 0] + centre))
     torch.testing.assert_close(pose_from_output(pred, None, centre)[:, 0], make_se3(rot_c, t_c + centre))
@@ -89,5 +95,7 @@ def test_pose_metrics(float64):
     gt = make_se3(rot, torch.zeros(4, 3))
     pred = make_se3(rot @ axis_z, torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 2, 0], [0, 0, 3]]))
     summary = summarize_pose_errors(pose_errors(pred, gt))
-    assert summary["rotation_error_deg"] == pytest.approx(90) and summary["translation_error"] == pytest.approx(1.5)
+    assert summary["rotation_error_deg"] == pytest.approx(90) and summary[
+        "translation_error"
+    ] == pytest.approx(1.5)
     assert summary["translation_error_median"] == pytest.approx(1.5)

@@ -12,7 +12,7 @@ from equiperceiver.tasks import TaskLoadError, discover_tasks, load_task
 from equiperceiver.tasks.interface import Task
 from equiperceiver.tasks.registry import load_task_folder
 
-TASK_FILE = '''
+TASK_FILE = """
 from dataclasses import dataclass
 from torch import nn
 from equiperceiver.tasks import Task, TaskSpec
@@ -25,16 +25,20 @@ class MyTask(Task):
 {methods}
 
 TASK = TaskSpec(name="{name}", description="{name} at {size}", config_class=Cfg, build=MyTask)
-'''
-ALL = {"build_dataset": "def build_dataset(self, split, source=None): return [1, 2]",
-       "head_factory": "def head_factory(self, width): return nn.Linear(width, 1)",
-       "training_loss": "def training_loss(self, model, batch, *, step): return 0.0, {}",
-       "predict": "def predict(self, model, batch, *, new_from_old=None): return {}",
-       "metrics": "def metrics(self, prediction, batch): return []"}
+"""
+ALL = {
+    "build_dataset": "def build_dataset(self, split, source=None): return [1, 2]",
+    "head_factory": "def head_factory(self, width): return nn.Linear(width, 1)",
+    "training_loss": "def training_loss(self, model, batch, *, step): return 0.0, {}",
+    "predict": "def predict(self, model, batch, *, new_from_old=None): return {}",
+    "metrics": "def metrics(self, prediction, batch): return []",
+}
 
 
 def _task_folder(root, folder, *, name="mini", size=1, skip=(), extra=""):
-    methods = ["def __init__(self, cfg): self.cfg = cfg"] + [code for key, code in ALL.items() if key not in skip]
+    methods = ["def __init__(self, cfg): self.cfg = cfg"] + [
+        code for key, code in ALL.items() if key not in skip
+    ]
     body = "\n".join(f"    {code}" for code in methods) + extra
     path = root / folder
     path.mkdir(parents=True)
@@ -87,13 +91,20 @@ def test_two_task_folders_of_one_name_stay_distinct(tmp_path):
 
 def test_legacy_model_keys_are_checked_against_the_contract_and_dropped():
     views = ModelContract(Views, RayQueries, DepthHead)
-    saved = {"kind": "epio", "inputs": "views", "decoder": {"query": "rays", "width": 8}, "points": {"normals": True}}
+    saved = {
+        "kind": "epio",
+        "inputs": "views",
+        "decoder": {"query": "rays", "width": 8},
+        "points": {"normals": True},
+    }
     assert drop_legacy_model_keys(saved, views) == {"kind": "epio", "decoder": {"width": 8}, "points": {}}
     assert saved["decoder"] == {"query": "rays", "width": 8}  # the input is not changed
     clouds = ModelContract(PointCloud, PointQueries, DepthHead, point_normals=False)
     with pytest.raises(ValueError, match="model.points.normals: True contradicts the task"):
         drop_legacy_model_keys({"inputs": "points", "points": {"normals": True}}, clouds)
-    with pytest.raises(ValueError, match="model.inputs: 'points' contradicts the task, which declares 'views'"):
+    with pytest.raises(
+        ValueError, match="model.inputs: 'points' contradicts the task, which declares 'views'"
+    ):
         drop_legacy_model_keys({"inputs": "points"}, views)
 
 

@@ -26,7 +26,9 @@ def _setup(name, kind):
     spec = TASKS[name]
     run_cfg, _ = load_run_config(spec.default_config, preset="smoke")
     torch.manual_seed(0)
-    built = build_task_and_model(spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind))
+    built = build_task_and_model(
+        spec, run_cfg, model_cfg=dataclasses.replace(run_cfg.model_config(), kind=kind)
+    )
     task, model = built.task, built.model.eval()
     dataset = task.build_dataset("eval")
     batch = move_to(task.collate([dataset[i] for i in range(min(2, len(dataset)))]), torch.device("cpu"))
@@ -51,7 +53,9 @@ def test_task_outputs_follow_the_world_frame(name):
     with torch.no_grad():
         ref = task.predict(model, batch)
         for seed in range(2):
-            g = random_se3(translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+            g = random_se3(
+                translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+            )
             assert _change(task, ref, task.predict(model, batch, new_from_old=g), g) <= 1e-4
 
 

@@ -11,16 +11,24 @@ def test_layering_and_model_shortcut(tmp_path):
     spec = load_task("tasks/stereo_depth")
     extra = tmp_path / "extra.yaml"
     extra.write_text("train:\n  lr: 0.001\n")
-    cfg, _ = load_run_config(spec.default_config, preset="smoke", config_file=extra, overrides=["model=define", "train.steps=7"])
+    cfg, _ = load_run_config(
+        spec.default_config, preset="smoke", config_file=extra, overrides=["model=define", "train.steps=7"]
+    )
     assert cfg.train.steps == 7 and cfg.train.lr == 0.001 and cfg.train.batch_size == 2
     model = cfg.model_config()
-    assert model.kind == "define" and model.num_latents == 8  # the smoke preset's sizes survive the preset switch
+    assert (
+        model.kind == "define" and model.num_latents == 8
+    )  # the smoke preset's sizes survive the preset switch
 
 
 @pytest.mark.parametrize(
     "override, message",
-    [("train.stepz=3", r"train: unknown key\(s\) \['stepz'\]"), ("train.steps=many", "train.steps: expected an integer"),
-     ("model.kind=transformer", "model.kind: expected one of"), ("model.hidden_irreps=banana", "hidden_irreps")],
+    [
+        ("train.stepz=3", r"train: unknown key\(s\) \['stepz'\]"),
+        ("train.steps=many", "train.steps: expected an integer"),
+        ("model.kind=transformer", "model.kind: expected one of"),
+        ("model.hidden_irreps=banana", "hidden_irreps"),
+    ],
 )
 def test_bad_overrides_are_named(override, message):
     spec = load_task("tasks/stereo_depth")

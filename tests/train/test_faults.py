@@ -21,15 +21,24 @@ from equiperceiver.train.runner import run_task
 
 ROOT = Path(__file__).resolve().parents[2]
 TASK = str(ROOT / "tasks" / "stereo_depth")
-OVERRIDES = ["train.steps=4", "train.checkpoint_every=2", "train.threads=1"]  # bit-identical needs one thread count
+OVERRIDES = [
+    "train.steps=4",
+    "train.checkpoint_every=2",
+    "train.threads=1",
+]  # bit-identical needs one thread count
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
 
 
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     """The uninterrupted run the faulted ones must reproduce."""
-    return run_task(TASK, preset="smoke", overrides=OVERRIDES, out_dir=tmp_path_factory.mktemp("full") / "run",
-                    progress=False)
+    return run_task(
+        TASK,
+        preset="smoke",
+        overrides=OVERRIDES,
+        out_dir=tmp_path_factory.mktemp("full") / "run",
+        progress=False,
+    )
 
 
 def _weights(run: Path) -> dict:
@@ -44,8 +53,13 @@ def _assert_same_weights(a: Path, b: Path) -> None:
 
 
 def _start(script: str, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-c", textwrap.dedent(script), *args], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(script), *args],
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 HANG_AT_STEP_3 = """
@@ -167,7 +181,9 @@ def test_a_full_disk_leaves_no_corrupt_ply(tmp_path):
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stdout + stderr[-2000:]
     lines = stdout.strip().splitlines()
-    assert len(lines) == 2 and all("writing failed" in line and "nothing was written" in line for line in lines), stdout
+    assert len(lines) == 2 and all(
+        "writing failed" in line and "nothing was written" in line for line in lines
+    ), stdout
     assert "points.ply" in lines[0] and "mesh.ply" in lines[1]
     assert list(out.iterdir()) == []  # neither a truncated file under the final name nor a temporary file
 
@@ -177,7 +193,9 @@ def test_a_full_disk_during_reconstruct_is_one_line(tmp_path):
     from equiperceiver.reconstruct.synthetic import write_capture_colmap_model, write_synthetic_capture
 
     cap = write_synthetic_capture(tmp_path / "scene", num_views=4, height=48, width=64, seed=3)
-    model = write_capture_colmap_model(cap, tmp_path / "scene" / "colmap" / "sparse" / "0", units_per_metre=1.0)
+    model = write_capture_colmap_model(
+        cap, tmp_path / "scene" / "colmap" / "sparse" / "0", units_per_metre=1.0
+    )
     out = tmp_path / "out"
     script = """
         import resource, signal, sys
@@ -186,8 +204,21 @@ def test_a_full_disk_during_reconstruct_is_one_line(tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
         sys.exit(main(sys.argv[1:]))
     """
-    proc = _start(script, "reconstruct", str(model), "--images", str(cap.image_dir), "--depth-source", "gt",
-                  "--mesh", "none", "--metric", "--out", str(out), "--no-progress")
+    proc = _start(
+        script,
+        "reconstruct",
+        str(model),
+        "--images",
+        str(cap.image_dir),
+        "--depth-source",
+        "gt",
+        "--mesh",
+        "none",
+        "--metric",
+        "--out",
+        str(out),
+        "--no-progress",
+    )
     _, err = proc.communicate(timeout=240)
     errors = [line for line in err.splitlines() if "error:" in line]
     assert proc.returncode == 1 and len(errors) == 1 and "Traceback" not in err, err[-3000:]

@@ -28,6 +28,8 @@ def test_predictions_are_clamped_and_masks_respected(float64):
     pred = torch.tensor([[50.0, 2.0], [0.001, 2.0]])
     valid = torch.tensor([[True, True], [False, True]])
     m = depth_metrics(pred, gt, valid)
-    assert math.isclose(m["abs_rel"], ((10.0 - 2.0) / 2.0) / 3)  # 50 m clamped to 10 m; the 0.001 pixel is masked
+    assert math.isclose(
+        m["abs_rel"], ((10.0 - 2.0) / 2.0) / 3
+    )  # 50 m clamped to 10 m; the 0.001 pixel is masked
     nan = depth_metrics(pred, torch.zeros(2, 2))
     assert all(v != v for v in nan.values())

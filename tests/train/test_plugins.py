@@ -9,7 +9,7 @@ import pytest
 from equiperceiver.cli import main
 from equiperceiver.tasks import TaskLoadError, discover_tasks, load_task, registry
 
-GOOD = '''
+GOOD = """
 from dataclasses import dataclass
 from equiperceiver.tasks import TaskSpec
 
@@ -18,7 +18,7 @@ class Cfg:
     size: int = 1
 
 TASK = TaskSpec(name="{name}", description="a {name} task", config_class=Cfg, build=lambda cfg: cfg)
-'''
+"""
 
 
 def _write(root, name, code):
@@ -43,7 +43,10 @@ def test_folder_discovery_reports_broken_plugins_by_name(plugin_root):
     assert list(found) == ["good_one"]
     assert found["good_one"].description == "a good_one task"
     messages = {e.plugin.split("/")[-1]: e.cause for e in errors}
-    assert "ModuleNotFoundError" in messages["broken_import"] and "does_not_exist_anywhere" in messages["broken_import"]
+    assert (
+        "ModuleNotFoundError" in messages["broken_import"]
+        and "does_not_exist_anywhere" in messages["broken_import"]
+    )
     assert "expected a TaskSpec, got int" in messages["not_a_spec"]
     assert "defines no TASK" in messages["no_task"]
 
@@ -70,7 +73,9 @@ def test_entry_point_tasks(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     eps = [
         importlib.metadata.EntryPoint("from_entry_point", "ep_task_pkg:TASK", registry.ENTRY_POINT_GROUP),
-        importlib.metadata.EntryPoint("bad_entry_point", "ep_task_pkg_missing:TASK", registry.ENTRY_POINT_GROUP),
+        importlib.metadata.EntryPoint(
+            "bad_entry_point", "ep_task_pkg_missing:TASK", registry.ENTRY_POINT_GROUP
+        ),
     ]
     monkeypatch.setattr(registry, "_entry_points", lambda: eps)
     found, errors = discover_tasks([])

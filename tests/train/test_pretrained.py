@@ -18,8 +18,12 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
-    return run_task(ROOT / "tasks" / "stereo_depth", preset="smoke", out_dir=tmp_path_factory.mktemp("p") / "run",
-                    progress=False)
+    return run_task(
+        ROOT / "tasks" / "stereo_depth",
+        preset="smoke",
+        out_dir=tmp_path_factory.mktemp("p") / "run",
+        progress=False,
+    )
 
 
 @pytest.fixture
@@ -38,12 +42,18 @@ def test_names_resolve_to_the_weights_folder(weights):
 
 
 def test_name_errors(weights, monkeypatch):
-    with pytest.raises(FileNotFoundError, match=r"^pretrained:stereo: unknown shipped model; known names: "
-                                                r"pretrained:stereo-define-ccj, pretrained:stereo-epio$"):
+    with pytest.raises(
+        FileNotFoundError,
+        match=r"^pretrained:stereo: unknown shipped model; known names: "
+        r"pretrained:stereo-define-ccj, pretrained:stereo-epio$",
+    ):
         find_checkpoint("pretrained:stereo")
-    with pytest.raises(FileNotFoundError, match=r"^pretrained:stereo-define-ccj: not shipped in this install "
-                                                r"\(expected model.safetensors and config.yaml in "
-                                                r".*stereo-define-ccj\)"):
+    with pytest.raises(
+        FileNotFoundError,
+        match=r"^pretrained:stereo-define-ccj: not shipped in this install "
+        r"\(expected model.safetensors and config.yaml in "
+        r".*stereo-define-ccj\)",
+    ):
         find_checkpoint("pretrained:stereo-define-ccj")
     (weights / "stereo-define-ccj").mkdir()
     (weights / "stereo-define-ccj" / "config.yaml").write_text("task: stereo_depth\n")  # weights missing
@@ -67,9 +77,20 @@ def test_eval_defaults_to_the_shipped_model_and_reports_sparse_agreement(weights
     with pytest.raises(SystemExit, match="needs --data SOURCE"):
         main(["eval"])
     cap = write_synthetic_capture(tmp_path / "scene", num_views=4, height=48, width=64, seed=3)
-    model = write_capture_colmap_model(cap, tmp_path / "scene" / "colmap" / "sparse" / "0", units_per_metre=3.0)
-    code = main(["eval", "--data", f"colmap:{model}", "--out", str(tmp_path / "eval"), "--quiet",
-                 "eval.random_frames=1"])
+    model = write_capture_colmap_model(
+        cap, tmp_path / "scene" / "colmap" / "sparse" / "0", units_per_metre=3.0
+    )
+    code = main(
+        [
+            "eval",
+            "--data",
+            f"colmap:{model}",
+            "--out",
+            str(tmp_path / "eval"),
+            "--quiet",
+            "eval.random_frames=1",
+        ]
+    )
     assert code == 0
     printed = capsys.readouterr()
     assert "evaluating the shipped model pretrained:stereo-epio" in printed.out
@@ -94,10 +115,17 @@ def test_eval_on_colmap_without_depth_reports_only_the_agreement(smoke_run, tmp_
 
     cap = write_synthetic_capture(tmp_path / "scene", num_views=4, height=48, width=64, seed=3)
     shutil.rmtree(tmp_path / "scene" / "depth")
-    model = write_capture_colmap_model(cap, tmp_path / "scene" / "colmap" / "sparse" / "0", units_per_metre=3.0)
+    model = write_capture_colmap_model(
+        cap, tmp_path / "scene" / "colmap" / "sparse" / "0", units_per_metre=3.0
+    )
     with pytest.warns(UserWarning, match="no depth to evaluate against"):
-        metrics = evaluate_checkpoint(smoke_run, source=f"colmap:{model}", out_dir=tmp_path / "eval", progress=False,
-                                      overrides=["eval.random_frames=1"])
+        metrics = evaluate_checkpoint(
+            smoke_run,
+            source=f"colmap:{model}",
+            out_dir=tmp_path / "eval",
+            progress=False,
+            overrides=["eval.random_frames=1"],
+        )
     assert metrics["dataset"] == {} and metrics["colmap_scale"]["method"] == "scene-depth"
     scale = metrics["colmap_scale"]
     assert scale["median_sparse_depth_units"] * scale["metres_per_unit"] == pytest.approx(2.5)

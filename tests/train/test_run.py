@@ -25,7 +25,14 @@ def smoke_run(tmp_path_factory):
 
 def test_smoke_run_writes_every_artefact(smoke_run):
     out = smoke_run
-    for rel in ["config.yaml", "metrics.json", "summary.txt", "checkpoint/model.safetensors", "checkpoint/config.yaml", "checkpoint/trainer.pt"]:
+    for rel in [
+        "config.yaml",
+        "metrics.json",
+        "summary.txt",
+        "checkpoint/model.safetensors",
+        "checkpoint/config.yaml",
+        "checkpoint/trainer.pt",
+    ]:
         assert (out / rel).is_file(), rel
     assert list((out / "tb").glob("events.out.tfevents.*"))
     pngs = list((out / "previews").glob("*.png"))
@@ -42,7 +49,9 @@ def test_smoke_run_writes_every_artefact(smoke_run):
     assert metrics["steps"] == 3 and metrics["num_images"] == 4
     # EPIO: identical numbers in random world frames (float32 noise only)
     for n in names:
-        assert abs(metrics["dataset"][n] - metrics["random_se3"][n]) <= 1e-4 * max(1.0, abs(metrics["dataset"][n]))
+        assert abs(metrics["dataset"][n] - metrics["random_se3"][n]) <= 1e-4 * max(
+            1.0, abs(metrics["dataset"][n])
+        )
     assert load_trainer_state(out / "checkpoint")["step"] == 3
 
 
@@ -86,14 +95,20 @@ class _CrashAt:
 @pytest.mark.parametrize("how", ["crash", "ctrl_c"])
 def test_resume_continues_from_the_saved_step(tmp_path, monkeypatch, how):
     overrides = ["train.steps=4", "train.checkpoint_every=2"]
-    full = run_task(ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "full", progress=False)
+    full = run_task(
+        ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "full", progress=False
+    )
     with monkeypatch.context() as m:
         _CrashAt(m, 2, RuntimeError if how == "crash" else KeyboardInterrupt)
         if how == "crash":
             with pytest.raises(RuntimeError, match="simulated"):
-                run_task(ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "cut", progress=False)
+                run_task(
+                    ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "cut", progress=False
+                )
         else:
-            run_task(ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "cut", progress=False)
+            run_task(
+                ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "cut", progress=False
+            )
             assert json.loads((tmp_path / "cut" / "metrics.json").read_text())["interrupted"] is True
     assert load_trainer_state(tmp_path / "cut" / "checkpoint")["step"] == 2
     resumed = run_task(ROOT / TASK, out_dir=tmp_path / "cut", resume=True, progress=False)
@@ -104,10 +119,28 @@ def test_resume_continues_from_the_saved_step(tmp_path, monkeypatch, how):
 
 def test_ddp_two_cpu_processes_match_single_process(tmp_path):
     overrides = ["train.steps=3", "train.batch_size=2", "train.checkpoint_every=0"]
-    single = run_task(ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "single", progress=False)
+    single = run_task(
+        ROOT / TASK, preset="smoke", overrides=overrides, out_dir=tmp_path / "single", progress=False
+    )
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "equiperceiver.cli", "run", str(ROOT / TASK), "--preset", "smoke", "--out", str(tmp_path / "ddp"), "--quiet", *overrides]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "equiperceiver.cli",
+        "run",
+        str(ROOT / TASK),
+        "--preset",
+        "smoke",
+        "--out",
+        str(tmp_path / "ddp"),
+        "--quiet",
+        *overrides,
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     a, b = _weights(single), _weights(tmp_path / "ddp")
@@ -116,7 +149,9 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path):
     # own magnitude, so parameters whose gradient is pure rounding noise (e.g. the key bias, to which
     # softmax is blind) can move by up to lr per step in either run; everything else agrees to 1e-6.
     assert float(diff.mean()) <= 1e-7, f"mean weight difference {float(diff.mean()):.3g}"
-    assert float((diff > 1e-6).double().mean()) <= 1e-3, f"{int((diff > 1e-6).sum())} of {diff.numel()} weights differ by > 1e-6"
+    assert float((diff > 1e-6).double().mean()) <= 1e-3, (
+        f"{int((diff > 1e-6).sum())} of {diff.numel()} weights differ by > 1e-6"
+    )
     assert float(diff.max()) <= 2e-4 * 3, "a weight moved more than lr x steps apart: the runs diverged"
     assert json.loads((tmp_path / "ddp" / "metrics.json").read_text())["steps"] == 3
 
@@ -149,13 +184,17 @@ def _write_scannet(root: Path, frames: int = 6) -> None:
 
 def test_eval_checkpoint_on_a_scannet_folder(smoke_run, tmp_path):
     _write_scannet(tmp_path / "scannet")
-    metrics = evaluate_checkpoint(smoke_run, source=f"scannet:{tmp_path / 'scannet'}", out_dir=tmp_path / "eval", progress=False)
+    metrics = evaluate_checkpoint(
+        smoke_run, source=f"scannet:{tmp_path / 'scannet'}", out_dir=tmp_path / "eval", progress=False
+    )
     assert metrics["data"].startswith("scannet:") and metrics["num_images"] >= 2
     assert 0.0 < metrics["dataset"]["abs_rel"] < 10.0 and 0.0 < metrics["reference"]["abs_rel"] < 10.0
 
 
 def test_bf16_autocast_training_runs(tmp_path):
-    out = run_task(ROOT / TASK, preset="smoke", overrides=["train.bf16=true"], out_dir=tmp_path / "bf16", progress=False)
+    out = run_task(
+        ROOT / TASK, preset="smoke", overrides=["train.bf16=true"], out_dir=tmp_path / "bf16", progress=False
+    )
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["steps"] == 3 and metrics["final_loss"] == metrics["final_loss"]  # finite, not NaN
     # evaluation runs in float32: EPIO stays invariant
@@ -177,14 +216,23 @@ def test_eval_checkpoint_on_a_fisheye_colmap_model_with_depth(smoke_run, tmp_pat
     renderer = Renderer(make_scene(seed=3))
     w, h, f = 128, 96, 80.0
     k = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
-    cams = sample_camera_set(renderer, intrinsics=k, height=h, width=w, num_extra=2, config=CAPTURE_CAMERAS,
-                             rng=np.random.default_rng(3))
+    cams = sample_camera_set(
+        renderer,
+        intrinsics=k,
+        height=h,
+        width=w,
+        num_extra=2,
+        config=CAPTURE_CAMERAS,
+        rng=np.random.default_rng(3),
+    )
     fisheye = pycolmap.Camera.create_from_model_name(1, "OPENCV_FISHEYE", f, w, h)
     fisheye.params = [f, f, w / 2, h / 2, 0.05, 0.01, 0.0, 0.0]
-    scene = write_camera_capture(tmp_path / "scene", fisheye, renderer=renderer,
-                                 cam_from_world=np.stack(cams.cam_from_world))
-    metrics = evaluate_checkpoint(smoke_run, source=f"colmap:{scene['model_dir']}", out_dir=tmp_path / "eval",
-                                  progress=False)
+    scene = write_camera_capture(
+        tmp_path / "scene", fisheye, renderer=renderer, cam_from_world=np.stack(cams.cam_from_world)
+    )
+    metrics = evaluate_checkpoint(
+        smoke_run, source=f"colmap:{scene['model_dir']}", out_dir=tmp_path / "eval", progress=False
+    )
     assert metrics["num_images"] >= 4 and metrics["colmap_scale"]["method"] == "sparse points vs GT depth"
     assert metrics["colmap_scale"]["metres_per_unit"] == pytest.approx(1.0, rel=0.01)
     assert 0.0 < metrics["dataset"]["abs_rel_median_scaled"] < 2.0
@@ -199,9 +247,13 @@ def test_eval_checkpoint_on_a_colmap_model_with_depth(smoke_run, tmp_path):
     # known pinhole intrinsics: an estimated radial distortion would be undistorted to another image size
     # (e.g. 161x119), which the 160x120 GT depth files then do not fit
     k = capture.intrinsics
-    options = SfmOptions(camera_model="PINHOLE", camera_params=[float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])])
+    options = SfmOptions(
+        camera_model="PINHOLE", camera_params=[float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])]
+    )
     sfm = run_sfm(capture.image_dir, tmp_path / "scene" / "colmap", options=options, progress=False)
-    metrics = evaluate_checkpoint(smoke_run, source=f"colmap:{sfm.model_dirs[0]}", out_dir=tmp_path / "eval", progress=False)
+    metrics = evaluate_checkpoint(
+        smoke_run, source=f"colmap:{sfm.model_dirs[0]}", out_dir=tmp_path / "eval", progress=False
+    )
     assert metrics["num_images"] >= 4
     # SfM units are not metres, so the median-scaled metrics are the meaningful ones here
     assert 0.0 < metrics["dataset"]["abs_rel_median_scaled"] < 2.0

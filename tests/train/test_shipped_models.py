@@ -24,7 +24,10 @@ def shipped(request):
 @pytest.fixture(scope="module")
 def pair():
     """A pair from scenes no shipped model trained on (seed far from the training and evaluation seeds)."""
-    views = [SyntheticDataset(config=photo_synth_config(height=96, width=128), num_scenes=1, seed=987_654 + i)[0] for i in range(3)]
+    views = [
+        SyntheticDataset(config=photo_synth_config(height=96, width=128), num_scenes=1, seed=987_654 + i)[0]
+        for i in range(3)
+    ]
     return collate_views([{"views": v.select([0, 1]), "index": i} for i, v in enumerate(views)])
 
 
@@ -62,7 +65,9 @@ def test_shipped_epio_is_invariant_to_the_world_frame(pair):
             ref = trained.task.predict(model, batch)
             worst = 0.0
             for seed in range(2):
-                g = random_se3(translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+                g = random_se3(
+                    translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+                )
                 moved = trained.task.predict(model, batch, new_from_old=g)
                 for key in ("depth", "confidence"):
                     worst = max(worst, float((moved[key] - ref[key]).abs().max() / ref[key].abs().max()))

@@ -56,19 +56,42 @@ class CameraSamplingConfig:
 
     def __post_init__(self) -> None:
         if self.hfov_range_deg is not None and not 0 < self.hfov_range_deg[0] <= self.hfov_range_deg[1] < 180:
-            raise ValueError(f"CameraSamplingConfig.hfov_range_deg: expected 0 < lo <= hi < 180, got {self.hfov_range_deg}")
+            raise ValueError(
+                f"CameraSamplingConfig.hfov_range_deg: expected 0 < lo <= hi < 180, got {self.hfov_range_deg}"
+            )
         if any(a <= 0 for a in self.sensor_aspects):
-            raise ValueError(f"CameraSamplingConfig.sensor_aspects: expected positive width/height ratios, got {self.sensor_aspects}")
-        if self.pitch_range_deg is not None and not -90 <= self.pitch_range_deg[0] <= self.pitch_range_deg[1] <= 90:
-            raise ValueError(f"CameraSamplingConfig.pitch_range_deg: expected -90 <= lo <= hi <= 90, got {self.pitch_range_deg}")
+            raise ValueError(
+                f"CameraSamplingConfig.sensor_aspects: expected positive width/height ratios, got {self.sensor_aspects}"
+            )
+        if (
+            self.pitch_range_deg is not None
+            and not -90 <= self.pitch_range_deg[0] <= self.pitch_range_deg[1] <= 90
+        ):
+            raise ValueError(
+                f"CameraSamplingConfig.pitch_range_deg: expected -90 <= lo <= hi <= 90, got {self.pitch_range_deg}"
+            )
         for name in ("portrait_probability", "close_fraction", "exposure_jitter", "principal_point_jitter"):
-            if not 0 <= getattr(self, name) < 1 or (name == "principal_point_jitter" and getattr(self, name) > 0.25):
-                raise ValueError(f"CameraSamplingConfig.{name}: expected a share in [0, 1), got {getattr(self, name)}")
+            if not 0 <= getattr(self, name) < 1 or (
+                name == "principal_point_jitter" and getattr(self, name) > 0.25
+            ):
+                raise ValueError(
+                    f"CameraSamplingConfig.{name}: expected a share in [0, 1), got {getattr(self, name)}"
+                )
         if not 0 <= self.vignetting_range[0] <= self.vignetting_range[1] < 1:
-            raise ValueError(f"CameraSamplingConfig.vignetting_range: expected 0 <= lo <= hi < 1, got {self.vignetting_range}")
+            raise ValueError(
+                f"CameraSamplingConfig.vignetting_range: expected 0 <= lo <= hi < 1, got {self.vignetting_range}"
+            )
         if not 0 < self.close_distance_range[0] <= self.close_distance_range[1]:
-            raise ValueError(f"CameraSamplingConfig.close_distance_range: expected 0 < lo <= hi, got {self.close_distance_range}")
-        for name in ("baseline_range", "rotation_range_deg", "target_distance_range", "height_range", "extra_baseline_range"):
+            raise ValueError(
+                f"CameraSamplingConfig.close_distance_range: expected 0 < lo <= hi, got {self.close_distance_range}"
+            )
+        for name in (
+            "baseline_range",
+            "rotation_range_deg",
+            "target_distance_range",
+            "height_range",
+            "extra_baseline_range",
+        ):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(f"CameraSamplingConfig.{name}: expected 0 <= lo <= hi, got {(lo, hi)}")
@@ -109,15 +132,23 @@ def pinhole_intrinsics(*, height: int, width: int, hfov_deg: float) -> np.ndarra
     return np.array([[focal, 0.0, width / 2], [0.0, focal, height / 2], [0.0, 0.0, 1.0]])
 
 
-def photo_intrinsics(*, height: int, width: int, fov_deg: float, sensor_aspect: float,
-                     principal_offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+def photo_intrinsics(
+    *,
+    height: int,
+    width: int,
+    fov_deg: float,
+    sensor_aspect: float,
+    principal_offset: tuple[float, float] = (0.0, 0.0),
+) -> np.ndarray:
     """``K (3, 3)`` of a photo with square pixels, sensor ``width / height = sensor_aspect`` and field of view
     ``fov_deg`` along its long side, resized to ``height x width`` (so ``fx / fy = (width / height) / sensor_aspect``).
 
     ``principal_offset`` shifts the principal point from the centre by that share of ``(width, height)``.
     """
     if not 0 < fov_deg < 180 or sensor_aspect <= 0:
-        raise ValueError(f"fov_deg: expected 0 < fov < 180 and a positive aspect, got {fov_deg}, {sensor_aspect}")
+        raise ValueError(
+            f"fov_deg: expected 0 < fov < 180 and a positive aspect, got {fov_deg}, {sensor_aspect}"
+        )
     half = np.tan(np.radians(fov_deg) / 2)
     if sensor_aspect >= 1:  # landscape: the long side is horizontal
         fx = 0.5 * width / half
@@ -129,16 +160,27 @@ def photo_intrinsics(*, height: int, width: int, fov_deg: float, sensor_aspect: 
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
-def sample_intrinsics(*, height: int, width: int, config: CameraSamplingConfig,
-                      rng: np.random.Generator) -> tuple[np.ndarray, float, float]:
+def sample_intrinsics(
+    *, height: int, width: int, config: CameraSamplingConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, float, float]:
     """Draw one handheld camera: ``(K (3, 3), fov_deg along the long side, sensor aspect width / height)``."""
     fov = float(rng.uniform(*config.hfov_range_deg))
-    aspect = float(config.sensor_aspects[rng.integers(len(config.sensor_aspects))]) if config.sensor_aspects else width / height
+    aspect = (
+        float(config.sensor_aspects[rng.integers(len(config.sensor_aspects))])
+        if config.sensor_aspects
+        else width / height
+    )
     if config.portrait_probability > 0 and rng.uniform() < config.portrait_probability:
         aspect = 1.0 / aspect
     j = config.principal_point_jitter
     offset = tuple(rng.uniform(-j, j, size=2)) if j > 0 else (0.0, 0.0)
-    return photo_intrinsics(height=height, width=width, fov_deg=fov, sensor_aspect=aspect, principal_offset=offset), fov, aspect
+    return (
+        photo_intrinsics(
+            height=height, width=width, fov_deg=fov, sensor_aspect=aspect, principal_offset=offset
+        ),
+        fov,
+        aspect,
+    )
 
 
 def pitch_deg(cam_from_world: np.ndarray) -> float:
@@ -146,8 +188,7 @@ def pitch_deg(cam_from_world: np.ndarray) -> float:
     return float(np.degrees(np.arcsin(np.clip(cam_from_world[2, 2], -1.0, 1.0))))
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, *, up=(0.0, 0.0, 1.0),
-            roll_deg: float = 0.0) -> np.ndarray:
+def look_at(eye: np.ndarray, target: np.ndarray, *, up=(0.0, 0.0, 1.0), roll_deg: float = 0.0) -> np.ndarray:
     """``cam_from_world (4, 4)`` of a camera at ``eye`` whose optical axis (+z) points at ``target``.
 
     The image's down axis (+y) follows ``-up`` as closely as possible, then the camera rolls by
@@ -177,9 +218,17 @@ def relative_rotation_deg(cam_from_world_a: np.ndarray, cam_from_world_b: np.nda
     return float(np.degrees(np.arccos(np.clip((np.trace(relative) - 1) / 2, -1.0, 1.0))))
 
 
-def covisibility(renderer: Renderer, *, intrinsics: np.ndarray, cam_from_world_a: np.ndarray,
-                 cam_from_world_b: np.ndarray, height: int, width: int, size: tuple[int, int] = (24, 32),
-                 depth_tolerance: float = 0.03) -> float:
+def covisibility(
+    renderer: Renderer,
+    *,
+    intrinsics: np.ndarray,
+    cam_from_world_a: np.ndarray,
+    cam_from_world_b: np.ndarray,
+    height: int,
+    width: int,
+    size: tuple[int, int] = (24, 32),
+    depth_tolerance: float = 0.03,
+) -> float:
     """Share of view a's pixels whose surface point is inside view b's image and not occluded there.
 
     Both views are rendered (geometry only) at ``size = (h, w)``; a point counts as seen by b when it
@@ -214,9 +263,16 @@ def _covisibility(a, b, k_small, cam_from_world_a, cam_from_world_b, depth_toler
     return float(seen.sum() / a.mask.size)
 
 
-def sample_camera_set(renderer: Renderer, *, intrinsics: np.ndarray, height: int, width: int,
-                      num_extra: int = 0, config: CameraSamplingConfig = CameraSamplingConfig(),
-                      rng: np.random.Generator) -> CameraSet:
+def sample_camera_set(
+    renderer: Renderer,
+    *,
+    intrinsics: np.ndarray,
+    height: int,
+    width: int,
+    num_extra: int = 0,
+    config: CameraSamplingConfig = CameraSamplingConfig(),
+    rng: np.random.Generator,
+) -> CameraSet:
     """Draw a stereo pair plus ``num_extra`` extra views meeting ``config``; deterministic given ``rng``'s state.
 
     With ``config.hfov_range_deg`` set, the camera (``K``) is drawn from ``rng`` and ``intrinsics`` is unused.
@@ -248,7 +304,9 @@ def sample_camera_set(renderer: Renderer, *, intrinsics: np.ndarray, height: int
         for baseline_range, min_overlap, is_pair in spec:
             found = None
             for _ in range(20):
-                pose, overlap = sampler.neighbour(eye0, view0, target, baseline_range, min_overlap, is_pair, failures)
+                pose, overlap = sampler.neighbour(
+                    eye0, view0, target, baseline_range, min_overlap, is_pair, failures
+                )
                 if pose is not None:
                     found = (pose, overlap)
                     break
@@ -264,12 +322,16 @@ def sample_camera_set(renderer: Renderer, *, intrinsics: np.ndarray, height: int
                 target=target,
                 overlap=np.array(overlaps),
                 exposure=rng.uniform(1 - j, 1 + j, size=len(poses)) if j > 0 else None,
-                vignetting=float(rng.uniform(*config.vignetting_range)) if config.vignetting_range[1] > 0 else 0.0,
+                vignetting=float(rng.uniform(*config.vignetting_range))
+                if config.vignetting_range[1] > 0
+                else 0.0,
                 hfov_deg=fov,
                 sensor_aspect=aspect,
             )
     summary = ", ".join(f"{n} x {why}" for why, n in failures.most_common())
-    raise SamplingError(f"no camera set met the constraints in {config.max_tries} draws ({summary}); relax {config}")
+    raise SamplingError(
+        f"no camera set met the constraints in {config.max_tries} draws ({summary}); relax {config}"
+    )
 
 
 class _Sampler:
@@ -297,8 +359,13 @@ class _Sampler:
         if key not in self._renders:
             if len(self._renders) > 8:
                 self._renders.clear()
-            self._renders[key] = self.renderer.render(intrinsics=self.k_small, cam_from_world=pose,
-                                                      height=self.size[0], width=self.size[1], shade=False)
+            self._renders[key] = self.renderer.render(
+                intrinsics=self.k_small,
+                cam_from_world=pose,
+                height=self.size[0],
+                width=self.size[1],
+                shade=False,
+            )
         r = self._renders[key]
         return r if len(np.unique(r.part_ids[r.mask])) >= self.config.min_visible_parts else None
 
@@ -308,7 +375,11 @@ class _Sampler:
 
     def target(self, on_object: bool = False) -> np.ndarray:
         has_objects = self.object_weights.sum() > 0
-        weights = self.object_weights if has_objects and (on_object or self.rng.uniform() < 0.75) else self.room_weights
+        weights = (
+            self.object_weights
+            if has_objects and (on_object or self.rng.uniform() < 0.75)
+            else self.room_weights
+        )
         face = self.rng.choice(len(weights), p=weights / weights.sum())
         a, b = self.rng.uniform(size=2)
         if a + b > 1:

@@ -31,10 +31,19 @@ class SyntheticDataset(Dataset):
     ``cache_scenes`` scenes stay built per worker, so read items scene by scene where possible.
     """
 
-    def __init__(self, *, config: SynthConfig | None = None, num_scenes: int, sets_per_scene: int = 1,
-                 seed: int = 0, cache_scenes: int = 2):
+    def __init__(
+        self,
+        *,
+        config: SynthConfig | None = None,
+        num_scenes: int,
+        sets_per_scene: int = 1,
+        seed: int = 0,
+        cache_scenes: int = 2,
+    ):
         if num_scenes < 1 or sets_per_scene < 1:
-            raise ValueError(f"need num_scenes >= 1 and sets_per_scene >= 1, got {num_scenes}, {sets_per_scene}")
+            raise ValueError(
+                f"need num_scenes >= 1 and sets_per_scene >= 1, got {num_scenes}, {sets_per_scene}"
+            )
         self.config = config or SynthConfig()
         self.num_scenes, self.sets_per_scene, self.seed = num_scenes, sets_per_scene, seed
         self.cache_scenes = cache_scenes
@@ -48,7 +57,9 @@ class SyntheticDataset(Dataset):
             raise IndexError(f"index {index} out of range for {len(self)} camera sets")
         if self._cache is None:
             self._cache = SceneCache(self.config, self.seed, capacity=self.cache_scenes)
-        return generate_views(self._cache, scene_index=index // self.sets_per_scene, set_index=index % self.sets_per_scene)
+        return generate_views(
+            self._cache, scene_index=index // self.sets_per_scene, set_index=index % self.sets_per_scene
+        )
 
     def __getstate__(self) -> dict:
         # Open3D scenes do not pickle: each DataLoader worker builds its own cache.
@@ -66,7 +77,9 @@ class SyntheticFolderDataset(Dataset):
         self.root = Path(root)
         self.meta = read_dataset_meta(self.root)
         self.normals = normals
-        self.scenes = [SyntheticSceneFolder(self.root / name, on_bad_frame=on_bad_frame) for name in self.meta["scenes"]]
+        self.scenes = [
+            SyntheticSceneFolder(self.root / name, on_bad_frame=on_bad_frame) for name in self.meta["scenes"]
+        ]
         self.skipped = [s for scene in self.scenes for s in scene.skipped]
         self._index = [(i, k) for i, scene in enumerate(self.scenes) for k in range(len(scene.sets))]
 

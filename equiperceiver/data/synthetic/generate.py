@@ -61,26 +61,51 @@ class SynthConfig:
 
 # Variety of handheld indoor/outdoor photos (docs/data.md, "Photo-like variety"); the stereo task's default.
 PHOTO_ROOM = RoomConfig(
-    size_x_range=(2.5, 8.0), size_y_range=(2.5, 8.0), height_range=(2.3, 4.0),
-    num_objects_range=(6, 14), object_size_range=(0.2, 1.0), shapes=ALL_SHAPES, floating_fraction=0.1, wall_margin=0.5,
-    num_clutter_range=(4, 12), clutter_size_range=(0.05, 0.3), outdoor_fraction=0.2,
-    num_lights_range=(1, 3), light_colours=True,
+    size_x_range=(2.5, 8.0),
+    size_y_range=(2.5, 8.0),
+    height_range=(2.3, 4.0),
+    num_objects_range=(6, 14),
+    object_size_range=(0.2, 1.0),
+    shapes=ALL_SHAPES,
+    floating_fraction=0.1,
+    wall_margin=0.5,
+    num_clutter_range=(4, 12),
+    clutter_size_range=(0.05, 0.3),
+    outdoor_fraction=0.2,
+    num_lights_range=(1, 3),
+    light_colours=True,
     textures=TextureConfig(patterns=ALL_PATTERNS, saturation_range=(0.05, 0.85), gradient_range=(0.0, 0.2)),
-    wall_textures=TextureConfig(patterns=("plain", "plain", "gradient", "pink", "tiles", "bricks", "planks", "poster", "fbm"),
-                                saturation_range=(0.0, 0.45), gradient_range=(0.05, 0.3)),
+    wall_textures=TextureConfig(
+        patterns=("plain", "plain", "gradient", "pink", "tiles", "bricks", "planks", "poster", "fbm"),
+        saturation_range=(0.0, 0.45),
+        gradient_range=(0.05, 0.3),
+    ),
 )
 PHOTO_CAMERAS = CameraSamplingConfig(
-    baseline_range=(0.1, 0.6), rotation_range_deg=(0.0, 30.0), min_overlap=0.5, target_distance_range=(1.5, 5.0),
-    height_range=(0.6, 2.0), min_clearance=0.2, max_roll_deg=10.0,
-    hfov_range_deg=(50.0, 90.0), sensor_aspects=(4 / 3, 3 / 2, 16 / 9), portrait_probability=0.15,
-    principal_point_jitter=0.03, pitch_range_deg=(-40.0, 20.0), close_fraction=0.3, close_distance_range=(0.5, 1.5),
-    exposure_jitter=0.3, vignetting_range=(0.0, 0.3),
+    baseline_range=(0.1, 0.6),
+    rotation_range_deg=(0.0, 30.0),
+    min_overlap=0.5,
+    target_distance_range=(1.5, 5.0),
+    height_range=(0.6, 2.0),
+    min_clearance=0.2,
+    max_roll_deg=10.0,
+    hfov_range_deg=(50.0, 90.0),
+    sensor_aspects=(4 / 3, 3 / 2, 16 / 9),
+    portrait_probability=0.15,
+    principal_point_jitter=0.03,
+    pitch_range_deg=(-40.0, 20.0),
+    close_fraction=0.3,
+    close_distance_range=(0.5, 1.5),
+    exposure_jitter=0.3,
+    vignetting_range=(0.0, 0.3),
 )
 
 
 def photo_synth_config(*, height: int, width: int, num_extra_views: int = 0) -> SynthConfig:
     """A :class:`SynthConfig` with the handheld-photo variety (:data:`PHOTO_ROOM`, :data:`PHOTO_CAMERAS`)."""
-    return SynthConfig(height=height, width=width, num_extra_views=num_extra_views, room=PHOTO_ROOM, cameras=PHOTO_CAMERAS)
+    return SynthConfig(
+        height=height, width=width, num_extra_views=num_extra_views, room=PHOTO_ROOM, cameras=PHOTO_CAMERAS
+    )
 
 
 def scene_seed(seed: int, scene_index: int) -> int:
@@ -106,24 +131,39 @@ class SceneCache:
         return renderer
 
 
-def sample_cameras(renderer: Renderer, config: SynthConfig, *, seed: int, scene_index: int, set_index: int) -> CameraSet:
+def sample_cameras(
+    renderer: Renderer, config: SynthConfig, *, seed: int, scene_index: int, set_index: int
+) -> CameraSet:
     rng = np.random.default_rng([seed, scene_index, set_index])
     return sample_camera_set(
-        renderer, intrinsics=config.intrinsics(), height=config.height, width=config.width,
-        num_extra=config.num_extra_views, config=config.cameras, rng=rng,
+        renderer,
+        intrinsics=config.intrinsics(),
+        height=config.height,
+        width=config.width,
+        num_extra=config.num_extra_views,
+        config=config.cameras,
+        rng=rng,
     )
 
 
 def render_set(renderer: Renderer, cameras: CameraSet, *, height: int, width: int) -> list[Rendering]:
     exposure = cameras.exposure if cameras.exposure is not None else np.ones(len(cameras.cam_from_world))
     return [
-        renderer.render(intrinsics=k, cam_from_world=pose, height=height, width=width, exposure=float(e),
-                        vignetting=cameras.vignetting)
+        renderer.render(
+            intrinsics=k,
+            cam_from_world=pose,
+            height=height,
+            width=width,
+            exposure=float(e),
+            vignetting=cameras.vignetting,
+        )
         for k, pose, e in zip(cameras.intrinsics, cameras.cam_from_world, exposure)
     ]
 
 
-def views_from_renderings(renderings: list[Rendering], cameras: CameraSet, *, names: list[str] | None = None) -> Views:
+def views_from_renderings(
+    renderings: list[Rendering], cameras: CameraSet, *, names: list[str] | None = None
+) -> Views:
     """Stack renderings into float32 :class:`Views` (``V`` views) with depth, mask and camera-frame normals."""
     return Views(
         images=torch.from_numpy(np.stack([r.rgb for r in renderings])).permute(0, 3, 1, 2).contiguous(),

@@ -71,7 +71,9 @@ class Renderer:
     # --- queries ------------------------------------------------------------------------------
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hit distances ``(N,)`` (inf on a miss, in units of ``|direction|``) and face ids ``(N,)`` (-1 on a miss)."""
-        rays = np.concatenate([np.broadcast_to(origins, directions.shape), directions], axis=-1).astype(np.float32)
+        rays = np.concatenate([np.broadcast_to(origins, directions.shape), directions], axis=-1).astype(
+            np.float32
+        )
         out = self._raycaster.cast_rays(self._o3d.core.Tensor(rays))
         t_hit = out["t_hit"].numpy().astype(np.float64)
         faces = out["primitive_ids"].numpy().astype(np.int64)
@@ -86,8 +88,17 @@ class Renderer:
         return self._raycaster.compute_distance(query).numpy().astype(np.float64)
 
     # --- rendering ----------------------------------------------------------------------------
-    def render(self, *, intrinsics: np.ndarray, cam_from_world: np.ndarray, height: int, width: int,
-               shade: bool = True, exposure: float = 1.0, vignetting: float = 0.0) -> Rendering:
+    def render(
+        self,
+        *,
+        intrinsics: np.ndarray,
+        cam_from_world: np.ndarray,
+        height: int,
+        width: int,
+        shade: bool = True,
+        exposure: float = 1.0,
+        vignetting: float = 0.0,
+    ) -> Rendering:
         """Render one view. ``intrinsics (3, 3)`` at the ``height x width`` resolution, ``cam_from_world (4, 4)``.
 
         ``shade=False`` skips texturing and lighting (``rgb`` is then zeros): geometry only, faster.
@@ -96,7 +107,9 @@ class Renderer:
         intrinsics = np.asarray(intrinsics, dtype=np.float64)
         cam_from_world = np.asarray(cam_from_world, dtype=np.float64)
         if intrinsics[0, 0] <= 0 or intrinsics[1, 1] <= 0:
-            raise ValueError(f"intrinsics: focal lengths must be positive, got {intrinsics[0, 0]}, {intrinsics[1, 1]}")
+            raise ValueError(
+                f"intrinsics: focal lengths must be positive, got {intrinsics[0, 0]}, {intrinsics[1, 1]}"
+            )
         dirs_cam = self._camera_rays(intrinsics, height, width)  # (N, 3), z = 1
         rotation_wc = cam_from_world[:3, :3].T
         centre = -rotation_wc @ cam_from_world[:3, 3]
@@ -116,7 +129,11 @@ class Renderer:
         if shade and hit.any():
             points = centre + t_hit[hit, None] * dirs_world[hit]
             albedo = self.scene.albedo(points, part_ids[hit], normals_world[hit])
-            light = self._lights(points, normals_world[hit]) if self.scene.lights else self._light(points, normals_world[hit])[:, None]
+            light = (
+                self._lights(points, normals_world[hit])
+                if self.scene.lights
+                else self._light(points, normals_world[hit])[:, None]
+            )
             rgb[hit] = albedo * light
         if shade and self.scene.sky is not None and not hit.all():
             up = dirs_world[~hit, 2] / np.linalg.norm(dirs_world[~hit], axis=-1)
@@ -126,7 +143,9 @@ class Renderer:
             rgb *= exposure
             if vignetting > 0:
                 pix = self._pixel_cache[(height, width)]
-                r2 = ((pix[:, 0] - intrinsics[0, 2]) / (width / 2)) ** 2 + ((pix[:, 1] - intrinsics[1, 2]) / (height / 2)) ** 2
+                r2 = ((pix[:, 0] - intrinsics[0, 2]) / (width / 2)) ** 2 + (
+                    (pix[:, 1] - intrinsics[1, 2]) / (height / 2)
+                ) ** 2
                 rgb *= (1.0 - vignetting * np.clip(r2 / 2, 0.0, 1.0))[:, None]
 
         normals_cam = normals_world @ cam_from_world[:3, :3].T
@@ -164,7 +183,9 @@ class Renderer:
                 lit = np.flatnonzero(diffuse > 0)
                 if len(lit):
                     eps = 1e-3
-                    t_hit, _ = self.cast(points[lit] + eps * normals[lit], np.ascontiguousarray(to_light[lit]))
+                    t_hit, _ = self.cast(
+                        points[lit] + eps * normals[lit], np.ascontiguousarray(to_light[lit])
+                    )
                     diffuse[lit[t_hit < distance[lit] - 2 * eps]] = 0.0
             total += (1.0 - ambient) * diffuse[:, None] * light.colour
         return total

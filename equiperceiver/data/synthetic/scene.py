@@ -62,18 +62,32 @@ class RoomConfig:
     def __post_init__(self) -> None:
         unknown = set(self.shapes) - set(ALL_SHAPES)
         if unknown or not self.shapes:
-            raise ValueError(f"RoomConfig.shapes: expected a non-empty subset of {ALL_SHAPES}, got {self.shapes}")
+            raise ValueError(
+                f"RoomConfig.shapes: expected a non-empty subset of {ALL_SHAPES}, got {self.shapes}"
+            )
         if not 0 <= self.num_objects_range[0] <= self.num_objects_range[1]:
-            raise ValueError(f"RoomConfig.num_objects_range: expected 0 <= lo <= hi, got {self.num_objects_range}")
+            raise ValueError(
+                f"RoomConfig.num_objects_range: expected 0 <= lo <= hi, got {self.num_objects_range}"
+            )
         for name in ("num_clutter_range", "num_lights_range"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi or (name == "num_lights_range" and lo < 1):
-                raise ValueError(f"RoomConfig.{name}: expected 0 <= lo <= hi (at least 1 light), got {(lo, hi)}")
+                raise ValueError(
+                    f"RoomConfig.{name}: expected 0 <= lo <= hi (at least 1 light), got {(lo, hi)}"
+                )
         if not 0 <= self.outdoor_fraction <= 1 or not 0 <= self.floating_fraction <= 1:
             raise ValueError("RoomConfig: outdoor_fraction and floating_fraction must lie in [0, 1]")
         if self.ambient_range is not None and not 0 <= self.ambient_range[0] <= self.ambient_range[1] <= 1:
-            raise ValueError(f"RoomConfig.ambient_range: expected 0 <= lo <= hi <= 1, got {self.ambient_range}")
-        for name in ("size_x_range", "size_y_range", "height_range", "object_size_range", "clutter_size_range"):
+            raise ValueError(
+                f"RoomConfig.ambient_range: expected 0 <= lo <= hi <= 1, got {self.ambient_range}"
+            )
+        for name in (
+            "size_x_range",
+            "size_y_range",
+            "height_range",
+            "object_size_range",
+            "clutter_size_range",
+        ):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ValueError(f"RoomConfig.{name}: expected 0 < lo <= hi, got {(lo, hi)}")
@@ -129,13 +143,17 @@ class SyntheticScene:
     sky: np.ndarray | None = None
     outdoor: bool = False
 
-    def albedo(self, points: np.ndarray, part_ids: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    def albedo(
+        self, points: np.ndarray, part_ids: np.ndarray, normals: np.ndarray | None = None
+    ) -> np.ndarray:
         """Texture colour ``(N, 3)`` in [0, 1] of surface points ``(N, 3)`` lying on parts ``(N,)``
         (world normals ``(N, 3)`` lay out the in-plane patterns; see :mod:`texture`)."""
         out = np.zeros((points.shape[0], 3))
         for part in np.unique(part_ids):
             sel = part_ids == part
-            out[sel] = evaluate(self.parts[int(part)].texture, points[sel], None if normals is None else normals[sel])
+            out[sel] = evaluate(
+                self.parts[int(part)].texture, points[sel], None if normals is None else normals[sel]
+            )
         return out
 
     def coloured_mesh(self) -> trimesh.Trimesh:
@@ -154,7 +172,11 @@ def make_scene(config: RoomConfig = RoomConfig(), *, seed: int) -> SyntheticScen
     """Draw a room (or yard) and its objects; the same ``(config, seed)`` always gives the same scene."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CE7E]))
     size = np.array(
-        [rng.uniform(*config.size_x_range), rng.uniform(*config.size_y_range), rng.uniform(*config.height_range)]
+        [
+            rng.uniform(*config.size_x_range),
+            rng.uniform(*config.size_y_range),
+            rng.uniform(*config.height_range),
+        ]
     )
     outdoor = config.outdoor_fraction > 0 and rng.uniform() < config.outdoor_fraction
     wall_textures = config.wall_textures or config.textures
@@ -162,14 +184,23 @@ def make_scene(config: RoomConfig = RoomConfig(), *, seed: int) -> SyntheticScen
         meshes = _yard_surfaces(size, rng)
         facade = dataclasses.replace(wall_textures, patterns=("facade", "facade", "bricks", "plain", "tiles"))
         ground = dataclasses.replace(wall_textures, patterns=("pink", "tiles", "bricks", "fbm", "planks"))
-        parts = [SurfacePart(kind=name, texture=random_texture(rng, config=(ground if name == "floor" else facade)))
-                 for name in ROOM_SURFACES]
+        parts = [
+            SurfacePart(
+                kind=name, texture=random_texture(rng, config=(ground if name == "floor" else facade))
+            )
+            for name in ROOM_SURFACES
+        ]
     else:
         meshes = list(_room_surfaces(size))
-        parts = [SurfacePart(kind=name, texture=random_texture(rng, config=wall_textures)) for name in ROOM_SURFACES]
+        parts = [
+            SurfacePart(kind=name, texture=random_texture(rng, config=wall_textures))
+            for name in ROOM_SURFACES
+        ]
     part_of_mesh = list(range(len(meshes)))
     kinds: list[str] = []
-    supports: list[tuple[np.ndarray, float, np.ndarray]] = []  # (local top rectangle (2, 2), z, world_from_local)
+    supports: list[
+        tuple[np.ndarray, float, np.ndarray]
+    ] = []  # (local top rectangle (2, 2), z, world_from_local)
     num_objects = int(rng.integers(config.num_objects_range[0], config.num_objects_range[1] + 1))
     for _ in range(num_objects):
         kind = config.shapes[rng.integers(len(config.shapes))]
@@ -195,7 +226,12 @@ def make_scene(config: RoomConfig = RoomConfig(), *, seed: int) -> SyntheticScen
     merged = trimesh.util.concatenate(meshes)
     light = np.array([rng.uniform(0.3, 0.7) * size[0], rng.uniform(0.3, 0.7) * size[1], size[2] - 0.25])
     lights, ambient, sky = [], None, None
-    if config.num_lights_range != (1, 1) or config.light_colours or outdoor or config.ambient_range is not None:
+    if (
+        config.num_lights_range != (1, 1)
+        or config.light_colours
+        or outdoor
+        or config.ambient_range is not None
+    ):
         lights, ambient, sky = _lighting(config, size, light, outdoor, rng)
     return SyntheticScene(
         mesh=merged,
@@ -222,7 +258,9 @@ def _light_colour(rng: np.random.Generator, enabled: bool) -> np.ndarray:
     return colour / colour.mean()
 
 
-def _lighting(config: RoomConfig, size: np.ndarray, first: np.ndarray, outdoor: bool, rng: np.random.Generator):
+def _lighting(
+    config: RoomConfig, size: np.ndarray, first: np.ndarray, outdoor: bool, rng: np.random.Generator
+):
     """Lights (weights summing to 1 on average), ambient share and sky colours of a scene."""
     count = int(rng.integers(config.num_lights_range[0], config.num_lights_range[1] + 1))
     weights = rng.dirichlet(np.full(count, 2.0)) if count > 1 else np.ones(1)
@@ -232,11 +270,22 @@ def _lighting(config: RoomConfig, size: np.ndarray, first: np.ndarray, outdoor: 
         colour = weights[i] * _light_colour(rng, config.light_colours)
         if outdoor and i == 0:  # the sun: azimuth anywhere, elevation 20-70 deg
             azimuth, elevation = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(20, 70))
-            to_sun = np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation), np.sin(elevation)])
+            to_sun = np.array(
+                [np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation), np.sin(elevation)]
+            )
             lights.append(Light(position=to_sun, colour=colour, directional=True))
             continue
-        position = first if i == 0 else np.array([rng.uniform(0.1, 0.9) * size[0], rng.uniform(0.1, 0.9) * size[1],
-                                                  rng.uniform(0.5, 0.92) * size[2]])
+        position = (
+            first
+            if i == 0
+            else np.array(
+                [
+                    rng.uniform(0.1, 0.9) * size[0],
+                    rng.uniform(0.1, 0.9) * size[1],
+                    rng.uniform(0.5, 0.92) * size[2],
+                ]
+            )
+        )
         lights.append(Light(position=position, colour=colour, shadows=i == 0))
     ambient_range = config.ambient_range or ((0.3, 0.5) if outdoor else (0.2, 0.45))
     ambient = float(rng.uniform(*ambient_range))
@@ -252,7 +301,10 @@ def _yard_surfaces(size: np.ndarray, rng: np.random.Generator) -> list[trimesh.T
     """Ground (reaching 30 m beyond the yard), no ceiling, and one row of building blocks per yard side."""
     x, y, _ = size
     far = 30.0
-    xs, ys = (-far, -1.0, x + 1.0, x + far), (-far, -1.0, y + 1.0, y + far)  # 3 x 3 tiles: the yard's is the middle
+    xs, ys = (
+        (-far, -1.0, x + 1.0, x + far),
+        (-far, -1.0, y + 1.0, y + far),
+    )  # 3 x 3 tiles: the yard's is the middle
     tiles = [_slab((xs[i], ys[j], -0.01), (xs[i + 1], ys[j + 1], 0.0)) for i in range(3) for j in range(3)]
     ground = trimesh.util.concatenate(tiles)
     ground.update_faces(ground.face_normals[:, 2] > 0.5)  # keep the upward faces only
@@ -265,8 +317,9 @@ def _yard_surfaces(size: np.ndarray, rng: np.random.Generator) -> list[trimesh.T
             if rng.uniform() < 0.8:  # else a gap: a view down a street
                 depth, height = rng.uniform(4.0, 10.0), rng.uniform(3.5, 15.0)
                 inset = rng.uniform(0.0, 1.5)
-                block = trimesh.creation.box(extents=(depth, width, height) if side.startswith("wall_x")
-                                             else (width, depth, height))
+                block = trimesh.creation.box(
+                    extents=(depth, width, height) if side.startswith("wall_x") else (width, depth, height)
+                )
                 centre_along = at + width / 2
                 if side == "wall_x0":
                     centre = (-inset - depth / 2, centre_along, height / 2)
@@ -294,10 +347,18 @@ def _room_surfaces(size: np.ndarray):
         "wall_y0": [(0, 0, 0), (x, 0, 0), (x, 0, z), (0, 0, z)],
         "wall_y1": [(0, y, 0), (0, y, z), (x, y, z), (x, y, 0)],
     }
-    inward = {"floor": (0, 0, 1), "ceiling": (0, 0, -1), "wall_x0": (1, 0, 0), "wall_x1": (-1, 0, 0),
-              "wall_y0": (0, 1, 0), "wall_y1": (0, -1, 0)}
+    inward = {
+        "floor": (0, 0, 1),
+        "ceiling": (0, 0, -1),
+        "wall_x0": (1, 0, 0),
+        "wall_x1": (-1, 0, 0),
+        "wall_y0": (0, 1, 0),
+        "wall_y1": (0, -1, 0),
+    }
     for name in ROOM_SURFACES:
-        quad = trimesh.Trimesh(vertices=np.array(corners[name], dtype=np.float64), faces=[[0, 1, 2], [0, 2, 3]], process=False)
+        quad = trimesh.Trimesh(
+            vertices=np.array(corners[name], dtype=np.float64), faces=[[0, 1, 2], [0, 2, 3]], process=False
+        )
         if np.dot(quad.face_normals[0], inward[name]) < 0:
             quad.invert()
         yield quad
@@ -320,8 +381,12 @@ def _make_shape(kind: str, scale: float, rng: np.random.Generator) -> trimesh.Tr
         return trimesh.convex.convex_hull(points)
     if kind == "torus":
         major = 0.35 * scale
-        return trimesh.creation.torus(major_radius=major, minor_radius=major * rng.uniform(0.2, 0.4),
-                                      major_sections=48, minor_sections=24)
+        return trimesh.creation.torus(
+            major_radius=major,
+            minor_radius=major * rng.uniform(0.2, 0.4),
+            major_sections=48,
+            minor_sections=24,
+        )
     raise ValueError(f"unknown shape {kind!r}; expected one of {ALL_SHAPES}")
 
 
@@ -338,23 +403,36 @@ def _make_object(kind: str, scale: float, rng: np.random.Generator):
         w, d, h = scale * rng.uniform(0.8, 1.6), scale * rng.uniform(0.5, 1.0), rng.uniform(0.45, 1.0)
         t, leg = rng.uniform(0.02, 0.05), rng.uniform(0.025, 0.05)
         parts = [_slab((-w / 2, -d / 2, h - t), (w / 2, d / 2, h))]
-        parts += [_slab((sx * (w / 2 - leg) - leg, sy * (d / 2 - leg) - leg, 0), (sx * (w / 2 - leg) + leg, sy * (d / 2 - leg) + leg, h - t))
-                  for sx in (-1, 1) for sy in (-1, 1)]
+        parts += [
+            _slab(
+                (sx * (w / 2 - leg) - leg, sy * (d / 2 - leg) - leg, 0),
+                (sx * (w / 2 - leg) + leg, sy * (d / 2 - leg) + leg, h - t),
+            )
+            for sx in (-1, 1)
+            for sy in (-1, 1)
+        ]
         return trimesh.util.concatenate(parts), [(np.array([[-w / 2, -d / 2], [w / 2, d / 2]]), h)]
     if kind == "shelf":
         w, d, h = scale * rng.uniform(0.6, 1.4), rng.uniform(0.25, 0.45), rng.uniform(0.8, 2.0)
         t, boards = 0.02, int(rng.integers(3, 6))
-        parts = [_slab((-w / 2, -d / 2, 0), (-w / 2 + t, d / 2, h)), _slab((w / 2 - t, -d / 2, 0), (w / 2, d / 2, h)),
-                 _slab((-w / 2, d / 2 - t, 0), (w / 2, d / 2, h))]
+        parts = [
+            _slab((-w / 2, -d / 2, 0), (-w / 2 + t, d / 2, h)),
+            _slab((w / 2 - t, -d / 2, 0), (w / 2, d / 2, h)),
+            _slab((-w / 2, d / 2 - t, 0), (w / 2, d / 2, h)),
+        ]
         tops = []
         for z in np.linspace(0.05, h - t, boards):
             parts.append(_slab((-w / 2 + t, -d / 2, z), (w / 2 - t, d / 2 - t, z + t)))
             tops.append((np.array([[-w / 2 + t, -d / 2], [w / 2 - t, d / 2 - t]]), z + t))
         return trimesh.util.concatenate(parts), tops
     if kind == "pole":
-        return trimesh.creation.cylinder(radius=rng.uniform(0.01, 0.03), height=rng.uniform(0.6, 2.0), sections=12), []
+        return trimesh.creation.cylinder(
+            radius=rng.uniform(0.01, 0.03), height=rng.uniform(0.6, 2.0), sections=12
+        ), []
     if kind == "panel":
-        return trimesh.creation.box(extents=(scale * rng.uniform(0.5, 1.2), rng.uniform(0.01, 0.03), scale * rng.uniform(0.6, 1.5))), []
+        return trimesh.creation.box(
+            extents=(scale * rng.uniform(0.5, 1.2), rng.uniform(0.01, 0.03), scale * rng.uniform(0.6, 1.5))
+        ), []
     mesh = _make_shape(kind, scale, rng)
     if kind == "box":
         lo, hi = mesh.bounds
@@ -362,8 +440,9 @@ def _make_object(kind: str, scale: float, rng: np.random.Generator):
     return mesh, []
 
 
-def _place_on_support(mesh: trimesh.Trimesh, supports, size: np.ndarray, config: RoomConfig,
-                      rng: np.random.Generator) -> None:
+def _place_on_support(
+    mesh: trimesh.Trimesh, supports, size: np.ndarray, config: RoomConfig, rng: np.random.Generator
+) -> None:
     """Stand a small object (random yaw) on a random flat top of another object, or on the floor."""
     mesh.apply_transform(trimesh.transformations.rotation_matrix(rng.uniform(0, 2 * np.pi), [0, 0, 1]))
     lo, hi = mesh.bounds
@@ -372,7 +451,9 @@ def _place_on_support(mesh: trimesh.Trimesh, supports, size: np.ndarray, config:
         rect, z, world_from_local = supports[rng.integers(len(supports))]
         margin = np.minimum(half[:2].max(), 0.5 * np.abs(rect[1] - rect[0]))
         low = np.minimum(rect[0], rect[1]) + margin
-        high = np.maximum(np.maximum(rect[0], rect[1]) - margin, low)  # rounding can make a tight top inverted
+        high = np.maximum(
+            np.maximum(rect[0], rect[1]) - margin, low
+        )  # rounding can make a tight top inverted
         local = np.array([*rng.uniform(low, high), z, 1.0])
         base = (world_from_local @ local)[:3]
     else:
@@ -381,8 +462,14 @@ def _place_on_support(mesh: trimesh.Trimesh, supports, size: np.ndarray, config:
     mesh.apply_translation(base + np.array([0.0, 0.0, half[2]]) - 0.5 * (lo + hi))
 
 
-def _place(mesh: trimesh.Trimesh, size: np.ndarray, config: RoomConfig, rng: np.random.Generator,
-           *, upright: bool = False) -> np.ndarray:
+def _place(
+    mesh: trimesh.Trimesh,
+    size: np.ndarray,
+    config: RoomConfig,
+    rng: np.random.Generator,
+    *,
+    upright: bool = False,
+) -> np.ndarray:
     """Rotate and translate ``mesh`` in place: standing on the floor (random yaw) or floating (random rotation).
 
     ``upright`` objects always stand. Returns the ``(4, 4)`` transform applied.

@@ -57,9 +57,17 @@ MILLIMETRES = 1000.0
 
 
 # --- writing ------------------------------------------------------------------------------------
-def write_scene_folder(scene_dir: str | Path, *, views: Views, sets: list[list[int]], roles: list[str],
-                       depth_format: str = "png16", mesh_ply: bytes | None = None,
-                       intrinsics: np.ndarray | None = None, cam_from_world: np.ndarray | None = None) -> Path:
+def write_scene_folder(
+    scene_dir: str | Path,
+    *,
+    views: Views,
+    sets: list[list[int]],
+    roles: list[str],
+    depth_format: str = "png16",
+    mesh_ply: bytes | None = None,
+    intrinsics: np.ndarray | None = None,
+    cam_from_world: np.ndarray | None = None,
+) -> Path:
     """Write ``views`` (``V`` views with depth, mask, normals) of one scene in the layout above.
 
     ``intrinsics (V, 3, 3)`` / ``cam_from_world (V, 4, 4)``: float64 cameras to store instead of the
@@ -70,7 +78,11 @@ def write_scene_folder(scene_dir: str | Path, *, views: Views, sets: list[list[i
     scene_dir = Path(scene_dir)
     height, width = views.image_size
     images = (views.images.permute(0, 2, 3, 1).clamp(0, 1).numpy() * 255).round().astype(np.uint8)
-    depth = views.depth.numpy() if views.depth is not None else np.zeros((views.num_views, height, width), np.float32)
+    depth = (
+        views.depth.numpy()
+        if views.depth is not None
+        else np.zeros((views.num_views, height, width), np.float32)
+    )
     mask = views.mask.numpy() if views.mask is not None else depth > 0
     depth = np.where(mask, depth, 0.0).astype(np.float32)
     entries = []
@@ -90,8 +102,12 @@ def write_scene_folder(scene_dir: str | Path, *, views: Views, sets: list[list[i
             encoded = ((normals + 1.0) * 0.5 * 255).round().clip(0, 255).astype(np.uint8)
             encoded[~mask[i]] = 0
             write_png_atomic(scene_dir / entry["normals"], encoded)
-        entry["intrinsics"] = (views.intrinsics[i].double().numpy() if intrinsics is None else intrinsics[i]).tolist()
-        entry["cam_from_world"] = (views.cam_from_world[i].double().numpy() if cam_from_world is None else cam_from_world[i]).tolist()
+        entry["intrinsics"] = (
+            views.intrinsics[i].double().numpy() if intrinsics is None else intrinsics[i]
+        ).tolist()
+        entry["cam_from_world"] = (
+            views.cam_from_world[i].double().numpy() if cam_from_world is None else cam_from_world[i]
+        ).tolist()
         entries.append(entry)
     if mesh_ply is not None:
         write_bytes_atomic(scene_dir / "mesh.ply", mesh_ply)
@@ -113,7 +129,9 @@ def _set_of(view: int, sets: list[list[int]]) -> int:
 def _depth_to_mm(depth: np.ndarray) -> np.ndarray:
     mm = np.round(depth.astype(np.float64) * MILLIMETRES)
     if mm.max(initial=0) > 65535:
-        raise ValueError(f"depth up to {depth.max():.1f} m does not fit 16-bit millimetres (65.535 m); use depth_format='npy'")
+        raise ValueError(
+            f"depth up to {depth.max():.1f} m does not fit 16-bit millimetres (65.535 m); use depth_format='npy'"
+        )
     return mm.astype(np.uint16)
 
 
@@ -151,7 +169,9 @@ class SyntheticSceneFolder:
         except (KeyError, TypeError, ValueError) as exc:
             raise DataError(cameras_path, f"missing or malformed field {exc}") from exc
         if self.depth_format not in DEPTH_FORMATS:
-            raise DataError(cameras_path, f"depth_format must be one of {DEPTH_FORMATS}, got {self.depth_format!r}")
+            raise DataError(
+                cameras_path, f"depth_format must be one of {DEPTH_FORMATS}, got {self.depth_format!r}"
+            )
         self.depth_units_per_metre = float(meta.get("depth_units_per_metre", MILLIMETRES))
         self.skipped: list[SkippedFrame] = []
         records: dict[int, _ViewRecord] = {}
@@ -161,7 +181,12 @@ class SyntheticSceneFolder:
             except DataError as exc:
                 if on_bad_frame == "raise":
                     raise
-                self.skipped.append(SkippedFrame(name=str(entry.get("name", index)) if isinstance(entry, dict) else str(index), reason=str(exc)))
+                self.skipped.append(
+                    SkippedFrame(
+                        name=str(entry.get("name", index)) if isinstance(entry, dict) else str(index),
+                        reason=str(exc),
+                    )
+                )
         kept = sorted(records)
         position = {old: new for new, old in enumerate(kept)}
         self._records = [records[i] for i in kept]
@@ -170,12 +195,18 @@ class SyntheticSceneFolder:
             if all(m in position for m in members):
                 self.sets.append([position[m] for m in members])
             elif any(m in position for m in members):
-                self.skipped.append(SkippedFrame(name=f"set {k}", reason=f"{cameras_path}: set {k} lost a skipped view"))
+                self.skipped.append(
+                    SkippedFrame(name=f"set {k}", reason=f"{cameras_path}: set {k} lost a skipped view")
+                )
         report_skipped(self.root, self.skipped, len(entries))
         self.names = [r.name for r in self._records]
         self.roles = [r.role for r in self._records]
-        self.intrinsics = np.stack([r.intrinsics for r in self._records]) if self._records else np.zeros((0, 3, 3))
-        self.cam_from_world = np.stack([r.cam_from_world for r in self._records]) if self._records else np.zeros((0, 4, 4))
+        self.intrinsics = (
+            np.stack([r.intrinsics for r in self._records]) if self._records else np.zeros((0, 3, 3))
+        )
+        self.cam_from_world = (
+            np.stack([r.cam_from_world for r in self._records]) if self._records else np.zeros((0, 4, 4))
+        )
 
     def _check_entry(self, cameras_path: Path, index: int, entry) -> _ViewRecord:
         where = f"{cameras_path} view {index}"
@@ -193,7 +224,9 @@ class SyntheticSceneFolder:
         image_path, depth_path = self.root / image_rel, self.root / depth_rel
         hw = image_size(image_path)
         if hw != (self.height, self.width):
-            raise DataError(image_path, f"image is {hw[1]}x{hw[0]} (WxH) but cameras.json says {self.width}x{self.height}")
+            raise DataError(
+                image_path, f"image is {hw[1]}x{hw[0]} (WxH) but cameras.json says {self.width}x{self.height}"
+            )
         if self.depth_format == "png16":
             check_same_size(hw, image_size(depth_path), image_path=image_path, depth_path=depth_path)
         elif not depth_path.is_file():
@@ -232,7 +265,9 @@ class SyntheticSceneFolder:
             cam_from_world=torch.from_numpy(np.stack([r.cam_from_world for r in records])).float(),
             depth=depth_t,
             mask=depth_t > 0,
-            normals=torch.from_numpy(np.stack(normal_maps)).permute(0, 3, 1, 2).contiguous() if use_normals else None,
+            normals=torch.from_numpy(np.stack(normal_maps)).permute(0, 3, 1, 2).contiguous()
+            if use_normals
+            else None,
             names=[f"{self.root.name}/{r.name}" for r in records],
         )
 
@@ -248,9 +283,14 @@ def read_dataset_meta(root: str | Path) -> dict:
         raise DataError(path, "not found: not a synthetic dataset folder, or its generation did not finish")
     meta = read_json(path)
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise DataError(path, f"not an {FORMAT} dataset (format field is {meta.get('format') if isinstance(meta, dict) else meta!r})")
+        raise DataError(
+            path,
+            f"not an {FORMAT} dataset (format field is {meta.get('format') if isinstance(meta, dict) else meta!r})",
+        )
     if meta.get("version") != VERSION:
-        raise DataError(path, f"unsupported layout version {meta.get('version')!r}; this reader knows version {VERSION}")
+        raise DataError(
+            path, f"unsupported layout version {meta.get('version')!r}; this reader knows version {VERSION}"
+        )
     if not isinstance(meta.get("scenes"), list):
         raise DataError(path, "missing the scenes list")
     return meta

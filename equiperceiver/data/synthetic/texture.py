@@ -39,7 +39,9 @@ class TextureConfig:
     def __post_init__(self) -> None:
         unknown = set(self.patterns) - set(ALL_PATTERNS)
         if unknown or not self.patterns:
-            raise ValueError(f"TextureConfig.patterns: expected a non-empty subset of {ALL_PATTERNS}, got {self.patterns}")
+            raise ValueError(
+                f"TextureConfig.patterns: expected a non-empty subset of {ALL_PATTERNS}, got {self.patterns}"
+            )
         for name in ("saturation_range", "gradient_range"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi <= 1:
@@ -71,8 +73,9 @@ class Texture:
     gradient: float = 0.0
 
 
-def random_texture(rng: np.random.Generator, *, pattern: str | None = None,
-                   config: TextureConfig = TextureConfig()) -> Texture:
+def random_texture(
+    rng: np.random.Generator, *, pattern: str | None = None, config: TextureConfig = TextureConfig()
+) -> Texture:
     """A random texture: random pattern (unless given), a per-surface palette, base frequency 1.5-6 cycles/m.
 
     With the default config the draws are those of the basic textures (same ``rng`` use as before).
@@ -96,9 +99,16 @@ def random_texture(rng: np.random.Generator, *, pattern: str | None = None,
     )
     if pattern in PATTERNS and config.gradient_range[1] == 0:
         return texture
-    cell = {"tiles": (0.1, 0.6), "planks": (0.08, 0.25), "bricks": (0.06, 0.12), "facade": (1.2, 3.0),
-            "poster": (0.08, 0.5)}.get(pattern, (0.3, 0.3))
-    return dataclasses.replace(texture, cell=float(rng.uniform(*cell)), gradient=float(rng.uniform(*config.gradient_range)))
+    cell = {
+        "tiles": (0.1, 0.6),
+        "planks": (0.08, 0.25),
+        "bricks": (0.06, 0.12),
+        "facade": (1.2, 3.0),
+        "poster": (0.08, 0.5),
+    }.get(pattern, (0.3, 0.3))
+    return dataclasses.replace(
+        texture, cell=float(rng.uniform(*cell)), gradient=float(rng.uniform(*config.gradient_range))
+    )
 
 
 def evaluate(texture: Texture, points: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
@@ -109,7 +119,9 @@ def evaluate(texture: Texture, points: np.ndarray, normals: np.ndarray | None = 
     else:
         colour = _basic_albedo(texture, p)
     if texture.gradient > 0:  # smooth light/colour falloff over metres, as on real walls
-        colour = colour * (1.0 + texture.gradient * np.sin(0.8 * (p @ texture.axis) + texture.seed % 7))[:, None]
+        colour = (
+            colour * (1.0 + texture.gradient * np.sin(0.8 * (p @ texture.axis) + texture.seed % 7))[:, None]
+        )
     return np.clip(colour, 0.0, 1.0)
 
 
@@ -121,7 +133,9 @@ def _basic_albedo(texture: Texture, p: np.ndarray) -> np.ndarray:
         warp = fbm(p * f, seed=seed, octaves=4)
         t = 0.5 + 0.5 * np.sin(2 * np.pi * f * (p @ texture.axis) + 6.0 * warp)
     elif texture.pattern == "checker":
-        cells = np.floor(p * f + 0.05 * fbm(p * 4 * f, seed=seed, octaves=2)[:, None]).astype(np.int64).sum(-1)
+        cells = (
+            np.floor(p * f + 0.05 * fbm(p * 4 * f, seed=seed, octaves=2)[:, None]).astype(np.int64).sum(-1)
+        )
         t = 0.15 + 0.7 * (cells % 2) + 0.3 * (fbm(p * 2 * f, seed=seed + 1, octaves=3) - 0.5)
     elif texture.pattern == "spots":
         t = (fbm(p * f, seed=seed, octaves=3) > 0.52).astype(np.float64)
@@ -151,7 +165,10 @@ def _plane_coordinates(texture: Texture, p: np.ndarray, normals: np.ndarray | No
 def _cell_random(i: np.ndarray, j: np.ndarray, seed: int) -> np.ndarray:
     """Uniform [0, 1) per integer cell ``(i, j)`` and seed."""
     with np.errstate(over="ignore"):
-        h = i.astype(np.int64).astype(np.uint32) * _PRIMES[0] ^ j.astype(np.int64).astype(np.uint32) * _PRIMES[1]
+        h = (
+            i.astype(np.int64).astype(np.uint32) * _PRIMES[0]
+            ^ j.astype(np.int64).astype(np.uint32) * _PRIMES[1]
+        )
         return _mix(h ^ np.uint32(seed & 0xFFFFFFFF))
 
 
@@ -187,7 +204,9 @@ def _photo_albedo(texture: Texture, p: np.ndarray, normals: np.ndarray | None) -
         u = uv[:, 0] / su + (0.5 * (row % 2) if pattern == "bricks" else 0.0)
         col = np.floor(u)
         fu, fv = (u - col) * su, uv[:, 1] - row
-        mortar = np.minimum(np.minimum(fu, su - fu), np.minimum(fv, 1 - fv)) < (0.08 if pattern == "bricks" else 0.04)
+        mortar = np.minimum(np.minimum(fu, su - fu), np.minimum(fv, 1 - fv)) < (
+            0.08 if pattern == "bricks" else 0.04
+        )
         r = _cell_random(row, col, seed)
         t = (0.35 + 0.3 * r) if pattern == "bricks" else (0.6 + 0.15 * r)
         colour = _ramp(palette, t)
@@ -224,14 +243,17 @@ def _photo_albedo(texture: Texture, p: np.ndarray, normals: np.ndarray | None) -
         fu, fv = q[:, 0] * 2 - ti, q[:, 1] - tj
         glyph = _cell_random(ti, tj, seed + 5)
         in_text = (_cell_random(np.floor(ti / 12), tj, seed + 6) < 0.35) & (glyph > 0.2)
-        stroke = ((np.abs(fu - 0.5) < 0.12) & (np.abs(fv - 0.5) < 0.3)) | ((glyph > 0.6) & (np.abs(fv - 0.5) < 0.08)
-                                                                        & (np.abs(fu - 0.5) < 0.35))
+        stroke = ((np.abs(fu - 0.5) < 0.12) & (np.abs(fv - 0.5) < 0.3)) | (
+            (glyph > 0.6) & (np.abs(fv - 0.5) < 0.08) & (np.abs(fu - 0.5) < 0.35)
+        )
         colour[in_text & stroke] = 0.1
         return colour * (0.92 + 0.16 * detail)[:, None]
     raise ValueError(f"unknown texture pattern {pattern!r}")
 
 
-def fbm(points: np.ndarray, *, seed: int, octaves: int, lacunarity: float = 2.03, gain: float = 0.5) -> np.ndarray:
+def fbm(
+    points: np.ndarray, *, seed: int, octaves: int, lacunarity: float = 2.03, gain: float = 0.5
+) -> np.ndarray:
     """Fractal value noise in [0, 1] at ``points (N, 3)`` (lattice units); each octave is rotated to hide the lattice."""
     total = np.zeros(points.shape[0])
     amplitude, norm = 1.0, 0.0
@@ -256,8 +278,12 @@ def value_noise(points: np.ndarray, *, seed: int) -> np.ndarray:
             for axis in range(3)
         ]
     seed32 = np.uint32(seed & 0xFFFFFFFF)
-    corner = {(dx, dy, dz): _mix(terms[0][dx] ^ terms[1][dy] ^ terms[2][dz] ^ seed32)
-              for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)}
+    corner = {
+        (dx, dy, dz): _mix(terms[0][dx] ^ terms[1][dy] ^ terms[2][dz] ^ seed32)
+        for dx in (0, 1)
+        for dy in (0, 1)
+        for dz in (0, 1)
+    }
     fx, fy, fz = fade[:, 0], fade[:, 1], fade[:, 2]
     lerp = lambda a, b, t: a + t * (b - a)  # noqa: E731
     x00 = lerp(corner[0, 0, 0], corner[1, 0, 0], fx)
@@ -285,7 +311,11 @@ def _ramp(palette: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Piecewise-linear blend of 3 colours: t=0 -> palette[0], 0.5 -> palette[1], 1 -> palette[2]."""
     low = np.clip(2.0 * t, 0.0, 1.0)[:, None]
     high = np.clip(2.0 * t - 1.0, 0.0, 1.0)[:, None]
-    return np.where(t[:, None] < 0.5, palette[0] + low * (palette[1] - palette[0]), palette[1] + high * (palette[2] - palette[1]))
+    return np.where(
+        t[:, None] < 0.5,
+        palette[0] + low * (palette[1] - palette[0]),
+        palette[1] + high * (palette[2] - palette[1]),
+    )
 
 
 def _hsv_to_rgb(h: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -29,9 +29,17 @@ def set_roles(set_size: int) -> list[str]:
     return ["reference", "source"] + ["extra"] * (set_size - 2)
 
 
-def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_scene: int,
-                            config: SynthConfig | None = None, seed: int = 0, depth_format: str = "png16",
-                            overwrite: bool = False, progress: bool = True) -> Path:
+def write_synthetic_dataset(
+    out_dir: str | Path,
+    *,
+    num_scenes: int,
+    views_per_scene: int,
+    config: SynthConfig | None = None,
+    seed: int = 0,
+    depth_format: str = "png16",
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
     """Generate ``num_scenes`` scenes of ``views_per_scene`` views each under ``out_dir``.
 
     ``views_per_scene`` must be a multiple of ``config.set_size`` (2 + extra views): each scene
@@ -42,7 +50,9 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
     config = config or SynthConfig()
     out_dir = Path(out_dir)
     if num_scenes < 1 or views_per_scene < 1:
-        raise ValueError(f"need at least one scene and one view, got {num_scenes} scenes x {views_per_scene} views")
+        raise ValueError(
+            f"need at least one scene and one view, got {num_scenes} scenes x {views_per_scene} views"
+        )
     if views_per_scene % config.set_size:
         raise ValueError(
             f"views_per_scene={views_per_scene} is not a multiple of the camera-set size {config.set_size} "
@@ -51,7 +61,9 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
     if depth_format not in DEPTH_FORMATS:
         raise ValueError(f"depth_format: expected one of {DEPTH_FORMATS}, got {depth_format!r}")
     if (out_dir / "dataset.json").exists() and not overwrite:
-        raise DataError(out_dir, "already holds a dataset (dataset.json exists); pass overwrite=True / --overwrite")
+        raise DataError(
+            out_dir, "already holds a dataset (dataset.json exists); pass overwrite=True / --overwrite"
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "dataset.json").unlink(missing_ok=True)  # the folder is incomplete until the end
 
@@ -69,27 +81,43 @@ def write_synthetic_dataset(out_dir: str | Path, *, num_scenes: int, views_per_s
         cam_from_world = np.concatenate([cameras.cam_from_world for _, cameras in samples])
         members = [list(range(k * config.set_size, (k + 1) * config.set_size)) for k in range(sets_per_scene)]
         mesh_ply = cache.renderer(s).scene.coloured_mesh().export(file_type="ply")
-        write_scene_folder(out_dir / scene_name, views=views, sets=members,
-                           roles=set_roles(config.set_size) * sets_per_scene, depth_format=depth_format, mesh_ply=mesh_ply,
-                           intrinsics=intrinsics, cam_from_world=cam_from_world)
+        write_scene_folder(
+            out_dir / scene_name,
+            views=views,
+            sets=members,
+            roles=set_roles(config.set_size) * sets_per_scene,
+            depth_format=depth_format,
+            mesh_ply=mesh_ply,
+            intrinsics=intrinsics,
+            cam_from_world=cam_from_world,
+        )
     bar.close()
-    write_json_atomic(out_dir / "dataset.json", {
-        "format": FORMAT,
-        "version": VERSION,
-        "seed": seed,
-        "height": config.height,
-        "width": config.width,
-        "depth_format": depth_format,
-        "views_per_scene": views_per_scene,
-        "set_size": config.set_size,
-        "scenes": scene_names,
-        "config": dataclasses.asdict(config),
-    })
+    write_json_atomic(
+        out_dir / "dataset.json",
+        {
+            "format": FORMAT,
+            "version": VERSION,
+            "seed": seed,
+            "height": config.height,
+            "width": config.width,
+            "depth_format": depth_format,
+            "views_per_scene": views_per_scene,
+            "set_size": config.set_size,
+            "scenes": scene_names,
+            "config": dataclasses.asdict(config),
+        },
+    )
     return out_dir
 
 
 def _concat(sets: list[Views]) -> Views:
     cat = lambda name: torch.cat([getattr(v, name) for v in sets])  # noqa: E731
-    return Views(images=cat("images"), intrinsics=cat("intrinsics"), cam_from_world=cat("cam_from_world"),
-                 depth=cat("depth"), mask=cat("mask"), normals=cat("normals"),
-                 names=[n for v in sets for n in v.names])
+    return Views(
+        images=cat("images"),
+        intrinsics=cat("intrinsics"),
+        cam_from_world=cat("cam_from_world"),
+        depth=cat("depth"),
+        mask=cat("mask"),
+        normals=cat("normals"),
+        names=[n for v in sets for n in v.names],
+    )

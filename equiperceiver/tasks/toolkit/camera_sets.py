@@ -34,15 +34,24 @@ class CameraSetData:
     photo_like: bool = False
 
     def __post_init__(self) -> None:
-        for key, low in (("height", 8), ("width", 8), ("train_scenes", 1), ("train_sets_per_scene", 1),
-                         ("eval_scenes", 1), ("eval_sets_per_scene", 1), ("num_extra_views", 0)):
+        for key, low in (
+            ("height", 8),
+            ("width", 8),
+            ("train_scenes", 1),
+            ("train_sets_per_scene", 1),
+            ("eval_scenes", 1),
+            ("eval_sets_per_scene", 1),
+            ("num_extra_views", 0),
+        ):
             if getattr(self, key) < low:
                 raise ValueError(f"{key}: expected >= {low}, got {getattr(self, key)!r}")
         if not 0.0 < self.hfov_deg < 180.0:
             raise ValueError(f"hfov_deg: expected a field of view in (0, 180) degrees, got {self.hfov_deg!r}")
 
 
-def camera_sets(data: CameraSetData, split: Literal["train", "eval"], source: str | None = None, *, normals: bool = False) -> Dataset:
+def camera_sets(
+    data: CameraSetData, split: Literal["train", "eval"], source: str | None = None, *, normals: bool = False
+) -> Dataset:
     """Items are :class:`~equiperceiver.data.Views` of ``2 + data.num_extra_views`` views.
 
     ``synthetic``: ``train_scenes x train_sets_per_scene`` sets from ``seed`` (or the eval counts from
@@ -54,7 +63,11 @@ def camera_sets(data: CameraSetData, split: Literal["train", "eval"], source: st
     if source != "synthetic":
         return _read(source, normals, split)
     d = data
-    scenes, sets, s = (d.train_scenes, d.train_sets_per_scene, d.seed) if split == "train" else (d.eval_scenes, d.eval_sets_per_scene, d.eval_seed)
+    scenes, sets, s = (
+        (d.train_scenes, d.train_sets_per_scene, d.seed)
+        if split == "train"
+        else (d.eval_scenes, d.eval_sets_per_scene, d.eval_seed)
+    )
     return _rendered(d.height, d.width, d.hfov_deg, d.num_extra_views, scenes, sets, s, split, d.photo_like)
 
 
@@ -63,7 +76,9 @@ def _read(source, normals, split):
     from equiperceiver.data.cache import CachedDataset
     from equiperceiver.data.synthetic.dataset import SyntheticFolderDataset
 
-    return CachedDataset(SyntheticFolderDataset(source, normals=normals), description=f"read {split} data").fill()
+    return CachedDataset(
+        SyntheticFolderDataset(source, normals=normals), description=f"read {split} data"
+    ).fill()
 
 
 @functools.lru_cache(maxsize=8)
@@ -83,8 +98,10 @@ def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, spli
 def check_num_inputs(num_inputs: int, data: CameraSetData, *, target: str) -> None:
     """Raise unless ``1 <= num_inputs <= 1 + data.num_extra_views`` (the last view of a set is the ``target``)."""
     if not 1 <= num_inputs <= 1 + data.num_extra_views:
-        raise ValueError(f"num_inputs: expected 1..{1 + data.num_extra_views} (the last view of each set is the {target}; "
-                         f"data.num_extra_views = {data.num_extra_views}), got {num_inputs}")
+        raise ValueError(
+            f"num_inputs: expected 1..{1 + data.num_extra_views} (the last view of each set is the {target}; "
+            f"data.num_extra_views = {data.num_extra_views}), got {num_inputs}"
+        )
 
 
 class InputsAndTarget(Dataset):
@@ -101,12 +118,23 @@ class InputsAndTarget(Dataset):
     def _keep(self, views):
         from equiperceiver.containers import Views
 
-        return Views(images=views.images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world, names=views.names,
-                     depth=views.depth if self.depth else None, mask=views.mask if self.depth else None)
+        return Views(
+            images=views.images,
+            intrinsics=views.intrinsics,
+            cam_from_world=views.cam_from_world,
+            names=views.names,
+            depth=views.depth if self.depth else None,
+            mask=views.mask if self.depth else None,
+        )
 
     def __getitem__(self, index: int) -> dict:
         views = self.base[index]
         if views.num_views < self.num_inputs + 1:
-            raise ValueError(f"camera set {index}: {views.num_views} views, need {self.num_inputs} inputs + 1 target view")
-        return {"views": self._keep(views.select(list(range(self.num_inputs)))), "target": self._keep(views.select([views.num_views - 1])),
-                "index": index}
+            raise ValueError(
+                f"camera set {index}: {views.num_views} views, need {self.num_inputs} inputs + 1 target view"
+            )
+        return {
+            "views": self._keep(views.select(list(range(self.num_inputs)))),
+            "target": self._keep(views.select([views.num_views - 1])),
+            "index": index,
+        }

@@ -40,14 +40,24 @@ class DepthRays:
     pixels: torch.Tensor
 
 
-def valid_depth(depth: torch.Tensor, mask: torch.Tensor | None, *, min_depth: float, max_depth: float) -> torch.Tensor:
+def valid_depth(
+    depth: torch.Tensor, mask: torch.Tensor | None, *, min_depth: float, max_depth: float
+) -> torch.Tensor:
     """Pixels with usable GT: ``mask & min_depth < depth < max_depth`` (any shape)."""
     valid = (depth > min_depth) & (depth < max_depth)
     return valid if mask is None else valid & mask
 
 
-def sample_depth_rays(depth: torch.Tensor, valid: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor,
-                      *, count: int, generator: torch.Generator, weight: float = 1.0) -> DepthRays:
+def sample_depth_rays(
+    depth: torch.Tensor,
+    valid: torch.Tensor,
+    intrinsics: torch.Tensor,
+    cam_from_world: torch.Tensor,
+    *,
+    count: int,
+    generator: torch.Generator,
+    weight: float = 1.0,
+) -> DepthRays:
     """``count`` rays through random valid pixels of one camera: ``depth, valid (H, W)``, ``K (3, 3)``, ``(4, 4)``."""
     px = sample_pixels(valid, count, generator).to(intrinsics)
     k, pose = intrinsics[None], cam_from_world[None]
@@ -64,12 +74,20 @@ def sample_depth_rays(depth: torch.Tensor, valid: torch.Tensor, intrinsics: torc
 def stack_depth_rays(per_sample: list[list[DepthRays]]) -> tuple[RayQueries, DepthRays]:
     """Per sample a list of ray sets (same total count per sample) -> batched ``RayQueries (B, Q)`` and
     a ``DepthRays`` of ``(B, Q)`` fields."""
-    cat = [{f: torch.cat([getattr(r, f) for r in rays]) for f in ("origins", "directions", "gt", "zfac", "weight", "pixels")} for rays in per_sample]
+    cat = [
+        {
+            f: torch.cat([getattr(r, f) for r in rays])
+            for f in ("origins", "directions", "gt", "zfac", "weight", "pixels")
+        }
+        for rays in per_sample
+    ]
     batched = DepthRays(**{f: torch.stack([c[f] for c in cat]) for f in cat[0]})
     return RayQueries(batched.origins, batched.directions), batched
 
 
-def log_l1_per_sample(range_pred: torch.Tensor, rays: DepthRays, select: torch.Tensor, *, min_depth: float, max_depth: float) -> torch.Tensor:
+def log_l1_per_sample(
+    range_pred: torch.Tensor, rays: DepthRays, select: torch.Tensor, *, min_depth: float, max_depth: float
+) -> torch.Tensor:
     """Mean over the selected valid rays of ``|log z_pred - log z_gt|``, per sample: ``(B, Q)`` -> ``(B,)``.
 
     ``range_pred (B, Q)`` is the model's depth along each ray; ``select (B, Q)`` bool picks the rays."""
@@ -85,8 +103,9 @@ def log_depth_errors(range_pred: torch.Tensor, rays: DepthRays, *, min_depth: fl
     return (depth.clamp_min(1e-6).log() - rays.gt.clamp_min(1e-6).log()).abs(), valid
 
 
-def laplace_scale_nll(scale: torch.Tensor, range_pred: torch.Tensor, rays: DepthRays, *, min_depth: float,
-                      max_depth: float) -> torch.Tensor:
+def laplace_scale_nll(
+    scale: torch.Tensor, range_pred: torch.Tensor, rays: DepthRays, *, min_depth: float, max_depth: float
+) -> torch.Tensor:
     """Mean over valid rays of ``|e| / s + log s`` with ``e`` the DETACHED log-depth error and ``s (B, Q)`` the
     predicted scale: trains the confidence to predict the error without reweighting the depth loss."""
     err, valid = log_depth_errors(range_pred.detach(), rays, min_depth=min_depth, max_depth=max_depth)
@@ -94,20 +113,40 @@ def laplace_scale_nll(scale: torch.Tensor, range_pred: torch.Tensor, rays: Depth
     return nll.sum() / valid.sum().clamp_min(1)
 
 
-def two_part_log_l1(range_pred: torch.Tensor, rays: DepthRays, primary: torch.Tensor, *, secondary_weight: float,
-                    min_depth: float, max_depth: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def two_part_log_l1(
+    range_pred: torch.Tensor,
+    rays: DepthRays,
+    primary: torch.Tensor,
+    *,
+    secondary_weight: float,
+    min_depth: float,
+    max_depth: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The depth tasks' loss: per sample, the mean log-L1 over the ``primary (B, Q)`` rays plus
     ``secondary_weight`` x the mean over the others (0 when there are none), then the mean over samples.
 
     Returns ``(loss, primary (B,), secondary (B,))``."""
     kw = dict(min_depth=min_depth, max_depth=max_depth)
     first = log_l1_per_sample(range_pred, rays, primary, **kw)
-    second = log_l1_per_sample(range_pred, rays, ~primary, **kw) if bool((~primary).any()) else torch.zeros_like(first)
+    second = (
+        log_l1_per_sample(range_pred, rays, ~primary, **kw)
+        if bool((~primary).any())
+        else torch.zeros_like(first)
+    )
     return (first + secondary_weight * second).mean(), first, second
 
 
-def predict_depth_maps(model, inputs, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int, *,
-                       stride: int = 1, new_from_old: torch.Tensor | None = None):
+def predict_depth_maps(
+    model,
+    inputs,
+    intrinsics: torch.Tensor,
+    cam_from_world: torch.Tensor,
+    height: int,
+    width: int,
+    *,
+    stride: int = 1,
+    new_from_old: torch.Tensor | None = None,
+):
     """Z-depth of every (strided) pixel of query cameras ``K (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)``.
 
     ``inputs`` are the model's input views; with ``new_from_old (4, 4)`` inputs and query cameras are
@@ -123,11 +162,15 @@ def predict_depth_maps(model, inputs, intrinsics: torch.Tensor, cam_from_world: 
     b, v, p, _ = pixels.shape
     shape = (b, v, height // stride, width // stride)
     depth = out.prediction[..., 0].view(b, v, p) * z_per_range(pixels, intrinsics)
-    confidence = confidence_from_scale(out.prediction[..., 1]).view(shape) if out.prediction.shape[-1] > 1 else None
+    confidence = (
+        confidence_from_scale(out.prediction[..., 1]).view(shape) if out.prediction.shape[-1] > 1 else None
+    )
     return depth.view(shape), pixels, out.frame, confidence
 
 
-def gt_at_pixels(depth: torch.Tensor, mask: torch.Tensor, pixels: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+def gt_at_pixels(
+    depth: torch.Tensor, mask: torch.Tensor, pixels: torch.Tensor, height: int, width: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """GT z-depth and validity of ``depth, mask (B, V, H, W)`` at ``pixels (B, V, P, 2)``, as ``(B, V, height, width)`` maps."""
     b, v = pixels.shape[:2]
     gt = lookup(depth, pixels).view(b, v, height, width)
@@ -135,13 +178,20 @@ def gt_at_pixels(depth: torch.Tensor, mask: torch.Tensor, pixels: torch.Tensor, 
     return gt, valid
 
 
-def per_image_depth_metrics(depth: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, *, min_depth: float, max_depth: float) -> list[dict]:
+def per_image_depth_metrics(
+    depth: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, *, min_depth: float, max_depth: float
+) -> list[dict]:
     """One metrics dict per image of ``(B, V, H, W)`` maps (see :func:`~equiperceiver.metrics.depth_metrics`)."""
-    return [depth_metrics(depth[b, v], gt[b, v], valid[b, v], min_depth=min_depth, max_depth=max_depth)
-            for b in range(depth.shape[0]) for v in range(depth.shape[1])]
+    return [
+        depth_metrics(depth[b, v], gt[b, v], valid[b, v], min_depth=min_depth, max_depth=max_depth)
+        for b in range(depth.shape[0])
+        for v in range(depth.shape[1])
+    ]
 
 
-def median_training_depth(dataset, views_of, *, min_depth: float, max_depth: float, samples: int = 64) -> float:
+def median_training_depth(
+    dataset, views_of, *, min_depth: float, max_depth: float, samples: int = 64
+) -> float:
     """Median GT depth over up to ``samples`` items of ``dataset`` (``views_of(item) -> Views`` with depth and mask)."""
     values = []
     for i in range(0, len(dataset), max(1, len(dataset) // samples)):
@@ -151,13 +201,25 @@ def median_training_depth(dataset, views_of, *, min_depth: float, max_depth: flo
     return float(torch.cat(values).median())
 
 
-def constant_depth_metrics(gt: torch.Tensor, mask: torch.Tensor, value: float, *, min_depth: float, max_depth: float) -> list[dict]:
+def constant_depth_metrics(
+    gt: torch.Tensor, mask: torch.Tensor, value: float, *, min_depth: float, max_depth: float
+) -> list[dict]:
     """Metrics of the constant predictor ``value`` on GT maps ``(B, V, H, W)``: the reference a model must beat."""
-    return per_image_depth_metrics(torch.full_like(gt, value), gt, mask, min_depth=min_depth, max_depth=max_depth)
+    return per_image_depth_metrics(
+        torch.full_like(gt, value), gt, mask, min_depth=min_depth, max_depth=max_depth
+    )
 
 
-def write_depth_previews(images: torch.Tensor, gt: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, out_dir: Path, *,
-                         prefix: str, stride: int = 1) -> list[Path]:
+def write_depth_previews(
+    images: torch.Tensor,
+    gt: torch.Tensor,
+    depth: torch.Tensor,
+    valid: torch.Tensor,
+    out_dir: Path,
+    *,
+    prefix: str,
+    stride: int = 1,
+) -> list[Path]:
     """Per sample a PNG ``{prefix}_{b}.png``: one row per view, columns image | GT depth | predicted depth |
     abs. rel. error. ``images (B, V, 3, H, W)``; depth maps ``(B, V, H/stride, W/stride)``."""
     out_dir = Path(out_dir)
@@ -166,14 +228,26 @@ def write_depth_previews(images: torch.Tensor, gt: torch.Tensor, depth: torch.Te
     for b in range(depth.shape[0]):
         rows = []
         for v in range(depth.shape[1]):
-            img = (images[b, v, :, s // 2 :: s, s // 2 :: s].permute(1, 2, 0).clamp(0, 1).cpu().numpy() * 255).astype(np.uint8)
+            img = (
+                images[b, v, :, s // 2 :: s, s // 2 :: s].permute(1, 2, 0).clamp(0, 1).cpu().numpy() * 255
+            ).astype(np.uint8)
             g, p = gt[b, v].cpu().numpy(), depth[b, v].cpu().numpy()
             ok = valid[b, v].cpu().numpy() & (g > 0)
-            lo, hi = (float(np.percentile(g[ok], 2)), float(np.percentile(g[ok], 98))) if ok.any() else (0.1, 10.0)
+            lo, hi = (
+                (float(np.percentile(g[ok], 2)), float(np.percentile(g[ok], 98))) if ok.any() else (0.1, 10.0)
+            )
             err = np.where(ok, np.abs(p - g) / np.maximum(g, 1e-6), 0.0)
-            rows.append(np.concatenate([img, colorize_depth(g, valid=ok, vmin=lo, vmax=hi),
-                                        colorize_depth(p, valid=np.ones_like(ok), vmin=lo, vmax=hi),
-                                        colorize_depth(err, valid=ok, vmin=0.0, vmax=0.5, cmap="magma")], axis=1))
+            rows.append(
+                np.concatenate(
+                    [
+                        img,
+                        colorize_depth(g, valid=ok, vmin=lo, vmax=hi),
+                        colorize_depth(p, valid=np.ones_like(ok), vmin=lo, vmax=hi),
+                        colorize_depth(err, valid=ok, vmin=0.0, vmax=0.5, cmap="magma"),
+                    ],
+                    axis=1,
+                )
+            )
         path = out_dir / f"{prefix}_{b}.png"
         write_png_atomic(path, np.concatenate(rows, axis=0))
         paths.append(path)
@@ -204,8 +278,16 @@ class DepthEvaluation:
         target = self.target_views(batch)
         h, w = target.image_size
         s = self.stride
-        depth, pixels, frame, confidence = predict_depth_maps(model, batch["views"], target.intrinsics, target.cam_from_world,
-                                                              h, w, stride=s, new_from_old=new_from_old)
+        depth, pixels, frame, confidence = predict_depth_maps(
+            model,
+            batch["views"],
+            target.intrinsics,
+            target.cam_from_world,
+            h,
+            w,
+            stride=s,
+            new_from_old=new_from_old,
+        )
         gt, valid = gt_at_pixels(target.depth, target.mask, pixels, h // s, w // s)
         out = {"depth": depth, "gt": gt, "valid": valid, "frame": frame}
         if confidence is not None:
@@ -221,23 +303,47 @@ class DepthEvaluation:
         num_views = depth.shape[1]
         for i, row in enumerate(rows):
             b, v = divmod(i, num_views)
-            row.update(scale_and_sparsification(depth[b, v], gt[b, v], valid[b, v], None if confidence is None else confidence[b, v],
-                                                min_depth=self.min_depth, max_depth=self.max_depth))
+            row.update(
+                scale_and_sparsification(
+                    depth[b, v],
+                    gt[b, v],
+                    valid[b, v],
+                    None if confidence is None else confidence[b, v],
+                    min_depth=self.min_depth,
+                    max_depth=self.max_depth,
+                )
+            )
         return rows
 
     def train_statistics(self, dataset) -> dict:
         """``{"median_depth": ...}`` of the training data's GT views (the constant reference's value)."""
-        return {"median_depth": median_training_depth(dataset, self.target_views, min_depth=self.min_depth, max_depth=self.max_depth)}
+        return {
+            "median_depth": median_training_depth(
+                dataset, self.target_views, min_depth=self.min_depth, max_depth=self.max_depth
+            )
+        }
 
     def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
         target = self.target_views(batch)
-        return constant_depth_metrics(target.depth, target.mask, train_statistics["median_depth"],
-                                      min_depth=self.min_depth, max_depth=self.max_depth)
+        return constant_depth_metrics(
+            target.depth,
+            target.mask,
+            train_statistics["median_depth"],
+            min_depth=self.min_depth,
+            max_depth=self.max_depth,
+        )
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
         """Per sample a PNG: one row per GT view; columns image | GT depth | predicted depth | abs. rel. error."""
-        return write_depth_previews(self.target_views(batch).images, prediction["gt"], prediction["depth"], prediction["valid"],
-                                    out_dir, prefix=prefix, stride=self.stride)
+        return write_depth_previews(
+            self.target_views(batch).images,
+            prediction["gt"],
+            prediction["depth"],
+            prediction["valid"],
+            out_dir,
+            prefix=prefix,
+            stride=self.stride,
+        )
 
 
 class DepthTask(Task):

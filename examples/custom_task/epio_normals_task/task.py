@@ -62,40 +62,86 @@ class NormalsTask(Task):
         views, n, rays, gt = batch["views"], self.cfg.train_queries, [], []
         for b, i in enumerate(batch["index"]):
             gen, valid = keyed_generator(step, int(i)), views.mask[b] & (views.normals[b].norm(dim=1) > 0.5)
-            rays.append([sample_depth_rays(views.depth[b, v], valid[v], views.intrinsics[b, v], views.cam_from_world[b, v],
-                                           count=n, generator=gen) for v in range(views.num_views)])
+            rays.append(
+                [
+                    sample_depth_rays(
+                        views.depth[b, v],
+                        valid[v],
+                        views.intrinsics[b, v],
+                        views.cam_from_world[b, v],
+                        count=n,
+                        generator=gen,
+                    )
+                    for v in range(views.num_views)
+                ]
+            )
             gt.append(torch.cat([normals_at(views.normals[b, v], r.pixels) for v, r in enumerate(rays[-1])]))
         queries, _ = stack_depth_rays(rays)
-        pred = camera_normals(model(views, queries), views.cam_from_world, torch.arange(views.num_views).repeat_interleave(n))
+        pred = camera_normals(
+            model(views, queries), views.cam_from_world, torch.arange(views.num_views).repeat_interleave(n)
+        )
         gt = torch.stack(gt)
         valid = gt.norm(dim=-1) > 0.5
         return ((1.0 - (pred * gt).sum(-1)) * valid).sum() / valid.sum().clamp_min(1), {}
 
     def predict(self, model, batch, *, new_from_old=None):
         views = moved = batch["views"]
-        queries, pixels = queries_for_cameras(views.intrinsics, views.cam_from_world, *views.image_size, stride=self.cfg.eval_stride)
+        queries, pixels = queries_for_cameras(
+            views.intrinsics, views.cam_from_world, *views.image_size, stride=self.cfg.eval_stride
+        )
         if new_from_old is not None:
             g = new_from_old.to(views.cam_from_world)
             moved, queries = views.with_world_change(g), queries.with_world_change(g)
         b, v, p, _ = pixels.shape
-        normals = camera_normals(model(moved, queries), moved.cam_from_world, torch.arange(v).repeat_interleave(p))
-        return {"normals": normals.view(b, v, p, 3), "gt": normals_at(views.normals, pixels),
-                "valid": lookup(views.mask.float(), pixels) > 0.5}
+        normals = camera_normals(
+            model(moved, queries), moved.cam_from_world, torch.arange(v).repeat_interleave(p)
+        )
+        return {
+            "normals": normals.view(b, v, p, 3),
+            "gt": normals_at(views.normals, pixels),
+            "valid": lookup(views.mask.float(), pixels) > 0.5,
+        }
 
     def metrics(self, prediction, batch):
         ok = prediction["valid"] & (prediction["gt"].norm(dim=-1) > 0.5)
         cos = (prediction["normals"] * prediction["gt"]).sum(-1).clamp(-1, 1).double()
         angles = [torch.rad2deg(torch.acos(c[k])) for c, k in zip(cos.flatten(0, 1), ok.flatten(0, 1))]
-        return [{"angle_mean_deg": float(a.mean()), "angle_median_deg": float(a.median()),
-                 "within_30deg": float((a < 30).double().mean())} for a in angles]
-
+        return [
+            {
+                "angle_mean_deg": float(a.mean()),
+                "angle_median_deg": float(a.median()),
+                "within_30deg": float((a < 30).double().mean()),
+            }
+            for a in angles
+        ]
 
     def export(self, prediction, batch, out_dir, *, prefix):
         """Per sample a PNG: one row per view, GT | predicted normals as RGB ``(n + 1) / 2``."""
         h, w = (n // self.cfg.eval_stride for n in batch["views"].image_size)
-        rgb = ((torch.cat([prediction["gt"], prediction["normals"]], dim=-1).view(*prediction["gt"].shape[:2], h, w, 2, 3)
-                .permute(0, 1, 2, 4, 3, 5).flatten(1, 2).flatten(2, 3) + 1) * 127.5).clamp(0, 255).byte().cpu().numpy()
+        rgb = (
+            (
+                (
+                    torch.cat([prediction["gt"], prediction["normals"]], dim=-1)
+                    .view(*prediction["gt"].shape[:2], h, w, 2, 3)
+                    .permute(0, 1, 2, 4, 3, 5)
+                    .flatten(1, 2)
+                    .flatten(2, 3)
+                    + 1
+                )
+                * 127.5
+            )
+            .clamp(0, 255)
+            .byte()
+            .cpu()
+            .numpy()
+        )
         return [write_png_atomic(Path(out_dir) / f"{prefix}_{b}.png", image) for b, image in enumerate(rgb)]
 
-TASK = TaskSpec(name="surface_normals", description="Example plugin: per-pixel surface normals (camera frame) of two posed views",
-                config_class=NormalsConfig, build=NormalsTask, default_config=Path(__file__).with_name("config.yaml"))
+
+TASK = TaskSpec(
+    name="surface_normals",
+    description="Example plugin: per-pixel surface normals (camera frame) of two posed views",
+    config_class=NormalsConfig,
+    build=NormalsTask,
+    default_config=Path(__file__).with_name("config.yaml"),
+)
