@@ -1,7 +1,7 @@
 """Bundles the built-in task plugins (``tasks/``), the model presets (``configs/``) and the benchmark scripts
-(``benchmarks/``) into the wheel as ``equiperceiver/_bundled/``. In the source tree they sit beside the package,
-where an editable install reads them directly; ``equiperceiver/resources.py`` finds either. Everything else is in
-pyproject.toml."""
+(``benchmarks/``) into the wheel as ``equiperceiver/_bundled/``. In the source tree they sit beside the
+package, where an editable install reads them directly; ``equiperceiver/resources.py`` finds either.
+Everything else is in pyproject.toml."""
 
 import shutil
 from pathlib import Path

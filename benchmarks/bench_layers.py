@@ -54,7 +54,8 @@ def main(argv=None) -> None:
     n_e = sum(p.numel() for p in equi.parameters())
     n_c = sum(p.numel() for p in conv.parameters())
     print(
-        f"irreps {irreps} (dim {irreps.dim}), batch {args.batch} x {args.tokens} tokens, {args.heads} heads, {torch.get_num_threads()} threads"
+        f"irreps {irreps} (dim {irreps.dim}), batch {args.batch} x {args.tokens} tokens, {args.heads} heads, "
+        f"{torch.get_num_threads()} threads"
     )
     print(f"equivariant block : {te * 1e3:8.2f} ms fwd+bwd  ({n_e:,} params)")
     print(f"conventional block: {tc * 1e3:8.2f} ms fwd+bwd  ({n_c:,} params)")

@@ -1,4 +1,5 @@
-"""EPIO vs DeFiNe at equal latent count and width: training step time, activation memory, per-query decode time.
+"""EPIO vs DeFiNe at equal latent count and width: training step time, activation memory, per-query decode
+time.
 
 Both models are built from presets (``--epio``/``--define``) in one process and measured interleaved;
 the script prints absolute figures and the EPIO/DeFiNe ratios.
@@ -136,19 +137,20 @@ def main(argv=None) -> None:
             )
     mem_label = "peak CUDA memory" if device.type == "cuda" else "activation memory (saved for backward)"
     print(
-        f"{args.batch} x {args.views} views {h}x{w}, {args.train_queries} train queries/sample, {args.decode_queries} decode queries, "
-        f"device {device}{' bf16' if args.bf16 else ''}, {torch.get_num_threads()} threads"
+        f"{args.batch} x {args.views} views {h}x{w}, {args.train_queries} train queries/sample, "
+        f"{args.decode_queries} decode queries, device {device}{' bf16' if args.bf16 else ''}, "
+        f"{torch.get_num_threads()} threads"
     )
     for name, model in models.items():
         r = results[name]
         print(
-            f"  {name:<7} {count_parameters(model):>12,} params | train step {min(r['train']) * 1e3:9.1f} ms | "
-            f"{mem_label} {r['memory'] / 2**20:8.1f} MiB | decode {min(r['decode']) * 1e6:7.2f} us/query"
+            f"  {name:<7} {count_parameters(model):>12,} params | train step {min(r['train']) * 1e3:9.1f} "
+            f"ms | {mem_label} {r['memory'] / 2**20:8.1f} MiB | decode {min(r['decode']) * 1e6:7.2f} us/query"
         )
     e, d = results["EPIO"], results["DeFiNe"]
     print(
-        f"ratios EPIO/DeFiNe: training {min(e['train']) / min(d['train']):.2f}x, memory {e['memory'] / d['memory']:.2f}x, "
-        f"per-query decode {min(e['decode']) / min(d['decode']):.2f}x"
+        f"ratios EPIO/DeFiNe: training {min(e['train']) / min(d['train']):.2f}x, memory "
+        f"{e['memory'] / d['memory']:.2f}x, per-query decode {min(e['decode']) / min(d['decode']):.2f}x"
     )
 
 

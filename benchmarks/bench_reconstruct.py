@@ -1,4 +1,5 @@
-"""Reconstruction time and accuracy on a synthetic room: N rendered views -> SfM -> reconstruct (gt depth and a model).
+"""Reconstruction time and accuracy on a synthetic room: N rendered views -> SfM -> reconstruct (gt depth and
+a model).
 
     python benchmarks/bench_reconstruct.py [--views 20] [--size 240x320] [--checkpoint RUN] [--out DIR]
                                            [--picture docs/images/reconstruct.png]
@@ -142,9 +143,9 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['run']} | {r['seconds']:.1f} | {r['per_view']:.2f} | {r['scale_ratio']:.3f} | {100 * r['kept']:.1f}% | "
-            f"{r['points']:,} | {100 * r['accuracy_mean']:.2f} cm | {100 * r['completeness_mean']:.2f} cm | "
-            f"{100 * r['chamfer']:.2f} cm | {r['fscore']:.3f} |"
+            f"| {r['run']} | {r['seconds']:.1f} | {r['per_view']:.2f} | {r['scale_ratio']:.3f} | "
+            f"{100 * r['kept']:.1f}% | {r['points']:,} | {100 * r['accuracy_mean']:.2f} cm | "
+            f"{100 * r['completeness_mean']:.2f} cm | {100 * r['chamfer']:.2f} cm | {r['fscore']:.3f} |"
         )
     for r in rows:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in r["timings"].items() if k not in ("total", "per_view"))

@@ -1,6 +1,7 @@
 """Benchmark: synthetic views rendered per second (Open3D ray casting + procedural shading), CPU.
 
-Run from a source checkout:  python benchmarks/bench_synth.py [--size 240x320] [--views 40] [--scenes 3] [--items 8] [--photo]
+Run from a source checkout:  python benchmarks/bench_synth.py [--size 240x320] [--views 40] [--scenes 3]
+    [--items 8] [--photo]
 
 ``--photo`` times the stereo task's handheld-photo variety (``photo_synth_config``: cluttered rooms and
 outdoor yards, photo textures, 1-3 lights, a random camera per set, exposure and vignetting).
@@ -107,11 +108,12 @@ def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
     print(f"scene + Embree BVH build: {1000 * build_s / args.scenes:.0f} ms per scene")
     print(
-        f"rendered views per second at {height}x{width}: {count / shaded_s:.1f} shaded (RGB + depth + normals + mask, "
-        f"with shadows), {count / geometry_s:.1f} geometry only"
+        f"rendered views per second at {height}x{width}: {count / shaded_s:.1f} shaded (RGB + depth + "
+        f"normals + mask, with shadows), {count / geometry_s:.1f} geometry only"
     )
     print(
-        f"SyntheticDataset end to end (new scene + camera sampling + 2 views per item): {len(dataset) / sets_s:.2f} items/s"
+        "SyntheticDataset end to end (new scene + camera sampling + 2 views per item): "
+        f"{len(dataset) / sets_s:.2f} items/s"
     )
 
 

@@ -91,8 +91,8 @@ def main(argv=None) -> None:
             results[(name, n)] = json.loads((run / "metrics.json").read_text())
             steps[f"{name}, {n} views"] = results[(name, n)]["steps"]
             print(
-                f"{name}, {n} views: abs_rel {results[(name, n)]['dataset']['abs_rel']:.3f} after {steps[f'{name}, {n} views']} steps "
-                f"({time.perf_counter() - t0:.0f} s so far)",
+                f"{name}, {n} views: abs_rel {results[(name, n)]['dataset']['abs_rel']:.3f} after "
+                f"{steps[f'{name}, {n} views']} steps ({time.perf_counter() - t0:.0f} s so far)",
                 flush=True,
             )
     md = table(results, args.views)

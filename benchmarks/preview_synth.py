@@ -1,7 +1,7 @@
 """Preview of the stereo task's synthetic pairs: one row per pair, view 0 | view 1 | depth of view 0.
 
 Run from a source checkout:  python benchmarks/preview_synth.py [--out docs/images/synthetic_pairs.png]
-    [--pairs 6] [--size 192x256] [--seed 0] [--augment]   (``--augment`` also shows view 0 as training sees it)
+    [--pairs 6] [--size 192x256] [--seed 0] [--augment]  (``--augment`` also shows view 0 as training sees it)
 """
 
 from __future__ import annotations

@@ -140,8 +140,8 @@ def main(argv=None) -> None:
         for name, r in results.items():
             for view, a in r["colmap"]["views"].items():
                 lines.append(
-                    f"| {name} | {view} | {a['points']} | {a['abs_rel']:.3f} | {a['abs_rel_median_scaled']:.3f} | "
-                    f"{a['spearman']:.2f} |"
+                    f"| {name} | {view} | {a['points']} | {a['abs_rel']:.3f} | "
+                    f"{a['abs_rel_median_scaled']:.3f} | {a['spearman']:.2f} |"
                 )
     md = "\n".join(lines)
     (out / "card.json").write_text(json.dumps(results, indent=1, default=float))

@@ -52,7 +52,8 @@ class Parser(argparse.ArgumentParser):
 
 
 def exit_code(err: BaseException) -> int | None:
-    """2 for usage/config errors, 1 for data/runtime errors, None for errors that are bugs (not the user's)."""
+    """2 for usage/config errors, 1 for data/runtime errors, None for errors that are bugs (not the
+    user's)."""
     from equiperceiver.config import ConfigError
     from equiperceiver.data.errors import DataError
     from equiperceiver.tasks.registry import TaskLoadError

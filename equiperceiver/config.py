@@ -110,7 +110,8 @@ def from_dict(cls: type[T], data: dict, *, path: str = "") -> T:
 
 def _key_message(message: str, path: str, names: set[str]) -> str:
     """A validation message under its full key: ``lr: ...`` in section ``train`` -> ``train.lr: ...``;
-    a message that already starts with the section (``train: ...``, ``backbone.x: ...``) is not prefixed twice."""
+    a message that already starts with the section (``train: ...``, ``backbone.x: ...``) is not prefixed
+    twice."""
     head = message.split(":", 1)[0]
     last = path.rsplit(".", 1)[-1]
     parent = path.rsplit(".", 1)[0] if "." in path else ""

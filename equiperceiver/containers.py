@@ -73,7 +73,8 @@ class Views:
             )
         if self.cam_from_world.shape != lead + (4, 4):
             raise ValueError(
-                f"{source}.cam_from_world: expected {tuple(lead) + (4, 4)}, got {tuple(self.cam_from_world.shape)}"
+                f"{source}.cam_from_world: expected {tuple(lead) + (4, 4)}, got "
+                f"{tuple(self.cam_from_world.shape)}"
             )
         check_intrinsics(self.intrinsics, name=f"{source}.intrinsics")
         if not torch.isfinite(self.cam_from_world).all():
@@ -83,7 +84,8 @@ class Views:
             value = getattr(self, name)
             if value is not None and value.shape != lead + im.shape[-2:]:
                 raise ValueError(
-                    f"{source}.{name}: expected {tuple(lead) + tuple(im.shape[-2:])}, got {tuple(value.shape)}"
+                    f"{source}.{name}: expected {tuple(lead) + tuple(im.shape[-2:])}, got "
+                    f"{tuple(value.shape)}"
                 )
         if self.normals is not None and self.normals.shape != im.shape:
             raise ValueError(f"{source}.normals: expected {tuple(im.shape)}, got {tuple(self.normals.shape)}")
@@ -110,7 +112,8 @@ class Views:
         return Views(**out)
 
     def with_world_change(self, new_from_old: torch.Tensor) -> "Views":
-        """The same views expressed in another world frame ``g = new_from_old`` (``(*batch, 4, 4)`` or ``(4, 4)``).
+        """The same views expressed in another world frame ``g = new_from_old`` (``(*batch, 4, 4)`` or
+        ``(4, 4)``).
 
         Images, intrinsics and z-depth do not change; ``cam_from_world -> cam_from_world @ g^-1``.
         """
@@ -162,7 +165,8 @@ class PointCloud:
             raise ValueError("PointCloud.points: expected finite values, got non-finite entries")
         if self.normals is not None and self.normals.shape != self.points.shape:
             raise ValueError(
-                f"PointCloud.normals: expected {tuple(self.points.shape)} like the points, got {tuple(self.normals.shape)}"
+                f"PointCloud.normals: expected {tuple(self.points.shape)} like the points, got "
+                f"{tuple(self.normals.shape)}"
             )
 
     @property
@@ -176,7 +180,8 @@ class PointCloud:
         )
 
     def with_world_change(self, new_from_old: torch.Tensor) -> "PointCloud":
-        """The same cloud in another world frame ``g`` (``(*batch, 4, 4)`` or ``(4, 4)``): ``p -> R_g p + t_g``, ``n -> R_g n``."""
+        """The same cloud in another world frame ``g`` (``(*batch, 4, 4)`` or ``(4, 4)``):
+        ``p -> R_g p + t_g``, ``n -> R_g n``."""
         g = new_from_old.to(self.points)
         rot, trans = g[..., :3, :3], g[..., :3, 3]
         rot_t = rot.transpose(-1, -2)
@@ -278,7 +283,8 @@ class PointQueries:
         return PointQueries(self.points @ g[:, :3, :3].transpose(1, 2) + g[:, None, :3, 3])
 
     def canonical(self, centre: torch.Tensor, frame: torch.Tensor) -> "PointQueries":
-        """``R^T (x - t̄)`` (the difference in float64: far from the origin it loses only the inputs' rounding)."""
+        """``R^T (x - t̄)`` (the difference in float64: far from the origin it loses only the inputs'
+        rounding)."""
         offsets = (self.points.double() - centre.double()[:, None, :]).to(self.points.dtype)
         return PointQueries(offsets @ frame)
 
@@ -348,7 +354,8 @@ def queries_for_cameras(
     stride: int = 1,
     pixels: torch.Tensor | None = None,
 ) -> tuple[RayQueries, torch.Tensor]:
-    """Rays of cameras ``(B, V, 3, 3)``, ``(B, V, 4, 4)`` for all (strided) pixels or given ``pixels (B, V, P, 2)``.
+    """Rays of cameras ``(B, V, 3, 3)``, ``(B, V, 4, 4)`` for all (strided) pixels or given
+    ``pixels (B, V, P, 2)``.
 
     Returns ``RayQueries`` with ``Q = V * P`` (view-major) and the pixel coordinates ``(B, V, P, 2)`` used.
     """

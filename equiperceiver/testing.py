@@ -94,7 +94,8 @@ def world_frame_check(
     translation_scale: float = 2.0,
     generator: torch.Generator | None = None,
 ) -> dict:
-    """Apply ``trials`` random SE(3) world-frame changes ``g`` to the inputs (views or point cloud) and the queries.
+    """Apply ``trials`` random SE(3) world-frame changes ``g`` to the inputs (views or point cloud) and the
+    queries.
 
     Returns ``{"max_rel_change": max_g |f(g x) - f(x)| / |f(x)|, "frame_error": max_g |R(g x) - g R(x)|}``
     (``frame_error`` is None for models without a canonical frame).

@@ -1,4 +1,5 @@
-"""`--device auto|cpu|cuda` on run, eval and reconstruct: CUDA asked for on a CPU-only torch is one line, exit 2.
+"""`--device auto|cpu|cuda` on run, eval and reconstruct: CUDA asked for on a CPU-only torch is one line, exit
+2.
 
 torch.cuda is patched to report no device, so the check runs the same on a machine with a GPU.
 """

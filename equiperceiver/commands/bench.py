@@ -29,7 +29,8 @@ def run(args: argparse.Namespace) -> int:
     script = BENCHMARKS_DIR / BENCHMARKS[args.name]
     if not script.is_file():
         raise SystemExit(
-            f"benchmark script {script} not found (a source checkout has them in benchmarks/, an installed package in equiperceiver/_bundled/benchmarks/)"
+            f"benchmark script {script} not found (a source checkout has them in benchmarks/, an installed "
+            "package in equiperceiver/_bundled/benchmarks/)"
         )
     import sys
 

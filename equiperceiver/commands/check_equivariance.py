@@ -1,4 +1,5 @@
-"""``equiperceiver check-equivariance --model CONFIG``: invariance of EPIO vs DeFiNe under random SE(3) world frames."""
+"""``equiperceiver check-equivariance --model CONFIG``: invariance of EPIO vs DeFiNe under random SE(3) world
+frames."""
 
 from __future__ import annotations
 
@@ -39,7 +40,8 @@ def check(
     seed: int = 0,
     overrides=None,
 ) -> dict:
-    """``{"epio": {...}, "define": {...}}`` with ``max_rel_change``, ``frame_error``, ``tolerance``, ``passed``."""
+    """``{"epio": {...}, "define": {...}}`` with ``max_rel_change``, ``frame_error``, ``tolerance``,
+    ``passed``."""
     import dataclasses
 
     import torch
@@ -82,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(results))
     else:
         print(
-            f"model {args.model}, {args.dtype}, {args.trials} random SE(3) world frames, {args.views} views {h}x{w}"
+            f"model {args.model}, {args.dtype}, {args.trials} random SE(3) world frames, {args.views} views "
+            f"{h}x{w}"
         )
         print(f"  {'model':<8} {'max rel. change of outputs':>28} {'frame error |R(gx) - gR(x)|':>30}")
         for name, r in results.items():

@@ -1,4 +1,5 @@
-"""``equiperceiver eval [RUN_OR_CHECKPOINT] --data SOURCE``: re-evaluate a saved checkpoint, maybe on other data."""
+"""``equiperceiver eval [RUN_OR_CHECKPOINT] --data SOURCE``: re-evaluate a saved checkpoint, maybe on other
+data."""
 
 from __future__ import annotations
 
@@ -72,8 +73,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{section:<11} " + "  ".join(f"{k} {row[k]:.4f}" for k in keys if k in row))
     if "sparse_agreement" in metrics:
         print(
-            f"agreement with the sparse points (model units x {metrics['colmap_scale']['metres_per_unit']:.6g} "
-            f"-> metres, {metrics['colmap_scale']['method']}):"
+            "agreement with the sparse points (model units x "
+            f"{metrics['colmap_scale']['metres_per_unit']:.6g} -> metres, "
+            f"{metrics['colmap_scale']['method']}):"
         )
         for name, a in metrics["sparse_agreement"]["views"].items():
             print(agreement_line(name, a))

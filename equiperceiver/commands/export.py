@@ -35,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     )
     size = (out / MODEL_FILE).stat().st_size
     print(
-        f"exported {trained.spec.name} ({trained.saved['model'].get('kind', '?')}) to {out}: {size / 1e6:.2f} MB"
+        f"exported {trained.spec.name} ({trained.saved['model'].get('kind', '?')}) to {out}: "
+        f"{size / 1e6:.2f} MB"
     )
     return 0

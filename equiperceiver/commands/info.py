@@ -75,7 +75,8 @@ def describe(model) -> list[tuple[str, str, int]]:
             rows.append(
                 (
                     "invariant decoder (Perceiver IO)",
-                    f"queries {q.fourier_origin.output_dim(3) + q.fourier_ray.output_dim(3)}-d Fourier -> {q.width}; latents {cfg.irreps.dim} invariants",
+                    f"queries {q.fourier_origin.output_dim(3) + q.fourier_ray.output_dim(3)}-d Fourier -> "
+                    f"{q.width}; latents {cfg.irreps.dim} invariants",
                     count_parameters(q),
                 )
             )
@@ -113,7 +114,8 @@ def describe(model) -> list[tuple[str, str, int]]:
         rows.append(
             (
                 "decoder (Perceiver IO)",
-                f"queries {q.fourier_origin.output_dim(3) + q.fourier_ray.output_dim(3)}-d Fourier -> {q.width}",
+                f"queries {q.fourier_origin.output_dim(3) + q.fourier_ray.output_dim(3)}-d Fourier -> "
+                f"{q.width}",
                 count_parameters(q),
             )
         )

@@ -1,4 +1,5 @@
-"""``equiperceiver predict``: per-view depth of posed images (a COLMAP model, or image files with cameras.json)."""
+"""``equiperceiver predict``: per-view depth of posed images (a COLMAP model, or image files with
+cameras.json)."""
 
 from __future__ import annotations
 
@@ -24,13 +25,16 @@ def _positive_int(text: str) -> int:
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "predict",
-        help="per-view depth of posed images (COLMAP model or images + cameras.json): 16-bit PNG, .npy, point clouds",
+        help="per-view depth of posed images (COLMAP model or images + cameras.json): 16-bit PNG, .npy, "
+        "point clouds",
         description="Predict depth for every posed image with a trained stereo model (default: the shipped "
-        "pretrained:stereo-epio), each image paired with partner views, and write per view: the depth as float32 .npy "
-        "and 16-bit PNG in millimetres, a colour-mapped PNG with a colour bar, the confidence (models that have it), "
-        "a JSON saying the units and the camera, and the view's point cloud (PLY); plus report.json. No fusion, no "
-        "filtering (that is `reconstruct`). Forms: `predict COLMAP_DIR [--images DIR]` or "
-        "`predict --image a.jpg --image b.jpg --cameras cameras.json`. " + CAMERAS_HELP + ".",
+        "pretrained:stereo-epio), each image paired with partner views, and write per view: the depth as "
+        "float32 .npy and 16-bit PNG in millimetres, a colour-mapped PNG with a colour bar, the confidence "
+        "(models that have it), a JSON saying the units and the camera, and the view's point cloud (PLY); "
+        "plus report.json. No fusion, no filtering (that is `reconstruct`). Forms: `predict COLMAP_DIR "
+        "[--images DIR]` or `predict --image a.jpg --image b.jpg --cameras cameras.json`. "
+        + CAMERAS_HELP
+        + ".",
     )
     parser.add_argument(
         "colmap_dir",

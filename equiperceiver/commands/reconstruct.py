@@ -1,4 +1,5 @@
-"""``equiperceiver reconstruct COLMAP_DIR --out OUT_DIR``: dense point cloud and mesh of a COLMAP-posed image set."""
+"""``equiperceiver reconstruct COLMAP_DIR --out OUT_DIR``: dense point cloud and mesh of a COLMAP-posed image
+set."""
 
 from __future__ import annotations
 
@@ -21,13 +22,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "reconstruct",
         help="dense reconstruction of a COLMAP model (or a folder of photos): points.ply, mesh.ply|glb|obj, "
         "preview.png",
-        description="For every registered image pick partner views (co-visibility of the sparse points, pose distance "
-        "as fallback), get its depth (a trained stereo checkpoint, ground-truth depth files or COLMAP dense depth maps), "
-        "show the model the poses in metres (scene scale from the sparse points, --metric or --scale) and map its "
-        "depth back, check each view's depth against the sparse points, drop low-confidence depth, keep the depths "
-        "that agree across views, and "
-        "fuse them into a coloured point cloud and a mesh (Open3D). Outputs live in the COLMAP model's frame and units. "
-        "A folder of images without a model goes through SfM first (OUT_DIR/colmap).",
+        description="For every registered image pick partner views (co-visibility of the sparse points, "
+        "pose distance as fallback), get its depth (a trained stereo checkpoint, ground-truth depth files "
+        "or COLMAP dense depth maps), show the model the poses in metres (scene scale from the sparse "
+        "points, --metric or --scale) and map its depth back, check each view's depth against the sparse "
+        "points, drop low-confidence depth, keep the depths that agree across views, and fuse them into a "
+        "coloured point cloud and a mesh (Open3D). Outputs live in the COLMAP model's frame and units. A "
+        "folder of images without a model goes through SfM first (OUT_DIR/colmap).",
     )
     parser.add_argument(
         "colmap_dir",
@@ -264,8 +265,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if mesh["method"] != "none" and mesh["triangles"] == 0:
         print(
-            f"warning: the {mesh['method']} mesh is empty (too few consistent depths); {result.mesh.name} holds "
-            "no faces"
+            f"warning: the {mesh['method']} mesh is empty (too few consistent depths); {result.mesh.name} "
+            "holds no faces"
         )
     print(
         f"wrote {result.points}"

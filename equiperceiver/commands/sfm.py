@@ -9,8 +9,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "sfm",
         help="structure from motion on a folder of images with pycolmap (CPU): writes a COLMAP model",
-        description="Extract SIFT features, match them (exhaustive or sequential) and run COLMAP's incremental "
-        "mapper. Writes COLMAP_DIR/database.db and COLMAP_DIR/sparse/<k>/ (0 = the largest model).",
+        description="Extract SIFT features, match them (exhaustive or sequential) and run COLMAP's "
+        "incremental mapper. Writes COLMAP_DIR/database.db and COLMAP_DIR/sparse/<k>/ (0 = the largest "
+        "model).",
     )
     parser.add_argument("images", metavar="IMAGES_DIR", help="folder of images (searched recursively)")
     parser.add_argument("--out", required=True, metavar="COLMAP_DIR", help="output folder")
@@ -86,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"equiperceiver sfm: {exc}") from None
     print(
         f"registered {len(result.registered)}/{result.num_images} images, {result.num_points} points; "
-        f"{len(result.model_dirs)} model(s) in {result.model_dirs[0].parent} (largest: {result.model_dirs[0]})"
+        f"{len(result.model_dirs)} model(s) in {result.model_dirs[0].parent} (largest: "
+        f"{result.model_dirs[0]})"
     )
     return 0

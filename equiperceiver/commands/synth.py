@@ -18,7 +18,8 @@ def _size(text: str) -> tuple[int, int]:
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "synth",
-        help="generate a synthetic multi-view dataset (rooms of textured objects, ray-cast RGB, depth, normals)",
+        help="generate a synthetic multi-view dataset (rooms of textured objects, ray-cast RGB, depth, "
+        "normals)",
         description="Generate random textured rooms and render camera sets (a wide-baseline stereo pair plus "
         "optional extra views) into DIR; see docs/data.md for the layout.",
     )
@@ -29,7 +30,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=int,
         required=True,
         metavar="K",
-        help="views per scene; a multiple of 2 + --extra-views (each camera set is a stereo pair plus extras)",
+        help="views per scene; a multiple of 2 + --extra-views (each camera set is a stereo pair plus "
+        "extras)",
     )
     parser.add_argument(
         "--size", type=_size, default=(240, 320), metavar="HxW", help="image size (default 240x320)"
@@ -74,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
     except (DataError, ValueError) as exc:
         raise SystemExit(f"equiperceiver synth: {exc}") from None
     print(
-        f"wrote {args.scenes} scenes x {args.views_per_scene} views to {out} (previews: {out}/scene_*/preview.png)"
+        f"wrote {args.scenes} scenes x {args.views_per_scene} views to {out} (previews: "
+        f"{out}/scene_*/preview.png)"
     )
     return 0

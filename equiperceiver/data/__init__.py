@@ -3,9 +3,11 @@
 * :mod:`~equiperceiver.data.synthetic`: built-in random rooms, ray-cast with Open3D; datasets on the
   fly (:class:`SyntheticDataset`) or from a folder written by ``equiperceiver synth``
   (:class:`SyntheticFolderDataset`).
-* :mod:`~equiperceiver.data.colmap`: COLMAP models through pycolmap (:func:`load_colmap`) and SfM (:func:`run_sfm`).
+* :mod:`~equiperceiver.data.colmap`: COLMAP models through pycolmap (:func:`load_colmap`) and SfM
+  (:func:`run_sfm`).
 * :mod:`~equiperceiver.data.rgbd`: ScanNet and TUM RGB-D layouts (:func:`load_scannet`, :func:`load_tum`).
-* :mod:`~equiperceiver.data.pairs`: stereo pairs by frame gap, pose distance or pair-list file; :class:`PairDataset`.
+* :mod:`~equiperceiver.data.pairs`: stereo pairs by frame gap, pose distance or pair-list file;
+  :class:`PairDataset`.
 * :func:`collate_views`: batching. :class:`DataError`: the one error type for bad input.
 
 Heavy dependencies load on first use: Open3D when a scene is rendered, pycolmap when a model is read.

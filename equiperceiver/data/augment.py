@@ -84,7 +84,8 @@ def augment_views(images: torch.Tensor, cfg: AugmentConfig, generator: torch.Gen
 def augment_batch(
     images: torch.Tensor, cfg: AugmentConfig, generators: list[torch.Generator]
 ) -> torch.Tensor:
-    """:func:`augment_views` per sample of a batch ``(B, V, 3, H, W)``, sample ``b`` with ``generators[b]``."""
+    """:func:`augment_views` per sample of a batch ``(B, V, 3, H, W)``, sample ``b`` with
+    ``generators[b]``."""
     if not cfg.enabled:
         return images
     return torch.stack(

@@ -43,7 +43,8 @@ def check_pose(cam_from_world: np.ndarray, *, source: str | Path, what: str = "p
 
 
 def check_intrinsics_matrix(intrinsics: np.ndarray, *, source: str | Path) -> np.ndarray:
-    """Return ``K (3, 3)`` as float64 after checking finite entries, ``fx, fy > 0`` and a ``[0, 0, 1]`` last row."""
+    """Return ``K (3, 3)`` as float64 after checking finite entries, ``fx, fy > 0`` and a ``[0, 0, 1]`` last
+    row."""
     k = np.asarray(intrinsics, dtype=np.float64)
     if k.shape != (3, 3):
         raise DataError(source, f"intrinsics: expected a 3x3 matrix, got shape {k.shape}")
@@ -54,7 +55,8 @@ def check_intrinsics_matrix(intrinsics: np.ndarray, *, source: str | Path) -> np
     if np.abs(k[2] - [0.0, 0.0, 1.0]).max() > 1e-9 or abs(k[1, 0]) > 1e-9:
         raise DataError(
             source,
-            f"intrinsics: expected an upper-triangular pinhole matrix with last row [0 0 1], got {k.tolist()}",
+            "intrinsics: expected an upper-triangular pinhole matrix with last row [0 0 1], got "
+            f"{k.tolist()}",
         )
     return k
 
@@ -65,6 +67,6 @@ def check_same_size(
     if tuple(image_hw) != tuple(depth_hw):
         raise DataError(
             depth_path,
-            f"image/depth size mismatch: depth is {depth_hw[1]}x{depth_hw[0]} (WxH) but image {Path(image_path).name} "
-            f"is {image_hw[1]}x{image_hw[0]}",
+            f"image/depth size mismatch: depth is {depth_hw[1]}x{depth_hw[0]} (WxH) but image "
+            f"{Path(image_path).name} is {image_hw[1]}x{image_hw[0]}",
         )

@@ -1,4 +1,5 @@
-"""Batching: ``collate_views`` stacks per-sample :class:`Views` (or dicts holding them) along a new batch dim."""
+"""Batching: ``collate_views`` stacks per-sample :class:`Views` (or dicts holding them) along a new batch
+dim."""
 
 from __future__ import annotations
 
@@ -59,7 +60,8 @@ def _stack_views(samples: list[Views]) -> Views:
         for i, v in enumerate(values):
             if v.shape != values[0].shape:
                 raise ValueError(
-                    f"collate_views: sample {i} has {name} {tuple(v.shape)}, sample 0 has {tuple(values[0].shape)}"
+                    f"collate_views: sample {i} has {name} {tuple(v.shape)}, sample 0 has "
+                    f"{tuple(values[0].shape)}"
                 )
         fields[name] = torch.stack(values)
     names = [s.names for s in samples]

@@ -1,4 +1,5 @@
-"""COLMAP through pycolmap (with :mod:`~equiperceiver.data.undistort`): reading sparse models, and running SfM.
+"""COLMAP through pycolmap (with :mod:`~equiperceiver.data.undistort`): reading sparse models, and running
+SfM.
 
 Reading (:func:`read_colmap_model`, :func:`load_colmap`): binary or text models (``cameras``,
 ``images``, ``points3D``; pycolmap 4.x also writes ``rigs``/``frames``). Poses are COLMAP's
@@ -108,7 +109,8 @@ def read_colmap_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame = "rais
     """Read a binary or text COLMAP model; raise :class:`DataError` on a missing, unreadable or empty one.
 
     Checks per camera: finite parameters, positive focal length(s). Per image: a finite rotation pose.
-    Unregistered images, and bad ones under ``on_bad_frame="skip"``, are listed in ``skipped`` (and warned about).
+    Unregistered images, and bad ones under ``on_bad_frame="skip"``, are listed in ``skipped`` (and warned
+    about).
     """
     model = _read_model(model_dir, on_bad_frame=on_bad_frame)
     report_skipped(model.path, model.skipped, len(model.images) + len(model.skipped), what="images")
@@ -278,7 +280,8 @@ class ColmapScene:
     undistortions: list[Undistortion | None] = field(default_factory=list)
 
     def fit_depth(self, view: int, depth: np.ndarray, source: str | Path) -> np.ndarray:
-        """A depth map aligned with view ``view``'s original image -> ``(H, W)`` aligned with its loaded image.
+        """A depth map aligned with view ``view``'s original image -> ``(H, W)`` aligned with its loaded
+        image.
 
         ``depth (h, w)`` may have any size of the original image's aspect ratio (else a DataError naming
         ``source``); it is resized to the camera's size, undistorted like the image and resized to the
@@ -304,7 +307,8 @@ class ColmapScene:
         return out
 
     def reprojection_errors(self) -> list[np.ndarray]:
-        """Per view, ``(M,)`` pixel distances between each observation and its point projected with the view's camera."""
+        """Per view, ``(M,)`` pixel distances between each observation and its point projected with the view's
+        camera."""
         out = []
         k_all = self.views.intrinsics.double().numpy()
         pose_all = self.views.cam_from_world.double().numpy()
@@ -499,7 +503,8 @@ class SfmOptions:
 
 @dataclass(kw_only=True)
 class SfmResult:
-    """What :func:`run_sfm` made: ``model_dirs`` largest model first (``sparse/0``), the image names of the largest."""
+    """What :func:`run_sfm` made: ``model_dirs`` largest model first (``sparse/0``), the image names of the
+    largest."""
 
     database: Path
     model_dirs: list[Path]
@@ -517,7 +522,8 @@ def run_sfm(
     verbose: bool = False,
     overwrite: bool = False,
 ) -> SfmResult:
-    """COLMAP SfM on the CPU: writes ``out_dir/database.db`` and ``out_dir/sparse/<k>/`` (``0`` = largest model).
+    """COLMAP SfM on the CPU: writes ``out_dir/database.db`` and ``out_dir/sparse/<k>/`` (``0`` = largest
+    model).
 
     Raises :class:`DataError` when the image folder is missing or empty, or when no model could be
     reconstructed.

@@ -215,7 +215,8 @@ def read_json(path: str | Path) -> Any:
 
 
 def read_matrix_txt(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
-    """A whitespace-separated numeric matrix of exactly ``shape`` (``inf``/``nan`` are parsed, not rejected)."""
+    """A whitespace-separated numeric matrix of exactly ``shape`` (``inf``/``nan`` are parsed, not
+    rejected)."""
     path = require_file(path, "matrix file")
     try:
         values = np.array(path.read_text().split(), dtype=np.float64)
@@ -224,6 +225,7 @@ def read_matrix_txt(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     if values.size != shape[0] * shape[1]:
         raise DataError(
             path,
-            f"expected a {shape[0]}x{shape[1]} matrix ({shape[0] * shape[1]} numbers), got {values.size} numbers",
+            f"expected a {shape[0]}x{shape[1]} matrix ({shape[0] * shape[1]} numbers), got {values.size} "
+            "numbers",
         )
     return values.reshape(shape)

@@ -1,4 +1,5 @@
-"""Stereo pairs from a recording: by frame gap, by pose distance, or from a pair-list file; and a pair Dataset.
+"""Stereo pairs from a recording: by frame gap, by pose distance, or from a pair-list file; and a pair
+Dataset.
 
 Pair-list file format (one pair per line, ``#`` starts a comment, fields split by whitespace)::
 
@@ -67,7 +68,8 @@ class ViewsSource:
 
 # --- sampling -----------------------------------------------------------------------------------
 def pairs_by_frame_gap(num_frames: int, *, gap: int, stride: int = 1) -> list[tuple[int, int]]:
-    """``(i, i + gap)`` for ``i = 0, stride, 2*stride, ...`` (the DeMoN / ScanNet-style "every k-th frame" pairs)."""
+    """``(i, i + gap)`` for ``i = 0, stride, 2*stride, ...`` (the DeMoN / ScanNet-style "every k-th frame"
+    pairs)."""
     if gap < 1 or stride < 1:
         raise ValueError(f"gap and stride must be >= 1, got gap={gap}, stride={stride}")
     return [(i, i + gap) for i in range(0, num_frames - gap, stride)]
@@ -81,8 +83,8 @@ def pairs_by_pose_distance(
     max_frame_gap: int | None = None,
     max_pairs_per_frame: int | None = None,
 ) -> list[tuple[int, int]]:
-    """Pairs ``(i, j)``, ``i < j``, whose camera centres are ``translation_range`` apart (pose units, e.g. metres)
-    and whose orientations differ by an angle in ``rotation_range_deg``.
+    """Pairs ``(i, j)``, ``i < j``, whose camera centres are ``translation_range`` apart (pose units, e.g.
+    metres) and whose orientations differ by an angle in ``rotation_range_deg``.
 
     Args:
         cam_from_world: ``(N, 4, 4)``.
@@ -201,7 +203,8 @@ def resolve_pairs(
 
 # --- dataset ------------------------------------------------------------------------------------
 class PairDataset(Dataset):
-    """Item ``k`` is pair ``pairs[k]`` as :class:`Views` of 2 views (``first``, ``second``) read from its source."""
+    """Item ``k`` is pair ``pairs[k]`` as :class:`Views` of 2 views (``first``, ``second``) read from its
+    source."""
 
     def __init__(self, *, sources: Mapping[str, ViewSource], pairs: Sequence[ScenePair]):
         for pair in pairs:

@@ -158,7 +158,8 @@ class RGBDSequence:
 
 # --- ScanNet ------------------------------------------------------------------------------------
 def load_scannet(scene_dir: str | Path, *, on_bad_frame: OnBadFrame = "raise") -> RGBDSequence:
-    """Open a ScanNet exported scene. Real exports contain ``-inf`` poses: pass ``on_bad_frame="skip"`` to drop them."""
+    """Open a ScanNet exported scene. Real exports contain ``-inf`` poses: pass ``on_bad_frame="skip"`` to
+    drop them."""
     check_on_bad_frame(on_bad_frame)
     root = require_dir(scene_dir, "ScanNet scene folder")
     color_dir, depth_dir, pose_dir = (
@@ -180,8 +181,8 @@ def load_scannet(scene_dir: str | Path, *, on_bad_frame: OnBadFrame = "raise") -
     ):
         raise DataError(
             depth_dir / f"{first}.png",
-            f"image/depth size mismatch: depth {depth_size[1]}x{depth_size[0]} and colour {color_files[first].name} "
-            f"{color_size[1]}x{color_size[0]} (WxH) differ in aspect ratio",
+            f"image/depth size mismatch: depth {depth_size[1]}x{depth_size[0]} and colour "
+            f"{color_files[first].name} {color_size[1]}x{color_size[0]} (WxH) differ in aspect ratio",
         )
     # The colour image is resized onto the depth grid, so its own (scaled) intrinsics describe the views.
     if color_k_path.exists():
@@ -342,7 +343,8 @@ def load_tum(
             elif hw_image != color_size:
                 raise DataError(
                     image_path,
-                    f"image is {hw_image[1]}x{hw_image[0]}, earlier frames are {color_size[1]}x{color_size[0]}",
+                    f"image is {hw_image[1]}x{hw_image[0]}, earlier frames are "
+                    f"{color_size[1]}x{color_size[0]}",
                 )
             frames.append(
                 RGBDFrame(

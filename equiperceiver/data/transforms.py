@@ -16,7 +16,8 @@ def scale_intrinsics(intrinsics: np.ndarray, sx: float, sy: float) -> np.ndarray
 
 
 def opencv_to_pixel_corner(intrinsics: np.ndarray) -> np.ndarray:
-    """Intrinsics calibrated with pixel CENTRES at integer coordinates (OpenCV, ROS, TUM) -> the project's convention.
+    """Intrinsics calibrated with pixel CENTRES at integer coordinates (OpenCV, ROS, TUM) -> the project's
+    convention.
 
     The project (like COLMAP) puts pixel centres at ``+0.5``: the principal point moves by ``+0.5`` px.
     """
@@ -27,7 +28,8 @@ def opencv_to_pixel_corner(intrinsics: np.ndarray) -> np.ndarray:
 
 
 def resize_rgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """``(H, W, 3)`` uint8 -> ``(h, w, 3)`` uint8 for ``size = (h, w)`` (bilinear, antialiased when shrinking)."""
+    """``(H, W, 3)`` uint8 -> ``(h, w, 3)`` uint8 for ``size = (h, w)`` (bilinear, antialiased when
+    shrinking)."""
     if image.shape[:2] == tuple(size):
         return image
     return np.asarray(Image.fromarray(image).resize((size[1], size[0]), Image.BILINEAR))
@@ -44,7 +46,8 @@ def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def fit_size(height: int, width: int, max_side: int | None) -> tuple[int, int]:
-    """``(h, w)`` with the longer side at most ``max_side`` and the aspect ratio kept (unchanged if it fits)."""
+    """``(h, w)`` with the longer side at most ``max_side`` and the aspect ratio kept (unchanged if it
+    fits)."""
     if max_side is None or max(height, width) <= max_side:
         return height, width
     scale = max_side / max(height, width)

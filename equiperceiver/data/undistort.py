@@ -39,9 +39,9 @@ class Undistortion:
     """How images of one distorted pycolmap ``camera`` map onto its undistorted PINHOLE camera.
 
     Raises ``ValueError`` (pycolmap's reason) when pycolmap cannot undistort the model.
-    Attributes: ``camera`` (distorted), ``pinhole`` (pycolmap PINHOLE camera), ``model`` (the distorted model's
-    name), ``intrinsics`` ``(3, 3)`` of the pinhole camera, ``size`` ``(H, W)`` of the distorted images and
-    ``pinhole_size`` ``(H', W')`` of the undistorted ones.
+    Attributes: ``camera`` (distorted), ``pinhole`` (pycolmap PINHOLE camera), ``model`` (the distorted
+    model's name), ``intrinsics`` ``(3, 3)`` of the pinhole camera, ``size`` ``(H, W)`` of the distorted
+    images and ``pinhole_size`` ``(H', W')`` of the undistorted ones.
     """
 
     def __init__(self, camera):
@@ -76,7 +76,8 @@ class Undistortion:
         return self._source
 
     def image(self, rgb: np.ndarray) -> np.ndarray:
-        """``(H, W, 3)`` uint8 distorted image -> ``(H', W', 3)`` uint8 (pycolmap's bilinear undistorter; 0 outside)."""
+        """``(H, W, 3)`` uint8 distorted image -> ``(H', W', 3)`` uint8 (pycolmap's bilinear undistorter; 0
+        outside)."""
         pycolmap = _pycolmap()
         bitmap, _ = pycolmap.undistort_image(
             self._options, pycolmap.Bitmap.from_array(np.ascontiguousarray(rgb)), self.camera
@@ -85,7 +86,8 @@ class Undistortion:
         return np.asarray(bitmap.to_array()).reshape(hp, wp, -1)[..., :3]
 
     def depth(self, depth: np.ndarray) -> np.ndarray:
-        """``(H, W)`` z-depth aligned with the distorted image -> ``(H', W')``, nearest neighbour; 0 where unknown."""
+        """``(H, W)`` z-depth aligned with the distorted image -> ``(H', W')``, nearest neighbour; 0 where
+        unknown."""
         h, w = self.size
         if depth.shape != (h, w):
             raise ValueError(f"depth map is {depth.shape[1]}x{depth.shape[0]} (WxH), the camera {w}x{h}")

@@ -1,4 +1,5 @@
-"""Positional encodings: spherical-harmonic ray/camera embeddings (equivariant) and Fourier features (invariant inputs)."""
+"""Positional encodings: spherical-harmonic ray/camera embeddings (equivariant) and Fourier features
+(invariant inputs)."""
 
 from equiperceiver.encodings.fourier import FourierEncoding
 from equiperceiver.encodings.spherical import (

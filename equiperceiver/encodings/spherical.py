@@ -96,7 +96,8 @@ class RayCameraEmbedding(nn.Module):
         return torch.cat(blocks, dim=-1)
 
     def offset_harmonics(self, offsets: torch.Tensor) -> list[torch.Tensor]:
-        """Per order, the ``num_camera_channels`` type-``l`` channels of ``offsets (..., 3)``: ``(..., n_cam (2l+1))``."""
+        """Per order, the ``num_camera_channels`` type-``l`` channels of ``offsets (..., 3)``:
+        ``(..., n_cam (2l+1))``."""
         if self.radial == "power":
             return spherical_harmonics(self.orders, offsets, normalize=False)
         cam_sh = spherical_harmonics(self.orders, offsets, normalize=True)
@@ -133,7 +134,8 @@ class PointEmbedding(nn.Module):
         _check_points(offsets, "point offsets")
         if self.normals != (normals is not None):
             raise ValueError(
-                f"point embedding: built with normals={self.normals}, called with{'out' if normals is None else ''} normals"
+                f"point embedding: built with normals={self.normals}, called "
+                f"with{'out' if normals is None else ''} normals"
             )
         blocks = self.offsets.offset_harmonics(offsets)
         if normals is not None:
@@ -147,7 +149,8 @@ class PointEmbedding(nn.Module):
 class PointMomentEmbedding(nn.Module):
     """A point cloud's global geometric embedding (its counterpart of :class:`CameraRotationEmbedding`):
     ``mean_i Y^l(x̂_i)`` of the unit offsets ``x̂_i = (p_i - p̄)/|p_i - p̄|`` (and ``mean_i Y^l(n_i)`` with
-    normals), per order. Bounded and scale-free. ``(B, N, 3)`` (, ``(B, N, 3)``) -> ``(B, irreps_out.dim)``."""
+    normals), per order. Bounded and scale-free. ``(B, N, 3)`` (, ``(B, N, 3)``) ->
+    ``(B, irreps_out.dim)``."""
 
     def __init__(self, *, orders: Sequence[int] = (1, 2, 4, 8), normals: bool = True):
         super().__init__()

@@ -23,7 +23,8 @@ def project(points_cam: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
 
 
 def backproject(pixels: np.ndarray, intrinsics: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """Homogeneous pixels ``(N, 3)`` (``u, v, 1``) at z-depth ``(N,)`` -> camera-frame points ``K^-1 p z`` ``(N, 3)``."""
+    """Homogeneous pixels ``(N, 3)`` (``u, v, 1``) at z-depth ``(N,)`` -> camera-frame points ``K^-1 p z``
+    ``(N, 3)``."""
     return pixels @ np.linalg.inv(intrinsics).T * depth[:, None]
 
 

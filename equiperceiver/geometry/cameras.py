@@ -10,7 +10,8 @@ from equiperceiver.geometry.se3 import check_rotation, invert_se3
 
 
 def check_intrinsics(intrinsics: torch.Tensor, *, name: str = "intrinsics") -> None:
-    """Raise ``ValueError`` unless ``intrinsics (..., 3, 3)`` are finite pinhole matrices with positive focal lengths."""
+    """Raise ``ValueError`` unless ``intrinsics (..., 3, 3)`` are finite pinhole matrices with positive focal
+    lengths."""
     if intrinsics.shape[-2:] != (3, 3):
         raise ValueError(f"{name}: expected shape (..., 3, 3), got {tuple(intrinsics.shape)}")
     if not torch.isfinite(intrinsics).all():
@@ -18,7 +19,8 @@ def check_intrinsics(intrinsics: torch.Tensor, *, name: str = "intrinsics") -> N
     fx, fy = intrinsics[..., 0, 0], intrinsics[..., 1, 1]
     if (fx <= 0).any() or (fy <= 0).any():
         raise ValueError(
-            f"{name}: expected focal lengths fx, fy > 0, got min fx={float(fx.min()):.4g}, min fy={float(fy.min()):.4g}"
+            f"{name}: expected focal lengths fx, fy > 0, got min fx={float(fx.min()):.4g}, min "
+            f"fy={float(fy.min()):.4g}"
         )
 
 
@@ -28,7 +30,8 @@ def camera_centers(cam_from_world: torch.Tensor) -> torch.Tensor:
 
 
 def pixel_grid(height: int, width: int, *, stride: int = 1, dtype=None, device=None) -> torch.Tensor:
-    """Pixel-centre coordinates ``(h, w, 2)`` as ``(u, v)`` for a ``height x width`` image sampled every ``stride`` pixels.
+    """Pixel-centre coordinates ``(h, w, 2)`` as ``(u, v)`` for a ``height x width`` image sampled every
+    ``stride`` pixels.
 
     The sample of cell ``(i, j)`` is the centre of the ``stride x stride`` block it covers, so a
     feature map at 1/stride resolution lines up with the image it came from.

@@ -13,14 +13,16 @@ from equiperceiver.geometry.se3 import invert_se3, make_se3
 
 
 def z_per_range(pixels: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
-    """``z / range`` of the ray through each pixel: ``1 / |K^-1 [u, v, 1]|``. ``(..., N, 2)``, ``(..., 3, 3)`` -> ``(..., N)``."""
+    """``z / range`` of the ray through each pixel: ``1 / |K^-1 [u, v, 1]|``. ``(..., N, 2)``, ``(..., 3, 3)``
+    -> ``(..., N)``."""
     k = intrinsics.unsqueeze(-3).expand(pixels.shape[:-1] + (3, 3))
     ones = torch.ones(pixels.shape[:-1] + (1,), dtype=pixels.dtype, device=pixels.device)
     return 1.0 / unproject_points(pixels, ones, k).norm(dim=-1)
 
 
 def lookup(depth: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
-    """Values of ``depth (..., H, W)`` at pixel coordinates ``(..., N, 2)`` (nearest pixel) -> ``(..., N)``."""
+    """Values of ``depth (..., H, W)`` at pixel coordinates ``(..., N, 2)`` (nearest pixel) ->
+    ``(..., N)``."""
     h, w = depth.shape[-2:]
     u = pixels[..., 0].floor().long().clamp(0, w - 1)
     v = pixels[..., 1].floor().long().clamp(0, h - 1)
@@ -28,7 +30,8 @@ def lookup(depth: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
 
 
 def sample_pixels(valid: torch.Tensor, count: int, generator: torch.Generator) -> torch.Tensor:
-    """``count`` random pixel centres ``(count, 2)`` among the True pixels of ``valid (H, W)`` (with replacement).
+    """``count`` random pixel centres ``(count, 2)`` among the True pixels of ``valid (H, W)`` (with
+    replacement).
 
     Falls back to all pixels when none is valid (the caller's GT mask then zeroes the loss).
     """
@@ -43,7 +46,8 @@ def sample_pixels(valid: torch.Tensor, count: int, generator: torch.Generator) -
 def unproject_depth(
     depth: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor, valid: torch.Tensor
 ) -> torch.Tensor:
-    """World points ``(N, 3)`` of the valid pixels of one view: ``depth (H, W)``, ``K (3, 3)``, ``(4, 4)``, ``valid (H, W)``."""
+    """World points ``(N, 3)`` of the valid pixels of one view: ``depth (H, W)``, ``K (3, 3)``, ``(4, 4)``,
+    ``valid (H, W)``."""
     h, w = depth.shape
     grid = pixel_grid(h, w, dtype=depth.dtype, device=depth.device).reshape(-1, 2)
     keep = valid.reshape(-1)

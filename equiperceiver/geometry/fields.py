@@ -1,4 +1,5 @@
-"""Implicit fields on grids: the query grid of a box and the iso-surface (marching cubes) of sampled values."""
+"""Implicit fields on grids: the query grid of a box and the iso-surface (marching cubes) of sampled
+values."""
 
 from __future__ import annotations
 

@@ -39,9 +39,9 @@ def make_se3(rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
 def invert_se3(transform: torch.Tensor) -> torch.Tensor:
     """Inverse of rigid transforms ``(..., 4, 4)``: ``(R, t) -> (R^-1, -R^-1 t)``.
 
-    ``R^-1`` rather than ``R^T``: poses rounded to float32 are orthonormal only to ~3e-8, and with ``R^T`` a camera
-    centre ``-R^T t`` moves by ``(R^T R - I)`` times the frame shift under a world change, which breaks exact
-    (float64) equivariance; the true inverse is exact for any invertible block."""
+    ``R^-1`` rather than ``R^T``: poses rounded to float32 are orthonormal only to ~3e-8, and with ``R^T`` a
+    camera centre ``-R^T t`` moves by ``(R^T R - I)`` times the frame shift under a world change, which breaks
+    exact (float64) equivariance; the true inverse is exact for any invertible block."""
     rotation = transform[..., :3, :3]
     translation = transform[..., :3, 3]
     rot_inv = torch.linalg.inv(rotation)
@@ -67,7 +67,8 @@ def random_se3(
     device=None,
     generator: torch.Generator | None = None,
 ) -> torch.Tensor:
-    """Random rigid transforms ``(*shape, 4, 4)``: Haar rotation, Gaussian translation (std ``translation_scale``)."""
+    """Random rigid transforms ``(*shape, 4, 4)``: Haar rotation, Gaussian translation (std
+    ``translation_scale``)."""
     rotation = random_rotation(*shape, dtype=dtype, device=device, generator=generator)
     translation = translation_scale * torch.randn(*shape, 3, generator=generator, dtype=rotation.dtype).to(
         rotation.device
@@ -91,9 +92,9 @@ def apply_world_change(world_from_cam: torch.Tensor, new_from_old: torch.Tensor)
 
 
 def cam_from_world_in_new_world(cam_from_world: torch.Tensor, new_from_old: torch.Tensor) -> torch.Tensor:
-    """``cam_from_world @ g^-1``: :func:`apply_world_change` for ``cam_from_world (..., 4, 4)`` poses, without a round
-    trip through ``world_from_cam`` (for a rotation that is not exactly orthonormal, e.g. float32 rounded, that round
-    trip moves the camera centre by ``(R R^T - I) t``)."""
+    """``cam_from_world @ g^-1``: :func:`apply_world_change` for ``cam_from_world (..., 4, 4)`` poses, without
+    a round trip through ``world_from_cam`` (for a rotation that is not exactly orthonormal, e.g. float32
+    rounded, that round trip moves the camera centre by ``(R R^T - I) t``)."""
     old_from_new = invert_se3(new_from_old)
     while old_from_new.dim() < cam_from_world.dim():
         old_from_new = old_from_new.unsqueeze(-3)

@@ -41,7 +41,8 @@ def depth_metrics(
     min_depth: float = 0.1,
     max_depth: float = 10.0,
 ) -> dict[str, float]:
-    """One image: ``pred``, ``gt`` any shape (same), ``valid`` optional bool mask. NaN metrics if no valid pixel."""
+    """One image: ``pred``, ``gt`` any shape (same), ``valid`` optional bool mask. NaN metrics if no valid
+    pixel."""
     pred = pred.detach().double().reshape(-1)
     gt = gt.detach().double().reshape(-1)
     mask = torch.isfinite(gt) & (gt > min_depth) & (gt < max_depth) & torch.isfinite(pred)
@@ -68,9 +69,9 @@ def scale_and_sparsification(
     min_depth: float = 0.1,
     max_depth: float = 10.0,
 ) -> dict[str, float]:
-    """One image: ``pred_over_gt`` = median of ``pred / gt`` (1 for metric depth, below 1 when the model predicts
-    too short), and with a ``confidence`` map ``abs_rel_conf_{25,50,75,100}``: abs_rel of the most confident
-    25/50/75/100% of the valid pixels (a useful confidence makes it fall from 100% to 25%)."""
+    """One image: ``pred_over_gt`` = median of ``pred / gt`` (1 for metric depth, below 1 when the model
+    predicts too short), and with a ``confidence`` map ``abs_rel_conf_{25,50,75,100}``: abs_rel of the most
+    confident 25/50/75/100% of the valid pixels (a useful confidence makes it fall from 100% to 25%)."""
     pred = pred.detach().double().reshape(-1)
     gt = gt.detach().double().reshape(-1)
     mask = torch.isfinite(gt) & (gt > min_depth) & (gt < max_depth) & torch.isfinite(pred)

@@ -15,7 +15,8 @@ POSE_METRICS = ("rotation_error_deg", "translation_error")
 
 
 def rotation_error_deg(rot_a: torch.Tensor, rot_b: torch.Tensor) -> torch.Tensor:
-    """Geodesic angle between rotations ``(..., 3, 3)`` in degrees, ``(...)``; stable near 0 and 180 degrees."""
+    """Geodesic angle between rotations ``(..., 3, 3)`` in degrees, ``(...)``; stable near 0 and 180
+    degrees."""
     rel = rot_a.transpose(-1, -2) @ rot_b
     cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1.0, 1.0)
     skew = torch.stack(
@@ -35,7 +36,8 @@ def pose_errors(pred_world_from_cam: torch.Tensor, gt_world_from_cam: torch.Tens
 
 
 def summarize_pose_errors(rows: list[dict[str, float]]) -> dict[str, float]:
-    """Mean and median of each pose error over poses, plus the fraction within 5 deg / 0.25 m and 10 deg / 0.5 m."""
+    """Mean and median of each pose error over poses, plus the fraction within 5 deg / 0.25 m and 10 deg /
+    0.5 m."""
     out: dict[str, float] = {}
     if not rows:
         return out

@@ -23,7 +23,8 @@ def chamfer_l1(points_a: np.ndarray, points_b: np.ndarray) -> float:
 
 
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, *, seed: int = 0) -> np.ndarray:
-    """``count`` points uniformly on a triangle mesh (area-weighted), ``(count, 3)``; deterministic for ``seed``."""
+    """``count`` points uniformly on a triangle mesh (area-weighted), ``(count, 3)``; deterministic for
+    ``seed``."""
     v = np.asarray(vertices, np.float64)[np.asarray(faces)]  # (M, 3, 3)
     area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=-1)
     rng = np.random.default_rng(seed)

@@ -53,11 +53,13 @@ class MatchingConfig:
     def __post_init__(self) -> None:
         if self.hypotheses < 0 or self.channels < 1:
             raise ValueError(
-                f"matching: expected hypotheses >= 0 and channels >= 1, got {self.hypotheses}, {self.channels}"
+                f"matching: expected hypotheses >= 0 and channels >= 1, got {self.hypotheses}, "
+                f"{self.channels}"
             )
         if not 0 < self.min_depth < self.max_depth:
             raise ValueError(
-                f"matching depth range: expected 0 < min_depth < max_depth, got [{self.min_depth}, {self.max_depth}]"
+                f"matching depth range: expected 0 < min_depth < max_depth, got [{self.min_depth}, "
+                f"{self.max_depth}]"
             )
 
 
@@ -162,7 +164,8 @@ class ModelConfig:
             raise ValueError(f"decoder.query_pool: expected >= 1, got {self.decoder.query_pool}")
         if self.matching.hypotheses and self.decoder.kind == "equivariant":
             raise ValueError(
-                "matching: the equivariant decoder ablation takes no plane-sweep costs (decoder.kind: canonical)"
+                "matching: the equivariant decoder ablation takes no plane-sweep costs (decoder.kind: "
+                "canonical)"
             )
         if any(l < 1 for l in self.encoding.sh_orders):
             raise ValueError(f"encoding.sh_orders: expected orders >= 1, got {self.encoding.sh_orders}")

@@ -31,11 +31,13 @@ class ModelContract:
     def __post_init__(self) -> None:
         if self.inputs not in INPUT_KINDS:
             raise ValueError(
-                f"task inputs: expected one of {', '.join(t.__name__ for t in INPUT_KINDS)}, got {self.inputs!r}"
+                f"task inputs: expected one of {', '.join(t.__name__ for t in INPUT_KINDS)}, got "
+                f"{self.inputs!r}"
             )
         if self.queries not in QUERY_KINDS:
             raise ValueError(
-                f"task queries: expected one of {', '.join(t.__name__ for t in QUERY_KINDS)}, got {self.queries!r}"
+                f"task queries: expected one of {', '.join(t.__name__ for t in QUERY_KINDS)}, got "
+                f"{self.queries!r}"
             )
         if not callable(self.head):
             raise ValueError(
@@ -103,7 +105,8 @@ def drop_legacy_model_keys(
         elif leaf not in out:
             continue
         value = holder.pop(leaf)
-        # a cloud without normals fits a model of either setting only when they agree; inputs other than points ignore it
+        # a cloud without normals fits a model of either setting only when they agree; inputs other than
+        # points ignore it
         if key == "points.normals" and expected.get("inputs") != "points":
             continue
         if key in expected and value != expected[key]:

@@ -1,4 +1,5 @@
-"""Decoders: the conventional Perceiver IO query decoder, EPIO's canonical-frame wrapper, and the EquiDecoder ablation."""
+"""Decoders: the conventional Perceiver IO query decoder, EPIO's canonical-frame wrapper, and the EquiDecoder
+ablation."""
 
 from __future__ import annotations
 
@@ -20,10 +21,10 @@ from equiperceiver.nn.layout_module import LayoutModule
 class PerceiverDecoder(nn.Module):
     """Query features -> linear -> 1 cross-attention block over latents -> ``(B, Q, width)``.
 
-    The query input processor follows ``query_kind`` (the task's queries): rays ``Fourier(origin) ⊕ Fourier(direction)``;
-    points ``Fourier(point)``; image ``FeatureQueries`` as they are (``C0 * query_pool^2`` pooled
-    backbone features). Coordinates are in whatever frame the caller chose. ``latents (B, N, latent_dim)``;
-    queries are decoded in chunks of ``query_chunk``.
+    The query input processor follows ``query_kind`` (the task's queries): rays
+    ``Fourier(origin) ⊕ Fourier(direction)``; points ``Fourier(point)``; image ``FeatureQueries`` as they are
+    (``C0 * query_pool^2`` pooled backbone features). Coordinates are in whatever frame the caller chose.
+    ``latents (B, N, latent_dim)``; queries are decoded in chunks of ``query_chunk``.
     """
 
     def __init__(self, cfg: ModelConfig, *, latent_dim: int, query_kind: str):
@@ -57,7 +58,8 @@ class PerceiverDecoder(nn.Module):
         expected = _QUERY_TYPES[self.query_kind]
         if not isinstance(queries, expected):
             raise TypeError(
-                f"the task's queries are {self.query_kind!r}: expected {expected.__name__}, got {type(queries).__name__}"
+                f"the task's queries are {self.query_kind!r}: expected {expected.__name__}, got "
+                f"{type(queries).__name__}"
             )
         if self.query_kind == "rays":
             return torch.cat(
@@ -117,7 +119,8 @@ class CanonicalDecoder(nn.Module):
 
 
 class InvariantLayer(LayoutModule):
-    """Appendix "Invariant Layer": ``H' = Lin1(H)``, ``H'' = Lin2(H)``, per-channel ``<H'_l, H''_l>`` for every type.
+    """Appendix "Invariant Layer": ``H' = Lin1(H)``, ``H'' = Lin2(H)``, per-channel ``<H'_l, H''_l>`` for
+    every type.
 
     ``(..., irreps.dim) -> (..., num_scalar + num_channels)`` invariants.
     """
@@ -149,7 +152,8 @@ class EquivariantDecoder(nn.Module):
         irreps_qk = o3.Irreps([(m, ir) for m, ir in self.irreps if ir in query_types])
         if not irreps_qk:
             raise ValueError(
-                f"EquiDecoder: latents {self.irreps} share no type with the query embedding {self.embedding.irreps_out}"
+                f"EquiDecoder: latents {self.irreps} share no type with the query embedding "
+                f"{self.embedding.irreps_out}"
             )
         self.attn = EquivariantAttention(
             irreps_query=self.embedding.irreps_out,

@@ -70,7 +70,8 @@ def absolute_fourier(cfg: ModelConfig) -> tuple[FourierEncoding, FourierEncoding
 
 
 def equivariant_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Module, nn.ModuleList]:
-    """EPIO's cross-attention block (latents <- tokens) and self-attention blocks (or their conventional ablation)."""
+    """EPIO's cross-attention block (latents <- tokens) and self-attention blocks (or their conventional
+    ablation)."""
     irreps = cfg.irreps
     if cfg.attention == "equivariant":
         kw = dict(
@@ -229,7 +230,8 @@ def _check_cloud(points: torch.Tensor, normals: torch.Tensor | None, expect_norm
         raise ValueError(f"points: expected (B, N, 3), got {tuple(points.shape)}")
     if expect_normals and normals is None:
         raise ValueError(
-            "normals: the task declares point clouds with normals (point_normals); got a cloud without normals"
+            "normals: the task declares point clouds with normals (point_normals); got a cloud without "
+            "normals"
         )
 
 
@@ -267,7 +269,8 @@ class EPIOPointEncoder(nn.Module):
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
         _check_cloud(points, normals, self.normals)
         normals = normals if self.normals else None
-        # p̄ over the whole cloud (B, 3); centred in float64 so a far-away cloud loses no more precision than its input rounding
+        # p̄ over the whole cloud (B, 3); centred in float64 so a far-away cloud loses no more precision than
+        # its input rounding
         centre64 = points.double().mean(dim=1)
         index = token_subset(points.shape[1], self.cfg.max_tokens, self.training, points.device)
         if index is not None:

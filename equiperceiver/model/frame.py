@@ -54,5 +54,6 @@ class CanonicalFrame(nn.Module):
 
 
 def invariant_latents(latents: torch.Tensor, irreps: o3.Irreps, frame: torch.Tensor) -> torch.Tensor:
-    """``⊕_l D^l(R)^T (R_K)_l``: ``(B, N, irreps.dim)``, ``R (B, 3, 3)`` -> invariant ``(B, N, irreps.dim)``."""
+    """``⊕_l D^l(R)^T (R_K)_l``: ``(B, N, irreps.dim)``, ``R (B, 3, 3)`` -> invariant
+    ``(B, N, irreps.dim)``."""
     return rotate_irreps(latents, irreps, frame, transpose=True)

@@ -1,4 +1,5 @@
-"""Task heads shared by several tasks. A task may bring its own head: any module ``(B, Q, width) -> (B, Q, out)``."""
+"""Task heads shared by several tasks. A task may bring its own head: any module
+``(B, Q, width) -> (B, Q, out)``."""
 
 from __future__ import annotations
 

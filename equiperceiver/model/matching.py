@@ -21,7 +21,8 @@ from torch import nn
 @dataclass
 class MatchingContext:
     """What the costs read: ``features (B, V, C, h, w)`` unit-norm per pixel; ``intrinsics (B, V, 3, 3)``
-    and ``cam_from_world (B, V, 4, 4)`` of the input views; ``image_size (H, W)`` in pixels of ``intrinsics``."""
+    and ``cam_from_world (B, V, 4, 4)`` of the input views; ``image_size (H, W)`` in pixels of
+    ``intrinsics``."""
 
     features: torch.Tensor
     intrinsics: torch.Tensor
@@ -30,7 +31,8 @@ class MatchingContext:
 
 
 class MatchingFeatures(nn.Module):
-    """Learned 1x1 projection of backbone maps to unit matching features: ``(N, C_in, h, w) -> (N, C, h, w)``."""
+    """Learned 1x1 projection of backbone maps to unit matching features:
+    ``(N, C_in, h, w) -> (N, C, h, w)``."""
 
     def __init__(self, in_channels: int, channels: int):
         super().__init__()

@@ -82,7 +82,8 @@ class PerceiverIO(nn.Module):
             queries = FeatureQueries(features)
         if queries.batch_size != encoded.latents.shape[0]:
             raise ValueError(
-                f"queries: batch {queries.batch_size} does not match the inputs' batch {encoded.latents.shape[0]}"
+                f"queries: batch {queries.batch_size} does not match the inputs' batch "
+                f"{encoded.latents.shape[0]}"
             )
         features, frame = self.decoder(encoded, queries)
         return ModelOutput(

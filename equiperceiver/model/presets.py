@@ -1,4 +1,5 @@
-"""Model presets: YAML files under ``configs/model/`` (and ``configs/model/ablations/``), found by name or path.
+"""Model presets: YAML files under ``configs/model/`` (and ``configs/model/ablations/``), found by name or
+path.
 
 A preset may start with ``inherit: NAME`` to be merged over another preset; nothing else is special.
 """
@@ -30,7 +31,8 @@ def preset_path(spec: str | Path) -> Path:
         if candidate.is_file():
             return candidate
     raise ConfigError(
-        f"model preset {spec!r} not found; available: {', '.join(available_presets()) or '(none: configs/ missing)'}"
+        f"model preset {spec!r} not found; available: "
+        f"{', '.join(available_presets()) or '(none: configs/ missing)'}"
     )
 
 

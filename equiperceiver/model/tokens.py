@@ -35,11 +35,13 @@ def check_inputs(images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world:
     b, v = images.shape[:2]
     if intrinsics.shape != (b, v, 3, 3):
         raise ValueError(
-            f"intrinsics: expected (B, V, 3, 3) = {(b, v, 3, 3)} to match {v} images, got {tuple(intrinsics.shape)}"
+            f"intrinsics: expected (B, V, 3, 3) = {(b, v, 3, 3)} to match {v} images, got "
+            f"{tuple(intrinsics.shape)}"
         )
     if cam_from_world.shape != (b, v, 4, 4):
         raise ValueError(
-            f"cam_from_world: expected (B, V, 4, 4) = {(b, v, 4, 4)} to match {v} images, got {tuple(cam_from_world.shape)}"
+            f"cam_from_world: expected (B, V, 4, 4) = {(b, v, 4, 4)} to match {v} images, got "
+            f"{tuple(cam_from_world.shape)}"
         )
 
 
@@ -62,8 +64,8 @@ def pixel_tokens(
     *,
     stride: int,
 ) -> PixelTokens:
-    """Backbone ``maps (B*V, C, H/stride, W/stride)`` of ``images (B, V, 3, H, W)`` (checked by the caller with
-    :func:`check_inputs`), ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)`` -> tokens."""
+    """Backbone ``maps (B*V, C, H/stride, W/stride)`` of ``images (B, V, 3, H, W)`` (checked by the caller
+    with :func:`check_inputs`), ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)`` -> tokens."""
     b, v, _, h, w = images.shape
     feats = rearrange(maps, "(b v) c y x -> b (v y x) c", b=b, v=v)
     rays, centres = pixel_rays(intrinsics, cam_from_world, h, w, stride=stride)  # (B, V, h', w', 3)

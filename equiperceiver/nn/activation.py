@@ -62,7 +62,8 @@ class EquivariantActivation(LayoutModule):
 
 
 class GateActivation(nn.Module):
-    """e3nn ``Gate``: scalars through ``a``, each ``l > 0`` channel scaled by ``sigmoid`` of a learned scalar gate.
+    """e3nn ``Gate``: scalars through ``a``, each ``l > 0`` channel scaled by ``sigmoid`` of a learned scalar
+    gate.
 
     A linear map first produces the gate scalars from the input, so ``irreps_out == irreps_in``.
     """

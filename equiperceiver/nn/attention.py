@@ -1,4 +1,5 @@
-"""Multi-head equivariant attention with the invariant inner product (paper appendix, "Multi-head Attention Inner Product")."""
+"""Multi-head equivariant attention with the invariant inner product (paper appendix, "Multi-head Attention
+Inner Product")."""
 
 from __future__ import annotations
 
@@ -84,7 +85,8 @@ class EquivariantAttention(nn.Module):
     def project(
         self, x_q: torch.Tensor, x_kv: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Q, K, V in e3nn layout (``(B, N, irreps.dim)`` each); used by tests and the reference implementation."""
+        """Q, K, V in e3nn layout (``(B, N, irreps.dim)`` each); used by tests and the reference
+        implementation."""
         if self.is_self:
             qkv = self.qkv(x_q)
             return tuple(qkv.index_select(-1, self.qkv.part_index(i)) for i in range(3))

@@ -17,7 +17,8 @@ def scale_irreps(irreps: o3.Irreps, factor: int) -> o3.Irreps:
 
 
 class EquivariantMLP(nn.Module):
-    """``Lin -> nonlinearity -> Lin`` with hidden irreps ``mlp_ratio x irreps``; ``(..., irreps.dim)`` in and out."""
+    """``Lin -> nonlinearity -> Lin`` with hidden irreps ``mlp_ratio x irreps``; ``(..., irreps.dim)`` in and
+    out."""
 
     def __init__(
         self,

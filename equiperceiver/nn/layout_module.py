@@ -47,5 +47,6 @@ class LayoutModule(nn.Module):
         return (a * b) @ self.channel_sum.to(a.dtype)
 
     def per_entry(self, per_channel: torch.Tensor) -> torch.Tensor:
-        """Broadcast ``(..., n_channels) -> (..., n_vec)`` (repeat each channel's value over its 2l+1 entries)."""
+        """Broadcast ``(..., n_channels) -> (..., n_vec)`` (repeat each channel's value over its 2l+1
+        entries)."""
         return per_channel @ self.channel_expand.to(per_channel.dtype)

@@ -101,7 +101,8 @@ class EquivariantLinear(nn.Module):
     def add_layout(
         self, name: str, *, input_order: torch.Tensor | None = None, output_order: torch.Tensor | None = None
     ) -> None:
-        """Register a layout: the input is ``x_e3nn[..., input_order]``, the output ``y_e3nn[..., output_order]``.
+        """Register a layout: the input is ``x_e3nn[..., input_order]``, the output
+        ``y_e3nn[..., output_order]``.
 
         Both orders must be permutations (``None`` = e3nn's order).
         """
@@ -127,7 +128,8 @@ class EquivariantLinear(nn.Module):
         )
 
     def use_dense(self, rows: int, layout: str = "e3nn") -> bool:
-        """Whether ``rows`` input rows in ``layout`` run as one dense product (the cost model, or ``mode``)."""
+        """Whether ``rows`` input rows in ``layout`` run as one dense product (the cost model, or
+        ``mode``)."""
         if self.mode != "auto":
             return self.mode == "dense"
         entries = self.irreps_in.dim * self.irreps_out.dim

@@ -9,10 +9,11 @@
     ]}
 
 ``image``: the file, relative to the folder of cameras.json (or absolute). ``K`` (``intrinsics`` is accepted
-too, as in the synthetic scene layout): the 3x3 pinhole matrix of the image file at its full size, pixel centres
-at ``+0.5`` (COLMAP's convention). Exactly one of ``world_from_cam`` (camera -> world) and ``cam_from_world``
-(world -> camera), OpenCV axes (x right, y down, z forward). Translations in metres unless ``--scale`` says
-otherwise. Other keys are ignored. A synthetic scene folder's ``cameras.json`` is such a file.
+too, as in the synthetic scene layout): the 3x3 pinhole matrix of the image file at its full size, pixel
+centres at ``+0.5`` (COLMAP's convention). Exactly one of ``world_from_cam`` (camera -> world) and
+``cam_from_world`` (world -> camera), OpenCV axes (x right, y down, z forward). Translations in metres unless
+``--scale`` says otherwise. Other keys are ignored. A synthetic scene folder's ``cameras.json`` is such a
+file.
 """
 
 from __future__ import annotations
@@ -51,7 +52,8 @@ def _one_of(entry: dict, keys: tuple[str, ...], file: Path, where: str):
 
 
 def read_cameras_json(path: str | Path) -> list[CameraEntry]:
-    """Every view of ``cameras.json`` (see the module docstring), checked; DataError naming the file and view."""
+    """Every view of ``cameras.json`` (see the module docstring), checked; DataError naming the file and
+    view."""
     file = Path(path)
     meta = read_json(file)
     views = meta.get("views") if isinstance(meta, dict) else None

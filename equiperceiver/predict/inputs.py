@@ -1,4 +1,5 @@
-"""The public predictor's inputs: numpy or torch images, ``K`` and ``world_from_cam`` checked and turned into Views.
+"""The public predictor's inputs: numpy or torch images, ``K`` and ``world_from_cam`` checked and turned into
+Views.
 
 Images are ``(V, H, W, 3)`` numpy (uint8, or float in [0, 1]) or ``(V, 3, H, W)`` torch (float in [0, 1], or
 uint8); ``K (V, 3, 3)`` pinhole intrinsics of the images as given (pixel centres at ``+0.5``, as COLMAP);
@@ -21,7 +22,8 @@ RANGE_SLACK = 1e-3  # float images may overshoot [0, 1] by rounding
 
 @dataclass(kw_only=True)
 class ArrayInputs:
-    """``views`` (float32, CPU, no depth); ``torch_out``: the images came as a torch tensor (on ``device``)."""
+    """``views`` (float32, CPU, no depth); ``torch_out``: the images came as a torch tensor (on
+    ``device``)."""
 
     views: Views
     torch_out: bool
@@ -81,7 +83,8 @@ def _images_chw(images) -> tuple[torch.Tensor, bool, torch.device | None]:
 
 
 def views_from_arrays(images, K, world_from_cam) -> ArrayInputs:
-    """Check the inputs (see the module docstring) and return them as :class:`Views` with ``cam_from_world``."""
+    """Check the inputs (see the module docstring) and return them as :class:`Views` with
+    ``cam_from_world``."""
     chw, torch_out, device = _images_chw(images)
     v = chw.shape[0]
     k = _as_numpy(K, "K")

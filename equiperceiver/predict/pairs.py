@@ -1,4 +1,5 @@
-"""Which views predict together: partners by pose (no sparse points) or by co-visibility, and ``--pairs`` files.
+"""Which views predict together: partners by pose (no sparse points) or by co-visibility, and ``--pairs``
+files.
 
 Both go through :func:`equiperceiver.reconstruct.selection.select_partners`. Without sparse points every
 partner is a pose partner: the nearest camera centres among cameras whose optical axes differ by less than
@@ -19,14 +20,16 @@ DEFAULT_PARTNERS = 2  # partner views per view when pairs are chosen automatical
 
 
 def centres_and_axes(cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Camera centres ``(V, 3)`` and unit optical axes ``(V, 3)`` in the world frame of ``cam_from_world (V, 4, 4)``."""
+    """Camera centres ``(V, 3)`` and unit optical axes ``(V, 3)`` in the world frame of
+    ``cam_from_world (V, 4, 4)``."""
     centres = np.stack([-p[:3, :3].T @ p[:3, 3] for p in cam_from_world])
     axes = np.stack([p[2, :3] for p in cam_from_world])  # optical axis = third row of R_cw
     return centres, axes
 
 
 def partners_by_pose(cam_from_world: np.ndarray, *, num: int) -> Partners:
-    """Up to ``num`` partners per view by pose alone; ValueError naming a view whose camera shares every centre."""
+    """Up to ``num`` partners per view by pose alone; ValueError naming a view whose camera shares every
+    centre."""
     centres, axes = centres_and_axes(np.asarray(cam_from_world, dtype=np.float64))
     v = len(centres)
     found = select_partners(centres, axes, [np.zeros(0, np.int64)] * v, np.zeros((0, 3)), num=num)
@@ -41,7 +44,8 @@ def partners_by_pose(cam_from_world: np.ndarray, *, num: int) -> Partners:
 def partners_by_covisibility(
     cam_from_world: np.ndarray, points: np.ndarray, observations: list, *, num: int
 ) -> Partners:
-    """Partners as ``reconstruct`` picks them: shared sparse points weighted by triangulation angle, then pose."""
+    """Partners as ``reconstruct`` picks them: shared sparse points weighted by triangulation angle, then
+    pose."""
     centres, axes = centres_and_axes(np.asarray(cam_from_world, dtype=np.float64))
     return select_partners(centres, axes, [o[0] for o in observations], points, num=num)
 

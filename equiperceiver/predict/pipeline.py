@@ -1,9 +1,10 @@
-"""``predict``: posed images (a COLMAP model, or image files + cameras.json) -> per-view depth files; no fusion.
+"""``predict``: posed images (a COLMAP model, or image files + cameras.json) -> per-view depth files; no
+fusion.
 
 Inputs are loaded at most ``max_image_side`` pixels on the longer side (intrinsics scaled alike), paired
-(``auto``: a COLMAP model's co-visibility as in ``reconstruct``, else pose; or a ``--pairs`` file), shown to the
-model in metres (a COLMAP model: scaled so its median sparse depth is ``scene_depth`` m unless ``metric`` or
-``metres_per_unit``; cameras.json: metric unless ``metres_per_unit``), and written by
+(``auto``: a COLMAP model's co-visibility as in ``reconstruct``, else pose; or a ``--pairs`` file), shown to
+the model in metres (a COLMAP model: scaled so its median sparse depth is ``scene_depth`` m unless ``metric``
+or ``metres_per_unit``; cameras.json: metric unless ``metres_per_unit``), and written by
 :mod:`~equiperceiver.predict.write` with ``report.json`` (written last).
 """
 
@@ -26,9 +27,9 @@ REPORT_VERSION = 1
 
 @dataclass(kw_only=True)
 class Scene:
-    """What was loaded: ``views`` (float32, names set), ``intrinsics (V, 3, 3)`` and ``cam_from_world (V, 4, 4)``
-    float64, the sparse ``points (N, 3)`` and per-view ``observations`` of a COLMAP model (else None), and a
-    description of the source for report.json."""
+    """What was loaded: ``views`` (float32, names set), ``intrinsics (V, 3, 3)`` and
+    ``cam_from_world (V, 4, 4)`` float64, the sparse ``points (N, 3)`` and per-view ``observations`` of a
+    COLMAP model (else None), and a description of the source for report.json."""
 
     views: Views
     intrinsics: np.ndarray
@@ -41,7 +42,8 @@ class Scene:
 def load_colmap_scene(
     path: str | Path, images: str | Path | None, *, out_dir: Path, max_image_side: int | None, progress: bool
 ) -> Scene:
-    """A COLMAP model (or project, or a folder of photos after SfM into ``out_dir/colmap``) with its images."""
+    """A COLMAP model (or project, or a folder of photos after SfM into ``out_dir/colmap``) with its
+    images."""
     from equiperceiver.data.colmap import SfmOptions, load_colmap, read_colmap_model
     from equiperceiver.reconstruct.inputs import resolve_inputs
 
@@ -127,7 +129,8 @@ def load_file_scene(
 
 
 def choose_pairs(scene: Scene, pairs: str | Path, *, partners: int) -> tuple[list[tuple[int, int]], str]:
-    """``pairs``: ``auto`` (co-visibility, then pose; pose only without sparse points) or a ``name_a name_b`` file."""
+    """``pairs``: ``auto`` (co-visibility, then pose; pose only without sparse points) or a ``name_a name_b``
+    file."""
     from equiperceiver.predict.pairs import (
         partners_by_covisibility,
         partners_by_pose,
@@ -199,7 +202,8 @@ def predict_scene(
     batch_size: int = 4,
     progress: bool = True,
 ) -> dict:
-    """Predict every view of ``scene`` with ``predictor`` and write the files into ``out_dir``; returns the report."""
+    """Predict every view of ``scene`` with ``predictor`` and write the files into ``out_dir``; returns the
+    report."""
     from tqdm import tqdm
 
     from equiperceiver.predict.pairs import partners_of

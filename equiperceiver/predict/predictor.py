@@ -1,13 +1,14 @@
-"""Depth for posed images from a trained stereo checkpoint: ``equiperceiver.load(...)`` and its :class:`DepthPredictor`.
+"""Depth for posed images from a trained stereo checkpoint: ``equiperceiver.load(...)`` and its
+:class:`DepthPredictor`.
 
 The model is rebuilt by :func:`~equiperceiver.train.trained.load_trained` (the checkpoint names its task by
-registered name, never a folder to import; ``task=PATH`` is the user's explicit choice; the checkpoint's format
-version is checked). Each pair of views is resized the way the model was trained: squeezed to the checkpoint's
-training size ``run.task.data.height/width`` (intrinsics scaled per axis, so every pixel keeps its ray; the model
-was trained on squeezed photos, not letterboxed ones), through the task's own evaluation path
-(:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task returns
-z-depth for both views (``prediction["depth"] (B, 2, h, w)``), upsampled back (bilinear, pixel centres aligned).
-A view paired with several partners gets the per-pixel median of its depths.
+registered name, never a folder to import; ``task=PATH`` is the user's explicit choice; the checkpoint's
+format version is checked). Each pair of views is resized the way the model was trained: squeezed to the
+checkpoint's training size ``run.task.data.height/width`` (intrinsics scaled per axis, so every pixel keeps
+its ray; the model was trained on squeezed photos, not letterboxed ones), through the task's own evaluation
+path (:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task
+returns z-depth for both views (``prediction["depth"] (B, 2, h, w)``), upsampled back (bilinear, pixel centres
+aligned). A view paired with several partners gets the per-pixel median of its depths.
 
 Confidence: when the task's ``predict`` also returns ``"confidence" (B, 2, h, w)`` in (0, 1] (higher = more
 reliable), it is resized like the depth; over several partners a view gets the per-pixel *mean* confidence
@@ -41,9 +42,9 @@ class PairPrediction:
 
 @dataclass(kw_only=True)
 class DepthPrediction:
-    """``depth (V, H, W)`` z-depth per view at the input size, in the poses' units; ``confidence (V, H, W)`` in
-    (0, 1] or None (model without confidence); numpy for numpy images, torch (on the images' device) for torch.
-    ``pairs``: the view pairs ``(i, j)`` that were predicted."""
+    """``depth (V, H, W)`` z-depth per view at the input size, in the poses' units; ``confidence (V, H, W)``
+    in (0, 1] or None (model without confidence); numpy for numpy images, torch (on the images' device) for
+    torch. ``pairs``: the view pairs ``(i, j)`` that were predicted."""
 
     depth: np.ndarray | torch.Tensor
     confidence: np.ndarray | torch.Tensor | None
@@ -51,11 +52,13 @@ class DepthPrediction:
 
 
 def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | None = None) -> DepthPredictor:
-    """A :class:`DepthPredictor` for a shipped model (``pretrained:stereo-epio``), a run folder or a checkpoint folder.
+    """A :class:`DepthPredictor` for a shipped model (``pretrained:stereo-epio``), a run folder or a
+    checkpoint folder.
 
-    ``device``: ``auto`` (CUDA when available), ``cpu``, ``cuda[:N]`` or ``mps``. ``task``: a task folder you trust
-    to use instead of the checkpoint's registered task name. Raises CheckpointError (a ValueError) naming the file
-    for a checkpoint that cannot be used (wrong format version, missing training size, weights that do not fit).
+    ``device``: ``auto`` (CUDA when available), ``cpu``, ``cuda[:N]`` or ``mps``. ``task``: a task folder you
+    trust to use instead of the checkpoint's registered task name. Raises CheckpointError (a ValueError)
+    naming the file for a checkpoint that cannot be used (wrong format version, missing training size, weights
+    that do not fit).
     """
     from equiperceiver.train.runner import choose_device
     from equiperceiver.train.trained import load_trained
@@ -65,9 +68,9 @@ def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | N
 
 
 class DepthPredictor:
-    """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``saved`` (its config.yaml),
-    ``spec``/``task`` (the task), ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the training resolution,
-    ``model_kind``."""
+    """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``saved`` (its
+    config.yaml), ``spec``/``task`` (the task), ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the
+    training resolution, ``model_kind``."""
 
     def __init__(self, trained, *, device: torch.device):
         from equiperceiver.train.checkpoint import CONFIG_FILE, CheckpointError
@@ -106,7 +109,8 @@ class DepthPredictor:
         """Per-view depth (and confidence) of two or more posed images of any size.
 
         Args:
-            images: ``(V, H, W, 3)`` numpy uint8 or float in [0, 1], or ``(V, 3, H, W)`` torch float in [0, 1].
+            images: ``(V, H, W, 3)`` numpy uint8 or float in [0, 1], or ``(V, 3, H, W)`` torch float in
+                [0, 1].
             K: ``(V, 3, 3)`` pinhole intrinsics of the images as given (numpy or torch).
             world_from_cam: ``(V, 4, 4)`` rigid camera-to-world poses, OpenCV axes (numpy or torch).
             pairs: view index pairs ``(i, j)`` to predict; default: each view with up to ``partners`` views
@@ -142,8 +146,9 @@ class DepthPredictor:
         batch_size: int = 4,
         progress=None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs`` (views'
-        units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a confidence output)."""
+        """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs``
+        (views' units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a
+        confidence output)."""
         if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
             raise ValueError(f"metres_per_unit: expected a positive number, got {metres_per_unit!r}")
         if not (isinstance(batch_size, int) and batch_size >= 1):
@@ -157,7 +162,8 @@ class DepthPredictor:
 
     # --- pairs -----------------------------------------------------------------------------------
     def _pair_views(self, views: Views, i: int, j: int, metres_per_unit: float) -> Views:
-        """Views ``i, j`` squeezed to the training size, translations times ``metres_per_unit``; depth unknown."""
+        """Views ``i, j`` squeezed to the training size, translations times ``metres_per_unit``; depth
+        unknown."""
         from equiperceiver.data.transforms import resize_views
         from equiperceiver.reconstruct.normalise import scale_translations
 
@@ -189,9 +195,11 @@ class DepthPredictor:
         metres_per_unit: float = 1.0,
         progress=None,
     ) -> list[PairPrediction]:
-        """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views' size.
+        """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views'
+        size.
 
-        The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views' units.
+        The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views'
+        units.
         """
         h, w = views.image_size
         out = []

@@ -85,7 +85,8 @@ def write_views(
             "metres_per_unit": scale["metres_per_unit"],
             "scale_method": scale["method"],
             "png_units_per_npy_unit": png_units,
-            "png": "16-bit millimetres of the metric scale the model saw (npy x png_units_per_npy_unit), 0 = none",
+            "png": "16-bit millimetres of the metric scale the model saw (npy x png_units_per_npy_unit), "
+            "0 = none",
             "valid_fraction": float(valid[i].mean()),
             "depth_range": [float(depth[i][valid[i]].min()), float(depth[i][valid[i]].max())]
             if valid[i].any()

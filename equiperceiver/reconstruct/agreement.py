@@ -17,7 +17,8 @@ MIN_POINTS = 5  # fewer usable points: the view is not checked (trustworthy None
 
 
 def depth_at(depth: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """``depth (H, W)`` at image coordinates ``xy (M, 2)`` (pixel centres at +0.5); 0 outside or without depth."""
+    """``depth (H, W)`` at image coordinates ``xy (M, 2)`` (pixel centres at +0.5); 0 outside or without
+    depth."""
     h, w = depth.shape
     x, y = xy[:, 0] - 0.5, xy[:, 1] - 0.5
     x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)

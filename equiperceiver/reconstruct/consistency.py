@@ -21,7 +21,8 @@ def _pixel_centres(h: int, w: int) -> np.ndarray:
 
 
 def _bilinear_valid(depth: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Depth at continuous image coordinates ``(x, y)`` (pixel centres at +0.5); 0 where any of the 4 taps is invalid."""
+    """Depth at continuous image coordinates ``(x, y)`` (pixel centres at +0.5); 0 where any of the 4 taps is
+    invalid."""
     h, w = depth.shape
     fx, fy = x - 0.5, y - 0.5
     x0, y0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
@@ -51,7 +52,8 @@ def agreeing_neighbours(
     """``(H, W)`` int: how many of ``neighbours`` agree with each pixel of view ``reference``.
 
     Args:
-        depths: ``(V, H, W)`` z-depth, 0 where unknown; intrinsics ``(V, 3, 3)``; cam_from_world ``(V, 4, 4)``.
+        depths: ``(V, H, W)`` z-depth, 0 where unknown; intrinsics ``(V, 3, 3)``; cam_from_world
+            ``(V, 4, 4)``.
     """
     _, h, w = depths.shape
     d_ref = depths[reference].astype(np.float64).ravel()

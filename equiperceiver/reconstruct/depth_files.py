@@ -1,4 +1,5 @@
-"""Depth maps read from files: ground-truth depth beside the images (``gt``) and COLMAP dense depth (``colmap``).
+"""Depth maps read from files: ground-truth depth beside the images (``gt``) and COLMAP dense depth
+(``colmap``).
 
 Both return ``(V, H, W)`` float32 z-depth at the loaded images' size (nearest-neighbour resized, so
 no depth is blended across an edge), 0 where unknown. ``gt`` depth is metric and aligned with the
@@ -46,7 +47,8 @@ def gt_depth_folder(image_dir: Path, depth_dir: Path | None) -> Path:
 
 
 def gt_depth_units(image_dir: Path, units_per_metre: float | None) -> float:
-    """The unit of 16-bit depth PNGs: given, else ``cameras.json``'s ``depth_units_per_metre`` beside the images, else mm."""
+    """The unit of 16-bit depth PNGs: given, else ``cameras.json``'s ``depth_units_per_metre`` beside the
+    images, else mm."""
     if units_per_metre is not None:
         return float(units_per_metre)
     meta_path = Path(image_dir).parent / "cameras.json"
@@ -91,7 +93,8 @@ def read_gt_depth(
 
 
 def colmap_depth_folder(model_dir: Path, image_dir: Path, given: Path | None) -> Path:
-    """``stereo/depth_maps`` of a COLMAP dense workspace: given, or searched beside the model and the images."""
+    """``stereo/depth_maps`` of a COLMAP dense workspace: given, or searched beside the model and the
+    images."""
     if given is not None:
         if not Path(given).is_dir():
             raise DataError(given, "COLMAP depth-map folder not found")
@@ -116,7 +119,8 @@ def colmap_depth_folder(model_dir: Path, image_dir: Path, given: Path | None) ->
 def read_colmap_depth(
     names: list[str], size: tuple[int, int], *, folder: Path
 ) -> tuple[np.ndarray, list[str]]:
-    """Depth ``(V, H, W)`` in model units from ``<name>.geometric.bin`` (else ``.photometric.bin``); also the kind used per view."""
+    """Depth ``(V, H, W)`` in model units from ``<name>.geometric.bin`` (else ``.photometric.bin``); also the
+    kind used per view."""
     out = np.zeros((len(names),) + tuple(size), dtype=np.float32)
     kinds = []
     for i, name in enumerate(names):

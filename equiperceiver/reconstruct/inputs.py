@@ -1,4 +1,5 @@
-"""Where the model and the images are: a COLMAP model folder, a COLMAP project, or a bare folder of photos (SfM first)."""
+"""Where the model and the images are: a COLMAP model folder, a COLMAP project, or a bare folder of photos
+(SfM first)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ def _is_model(folder: Path) -> bool:
 
 
 def find_model_dir(path: Path) -> Path | None:
-    """``path`` itself, ``path/sparse/0``, ``path/sparse`` or ``path/0`` when it holds ``cameras.bin/.txt``."""
+    """``path`` itself, ``path/sparse/0``, ``path/sparse`` or ``path/0`` when it holds
+    ``cameras.bin/.txt``."""
     for candidate in (path, path / "sparse" / "0", path / "sparse", path / "0"):
         if candidate.is_dir() and _is_model(candidate):
             return candidate
@@ -43,7 +45,8 @@ def resolve_inputs(
     sfm_options: SfmOptions,
     progress: bool = True,
 ) -> Inputs:
-    """Find the model and images; run SfM into ``out_dir/colmap`` when ``path`` is a folder of images without a model."""
+    """Find the model and images; run SfM into ``out_dir/colmap`` when ``path`` is a folder of images without
+    a model."""
     path = Path(path)
     if not path.exists():
         raise DataError(path, "COLMAP model or image folder not found")

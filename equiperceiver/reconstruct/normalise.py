@@ -22,7 +22,8 @@ DEFAULT_SCENE_DEPTH = 2.5  # metres
 @dataclass(kw_only=True)
 class SceneNormalisation:
     """``metres_per_unit``: the factor applied to translations; ``method``: ``scene-depth``, ``given`` or
-    ``metric``; ``median_sparse_depth``: the median per-view sparse depth in model units (None without points)."""
+    ``metric``; ``median_sparse_depth``: the median per-view sparse depth in model units (None without
+    points)."""
 
     metres_per_unit: float
     method: str
@@ -42,8 +43,8 @@ class SceneNormalisation:
         f = self.metres_per_unit
         if self.method == "scene-depth":
             return (
-                f"scale before inference: poses x {f:.6g} (median sparse depth {self.median_sparse_depth:.4g} "
-                f"units -> {self.scene_depth:g} m)"
+                f"scale before inference: poses x {f:.6g} (median sparse depth "
+                f"{self.median_sparse_depth:.4g} units -> {self.scene_depth:g} m)"
             )
         if self.method == "given":
             return f"scale before inference: poses x {f:.6g} (--scale)"
@@ -53,7 +54,8 @@ class SceneNormalisation:
 def median_sparse_depth(
     cam_from_world: np.ndarray, points: np.ndarray, observations: list[tuple[np.ndarray, np.ndarray]]
 ) -> tuple[float | None, list[float | None]]:
-    """The median over views of each view's median sparse-point depth (points in front only), and the per-view medians.
+    """The median over views of each view's median sparse-point depth (points in front only), and the per-view
+    medians.
 
     ``cam_from_world (V, 4, 4)``, ``points (N, 3)``, ``observations[i] = (point_index (M,), xy (M, 2))``.
     """
@@ -104,8 +106,8 @@ def scene_normalisation(
 
 
 def scale_translations(cam_from_world, factor: float):
-    """``cam_from_world (..., 4, 4)`` (numpy or torch) with the translations multiplied by ``factor``: the same
-    cameras in a world scaled by ``factor`` (points scale the same way)."""
+    """``cam_from_world (..., 4, 4)`` (numpy or torch) with the translations multiplied by ``factor``: the
+    same cameras in a world scaled by ``factor`` (points scale the same way)."""
     out = cam_from_world.copy() if isinstance(cam_from_world, np.ndarray) else cam_from_world.clone()
     out[..., :3, 3] = out[..., :3, 3] * factor
     return out

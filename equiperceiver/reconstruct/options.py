@@ -29,8 +29,8 @@ class ReconstructOptions:
             (``--task``); None = the registered task (a checkpoint never chooses code to import).
         partners: views paired with each reference view (stereo partners and consistency neighbours).
         mesh: ``tsdf`` (Open3D voxel-block TSDF fusion), ``poisson`` (screened Poisson) or ``none``.
-        mesh_format: the mesh file, ``mesh.ply`` (Open3D), ``mesh.glb`` or ``mesh.obj`` (trimesh), all with vertex
-            colours; the point cloud is always ``points.ply``.
+        mesh_format: the mesh file, ``mesh.ply`` (Open3D), ``mesh.glb`` or ``mesh.obj`` (trimesh), all with
+            vertex colours; the point cloud is always ``points.ply``.
         voxel: fusion voxel size in model units; None = the median scene depth / 150.
         metric: the model frame is metric already: the model sees the poses as they are and depth is not
             rescaled (the sparse-point scale is still reported as a check).
@@ -56,7 +56,8 @@ class ReconstructOptions:
             cannot be consistent to a fraction of its own pixel); see :meth:`consistency_settings`.
         poisson_depth: octree depth of Poisson reconstruction; poisson_trim: share of lowest-density
             vertices removed (0 keeps the closed surface).
-        batch_size: stereo pairs per model forward pass; device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
+        batch_size: stereo pairs per model forward pass; device: ``auto`` (CUDA when available), ``cpu`` or
+            ``cuda``.
         preview_width: width of each panel of ``preview.png``.
         progress: tqdm bars per stage.
     """
@@ -89,8 +90,8 @@ class ReconstructOptions:
     progress: bool = True
 
     def consistency_settings(self, model_pixel: float = 1.0) -> tuple[int, float, float]:
-        """``(min_consistent, px_tolerance, depth_tolerance)``: the given values, else the depth source's defaults;
-        ``model_pixel``: image pixels per pixel of the model's resolution."""
+        """``(min_consistent, px_tolerance, depth_tolerance)``: the given values, else the depth source's
+        defaults; ``model_pixel``: image pixels per pixel of the model's resolution."""
         model = self.depth_source == "model"
         return (
             self.min_consistent if self.min_consistent is not None else (1 if model else 2),

@@ -1,4 +1,5 @@
-"""Writing the results: PLY files through Open3D, depth PNGs, the preview — each atomically (temp file, then rename)."""
+"""Writing the results: PLY files through Open3D, depth PNGs, the preview — each atomically (temp file, then
+rename)."""
 
 from __future__ import annotations
 
@@ -15,8 +16,8 @@ MAX_UINT16 = 65535
 
 
 def _atomic_open3d(path: Path, write, verify) -> Path:
-    """``write(tmp)`` then ``verify(tmp)`` (read back: Open3D reports success on a full disk) before the rename;
-    on any failure the temporary file is removed and OSError names ``path``."""
+    """``write(tmp)`` then ``verify(tmp)`` (read back: Open3D reports success on a full disk) before the
+    rename; on any failure the temporary file is removed and OSError names ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
@@ -57,9 +58,10 @@ _PLY_TYPE_BYTES = {
 
 
 def _ply_check(expected: dict[str, int], list_length: int = 3):
-    """A ``verify`` for :func:`_atomic_open3d`: a binary PLY's header names ``expected`` element counts and the
-    file is exactly as long as the header says (list properties hold ``list_length`` items, Open3D's triangles).
-    Reading back is no check: Open3D returns the header's count of points even from a truncated file."""
+    """A ``verify`` for :func:`_atomic_open3d`: a binary PLY's header names ``expected`` element counts and
+    the file is exactly as long as the header says (list properties hold ``list_length`` items, Open3D's
+    triangles). Reading back is no check: Open3D returns the header's count of points even from a truncated
+    file."""
 
     def verify(tmp: str) -> str | None:
         size = os.path.getsize(tmp)
@@ -104,7 +106,8 @@ def write_point_cloud_ply(path: str | Path, cloud) -> Path:
 
 EMPTY_MESH_PLY = (
     b"ply\nformat ascii 1.0\ncomment empty: no surface was extracted\nelement vertex 0\nproperty float x\n"
-    b"property float y\nproperty float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+    b"property float y\nproperty float z\nelement face 0\nproperty list uchar int "
+    b"vertex_indices\nend_header\n"
 )
 
 
@@ -126,8 +129,9 @@ MESH_FORMATS = ("ply", "glb", "obj")
 
 
 def write_mesh(path: str | Path, mesh, *, file_format: str = "ply") -> Path:
-    """The Open3D ``mesh`` as ``ply`` (:func:`write_mesh_ply`), or as ``glb``/``obj`` through trimesh, with vertex
-    colours (``obj``: ``v x y z r g b`` lines) and normals; vertices and faces as they are (no merging)."""
+    """The Open3D ``mesh`` as ``ply`` (:func:`write_mesh_ply`), or as ``glb``/``obj`` through trimesh, with
+    vertex colours (``obj``: ``v x y z r g b`` lines) and normals; vertices and faces as they are (no
+    merging)."""
     if file_format not in MESH_FORMATS:
         raise ValueError(f"mesh format: expected one of {', '.join(MESH_FORMATS)}, got {file_format!r}")
     if file_format == "ply":
@@ -185,8 +189,8 @@ def colour_bar(
 def write_confidence_pngs(
     out_dir: Path, names: list[str], confidence: np.ndarray, valid: np.ndarray
 ) -> list[Path]:
-    """Per view ``depth/<stem>.confidence.png``: confidence ``(V, H, W)`` in [0, 1] colour-mapped (viridis, fixed
-    0-1 scale, black where ``valid`` is False) with a colour bar on the right."""
+    """Per view ``depth/<stem>.confidence.png``: confidence ``(V, H, W)`` in [0, 1] colour-mapped (viridis,
+    fixed 0-1 scale, black where ``valid`` is False) with a colour bar on the right."""
     paths = []
     for name, conf, ok in zip(names, confidence, valid):
         picture = colorize_depth(conf, valid=ok, vmin=0.0, vmax=1.0, cmap="viridis")
@@ -203,8 +207,9 @@ def view_file_stem(name: str) -> str:
 def write_depth_pngs(
     out_dir: Path, names: list[str], depths: np.ndarray, *, units: float, bar: bool = False
 ) -> list[Path]:
-    """Per view ``depth/<stem>.png`` (16 bit, ``depth * units``, 0 = none) and ``depth/<stem>.color.png`` (turbo,
-    one scale for all views: the 2nd-98th percentile of the depths; ``bar``: with a colour bar in depth units)."""
+    """Per view ``depth/<stem>.png`` (16 bit, ``depth * units``, 0 = none) and ``depth/<stem>.color.png``
+    (turbo, one scale for all views: the 2nd-98th percentile of the depths; ``bar``: with a colour bar in
+    depth units)."""
     values = depths[depths > 0]
     lo, hi = (
         (float(np.percentile(values, 2)), float(np.percentile(values, 98))) if values.size else (0.0, 1.0)

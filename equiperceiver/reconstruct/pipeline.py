@@ -1,4 +1,5 @@
-"""``reconstruct``: posed images -> per-view depth -> scale -> consistency filter -> point cloud + mesh + preview.
+"""``reconstruct``: posed images -> per-view depth -> scale -> consistency filter -> point cloud + mesh +
+preview.
 
 Stages (one progress bar each): inputs (SfM if needed), load, select, depth, scale, filter, fuse,
 mesh, write. Everything lives in the COLMAP model's frame and units. A depth model sees the poses
@@ -11,9 +12,11 @@ Low-confidence depth is dropped before the consistency filter. Outputs in ``out_
     mesh.ply|glb|obj      TSDF or Poisson mesh with vertex colours (unless mesh="none"; ``mesh_format``)
     depth/<stem>.png      filtered per-view depth, 16 bit, ``depth_png_units`` per model unit; 0 = none
     depth/<stem>.color.png  the same, colour-mapped
-    depth/<stem>.confidence.png  model confidence, colour-mapped with a colour bar (models with confidence only)
+    depth/<stem>.confidence.png  model confidence, colour-mapped with a colour bar (models with
+                          confidence only)
     preview.png           point cloud | mesh, rendered offscreen from the central input camera
-    report.json           views, partners, scale, sparse agreement, kept fractions, counts, timings (written last)
+    report.json           views, partners, scale, sparse agreement, kept fractions, counts, timings
+                          (written last)
 """
 
 from __future__ import annotations
@@ -57,7 +60,8 @@ REPORT_VERSION = 2
 @dataclass(kw_only=True)
 class ReconstructResult:
     """Paths of what was written, the report (the content of ``report.json``), and the depth handed to fusion:
-    ``depth (V, H, W)`` in model units (0 = dropped) and ``confidence (V, H, W)`` (None without a confidence model)."""
+    ``depth (V, H, W)`` in model units (0 = dropped) and ``confidence (V, H, W)`` (None without a confidence
+    model)."""
 
     out_dir: Path
     points: Path
@@ -443,10 +447,11 @@ def _run(
 def _scale(
     opt: ReconstructOptions, depths, cam_from_world, scene, normalisation: SceneNormalisation | None
 ) -> tuple[ScaleEstimate, float]:
-    """The scale report (``scale``: model units per unit of the source's metric depth) and the factor applied to
-    ``depths``. Model depth arrives in model units already (mapped back by the normalisation): with the
+    """The scale report (``scale``: model units per unit of the source's metric depth) and the factor applied
+    to ``depths``. Model depth arrives in model units already (mapped back by the normalisation): with the
     ``scene-depth`` normalisation the sparse points align it (fine alignment), else only a check is reported.
-    COLMAP depth is in model units; gt depth is metric and takes the sparse-point scale unless ``metric``/``scale``."""
+    COLMAP depth is in model units; gt depth is metric and takes the sparse-point scale unless
+    ``metric``/``scale``."""
     try:  # measured whenever the sparse points allow
         check = estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
     except ValueError:

@@ -18,7 +18,8 @@ def preview_camera(
     width: int,
     widen: float = 1.35,
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """The input camera nearest the mean camera centre, resized to ``width`` and with ``widen`` x its field of view.
+    """The input camera nearest the mean camera centre, resized to ``width`` and with ``widen`` x its field of
+    view.
 
     Args: ``intrinsics (V, 3, 3)``, ``cam_from_world (V, 4, 4)`` of images of ``size = (H, W)``.
     Returns ``K (3, 3)``, ``cam_from_world (4, 4)``, ``(h, w)``.

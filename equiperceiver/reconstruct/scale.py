@@ -18,7 +18,8 @@ MIN_RATIOS_PER_VIEW = 5
 @dataclass(kw_only=True)
 class ScaleEstimate:
     """``scale``: model units per depth unit; ``per_view``: the per-view medians (None where too few
-    ratios); ``counts``: ratios per view; ``log_mad``: spread of all log ratios; ``method``: how it was set."""
+    ratios); ``counts``: ratios per view; ``log_mad``: spread of all log ratios; ``method``: how it was
+    set."""
 
     scale: float
     per_view: list[float | None]
@@ -39,7 +40,8 @@ class ScaleEstimate:
 def depth_ratios(
     depth: np.ndarray, cam_from_world: np.ndarray, points: np.ndarray, xy: np.ndarray
 ) -> np.ndarray:
-    """``z_model / depth`` at the observations ``xy (M, 2)`` of ``points (M, 3)`` in one view; invalid ones dropped."""
+    """``z_model / depth`` at the observations ``xy (M, 2)`` of ``points (M, 3)`` in one view; invalid ones
+    dropped."""
     h, w = depth.shape
     z = points @ cam_from_world[2, :3] + cam_from_world[2, 3]
     u = np.floor(xy[:, 0]).astype(np.int64)

@@ -1,4 +1,5 @@
-"""Choosing partner views: co-visibility of the sparse points weighted by triangulation angle, pose distance as fallback.
+"""Choosing partner views: co-visibility of the sparse points weighted by triangulation angle, pose distance
+as fallback.
 
 For a view pair ``(i, j)`` sharing sparse points ``P_ij`` the score is ``sum_p G(theta_p)`` with
 ``theta_p`` the angle between the rays from both camera centres to ``p`` and ``G`` MVSNet's piecewise
@@ -21,8 +22,9 @@ MAX_AXIS_ANGLE_DEG = 60.0
 
 @dataclass(kw_only=True)
 class Partners:
-    """``partners[i]``: partner view indices of view i, best first; ``method[i][k]``: ``covisibility`` or ``pose``;
-    ``score[i][k]``: the co-visibility score (0 for pose-distance partners); ``shared[i][k]``: sparse points shared."""
+    """``partners[i]``: partner view indices of view i, best first; ``method[i][k]``: ``covisibility`` or
+    ``pose``; ``score[i][k]``: the co-visibility score (0 for pose-distance partners); ``shared[i][k]``:
+    sparse points shared."""
 
     partners: list[list[int]]
     method: list[list[str]]

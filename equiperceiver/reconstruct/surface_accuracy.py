@@ -1,4 +1,5 @@
-"""Accuracy of a reconstruction against a ground-truth surface: similarity alignment, Chamfer distance, F-score.
+"""Accuracy of a reconstruction against a ground-truth surface: similarity alignment, Chamfer distance,
+F-score.
 
 * Alignment: the Sim(3) ``x -> s R x + t`` taking the reconstruction's camera centres onto the
   ground-truth ones (Umeyama, least squares), so an up-to-scale COLMAP frame is compared in metres.
@@ -16,7 +17,8 @@ import numpy as np
 
 
 def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Scale ``s``, rotation ``R (3, 3)`` and ``t (3,)`` minimising ``sum |s R source + t - target|^2`` (``(N, 3)`` each, N >= 3)."""
+    """Scale ``s``, rotation ``R (3, 3)`` and ``t (3,)`` minimising ``sum |s R source + t - target|^2``
+    (``(N, 3)`` each, N >= 3)."""
     source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
     if source.shape != target.shape or source.ndim != 2 or source.shape[1] != 3 or len(source) < 3:
         raise ValueError(f"umeyama: expected two (N >= 3, 3) arrays, got {source.shape} and {target.shape}")

@@ -37,8 +37,9 @@ CAPTURE_CAMERAS = CameraSamplingConfig(
 
 @dataclass(kw_only=True)
 class SyntheticCapture:
-    """``scene_dir`` holds ``images/NNNN.png`` etc.; ``cam_from_world`` maps image names to GT poses ``(4, 4)``;
-    ``depth (V, H, W)`` GT z-depth (metres); ``intrinsics (3, 3)``; the GT mesh is ``vertices``/``triangles``."""
+    """``scene_dir`` holds ``images/NNNN.png`` etc.; ``cam_from_world`` maps image names to GT poses
+    ``(4, 4)``; ``depth (V, H, W)`` GT z-depth (metres); ``intrinsics (3, 3)``; the GT mesh is
+    ``vertices``/``triangles``."""
 
     scene_dir: Path
     image_dir: Path
@@ -49,7 +50,8 @@ class SyntheticCapture:
     triangles: np.ndarray
 
     def surface_samples(self, *, stride: int = 2) -> np.ndarray:
-        """``(M, 3)`` GT surface points seen by the cameras: every ``stride``-th pixel's GT depth lifted to 3D."""
+        """``(M, 3)`` GT surface points seen by the cameras: every ``stride``-th pixel's GT depth lifted to
+        3D."""
         out = []
         k = torch.from_numpy(np.diag([1 / stride, 1 / stride, 1.0]) @ self.intrinsics)
         for (name, pose), depth in zip(sorted(self.cam_from_world.items()), self.depth):

@@ -96,19 +96,23 @@ class Task(ABC):
         return collate_views(samples)
 
     def train_statistics(self, dataset: Dataset) -> dict[str, float]:
-        """Statistics of the training data a reference predictor needs (e.g. the median depth); none by default."""
+        """Statistics of the training data a reference predictor needs (e.g. the median depth); none by
+        default."""
         return {}
 
     def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict[str, float]]:
-        """Metrics of a trivial reference predictor (e.g. constant depth), to show learning happened; none by default."""
+        """Metrics of a trivial reference predictor (e.g. constant depth), to show learning happened; none by
+        default."""
         return []
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
-        """Write what a person wants to look at (PNG previews, meshes); return the paths. Nothing by default."""
+        """Write what a person wants to look at (PNG previews, meshes); return the paths. Nothing by
+        default."""
         return []
 
     def aggregate_metrics(self, rows: list[dict[str, float]]) -> dict[str, float]:
-        """Per-image metrics -> one number each: the mean (NaN skipped) by default; e.g. a pose task adds medians."""
+        """Per-image metrics -> one number each: the mean (NaN skipped) by default; e.g. a pose task adds
+        medians."""
         return mean_metrics(rows)
 
     def apply_world_change(self, prediction: dict, g: torch.Tensor) -> dict:
@@ -116,7 +120,8 @@ class Task(ABC):
         checked at discovery) when ``equivariant_outputs`` is not empty."""
         if self.equivariant_outputs:
             raise NotImplementedError(
-                f"{type(self).__name__}: equivariant_outputs {self.equivariant_outputs} need apply_world_change"
+                f"{type(self).__name__}: equivariant_outputs {self.equivariant_outputs} need "
+                "apply_world_change"
             )
         return prediction
 

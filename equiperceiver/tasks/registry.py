@@ -57,7 +57,8 @@ def _check_spec(obj, plugin: str) -> TaskSpec:
 
 
 def _built_class(build) -> type | None:
-    """The class ``build`` makes: ``build`` itself when it is a class, else its return annotation (if a class)."""
+    """The class ``build`` makes: ``build`` itself when it is a class, else its return annotation (if a
+    class)."""
     if inspect.isclass(build):
         return build
     try:
@@ -189,7 +190,8 @@ def discover_tasks(folders: list[Path] | None = None) -> tuple[dict[str, TaskSpe
 def _add(found: dict, spec: TaskSpec) -> None:
     if spec.name in found:
         warnings.warn(
-            f"task {spec.name!r} from {spec.source} ignored: already registered from {found[spec.name].source}",
+            f"task {spec.name!r} from {spec.source} ignored: already registered from "
+            f"{found[spec.name].source}",
             stacklevel=3,
         )
         return
@@ -217,7 +219,8 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
 
 def load_registered_task(name: str) -> TaskSpec:
     """The task registered as ``name`` (a built-in task folder of this install or an installed entry point),
-    never a folder named by a path: what loading a checkpoint uses, so a checkpoint cannot choose code to run."""
+    never a folder named by a path: what loading a checkpoint uses, so a checkpoint cannot choose code to
+    run."""
     name = str(name)
     if not name or not all(c.isalnum() or c in "_-" for c in name):
         raise TaskLoadError(

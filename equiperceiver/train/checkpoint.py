@@ -173,13 +173,15 @@ def find_checkpoint(path: str | Path) -> Path:
                 )
             return candidate
     raise FileNotFoundError(
-        f"{path}: no checkpoint here (expected {MODEL_FILE} and {CONFIG_FILE}, or a run folder with checkpoint/)"
+        f"{path}: no checkpoint here (expected {MODEL_FILE} and {CONFIG_FILE}, or a run folder with "
+        "checkpoint/)"
     )
 
 
 def check_format_version(folder: Path) -> int:
-    """The checkpoint's format version (``manifest.json``'s ``format_version``; 1 without a manifest or field);
-    a CheckpointError naming the manifest, the expected and the found version when this code cannot read it."""
+    """The checkpoint's format version (``manifest.json``'s ``format_version``; 1 without a manifest or
+    field); a CheckpointError naming the manifest, the expected and the found version when this code cannot
+    read it."""
     manifest = folder / MANIFEST_FILE
     if not manifest.is_file():
         return 1
@@ -250,8 +252,8 @@ def load_weights(model: torch.nn.Module, path: str | Path) -> None:
     wrong = sorted(k for k in state if k in own and state[k].shape != own[k].shape)
     if missing or unexpected or wrong:
         raise CheckpointError(
-            f"{file}: weights do not fit the model in {CONFIG_FILE} (missing {missing[:5]}, unexpected {unexpected[:5]}, "
-            f"wrong shapes {wrong[:5]})"
+            f"{file}: weights do not fit the model in {CONFIG_FILE} (missing {missing[:5]}, unexpected "
+            f"{unexpected[:5]}, wrong shapes {wrong[:5]})"
         )
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=False)
 

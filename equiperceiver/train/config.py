@@ -17,7 +17,8 @@ DEVICE_PATTERN = re.compile(r"auto|cpu|cuda(:\d+)?|mps")
 
 
 def _require(obj, section: str, **checks: tuple[bool, str]) -> None:
-    """Raise ``ValueError("section.key: expected ..., got ...")`` for the first failed check (``key=(ok, expected)``)."""
+    """Raise ``ValueError("section.key: expected ..., got ...")`` for the first failed check
+    (``key=(ok, expected)``)."""
     for key, (ok, expected) in checks.items():
         if not ok:
             raise ValueError(f"{section}.{key}: expected {expected}, got {getattr(obj, key)!r}")
@@ -164,7 +165,8 @@ def load_run_config(
     config_file: str | Path | None = None,
     overrides: list[str] | None = None,
 ) -> tuple[RunConfig, dict]:
-    """Task default YAML -> its ``presets: {NAME: ...}`` section -> ``--config`` file -> ``key=value`` overrides.
+    """Task default YAML -> its ``presets: {NAME: ...}`` section -> ``--config`` file -> ``key=value``
+    overrides.
 
     Returns the typed run config (task section still a dict) and the merged plain dict.
     """

@@ -1,4 +1,5 @@
-"""torch.distributed set-up for ``torchrun``: gloo on CPU, nccl on GPU; one global batch split across ranks."""
+"""torch.distributed set-up for ``torchrun``: gloo on CPU, nccl on GPU; one global batch split across
+ranks."""
 
 from __future__ import annotations
 

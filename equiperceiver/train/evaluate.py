@@ -33,7 +33,8 @@ def evaluate(
     preview_dir: Path | None = None,
     progress: bool = True,
 ) -> dict:
-    """``{"dataset": metrics, "random_se3": metrics, "reference": metrics, "num_images": n, "previews": [...]}``.
+    """``{"dataset": metrics, "random_se3": metrics, "reference": metrics, "num_images": n,
+    "previews": [...]}``.
 
     ``random_se3`` averages over ``cfg.random_frames`` frames (the same frames for every batch);
     per-frame means are kept under ``random_se3_per_frame``.

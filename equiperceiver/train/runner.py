@@ -36,8 +36,8 @@ from equiperceiver.train.trained import build_task_and_model
 
 
 def choose_device(name: str, *, key: str = "train.device") -> torch.device:
-    """``auto`` (cuda if available, else cpu), ``cpu``, ``cuda[:N]`` or ``mps``; ConfigError naming ``key`` for an
-    unknown or unavailable device."""
+    """``auto`` (cuda if available, else cpu), ``cpu``, ``cuda[:N]`` or ``mps``; ConfigError naming ``key``
+    for an unknown or unavailable device."""
     from equiperceiver.config import ConfigError
     from equiperceiver.train.config import DEVICE_PATTERN
 
@@ -70,7 +70,8 @@ def format_summary(
     reference rows; without any of them present, the first six metric names."""
     keys = [k for k in columns if k in metrics["dataset"]] or sorted(metrics["dataset"])[:6]
     lines = [
-        f"task {name}, model {model_kind}: {steps} steps in {seconds / 60:.1f} min, {metrics['num_images']} eval images"
+        f"task {name}, model {model_kind}: {steps} steps in {seconds / 60:.1f} min, {metrics['num_images']} "
+        "eval images"
     ]
     widths = [max(11, len(k) + 2) for k in keys]
     head = f"  {'':<28}" + "".join(f"{k:>{w}}" for k, w in zip(keys, widths))
@@ -212,8 +213,8 @@ def run_task(
 
     if dist_info.is_main and progress:
         print(
-            f"{spec.name}: {model_cfg.kind} model, {count_parameters(model):,} parameters, {len(train_ds)} training samples, "
-            f"{threads} threads, run folder {out}"
+            f"{spec.name}: {model_cfg.kind} model, {count_parameters(model):,} parameters, {len(train_ds)} "
+            f"training samples, {threads} threads, run folder {out}"
         )
     result = train(
         model=model,
@@ -308,8 +309,8 @@ def evaluate_checkpoint(
     """Re-evaluate a saved checkpoint (run folder, checkpoint folder or ``pretrained:NAME``), optionally on
     another data source: :func:`~equiperceiver.train.trained.load_trained` then :func:`evaluate_trained`.
 
-    The task is the checkpoint's registered task, or the folder ``task`` the user names. ``device``: auto, cpu,
-    cuda[:N] (``--device``); None = the saved ``train.device``."""
+    The task is the checkpoint's registered task, or the folder ``task`` the user names. ``device``: auto,
+    cpu, cuda[:N] (``--device``); None = the saved ``train.device``."""
     from equiperceiver.train.trained import load_trained
 
     return evaluate_trained(
@@ -329,9 +330,10 @@ def evaluate_trained(
     progress: bool = True,
     device: str | None = None,
 ) -> dict:
-    """Evaluate a loaded :class:`~equiperceiver.train.trained.Trained` and write ``metrics.json`` to ``out_dir``
-    (default beside the checkpoint: ``RUN/eval``) on ``device`` (None: the saved ``train.device``). Fails with a
-    DataError naming the data when no evaluation image has valid ground truth (the metrics would be empty)."""
+    """Evaluate a loaded :class:`~equiperceiver.train.trained.Trained` and write ``metrics.json`` to
+    ``out_dir`` (default beside the checkpoint: ``RUN/eval``) on ``device`` (None: the saved
+    ``train.device``). Fails with a DataError naming the data when no evaluation image has valid ground truth
+    (the metrics would be empty)."""
     from equiperceiver.data.errors import DataError
     from equiperceiver.data.files import check_writable_dir
 

@@ -81,9 +81,10 @@ class Trained:
 def load_trained(
     path: str | Path, *, task: str | Path | None = None, overrides: list[str] | None = None
 ) -> Trained:
-    """Rebuild the model of checkpoint ``path`` (run folder, checkpoint folder or ``pretrained:NAME``): the one
-    loader (``eval``, ``export``, ``reconstruct``, tests). Model keys of older checkpoints that the task's
-    contract now states (``inputs``, ``decoder.query``, ``points.normals``) are checked against it and dropped.
+    """Rebuild the model of checkpoint ``path`` (run folder, checkpoint folder or ``pretrained:NAME``): the
+    one loader (``eval``, ``export``, ``reconstruct``, tests). Model keys of older checkpoints that the task's
+    contract now states (``inputs``, ``decoder.query``, ``points.normals``) are checked against it and
+    dropped.
 
     ``task``: a task folder (or name) chosen by the user instead of the checkpoint's registered task name;
     it must define the task the checkpoint was trained on. ``overrides``: ``key=value`` over the saved

@@ -98,7 +98,8 @@ class NovelViewDepthTask(DepthTask):
 
 TASK = TaskSpec(
     name="novel_view_depth",
-    description="Novel-view depth: 2-4 posed images -> metric depth of every pixel of another camera (not an input)",
+    description="Novel-view depth: 2-4 posed images -> metric depth of every pixel of another camera (not "
+    "an input)",
     config_class=NovelViewDepthConfig,
     build=NovelViewDepthTask,
 )

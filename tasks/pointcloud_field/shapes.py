@@ -74,7 +74,8 @@ def occupancy(shape: Shape, points: np.ndarray) -> np.ndarray:
 
 
 def query_box(points: np.ndarray, padding: float) -> tuple[np.ndarray, np.ndarray]:
-    """The cloud's axis-aligned bounding box grown by ``padding`` x its size per side: ``lower, upper (3,)``."""
+    """The cloud's axis-aligned bounding box grown by ``padding`` x its size per side:
+    ``lower, upper (3,)``."""
     lo, hi = points.min(axis=0), points.max(axis=0)
     pad = padding * (hi - lo).max()
     return lo - pad, hi + pad

@@ -103,7 +103,8 @@ class PointcloudFieldTask(Task):
         return loss, {"accuracy": accuracy}
 
     def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
-        """Logits at the uniform eval points and on the grid ``(B, Q + grid^3)``; ``grid`` marks where the grid starts."""
+        """Logits at the uniform eval points and on the grid ``(B, Q + grid^3)``; ``grid`` marks where the
+        grid starts."""
         cloud = batch["cloud"]
         grid = grid_points(batch["lower"], batch["upper"], self.cfg.grid)
         queries = PointQueries(torch.cat([batch["queries"], grid], dim=1))
@@ -237,7 +238,8 @@ class PointcloudFieldTask(Task):
 
 TASK = TaskSpec(
     name="pointcloud_field",
-    description="Point-cloud field: oriented point cloud of a shape -> occupancy at 3D points (IoU, Chamfer via marching cubes, mesh export)",
+    description="Point-cloud field: oriented point cloud of a shape -> occupancy at 3D points (IoU, Chamfer "
+    "via marching cubes, mesh export)",
     config_class=PointcloudFieldConfig,
     build=PointcloudFieldTask,
 )

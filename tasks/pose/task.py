@@ -77,7 +77,8 @@ class PoseTask(Task):
         }
 
     def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
-        """Poses in the (possibly changed) world frame: predicted and GT query pose ``(B, 4, 4)``, input poses ``(B, V, 4, 4)``."""
+        """Poses in the (possibly changed) world frame: predicted and GT query pose ``(B, 4, 4)``, input poses
+        ``(B, V, 4, 4)``."""
         views, gt = batch["views"], batch["target"].world_from_cam[:, 0]
         if new_from_old is not None:
             g = new_from_old.to(gt)
@@ -146,7 +147,8 @@ class PoseTask(Task):
                 ax.quiver(*c, *(0.3 * z), color=colour)
             e = errors[b]
             ax.set_title(
-                f"rotation error {e['rotation_error_deg']:.1f} deg, centre error {e['translation_error']:.2f} m",
+                f"rotation error {e['rotation_error_deg']:.1f} deg, centre error "
+                f"{e['translation_error']:.2f} m",
                 fontsize=8,
             )
             buf = io.BytesIO()
@@ -165,7 +167,8 @@ class PoseTask(Task):
 
 TASK = TaskSpec(
     name="pose",
-    description="Pose of an unposed image from N posed views: world_from_cam, SE(3)-equivariant (moves exactly with the world frame)",
+    description="Pose of an unposed image from N posed views: world_from_cam, SE(3)-equivariant (moves "
+    "exactly with the world frame)",
     config_class=PoseConfig,
     build=PoseTask,
 )

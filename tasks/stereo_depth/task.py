@@ -232,7 +232,8 @@ def _colmap_agreement(task, model, dataset, sparse: _ColmapSparse, *, device, ba
 
 
 def augment_training_views(views: Views, cfg: StereoDepthConfig, step: int, indices) -> Views:
-    """Views with photometrically augmented images (``cfg.augment``), deterministic in (data seed, step, sample)."""
+    """Views with photometrically augmented images (``cfg.augment``), deterministic in (data seed, step,
+    sample)."""
     if not cfg.augment.enabled:
         return views
     gens = [keyed_generator(cfg.data.seed, step, int(i), 0xA6) for i in indices]
@@ -240,7 +241,8 @@ def augment_training_views(views: Views, cfg: StereoDepthConfig, step: int, indi
 
 
 class StereoDepthTask(DepthTask):
-    """Depth of both input views, scored on the input views themselves (``DepthEvaluation(target="views")``)."""
+    """Depth of both input views, scored on the input views themselves
+    (``DepthEvaluation(target="views")``)."""
 
     def __init__(self, cfg: StereoDepthConfig):
         super().__init__(
@@ -385,7 +387,8 @@ class StereoDepthTask(DepthTask):
 
 TASK = TaskSpec(
     name="stereo_depth",
-    description="Wide-baseline stereo depth: two posed images -> metric depth of every pixel (the paper's main task)",
+    description="Wide-baseline stereo depth: two posed images -> metric depth of every pixel (the paper's "
+    "main task)",
     config_class=StereoDepthConfig,
     build=StereoDepthTask,
 )

@@ -122,7 +122,8 @@ def write_scannet_scene(
     depth_size=(48, 64),
     hfov_deg: float = 60.0,
 ) -> np.ndarray:
-    """A ScanNet exported scene of rendered frames (colour JPG at ``color_size``, depth PNG mm at ``depth_size``).
+    """A ScanNet exported scene of rendered frames (colour JPG at ``color_size``, depth PNG mm at
+    ``depth_size``).
 
     Returns the project-convention K at the depth resolution that the loader should recover.
     """
@@ -167,7 +168,8 @@ def write_camera_capture(
     points_per_view: int = 150,
     seed: int = 0,
 ) -> dict:
-    """Render ``cam_from_world (V, 4, 4)`` through the pycolmap ``camera`` (any model) and write a COLMAP scene.
+    """Render ``cam_from_world (V, 4, 4)`` through the pycolmap ``camera`` (any model) and write a COLMAP
+    scene.
 
     With ``supersample`` each view is rendered by a pinhole camera ``supersample`` times finer than ``camera``
     at its centre and wide enough for all its rays, then warped to ``camera`` (pycolmap's ``cam_from_img``):

@@ -1,4 +1,5 @@
-"""Camera sets: baseline, rotation, overlap and clearance as configured; deterministic; look_at conventions."""
+"""Camera sets: baseline, rotation, overlap and clearance as configured; deterministic; look_at
+conventions."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""COLMAP reader: the real Maupertuis model (sub-pixel reprojection), text/binary, undistortion, bad models."""
+"""COLMAP reader: the real Maupertuis model (sub-pixel reprojection), text/binary, undistortion, bad
+models."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""`equiperceiver sfm` on rendered views: most images register, rotations match the ground truth within 2 deg."""
+"""`equiperceiver sfm` on rendered views: most images register, rotations match the ground truth within 2
+deg."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Synthetic datasets: on the fly and on disk (written by `equiperceiver synth`), identical, batchable; bad folders."""
+"""Synthetic datasets: on the fly and on disk (written by `equiperceiver synth`), identical, batchable; bad
+folders."""
 
 from __future__ import annotations
 

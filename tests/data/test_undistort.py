@@ -1,4 +1,5 @@
-"""Undistortion to PINHOLE (pycolmap): every distorted model COLMAP has, one pixel map for images and depth."""
+"""Undistortion to PINHOLE (pycolmap): every distorted model COLMAP has, one pixel map for images and
+depth."""
 
 from __future__ import annotations
 
@@ -45,7 +46,8 @@ def _smooth_image(seed: int = 0) -> np.ndarray:
 @pytest.mark.parametrize("model", sorted(MODELS))
 def test_images_and_depth_share_one_pixel_map(model):
     """pycolmap's bilinear image undistortion equals bilinear sampling at `source_pixels` (to uint8 rounding);
-    half a pixel off it is far worse, so the depth maps (sampled at the same points) line up with the images."""
+    half a pixel off it is far worse, so the depth maps (sampled at the same points) line up with the
+    images."""
     from scipy.ndimage import map_coordinates
 
     camera = _camera(model)
@@ -101,8 +103,9 @@ def test_zero_distortion_is_used_as_it_is_but_fisheye_is_not():
 
 
 def test_fisheye_model_loads_undistorted_with_its_depth(tmp_path, capsys):
-    """A tilted plane's depth, given at the fisheye image (at 2x its resolution), follows the images: each pinhole
-    pixel holds the plane's depth along a ray within a source pixel of its own; observations reproject."""
+    """A tilted plane's depth, given at the fisheye image (at 2x its resolution), follows the images: each
+    pinhole pixel holds the plane's depth along a ray within a source pixel of its own; observations
+    reproject."""
     camera = _camera("OPENCV_FISHEYE")
     write_colmap_text_model(
         tmp_path / "sparse",

@@ -91,8 +91,8 @@ def test_lite0_freezing_and_batchnorm_statistics():
 
 @pytest.mark.skipif(not KAPTURE_IMAGES.is_dir(), reason="real photos not available")
 def test_lite0_imagenet_weights_are_sane_on_real_photos():
-    """Top classes of 4 real aerial photos of a roof are consistent and confident: aircraft carrier (403) is in
-    the top 5 of most of them (solar dish 807, tank 847, garbage truck 569 follow: large top-down man-made
+    """Top classes of 4 real aerial photos of a roof are consistent and confident: aircraft carrier (403) is
+    in the top 5 of most of them (solar dish 807, tank 847, garbage truck 569 follow: large top-down man-made
     structures), while a randomly initialised network (negative control) is near uniform. Inputs use the
     original Lite models' scaling (255 x - 127) / 128."""
     from PIL import Image

@@ -1,4 +1,5 @@
-"""Whole-model behaviour: EPIO is invariant under world-frame changes, DeFiNe and the breaking ablations are not."""
+"""Whole-model behaviour: EPIO is invariant under world-frame changes, DeFiNe and the breaking ablations are
+not."""
 
 import pytest
 import torch

@@ -1,6 +1,7 @@
-"""`equiperceiver.load(...).predict_depth(...)`: the shipped stereo model on a rendered pair at a size it was not
-trained at (120x160; it trains at 96x128) gives the task's own evaluation path's depth, for numpy and torch inputs,
-for three views (the per-pixel median over partners), and refuses bad inputs and checkpoints in one line."""
+"""`equiperceiver.load(...).predict_depth(...)`: the shipped stereo model on a rendered pair at a size it was
+not trained at (120x160; it trains at 96x128) gives the task's own evaluation path's depth, for numpy and
+torch inputs, for three views (the per-pixel median over partners), and refuses bad inputs and checkpoints in
+one line."""
 
 from __future__ import annotations
 

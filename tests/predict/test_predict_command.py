@@ -1,6 +1,6 @@
-"""`equiperceiver predict`: explicit image files + cameras.json, and a COLMAP model with a --pairs file, write every
-per-view file; the 16-bit PNG holds the .npy in millimetres (to 1 mm); the point clouds lie on the depth; bad
-input is one line naming the file or flag."""
+"""`equiperceiver predict`: explicit image files + cameras.json, and a COLMAP model with a --pairs file, write
+every per-view file; the 16-bit PNG holds the .npy in millimetres (to 1 mm); the point clouds lie on the
+depth; bad input is one line naming the file or flag."""
 
 from __future__ import annotations
 

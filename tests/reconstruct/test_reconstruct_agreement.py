@@ -25,7 +25,8 @@ K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])
 
 
 def _scene(num_views: int = 3, points_per_view: int = 40, seed: int = 0):
-    """Random smooth GT depth maps, sparse points lifted from random pixel centres (observed exactly there)."""
+    """Random smooth GT depth maps, sparse points lifted from random pixel centres (observed exactly
+    there)."""
     rng = np.random.default_rng(seed)
     v, u = np.mgrid[0:H, 0:W]
     poses, depths, points, observations = [], [], [], []

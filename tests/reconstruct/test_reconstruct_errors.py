@@ -14,7 +14,8 @@ W, H = 64, 48
 
 
 def _write_model(root, *, num_images: int = 3, image_size=(W, H), write_images: bool = True):
-    """A tiny consistent COLMAP text model (PINHOLE, cameras on a line looking at random points) and its images."""
+    """A tiny consistent COLMAP text model (PINHOLE, cameras on a line looking at random points) and its
+    images."""
     rng = np.random.default_rng(0)
     model, images = root / "sparse" / "0", root / "images"
     model.mkdir(parents=True)
@@ -122,7 +123,8 @@ def test_tiny_model_with_metric_depth_files(tmp_path):
     """The hand-written model is metric: --metric keeps scale 1, and the sparse points confirm it."""
     model, images = _write_model(tmp_path / "a")
     (tmp_path / "a" / "depth").mkdir()
-    # the depth of a plane z_cam = 5 in every camera is not the random points' depth: filter off, pipeline only
+    # the depth of a plane z_cam = 5 in every camera is not the random points' depth:
+    # filter off, pipeline only
     for j in range(3):
         np.save(tmp_path / "a" / "depth" / f"im{j:02d}.npy", np.full((H, W), 5.0, np.float32))
     assert (

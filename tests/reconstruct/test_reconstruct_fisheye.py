@@ -1,4 +1,5 @@
-"""A fisheye (OPENCV_FISHEYE) COLMAP scene is undistorted and reconstructs with GT depth as well as its pinhole twin.
+"""A fisheye (OPENCV_FISHEYE) COLMAP scene is undistorted and reconstructs with GT depth as well as its
+pinhole twin.
 
 Both scenes have the same GT poses, sparse points made the same way and the same focal length; the pinhole one
 is rendered directly, the fisheye one rendered 1.5x finer by a wide pinhole and warped to the fisheye camera

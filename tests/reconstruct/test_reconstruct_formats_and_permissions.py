@@ -1,5 +1,5 @@
-"""`reconstruct --format ply|glb|obj` meshes re-load with trimesh (same vertices, vertex colours), and every output of
-a reconstruction, a smoke run and an export is 0644 under umask 022 (folders 0755)."""
+"""`reconstruct --format ply|glb|obj` meshes re-load with trimesh (same vertices, vertex colours), and every
+output of a reconstruction, a smoke run and an export is 0644 under umask 022 (folders 0755)."""
 
 from __future__ import annotations
 

@@ -127,8 +127,8 @@ def test_cli_prints_scale_and_agreement_and_a_model_without_confidence_works(sce
 
 
 def test_confidence_filter_and_pngs(scene, tmp_path, monkeypatch):
-    """A confidence output (here: attached to the smoke model's predictions) drops pixels before the consistency
-    check."""
+    """A confidence output (here: attached to the smoke model's predictions) drops pixels before the
+    consistency check."""
     from PIL import Image
 
     from equiperceiver.predict import DepthPredictor
@@ -198,8 +198,8 @@ KAPTURE = (
     not (KAPTURE / "sparse" / "0").is_dir(), reason="the real COLMAP test scene is not on this machine"
 )
 def test_real_colmap_scene_runs_and_reports_agreement(scene, tmp_path, capsys):
-    """4 aerial photos, SIMPLE_PINHOLE, arbitrary SfM units (median sparse depth ~15): the pipeline runs and checks
-    every view."""
+    """4 aerial photos, SIMPLE_PINHOLE, arbitrary SfM units (median sparse depth ~15): the pipeline runs and
+    checks every view."""
     _, _, _, run = scene
     out = tmp_path / "kapture"
     code = main(

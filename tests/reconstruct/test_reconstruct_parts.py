@@ -1,4 +1,5 @@
-"""The reconstruction's parts on small exact inputs: COLMAP arrays, scale, view selection, consistency, alignment, metrics."""
+"""The reconstruction's parts on small exact inputs: COLMAP arrays, scale, view selection, consistency,
+alignment, metrics."""
 
 from __future__ import annotations
 
@@ -97,7 +98,8 @@ def test_view_selection_prefers_covisible_views_and_falls_back_to_pose():
     obs = [o[0] for o in _observations(poses, points)]
     obs[3] = obs[3][:5]  # view 3 shares too few points with anyone: pose distance picks its partners
     chosen = select_partners(centres, axes, obs, points, num=2, theta0_deg=10.0, min_shared=10)
-    # at 3 m, baselines of 0.3 / 0.6 m are ~5.7 / 11.4 deg: view 0 prefers view 2 (nearest to 10 deg) over view 1
+    # at 3 m, baselines of 0.3 / 0.6 m are ~5.7 / 11.4 deg:
+    # view 0 prefers view 2 (nearest to 10 deg) over view 1
     assert chosen.partners[0] == [2, 1] and chosen.method[0] == ["covisibility", "covisibility"]
     assert chosen.method[3] == ["pose", "pose"] and chosen.partners[3] == [2, 1]
     assert (0, 2) in chosen.pairs() and all(i < j for i, j in chosen.pairs())

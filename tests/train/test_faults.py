@@ -164,7 +164,10 @@ DISK_FULL = """
     mesh = o3d.geometry.TriangleMesh.create_sphere(resolution=60)
     resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
     failures = 0
-    for name, write, obj in (("points.ply", write_point_cloud_ply, cloud), ("mesh.ply", write_mesh_ply, mesh)):
+    for name, write, obj in (
+        ("points.ply", write_point_cloud_ply, cloud),
+        ("mesh.ply", write_mesh_ply, mesh),
+    ):
         try:
             write(f"{out}/{name}", obj)
         except OSError as err:

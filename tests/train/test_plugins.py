@@ -1,4 +1,5 @@
-"""Plugin discovery by folder and entry point; broken plugins are reported by name and do not hide the others."""
+"""Plugin discovery by folder and entry point; broken plugins are reported by name and do not hide the
+others."""
 
 import importlib.metadata
 import re

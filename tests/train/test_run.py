@@ -203,7 +203,8 @@ def test_bf16_autocast_training_runs(tmp_path):
 
 def test_eval_checkpoint_on_a_fisheye_colmap_model_with_depth(smoke_run, tmp_path):
     """GT depth files beside the images of a fisheye (OPENCV_FISHEYE) model are undistorted with the images:
-    the sparse points (fisheye pixel coordinates) then measure the model's true scale (metres) against them."""
+    the sparse points (fisheye pixel coordinates) then measure the model's true scale (metres) against
+    them."""
     import numpy as np
     import pycolmap
     from data_helpers import write_camera_capture

@@ -53,9 +53,9 @@ def test_shipped_models_beat_the_constant_predictor(shipped, pair):
 
 
 def test_shipped_epio_is_invariant_to_the_world_frame(pair):
-    """Float64, DeFiNe + CCJ as the negative control. The pair's poses are float32-rounded (orthonormal to ~3e-8);
-    the trained EPIO still moves by only ~3e-14 (relative): pose inversion uses R^-1, not R^T (with R^T it moved by
-    3e-6). DeFiNe's change is 1e-1."""
+    """Float64, DeFiNe + CCJ as the negative control. The pair's poses are float32-rounded (orthonormal to
+    ~3e-8); the trained EPIO still moves by only ~3e-14 (relative): pose inversion uses R^-1, not R^T (with
+    R^T it moved by 3e-6). DeFiNe's change is 1e-1."""
     batch = dict(pair, views=pair["views"].to(torch.float64))
     changes = {}
     for name in NAMES:

@@ -4,10 +4,10 @@ A set is drawn around a *target*, a random surface point (on an object three tim
 view 0 stands ``target_distance`` away and looks at it, view 1 stands ``baseline`` away from view 0
 and looks at the same point, both with a small look-at jitter and roll. A draw is kept only if the
 pair's relative rotation is in ``rotation_range_deg`` and at least ``min_overlap`` of view 0's pixels
-are seen, unoccluded, by view 1 (:func:`covisibility`, measured on a low-resolution render) and every view sees at least
-``min_visible_parts`` distinct surfaces (no close-ups of a bare wall). Extra
-views (for novel-view tasks) are drawn the same way, farther from view 0, with their own overlap
-floor. Cameras keep ``min_clearance`` from every surface and always see the target.
+are seen, unoccluded, by view 1 (:func:`covisibility`, measured on a low-resolution render) and every view
+sees at least ``min_visible_parts`` distinct surfaces (no close-ups of a bare wall). Extra views (for
+novel-view tasks) are drawn the same way, farther from view 0, with their own overlap floor. Cameras keep
+``min_clearance`` from every surface and always see the target.
 
 Handheld-photo variety (off unless configured): one camera per set (both views share ``K``) with a field
 of view drawn from ``hfov_range_deg`` along the sensor's long side (horizontal in landscape), a sensor
@@ -61,14 +61,16 @@ class CameraSamplingConfig:
             )
         if any(a <= 0 for a in self.sensor_aspects):
             raise ValueError(
-                f"CameraSamplingConfig.sensor_aspects: expected positive width/height ratios, got {self.sensor_aspects}"
+                "CameraSamplingConfig.sensor_aspects: expected positive width/height ratios, got "
+                f"{self.sensor_aspects}"
             )
         if (
             self.pitch_range_deg is not None
             and not -90 <= self.pitch_range_deg[0] <= self.pitch_range_deg[1] <= 90
         ):
             raise ValueError(
-                f"CameraSamplingConfig.pitch_range_deg: expected -90 <= lo <= hi <= 90, got {self.pitch_range_deg}"
+                "CameraSamplingConfig.pitch_range_deg: expected -90 <= lo <= hi <= 90, got "
+                f"{self.pitch_range_deg}"
             )
         for name in ("portrait_probability", "close_fraction", "exposure_jitter", "principal_point_jitter"):
             if not 0 <= getattr(self, name) < 1 or (
@@ -79,11 +81,13 @@ class CameraSamplingConfig:
                 )
         if not 0 <= self.vignetting_range[0] <= self.vignetting_range[1] < 1:
             raise ValueError(
-                f"CameraSamplingConfig.vignetting_range: expected 0 <= lo <= hi < 1, got {self.vignetting_range}"
+                "CameraSamplingConfig.vignetting_range: expected 0 <= lo <= hi < 1, got "
+                f"{self.vignetting_range}"
             )
         if not 0 < self.close_distance_range[0] <= self.close_distance_range[1]:
             raise ValueError(
-                f"CameraSamplingConfig.close_distance_range: expected 0 < lo <= hi, got {self.close_distance_range}"
+                "CameraSamplingConfig.close_distance_range: expected 0 < lo <= hi, got "
+                f"{self.close_distance_range}"
             )
         for name in (
             "baseline_range",
@@ -125,7 +129,8 @@ class SamplingError(RuntimeError):
 
 
 def pinhole_intrinsics(*, height: int, width: int, hfov_deg: float) -> np.ndarray:
-    """``K (3, 3)`` with square pixels, the given horizontal field of view and the principal point at the image centre."""
+    """``K (3, 3)`` with square pixels, the given horizontal field of view and the principal point at the
+    image centre."""
     if not 0 < hfov_deg < 180:
         raise ValueError(f"hfov_deg: expected 0 < hfov < 180, got {hfov_deg}")
     focal = 0.5 * width / np.tan(np.radians(hfov_deg) / 2)
@@ -141,7 +146,8 @@ def photo_intrinsics(
     principal_offset: tuple[float, float] = (0.0, 0.0),
 ) -> np.ndarray:
     """``K (3, 3)`` of a photo with square pixels, sensor ``width / height = sensor_aspect`` and field of view
-    ``fov_deg`` along its long side, resized to ``height x width`` (so ``fx / fy = (width / height) / sensor_aspect``).
+    ``fov_deg`` along its long side, resized to ``height x width`` (so
+    ``fx / fy = (width / height) / sensor_aspect``).
 
     ``principal_offset`` shifts the principal point from the centre by that share of ``(width, height)``.
     """
@@ -273,7 +279,8 @@ def sample_camera_set(
     config: CameraSamplingConfig = CameraSamplingConfig(),
     rng: np.random.Generator,
 ) -> CameraSet:
-    """Draw a stereo pair plus ``num_extra`` extra views meeting ``config``; deterministic given ``rng``'s state.
+    """Draw a stereo pair plus ``num_extra`` extra views meeting ``config``; deterministic given ``rng``'s
+    state.
 
     With ``config.hfov_range_deg`` set, the camera (``K``) is drawn from ``rng`` and ``intrinsics`` is unused.
     Raises :class:`SamplingError` when ``config.max_tries`` draws all fail.

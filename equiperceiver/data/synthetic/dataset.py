@@ -23,7 +23,8 @@ from equiperceiver.data.synthetic.scene_folder import SyntheticSceneFolder, read
 
 
 class SyntheticDataset(Dataset):
-    """Camera sets rendered on demand: item ``i`` is set ``i % sets_per_scene`` of scene ``i // sets_per_scene``.
+    """Camera sets rendered on demand: item ``i`` is set ``i % sets_per_scene`` of scene
+    ``i // sets_per_scene``.
 
     Item ``i`` depends only on ``(config, seed, i)`` — the same in every worker and every epoch — and
     equals set ``i % sets_per_scene`` of ``scene_{i // sets_per_scene}`` written by

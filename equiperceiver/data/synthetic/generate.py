@@ -34,7 +34,8 @@ class SynthConfig:
         hfov_deg: horizontal field of view of the pinhole cameras (principal point at the centre); unused
             when ``cameras.hfov_range_deg`` draws a camera per set.
         num_extra_views: views per camera set beyond the stereo pair (set size = 2 + this).
-        room, cameras, shading: see :class:`RoomConfig`, :class:`CameraSamplingConfig`, :class:`ShadingConfig`.
+        room, cameras, shading: see :class:`RoomConfig`, :class:`CameraSamplingConfig`,
+        :class:`ShadingConfig`.
     """
 
     height: int = 240
@@ -164,7 +165,8 @@ def render_set(renderer: Renderer, cameras: CameraSet, *, height: int, width: in
 def views_from_renderings(
     renderings: list[Rendering], cameras: CameraSet, *, names: list[str] | None = None
 ) -> Views:
-    """Stack renderings into float32 :class:`Views` (``V`` views) with depth, mask and camera-frame normals."""
+    """Stack renderings into float32 :class:`Views` (``V`` views) with depth, mask and camera-frame
+    normals."""
     return Views(
         images=torch.from_numpy(np.stack([r.rgb for r in renderings])).permute(0, 3, 1, 2).contiguous(),
         intrinsics=torch.from_numpy(cameras.intrinsics).float(),
@@ -182,7 +184,8 @@ def generate_views(cache: SceneCache, *, scene_index: int, set_index: int) -> Vi
 
 
 def generate_sample(cache: SceneCache, *, scene_index: int, set_index: int) -> tuple[Views, CameraSet]:
-    """Like :func:`generate_views`, also returning the float64 :class:`CameraSet` the views were rendered from."""
+    """Like :func:`generate_views`, also returning the float64 :class:`CameraSet` the views were rendered
+    from."""
     config = cache.config
     renderer = cache.renderer(scene_index)
     cameras = sample_cameras(renderer, config, seed=cache.seed, scene_index=scene_index, set_index=set_index)

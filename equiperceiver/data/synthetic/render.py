@@ -1,4 +1,5 @@
-"""Ray-cast rendering of a :class:`SyntheticScene` with Open3D's ``RaycastingScene`` (Embree, CPU, no display).
+"""Ray-cast rendering of a :class:`SyntheticScene` with Open3D's ``RaycastingScene`` (Embree, CPU, no
+display).
 
 One primary ray per pixel through the pixel centre ``(u + 0.5, v + 0.5)`` (the project convention,
 built with :func:`equiperceiver.geometry.pixel_grid`), with camera-frame direction ``K^-1 [u, v, 1]``
@@ -70,7 +71,8 @@ class Renderer:
 
     # --- queries ------------------------------------------------------------------------------
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Hit distances ``(N,)`` (inf on a miss, in units of ``|direction|``) and face ids ``(N,)`` (-1 on a miss)."""
+        """Hit distances ``(N,)`` (inf on a miss, in units of ``|direction|``) and face ids ``(N,)`` (-1 on a
+        miss)."""
         rays = np.concatenate([np.broadcast_to(origins, directions.shape), directions], axis=-1).astype(
             np.float32
         )
@@ -99,7 +101,8 @@ class Renderer:
         exposure: float = 1.0,
         vignetting: float = 0.0,
     ) -> Rendering:
-        """Render one view. ``intrinsics (3, 3)`` at the ``height x width`` resolution, ``cam_from_world (4, 4)``.
+        """Render one view. ``intrinsics (3, 3)`` at the ``height x width`` resolution,
+        ``cam_from_world (4, 4)``.
 
         ``shade=False`` skips texturing and lighting (``rgb`` is then zeros): geometry only, faster.
         ``exposure`` multiplies the light, ``vignetting`` in [0, 1) darkens the corners by that share.

@@ -1,9 +1,10 @@
 """Random indoor-like rooms: a closed box (floor, ceiling, 4 walls) holding textured trimesh objects, or
 outdoor-like yards (a ground plane, building blocks with facades on the 4 sides, no ceiling, sky).
 
-World frame: metres, z up, floor at z = 0, the room (or yard) spans ``[0, size_x] x [0, size_y] x [0, size_z]``;
-outdoors, ``size_z`` only bounds the cameras, the ground reaches far beyond the yard and the "ceiling" part
-has no faces (rays into the sky miss: depth 0, mask False, the sky gradient as colour).
+World frame: metres, z up, floor at z = 0, the room (or yard) spans
+``[0, size_x] x [0, size_y] x [0, size_z]``; outdoors, ``size_z`` only bounds the cameras, the ground reaches
+far beyond the yard and the "ceiling" part has no faces (rays into the sky miss: depth 0, mask False, the sky
+gradient as colour).
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ class RoomConfig:
         floating_fraction: share of objects given a random 3D orientation and hung at a random
             height; the others stand on the floor with a random yaw.
         wall_margin: objects keep at least this far from the walls, leaving room for cameras.
-        num_clutter_range: small objects (``clutter_size_range``) standing on tables, shelves, boxes or the floor.
+        num_clutter_range: small objects (``clutter_size_range``) standing on tables, shelves, boxes or the
+            floor.
         outdoor_fraction: share of outdoor-like scenes (ground, building blocks, sky; see the module doc).
         num_lights_range: lights per scene; the first casts shadows, the others are fill lights.
         light_colours: random light colour temperatures (warm to cool) instead of white.
@@ -398,7 +400,8 @@ def _slab(lo, hi) -> trimesh.Trimesh:
 
 
 def _make_object(kind: str, scale: float, rng: np.random.Generator):
-    """A mesh centred near the origin and its flat tops ``[(rect (2, 2) lo/hi in x, y), z]`` where clutter can stand."""
+    """A mesh centred near the origin and its flat tops ``[(rect (2, 2) lo/hi in x, y), z]`` where clutter can
+    stand."""
     if kind == "table":
         w, d, h = scale * rng.uniform(0.8, 1.6), scale * rng.uniform(0.5, 1.0), rng.uniform(0.45, 1.0)
         t, leg = rng.uniform(0.02, 0.05), rng.uniform(0.025, 0.05)
@@ -470,7 +473,8 @@ def _place(
     *,
     upright: bool = False,
 ) -> np.ndarray:
-    """Rotate and translate ``mesh`` in place: standing on the floor (random yaw) or floating (random rotation).
+    """Rotate and translate ``mesh`` in place: standing on the floor (random yaw) or floating (random
+    rotation).
 
     ``upright`` objects always stand. Returns the ``(4, 4)`` transform applied.
     """

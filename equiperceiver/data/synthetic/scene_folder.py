@@ -130,7 +130,8 @@ def _depth_to_mm(depth: np.ndarray) -> np.ndarray:
     mm = np.round(depth.astype(np.float64) * MILLIMETRES)
     if mm.max(initial=0) > 65535:
         raise ValueError(
-            f"depth up to {depth.max():.1f} m does not fit 16-bit millimetres (65.535 m); use depth_format='npy'"
+            f"depth up to {depth.max():.1f} m does not fit 16-bit millimetres (65.535 m); use "
+            "depth_format='npy'"
         )
     return mm.astype(np.uint16)
 
@@ -240,7 +241,8 @@ class SyntheticSceneFolder:
         return len(self._records)
 
     def load_views(self, indices, *, normals: bool = True) -> Views:
-        """Read views ``indices`` into float32 :class:`Views` with depth (metres), mask (depth > 0) and normals."""
+        """Read views ``indices`` into float32 :class:`Views` with depth (metres), mask (depth > 0) and
+        normals."""
         records = [self._records[i] for i in indices]
         images, depths, normal_maps = [], [], []
         for r in records:
@@ -285,7 +287,8 @@ def read_dataset_meta(root: str | Path) -> dict:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise DataError(
             path,
-            f"not an {FORMAT} dataset (format field is {meta.get('format') if isinstance(meta, dict) else meta!r})",
+            f"not an {FORMAT} dataset (format field is "
+            f"{meta.get('format') if isinstance(meta, dict) else meta!r})",
         )
     if meta.get("version") != VERSION:
         raise DataError(

@@ -112,7 +112,8 @@ def random_texture(
 
 
 def evaluate(texture: Texture, points: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
-    """Albedo ``(N, 3)`` in [0, 1] at world points ``(N, 3)`` (metres) with world normals ``(N, 3)`` (optional)."""
+    """Albedo ``(N, 3)`` in [0, 1] at world points ``(N, 3)`` (metres) with world normals ``(N, 3)``
+    (optional)."""
     p = np.asarray(points, dtype=np.float64)
     if texture.pattern in PHOTO_PATTERNS:
         colour = _photo_albedo(texture, p, normals)
@@ -152,7 +153,8 @@ def _basic_albedo(texture: Texture, p: np.ndarray) -> np.ndarray:
 
 
 def _plane_coordinates(texture: Texture, p: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
-    """``(N, 2)`` in-plane coordinates (metres): the world axes across the dominant normal axis, v = z on walls."""
+    """``(N, 2)`` in-plane coordinates (metres): the world axes across the dominant normal axis, v = z on
+    walls."""
     n = np.broadcast_to(texture.axis, p.shape) if normals is None else np.asarray(normals, np.float64)
     dominant = np.abs(n).argmax(-1)
     uv = np.empty((p.shape[0], 2))
@@ -254,7 +256,8 @@ def _photo_albedo(texture: Texture, p: np.ndarray, normals: np.ndarray | None) -
 def fbm(
     points: np.ndarray, *, seed: int, octaves: int, lacunarity: float = 2.03, gain: float = 0.5
 ) -> np.ndarray:
-    """Fractal value noise in [0, 1] at ``points (N, 3)`` (lattice units); each octave is rotated to hide the lattice."""
+    """Fractal value noise in [0, 1] at ``points (N, 3)`` (lattice units); each octave is rotated to hide the
+    lattice."""
     total = np.zeros(points.shape[0])
     amplitude, norm = 1.0, 0.0
     p = points
@@ -267,7 +270,8 @@ def fbm(
 
 
 def value_noise(points: np.ndarray, *, seed: int) -> np.ndarray:
-    """Smooth value noise in [0, 1]: hashed lattice values, trilinear with a quintic fade; ``(N, 3) -> (N,)``."""
+    """Smooth value noise in [0, 1]: hashed lattice values, trilinear with a quintic fade;
+    ``(N, 3) -> (N,)``."""
     cell = np.floor(points)
     frac = points - cell
     fade = frac * frac * frac * (frac * (frac * 6.0 - 15.0) + 10.0)

@@ -12,7 +12,8 @@ def camera_jitter(
     views: Views, generators: list[torch.Generator], *, rotation_deg: float, translation: float
 ) -> torch.Tensor:
     """Per sample, the frame of a random input camera, perturbed by up to ``rotation_deg`` and ``translation``
-    metres: ``new_from_old (B, 4, 4)`` (apply with ``views.with_world_change``; the new world is that camera's frame)."""
+    metres: ``new_from_old (B, 4, 4)`` (apply with ``views.with_world_change``; the new world is that camera's
+    frame)."""
     frames = []
     for b, gen in enumerate(generators):
         i = int(torch.randint(0, views.num_views, (), generator=gen))

@@ -96,7 +96,8 @@ def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, spli
 
 
 def check_num_inputs(num_inputs: int, data: CameraSetData, *, target: str) -> None:
-    """Raise unless ``1 <= num_inputs <= 1 + data.num_extra_views`` (the last view of a set is the ``target``)."""
+    """Raise unless ``1 <= num_inputs <= 1 + data.num_extra_views`` (the last view of a set is the
+    ``target``)."""
     if not 1 <= num_inputs <= 1 + data.num_extra_views:
         raise ValueError(
             f"num_inputs: expected 1..{1 + data.num_extra_views} (the last view of each set is the {target}; "

@@ -58,7 +58,8 @@ def sample_depth_rays(
     generator: torch.Generator,
     weight: float = 1.0,
 ) -> DepthRays:
-    """``count`` rays through random valid pixels of one camera: ``depth, valid (H, W)``, ``K (3, 3)``, ``(4, 4)``."""
+    """``count`` rays through random valid pixels of one camera: ``depth, valid (H, W)``, ``K (3, 3)``,
+    ``(4, 4)``."""
     px = sample_pixels(valid, count, generator).to(intrinsics)
     k, pose = intrinsics[None], cam_from_world[None]
     return DepthRays(
@@ -106,8 +107,8 @@ def log_depth_errors(range_pred: torch.Tensor, rays: DepthRays, *, min_depth: fl
 def laplace_scale_nll(
     scale: torch.Tensor, range_pred: torch.Tensor, rays: DepthRays, *, min_depth: float, max_depth: float
 ) -> torch.Tensor:
-    """Mean over valid rays of ``|e| / s + log s`` with ``e`` the DETACHED log-depth error and ``s (B, Q)`` the
-    predicted scale: trains the confidence to predict the error without reweighting the depth loss."""
+    """Mean over valid rays of ``|e| / s + log s`` with ``e`` the DETACHED log-depth error and ``s (B, Q)``
+    the predicted scale: trains the confidence to predict the error without reweighting the depth loss."""
     err, valid = log_depth_errors(range_pred.detach(), rays, min_depth=min_depth, max_depth=max_depth)
     nll = (err / scale + scale.log()) * valid
     return nll.sum() / valid.sum().clamp_min(1)
@@ -171,7 +172,8 @@ def predict_depth_maps(
 def gt_at_pixels(
     depth: torch.Tensor, mask: torch.Tensor, pixels: torch.Tensor, height: int, width: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """GT z-depth and validity of ``depth, mask (B, V, H, W)`` at ``pixels (B, V, P, 2)``, as ``(B, V, height, width)`` maps."""
+    """GT z-depth and validity of ``depth, mask (B, V, H, W)`` at ``pixels (B, V, P, 2)``, as
+    ``(B, V, height, width)`` maps."""
     b, v = pixels.shape[:2]
     gt = lookup(depth, pixels).view(b, v, height, width)
     valid = lookup(mask.to(gt.dtype), pixels).view(b, v, height, width) > 0.5
@@ -181,7 +183,8 @@ def gt_at_pixels(
 def per_image_depth_metrics(
     depth: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor, *, min_depth: float, max_depth: float
 ) -> list[dict]:
-    """One metrics dict per image of ``(B, V, H, W)`` maps (see :func:`~equiperceiver.metrics.depth_metrics`)."""
+    """One metrics dict per image of ``(B, V, H, W)`` maps (see
+    :func:`~equiperceiver.metrics.depth_metrics`)."""
     return [
         depth_metrics(depth[b, v], gt[b, v], valid[b, v], min_depth=min_depth, max_depth=max_depth)
         for b in range(depth.shape[0])
@@ -192,7 +195,8 @@ def per_image_depth_metrics(
 def median_training_depth(
     dataset, views_of, *, min_depth: float, max_depth: float, samples: int = 64
 ) -> float:
-    """Median GT depth over up to ``samples`` items of ``dataset`` (``views_of(item) -> Views`` with depth and mask)."""
+    """Median GT depth over up to ``samples`` items of ``dataset`` (``views_of(item) -> Views`` with depth and
+    mask)."""
     values = []
     for i in range(0, len(dataset), max(1, len(dataset) // samples)):
         views = views_of(dataset[i])
@@ -204,7 +208,8 @@ def median_training_depth(
 def constant_depth_metrics(
     gt: torch.Tensor, mask: torch.Tensor, value: float, *, min_depth: float, max_depth: float
 ) -> list[dict]:
-    """Metrics of the constant predictor ``value`` on GT maps ``(B, V, H, W)``: the reference a model must beat."""
+    """Metrics of the constant predictor ``value`` on GT maps ``(B, V, H, W)``: the reference a model must
+    beat."""
     return per_image_depth_metrics(
         torch.full_like(gt, value), gt, mask, min_depth=min_depth, max_depth=max_depth
     )
@@ -334,7 +339,8 @@ class DepthEvaluation:
         )
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
-        """Per sample a PNG: one row per GT view; columns image | GT depth | predicted depth | abs. rel. error."""
+        """Per sample a PNG: one row per GT view; columns image | GT depth | predicted depth | abs. rel.
+        error."""
         return write_depth_previews(
             self.target_views(batch).images,
             prediction["gt"],
