@@ -29,6 +29,12 @@ def lookup(depth: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
     return depth.flatten(-2).gather(-1, v * w + u)
 
 
+def lookup_channels(maps: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
+    """Values of ``maps (..., C, H, W)`` at pixel coordinates ``(..., N, 2)`` (nearest pixel) ->
+    ``(..., N, C)``."""
+    return torch.stack([lookup(maps[..., c, :, :], pixels) for c in range(maps.shape[-3])], dim=-1)
+
+
 def sample_pixels(valid: torch.Tensor, count: int, generator: torch.Generator) -> torch.Tensor:
     """``count`` random pixel centres ``(count, 2)`` among the True pixels of ``valid (H, W)`` (with
     replacement).

@@ -86,6 +86,46 @@ def stack_depth_rays(per_sample: list[list[DepthRays]]) -> tuple[RayQueries, Dep
     return RayQueries(batched.origins, batched.directions), batched
 
 
+def sample_view_rays(
+    views: Views,
+    valid: torch.Tensor,
+    *,
+    count: int,
+    generators: list[torch.Generator],
+    weight: float = 1.0,
+) -> tuple[RayQueries, DepthRays]:
+    """``count`` rays through random ``valid (B, V, H, W)`` pixels of every view of every sample (one
+    generator per sample) -> ``RayQueries (B, V * count)`` (view-major) and their :class:`DepthRays`."""
+    per_sample = [
+        [
+            sample_depth_rays(
+                views.depth[b, v],
+                valid[b, v],
+                views.intrinsics[b, v],
+                views.cam_from_world[b, v],
+                count=count,
+                generator=gen,
+                weight=weight,
+            )
+            for v in range(views.num_views)
+        ]
+        for b, gen in enumerate(generators)
+    ]
+    return stack_depth_rays(per_sample)
+
+
+def write_map_previews(
+    columns: list[torch.Tensor], height: int, width: int, out_dir: Path, *, prefix: str
+) -> list[Path]:
+    """Per sample a PNG ``{prefix}_{b}.png`` of per-pixel colour maps: one row per view, one column per map.
+    ``columns``: maps ``(B, V, height * width, 3)`` with values in [0, 1] (e.g. GT | prediction)."""
+    grid = torch.stack(
+        [c.reshape(*c.shape[:2], height, width, 3) for c in columns], dim=3
+    )  # (B, V, h, M, w, 3)
+    rgb = (grid.flatten(1, 2).flatten(2, 3).clamp(0, 1) * 255).round().byte().cpu().numpy()
+    return [write_png_atomic(Path(out_dir) / f"{prefix}_{b}.png", image) for b, image in enumerate(rgb)]
+
+
 def log_l1_per_sample(
     range_pred: torch.Tensor, rays: DepthRays, select: torch.Tensor, *, min_depth: float, max_depth: float
 ) -> torch.Tensor:

@@ -6,6 +6,9 @@ task:
   height: 48
   width: 64
   train_scenes: 20
+  train_sets_per_scene: 2
+  eval_scenes: 4
+  eval_seed: 500000
   train_queries: 512
 presets:
   smoke:

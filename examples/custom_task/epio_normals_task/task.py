@@ -13,36 +13,24 @@ import torch
 from torch import nn
 
 from equiperceiver.containers import queries_for_cameras
-from equiperceiver.data.files import write_png_atomic
-from equiperceiver.geometry.depth_maps import lookup
+from equiperceiver.geometry.depth_maps import lookup, lookup_channels
 from equiperceiver.tasks import Task, TaskSpec
 from equiperceiver.tasks.toolkit.camera_sets import CameraSetData, camera_sets
-from equiperceiver.tasks.toolkit.depth_task import sample_depth_rays, stack_depth_rays
+from equiperceiver.tasks.toolkit.depth_task import sample_view_rays, write_map_previews
 from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 
 @dataclass
 class NormalsConfig(CameraSetData):  # the camera-set fields (size, scenes, seeds) plus two of its own
-    height: int = 48
-    width: int = 64
-    train_scenes: int = 20
-    train_sets_per_scene: int = 2
-    eval_scenes: int = 4
-    eval_seed: int = 500_000
     train_queries: int = 512  # rays per view per training sample
     eval_stride: int = 2
 
 
-def camera_normals(out, cam_from_world: torch.Tensor, view_of_query: torch.Tensor) -> torch.Tensor:
-    """Head vectors ``(B, Q, 3)`` -> unit normals in each query's camera frame; ``view_of_query (Q,)``."""
+def camera_normals(out, cam_from_world: torch.Tensor, num_views: int) -> torch.Tensor:
+    """Head vectors ``(B, V * P, 3)`` (view-major) -> unit normals in each query's camera frame."""
     n = out.prediction if out.frame is None else out.prediction @ out.frame.transpose(1, 2)  # rows: (R n)^T
-    n = torch.einsum("bqij,bqj->bqi", cam_from_world[:, view_of_query, :3, :3], n)
-    return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-
-
-def normals_at(normals: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
-    """Normal maps ``(..., 3, H, W)`` at ``pixels (..., P, 2)`` -> ``(..., P, 3)``; zero where unknown."""
-    return torch.stack([lookup(normals[..., k, :, :], pixels) for k in range(3)], dim=-1)
+    rot = cam_from_world[:, torch.arange(num_views).repeat_interleave(n.shape[1] // num_views), :3, :3]
+    return nn.functional.normalize(torch.einsum("bqij,bqj->bqi", rot, n), dim=-1)
 
 
 class NormalsTask(Task):
@@ -59,30 +47,13 @@ class NormalsTask(Task):
         return nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, 3))
 
     def training_loss(self, model, batch, *, step):
-        views, n, rays, gt = batch["views"], self.cfg.train_queries, [], []
-        for b, i in enumerate(batch["index"]):
-            gen, valid = keyed_generator(step, int(i)), views.mask[b] & (views.normals[b].norm(dim=1) > 0.5)
-            rays.append(
-                [
-                    sample_depth_rays(
-                        views.depth[b, v],
-                        valid[v],
-                        views.intrinsics[b, v],
-                        views.cam_from_world[b, v],
-                        count=n,
-                        generator=gen,
-                    )
-                    for v in range(views.num_views)
-                ]
-            )
-            gt.append(torch.cat([normals_at(views.normals[b, v], r.pixels) for v, r in enumerate(rays[-1])]))
-        queries, _ = stack_depth_rays(rays)
-        pred = camera_normals(
-            model(views, queries), views.cam_from_world, torch.arange(views.num_views).repeat_interleave(n)
-        )
-        gt = torch.stack(gt)
-        valid = gt.norm(dim=-1) > 0.5
-        return ((1.0 - (pred * gt).sum(-1)) * valid).sum() / valid.sum().clamp_min(1), {}
+        views, gens = batch["views"], [keyed_generator(step, int(i)) for i in batch["index"]]
+        valid = views.mask & (views.normals.norm(dim=2) > 0.5)
+        queries, rays = sample_view_rays(views, valid, count=self.cfg.train_queries, generators=gens)
+        pred = camera_normals(model(views, queries), views.cam_from_world, views.num_views)
+        gt = lookup_channels(views.normals, rays.pixels.view(*valid.shape[:2], -1, 2)).flatten(1, 2)
+        ok = gt.norm(dim=-1) > 0.5
+        return ((1.0 - (pred * gt).sum(-1)) * ok).sum() / ok.sum().clamp_min(1), {}
 
     def predict(self, model, batch, *, new_from_old=None):
         views = moved = batch["views"]
@@ -90,17 +61,10 @@ class NormalsTask(Task):
             views.intrinsics, views.cam_from_world, *views.image_size, stride=self.cfg.eval_stride
         )
         if new_from_old is not None:
-            g = new_from_old.to(views.cam_from_world)
-            moved, queries = views.with_world_change(g), queries.with_world_change(g)
-        b, v, p, _ = pixels.shape
-        normals = camera_normals(
-            model(moved, queries), moved.cam_from_world, torch.arange(v).repeat_interleave(p)
-        )
-        return {
-            "normals": normals.view(b, v, p, 3),
-            "gt": normals_at(views.normals, pixels),
-            "valid": lookup(views.mask.float(), pixels) > 0.5,
-        }
+            moved, queries = views.with_world_change(new_from_old), queries.with_world_change(new_from_old)
+        normals = camera_normals(model(moved, queries), moved.cam_from_world, views.num_views)
+        gt, valid = lookup_channels(views.normals, pixels), lookup(views.mask.float(), pixels) > 0.5
+        return {"normals": normals.view(pixels.shape[:3] + (3,)), "gt": gt, "valid": valid}
 
     def metrics(self, prediction, batch):
         ok = prediction["valid"] & (prediction["gt"].norm(dim=-1) > 0.5)
@@ -118,29 +82,13 @@ class NormalsTask(Task):
     def export(self, prediction, batch, out_dir, *, prefix):
         """Per sample a PNG: one row per view, GT | predicted normals as RGB ``(n + 1) / 2``."""
         h, w = (n // self.cfg.eval_stride for n in batch["views"].image_size)
-        rgb = (
-            (
-                (
-                    torch.cat([prediction["gt"], prediction["normals"]], dim=-1)
-                    .view(*prediction["gt"].shape[:2], h, w, 2, 3)
-                    .permute(0, 1, 2, 4, 3, 5)
-                    .flatten(1, 2)
-                    .flatten(2, 3)
-                    + 1
-                )
-                * 127.5
-            )
-            .clamp(0, 255)
-            .byte()
-            .cpu()
-            .numpy()
-        )
-        return [write_png_atomic(Path(out_dir) / f"{prefix}_{b}.png", image) for b, image in enumerate(rgb)]
+        maps = [(prediction[k] + 1) / 2 for k in ("gt", "normals")]
+        return write_map_previews(maps, h, w, out_dir, prefix=prefix)
 
 
 TASK = TaskSpec(
     name="surface_normals",
-    description="Example plugin: per-pixel surface normals (camera frame) of two posed views",
+    description="Example plugin: surface normals of two posed views",
     config_class=NormalsConfig,
     build=NormalsTask,
     default_config=Path(__file__).with_name("config.yaml"),
