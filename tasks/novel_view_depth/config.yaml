@@ -1,13 +1,14 @@
-# Default run of tasks/novel_view_depth: EPIO (CPU preset), 2 input views -> depth of a third camera,
-# on generated rooms; about 5 minutes on 2 cores. `model=define task.jitter=true` gives DeFiNe + CCJ;
+# Default run of tasks/novel_view_depth: EPIO (stereo CPU preset: ImageNet EfficientNet-Lite0 features and
+# plane-sweep costs of the target's rays in the input views), 2 input views -> depth of a third camera, on
+# generated rooms; about 11 minutes on 2 cores. `model=define_stereo task.jitter=true` gives DeFiNe + CCJ;
 # `task.num_inputs=3` (or 4) uses more input views for the same query camera.
-model: epio
+model: epio_stereo
 train:
-  steps: 600
+  steps: 1500
   batch_size: 4
   lr: 4.0e-4
   checkpoint_every: 200
-  max_minutes: 4
+  max_minutes: 10   # stop early on a slower machine; the evaluation still runs
 eval:
   random_frames: 2
   batch_size: 4
