@@ -31,3 +31,22 @@ def device_from_args(args: argparse.Namespace) -> str | None:
 
     choose_device(args.device, key="--device")
     return args.device
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def add_task_argument(parser: argparse.ArgumentParser) -> None:
+    """``--task PATH``: the user's choice of a task folder for a checkpoint (never the checkpoint's)."""
+    parser.add_argument(
+        "--task",
+        default=None,
+        metavar="PATH",
+        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
+        "registered task name; a checkpoint never chooses code to import",
+    )

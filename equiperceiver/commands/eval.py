@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from equiperceiver.commands.common import add_device_argument, device_from_args
+from equiperceiver.commands.common import add_device_argument, add_task_argument, device_from_args
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -26,13 +26,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument(
         "overrides", nargs="*", help="key=value overrides of the saved run config (e.g. eval.random_frames=5)"
     )
-    parser.add_argument(
-        "--task",
-        default=None,
-        metavar="PATH",
-        help="load the task from this folder (trusted code you choose) instead of the checkpoint's "
-        "registered task name; a checkpoint never chooses code to import",
-    )
+    add_task_argument(parser)
     parser.add_argument("--quiet", action="store_true")
     add_device_argument(parser)
     parser.set_defaults(func=run)

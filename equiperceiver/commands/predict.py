@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import argparse
 
-from equiperceiver.commands.common import add_device_argument, device_from_args
+from equiperceiver.commands.common import (
+    add_device_argument,
+    add_task_argument,
+    device_from_args,
+    positive_int,
+)
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
 
 CAMERAS_HELP = (
@@ -13,13 +18,6 @@ CAMERAS_HELP = (
     '"world_from_cam": 4x4 (or "cam_from_world")}, ...]}; image paths relative to the file\'s folder, '
     "K of the full-size image (pixel centres at +0.5), OpenCV axes, translations in metres unless --scale"
 )
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -67,7 +65,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--partners",
-        type=_positive_int,
+        type=positive_int,
         default=DEFAULT_PARTNERS,
         metavar="N",
         help=f"auto pairs: partner views per image (default {DEFAULT_PARTNERS}); a view's depth is "
@@ -80,13 +78,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="RUN_OR_CKPT",
         help="trained stereo run or checkpoint folder, or pretrained:NAME (default pretrained:stereo-epio)",
     )
-    parser.add_argument(
-        "--task",
-        default=None,
-        metavar="PATH",
-        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
-        "registered task name",
-    )
+    add_task_argument(parser)
     parser.add_argument(
         "--metric", action="store_true", help="COLMAP: the model is metric (no scale normalisation)"
     )
@@ -114,7 +106,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="shrink images to this longer side (default 640; 0 = full size); outputs are at this size",
     )
     parser.add_argument(
-        "--batch-size", type=_positive_int, default=4, help="pairs per forward pass (default 4)"
+        "--batch-size", type=positive_int, default=4, help="pairs per forward pass (default 4)"
     )
     add_device_argument(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")

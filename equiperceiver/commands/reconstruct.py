@@ -5,16 +5,14 @@ from __future__ import annotations
 
 import argparse
 
-from equiperceiver.commands.common import add_device_argument, device_from_args
+from equiperceiver.commands.common import (
+    add_device_argument,
+    add_task_argument,
+    device_from_args,
+    positive_int,
+)
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
 from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -48,13 +46,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="trained stereo run or checkpoint folder, or pretrained:NAME (default with --depth-source "
         "model or none given: pretrained:stereo-epio, the shipped model)",
     )
-    parser.add_argument(
-        "--task",
-        default=None,
-        metavar="PATH",
-        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
-        "registered task name; a checkpoint never chooses code to import",
-    )
+    add_task_argument(parser)
     parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
     parser.add_argument(
         "--depth-source",
@@ -65,7 +57,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--views",
-        type=_positive_int,
+        type=positive_int,
         default=4,
         metavar="N",
         help="partner views per image: stereo partners and consistency neighbours (default 4)",
@@ -165,7 +157,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="share of lowest-density Poisson vertices removed (default 0.02; 0 keeps it closed)",
     )
     parser.add_argument(
-        "--batch-size", type=_positive_int, default=4, help="stereo pairs per forward pass (default 4)"
+        "--batch-size", type=positive_int, default=4, help="stereo pairs per forward pass (default 4)"
     )
     add_device_argument(parser, what="the depth model")
     parser.add_argument(
