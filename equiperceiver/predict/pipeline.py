@@ -11,7 +11,6 @@ or ``metres_per_unit``; cameras.json: metric unless ``metres_per_unit``), and wr
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,23 +43,14 @@ def load_colmap_scene(
 ) -> Scene:
     """A COLMAP model (or project, or a folder of photos after SfM into ``out_dir/colmap``) with its
     images."""
-    from equiperceiver.data.colmap import SfmOptions, load_colmap, read_colmap_model
-    from equiperceiver.reconstruct.inputs import resolve_inputs
+    from equiperceiver.data.colmap import SfmOptions
+    from equiperceiver.reconstruct.inputs import load_registered, resolve_inputs
 
     found = resolve_inputs(path, images, out_dir=out_dir, sfm_options=SfmOptions(), progress=progress)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        scene = load_colmap(found.model_dir, found.image_dir, max_image_side=max_image_side)
+    scene, cam_from_world, caught = load_registered(
+        found, max_image_side=max_image_side, what="depth prediction"
+    )
     views = scene.views
-    if views.num_views < 2:
-        raise DataError(
-            found.model_dir,
-            f"depth prediction needs at least 2 registered images, the model has {views.num_views}",
-        )
-    poses = {
-        im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images
-    }
-    cam_from_world = np.stack([poses[n] for n in views.names])
     return Scene(
         views=views,
         intrinsics=views.intrinsics.double().numpy(),
@@ -74,7 +64,7 @@ def load_colmap_scene(
             "sfm_run": found.sfm is not None,
             "camera_models": sorted(set(scene.camera_models)),
             "skipped": [s.name for s in scene.skipped],
-            "warnings": [str(w.message) for w in caught],
+            "warnings": caught,
         },
     )
 

@@ -3,10 +3,21 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from equiperceiver.data.colmap import IMAGE_SUFFIXES, SfmOptions, SfmResult, run_sfm
+import numpy as np
+
+from equiperceiver.data.colmap import (
+    IMAGE_SUFFIXES,
+    ColmapScene,
+    SfmOptions,
+    SfmResult,
+    load_colmap,
+    read_colmap_model,
+    run_sfm,
+)
 from equiperceiver.data.errors import DataError
 
 
@@ -81,3 +92,23 @@ def resolve_inputs(
         )
     sfm = run_sfm(path, out_dir / "colmap", options=sfm_options, progress=progress, overwrite=True)
     return Inputs(model_dir=sfm.model_dirs[0], image_dir=path, sfm=sfm)
+
+
+def load_registered(
+    found: Inputs, *, max_image_side: int | None, what: str
+) -> tuple[ColmapScene, np.ndarray, list[str]]:
+    """The registered images of ``found`` (:func:`~equiperceiver.data.colmap.load_colmap`: resized,
+    undistorted), their float64 ``cam_from_world (V, 4, 4)`` in view order, and the warnings raised while
+    loading (skipped images). ``what`` names the job in the error when fewer than 2 images are registered."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = load_colmap(found.model_dir, found.image_dir, max_image_side=max_image_side)
+    if scene.views.num_views < 2:
+        raise DataError(
+            found.model_dir,
+            f"{what} needs at least 2 registered images, the model has {scene.views.num_views}",
+        )
+    poses = {
+        im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images
+    }
+    return scene, np.stack([poses[n] for n in scene.views.names]), [str(w.message) for w in caught]

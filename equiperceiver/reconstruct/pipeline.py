@@ -31,8 +31,6 @@ import numpy as np
 
 from equiperceiver.data.colmap import (
     SfmOptions,
-    load_colmap,
-    read_colmap_model,
 )
 from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import write_json_atomic, write_png_atomic
@@ -48,7 +46,7 @@ from equiperceiver.reconstruct import (
 )
 from equiperceiver.reconstruct import mesh as meshing
 from equiperceiver.reconstruct.confidence import confidence_filter, kept_fractions
-from equiperceiver.reconstruct.inputs import resolve_inputs
+from equiperceiver.reconstruct.inputs import load_registered, resolve_inputs
 from equiperceiver.reconstruct.normalise import SceneNormalisation, scene_normalisation
 from equiperceiver.reconstruct.options import ReconstructOptions
 from equiperceiver.reconstruct.scale import ScaleEstimate, estimate_scale
@@ -155,21 +153,11 @@ def _run(
         )
     found = resolve_inputs(path, images, out_dir=out_dir, sfm_options=sfm_options, progress=opt.progress)
     stages.start("load", str(found.model_dir))
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        scene = load_colmap(found.model_dir, found.image_dir, max_image_side=opt.max_image_side)
-    skipped_warning = [str(w.message) for w in caught]
+    scene, cam_from_world, skipped_warning = load_registered(
+        found, max_image_side=opt.max_image_side, what="reconstruction"
+    )
     views = scene.views
     names = list(views.names)
-    if views.num_views < 2:
-        raise DataError(
-            found.model_dir,
-            f"reconstruction needs at least 2 registered images, the model has {views.num_views}",
-        )
-    poses64 = {
-        im.name: im.cam_from_world for im in read_colmap_model(found.model_dir, on_bad_frame="skip").images
-    }
-    cam_from_world = np.stack([poses64[n] for n in names])
     intrinsics = views.intrinsics.double().numpy()
     rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
     size = views.image_size
