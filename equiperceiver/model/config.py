@@ -115,6 +115,12 @@ class PointInputConfig:
 
     radial_scalars: int = 8
     radial_max: float = 1.0  # metres: the Gaussian bases of |p - p̄| span [0, radial_max]
+    # >0: each point query also gets its k nearest cloud points' distances (and offsets along their normals)
+    query_neighbours: int = 0
+
+    def __post_init__(self) -> None:
+        if self.query_neighbours < 0:
+            raise ValueError(f"points.query_neighbours: expected >= 0, got {self.query_neighbours}")
 
 
 @dataclass

@@ -73,6 +73,11 @@ def check_contract(cfg, contract: ModelContract) -> None:
             "model.matching: plane-sweep costs need posed views as inputs and ray queries, the task has "
             f"{contract.inputs.__name__} and {contract.queries.__name__}"
         )
+    if cfg.points.query_neighbours and (contract.input_kind != "points" or contract.query_kind != "points"):
+        raise ValueError(
+            "model.points.query_neighbours: neighbour features need a point cloud as input and point queries, "
+            f"the task has {contract.inputs.__name__} and {contract.queries.__name__}"
+        )
 
 
 #: keys an older checkpoint or run config may hold that the task's contract now states

@@ -7,12 +7,13 @@ import torch
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.containers import FeatureQueries, PointQueries, RayQueries
+from equiperceiver.containers import FeatureQueries, PointCloud, PointQueries, RayQueries
 from equiperceiver.encodings import RayCameraEmbedding
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.encoder import Encoded, absolute_fourier
 from equiperceiver.model.frame import CanonicalFrame, invariant_latents
 from equiperceiver.model.matching import MatchingContext, PlaneSweepCost
+from equiperceiver.model.neighbours import PointNeighbourFeatures
 from equiperceiver.model.tokens import image_query_dim
 from equiperceiver.nn import AttentionBlock, EquivariantAttention, EquivariantLinear
 from equiperceiver.nn.layout_module import LayoutModule
@@ -24,10 +25,11 @@ class PerceiverDecoder(nn.Module):
     The query input processor follows ``query_kind`` (the task's queries): rays
     ``Fourier(origin) ⊕ Fourier(direction)``; points ``Fourier(point)``; image ``FeatureQueries`` as they are
     (``C0 * query_pool^2`` pooled backbone features). Coordinates are in whatever frame the caller chose.
+    With ``points.query_neighbours`` point queries also get :class:`PointNeighbourFeatures` of the cloud.
     ``latents (B, N, latent_dim)``; queries are decoded in chunks of ``query_chunk``.
     """
 
-    def __init__(self, cfg: ModelConfig, *, latent_dim: int, query_kind: str):
+    def __init__(self, cfg: ModelConfig, *, latent_dim: int, query_kind: str, point_normals: bool = False):
         super().__init__()
         dec = cfg.decoder
         self.query_kind = query_kind
@@ -46,6 +48,10 @@ class PerceiverDecoder(nn.Module):
         )
         if self.cost is not None:
             query_dim += self.cost.out_dim
+        k = cfg.points.query_neighbours if query_kind == "points" else 0
+        self.neighbours = PointNeighbourFeatures(k, normals=point_normals) if k else None
+        if self.neighbours is not None:
+            query_dim += self.neighbours.out_dim
         self.query_proj = nn.Linear(query_dim, dec.width)
         self.attn = AttentionBlock(
             dec.width, num_heads=dec.num_heads, context_dim=latent_dim, mlp_ratio=dec.mlp_ratio
@@ -75,14 +81,19 @@ class PerceiverDecoder(nn.Module):
         queries,
         *,
         matching: MatchingContext | None = None,
-        world_queries: RayQueries | None = None,
+        world_queries: RayQueries | PointQueries | None = None,
+        cloud: PointCloud | None = None,
+        centre: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``queries`` in the decoder's frame; the plane-sweep costs (when configured) read ``matching``
-        with ``world_queries``, the same rays in the input cameras' world frame (default ``queries``)."""
+        with ``world_queries``, the same queries in the inputs' world frame (default ``queries``); the
+        neighbour features read the input ``cloud`` (world frame) and its ``centre (B, 3)``."""
         if self.cost is not None and matching is None:
             raise ValueError(
                 "decoder: configured with matching.hypotheses but the encoder gave no matching context"
             )
+        if self.neighbours is not None and (cloud is None or centre is None):
+            raise ValueError("decoder: configured with points.query_neighbours but got no input cloud")
         world_queries = queries if world_queries is None else world_queries
         out = []
         for start in range(0, queries.num_queries, self.chunk):
@@ -92,6 +103,10 @@ class PerceiverDecoder(nn.Module):
                 embedded = torch.cat(
                     [embedded, self.cost(matching, world.origins, world.directions).to(embedded)], dim=-1
                 )
+            if self.neighbours is not None:
+                world = world_queries.chunk(start, start + self.chunk)
+                local = self.neighbours(cloud.points, cloud.normals, world.points, centre)
+                embedded = torch.cat([embedded, local.to(embedded)], dim=-1)
             out.append(self.attn(self.query_proj(embedded), latents))
         return torch.cat(out, dim=1)
 
@@ -104,18 +119,28 @@ class CanonicalDecoder(nn.Module):
     queries in the canonical frame (``R^T r``, ``R^T (t - t̄)``; points ``R^T (x - t̄)``; invariant
     features as they are); then the conventional :class:`PerceiverDecoder`."""
 
-    def __init__(self, cfg: ModelConfig, *, query_kind: str):
+    def __init__(self, cfg: ModelConfig, *, query_kind: str, point_normals: bool = False):
         super().__init__()
         self.irreps = cfg.irreps
         self.frame = CanonicalFrame(self.irreps, channels=cfg.decoder.frame_channels)
-        self.decoder = PerceiverDecoder(cfg, latent_dim=self.irreps.dim, query_kind=query_kind)
+        self.decoder = PerceiverDecoder(
+            cfg, latent_dim=self.irreps.dim, query_kind=query_kind, point_normals=point_normals
+        )
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries) -> tuple[torch.Tensor, torch.Tensor]:
         frame = self.frame(encoded.latents)  # (B, 3, 3)
         latents = invariant_latents(encoded.latents, self.irreps, frame)
         canonical = queries.canonical(encoded.centre, frame)
-        return self.decoder(latents, canonical, matching=encoded.matching, world_queries=queries), frame
+        out = self.decoder(
+            latents,
+            canonical,
+            matching=encoded.matching,
+            world_queries=queries,
+            cloud=encoded.cloud,
+            centre=encoded.centre,
+        )
+        return out, frame
 
 
 class InvariantLayer(LayoutModule):
@@ -183,10 +208,15 @@ class EquivariantDecoder(nn.Module):
 class DefineDecoder(nn.Module):
     """DeFiNe: the conventional decoder on absolute world-frame query coordinates (or invariant features)."""
 
-    def __init__(self, cfg: ModelConfig, *, query_kind: str):
+    def __init__(self, cfg: ModelConfig, *, query_kind: str, point_normals: bool = False):
         super().__init__()
-        self.decoder = PerceiverDecoder(cfg, latent_dim=cfg.irreps.dim, query_kind=query_kind)
+        self.decoder = PerceiverDecoder(
+            cfg, latent_dim=cfg.irreps.dim, query_kind=query_kind, point_normals=point_normals
+        )
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries: RayQueries) -> tuple[torch.Tensor, None]:
-        return self.decoder(encoded.latents, queries, matching=encoded.matching), None
+        out = self.decoder(
+            encoded.latents, queries, matching=encoded.matching, cloud=encoded.cloud, centre=encoded.centre
+        )
+        return out, None

@@ -8,6 +8,7 @@ import torch
 from e3nn import o3
 from torch import nn
 
+from equiperceiver.containers import PointCloud
 from equiperceiver.encodings import FourierEncoding, PointEmbedding, PointMomentEmbedding, RayCameraEmbedding
 from equiperceiver.geometry.se3 import invert_se3
 from equiperceiver.model.backbone import ProjectedFeatures, build_backbone
@@ -21,11 +22,13 @@ from equiperceiver.nn import AttentionBlock, EquivariantAttentionBlock
 @dataclass
 class Encoded:
     """Encoder output: ``latents (B, N_R, dim)``; ``centre (B, 3)`` mean input camera centre;
-    ``matching`` what the decoder's plane-sweep costs read (None without ``matching.hypotheses``)."""
+    ``matching`` what the decoder's plane-sweep costs read (None without ``matching.hypotheses``); ``cloud``
+    the whole input cloud for point-query neighbour features (point encoders only)."""
 
     latents: torch.Tensor
     centre: torch.Tensor
     matching: MatchingContext | None = None
+    cloud: PointCloud | None = None
 
 
 class ImageTokenizer(nn.Module):
@@ -272,6 +275,7 @@ class EPIOPointEncoder(nn.Module):
         # p̄ over the whole cloud (B, 3); centred in float64 so a far-away cloud loses no more precision than
         # its input rounding
         centre64 = points.double().mean(dim=1)
+        cloud = PointCloud(points, normals)
         index = token_subset(points.shape[1], self.cfg.max_tokens, self.training, points.device)
         if index is not None:
             points, normals = points[:, index], None if normals is None else normals[:, index]
@@ -283,7 +287,9 @@ class EPIOPointEncoder(nn.Module):
             scalars.append((normals * offsets).sum(-1, keepdim=True) / torch.sqrt(dist * dist + 1e-12))
         context = torch.cat([*scalars, self.embedding(offsets, normals)], dim=-1)
         return Encoded(
-            latents=run_stack(self.cross, self.blocks, self.latents(offsets, normals), context), centre=centre
+            latents=run_stack(self.cross, self.blocks, self.latents(offsets, normals), context),
+            centre=centre,
+            cloud=cloud,
         )
 
 
@@ -302,10 +308,10 @@ class DefinePointEncoder(nn.Module):
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
         _check_cloud(points, normals, self.normals)
-        centre = points.mean(dim=1)
+        centre, cloud = points.mean(dim=1), PointCloud(points, normals if self.normals else None)
         index = token_subset(points.shape[1], self.cfg.max_tokens, self.training, points.device)
         if index is not None:
             points, normals = points[:, index], None if normals is None else normals[:, index]
         context = torch.cat([self.fourier_point(points)] + ([normals] if self.normals else []), dim=-1)
         x = self.latent_array.unsqueeze(0).expand(points.shape[0], -1, -1)
-        return Encoded(latents=run_stack(self.cross, self.blocks, x, context), centre=centre)
+        return Encoded(latents=run_stack(self.cross, self.blocks, x, context), centre=centre, cloud=cloud)

@@ -52,12 +52,12 @@ class PerceiverIO(nn.Module):
         if cfg.kind == "epio":
             self.encoder = EPIOPointEncoder(cfg, normals=normals) if points else EPIOEncoder(cfg)
             if cfg.decoder.kind == "canonical":
-                self.decoder = CanonicalDecoder(cfg, query_kind=query_kind)
+                self.decoder = CanonicalDecoder(cfg, query_kind=query_kind, point_normals=normals)
             else:
                 self.decoder = EquivariantDecoder(cfg)
         else:
             self.encoder = DefinePointEncoder(cfg, normals=normals) if points else DefineEncoder(cfg)
-            self.decoder = DefineDecoder(cfg, query_kind=query_kind)
+            self.decoder = DefineDecoder(cfg, query_kind=query_kind, point_normals=normals)
         self.head = contract.head(self.decoder.width)
 
     def encode(self, inputs: Views | PointCloud) -> Encoded:
