@@ -3,7 +3,8 @@
 # `model=define` gives the non-equivariant baseline (Fourier features of absolute coordinates).
 model:
   preset: epio
-  points: {radial_scalars: 8, radial_max: 1.0}
+  # query_neighbours: each query also sees its 8 nearest input points (distances, offsets along their normals)
+  points: {radial_scalars: 8, radial_max: 1.0, query_neighbours: 8}
   max_tokens: 0
   # the paper's layer norm on the point tokens (measured with it; rms conditions the untrained smoke frame worse)
   token_norm: layer
@@ -24,6 +25,7 @@ task:
   cloud_points: 512
   train_queries: 1024
   grid: 32
+  normalize_scale: true
 presets:
   smoke:
     model:
