@@ -75,8 +75,8 @@ def check_contract(cfg, contract: ModelContract) -> None:
         )
     if cfg.points.query_neighbours and (contract.input_kind != "points" or contract.query_kind != "points"):
         raise ValueError(
-            "model.points.query_neighbours: neighbour features need a point cloud as input and point queries, "
-            f"the task has {contract.inputs.__name__} and {contract.queries.__name__}"
+            "model.points.query_neighbours: neighbour features need a point cloud as input and point "
+            f"queries, the task has {contract.inputs.__name__} and {contract.queries.__name__}"
         )
 
 

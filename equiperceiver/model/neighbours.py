@@ -8,9 +8,10 @@ from torch import nn
 
 class PointNeighbourFeatures(nn.Module):
     """``k`` nearest cloud points of every query point, nearest first: their distances ``|q - p_k|`` and, with
-    normals, the signed offsets along their normals ``(q - p_k) . n_k`` (negative inside an oriented surface).
-    Only distances and dot products enter, so the features are invariant to rigid motions of cloud and
-    queries together (EPIO stays exact); DeFiNe gets the same features.
+    normals, the signed offsets along their normals ``(q - p_k) . n_k`` (negative inside an oriented surface),
+    both in units of the cloud's RMS radius about ``centre`` (scale-free). Only distances and dot products
+    enter, so the features are invariant to rigid motions of cloud and queries together (EPIO stays exact);
+    DeFiNe gets the same features.
 
     ``points (B, N, 3)``, ``normals (B, N, 3)`` or None, ``queries (B, Q, 3)``, ``centre (B, 3)`` (both are
     centred on it in float64 first, so far-away clouds keep their precision) -> ``(B, Q, out_dim)``.
@@ -32,10 +33,13 @@ class PointNeighbourFeatures(nn.Module):
                 f"with{'out' if normals is None else ''} normals"
             )
         if self.k > points.shape[1]:
-            raise ValueError(f"points.query_neighbours: {self.k} neighbours of a {points.shape[1]}-point cloud")
+            raise ValueError(
+                f"points.query_neighbours: {self.k} neighbours asked of a {points.shape[1]}-point cloud"
+            )
         c = centre.double()[:, None, :]
-        p = (points.double() - c).to(queries.dtype)
-        q = (queries.double() - c).to(queries.dtype)
+        p64 = points.double() - c
+        rms = p64.square().sum(-1).mean(-1).sqrt().clamp_min(1e-9)[:, None, None]  # (B, 1, 1)
+        p, q = (p64 / rms).to(queries.dtype), ((queries.double() - c) / rms).to(queries.dtype)
         dist = torch.cdist(q, p, compute_mode="donot_use_mm_for_euclid_dist")  # (B, Q, N)
         index = dist.topk(self.k, dim=-1, largest=False).indices  # (B, Q, k), nearest first
         b = torch.arange(points.shape[0], device=points.device)[:, None, None]

@@ -25,7 +25,7 @@ task:
   cloud_points: 512
   train_queries: 1024
   grid: 32
-  normalize_scale: true
+  rms_radius: 0.4
 presets:
   smoke:
     model:

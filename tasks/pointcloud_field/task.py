@@ -86,14 +86,14 @@ class PointcloudFieldTask(Task):
         return OccupancyHead(width)
 
     def _model_inputs(self, cloud: PointCloud, queries: PointQueries) -> tuple[PointCloud, PointQueries]:
-        """With ``normalize_scale``: world coordinates divided by the cloud's RMS radius about its centroid
-        (invariant under rigid motions, so a rigidly moved cloud is still rigidly moved), so every shape
-        reaches the model at unit size; occupancy is unchanged by a common scaling."""
-        if not self.cfg.normalize_scale:
+        """With ``rms_radius > 0``: world coordinates scaled so that the cloud's RMS radius about its centroid
+        is ``rms_radius`` (a rigid-motion invariant, so a rigidly moved cloud is still rigidly moved): every
+        shape reaches the model at one size; occupancy is unchanged by a common scaling."""
+        if self.cfg.rms_radius <= 0:
             return cloud, queries
         p = cloud.points.double()
         rms = (p - p.mean(dim=1, keepdim=True)).square().sum(-1).mean(-1).sqrt().clamp_min(1e-6)  # (B,)
-        scale = (1.0 / rms)[:, None, None]
+        scale = (self.cfg.rms_radius / rms)[:, None, None]
         return (
             PointCloud((p * scale).to(cloud.points.dtype), cloud.normals),
             PointQueries((queries.points.double() * scale).to(queries.points.dtype)),

@@ -1,6 +1,6 @@
-"""Point-cloud field accuracy on a fixed tiny problem: 80 training steps of the smoke model (16 shapes) beat the
-centroid-ball reference on 4 held-out shapes by the issue's margins (IoU + 0.15, Chamfer <= 0.6x), in the dataset
-frame and in random frames alike (measured: IoU 0.79 vs 0.55, Chamfer 0.033 vs 0.065 m)."""
+"""Point-cloud field accuracy on a fixed tiny problem: 80 training steps of the smoke model (16 shapes) beat
+the centroid-ball reference on 4 held-out shapes by the issue's margins (IoU + 0.15, Chamfer <= 0.6x), in the
+dataset frame and in random frames alike."""
 
 import json
 from pathlib import Path
