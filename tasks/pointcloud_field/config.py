@@ -38,5 +38,3 @@ class PointcloudFieldConfig:
     grid: int = 32  # marching-cubes grid resolution (grid^3 queries per shape)
     surface_samples: int = 8192  # points per surface for the Chamfer distance
     threshold: float = 0.5  # occupancy probability of the surface
-    # >0: cloud and queries scaled (about the origin) so that the cloud's RMS radius is this many metres
-    rms_radius: float = 0.4

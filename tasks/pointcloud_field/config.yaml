@@ -1,5 +1,5 @@
 # Default run of tasks/pointcloud_field: EPIO on point clouds (tokens Y^l(p - p̄) + normals as type 1),
-# queries 3D points, output occupancy; generated trimesh primitives; about 5 minutes on 2 cores.
+# queries 3D points, output occupancy; generated trimesh primitives; about 9 minutes on 2 cores.
 # `model=define` gives the non-equivariant baseline (Fourier features of absolute coordinates).
 model:
   preset: epio
@@ -9,11 +9,11 @@ model:
   # the paper's layer norm on the point tokens (measured with it; rms conditions the untrained smoke frame worse)
   token_norm: layer
 train:
-  steps: 1200
+  steps: 2000
   batch_size: 8
   lr: 5.0e-4
-  checkpoint_every: 400
-  max_minutes: 4
+  checkpoint_every: 500
+  max_minutes: 8
 eval:
   random_frames: 2
   batch_size: 4
@@ -25,7 +25,6 @@ task:
   cloud_points: 512
   train_queries: 1024
   grid: 32
-  rms_radius: 0.4
 presets:
   smoke:
     model:

@@ -85,20 +85,6 @@ class PointcloudFieldTask(Task):
     def head_factory(self, width: int):
         return OccupancyHead(width)
 
-    def _model_inputs(self, cloud: PointCloud, queries: PointQueries) -> tuple[PointCloud, PointQueries]:
-        """With ``rms_radius > 0``: world coordinates scaled so that the cloud's RMS radius about its centroid
-        is ``rms_radius`` (a rigid-motion invariant, so a rigidly moved cloud is still rigidly moved): every
-        shape reaches the model at one size; occupancy is unchanged by a common scaling."""
-        if self.cfg.rms_radius <= 0:
-            return cloud, queries
-        p = cloud.points.double()
-        rms = (p - p.mean(dim=1, keepdim=True)).square().sum(-1).mean(-1).sqrt().clamp_min(1e-6)  # (B,)
-        scale = (self.cfg.rms_radius / rms)[:, None, None]
-        return (
-            PointCloud((p * scale).to(cloud.points.dtype), cloud.normals),
-            PointQueries((queries.points.double() * scale).to(queries.points.dtype)),
-        )
-
     def training_loss(self, model, batch: dict, *, step: int):
         pool, occ = batch["queries"], batch["occupancy"]
         picks = torch.stack(
@@ -111,7 +97,7 @@ class PointcloudFieldTask(Task):
         ).to(pool.device)
         queries = torch.gather(pool, 1, picks[..., None].expand(-1, -1, 3))
         target = torch.gather(occ, 1, picks)
-        logits = model(*self._model_inputs(batch["cloud"], PointQueries(queries))).prediction[..., 0]
+        logits = model(batch["cloud"], PointQueries(queries)).prediction[..., 0]
         loss = nn.functional.binary_cross_entropy_with_logits(logits, target)
         accuracy = float(((logits > 0) == (target > 0.5)).float().mean())
         return loss, {"accuracy": accuracy}
@@ -125,7 +111,7 @@ class PointcloudFieldTask(Task):
         if new_from_old is not None:
             g = new_from_old.to(cloud.points)
             cloud, queries = cloud.with_world_change(g), queries.with_world_change(g)
-        logits = model(*self._model_inputs(cloud, queries)).prediction[..., 0]
+        logits = model(cloud, queries).prediction[..., 0]
         return {"logits": logits, "grid_start": batch["queries"].shape[1]}
 
     def _mesh(self, grid_logits: torch.Tensor, lower, upper):
