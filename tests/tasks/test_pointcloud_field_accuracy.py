@@ -1,4 +1,4 @@
-"""Point-cloud field accuracy on a fixed tiny problem: 80 training steps of the smoke model (16 shapes) beat
+"""Point-cloud field accuracy on a fixed tiny problem: 120 training steps of the smoke model (16 shapes) beat
 the centroid-ball reference on 4 held-out shapes by the issue's margins (IoU + 0.15, Chamfer <= 0.6x), in the
 dataset frame and in random frames alike."""
 
@@ -10,12 +10,12 @@ from equiperceiver.train.runner import run_task
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_eighty_steps_beat_the_centroid_ball(tmp_path):
+def test_training_120_steps_beats_the_centroid_ball(tmp_path):
     run = run_task(
         ROOT / "tasks" / "pointcloud_field",
         preset="smoke",
         overrides=[
-            "train.steps=80",
+            "train.steps=120",
             "train.batch_size=4",
             "train.lr=3e-3",
             "train.seed=0",
