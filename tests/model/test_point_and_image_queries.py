@@ -11,7 +11,8 @@ import torch
 from equiperceiver.containers import FeatureQueries, ImageQueries, PointCloud, PointQueries, RayQueries, Views
 from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.model import DepthHead, ModelConfig, ModelContract, build_model
-from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig
+from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, PointInputConfig
+from equiperceiver.model.neighbours import PointNeighbourFeatures
 from equiperceiver.testing import random_views_and_queries, world_frame_check
 
 _head = DepthHead
@@ -32,10 +33,15 @@ def _cloud(gen, batch=2, n=96):
 
 
 @pytest.mark.parametrize("normals", [True, False])
-def test_point_model_is_invariant(float64, normals):
+@pytest.mark.parametrize("neighbours", [0, 8])
+def test_point_model_is_invariant(float64, normals, neighbours):
     gen = torch.Generator().manual_seed(0)
     # without normals, radial bases give the tokens several type-1 channels (see PointInputConfig)
-    cfg = ModelConfig(encoding=EncodingConfig(radial="power" if normals else "basis", num_radial=3), **SMALL)
+    cfg = ModelConfig(
+        encoding=EncodingConfig(radial="power" if normals else "basis", num_radial=3),
+        points=PointInputConfig(query_neighbours=neighbours),
+        **SMALL,
+    )
     contract = ModelContract(PointCloud, PointQueries, _head, point_normals=normals)
     cloud = _cloud(gen)
     if not normals:
@@ -49,6 +55,24 @@ def test_point_model_is_invariant(float64, normals):
         build_model(dataclasses.replace(cfg, kind="define"), contract).double(), cloud, queries, generator=gen
     )
     assert control["max_rel_change"] > 1e-3
+
+
+def test_neighbour_features_are_distances_and_normal_offsets(float64):
+    """A flat square of points with normals +z: a query above the centre sees its nearest point at the query's
+    height, in units of the cloud's RMS radius, with the signed normal offset + above and - below."""
+    u = torch.linspace(-1.0, 1.0, 11)
+    grid = torch.stack(torch.meshgrid(u, u, indexing="ij"), dim=-1).reshape(-1, 2)
+    points = torch.cat([grid, torch.zeros(len(grid), 1)], dim=-1)[None] + 5.0  # far from the origin
+    normals = torch.tensor([0.0, 0.0, 1.0]).expand_as(points)
+    rms = float((points - points.mean(1, keepdim=True)).square().sum(-1).mean().sqrt())
+    queries = points[:, [60, 60]] + torch.tensor([[[0.0, 0.0, 0.1], [0.0, 0.0, -0.1]]])  # 60: the centre
+    feats = PointNeighbourFeatures(4, normals=True)(points, normals, queries, points.mean(1))  # (1, 2, 8)
+    dist, offset = feats[0, :, :4], feats[0, :, 4:]
+    assert torch.allclose(dist[:, 0], torch.full((2,), 0.1 / rms))
+    assert (dist[:, 1:] >= dist[:, :1]).all()  # nearest first
+    assert torch.allclose(offset, torch.tensor([[0.1], [-0.1]]).expand(2, 4) / rms)
+    with pytest.raises(ValueError, match="query_neighbours"):
+        PointNeighbourFeatures(200, normals=True)(points, normals, queries, points.mean(1))
 
 
 def test_image_queries_are_invariant_features(float64):
@@ -81,6 +105,11 @@ def test_query_and_input_types_are_checked():
         ModelContract(PointCloud, ImageQueries, _head)
     with pytest.raises(ValueError, match="only point-cloud inputs"):
         ModelContract(Views, RayQueries, _head, point_normals=True)
+    with pytest.raises(ValueError, match="query_neighbours"):
+        build_model(
+            ModelConfig(points=PointInputConfig(query_neighbours=4), **SMALL),
+            ModelContract(Views, RayQueries, _head),
+        )
     with pytest.raises(ValueError, match="equivariant decoder answers ray queries only"):
         build_model(
             ModelConfig(decoder=DecoderConfig(kind="equivariant")),
