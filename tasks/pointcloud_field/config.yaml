@@ -32,7 +32,8 @@ presets:
       hidden_irreps: "16x0e+8x1o+8x2e+8x4e+8x8e"
       num_self_attention: 1
       decoder: {width: 32}
-    train: {steps: 3, batch_size: 2, checkpoint_every: 2, max_minutes: 0}
+    # lr: a few steps must move the field off its initialisation so that it has a 0.5 level (a mesh)
+    train: {steps: 3, batch_size: 2, lr: 3.0e-3, checkpoint_every: 2, max_minutes: 0}
     eval: {random_frames: 2, batch_size: 2, previews: 1}
     task:
       data: {train_shapes: 4, eval_shapes: 2}
