@@ -48,6 +48,15 @@ def invert_se3(transform: torch.Tensor) -> torch.Tensor:
     return make_se3(rot_inv, -(rot_inv @ translation.unsqueeze(-1)).squeeze(-1))
 
 
+def mean_rotation(rotations: torch.Tensor) -> torch.Tensor:
+    """Chordal L2 mean of rotations ``(..., V, 3, 3)`` -> ``(..., 3, 3)``: the mean matrix projected onto SO(3)
+    (SVD). Equivariant: ``mean_rotation(g R_i) = g mean_rotation(R_i)``."""
+    u, _, vh = torch.linalg.svd(rotations.mean(dim=-3))
+    d = torch.ones(u.shape[:-1], dtype=u.dtype, device=u.device)
+    d[..., -1] = torch.linalg.det(u @ vh).sign()
+    return u @ torch.diag_embed(d) @ vh
+
+
 def random_rotation(
     *shape: int, dtype: torch.dtype | None = None, device=None, generator: torch.Generator | None = None
 ) -> torch.Tensor:

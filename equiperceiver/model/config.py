@@ -95,6 +95,9 @@ class DecoderConfig:
     num_heads: int = 1
     mlp_ratio: int = 1
     frame_channels: int = 0  # hidden 1o channels of the frame MLP; 0 = the latents' 1o multiplicity
+    # canonical frame R: "learned" (read off the type-1 latents) or "cameras" (the chordal mean of the input
+    # cameras' world_from_cam rotations: decoding happens in the mean input camera's axes; posed views only)
+    frame: Literal["learned", "cameras"] = "learned"
     # image queries (the task's queries are ImageQueries): backbone features pooled to query_pool x query_pool
     query_pool: int = 4
     query_chunk: int = 8192  # decode at most this many queries at once (memory bound at evaluation)

@@ -100,19 +100,26 @@ _QUERY_TYPES = {"rays": RayQueries, "points": PointQueries, "image": FeatureQuer
 
 
 class CanonicalDecoder(nn.Module):
-    """EPIO's decoder: frame ``R`` from the type-1 latents; latents ``D^l(R)^T``-rotated to invariants;
-    queries in the canonical frame (``R^T r``, ``R^T (t - t̄)``; points ``R^T (x - t̄)``; invariant
-    features as they are); then the conventional :class:`PerceiverDecoder`."""
+    """EPIO's decoder: frame ``R`` from the type-1 latents (``decoder.frame: learned``) or the mean input
+    camera rotation (``cameras``); latents ``D^l(R)^T``-rotated to invariants; queries in the canonical
+    frame (``R^T r``, ``R^T (t - t̄)``; points ``R^T (x - t̄)``; invariant features as they are); then the
+    conventional :class:`PerceiverDecoder`."""
 
     def __init__(self, cfg: ModelConfig, *, query_kind: str):
         super().__init__()
         self.irreps = cfg.irreps
-        self.frame = CanonicalFrame(self.irreps, channels=cfg.decoder.frame_channels)
+        learned = cfg.decoder.frame == "learned"
+        self.frame = CanonicalFrame(self.irreps, channels=cfg.decoder.frame_channels) if learned else None
         self.decoder = PerceiverDecoder(cfg, latent_dim=self.irreps.dim, query_kind=query_kind)
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries) -> tuple[torch.Tensor, torch.Tensor]:
-        frame = self.frame(encoded.latents)  # (B, 3, 3)
+        if self.frame is not None:
+            frame = self.frame(encoded.latents)  # (B, 3, 3)
+        elif encoded.camera_rotation is None:
+            raise ValueError("decoder.frame: 'cameras' needs posed views as inputs (the encoder gave no cameras)")
+        else:
+            frame = encoded.camera_rotation.to(encoded.latents)
         latents = invariant_latents(encoded.latents, self.irreps, frame)
         canonical = queries.canonical(encoded.centre, frame)
         return self.decoder(latents, canonical, matching=encoded.matching, world_queries=queries), frame

@@ -9,7 +9,7 @@ from e3nn import o3
 from torch import nn
 
 from equiperceiver.encodings import FourierEncoding, PointEmbedding, PointMomentEmbedding, RayCameraEmbedding
-from equiperceiver.geometry.se3 import invert_se3
+from equiperceiver.geometry.se3 import invert_se3, mean_rotation
 from equiperceiver.model.backbone import ProjectedFeatures, build_backbone
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.latents import EquivariantLatents
@@ -21,11 +21,14 @@ from equiperceiver.nn import AttentionBlock, EquivariantAttentionBlock
 @dataclass
 class Encoded:
     """Encoder output: ``latents (B, N_R, dim)``; ``centre (B, 3)`` mean input camera centre;
-    ``matching`` what the decoder's plane-sweep costs read (None without ``matching.hypotheses``)."""
+    ``matching`` what the decoder's plane-sweep costs read (None without ``matching.hypotheses``);
+    ``camera_rotation (B, 3, 3)`` the chordal mean of the input cameras' ``world_from_cam`` rotations
+    (EPIO on posed views; None otherwise)."""
 
     latents: torch.Tensor
     centre: torch.Tensor
     matching: MatchingContext | None = None
+    camera_rotation: torch.Tensor | None = None
 
 
 class ImageTokenizer(nn.Module):
@@ -187,7 +190,12 @@ class EPIOEncoder(nn.Module):
         context = self.token_features(tokens, centre)
         world_from_cam_rotation = invert_se3(cam_from_world)[..., :3, :3]
         latents = run_stack(self.cross, self.blocks, self.latents(world_from_cam_rotation), context)
-        return Encoded(latents=latents, centre=centre, matching=matching)
+        return Encoded(
+            latents=latents,
+            centre=centre,
+            matching=matching,
+            camera_rotation=mean_rotation(world_from_cam_rotation),
+        )
 
 
 class DefineEncoder(nn.Module):

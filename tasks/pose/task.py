@@ -17,7 +17,7 @@ import torch
 
 from equiperceiver.containers import ImageQueries, Views
 from equiperceiver.data.files import write_png_atomic
-from equiperceiver.geometry.se3 import make_se3
+from equiperceiver.geometry.se3 import make_se3, mean_rotation
 from equiperceiver.metrics import pose_errors, summarize_pose_errors
 from equiperceiver.model import PoseHead, pose_from_output
 from equiperceiver.tasks import Task, TaskSpec
@@ -31,10 +31,7 @@ from .config import PoseConfig
 def mean_camera(world_from_cam: torch.Tensor) -> torch.Tensor:
     """The average of cameras ``(B, V, 4, 4)``: mean centre, rotation = the mean rotation matrix projected
     onto SO(3) (chordal L2 mean). ``(B, 4, 4)``; moves with the world frame like any pose."""
-    u, _, vh = torch.linalg.svd(world_from_cam[..., :3, :3].mean(dim=1))
-    d = torch.ones(u.shape[:-1], dtype=u.dtype, device=u.device)
-    d[..., -1] = torch.linalg.det(u @ vh).sign()
-    return make_se3(u @ torch.diag_embed(d) @ vh, world_from_cam[..., :3, 3].mean(dim=1))
+    return make_se3(mean_rotation(world_from_cam[..., :3, :3]), world_from_cam[..., :3, 3].mean(dim=1))
 
 
 class PoseTask(Task):
