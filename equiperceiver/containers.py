@@ -292,9 +292,11 @@ class PointQueries:
 @dataclass
 class FeatureQueries:
     """Invariant queries: ``features (B, Q, C)`` that a world-frame change leaves as they are (e.g. the
-    pooled backbone features of an image whose pose is unknown). ``canonical`` returns them unchanged."""
+    pooled backbone features of an image whose pose is unknown). ``canonical`` returns them unchanged.
+    ``maps (B, Q, C, h, w)``: optional unit matching features of the query images (for correspondences)."""
 
     features: torch.Tensor
+    maps: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         if self.features.dim() != 3:
@@ -309,7 +311,8 @@ class FeatureQueries:
         return self.features.shape[1]
 
     def chunk(self, start: int, stop: int) -> "FeatureQueries":
-        return FeatureQueries(self.features[:, start:stop])
+        maps = None if self.maps is None else self.maps[:, start:stop]
+        return FeatureQueries(self.features[:, start:stop], maps)
 
     def with_world_change(self, new_from_old: torch.Tensor) -> "FeatureQueries":
         return self

@@ -47,14 +47,17 @@ class MatchingConfig:
 
     hypotheses: int = 0
     channels: int = 32
+    # image queries: soft correspondences of the query image's cells x cells grid in every input view
+    # (0 = off; see ImageCorrespondence)
+    correspondence_cells: int = 0
     min_depth: float = 0.25
     max_depth: float = 10.0
 
     def __post_init__(self) -> None:
-        if self.hypotheses < 0 or self.channels < 1:
+        if self.hypotheses < 0 or self.channels < 1 or self.correspondence_cells < 0:
             raise ValueError(
-                f"matching: expected hypotheses >= 0 and channels >= 1, got {self.hypotheses}, "
-                f"{self.channels}"
+                f"matching: expected hypotheses >= 0, channels >= 1 and correspondence_cells >= 0, got "
+                f"{self.hypotheses}, {self.channels}, {self.correspondence_cells}"
             )
         if not 0 < self.min_depth < self.max_depth:
             raise ValueError(

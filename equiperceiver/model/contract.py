@@ -73,6 +73,11 @@ def check_contract(cfg, contract: ModelContract) -> None:
             "model.matching: plane-sweep costs need posed views as inputs and ray queries, the task has "
             f"{contract.inputs.__name__} and {contract.queries.__name__}"
         )
+    if cfg.matching.correspondence_cells and contract.query_kind != "image":
+        raise ValueError(
+            "model.matching.correspondence_cells: correspondences are for image queries, the task asks "
+            f"{contract.queries.__name__}"
+        )
     if cfg.kind == "epio" and cfg.decoder.frame == "cameras" and contract.input_kind != "views":
         raise ValueError(
             f"model.decoder.frame: 'cameras' is the mean input camera's rotation, the task's inputs are "

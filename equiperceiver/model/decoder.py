@@ -12,7 +12,7 @@ from equiperceiver.encodings import RayCameraEmbedding
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.encoder import Encoded, absolute_fourier
 from equiperceiver.model.frame import CanonicalFrame, invariant_latents
-from equiperceiver.model.matching import MatchingContext, PlaneSweepCost
+from equiperceiver.model.matching import ImageCorrespondence, MatchingContext, PlaneSweepCost
 from equiperceiver.model.tokens import image_query_dim
 from equiperceiver.nn import AttentionBlock, EquivariantAttention, EquivariantLinear
 from equiperceiver.nn.layout_module import LayoutModule
@@ -46,6 +46,10 @@ class PerceiverDecoder(nn.Module):
         )
         if self.cost is not None:
             query_dim += self.cost.out_dim
+        cells = m.correspondence_cells if query_kind == "image" else 0
+        self.correspondence = ImageCorrespondence(cells) if cells else None
+        if self.correspondence is not None:
+            query_dim += self.correspondence.out_dim
         self.query_proj = nn.Linear(query_dim, dec.width)
         self.attn = AttentionBlock(
             dec.width, num_heads=dec.num_heads, context_dim=latent_dim, mlp_ratio=dec.mlp_ratio
@@ -76,12 +80,16 @@ class PerceiverDecoder(nn.Module):
         *,
         matching: MatchingContext | None = None,
         world_queries: RayQueries | None = None,
+        frame: torch.Tensor | None = None,
+        centre: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``queries`` in the decoder's frame; the plane-sweep costs (when configured) read ``matching``
-        with ``world_queries``, the same rays in the input cameras' world frame (default ``queries``)."""
-        if self.cost is not None and matching is None:
+        with ``world_queries``, the same rays in the input cameras' world frame (default ``queries``);
+        image correspondences read ``matching`` and the query maps, expressed in ``frame`` about ``centre``."""
+        if (self.cost is not None or self.correspondence is not None) and matching is None:
             raise ValueError(
-                "decoder: configured with matching.hypotheses but the encoder gave no matching context"
+                "decoder: configured with matching (hypotheses or correspondence_cells) but the encoder gave "
+                "no matching context"
             )
         world_queries = queries if world_queries is None else world_queries
         out = []
@@ -92,6 +100,12 @@ class PerceiverDecoder(nn.Module):
                 embedded = torch.cat(
                     [embedded, self.cost(matching, world.origins, world.directions).to(embedded)], dim=-1
                 )
+            if self.correspondence is not None:
+                chunk = queries.chunk(start, start + self.chunk)
+                if chunk.maps is None:
+                    raise ValueError("decoder: image correspondences need the query images' matching maps")
+                found = self.correspondence(matching, chunk.maps, frame, centre)
+                embedded = torch.cat([embedded, found.to(embedded)], dim=-1)
             out.append(self.attn(self.query_proj(embedded), latents))
         return torch.cat(out, dim=1)
 
@@ -122,7 +136,15 @@ class CanonicalDecoder(nn.Module):
             frame = encoded.camera_rotation.to(encoded.latents)
         latents = invariant_latents(encoded.latents, self.irreps, frame)
         canonical = queries.canonical(encoded.centre, frame)
-        return self.decoder(latents, canonical, matching=encoded.matching, world_queries=queries), frame
+        out = self.decoder(
+            latents,
+            canonical,
+            matching=encoded.matching,
+            world_queries=queries,
+            frame=frame,
+            centre=encoded.centre,
+        )
+        return out, frame
 
 
 class InvariantLayer(LayoutModule):
@@ -196,4 +218,4 @@ class DefineDecoder(nn.Module):
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries: RayQueries) -> tuple[torch.Tensor, None]:
-        return self.decoder(encoded.latents, queries, matching=encoded.matching), None
+        return self.decoder(encoded.latents, queries, matching=encoded.matching, centre=encoded.centre), None

@@ -21,7 +21,7 @@ from equiperceiver.nn import AttentionBlock, EquivariantAttentionBlock
 @dataclass
 class Encoded:
     """Encoder output: ``latents (B, N_R, dim)``; ``centre (B, 3)`` mean input camera centre;
-    ``matching`` what the decoder's plane-sweep costs read (None without ``matching.hypotheses``);
+    ``matching`` what the decoder's plane-sweep costs or correspondences read (None without either);
     ``camera_rotation (B, 3, 3)`` the chordal mean of the input cameras' ``world_from_cam`` rotations
     (EPIO on posed views; None otherwise)."""
 
@@ -43,7 +43,8 @@ class ImageTokenizer(nn.Module):
             if isinstance(self.backbone, ProjectedFeatures)
             else self.backbone.out_channels
         )
-        self.matching = MatchingFeatures(raw, cfg.matching.channels) if cfg.matching.hypotheses else None
+        m = cfg.matching
+        self.matching = MatchingFeatures(raw, m.channels) if m.hypotheses or m.correspondence_cells else None
 
     def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor):
         """-> ``(tokens, matching)``; ``tokens`` is a random subset in training when ``max_tokens`` is set."""

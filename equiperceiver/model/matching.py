@@ -87,3 +87,61 @@ class PlaneSweepCost(nn.Module):
             pairs > 0, ((total * total).sum(1) - squares) / pairs.clamp_min(1.0), torch.zeros_like(pairs)
         )
         return torch.cat([cost, seen / v], dim=-1)
+
+
+class ImageCorrespondence(nn.Module):
+    """Soft correspondences of an unposed query image in the posed input views: invariant evidence of its pose.
+
+    The query's unit matching features are pooled to a ``cells x cells`` grid; each cell's cosine similarity to
+    every pixel of every input view, softmax-ed with a learned temperature, gives the expected viewing
+    direction of that cell's content from that view. Directions and the view's centre offset ``c_v - t̄`` are
+    expressed in the decoder's frame (``R^T x``; ``R = I`` without one), so under a world change (``R -> g R``)
+    they do not change. Per (cell, view): ``[direction (3), |direction| (sharpness), peak similarity,
+    R^T (c_v - t̄) (3)]`` -> MLP, averaged over the views (any number of views), flattened over the cells.
+
+    ``context`` (input views), ``maps (B, Q, C, h, w)`` unit query features, ``frame (B, 3, 3)`` or None,
+    ``centre (B, 3)`` -> ``(B, Q, cells^2 * width)``.
+    """
+
+    def __init__(self, cells: int, *, width: int = 32, temperature: float = 20.0):
+        super().__init__()
+        self.cells = cells
+        self.log_temperature = nn.Parameter(torch.tensor(float(temperature)).log())
+        self.embed = nn.Sequential(nn.Linear(8, width), nn.GELU(), nn.Linear(width, width))
+        self.out_dim = cells * cells * width
+
+    def forward(
+        self,
+        context: MatchingContext,
+        maps: torch.Tensor,
+        frame: torch.Tensor | None,
+        centre: torch.Tensor,
+    ) -> torch.Tensor:
+        from equiperceiver.geometry.cameras import pixel_rays
+
+        b, q = maps.shape[:2]
+        cells = F.adaptive_avg_pool2d(maps.flatten(0, 1), self.cells)  # (B*Q, C, P, P)
+        cells = F.normalize(cells.flatten(2), dim=1, eps=1e-6).view(b, q, maps.shape[2], -1)  # (B, Q, C, P²)
+        feats = context.features.to(maps)  # (B, V, C, h, w)
+        v, h, w = feats.shape[1], feats.shape[3], feats.shape[4]
+        sim = torch.einsum("bqcn,bvcm->bqnvm", cells, feats.flatten(3))  # (B, Q, P², V, h*w)
+        weights = torch.softmax(sim * self.log_temperature.exp(), dim=-1)
+        height, width = context.image_size
+        rays, centres = pixel_rays(
+            context.intrinsics.to(maps), context.cam_from_world.to(maps), height, width, stride=height // h
+        )  # (B, V, h, w, 3) world directions, (B, V, 3)
+        rays, offsets = rays.flatten(2, 3), centres - centre[:, None, :].to(maps)
+        if frame is not None:  # row vectors: x^T R = (R^T x)^T
+            rays, offsets = rays @ frame[:, None].to(maps), offsets @ frame.to(maps)
+        directions = torch.einsum("bqnvm,bvmd->bqnvd", weights, rays)  # (B, Q, P², V, 3)
+        n = directions.shape[2]
+        x = torch.cat(
+            [
+                directions,
+                directions.norm(dim=-1, keepdim=True),
+                sim.amax(dim=-1, keepdim=True),
+                offsets[:, None, None].expand(b, q, n, v, 3),
+            ],
+            dim=-1,
+        )
+        return self.embed(x).mean(dim=3).flatten(2)

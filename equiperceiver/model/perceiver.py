@@ -18,7 +18,7 @@ from equiperceiver.model.encoder import (
     EPIOEncoder,
     EPIOPointEncoder,
 )
-from equiperceiver.model.tokens import image_query_features
+from equiperceiver.model.tokens import backbone_maps, image_query_features
 
 
 @dataclass
@@ -79,7 +79,12 @@ class PerceiverIO(nn.Module):
             features = image_query_features(
                 self.encoder.backbone, queries.images, pool=self.cfg.decoder.query_pool
             )
-            queries = FeatureQueries(features)
+            maps = None
+            if self.cfg.matching.correspondence_cells:
+                _, raw = backbone_maps(self.encoder.backbone, queries.images)
+                maps = self.encoder.tokenizer.matching(raw)
+                maps = maps.view(*queries.images.shape[:2], *maps.shape[1:])
+            queries = FeatureQueries(features, maps)
         if queries.batch_size != encoded.latents.shape[0]:
             raise ValueError(
                 f"queries: batch {queries.batch_size} does not match the inputs' batch "
