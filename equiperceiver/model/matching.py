@@ -97,7 +97,9 @@ class ImageCorrespondence(nn.Module):
     direction of that cell's content from that view. Directions and the view's centre offset ``c_v - t̄`` are
     expressed in the decoder's frame (``R^T x``; ``R = I`` without one), so under a world change (``R -> g R``)
     they do not change. Per (cell, view): ``[direction (3), |direction| (sharpness), peak similarity,
-    R^T (c_v - t̄) (3)]`` -> MLP, averaged over the views (any number of views), flattened over the cells.
+    R^T (c_v - t̄) (3)]`` -> MLP, averaged over the views (any number of views), flattened over the cells;
+    plus each cell's point triangulated from those rays (least squares over the views, weighted by the peak
+    similarity, regularised towards ``t̄``), 3 values per cell.
 
     ``context`` (input views), ``maps (B, Q, C, h, w)`` unit query features, ``frame (B, 3, 3)`` or None,
     ``centre (B, 3)`` -> ``(B, Q, cells^2 * width)``.
@@ -108,7 +110,7 @@ class ImageCorrespondence(nn.Module):
         self.cells = cells
         self.log_temperature = nn.Parameter(torch.tensor(float(temperature)).log())
         self.embed = nn.Sequential(nn.Linear(8, width), nn.GELU(), nn.Linear(width, width))
-        self.out_dim = cells * cells * width
+        self.out_dim = cells * cells * (width + 3)
 
     def forward(
         self,
@@ -144,4 +146,12 @@ class ImageCorrespondence(nn.Module):
             ],
             dim=-1,
         )
-        return self.embed(x).mean(dim=3).flatten(2)
+        # least-squares intersection of the rays (o_v, d_v): sum_v w_v (I - d d^T) (X - o_v) = 0
+        unit = F.normalize(directions, dim=-1, eps=1e-6)
+        weight = torch.relu(sim.amax(dim=-1))[..., None, None]  # (B, Q, P², V, 1, 1)
+        eye = torch.eye(3, dtype=maps.dtype, device=maps.device)
+        normal = weight * (eye - unit[..., :, None] * unit[..., None, :])  # (B, Q, P², V, 3, 3)
+        lhs = normal.sum(dim=3) + 1e-2 * (weight.sum(dim=3) + 1e-3) * eye
+        rhs = (normal @ offsets[:, None, None, :, :, None].expand(b, q, n, v, 3, 1)).sum(dim=3)
+        points = torch.linalg.solve(lhs, rhs)[..., 0]  # (B, Q, P², 3), in the decoder frame about t̄
+        return torch.cat([self.embed(x).mean(dim=3), points], dim=-1).flatten(2)
