@@ -1,15 +1,20 @@
-# Default run of tasks/pose: EPIO (CPU preset) on generated rooms: 2 posed views + 1 image of unknown
-# pose -> its world_from_cam; about 5 minutes on 2 cores. The query is the image's pooled backbone
-# features (the task's queries are ImageQueries), so it carries no pose. `model=define task.jitter=true`: DeFiNe + CCJ.
+# Default run of tasks/pose: EPIO on generated rooms: 2 posed views + 1 image of unknown pose -> its
+# world_from_cam; about 15 minutes on 2 cores (3000 training sets rendered first). Model: the stereo preset's
+# frozen ImageNet EfficientNet-Lite0 features (no plane sweep: the query has no rays); the decoder works in
+# the mean input camera's axes (decoder.frame: cameras), so the head starts at the reference guess and
+# predicts the pose relative to it; the query image (ImageQueries: pooled features, no ray, no pose) also
+# brings soft correspondences of its 6x6 cells in the input views (matching.correspondence_cells).
+# `model=define task.jitter=true`: DeFiNe + CCJ.
 model:
-  preset: epio
-  decoder: {query_pool: 4}
+  preset: epio_stereo
+  matching: {hypotheses: 0, correspondence_cells: 6}
+  decoder: {query_pool: 4, frame: cameras}
 train:
-  steps: 800
+  steps: 1400
   batch_size: 8
   lr: 4.0e-4
   checkpoint_every: 200
-  max_minutes: 4
+  max_minutes: 10.5
 eval:
   random_frames: 2
   batch_size: 8
@@ -20,9 +25,9 @@ task:
     height: 64
     width: 80
     num_extra_views: 1
-    train_scenes: 60
-    train_sets_per_scene: 4
-    eval_scenes: 8
+    train_scenes: 600
+    train_sets_per_scene: 5
+    eval_scenes: 24
     eval_sets_per_scene: 2
   num_inputs: 2
 presets:
