@@ -49,8 +49,8 @@ def invert_se3(transform: torch.Tensor) -> torch.Tensor:
 
 
 def mean_rotation(rotations: torch.Tensor) -> torch.Tensor:
-    """Chordal L2 mean of rotations ``(..., V, 3, 3)`` -> ``(..., 3, 3)``: the mean matrix projected onto SO(3)
-    (SVD). Equivariant: ``mean_rotation(g R_i) = g mean_rotation(R_i)``."""
+    """Chordal L2 mean of rotations ``(..., V, 3, 3)`` -> ``(..., 3, 3)``: the mean matrix projected onto
+    SO(3) (SVD). Equivariant: ``mean_rotation(g R_i) = g mean_rotation(R_i)``."""
     u, _, vh = torch.linalg.svd(rotations.mean(dim=-3))
     d = torch.ones(u.shape[:-1], dtype=u.dtype, device=u.device)
     d[..., -1] = torch.linalg.det(u @ vh).sign()

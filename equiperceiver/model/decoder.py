@@ -85,7 +85,7 @@ class PerceiverDecoder(nn.Module):
     ) -> torch.Tensor:
         """``queries`` in the decoder's frame; the plane-sweep costs (when configured) read ``matching``
         with ``world_queries``, the same rays in the input cameras' world frame (default ``queries``);
-        image correspondences read ``matching`` and the query maps, expressed in ``frame`` about ``centre``."""
+        image correspondences read ``matching`` and the query maps, in ``frame`` about ``centre``."""
         if (self.cost is not None or self.correspondence is not None) and matching is None:
             raise ValueError(
                 "decoder: configured with matching (hypotheses or correspondence_cells) but the encoder gave "
@@ -131,7 +131,9 @@ class CanonicalDecoder(nn.Module):
         if self.frame is not None:
             frame = self.frame(encoded.latents)  # (B, 3, 3)
         elif encoded.camera_rotation is None:
-            raise ValueError("decoder.frame: 'cameras' needs posed views as inputs (the encoder gave no cameras)")
+            raise ValueError(
+                "decoder.frame: 'cameras' needs posed views as inputs (the encoder gave no cameras)"
+            )
         else:
             frame = encoded.camera_rotation.to(encoded.latents)
         latents = invariant_latents(encoded.latents, self.irreps, frame)

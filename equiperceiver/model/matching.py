@@ -90,12 +90,13 @@ class PlaneSweepCost(nn.Module):
 
 
 class ImageCorrespondence(nn.Module):
-    """Soft correspondences of an unposed query image in the posed input views: invariant evidence of its pose.
+    """Soft correspondences of an unposed query image in the posed input views: invariant evidence of its
+    pose.
 
-    The query's unit matching features are pooled to a ``cells x cells`` grid; each cell's cosine similarity to
-    every pixel of every input view, softmax-ed with a learned temperature, gives the expected viewing
-    direction of that cell's content from that view. Directions and the view's centre offset ``c_v - t̄`` are
-    expressed in the decoder's frame (``R^T x``; ``R = I`` without one), so under a world change (``R -> g R``)
+    The query's unit matching features are pooled to a ``cells x cells`` grid; each cell's cosine similarity
+    to every pixel of every input view, softmax-ed with a learned temperature, gives the expected viewing
+    direction of that cell's content from that view. Directions and the view's centre offset ``c_v - t̄``
+    are in the decoder's frame (``R^T x``; ``R = I`` without one), so under a world change (``R -> g R``)
     they do not change. Per (cell, view): ``[direction (3), |direction| (sharpness), peak similarity,
     R^T (c_v - t̄) (3)]`` -> MLP, averaged over the views (any number of views), flattened over the cells;
     plus each cell's point triangulated from those rays (least squares over the views, weighted by the peak
@@ -125,7 +126,7 @@ class ImageCorrespondence(nn.Module):
         cells = F.adaptive_avg_pool2d(maps.flatten(0, 1), self.cells)  # (B*Q, C, P, P)
         cells = F.normalize(cells.flatten(2), dim=1, eps=1e-6).view(b, q, maps.shape[2], -1)  # (B, Q, C, P²)
         feats = context.features.to(maps)  # (B, V, C, h, w)
-        v, h, w = feats.shape[1], feats.shape[3], feats.shape[4]
+        v, h = feats.shape[1], feats.shape[3]
         sim = torch.einsum("bqcn,bvcm->bqnvm", cells, feats.flatten(3))  # (B, Q, P², V, h*w)
         weights = torch.softmax(sim * self.log_temperature.exp(), dim=-1)
         height, width = context.image_size

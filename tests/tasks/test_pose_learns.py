@@ -1,7 +1,8 @@
 """The pose task's default model learns: on a fixed tiny problem (6 generated camera sets, the smoke
 preset's sizes with the default's frame, features and correspondences), a few dozen seeded training
 steps bring the median rotation and centre errors to at most half the mean-input-camera reference's.
-Untrained, the model is close to the reference (the head starts near the identity in the mean camera's axes)."""
+Untrained, the model is close to the reference (its head starts near the identity in the mean camera's
+axes)."""
 
 from pathlib import Path
 
@@ -51,5 +52,11 @@ def test_pose_training_beats_the_mean_camera():
         loss.backward()
         optimizer.step()
     trained, reference = _errors(task, model, batch)
-    assert trained["rotation_error_deg_median"] <= 0.5 * reference["rotation_error_deg_median"], (trained, reference)
-    assert trained["translation_error_median"] <= 0.5 * reference["translation_error_median"], (trained, reference)
+    assert trained["rotation_error_deg_median"] <= 0.5 * reference["rotation_error_deg_median"], (
+        trained,
+        reference,
+    )
+    assert trained["translation_error_median"] <= 0.5 * reference["translation_error_median"], (
+        trained,
+        reference,
+    )
