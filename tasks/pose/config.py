@@ -24,6 +24,9 @@ class PoseConfig:
     data: PoseData = field(default_factory=PoseData)
     num_inputs: int = 2
     translation_weight: float = 1.0  # loss = |R_pred - R_gt|_F^2 + translation_weight * |c_pred - c_gt|
+    # training only: with this probability a sample's unposed image is one of its input views instead (the
+    # other views are the inputs), so every camera set gives num_inputs + 1 pose problems
+    swap_roles: float = 0.0
     # canonical camera jittering (DeFiNe's CCJ), for the non-equivariant baseline
     jitter: bool = False
     jitter_rotation_deg: float = 20.0
@@ -31,3 +34,5 @@ class PoseConfig:
 
     def __post_init__(self) -> None:
         check_num_inputs(self.num_inputs, self.data, target="unposed image")
+        if not 0.0 <= self.swap_roles <= 1.0:
+            raise ValueError(f"swap_roles: expected a probability in [0, 1], got {self.swap_roles!r}")

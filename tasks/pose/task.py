@@ -53,8 +53,39 @@ class PoseTask(Task):
         out = model(views, ImageQueries(query.images))
         return pose_from_output(out.prediction, out.frame, out.centre)[:, 0]
 
+    def _swap_roles(self, batch: dict, step: int) -> tuple[Views, Views]:
+        """``(inputs, query)`` where, with probability ``swap_roles`` per sample (keyed by step and index),
+        the query is a random input view and the original query joins the inputs in its place."""
+        views, query = batch["views"], batch["target"]
+        n = views.num_views
+        order = []
+        for i in batch["index"]:
+            gen = keyed_generator(step, int(i), 1)
+            row = list(range(n + 1))
+            if float(torch.rand((), generator=gen)) < self.cfg.swap_roles:
+                k = int(torch.randint(n, (), generator=gen))
+                row[k], row[n] = n, k
+            order.append(row)
+        order = torch.tensor(order)  # (B, n + 1): input views, then the query
+        rows = torch.arange(order.shape[0])[:, None]
+
+        def pick(field: str, cols: torch.Tensor) -> torch.Tensor:
+            both = torch.cat([getattr(views, field), getattr(query, field)], dim=1)
+            return both[rows, cols.to(both.device)]
+
+        def part(cols: torch.Tensor) -> Views:
+            return Views(
+                images=pick("images", cols),
+                intrinsics=pick("intrinsics", cols),
+                cam_from_world=pick("cam_from_world", cols),
+            )
+
+        return part(order[:, :n]), part(order[:, n:])
+
     def training_loss(self, model, batch: dict, *, step: int):
         views, query = batch["views"], batch["target"]
+        if self.cfg.swap_roles > 0:
+            views, query = self._swap_roles(batch, step)
         gt = query.world_from_cam[:, 0]
         if self.cfg.jitter:
             gens = [keyed_generator(step, int(i)) for i in batch["index"]]
