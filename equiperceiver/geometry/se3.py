@@ -50,11 +50,15 @@ def invert_se3(transform: torch.Tensor) -> torch.Tensor:
 
 def mean_rotation(rotations: torch.Tensor) -> torch.Tensor:
     """Chordal L2 mean of rotations ``(..., V, 3, 3)`` -> ``(..., 3, 3)``: the mean matrix projected onto
-    SO(3) (SVD). Equivariant: ``mean_rotation(g R_i) = g mean_rotation(R_i)``."""
-    u, _, vh = torch.linalg.svd(rotations.mean(dim=-3))
-    d = torch.ones(u.shape[:-1], dtype=u.dtype, device=u.device)
-    d[..., -1] = torch.linalg.det(u @ vh).sign()
-    return u @ torch.diag_embed(d) @ vh
+    SO(3) (SVD). Equivariant: ``mean_rotation(g R_i) = g mean_rotation(R_i)``. Computed in at least float32
+    (half-precision inputs, e.g. under bf16 autocast, come back as float32)."""
+    if rotations.dtype not in (torch.float32, torch.float64):
+        rotations = rotations.float()
+    with torch.autocast(device_type=rotations.device.type, enabled=False):
+        u, _, vh = torch.linalg.svd(rotations.mean(dim=-3))
+        d = torch.ones(u.shape[:-1], dtype=u.dtype, device=u.device)
+        d[..., -1] = torch.linalg.det(u @ vh).sign()
+        return u @ torch.diag_embed(d) @ vh
 
 
 def random_rotation(
