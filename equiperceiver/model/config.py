@@ -47,14 +47,17 @@ class MatchingConfig:
 
     hypotheses: int = 0
     channels: int = 32
+    # image queries: soft correspondences of the query image's cells x cells grid in every input view
+    # (0 = off; see ImageCorrespondence)
+    correspondence_cells: int = 0
     min_depth: float = 0.25
     max_depth: float = 10.0
 
     def __post_init__(self) -> None:
-        if self.hypotheses < 0 or self.channels < 1:
+        if self.hypotheses < 0 or self.channels < 1 or self.correspondence_cells < 0:
             raise ValueError(
-                f"matching: expected hypotheses >= 0 and channels >= 1, got {self.hypotheses}, "
-                f"{self.channels}"
+                f"matching: expected hypotheses >= 0, channels >= 1 and correspondence_cells >= 0, got "
+                f"{self.hypotheses}, {self.channels}, {self.correspondence_cells}"
             )
         if not 0 < self.min_depth < self.max_depth:
             raise ValueError(
@@ -95,6 +98,9 @@ class DecoderConfig:
     num_heads: int = 1
     mlp_ratio: int = 1
     frame_channels: int = 0  # hidden 1o channels of the frame MLP; 0 = the latents' 1o multiplicity
+    # canonical frame R: "learned" (read off the type-1 latents) or "cameras" (the chordal mean of the input
+    # cameras' world_from_cam rotations: decoding happens in the mean input camera's axes; posed views only)
+    frame: Literal["learned", "cameras"] = "learned"
     # image queries (the task's queries are ImageQueries): backbone features pooled to query_pool x query_pool
     query_pool: int = 4
     query_chunk: int = 8192  # decode at most this many queries at once (memory bound at evaluation)

@@ -12,7 +12,7 @@ from equiperceiver.encodings import RayCameraEmbedding
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.encoder import Encoded, absolute_fourier
 from equiperceiver.model.frame import CanonicalFrame, invariant_latents
-from equiperceiver.model.matching import MatchingContext, PlaneSweepCost
+from equiperceiver.model.matching import ImageCorrespondence, MatchingContext, PlaneSweepCost
 from equiperceiver.model.neighbours import PointNeighbourFeatures
 from equiperceiver.model.tokens import image_query_dim
 from equiperceiver.nn import AttentionBlock, EquivariantAttention, EquivariantLinear
@@ -52,6 +52,10 @@ class PerceiverDecoder(nn.Module):
         self.neighbours = PointNeighbourFeatures(k, normals=point_normals) if k else None
         if self.neighbours is not None:
             query_dim += self.neighbours.out_dim
+        cells = m.correspondence_cells if query_kind == "image" else 0
+        self.correspondence = ImageCorrespondence(cells) if cells else None
+        if self.correspondence is not None:
+            query_dim += self.correspondence.out_dim
         self.query_proj = nn.Linear(query_dim, dec.width)
         self.attn = AttentionBlock(
             dec.width, num_heads=dec.num_heads, context_dim=latent_dim, mlp_ratio=dec.mlp_ratio
@@ -83,14 +87,17 @@ class PerceiverDecoder(nn.Module):
         matching: MatchingContext | None = None,
         world_queries: RayQueries | PointQueries | None = None,
         cloud: PointCloud | None = None,
+        frame: torch.Tensor | None = None,
         centre: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``queries`` in the decoder's frame; the plane-sweep costs (when configured) read ``matching``
         with ``world_queries``, the same queries in the inputs' world frame (default ``queries``); the
-        neighbour features read the input ``cloud`` (world frame) and its ``centre (B, 3)``."""
-        if self.cost is not None and matching is None:
+        neighbour features read the input ``cloud`` (world frame) and its ``centre (B, 3)``; image
+        correspondences read ``matching`` and the query maps, in ``frame`` about ``centre``."""
+        if (self.cost is not None or self.correspondence is not None) and matching is None:
             raise ValueError(
-                "decoder: configured with matching.hypotheses but the encoder gave no matching context"
+                "decoder: configured with matching (hypotheses or correspondence_cells) but the encoder gave "
+                "no matching context"
             )
         if self.neighbours is not None and (cloud is None or centre is None):
             raise ValueError("decoder: configured with points.query_neighbours but got no input cloud")
@@ -107,6 +114,12 @@ class PerceiverDecoder(nn.Module):
                 world = world_queries.chunk(start, start + self.chunk)
                 local = self.neighbours(cloud.points, cloud.normals, world.points, centre)
                 embedded = torch.cat([embedded, local.to(embedded)], dim=-1)
+            if self.correspondence is not None:
+                chunk = queries.chunk(start, start + self.chunk)
+                if chunk.maps is None:
+                    raise ValueError("decoder: image correspondences need the query images' matching maps")
+                found = self.correspondence(matching, chunk.maps, frame, centre)
+                embedded = torch.cat([embedded, found.to(embedded)], dim=-1)
             out.append(self.attn(self.query_proj(embedded), latents))
         return torch.cat(out, dim=1)
 
@@ -115,21 +128,30 @@ _QUERY_TYPES = {"rays": RayQueries, "points": PointQueries, "image": FeatureQuer
 
 
 class CanonicalDecoder(nn.Module):
-    """EPIO's decoder: frame ``R`` from the type-1 latents; latents ``D^l(R)^T``-rotated to invariants;
-    queries in the canonical frame (``R^T r``, ``R^T (t - t̄)``; points ``R^T (x - t̄)``; invariant
-    features as they are); then the conventional :class:`PerceiverDecoder`."""
+    """EPIO's decoder: frame ``R`` from the type-1 latents (``decoder.frame: learned``) or the mean input
+    camera rotation (``cameras``); latents ``D^l(R)^T``-rotated to invariants; queries in the canonical
+    frame (``R^T r``, ``R^T (t - t̄)``; points ``R^T (x - t̄)``; invariant features as they are); then the
+    conventional :class:`PerceiverDecoder`."""
 
     def __init__(self, cfg: ModelConfig, *, query_kind: str, point_normals: bool = False):
         super().__init__()
         self.irreps = cfg.irreps
-        self.frame = CanonicalFrame(self.irreps, channels=cfg.decoder.frame_channels)
+        learned = cfg.decoder.frame == "learned"
+        self.frame = CanonicalFrame(self.irreps, channels=cfg.decoder.frame_channels) if learned else None
         self.decoder = PerceiverDecoder(
             cfg, latent_dim=self.irreps.dim, query_kind=query_kind, point_normals=point_normals
         )
         self.width = self.decoder.width
 
     def forward(self, encoded: Encoded, queries) -> tuple[torch.Tensor, torch.Tensor]:
-        frame = self.frame(encoded.latents)  # (B, 3, 3)
+        if self.frame is not None:
+            frame = self.frame(encoded.latents)  # (B, 3, 3)
+        elif encoded.camera_rotation is None:
+            raise ValueError(
+                "decoder.frame: 'cameras' needs posed views as inputs (the encoder gave no cameras)"
+            )
+        else:
+            frame = encoded.camera_rotation.to(encoded.latents)
         latents = invariant_latents(encoded.latents, self.irreps, frame)
         canonical = queries.canonical(encoded.centre, frame)
         out = self.decoder(
@@ -138,6 +160,7 @@ class CanonicalDecoder(nn.Module):
             matching=encoded.matching,
             world_queries=queries,
             cloud=encoded.cloud,
+            frame=frame,
             centre=encoded.centre,
         )
         return out, frame

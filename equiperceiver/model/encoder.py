@@ -10,7 +10,7 @@ from torch import nn
 
 from equiperceiver.containers import PointCloud
 from equiperceiver.encodings import FourierEncoding, PointEmbedding, PointMomentEmbedding, RayCameraEmbedding
-from equiperceiver.geometry.se3 import invert_se3
+from equiperceiver.geometry.se3 import invert_se3, mean_rotation
 from equiperceiver.model.backbone import ProjectedFeatures, build_backbone
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.latents import EquivariantLatents
@@ -22,13 +22,16 @@ from equiperceiver.nn import AttentionBlock, EquivariantAttentionBlock
 @dataclass
 class Encoded:
     """Encoder output: ``latents (B, N_R, dim)``; ``centre (B, 3)`` mean input camera centre;
-    ``matching`` what the decoder's plane-sweep costs read (None without ``matching.hypotheses``); ``cloud``
-    the whole input cloud for point-query neighbour features (point encoders only)."""
+    ``matching`` what the decoder's plane-sweep costs or correspondences read (None without either);
+    ``cloud`` the whole input cloud for point-query neighbour features (point encoders only);
+    ``camera_rotation (B, 3, 3)`` the chordal mean of the input cameras' ``world_from_cam`` rotations
+    (EPIO on posed views; None otherwise)."""
 
     latents: torch.Tensor
     centre: torch.Tensor
     matching: MatchingContext | None = None
     cloud: PointCloud | None = None
+    camera_rotation: torch.Tensor | None = None
 
 
 class ImageTokenizer(nn.Module):
@@ -43,7 +46,8 @@ class ImageTokenizer(nn.Module):
             if isinstance(self.backbone, ProjectedFeatures)
             else self.backbone.out_channels
         )
-        self.matching = MatchingFeatures(raw, cfg.matching.channels) if cfg.matching.hypotheses else None
+        m = cfg.matching
+        self.matching = MatchingFeatures(raw, m.channels) if m.hypotheses or m.correspondence_cells else None
 
     def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor):
         """-> ``(tokens, matching)``; ``tokens`` is a random subset in training when ``max_tokens`` is set."""
@@ -190,7 +194,12 @@ class EPIOEncoder(nn.Module):
         context = self.token_features(tokens, centre)
         world_from_cam_rotation = invert_se3(cam_from_world)[..., :3, :3]
         latents = run_stack(self.cross, self.blocks, self.latents(world_from_cam_rotation), context)
-        return Encoded(latents=latents, centre=centre, matching=matching)
+        return Encoded(
+            latents=latents,
+            centre=centre,
+            matching=matching,
+            camera_rotation=mean_rotation(world_from_cam_rotation),
+        )
 
 
 class DefineEncoder(nn.Module):
