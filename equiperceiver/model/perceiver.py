@@ -18,7 +18,7 @@ from equiperceiver.model.encoder import (
     EPIOEncoder,
     EPIOPointEncoder,
 )
-from equiperceiver.model.tokens import backbone_maps, image_query_features
+from equiperceiver.model.tokens import image_query_features
 
 
 @dataclass
@@ -76,12 +76,11 @@ class PerceiverIO(nn.Module):
                 raise TypeError(
                     f"model queries: the task declares {self.contract.queries.__name__}, got ImageQueries"
                 )
-            features = image_query_features(
+            features, raw = image_query_features(
                 self.encoder.backbone, queries.images, pool=self.cfg.decoder.query_pool
             )
             maps = None
             if self.cfg.matching.correspondence_cells:
-                _, raw = backbone_maps(self.encoder.backbone, queries.images)
                 maps = self.encoder.tokenizer.matching(raw)
                 maps = maps.view(*queries.images.shape[:2], *maps.shape[1:])
             queries = FeatureQueries(features, maps)

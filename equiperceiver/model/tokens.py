@@ -90,11 +90,14 @@ def backbone_channels(cfg) -> int:
     return sum(EfficientNetLiteFeatures.channels) if cfg.kind == "efficientnet_lite0" else sum(cfg.widths)
 
 
-def image_query_features(backbone, images: torch.Tensor, *, pool: int) -> torch.Tensor:
+def image_query_features(backbone, images: torch.Tensor, *, pool: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``images (B, Q, 3, H, W)`` -> invariant ``(B, Q, C0 * pool^2)``: backbone features average-pooled to a
-    ``pool x pool`` grid (keeping coarse layout), flattened. No ray or pose enters."""
+    ``pool x pool`` grid (keeping coarse layout), flattened; no ray or pose enters. Also the backbone's raw
+    maps ``(B*Q, C_raw, h, w)`` (:func:`backbone_maps`), which image correspondences read: one backbone
+    pass."""
     if images.dim() != 5 or images.shape[2] != 3:
         raise ValueError(f"query images: expected (B, Q, 3, H, W), got {tuple(images.shape)}")
     b, q = images.shape[:2]
-    feats = F.adaptive_avg_pool2d(backbone(images.flatten(0, 1)), pool)  # (B*Q, C, pool, pool)
-    return feats.reshape(b, q, -1)
+    maps, raw = backbone_maps(backbone, images)
+    feats = F.adaptive_avg_pool2d(maps, pool)  # (B*Q, C, pool, pool)
+    return feats.reshape(b, q, -1), raw
