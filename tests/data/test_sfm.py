@@ -11,12 +11,12 @@ from PIL import Image
 from equiperceiver.cli import main
 from equiperceiver.data import load_colmap
 from equiperceiver.data.synthetic.camera_sampling import (
-    CameraSamplingConfig,
     pinhole_intrinsics,
     sample_camera_set,
 )
 from equiperceiver.data.synthetic.render import Renderer
 from equiperceiver.data.synthetic.scene import make_scene
+from equiperceiver.reconstruct.synthetic import CAPTURE_CAMERAS
 
 H, W, NUM_VIEWS = 240, 320, 10
 
@@ -27,21 +27,13 @@ def rendered(tmp_path_factory):
     root = tmp_path_factory.mktemp("sfm")
     renderer = Renderer(make_scene(seed=3))
     k = pinhole_intrinsics(height=H, width=W, hfov_deg=60)
-    config = CameraSamplingConfig(
-        baseline_range=(0.2, 0.4),
-        rotation_range_deg=(3, 20),
-        min_overlap=0.6,
-        extra_baseline_range=(0.2, 0.7),
-        extra_min_overlap=0.6,
-        min_visible_parts=3,
-    )
     cameras = sample_camera_set(
         renderer,
         intrinsics=k,
         height=H,
         width=W,
         num_extra=NUM_VIEWS - 2,
-        config=config,
+        config=CAPTURE_CAMERAS,
         rng=np.random.default_rng(3),
     )
     (root / "images").mkdir()
