@@ -25,7 +25,7 @@ class Encoded:
     ``matching`` what the decoder's plane-sweep costs or correspondences read (None without either);
     ``cloud`` the whole input cloud for point-query neighbour features (point encoders only);
     ``camera_rotation (B, 3, 3)`` the chordal mean of the input cameras' ``world_from_cam`` rotations
-    (EPIO on posed views; None otherwise)."""
+    (EPIO on posed views with ``decoder.frame: cameras``; None otherwise)."""
 
     latents: torch.Tensor
     centre: torch.Tensor
@@ -198,7 +198,9 @@ class EPIOEncoder(nn.Module):
             latents=latents,
             centre=centre,
             matching=matching,
-            camera_rotation=mean_rotation(world_from_cam_rotation),
+            camera_rotation=mean_rotation(world_from_cam_rotation)  # read by decoder.frame: cameras only
+            if self.cfg.decoder.frame == "cameras"
+            else None,
         )
 
 
