@@ -6,6 +6,9 @@ table and writes it with all metrics to ``OUT/compare.json`` / ``OUT/compare.md`
 
     python benchmarks/stereo_compare.py --out runs/compare                  # default budget
     python benchmarks/stereo_compare.py --out runs/compare train.steps=600 train.max_minutes=0
+    python benchmarks/stereo_compare.py --out /tmp/compare --preset smoke --jobs 3  # check the script
+
+A run folder that already holds ``metrics.json`` is read, not retrained.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
-from equiperceiver.train.runner import run_task
+from _runs import train_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
@@ -58,21 +61,20 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--preset", default=None, help="task preset (e.g. smoke, to check the script quickly)"
     )
+    parser.add_argument("--jobs", type=int, default=1, help="models trained at once (processes)")
     parser.add_argument(
         "overrides", nargs="*", help="key=value overrides applied to every model (the shared budget)"
     )
     args = parser.parse_args(argv)
     out = Path(args.out)
-    results = {}
-    for name, extra in MODELS.items():
-        folder = out / (name.split(" ")[0].lower() + ("_ccj" if "CCJ" in name else ""))
-        run = run_task(
-            ROOT / "tasks" / "stereo_depth",
-            preset=args.preset,
-            overrides=[*args.overrides, *extra],
-            out_dir=folder,
+    runs = {
+        name: (
+            out / (name.split(" ")[0].lower() + ("_ccj" if "CCJ" in name else "")),
+            [*args.overrides, *extra],
         )
-        results[name] = json.loads((run / "metrics.json").read_text())
+        for name, extra in MODELS.items()
+    }
+    results = train_runs(ROOT / "tasks" / "stereo_depth", runs, preset=args.preset, jobs=args.jobs)
     md = table(results)
     budget = {k: results[next(iter(results))][k] for k in ("steps",)}
     out.mkdir(parents=True, exist_ok=True)

@@ -20,6 +20,12 @@ DEFAULT_STEREO = "pretrained:stereo-epio"  # what `reconstruct` and `eval` use w
 SHIPPED = {
     "stereo-epio": ("stereo-epio", "EPIO stereo depth (tasks/stereo_depth)"),
     "stereo-define-ccj": ("stereo-define-ccj", "DeFiNe + CCJ stereo depth (tasks/stereo_depth)"),
+    "novel-view-epio": ("novel-view-epio", "EPIO novel-view depth, 2 input views (tasks/novel_view_depth)"),
+    "pose-epio": ("pose-epio", "EPIO pose of an unposed image from 2 posed views (tasks/pose)"),
+    "pointcloud-field-epio": (
+        "pointcloud-field-epio",
+        "EPIO occupancy of a point cloud (tasks/pointcloud_field)",
+    ),
 }
 
 

@@ -156,6 +156,9 @@ class ModelConfig:
     # norm of the encoder's input tokens' l > 0 channels (only 2 per type: a ray and a camera offset).
     # "layer" maps both norms to about +-1, erasing |t - t̄|; "rms" keeps their ratio; "none" leaves them.
     token_norm: Literal["layer", "rms", "none"] = "rms"
+    # EPIO's global geometric latent G_l (the input cameras' rotations, or a point cloud's moments) in the
+    # initial l > 0 latents; false: they start at zero (Table-4 ablation "no camera-rotation latent")
+    geometric_latent: bool = True
     max_tokens: int = 0  # >0: random subset of encoder tokens per training step (all at evaluation)
 
     def __post_init__(self) -> None:

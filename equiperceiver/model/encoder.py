@@ -165,7 +165,10 @@ class EPIOEncoder(nn.Module):
         else:
             self.irreps_tokens = o3.Irreps(f"{c0}x0e")
         self.latents = EquivariantLatents(
-            num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders
+            num_latents=cfg.num_latents,
+            irreps=self.irreps,
+            orders=enc.sh_orders,
+            geometric=cfg.geometric_latent,
         )
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
 
@@ -276,7 +279,11 @@ class EPIOPointEncoder(nn.Module):
         self.irreps_tokens = o3.Irreps(f"{scalars}x0e") + self.embedding.irreps_out
         moments = PointMomentEmbedding(orders=enc.sh_orders, normals=normals)
         self.latents = EquivariantLatents(
-            num_latents=cfg.num_latents, irreps=self.irreps, orders=enc.sh_orders, embedding=moments
+            num_latents=cfg.num_latents,
+            irreps=self.irreps,
+            orders=enc.sh_orders,
+            embedding=moments,
+            geometric=cfg.geometric_latent,
         )
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
 

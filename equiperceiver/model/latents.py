@@ -16,6 +16,8 @@ class EquivariantLatents(nn.Module):
     Type 0 is the learned ``R_0 (N_R, C_0)`` broadcast over the batch. Each type ``l > 0`` that the
     camera-rotation embedding also has is ``G_l``: an equivariant linear (weights ``(3, N_R C_l)``)
     of the embedding averaged over cameras, split per latent; other types start at zero.
+    ``geometric=False`` (the Table-4 ablation "no camera-rotation latent") starts every ``l > 0`` type at
+    zero: the latents then learn their geometry from the tokens alone.
 
     ``embedding`` replaces the camera-rotation embedding by another global equivariant embedding
     (any module with ``irreps_out`` returning ``(B, irreps_out.dim)``, e.g. a point cloud's
@@ -23,7 +25,13 @@ class EquivariantLatents(nn.Module):
     """
 
     def __init__(
-        self, *, num_latents: int, irreps: o3.Irreps, orders: list[int], embedding: nn.Module | None = None
+        self,
+        *,
+        num_latents: int,
+        irreps: o3.Irreps,
+        orders: list[int],
+        embedding: nn.Module | None = None,
+        geometric: bool = True,
     ):
         super().__init__()
         self.irreps_out = o3.Irreps(irreps)
@@ -34,7 +42,7 @@ class EquivariantLatents(nn.Module):
         c0 = self.irreps_out[0].mul
         self.invariant = nn.Parameter(torch.randn(num_latents, c0) * 0.02)
         available = {ir for _, ir in self.rotation_embedding.irreps_out}
-        self.geometric = [(mul, ir) for mul, ir in self.irreps_out[1:] if ir in available]
+        self.geometric = [(mul, ir) for mul, ir in self.irreps_out[1:] if geometric and ir in available]
         out = o3.Irreps([(num_latents * mul, ir) for mul, ir in self.geometric])
         self.linear = (
             EquivariantLinear(self.rotation_embedding.irreps_out, out, bias=False) if self.geometric else None

@@ -258,6 +258,29 @@ def load_weights(model: torch.nn.Module, path: str | Path) -> None:
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=False)
 
 
+def init_weights(model: torch.nn.Module, path: str | Path) -> tuple[int, list[str]]:
+    """Start ``model`` from another checkpoint's weights (``train.init_from``: fine-tuning, e.g. a task
+    from the shipped stereo model): every tensor whose name and shape match is copied, the rest keep
+    their initialisation (a frozen pretrained backbone, which an exported checkpoint omits, keeps its
+    pretrained weights). Returns (tensors copied, names kept). Raises CheckpointError when nothing
+    matches (another architecture)."""
+    from safetensors.torch import load_file
+
+    from equiperceiver.model.backbone import pretrained_state_keys
+
+    file = find_checkpoint(path) / MODEL_FILE
+    state = load_file(str(file))
+    own = model.state_dict()
+    fitting = {k: v.to(own[k].dtype) for k, v in state.items() if k in own and v.shape == own[k].shape}
+    if not fitting:
+        raise CheckpointError(
+            f"{file}: train.init_from: no tensor fits this model (another architecture; expected names and "
+            f"shapes like {next(iter(own))!r} {tuple(next(iter(own.values())).shape)})"
+        )
+    model.load_state_dict(fitting, strict=False)
+    return len(fitting), sorted(set(own) - set(fitting) - pretrained_state_keys(model))
+
+
 def export_checkpoint(
     source: str | Path,
     out_dir: str | Path,

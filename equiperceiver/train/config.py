@@ -80,6 +80,8 @@ class TrainConfig:
     num_workers: int = 0
     device: str = "auto"  # auto | cpu | cuda
     threads: int = 0  # torch intra-op threads per process; 0 = auto (cores left free by other load)
+    # start from another checkpoint's weights where names and shapes match (run folder or pretrained:NAME)
+    init_from: str = ""
 
     def __post_init__(self) -> None:
         _require(

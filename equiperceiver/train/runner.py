@@ -26,7 +26,7 @@ from equiperceiver.config import from_dict, to_dict
 from equiperceiver.data.files import write_json_atomic, write_text_atomic
 from equiperceiver.model import count_parameters
 from equiperceiver.tasks import load_task
-from equiperceiver.train.checkpoint import load_weights
+from equiperceiver.train.checkpoint import init_weights, load_weights
 from equiperceiver.train.config import RunConfig, load_run_config, resolved_dict
 from equiperceiver.train.distributed import init_distributed, shutdown_distributed
 from equiperceiver.train.evaluate import evaluate
@@ -183,6 +183,14 @@ def run_task(
         checkpoint_dir = out / "checkpoint"
     if resume:
         load_weights(model, checkpoint_dir)
+    elif run_cfg.train.init_from:
+        copied, kept = init_weights(model, run_cfg.train.init_from)
+        if progress:
+            print(
+                f"train.init_from {run_cfg.train.init_from}: {copied} tensors copied, {len(kept)} keep their "
+                f"initialisation"
+                + (f" ({', '.join(kept[:4])}{', ...' if len(kept) > 4 else ''})" if kept else "")
+            )
     resolved = resolved_dict(run_cfg, task_cfg)
     train_ds = task.build_dataset("train")
     stats = task.train_statistics(train_ds)

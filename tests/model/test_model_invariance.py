@@ -29,15 +29,17 @@ INVARIANT = {
     "epio_gate": tiny(extra=["nonlinearity=gate"]),
     "epio_rms_norm": tiny(extra=["norm_mode=rms"]),
     "epio_radial_basis": tiny("epio_small_radial_basis"),
-    "epio_no_camera": tiny("epio_small_no_camera"),
+    "epio_no_camera": tiny("epio_stereo_no_camera"),
+    "epio_no_camera_latent": tiny("epio_stereo_no_camera_latent"),
+    "epio_lmax4": tiny("epio_stereo_lmax4", ["hidden_irreps=16x0e+8x1o+8x2e+8x4e"]),
     "epio_equidecoder": tiny("epio_small_equidecoder"),
-    "epio_lmax1": tiny("epio_small_lmax1", ["hidden_irreps=16x0e+8x1o"]),
-    "epio_lmax2": tiny("epio_small_lmax2", ["hidden_irreps=16x0e+8x1o+8x2e"]),
+    "epio_lmax1": tiny("epio_stereo_lmax1", ["hidden_irreps=16x0e+8x1o"]),
+    "epio_lmax2": tiny("epio_stereo_lmax2", ["hidden_irreps=16x0e+8x1o+8x2e"]),
 }
 BREAKING = {
     "define": tiny("define_small"),
-    "epio_fourier": tiny("epio_small_fourier"),
-    "epio_conventional_attention": tiny("epio_small_conventional_attention"),
+    "epio_fourier": tiny("epio_stereo_fourier"),
+    "epio_conventional_attention": tiny("epio_stereo_conventional_attention"),
 }
 TOL = {torch.float32: 1e-4, torch.float64: 1e-8}
 

@@ -1,3 +1,3 @@
 # Table 4 ablation: conventional attention blocks on the flattened irrep features (breaks equivariance).
-inherit: epio_small
+inherit: epio_stereo
 attention: conventional

@@ -1,4 +1,4 @@
 # Table 4 ablation: no ray/camera embedding in the tokens (the geometric latent keeps the rotations).
-inherit: epio_small
+inherit: epio_stereo
 encoding:
   kind: none

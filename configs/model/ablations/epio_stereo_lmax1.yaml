@@ -1,5 +1,5 @@
 # Table 4 ablation: l_max = 1.
-inherit: epio_small
+inherit: epio_stereo
 hidden_irreps: "64x0e+16x1o"
 encoding:
   sh_orders: [1]

@@ -1,4 +1,4 @@
 # Table 4 ablation: Fourier features of the centred coordinates instead of SH (breaks equivariance).
-inherit: epio_small
+inherit: epio_stereo
 encoding:
   kind: fourier

@@ -1,0 +1,69 @@
+"""Shared by the comparison benchmarks: train a list of runs of one task, in parallel processes if asked,
+and read back runs that are already done (a run folder holding ``metrics.json`` is not retrained, so an
+interrupted benchmark continues where it stopped)."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+
+def _train(task_dir: str, folder: str, preset: str | None, overrides: list[str]) -> dict:
+    from equiperceiver.train.runner import run_task
+
+    run = run_task(
+        task_dir, preset=preset, overrides=overrides, out_dir=folder, overwrite=True, progress=False
+    )
+    return json.loads((run / "metrics.json").read_text())
+
+
+def train_runs(
+    task_dir: Path, runs: dict[str, tuple[Path, list[str]]], *, preset: str | None = None, jobs: int = 1
+) -> dict[str, dict]:
+    """``runs``: key -> (run folder, overrides). Returns key -> metrics, in the order of ``runs``.
+
+    ``jobs > 1`` trains that many runs at once, each in its own process with ``train.threads`` =
+    cores / jobs unless the overrides set it (each process renders its own copy of the data)."""
+    results, todo = {}, {}
+    for key, (folder, overrides) in runs.items():
+        done = Path(folder) / "metrics.json"
+        if done.is_file():
+            results[key] = json.loads(done.read_text())
+            print(f"{key}: read {done}", flush=True)
+        else:
+            todo[key] = (folder, overrides)
+    t0 = time.perf_counter()
+
+    def report(key: str, metrics: dict) -> None:
+        first = next(iter(metrics["dataset"]))
+        print(
+            f"{key}: {first} {metrics['dataset'][first]:.3f} after {metrics['steps']} steps "
+            f"({time.perf_counter() - t0:.0f} s so far)",
+            flush=True,
+        )
+
+    if jobs <= 1:
+        for key, (folder, overrides) in todo.items():
+            results[key] = _train(str(task_dir), str(folder), preset, overrides)
+            report(key, results[key])
+    else:
+        threads = max(1, multiprocessing.cpu_count() // jobs)
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            futures = {
+                key: pool.submit(
+                    _train,
+                    str(task_dir),
+                    str(folder),
+                    preset,
+                    [f"train.threads={threads}", *overrides],
+                )
+                for key, (folder, overrides) in todo.items()
+            }
+            for key, future in futures.items():
+                results[key] = future.result()
+                report(key, results[key])
+    return {key: results[key] for key in runs}

@@ -1,0 +1,116 @@
+task: novel_view_depth
+task_source: ''
+run:
+  model:
+    preset: epio_stereo
+  train:
+    steps: 1500
+    batch_size: 4
+    lr: 0.0004
+    betas:
+    - 0.9
+    - 0.999
+    weight_decay: 0.0001
+    lr_halve_every: 0
+    warmup_steps: 0
+    grad_clip: 1.0
+    bf16: false
+    seed: 0
+    log_every: 10
+    checkpoint_every: 200
+    max_minutes: 10.0
+    num_workers: 0
+    device: auto
+    threads: 0
+  eval:
+    random_frames: 2
+    translation_scale: 2.0
+    batch_size: 4
+    max_batches: 0
+    previews: 1
+    seed: 1234
+  task:
+    data:
+      source: synthetic
+      eval_source: synthetic
+      height: 64
+      width: 80
+      hfov_deg: 60.0
+      num_extra_views: 3
+      train_scenes: 40
+      train_sets_per_scene: 3
+      eval_scenes: 6
+      eval_sets_per_scene: 2
+      seed: 0
+      eval_seed: 200000
+      photo_like: false
+    num_inputs: 2
+    target_queries: 1024
+    input_queries: 256
+    input_weight: 0.2
+    eval_stride: 1
+    min_depth: 0.1
+    max_depth: 10.0
+    jitter: false
+    jitter_rotation_deg: 20.0
+    jitter_translation: 0.5
+model:
+  kind: epio
+  points:
+    radial_scalars: 8
+    radial_max: 1.0
+  backbone:
+    kind: efficientnet_lite0
+    widths:
+    - 16
+    - 32
+    - 48
+    - 64
+    blocks_per_stage: 1
+    norm: group
+    weights: null
+    pretrained: true
+    trainable: none
+    project: 128
+  encoding:
+    kind: sh
+    sh_orders:
+    - 1
+    - 2
+    - 4
+    - 8
+    radial: power
+    num_radial: 2
+    radial_max: 2.0
+    origin_bands: 20
+    origin_max_frequency: 10.0
+    ray_bands: 10
+    ray_max_frequency: 10.0
+  decoder:
+    kind: canonical
+    width: 128
+    num_heads: 1
+    mlp_ratio: 1
+    frame_channels: 0
+    query_pool: 4
+    query_chunk: 8192
+  matching:
+    hypotheses: 32
+    channels: 32
+    min_depth: 0.25
+    max_depth: 10.0
+  num_latents: 64
+  hidden_irreps: 64x0e+16x1o+8x2e+8x4e+8x8e
+  num_self_attention: 2
+  cross_heads: 1
+  self_heads: 8
+  mlp_ratio: 1
+  attention: equivariant
+  nonlinearity: vector_neuron
+  activation: gelu
+  norm_mode: layer
+  token_norm: rms
+  max_tokens: 1024
+train_statistics:
+  median_depth: 2.2164783477783203
+exported_from: /work/runs/nv_stereo/checkpoint

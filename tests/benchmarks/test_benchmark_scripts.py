@@ -1,0 +1,29 @@
+"""The comparison benchmarks run end to end (smoke preset, seconds) and write their tables; a second call
+reads the finished runs instead of retraining them."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
+SCRIPTS = {
+    "stereo_ablation.py": (["--variants", "full", "lmax1", "no_camera_latent"], "ablation.md", "l_max = 1"),
+    "novel_view_compare.py": (["--views", "2", "--seeds", "0", "1"], "compare.md", "DeFiNe + CCJ"),
+}
+
+
+@pytest.mark.parametrize("script", sorted(SCRIPTS))
+def test_benchmark_script_writes_its_table(script, tmp_path):
+    args, table, row = SCRIPTS[script]
+    command = [sys.executable, str(BENCHMARKS / script), "--out", str(tmp_path), "--preset", "smoke", *args]
+    first = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr[-2000:]
+    text = (tmp_path / table).read_text()
+    assert row in text and "constant depth" in text
+    again = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "read " in again.stdout and (tmp_path / table).read_text() == text
