@@ -30,7 +30,7 @@ MODELS = {
 }
 #: the shared CPU budget (overridable on the command line): the default run's data and model, fixed steps
 BUDGET = [
-    "train.steps=600",
+    "train.steps=500",
     "train.max_minutes=0",
     "train.checkpoint_every=0",
     "eval.random_frames=2",

@@ -1,4 +1,5 @@
-"""``equiperceiver tasks``: list the task plugins found (folders and entry points)."""
+"""``equiperceiver tasks``: list the task plugins found (folders and entry points), then the checkpoints
+shipped in this install (``pretrained:NAME``)."""
 
 from __future__ import annotations
 
@@ -28,4 +29,24 @@ def run(args: argparse.Namespace) -> int:
         print(f"{name:<{width}}  {spec.description}  [{spec.source}]")
     for err in errors:
         print(f"ERROR {err}")
+    shipped = shipped_checkpoints()
+    if shipped:
+        print("\nshipped checkpoints (use as RUN/--checkpoint):")
+        width = max(len(n) for n in shipped)
+        for name, description in shipped.items():
+            print(f"  {name:<{width}}  {description}")
     return 1 if errors and not found else 0
+
+
+def shipped_checkpoints() -> dict[str, str]:
+    """``pretrained:NAME`` -> description, for the shipped checkpoints present in this install."""
+    from equiperceiver.pretrained import PREFIX, SHIPPED, pretrained_folder
+
+    present = {}
+    for name, (_, description) in SHIPPED.items():
+        try:
+            pretrained_folder(name)
+        except FileNotFoundError:
+            continue
+        present[PREFIX + name] = description
+    return present

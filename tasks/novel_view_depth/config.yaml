@@ -1,6 +1,6 @@
 # Default run of tasks/novel_view_depth: EPIO (stereo CPU preset: ImageNet EfficientNet-Lite0 features and
 # plane-sweep costs of the target's rays in the input views), 2 input views -> depth of a third camera, on
-# generated rooms; about 11 minutes on 2 cores. `model=define_stereo task.jitter=true` gives DeFiNe + CCJ;
+# generated rooms; about 12 minutes on 2 cores. `model=define_stereo task.jitter=true` gives DeFiNe + CCJ;
 # `task.num_inputs=3` (or 4) uses more input views for the same query camera.
 model: epio_stereo
 train:
@@ -19,9 +19,9 @@ task:
     height: 64
     width: 80
     num_extra_views: 3
-    train_scenes: 40
+    train_scenes: 200   # 600 camera sets: with 120 the model memorised them (0.93x the constant on fresh scenes)
     train_sets_per_scene: 3
-    eval_scenes: 6
+    eval_scenes: 24
     eval_sets_per_scene: 2
   num_inputs: 2
   target_queries: 1024

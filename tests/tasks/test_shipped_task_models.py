@@ -13,7 +13,7 @@ from equiperceiver.train.trained import load_trained
 SHIPPED = {
     "pretrained:novel-view-epio": (
         "novel_view_depth",
-        ["task.data.eval_scenes=3", "task.data.eval_sets_per_scene=2", "task.data.eval_seed=770000"],
+        ["task.data.eval_scenes=24", "task.data.eval_sets_per_scene=2", "task.data.eval_seed=770000"],
         {"abs_rel": (True, 0.9)},
     ),
     "pretrained:pose-epio": (

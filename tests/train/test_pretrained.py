@@ -36,9 +36,22 @@ def weights(tmp_path, monkeypatch, smoke_run):
 
 
 def test_names_resolve_to_the_weights_folder(weights):
-    assert set(SHIPPED) == {"stereo-epio", "stereo-define-ccj"}
+    assert set(SHIPPED) == {
+        "stereo-epio",
+        "stereo-define-ccj",
+        "novel-view-epio",
+        "pose-epio",
+        "pointcloud-field-epio",
+    }
     assert find_checkpoint("pretrained:stereo-epio") == weights / "stereo-epio"
     assert read_checkpoint_config("pretrained:stereo-epio")["task"] == "stereo_depth"
+
+
+def test_tasks_lists_the_shipped_checkpoints_present(weights, capsys):
+    assert main(["tasks"]) == 0
+    out = capsys.readouterr().out
+    assert "pretrained:stereo-epio" in out
+    assert "pretrained:stereo-define-ccj" not in out  # not in this weights folder
 
 
 def test_name_errors(weights, monkeypatch):

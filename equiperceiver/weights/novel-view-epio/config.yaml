@@ -21,7 +21,8 @@ run:
     max_minutes: 10.0
     num_workers: 0
     device: auto
-    threads: 0
+    threads: 1
+    init_from: ''
   eval:
     random_frames: 2
     translation_scale: 2.0
@@ -37,9 +38,9 @@ run:
       width: 80
       hfov_deg: 60.0
       num_extra_views: 3
-      train_scenes: 40
+      train_scenes: 200
       train_sets_per_scene: 3
-      eval_scenes: 6
+      eval_scenes: 24
       eval_sets_per_scene: 2
       seed: 0
       eval_seed: 200000
@@ -59,6 +60,7 @@ model:
   points:
     radial_scalars: 8
     radial_max: 1.0
+    query_neighbours: 0
   backbone:
     kind: efficientnet_lite0
     widths:
@@ -92,11 +94,13 @@ model:
     num_heads: 1
     mlp_ratio: 1
     frame_channels: 0
+    frame: learned
     query_pool: 4
     query_chunk: 8192
   matching:
     hypotheses: 32
     channels: 32
+    correspondence_cells: 0
     min_depth: 0.25
     max_depth: 10.0
   num_latents: 64
@@ -110,7 +114,8 @@ model:
   activation: gelu
   norm_mode: layer
   token_norm: rms
+  geometric_latent: true
   max_tokens: 1024
 train_statistics:
-  median_depth: 2.2164783477783203
-exported_from: /work/runs/nv_stereo/checkpoint
+  median_depth: 2.2424283027648926
+exported_from: /work/runs/nvA/checkpoint
