@@ -57,8 +57,9 @@ def test_tasks_lists_the_shipped_checkpoints_present(weights, capsys):
 def test_name_errors(weights, monkeypatch):
     with pytest.raises(
         FileNotFoundError,
-        match=r"^pretrained:stereo: unknown shipped model; known names: "
-        r"pretrained:stereo-define-ccj, pretrained:stereo-epio$",
+        match=r"^pretrained:stereo: unknown shipped model; known names: pretrained:novel-view-epio, "
+        r"pretrained:pointcloud-field-epio, pretrained:pose-epio, pretrained:stereo-define-ccj, "
+        r"pretrained:stereo-epio$",
     ):
         find_checkpoint("pretrained:stereo")
     with pytest.raises(
