@@ -1,0 +1,53 @@
+"""The novel-view depth task's default model learns: on a fixed tiny problem (4 generated camera sets, the
+smoke preset's sizes with the default's plane-sweep costs), 100 seeded training steps bring the target
+view's abs_rel to at most 0.7x the constant (training-median) predictor's (measured 0.12 vs 0.247 for three
+initialisation seeds; after 60 steps it was still 0.29-0.39)."""
+
+from pathlib import Path
+
+import torch
+
+from equiperceiver.tasks import load_task
+from equiperceiver.train.config import load_run_config
+from equiperceiver.train.trained import build_task_and_model
+
+ROOT = Path(__file__).resolve().parents[2]
+STEPS = 100
+
+
+def _abs_rel(task, model, batch, stats) -> tuple[float, float]:
+    model.eval()
+    with torch.no_grad():
+        prediction = task.predict(model, batch)
+    model.train()
+    ours = task.aggregate_metrics(task.metrics(prediction, batch))["abs_rel"]
+    reference = task.aggregate_metrics(task.reference_metrics(batch, stats))["abs_rel"]
+    return ours, reference
+
+
+def test_novel_view_training_beats_the_constant_depth():
+    spec = load_task(ROOT / "tasks" / "novel_view_depth")
+    run_cfg, _ = load_run_config(
+        spec.default_config,
+        preset="smoke",
+        overrides=[
+            "model.matching.hypotheses=32",
+            "task.data.train_scenes=2",
+            "task.data.train_sets_per_scene=2",
+        ],
+    )
+    torch.manual_seed(0)
+    built = build_task_and_model(spec, run_cfg)
+    task, model = built.task, built.model
+    dataset = task.build_dataset("train")
+    stats = task.train_statistics(dataset)
+    batch = task.collate([dataset[i] for i in range(len(dataset))])
+
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    for step in range(STEPS):
+        loss, _ = task.training_loss(model, batch, step=step)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    ours, reference = _abs_rel(task, model, batch, stats)
+    assert ours <= 0.7 * reference, (ours, reference)
