@@ -160,6 +160,7 @@ class EfficientNetLiteFeatures(nn.Module):
         # TF-style input scaling of the original Lite models: (255 x - 127) / 128
         self.register_buffer("mean", torch.full((1, 3, 1, 1), 127.0 / 255.0), persistent=False)
         self.register_buffer("std", torch.full((1, 3, 1, 1), 128.0 / 255.0), persistent=False)
+        self.train()  # BatchNorm frozen from the start, not only after the first .train()/.eval()
 
     def _learns(self, name: str) -> bool:
         if self.trainable == "all":
