@@ -6,9 +6,16 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+
+def mean_spread(values: list[float]) -> str:
+    """A table cell: the mean, and with several values (seeds) ``± half their range``."""
+    mean = statistics.fmean(values)
+    return f"{mean:.3f}" if len(values) == 1 else f"{mean:.3f} ± {(max(values) - min(values)) / 2:.3f}"
 
 
 def _train(task_dir: str, folder: str, preset: str | None, overrides: list[str]) -> dict:

@@ -16,11 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 from pathlib import Path
 
-from _runs import train_runs
+from _runs import mean_spread, train_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
@@ -38,16 +37,11 @@ BUDGET = [
 ]
 
 
-def cell(values: list[float]) -> str:
-    mean = statistics.fmean(values)
-    return f"{mean:.3f}" if len(values) == 1 else f"{mean:.3f} ± {(max(values) - min(values)) / 2:.3f}"
-
-
 def table(results: dict, models: list[str], views: list[int], seeds: list[int], key: str = "abs_rel") -> str:
     lines = ["| model | " + " | ".join(f"{n} views" for n in views) + " |", "|" + "---|" * (1 + len(views))]
     for frame, suffix in (("dataset", ""), ("random_se3", ", random SE(3) frames")):
         for name in models:
-            cells = [cell([results[(name, n, s)][frame][key] for s in seeds]) for n in views]
+            cells = [mean_spread([results[(name, n, s)][frame][key] for s in seeds]) for n in views]
             lines.append(f"| {name}{suffix} | " + " | ".join(cells) + " |")
     ref = [results[(models[0], n, seeds[0])]["reference"][key] for n in views]
     lines.append("| constant depth (train median) | " + " | ".join(f"{r:.3f}" for r in ref) + " |")

@@ -7,7 +7,7 @@ frames. Prints a markdown table beside the paper's numbers and writes it with al
 A variant whose run folder already holds ``metrics.json`` is read, not retrained (an interrupted run
 continues). ``--jobs 2`` trains two variants at once, one thread each (2 cores).
 
-    python benchmarks/stereo_ablation.py --out runs/ablation --jobs 2      # ~50 min on 2 cores
+    python benchmarks/stereo_ablation.py --out runs/ablation --jobs 2 --seeds 0 1   # ~55 min on 2 cores
     python benchmarks/stereo_ablation.py --out /tmp/ab --preset smoke       # check the script (seconds)
 """
 
@@ -18,7 +18,7 @@ import json
 import time
 from pathlib import Path
 
-from _runs import train_runs
+from _runs import mean_spread, train_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 # name -> (row label, model preset (configs/model/ablations/), the paper's Abs.Rel / RMSE / δ<1.25)
@@ -56,19 +56,22 @@ BUDGET = [
 COLUMNS = [("abs_rel", "Abs.Rel."), ("rmse", "RMSE"), ("a1", "δ<1.25")]
 
 
-def table(results: dict) -> str:
-    """Markdown: ours in the dataset frame and in random frames, the paper's, and the constant predictor."""
+def table(results: dict, seeds: list[int]) -> str:
+    """Markdown: ours in the dataset frame and in random frames (mean ± half the range over the seeds), the
+    paper's, and the constant predictor."""
     lines = [
         "| variant | "
         + " | ".join(c for _, c in COLUMNS)
         + " | Abs.Rel. (random SE(3)) | paper Abs.Rel. / RMSE / δ<1.25 |",
         "|" + "---|" * (len(COLUMNS) + 3),
     ]
-    for key, m in results.items():
+    for key in dict.fromkeys(k for k, _ in results):
         label, _, paper = VARIANTS[key]
-        ours = " | ".join(f"{m['dataset'][k]:.3f}" for k, _ in COLUMNS)
+        runs = [results[(key, s)] for s in seeds]
+        ours = " | ".join(mean_spread([m["dataset"][k] for m in runs]) for k, _ in COLUMNS)
+        moved = mean_spread([m["random_se3"]["abs_rel"] for m in runs])
         paper_cells = " / ".join(f"{v:.3f}" for v in paper) if paper else "—"
-        lines.append(f"| {label} | {ours} | {m['random_se3']['abs_rel']:.3f} | {paper_cells} |")
+        lines.append(f"| {label} | {ours} | {moved} | {paper_cells} |")
     ref = next(iter(results.values()))["reference"]
     lines.append(
         "| constant depth (train median) | " + " | ".join(f"{ref[k]:.3f}" for k, _ in COLUMNS) + " | — | — |"
@@ -82,7 +85,8 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--out", default="runs/stereo_ablation")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), help="only these (default: all)")
-    parser.add_argument("--jobs", type=int, default=1, help="variants trained at once (processes)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (train.seed)")
+    parser.add_argument("--jobs", type=int, default=1, help="runs trained at once (processes)")
     parser.add_argument("--preset", default=None, help="task preset (smoke: check the script quickly)")
     parser.add_argument(
         "overrides", nargs="*", help="key=value overrides applied to every variant (after the budget)"
@@ -91,15 +95,25 @@ def main(argv=None) -> None:
     out = Path(args.out)
     budget = [] if args.preset else BUDGET
     runs = {
-        key: (out / key, [*budget, *args.overrides, f"model={VARIANTS[key][1]}"])
+        (key, seed): (
+            out / f"{key}_seed{seed}",
+            [*budget, *args.overrides, f"model={VARIANTS[key][1]}", f"train.seed={seed}"],
+        )
         for key in (args.variants or VARIANTS)
+        for seed in args.seeds
     }
     t0 = time.perf_counter()
-    results = train_runs(ROOT / "tasks" / "stereo_depth", runs, preset=args.preset, jobs=args.jobs)
-    md = table(results)
+    keyed = train_runs(
+        ROOT / "tasks" / "stereo_depth",
+        {f"{key}, seed {seed}": v for (key, seed), v in runs.items()},
+        preset=args.preset,
+        jobs=args.jobs,
+    )
+    results = dict(zip(runs, keyed.values()))
+    md = table(results, args.seeds)
     out.mkdir(parents=True, exist_ok=True)
     (out / "ablation.json").write_text(
-        json.dumps({"budget": budget, "overrides": args.overrides, "results": results}, indent=1)
+        json.dumps({"budget": budget, "overrides": args.overrides, "results": keyed}, indent=1)
     )
     (out / "ablation.md").write_text(md + "\n")
     print(md)

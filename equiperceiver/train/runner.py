@@ -354,9 +354,9 @@ def evaluate_trained(
     out = Path(out_dir) if out_dir is not None else trained.path.parent / "eval"
     check_writable_dir(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
-    stats = trained.saved.get("train_statistics") or trained.task.train_statistics(
-        trained.task.build_dataset("train")
-    )
+    stats = trained.saved.get("train_statistics")
+    if stats is None:  # an old checkpoint; {} is a task without statistics (pose): no training data needed
+        stats = trained.task.train_statistics(trained.task.build_dataset("train"))
     metrics = evaluate_run(
         trained.task, model, trained.run, stats, device=device, out=out, progress=progress, source=source
     )

@@ -109,8 +109,9 @@ def test_missing_depth_and_checkpoint(tmp_path, monkeypatch):
         _run(model, "--images", images, "--depth-source", "model", "--out", tmp_path / "out")
     with pytest.raises(
         SystemExit,
-        match=r"pretrained:nope: unknown shipped model; known names: "
-        r"pretrained:stereo-define-ccj, pretrained:stereo-epio",
+        match=r"pretrained:nope: unknown shipped model; known names: pretrained:novel-view-epio, "
+        r"pretrained:pointcloud-field-epio, pretrained:pose-epio, pretrained:stereo-define-ccj, "
+        r"pretrained:stereo-epio",
     ):
         _run(model, "--images", images, "--checkpoint", "pretrained:nope", "--out", tmp_path / "out")
     with pytest.raises(SystemExit, match="metric and scale exclude each other"):
