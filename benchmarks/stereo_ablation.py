@@ -7,7 +7,7 @@ frames. Prints a markdown table beside the paper's numbers and writes it with al
 A variant whose run folder already holds ``metrics.json`` is read, not retrained (an interrupted run
 continues). ``--jobs 2`` trains two variants at once, one thread each (2 cores).
 
-    python benchmarks/stereo_ablation.py --out runs/ablation --jobs 2 --seeds 0 1   # ~55 min on 2 cores
+    python benchmarks/stereo_ablation.py --out runs/ablation --jobs 2       # 2 seeds, ~55 min on 2 cores
     python benchmarks/stereo_ablation.py --out /tmp/ab --preset smoke       # check the script (seconds)
 """
 
@@ -85,7 +85,7 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--out", default="runs/stereo_ablation")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), help="only these (default: all)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (train.seed)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds (train.seed)")
     parser.add_argument("--jobs", type=int, default=1, help="runs trained at once (processes)")
     parser.add_argument("--preset", default=None, help="task preset (smoke: check the script quickly)")
     parser.add_argument(
