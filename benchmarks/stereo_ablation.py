@@ -7,7 +7,7 @@ frames. Prints a markdown table beside the paper's numbers and writes it with al
 A variant whose run folder already holds ``metrics.json`` is read, not retrained (an interrupted run
 continues). ``--jobs 2`` trains two variants at once, one thread each (2 cores).
 
-    python benchmarks/stereo_ablation.py --out runs/ablation --jobs 2       # 2 seeds, ~55 min on 2 cores
+    python benchmarks/stereo_ablation.py --out runs/ablation --jobs 2       # 2 seeds, ~1 h on 2 cores
     python benchmarks/stereo_ablation.py --out /tmp/ab --preset smoke       # check the script (seconds)
 """
 

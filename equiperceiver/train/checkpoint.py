@@ -227,25 +227,29 @@ def read_checkpoint_config(path: str | Path) -> dict:
     return data
 
 
+def _read_weights(path: str | Path) -> tuple[Path, dict[str, torch.Tensor]]:
+    """``model.safetensors`` of the checkpoint at ``path`` and its tensors; CheckpointError if unreadable."""
+    from safetensors.torch import load_file
+
+    file = find_checkpoint(path) / MODEL_FILE
+    try:
+        return file, load_file(str(file))
+    except Exception as err:  # noqa: BLE001 - safetensors raises several types for a bad file
+        problem = " ".join(str(err).split())
+        raise CheckpointError(
+            f"{file}: not a readable safetensors file (truncated or corrupt: {problem[:200]})"
+        ) from None
+
+
 def load_weights(model: torch.nn.Module, path: str | Path) -> None:
     """Load ``model.safetensors`` of a checkpoint into ``model`` (built from the checkpoint's config).
 
     A compact (exported) checkpoint may store weights in float16 and omit the frozen pretrained backbone
     weights, which the model restores itself when it is built; every other key must be present with
     its shape."""
-    from safetensors.torch import load_file
-
     from equiperceiver.model.backbone import pretrained_state_keys
 
-    ckpt = find_checkpoint(path)
-    file = ckpt / MODEL_FILE
-    try:
-        state = load_file(str(file))
-    except Exception as err:  # noqa: BLE001 - safetensors raises several types for a bad file
-        problem = " ".join(str(err).split())
-        raise CheckpointError(
-            f"{file}: not a readable safetensors file (truncated or corrupt: {problem[:200]})"
-        ) from None
+    file, state = _read_weights(path)
     own = model.state_dict()
     missing = sorted(set(own) - set(state) - pretrained_state_keys(model))
     unexpected = sorted(set(state) - set(own))
@@ -264,12 +268,9 @@ def init_weights(model: torch.nn.Module, path: str | Path) -> tuple[int, list[st
     their initialisation (a frozen pretrained backbone, which an exported checkpoint omits, keeps its
     pretrained weights). Returns (tensors copied, names kept). Raises CheckpointError when nothing
     matches (another architecture)."""
-    from safetensors.torch import load_file
-
     from equiperceiver.model.backbone import pretrained_state_keys
 
-    file = find_checkpoint(path) / MODEL_FILE
-    state = load_file(str(file))
+    file, state = _read_weights(path)
     own = model.state_dict()
     fitting = {k: v.to(own[k].dtype) for k, v in state.items() if k in own and v.shape == own[k].shape}
     if not fitting:

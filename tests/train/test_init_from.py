@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 import torch
 
 from equiperceiver.tasks.registry import load_task
-from equiperceiver.train.checkpoint import CheckpointError, init_weights
+from equiperceiver.train.checkpoint import CheckpointError, find_checkpoint, init_weights
 from equiperceiver.train.config import load_run_config
 from equiperceiver.train.runner import run_task
 from equiperceiver.train.trained import build_task_and_model, load_trained
@@ -31,9 +33,15 @@ def test_novel_view_model_starts_from_the_shipped_stereo_model():
             assert torch.equal(value, theirs[name].to(value.dtype)), name
 
 
-def test_a_checkpoint_of_another_architecture_is_refused():
+def test_a_checkpoint_of_another_architecture_is_refused(tmp_path):
     with pytest.raises(CheckpointError, match="init_from: no tensor fits this model"):
         init_weights(torch.nn.Sequential(torch.nn.Linear(3, 5)), "pretrained:stereo-epio")
+    broken = tmp_path / "broken"
+    shutil.copytree(find_checkpoint("pretrained:stereo-epio"), broken)
+    (broken / "model.safetensors").write_bytes(b"not safetensors")
+    (broken / "manifest.json").unlink()
+    with pytest.raises(CheckpointError, match="not a readable safetensors file"):
+        init_weights(torch.nn.Sequential(torch.nn.Linear(3, 5)), broken)
 
 
 def test_a_run_reports_what_it_copied(tmp_path, capsys):
