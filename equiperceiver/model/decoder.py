@@ -89,11 +89,13 @@ class PerceiverDecoder(nn.Module):
         cloud: PointCloud | None = None,
         frame: torch.Tensor | None = None,
         centre: torch.Tensor | None = None,
+        extras: dict | None = None,
     ) -> torch.Tensor:
         """``queries`` in the decoder's frame; the plane-sweep costs (when configured) read ``matching``
         with ``world_queries``, the same queries in the inputs' world frame (default ``queries``); the
         neighbour features read the input ``cloud`` (world frame) and its ``centre (B, 3)``; image
-        correspondences read ``matching`` and the query maps, in ``frame`` about ``centre``."""
+        correspondences read ``matching`` and the query maps, in ``frame`` about ``centre`` (and store
+        their logits and points in ``extras``, concatenated over the query chunks)."""
         if (self.cost is not None or self.correspondence is not None) and matching is None:
             raise ValueError(
                 "decoder: configured with matching (hypotheses or correspondence_cells) but the encoder gave "
@@ -102,7 +104,7 @@ class PerceiverDecoder(nn.Module):
         if self.neighbours is not None and (cloud is None or centre is None):
             raise ValueError("decoder: configured with points.query_neighbours but got no input cloud")
         world_queries = queries if world_queries is None else world_queries
-        out = []
+        out, parts = [], {}
         for start in range(0, queries.num_queries, self.chunk):
             embedded = self.embed(queries.chunk(start, start + self.chunk))
             if self.cost is not None:
@@ -118,9 +120,11 @@ class PerceiverDecoder(nn.Module):
                 chunk = queries.chunk(start, start + self.chunk)
                 if chunk.maps is None:
                     raise ValueError("decoder: image correspondences need the query images' matching maps")
-                found = self.correspondence(matching, chunk.maps, frame, centre)
+                found = self.correspondence(matching, chunk.maps, frame, centre, parts)
                 embedded = torch.cat([embedded, found.to(embedded)], dim=-1)
             out.append(self.attn(self.query_proj(embedded), latents))
+        if extras is not None:
+            extras.update({k: torch.cat(c, dim=1) if isinstance(c, list) else c for k, c in parts.items()})
         return torch.cat(out, dim=1)
 
 
@@ -143,7 +147,9 @@ class CanonicalDecoder(nn.Module):
         )
         self.width = self.decoder.width
 
-    def forward(self, encoded: Encoded, queries) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, encoded: Encoded, queries, extras: dict | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         if self.frame is not None:
             frame = self.frame(encoded.latents)  # (B, 3, 3)
         elif encoded.camera_rotation is None:
@@ -162,6 +168,7 @@ class CanonicalDecoder(nn.Module):
             cloud=encoded.cloud,
             frame=frame,
             centre=encoded.centre,
+            extras=extras,
         )
         return out, frame
 
@@ -219,7 +226,9 @@ class EquivariantDecoder(nn.Module):
         self.width = cfg.decoder.width
         self.chunk = cfg.decoder.query_chunk
 
-    def forward(self, encoded: Encoded, queries: RayQueries) -> tuple[torch.Tensor, None]:
+    def forward(
+        self, encoded: Encoded, queries: RayQueries, extras: dict | None = None
+    ) -> tuple[torch.Tensor, None]:
         out = []
         for start in range(0, queries.num_queries, self.chunk):
             q = queries.chunk(start, start + self.chunk)
@@ -238,8 +247,15 @@ class DefineDecoder(nn.Module):
         )
         self.width = self.decoder.width
 
-    def forward(self, encoded: Encoded, queries: RayQueries) -> tuple[torch.Tensor, None]:
+    def forward(
+        self, encoded: Encoded, queries: RayQueries, extras: dict | None = None
+    ) -> tuple[torch.Tensor, None]:
         out = self.decoder(
-            encoded.latents, queries, matching=encoded.matching, cloud=encoded.cloud, centre=encoded.centre
+            encoded.latents,
+            queries,
+            matching=encoded.matching,
+            cloud=encoded.cloud,
+            centre=encoded.centre,
+            extras=extras,
         )
         return out, None

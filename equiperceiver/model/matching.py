@@ -103,7 +103,10 @@ class ImageCorrespondence(nn.Module):
     similarity, regularised towards ``t̄``), 3 values per cell.
 
     ``context`` (input views), ``maps (B, Q, C, h, w)`` unit query features, ``frame (B, 3, 3)`` or None,
-    ``centre (B, 3)`` -> ``(B, Q, cells^2 * width)``.
+    ``centre (B, 3)`` -> ``(B, Q, cells^2 * (width + 3))``. With a dict ``extras``, also stores what a
+    correspondence loss reads: ``correspondence_logits (B, Q, cells², V, h*w)`` (the softmax's logits over
+    the input views' feature pixels, row-major) and ``correspondence_points (B, Q, cells², 3)`` (the
+    triangulated points, decoder frame about ``t̄``), and ``correspondence_grid = (h, w)``.
     """
 
     def __init__(self, cells: int, *, width: int = 32, temperature: float = 20.0):
@@ -119,6 +122,7 @@ class ImageCorrespondence(nn.Module):
         maps: torch.Tensor,
         frame: torch.Tensor | None,
         centre: torch.Tensor,
+        extras: dict | None = None,
     ) -> torch.Tensor:
         from equiperceiver.geometry.cameras import pixel_rays
 
@@ -128,7 +132,8 @@ class ImageCorrespondence(nn.Module):
         feats = context.features.to(maps)  # (B, V, C, h, w)
         v, h = feats.shape[1], feats.shape[3]
         sim = torch.einsum("bqcn,bvcm->bqnvm", cells, feats.flatten(3))  # (B, Q, P², V, h*w)
-        weights = torch.softmax(sim * self.log_temperature.exp(), dim=-1)
+        logits = sim * self.log_temperature.exp()
+        weights = torch.softmax(logits, dim=-1)
         height, width = context.image_size
         rays, centres = pixel_rays(
             context.intrinsics.to(maps), context.cam_from_world.to(maps), height, width, stride=height // h
@@ -155,4 +160,8 @@ class ImageCorrespondence(nn.Module):
         lhs = normal.sum(dim=3) + 1e-2 * (weight.sum(dim=3) + 1e-3) * eye
         rhs = (normal @ offsets[:, None, None, :, :, None].expand(b, q, n, v, 3, 1)).sum(dim=3)
         points = torch.linalg.solve(lhs, rhs)[..., 0]  # (B, Q, P², 3), in the decoder frame about t̄
+        if extras is not None:
+            extras.setdefault("correspondence_logits", []).append(logits)
+            extras.setdefault("correspondence_points", []).append(points)
+            extras["correspondence_grid"] = (h, feats.shape[4])
         return torch.cat([self.embed(x).mean(dim=3), points], dim=-1).flatten(2)

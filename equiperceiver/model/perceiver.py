@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import nn
@@ -25,12 +25,15 @@ from equiperceiver.model.tokens import image_query_features
 class ModelOutput:
     """``prediction (B, Q, out)`` invariant head output; ``features (B, Q, width)``; ``frame (B, 3, 3)``
     the canonical frame ``R`` (EPIO's canonical decoder only, else None); ``centre (B, 3)`` = ``t̄``.
-    A task maps canonical-frame vectors ``x`` back to the world with ``R x`` (+ ``t̄`` for points)."""
+    A task maps canonical-frame vectors ``x`` back to the world with ``R x`` (+ ``t̄`` for points).
+    ``extras``: intermediate tensors a task's auxiliary loss may read (image correspondences: see
+    :class:`~equiperceiver.model.matching.ImageCorrespondence`)."""
 
     prediction: torch.Tensor
     features: torch.Tensor
     frame: torch.Tensor | None
     centre: torch.Tensor
+    extras: dict = field(default_factory=dict)
 
 
 class PerceiverIO(nn.Module):
@@ -89,9 +92,14 @@ class PerceiverIO(nn.Module):
                 f"queries: batch {queries.batch_size} does not match the inputs' batch "
                 f"{encoded.latents.shape[0]}"
             )
-        features, frame = self.decoder(encoded, queries)
+        extras = {}
+        features, frame = self.decoder(encoded, queries, extras)
         return ModelOutput(
-            prediction=self.head(features), features=features, frame=frame, centre=encoded.centre
+            prediction=self.head(features),
+            features=features,
+            frame=frame,
+            centre=encoded.centre,
+            extras=extras,
         )
 
     def forward(self, inputs: Views | PointCloud, queries) -> ModelOutput:

@@ -24,6 +24,10 @@ class PoseConfig:
     data: PoseData = field(default_factory=PoseData)
     num_inputs: int = 2
     translation_weight: float = 1.0  # loss = |R_pred - R_gt|_F^2 + translation_weight * |c_pred - c_gt|
+    # training only, with model.matching.correspondence_cells: + this weight x the correspondence loss (the
+    # cells' softmax against where their GT points project in the input views, and the triangulated points'
+    # error; toolkit.correspondence_loss); needs depth maps in the camera sets
+    correspondence_weight: float = 0.0
     # training only: with this probability a sample's unposed image is one of its input views instead (the
     # other views are the inputs), so every camera set gives num_inputs + 1 pose problems
     swap_roles: float = 0.0
@@ -34,5 +38,7 @@ class PoseConfig:
 
     def __post_init__(self) -> None:
         check_num_inputs(self.num_inputs, self.data, target="unposed image")
+        if self.correspondence_weight < 0:
+            raise ValueError(f"correspondence_weight: expected >= 0, got {self.correspondence_weight!r}")
         if not 0.0 <= self.swap_roles <= 1.0:
             raise ValueError(f"swap_roles: expected a probability in [0, 1], got {self.swap_roles!r}")

@@ -3,7 +3,8 @@ pooled backbone features only: no ray, no pose); output that camera's ``world_fr
 
 The head predicts ``(R̃, t̃)`` in EPIO's canonical frame; ``world_from_cam = (R R̃, R t̃ + t̄)``, so the
 output is SE(3)-equivariant: a world change ``g`` moves the predicted pose by exactly ``g``.
-Loss: ``|R_pred - R_gt|_F^2 + translation_weight * |c_pred - c_gt|``. Metrics: rotation error (deg)
+Loss: ``|R_pred - R_gt|_F^2 + translation_weight * |c_pred - c_gt|`` (+ ``correspondence_weight`` x the
+correspondence loss of the query's cells, from its GT depth). Metrics: rotation error (deg)
 and camera-centre error (m), mean and median; reference: the mean input camera.
 """
 
@@ -23,6 +24,7 @@ from equiperceiver.model import PoseHead, pose_from_output
 from equiperceiver.tasks import Task, TaskSpec
 from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
 from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
+from equiperceiver.tasks.toolkit.correspondence_loss import correspondence_loss
 from equiperceiver.tasks.toolkit.seeding import keyed_generator
 
 from .config import PoseConfig
@@ -43,14 +45,19 @@ class PoseTask(Task):
 
     def build_dataset(self, split: str, source: str | None = None):
         base = camera_sets(self.cfg.data, split, source)
-        return InputsAndTarget(base, self.cfg.num_inputs, depth=False)
+        # depth only supervises the correspondences in training
+        depth = split == "train" and self.cfg.correspondence_weight > 0
+        return InputsAndTarget(base, self.cfg.num_inputs, depth=depth)
 
     def head_factory(self, width: int):
         return PoseHead(width)
 
     def _forward(self, model, views: Views, query: Views) -> torch.Tensor:
         """Predicted ``world_from_cam (B, 4, 4)`` of the query image, in the frame of ``views``."""
-        out = model(views, ImageQueries(query.images))
+        return self._pose(model(views, ImageQueries(query.images)))
+
+    @staticmethod
+    def _pose(out) -> torch.Tensor:
         return pose_from_output(out.prediction, out.frame, out.centre)[:, 0]
 
     def _swap_roles(self, batch: dict, step: int) -> tuple[Views, Views]:
@@ -74,10 +81,13 @@ class PoseTask(Task):
             return both[rows, cols.to(both.device)]
 
         def part(cols: torch.Tensor) -> Views:
+            depth = views.depth is not None and query.depth is not None
             return Views(
                 images=pick("images", cols),
                 intrinsics=pick("intrinsics", cols),
                 cam_from_world=pick("cam_from_world", cols),
+                depth=pick("depth", cols) if depth else None,
+                mask=pick("mask", cols) if depth and views.mask is not None else None,
             )
 
         return part(order[:, :n]), part(order[:, n:])
@@ -95,14 +105,23 @@ class PoseTask(Task):
                 rotation_deg=self.cfg.jitter_rotation_deg,
                 translation=self.cfg.jitter_translation,
             )
-            views, gt = views.with_world_change(g), g @ gt
-        pred = self._forward(model, views, query)
+            views, query, gt = views.with_world_change(g), query.with_world_change(g), g @ gt
+        out = model(views, ImageQueries(query.images))
+        pred = self._pose(out)
         rot = (pred[:, :3, :3] - gt[:, :3, :3]).square().sum((-1, -2)).mean()
         trans = (pred[:, :3, 3] - gt[:, :3, 3]).norm(dim=-1).mean()
-        return rot + self.cfg.translation_weight * trans, {
-            "loss_rotation": float(rot.detach()),
-            "loss_translation": float(trans.detach()),
-        }
+        loss = rot + self.cfg.translation_weight * trans
+        logs = {"loss_rotation": float(rot.detach()), "loss_translation": float(trans.detach())}
+        if self.cfg.correspondence_weight > 0:
+            if "correspondence_logits" not in out.extras:
+                raise ValueError(
+                    "task.correspondence_weight > 0 needs image correspondences: set "
+                    "model.matching.correspondence_cells"
+                )
+            extra, extra_logs = correspondence_loss(out.extras, query, views, out.frame, out.centre)
+            loss = loss + self.cfg.correspondence_weight * extra
+            logs.update(extra_logs)
+        return loss, logs
 
     def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
         """Poses in the (possibly changed) world frame: predicted and GT query pose ``(B, 4, 4)``, input poses
