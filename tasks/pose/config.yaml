@@ -1,20 +1,21 @@
 # Default run of tasks/pose: EPIO on generated rooms: 2 posed views + 1 image of unknown pose -> its
-# world_from_cam; about 15 minutes on 2 cores (3000 training sets rendered first). Model: the stereo preset's
+# world_from_cam; about 15 minutes on 2 cores (5000 training sets rendered first). Model: the stereo preset's
 # frozen ImageNet EfficientNet-Lite0 features (no plane sweep: the query has no rays); the decoder works in
 # the mean input camera's axes (decoder.frame: cameras), so the head starts at the reference guess and
 # predicts the pose relative to it; the query image (ImageQueries: pooled features, no ray, no pose) also
-# brings soft correspondences of its 6x6 cells in the input views (matching.correspondence_cells).
+# brings soft correspondences of its 6x6 cells in the input views (matching.correspondence_cells), supervised
+# in training by where its GT depth puts each cell in the input views (task.correspondence_weight).
 # `model=define task.jitter=true`: DeFiNe + CCJ.
 model:
   preset: epio_stereo
   matching: {hypotheses: 0, correspondence_cells: 6}
-  decoder: {query_pool: 4, frame: cameras}
+  decoder: {query_pool: 4, frame: cameras, mlp_ratio: 4, num_heads: 4}
 train:
-  steps: 1400
+  steps: 1900
   batch_size: 8
   lr: 4.0e-4
   checkpoint_every: 200
-  max_minutes: 10.5
+  max_minutes: 12
 eval:
   random_frames: 2
   batch_size: 8
@@ -25,11 +26,12 @@ task:
     height: 64
     width: 80
     num_extra_views: 1
-    train_scenes: 600
+    train_scenes: 1000
     train_sets_per_scene: 5
     eval_scenes: 24
     eval_sets_per_scene: 2
   num_inputs: 2
+  correspondence_weight: 0.1
 presets:
   smoke:
     model:

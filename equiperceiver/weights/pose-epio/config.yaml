@@ -9,8 +9,10 @@ run:
     decoder:
       query_pool: 4
       frame: cameras
+      mlp_ratio: 4
+      num_heads: 4
   train:
-    steps: 1400
+    steps: 1900
     batch_size: 8
     lr: 0.0004
     betas:
@@ -24,10 +26,11 @@ run:
     seed: 0
     log_every: 10
     checkpoint_every: 200
-    max_minutes: 10.5
+    max_minutes: 12.0
     num_workers: 0
     device: auto
     threads: 1
+    init_from: ''
   eval:
     random_frames: 2
     translation_scale: 2.0
@@ -43,7 +46,7 @@ run:
       width: 80
       hfov_deg: 60.0
       num_extra_views: 1
-      train_scenes: 600
+      train_scenes: 1000
       train_sets_per_scene: 5
       eval_scenes: 24
       eval_sets_per_scene: 2
@@ -52,6 +55,8 @@ run:
       photo_like: false
     num_inputs: 2
     translation_weight: 1.0
+    correspondence_weight: 0.1
+    swap_roles: 0.0
     jitter: false
     jitter_rotation_deg: 20.0
     jitter_translation: 0.5
@@ -60,6 +65,7 @@ model:
   points:
     radial_scalars: 8
     radial_max: 1.0
+    query_neighbours: 0
   backbone:
     kind: efficientnet_lite0
     widths:
@@ -90,8 +96,8 @@ model:
   decoder:
     kind: canonical
     width: 128
-    num_heads: 1
-    mlp_ratio: 1
+    num_heads: 4
+    mlp_ratio: 4
     frame_channels: 0
     frame: cameras
     query_pool: 4
@@ -113,6 +119,7 @@ model:
   activation: gelu
   norm_mode: layer
   token_norm: rms
+  geometric_latent: true
   max_tokens: 1024
 train_statistics: {}
-exported_from: /tmp/pose/final/checkpoint
+exported_from: /work/runs/pose_final/checkpoint
