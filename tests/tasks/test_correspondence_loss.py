@@ -10,7 +10,7 @@ import torch
 
 from equiperceiver.geometry.se3 import make_se3, random_se3
 from equiperceiver.tasks import load_task
-from equiperceiver.tasks.toolkit.correspondence_loss import _cell_centres, correspondence_targets
+from equiperceiver.tasks.toolkit.correspondence_loss import cell_centres, correspondence_targets
 from equiperceiver.train.config import load_run_config
 from equiperceiver.train.trained import build_task_and_model
 
@@ -38,7 +38,7 @@ def test_a_query_that_is_an_input_lands_on_its_own_cells():
     same = views.select([0])
     target, visible, _ = correspondence_targets(same, views, CELLS, GRID)
     h, w = GRID
-    pixels = _cell_centres(32, 32, h, w, CELLS, target)
+    pixels = cell_centres(32, 32, h, w, CELLS, target)
     fx, fy = pixels[:, 0] / 4 - 0.5, pixels[:, 1] / 4 - 0.5
     expected_x = (target[:, 0] * torch.arange(h * w).remainder(w)).sum(-1)
     expected_y = (target[:, 0] * torch.arange(h * w).div(w, rounding_mode="floor")).sum(-1)
@@ -60,7 +60,7 @@ def test_targets_land_on_the_same_colours():
     views, query = batch["views"], batch["target"]
     grid = (16, 20)
     target, visible, _ = correspondence_targets(query, views, CELLS, grid)
-    pixels = _cell_centres(64, 80, *grid, CELLS, target).long()
+    pixels = cell_centres(64, 80, *grid, CELLS, target).long()
     colour_q = query.images[:, 0][:, :, pixels[:, 1], pixels[:, 0]]  # (B, 3, P²)
     best = target.argmax(-1)  # (B, V, P²)
     rows, cols = best // grid[1] * 4 + 2, best % grid[1] * 4 + 2

@@ -20,7 +20,7 @@ from equiperceiver.containers import Views
 from equiperceiver.geometry.se3 import invert_se3
 
 
-def _cell_centres(height: int, width: int, h: int, w: int, cells: int, like: torch.Tensor) -> torch.Tensor:
+def cell_centres(height: int, width: int, h: int, w: int, cells: int, like: torch.Tensor) -> torch.Tensor:
     """``(cells², 2)`` pixel ``(u, v)`` of the centres of ``adaptive_avg_pool2d``'s regions on an
     ``(h, w)`` map of a ``height x width`` image (row-major, like the pooled cells)."""
 
@@ -72,7 +72,7 @@ def correspondence_targets(
     like = inputs.intrinsics.float()
 
     # GT points of the query cells, world frame
-    pixels = _cell_centres(height, width, h, w, cells, like).expand(b, n, 2)
+    pixels = cell_centres(height, width, h, w, cells, like).expand(b, n, 2)
     depth = query.depth[:, 0].float()
     valid = query.mask[:, 0] if query.mask is not None else depth > 0
     d = _sample_nearest(depth, pixels)
