@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from kornia.geometry.camera import project_points, unproject_points
 
 from equiperceiver.containers import Views
+from equiperceiver.geometry.depth_maps import lookup
 from equiperceiver.geometry.se3 import invert_se3
 
 
@@ -31,14 +32,6 @@ def cell_centres(height: int, width: int, h: int, w: int, cells: int, like: torc
 
     v, u = torch.meshgrid(centres(h, height), centres(w, width), indexing="ij")
     return torch.stack([u, v], dim=-1).reshape(-1, 2)
-
-
-def _sample_nearest(maps: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
-    """``maps (N, H, W)`` at ``pixels (N, P, 2)`` ``(u, v)``, nearest pixel (clamped) -> ``(N, P)``."""
-    height, width = maps.shape[-2:]
-    col = pixels[..., 0].floor().long().clamp(0, width - 1)
-    row = pixels[..., 1].floor().long().clamp(0, height - 1)
-    return maps.flatten(1).gather(1, row * width + col)
 
 
 def correspondence_targets(
@@ -75,8 +68,8 @@ def correspondence_targets(
     pixels = cell_centres(height, width, h, w, cells, like).expand(b, n, 2)
     depth = query.depth[:, 0].float()
     valid = query.mask[:, 0] if query.mask is not None else depth > 0
-    d = _sample_nearest(depth, pixels)
-    ok = (_sample_nearest(valid.float(), pixels) > 0.5) & (d > 0)
+    d = lookup(depth, pixels)
+    ok = lookup(valid, pixels) & (d > 0)
     cam = unproject_points(pixels, d[..., None], query.intrinsics[:, 0, None].float().expand(b, n, 3, 3))
     world_from_query = invert_se3(query.cam_from_world[:, 0].float())
     rot, trans = world_from_query[:, :3, :3], world_from_query[:, None, :3, 3]
@@ -92,7 +85,7 @@ def correspondence_targets(
     uv = project_points(torch.where(front[..., None], xv, torch.ones_like(xv)), k)  # (B, V, P², 2)
     fx, fy = uv[..., 0] / stride - 0.5, uv[..., 1] / stride - 0.5
     inside = front & (fx >= 0) & (fx <= w - 1) & (fy >= 0) & (fy <= h - 1)
-    seen_depth = _sample_nearest(inputs.depth.float().flatten(0, 1), uv.flatten(0, 1)).view(b, v, n)
+    seen_depth = lookup(inputs.depth.float(), uv)  # (B, V, P²)
     agree = (seen_depth - z).abs() <= occlusion_tolerance * z.clamp_min(1e-3)
     visible = inside & agree & ok[:, None]  # (B, V, P²)
 
