@@ -15,17 +15,14 @@ ROOT = Path(__file__).resolve().parents[2]
 STEPS = 100
 
 
-def _abs_rel(task, model, batch, stats) -> tuple[float, float]:
-    model.eval()
-    with torch.no_grad():
-        prediction = task.predict(model, batch)
-    model.train()
+def _abs_rel(task, model, batch, stats, predict) -> tuple[float, float]:
+    prediction = predict(task, model, batch)
     ours = task.aggregate_metrics(task.metrics(prediction, batch))["abs_rel"]
     reference = task.aggregate_metrics(task.reference_metrics(batch, stats))["abs_rel"]
     return ours, reference
 
 
-def test_novel_view_training_beats_the_constant_depth():
+def test_novel_view_training_beats_the_constant_depth(fit, predict):
     spec = load_task(ROOT / "tasks" / "novel_view_depth")
     run_cfg, _ = load_run_config(
         spec.default_config,
@@ -43,11 +40,6 @@ def test_novel_view_training_beats_the_constant_depth():
     stats = task.train_statistics(dataset)
     batch = task.collate([dataset[i] for i in range(len(dataset))])
 
-    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
-    for step in range(STEPS):
-        loss, _ = task.training_loss(model, batch, step=step)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    ours, reference = _abs_rel(task, model, batch, stats)
+    fit(task, model, batch, steps=STEPS, lr=1e-3)
+    ours, reference = _abs_rel(task, model, batch, stats, predict)
     assert ours <= 0.7 * reference, (ours, reference)

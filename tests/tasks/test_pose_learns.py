@@ -17,18 +17,15 @@ ROOT = Path(__file__).resolve().parents[2]
 STEPS = 40
 
 
-def _errors(task, model, batch) -> tuple[dict, dict]:
-    model.eval()
-    with torch.no_grad():
-        prediction = task.predict(model, batch)
-    model.train()
+def _errors(task, model, batch, predict) -> tuple[dict, dict]:
+    prediction = predict(task, model, batch)
     return (
         summarize_pose_errors(task.metrics(prediction, batch)),
         summarize_pose_errors(task.reference_metrics(batch, {})),
     )
 
 
-def test_pose_training_beats_the_mean_camera():
+def test_pose_training_beats_the_mean_camera(fit, predict):
     spec = load_task(ROOT / "tasks" / "pose")
     run_cfg, _ = load_run_config(
         spec.default_config,
@@ -41,17 +38,12 @@ def test_pose_training_beats_the_mean_camera():
     dataset = task.build_dataset("train")
     batch = task.collate([dataset[i] for i in range(len(dataset))])
 
-    untrained, reference = _errors(task, model, batch)
+    untrained, reference = _errors(task, model, batch, predict)
     for key in ("rotation_error_deg_median", "translation_error_median"):
         assert abs(untrained[key] - reference[key]) < 0.1 * reference[key], (key, untrained, reference)
 
-    optimizer = torch.optim.AdamW(model.parameters(), lr=2e-3)
-    for step in range(STEPS):
-        loss, _ = task.training_loss(model, batch, step=step)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    trained, reference = _errors(task, model, batch)
+    fit(task, model, batch, steps=STEPS, lr=2e-3)
+    trained, reference = _errors(task, model, batch, predict)
     assert trained["rotation_error_deg_median"] <= 0.5 * reference["rotation_error_deg_median"], (
         trained,
         reference,
