@@ -1,5 +1,5 @@
 """Reconstruction time and accuracy on a synthetic room: N rendered views -> SfM -> reconstruct (gt depth and
-a model).
+a model: its default resolutions, then one pass at the training size).
 
     python benchmarks/bench_reconstruct.py [--views 20] [--size 240x320] [--checkpoint RUN] [--out DIR]
                                            [--picture docs/images/reconstruct.png]
@@ -86,6 +86,9 @@ def main(argv=None) -> int:
         "gt depth": ReconstructOptions(depth_source="gt", progress=False),
         "model (default filter)": ReconstructOptions(
             depth_source="model", checkpoint=Path(checkpoint), progress=False
+        ),
+        "model (one resolution)": ReconstructOptions(
+            depth_source="model", checkpoint=Path(checkpoint), progress=False, resolutions=(1.0,)
         ),
         "model (1 view, 5%)": ReconstructOptions(
             depth_source="model",

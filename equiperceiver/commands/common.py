@@ -41,6 +41,40 @@ def positive_int(text: str) -> int:
     return value
 
 
+def resolutions_list(text: str) -> tuple[float, ...] | str:
+    """argparse type of ``--resolutions``: ``auto`` or comma-separated positive numbers (``1,1.25,1.5``)."""
+    return text if text == "auto" else resolution_factors(text)
+
+
+def resolution_factors(text: str) -> tuple[float, ...]:
+    """argparse type: comma-separated positive numbers (``1,1.25,1.5``)."""
+    try:
+        resolutions = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        resolutions = ()
+    if not resolutions or not all(x > 0 and x == x and x != float("inf") for x in resolutions):
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated positive numbers such as 1,1.5, got {text!r}"
+        )
+    return resolutions
+
+
+def add_resolutions_argument(parser: argparse.ArgumentParser) -> None:
+    """``--resolutions``: the model resolutions (multiples of the training size) each pair is predicted at."""
+    from equiperceiver.predict.resolutions import ENSEMBLE_RESOLUTIONS
+
+    shipped = ",".join(f"{x:g}" for x in ENSEMBLE_RESOLUTIONS)
+    parser.add_argument(
+        "--resolutions",
+        type=resolutions_list,
+        default="auto",
+        metavar="auto|F,F,...",
+        help="predict each pair at the model's training size times each of these and keep the per-pixel "
+        "median depth (default auto: the checkpoint's recommended ones, for pretrained:stereo-epio "
+        f"{shipped}, else 1; 1 = one pass at the training size, ~8x faster than four)",
+    )
+
+
 def add_task_argument(parser: argparse.ArgumentParser) -> None:
     """``--task PATH``: the user's choice of a task folder for a checkpoint (never the checkpoint's)."""
     parser.add_argument(

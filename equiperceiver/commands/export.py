@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import resolution_factors
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
@@ -14,6 +16,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("checkpoint", help="run folder or its checkpoint/ folder")
     parser.add_argument("--out", required=True, help="folder to write (model.safetensors + config.yaml)")
     parser.add_argument("--dtype", choices=("float16", "float32"), default="float16")
+    parser.add_argument(
+        "--resolutions",
+        type=resolution_factors,
+        default=None,
+        metavar="F,F,...",
+        help="record the model resolutions (multiples of the training size) that predict/reconstruct use "
+        "by default for this model (inference.resolutions; default: none recorded, i.e. 1)",
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -25,13 +35,16 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.train.trained import load_trained
 
     trained = load_trained(args.checkpoint)
+    extra = {"task_source": "", "exported_from": str(trained.path)}
+    if args.resolutions is not None:
+        extra["inference"] = {"resolutions": [float(x) for x in args.resolutions]}
     # the compact checkpoint names its task only by its registered name: loading it never imports a folder
     out = export_checkpoint(
         trained.path,
         args.out,
         model=trained.model,
         dtype=getattr(torch, args.dtype),
-        extra_config={"task_source": "", "exported_from": str(trained.path)},
+        extra_config=extra,
     )
     size = (out / MODEL_FILE).stat().st_size
     print(

@@ -7,6 +7,7 @@ import argparse
 
 from equiperceiver.commands.common import (
     add_device_argument,
+    add_resolutions_argument,
     add_task_argument,
     device_from_args,
     positive_int,
@@ -108,6 +109,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument(
         "--batch-size", type=positive_int, default=4, help="pairs per forward pass (default 4)"
     )
+    add_resolutions_argument(parser)
     add_device_argument(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -186,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
         metres_per_unit=args.scale,
         scene_depth=args.scene_depth,
         batch_size=args.batch_size,
+        resolutions=args.resolutions,
         progress=not args.no_progress,
     )
     scale = report["scale"]

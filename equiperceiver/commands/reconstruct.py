@@ -7,6 +7,7 @@ import argparse
 
 from equiperceiver.commands.common import (
     add_device_argument,
+    add_resolutions_argument,
     add_task_argument,
     device_from_args,
     positive_int,
@@ -101,6 +102,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="model depth: scale the poses so the median sparse-point depth is this before inference "
         f"(default {DEFAULT_SCENE_DEPTH:g}, the middle of the indoor training range)",
     )
+    add_resolutions_argument(parser)
     parser.add_argument(
         "--min-confidence",
         type=float,
@@ -197,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
             metric=args.metric,
             scale=args.scale,
             scene_depth=args.scene_depth,
+            resolutions=args.resolutions,
             min_confidence=args.min_confidence,
             max_image_side=args.max_image_side or None,
             depth_dir=Path(args.depth_dir) if args.depth_dir else None,

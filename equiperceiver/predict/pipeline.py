@@ -190,10 +190,12 @@ def predict_scene(
     metres_per_unit: float | None = None,
     scene_depth: float | None = None,
     batch_size: int = 4,
+    resolutions=(1.0,),
     progress: bool = True,
 ) -> dict:
     """Predict every view of ``scene`` with ``predictor`` and write the files into ``out_dir``; returns the
-    report."""
+    report. ``resolutions``: model resolutions per pair (median over them, see
+    ``DepthPredictor.predict_pairs``)."""
     from tqdm import tqdm
 
     from equiperceiver.predict.pairs import partners_of
@@ -207,7 +209,12 @@ def predict_scene(
     scale = choose_scale(scene, metric=metric, metres_per_unit=metres_per_unit, scene_depth=scene_depth)
     with tqdm(total=len(pair_list), desc="predict pairs", unit="pair", disable=not progress) as bar:
         depth, confidence = predictor.predict_views(
-            views, pair_list, metres_per_unit=scale["metres_per_unit"], batch_size=batch_size, progress=bar
+            views,
+            pair_list,
+            metres_per_unit=scale["metres_per_unit"],
+            resolutions=resolutions,
+            batch_size=batch_size,
+            progress=bar,
         )
     t_predict = time.perf_counter() - t0
     rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
@@ -233,6 +240,9 @@ def predict_scene(
             "task": predictor.spec.name,
             "kind": predictor.model_kind,
             "resolution": list(predictor.size),
+            "resolutions": [
+                float(x) for x in (predictor.resolutions if resolutions == "auto" else resolutions)
+            ],
             "device": str(predictor.device),
             "confidence": confidence is not None,
         },

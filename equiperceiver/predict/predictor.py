@@ -16,6 +16,14 @@ reliable), it is resized like the depth; over several partners a view gets the p
 
 Scale: ``metres_per_unit`` shows the model the poses in metres (translations multiplied by it); the returned
 depth is mapped back into the poses' units (divided by it).
+
+Resolutions: each pair can be predicted at several model resolutions, the training size times each factor
+of ``resolutions`` (rounded to multiples of 8), keeping the per-pixel median depth (mean confidence) over
+them. ``resolutions="auto"`` takes the checkpoint's own ``inference.resolutions`` (``equiperceiver export
+--resolutions`` writes it for a model where it was measured to help; the shipped EPIO has 1, 1.25, 1.5,
+1.75), else the training size alone. ``reconstruct`` and ``predict`` use ``auto``; the API's default is one
+forward pass at the training size. ``benchmarks/stereo_resolutions.py`` measures each size and the median
+on held-out photo-like pairs.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ import torch.nn.functional as F
 
 from equiperceiver.containers import Views
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
+from equiperceiver.predict.resolutions import model_sizes
 
 
 @dataclass(kw_only=True)
@@ -70,7 +79,8 @@ def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | N
 class DepthPredictor:
     """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``saved`` (its
     config.yaml), ``spec``/``task`` (the task), ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the
-    training resolution, ``model_kind``."""
+    training resolution, ``resolutions`` the checkpoint's recommended model resolutions (``"auto"``),
+    ``model_kind``."""
 
     def __init__(self, trained, *, device: torch.device):
         from equiperceiver.train.checkpoint import CONFIG_FILE, CheckpointError
@@ -83,6 +93,15 @@ class DepthPredictor:
                 "run.task.data.height/width (training resolution)"
             )
         self.size = (int(data["height"]), int(data["width"]))
+        chosen = (trained.saved.get("inference") or {}).get("resolutions", [1.0])
+        try:
+            model_sizes(self.size, chosen)
+        except (TypeError, ValueError):
+            raise CheckpointError(
+                f"{self.path / CONFIG_FILE}: inference.resolutions: expected a list of positive numbers, "
+                f"got {chosen!r}"
+            ) from None
+        self.resolutions = tuple(float(x) for x in chosen)
         self.device = torch.device(device)
         self.model = trained.model.to(self.device).eval()
         self.model_kind = trained.saved["model"].get("kind", "?")
@@ -103,6 +122,7 @@ class DepthPredictor:
         pairs=None,
         partners: int = DEFAULT_PARTNERS,
         metres_per_unit: float = 1.0,
+        resolutions=(1.0,),
         batch_size: int = 4,
         progress=None,
     ) -> DepthPrediction:
@@ -116,6 +136,9 @@ class DepthPredictor:
             pairs: view index pairs ``(i, j)`` to predict; default: each view with up to ``partners`` views
                 chosen by pose (nearest centres among cameras looking the same way).
             metres_per_unit: metres per unit of the poses' translations (1: metric poses).
+            resolutions: model resolutions as multiples of the training size; with several, each pair's
+                depth is the per-pixel median over them (four: ~8x the time); ``"auto"``: the checkpoint's
+                recommended ones.
             batch_size: pairs per forward pass; progress: an optional tqdm-like bar (``update(n)`` per pair).
         """
         from equiperceiver.predict.inputs import check_pairs, views_from_arrays
@@ -130,7 +153,12 @@ class DepthPredictor:
         else:
             pairs = check_pairs(pairs, views.num_views)
         depth, confidence = self.predict_views(
-            views, pairs, metres_per_unit=metres_per_unit, batch_size=batch_size, progress=progress
+            views,
+            pairs,
+            metres_per_unit=metres_per_unit,
+            resolutions=resolutions,
+            batch_size=batch_size,
+            progress=progress,
         )
         if inputs.torch_out:
             depth = torch.from_numpy(depth).to(inputs.device)
@@ -143,6 +171,7 @@ class DepthPredictor:
         pairs: list[tuple[int, int]],
         *,
         metres_per_unit: float = 1.0,
+        resolutions=(1.0,),
         batch_size: int = 4,
         progress=None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -156,14 +185,21 @@ class DepthPredictor:
         if not pairs:
             raise ValueError("pairs: expected at least one pair of views")
         predictions = self.predict_pairs(
-            views, pairs, batch_size=batch_size, metres_per_unit=metres_per_unit, progress=progress
+            views,
+            pairs,
+            batch_size=batch_size,
+            metres_per_unit=metres_per_unit,
+            resolutions=resolutions,
+            progress=progress,
         )
         return depth_from_pairs(views.num_views, pairs, predictions)
 
     # --- pairs -----------------------------------------------------------------------------------
-    def _pair_views(self, views: Views, i: int, j: int, metres_per_unit: float) -> Views:
-        """Views ``i, j`` squeezed to the training size, translations times ``metres_per_unit``; depth
-        unknown."""
+    def _pair_views(
+        self, views: Views, i: int, j: int, metres_per_unit: float, size: tuple[int, int] | None = None
+    ) -> Views:
+        """Views ``i, j`` squeezed to ``size`` (default: the training size), translations times
+        ``metres_per_unit``; depth unknown."""
         from equiperceiver.data.transforms import resize_views
         from equiperceiver.reconstruct.normalise import scale_translations
 
@@ -172,11 +208,12 @@ class DepthPredictor:
             intrinsics=views.intrinsics[[i, j]],
             cam_from_world=views.cam_from_world[[i, j]],
         )
-        pair = resize_views(pair, self.size)
+        size = self.size if size is None else size
+        pair = resize_views(pair, size)
         poses = pair.cam_from_world
         if metres_per_unit != 1.0:
             poses = scale_translations(poses.double(), metres_per_unit).to(poses.dtype)
-        th, tw = self.size
+        th, tw = size
         return Views(
             images=pair.images,
             intrinsics=pair.intrinsics,
@@ -193,47 +230,73 @@ class DepthPredictor:
         *,
         batch_size: int = 4,
         metres_per_unit: float = 1.0,
+        resolutions=(1.0,),
         progress=None,
     ) -> list[PairPrediction]:
         """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views'
         size.
 
         The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views'
-        units.
+        units. With several ``resolutions`` each pair is predicted at every model size of :func:`model_sizes`
+        and gets the per-pixel median depth and mean confidence over them.
         """
-        h, w = views.image_size
+        if isinstance(resolutions, str):
+            if resolutions != "auto":
+                raise ValueError(f"resolutions: expected 'auto' or a list of numbers, got {resolutions!r}")
+            resolutions = self.resolutions
+        sizes = model_sizes(self.size, resolutions)
         out = []
         for start in range(0, len(pairs), batch_size):
             chunk = pairs[start : start + batch_size]
-            samples = [
-                {"views": self._pair_views(views, i, j, metres_per_unit), "index": start + k}
-                for k, (i, j) in enumerate(chunk)
-            ]
-            batch = self.task.collate(samples)
-            batch["views"] = batch["views"].to(self.device)
-            prediction = self.task.predict(self.model, batch)
-            if "depth" not in prediction:
-                raise ValueError(
-                    f"task {self.spec.name} of {self.path} predicts no 'depth' (keys: "
-                    f"{sorted(prediction)}): depth prediction needs a depth task such as stereo_depth"
-                )
-            depth = (
-                prediction["depth"].float().cpu() / metres_per_unit
-            )  # (B, 2, h', w') z-depth, views' units
-            depth = F.interpolate(depth, size=(h, w), mode="bilinear", align_corners=False).numpy()
-            confidence = prediction.get("confidence")
-            if confidence is not None:
-                confidence = F.interpolate(
-                    confidence.float().cpu(), size=(h, w), mode="bilinear", align_corners=False
-                )
-                confidence = confidence.clamp(0.0, 1.0).numpy()
-            out.extend(
-                PairPrediction(depth=d, confidence=None if confidence is None else confidence[k])
-                for k, d in enumerate(depth)
-            )
+            per_size = [self._predict_chunk(views, chunk, start, metres_per_unit, size) for size in sizes]
+            if len(per_size) == 1:
+                out.extend(per_size[0])
+            else:
+                for k in range(len(chunk)):
+                    found = [p[k] for p in per_size]
+                    confidence = None
+                    if found[0].confidence is not None:
+                        confidence = np.mean(np.stack([p.confidence for p in found]), axis=0)
+                    depth = np.median(np.stack([p.depth for p in found]), axis=0)
+                    out.append(PairPrediction(depth=depth, confidence=confidence))
             if progress is not None:
                 progress.update(len(chunk))
         return out
+
+    def _predict_chunk(
+        self,
+        views: Views,
+        chunk: list[tuple[int, int]],
+        start: int,
+        metres_per_unit: float,
+        size: tuple[int, int],
+    ) -> list[PairPrediction]:
+        """The pairs of ``chunk`` (one forward pass) with the model at ``size``, back at the views' size."""
+        h, w = views.image_size
+        samples = [
+            {"views": self._pair_views(views, i, j, metres_per_unit, size), "index": start + k}
+            for k, (i, j) in enumerate(chunk)
+        ]
+        batch = self.task.collate(samples)
+        batch["views"] = batch["views"].to(self.device)
+        prediction = self.task.predict(self.model, batch)
+        if "depth" not in prediction:
+            raise ValueError(
+                f"task {self.spec.name} of {self.path} predicts no 'depth' (keys: "
+                f"{sorted(prediction)}): depth prediction needs a depth task such as stereo_depth"
+            )
+        depth = prediction["depth"].float().cpu() / metres_per_unit  # (B, 2, h', w') z-depth, views' units
+        depth = F.interpolate(depth, size=(h, w), mode="bilinear", align_corners=False).numpy()
+        confidence = prediction.get("confidence")
+        if confidence is not None:
+            confidence = F.interpolate(
+                confidence.float().cpu(), size=(h, w), mode="bilinear", align_corners=False
+            )
+            confidence = confidence.clamp(0.0, 1.0).numpy()
+        return [
+            PairPrediction(depth=d, confidence=None if confidence is None else confidence[k])
+            for k, d in enumerate(depth)
+        ]
 
 
 def depth_from_pairs(

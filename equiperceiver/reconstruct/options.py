@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from equiperceiver.predict.resolutions import model_sizes
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
 from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
 
@@ -39,6 +40,9 @@ class ReconstructOptions:
         scene_depth: ``depth_source="model"`` without ``metric``/``scale``: the poses are scaled so the median
             over views of each view's median sparse-point depth is this many metres before inference; depth
             is mapped back and then aligned to the sparse points (fine alignment).
+        resolutions: model resolutions (multiples of the training size) each stereo pair is predicted at; its
+            depth is the per-pixel median over them; ``auto``: the checkpoint's recommended ones (``(1.0,)``:
+            one pass at the training size).
         min_confidence: drop depths whose model confidence is below this before the consistency filter
             (needs a model with a confidence output; 0 keeps all).
         max_image_side: images (and their intrinsics) are shrunk to this longer side; None = full size.
@@ -72,6 +76,7 @@ class ReconstructOptions:
     metric: bool = False
     scale: float | None = None
     scene_depth: float = DEFAULT_SCENE_DEPTH
+    resolutions: tuple[float, ...] | str = "auto"
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     max_image_side: int | None = 640
     depth_dir: Path | None = None
@@ -117,6 +122,8 @@ class ReconstructOptions:
             raise ValueError(f"scene_depth: expected a positive depth in metres, got {self.scene_depth}")
         if not 0 <= self.min_confidence <= 1:
             raise ValueError(f"min_confidence: expected a confidence in [0, 1], got {self.min_confidence}")
+        if self.resolutions != "auto":
+            model_sizes((8, 8), self.resolutions)  # raises for an empty list or a non-positive value
         if self.partners < 1:
             raise ValueError(f"partners: expected >= 1, got {self.partners}")
         if self.voxel is not None and not self.voxel > 0:

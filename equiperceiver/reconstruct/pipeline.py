@@ -233,6 +233,7 @@ def _run(
             pairs,
             batch_size=opt.batch_size,  # model units
             metres_per_unit=normalisation.metres_per_unit,
+            resolutions=opt.resolutions,
             progress=bar,
         )
         bar.close()
@@ -241,6 +242,7 @@ def _run(
             task=predictor.spec.name,
             model=predictor.model_kind,
             model_resolution=list(predictor.size),
+            resolutions=list(predictor.resolutions if opt.resolutions == "auto" else opt.resolutions),
             pairs=len(pairs),
             confidence=confidence is not None,
         )

@@ -184,3 +184,76 @@ def test_import_is_cheap():
     code = "import sys, equiperceiver; assert 'torch' not in sys.modules; print(callable(equiperceiver.load))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert done.returncode == 0 and done.stdout.strip() == "True", done.stderr
+
+
+def test_model_sizes_round_to_multiples_of_8_and_refuse_bad_factors():
+    from equiperceiver.predict.resolutions import ENSEMBLE_RESOLUTIONS, model_sizes
+
+    assert model_sizes((96, 128), ENSEMBLE_RESOLUTIONS) == [(96, 128), (120, 160), (144, 192), (168, 224)]
+    assert model_sizes((96, 128), (0.01,)) == [(8, 8)]
+    for bad in [(), (0.0,), (-1.0,), (float("nan"),), (True,), ("1",)]:
+        with pytest.raises(ValueError, match=r"resolutions: expected one or more positive numbers"):
+            model_sizes((96, 128), bad)
+
+
+def test_several_resolutions_give_the_per_pixel_median(predictor, scene):
+    pair = scene.select([0, 1])
+    factors = (1.0, 1.25, 1.5)
+    singles = [predictor.predict_pairs(pair, [(0, 1)], resolutions=(f,))[0] for f in factors]
+    # each size really is a different forward pass
+    assert np.abs(singles[0].depth - singles[2].depth).max() > 1e-3
+    both = predictor.predict_pairs(pair, [(0, 1)], resolutions=factors)[0]
+    np.testing.assert_allclose(both.depth, np.median(np.stack([s.depth for s in singles]), axis=0), rtol=1e-6)
+    np.testing.assert_allclose(
+        both.confidence, np.mean(np.stack([s.confidence for s in singles]), axis=0), rtol=1e-6
+    )
+    with pytest.raises(ValueError, match=r"resolutions: expected 'auto' or a list of numbers, got 'best'"):
+        predictor.predict_pairs(pair, [(0, 1)], resolutions="best")
+
+
+def test_multi_resolution_depth_is_invariant_to_the_world_frame(predictor, scene):
+    """Every size is the invariant model, so the median is too; DeFiNe + CCJ (absolute coordinates) is the
+    control that must change."""
+    from equiperceiver.geometry.se3 import random_se3
+
+    images, k, pose = _arrays(scene.select([0, 1]))
+    g = random_se3(1, generator=torch.Generator().manual_seed(3), translation_scale=2.0)[0].double().numpy()
+    moved = (g @ pose.astype(np.float64)).astype(np.float32)
+    control = equiperceiver.load("pretrained:stereo-define-ccj", device="cpu")
+    for model, invariant in ((predictor, True), (control, False)):
+        a = model.predict_depth(images, k, pose, resolutions=(1.0, 1.5)).depth
+        b = model.predict_depth(images, k, moved, resolutions=(1.0, 1.5)).depth
+        change = np.abs(a - b) / a
+        if invariant:
+            assert np.median(change) < 1e-5 and np.quantile(change, 0.99) < 1e-3
+        else:
+            assert np.median(change) > 1e-2
+
+
+def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, scene):
+    import yaml
+
+    from equiperceiver.predict.resolutions import ENSEMBLE_RESOLUTIONS
+    from equiperceiver.train.checkpoint import CONFIG_FILE, _write_manifest
+
+    assert predictor.resolutions == ENSEMBLE_RESOLUTIONS  # the shipped EPIO records them (measured)
+    pair = scene.select([0, 1])
+    auto = predictor.predict_pairs(pair, [(0, 1)], resolutions="auto")[0].depth
+    given = predictor.predict_pairs(pair, [(0, 1)], resolutions=ENSEMBLE_RESOLUTIONS)[0].depth
+    np.testing.assert_array_equal(auto, given)
+
+    folder = tmp_path / "ckpt"
+    shutil.copytree(predictor.path, folder)
+    config = yaml.safe_load((folder / CONFIG_FILE).read_text())
+    del config["inference"]
+    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
+    _write_manifest(folder)
+    assert equiperceiver.load(folder, device="cpu").resolutions == (1.0,)  # none recorded: one pass
+    config["inference"] = {"resolutions": [1.0, -2.0]}
+    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
+    _write_manifest(folder)
+    with pytest.raises(CheckpointError) as err:
+        equiperceiver.load(folder, device="cpu")
+    assert str(err.value) == (
+        f"{folder / CONFIG_FILE}: inference.resolutions: expected a list of positive numbers, got [1.0, -2.0]"
+    )

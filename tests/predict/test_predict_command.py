@@ -115,6 +115,7 @@ def test_predict_colmap_model_with_a_pairs_file(capture, tmp_path, capsys):
     assert code == 0, printed.err
     report = json.loads((out / "report.json").read_text())
     assert report["pairs"]["pairs"] == [["0000.png", "0001.png"], ["0001.png", "0002.png"]]
+    assert report["model"]["resolutions"] == [1.0, 1.25, 1.5, 1.75]  # auto: the shipped model's own
     scale = report["scale"]
     assert scale["units"] == "COLMAP model units" and scale["normalisation"]["method"] == "scene-depth"
     for i, stem in enumerate(("0000", "0001", "0002")):
@@ -152,6 +153,11 @@ def test_predict_errors_are_one_line(capture, tmp_path, capsys):
         (["--cameras", str(cams), "--image", str(tmp_path / "other.png")], 1, "no view for --image"),
         ([], 2, "give either COLMAP_DIR or --cameras"),
         (["--cameras", str(cams), "--metric"], 2, "--metric applies to a COLMAP model"),
+        (
+            ["--cameras", str(cams), "--resolutions", "1,0"],
+            2,
+            "argument --resolutions: expected comma-separated positive numbers such as 1,1.5, got '1,0'",
+        ),
     ]
     if not torch.cuda.is_available():
         cases.append((["--cameras", str(cams), "--device", "cuda"], 2, "--device: cuda is not available"))

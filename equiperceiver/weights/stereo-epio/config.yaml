@@ -146,3 +146,9 @@ model:
 train_statistics:
   median_depth: 2.204181432723999
 exported_from: /work/runs/stereo-epio/checkpoint
+inference:
+  resolutions:
+  - 1.0
+  - 1.25
+  - 1.5
+  - 1.75
