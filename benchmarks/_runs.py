@@ -1,6 +1,7 @@
 """Shared by the comparison benchmarks: train a list of runs of one task, in parallel processes if asked,
 and read back runs that are already done (a run folder holding ``metrics.json`` is not retrained, so an
-interrupted benchmark continues where it stopped)."""
+interrupted benchmark continues where it stopped); and the ``--out``/``--model`` arguments of the scripts that
+measure stereo checkpoints."""
 
 from __future__ import annotations
 
@@ -74,3 +75,19 @@ def train_runs(
                 results[key] = future.result()
                 report(key, results[key])
     return {key: results[key] for key in runs}
+
+
+SHIPPED_STEREO = {"EPIO": "pretrained:stereo-epio", "DeFiNe + CCJ": "pretrained:stereo-define-ccj"}
+
+
+def add_checkpoint_arguments(parser) -> None:
+    """``--out`` and repeatable ``--model NAME=PATH`` (default: the two shipped stereo models)."""
+    parser.add_argument("--out", required=True)
+    parser.add_argument(
+        "--model", action="append", metavar="NAME=PATH", help="checkpoints (default: the shipped two)"
+    )
+
+
+def chosen_checkpoints(args) -> dict[str, str]:
+    """``{name: path}`` of ``--model`` (or the shipped stereo models)."""
+    return dict(m.split("=", 1) for m in args.model) if args.model else dict(SHIPPED_STEREO)

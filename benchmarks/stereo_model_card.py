@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 import torch
+from _runs import add_checkpoint_arguments, chosen_checkpoints
 
-DEFAULTS = {"EPIO": "pretrained:stereo-epio", "DeFiNe + CCJ": "pretrained:stereo-define-ccj"}
 COLUMNS = ("abs_rel", "rmse", "a1", "abs_rel_median_scaled", "pred_over_gt")
 SPARSIFICATION = ("abs_rel_conf_25", "abs_rel_conf_50", "abs_rel_conf_75", "abs_rel_conf_100")
 
@@ -79,14 +79,11 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--out", required=True)
-    parser.add_argument(
-        "--model", action="append", metavar="NAME=PATH", help="checkpoints (default: the shipped two)"
-    )
+    add_checkpoint_arguments(parser)
     parser.add_argument("--colmap", help="a COLMAP model folder with real photos (sparse-point agreement)")
     parser.add_argument("--images", help="its images folder")
     args = parser.parse_args(argv)
-    models = dict(m.split("=", 1) for m in args.model) if args.model else DEFAULTS
+    models = chosen_checkpoints(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(2)

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _runs import add_checkpoint_arguments, chosen_checkpoints
 from tqdm import tqdm
 
-DEFAULTS = {"EPIO": "pretrained:stereo-epio", "DeFiNe + CCJ": "pretrained:stereo-define-ccj"}
 SEED = 555000
 
 
@@ -72,10 +72,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--out", required=True)
-    parser.add_argument(
-        "--model", action="append", metavar="NAME=PATH", help="checkpoints (default: the shipped two)"
-    )
+    add_checkpoint_arguments(parser)
     parser.add_argument("--pairs", type=int, default=40, help="held-out pairs per render size (default 40)")
     parser.add_argument(
         "--render",
@@ -90,7 +87,7 @@ def main(argv=None) -> None:
         help="model resolutions (x the training size), the first 1 (default 1,1.25,1.5,1.75)",
     )
     args = parser.parse_args(argv)
-    models = dict(m.split("=", 1) for m in args.model) if args.model else DEFAULTS
+    models = chosen_checkpoints(args)
     factors = [float(x) for x in args.factors.split(",")]
     if factors[0] != 1.0:
         raise SystemExit(f"--factors: the first factor must be 1 (the reference), got {args.factors}")

@@ -27,3 +27,25 @@ def test_benchmark_script_writes_its_table(script, tmp_path):
     again = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-2000:]
     assert "read " in again.stdout and (tmp_path / table).read_text() == text
+
+
+def test_stereo_resolutions_writes_its_table(tmp_path):
+    command = [
+        sys.executable,
+        str(BENCHMARKS / "stereo_resolutions.py"),
+        "--out",
+        str(tmp_path),
+        "--pairs",
+        "1",
+        "--render",
+        "96x128",
+        "--factors",
+        "1,1.5",
+        "--model",
+        "EPIO=pretrained:stereo-epio",
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    text = (tmp_path / "resolutions.md").read_text()
+    assert "| EPIO | 96x128 | 1 |" in text and "| EPIO | 96x128 | median 1,1.5 |" in text
+    assert "1.000x" in text
