@@ -87,7 +87,7 @@ def test_missing_images_and_wrong_sizes(tmp_path):
         )
 
 
-def test_missing_depth_and_checkpoint(tmp_path, monkeypatch):
+def test_missing_depth_and_checkpoint(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(
         "EQUIPERCEIVER_WEIGHTS", str(tmp_path / "no_weights")
     )  # as an install without shipped weights
@@ -118,6 +118,15 @@ def test_missing_depth_and_checkpoint(tmp_path, monkeypatch):
         _run(model, "--images", images, "--metric", "--scale", "0.5", "--out", tmp_path / "out")
     with pytest.raises(SystemExit, match=r"min_confidence: expected a confidence in \[0, 1\], got 2"):
         _run(model, "--images", images, "--min-confidence", "2", "--out", tmp_path / "out")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        _run(model, "--images", images, "--resolutions", "1,-1", "--out", tmp_path / "out")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and "argument --resolutions: expected comma-separated" in err[-1]
+    from equiperceiver.reconstruct import ReconstructOptions
+
+    with pytest.raises(ValueError, match=r"resolutions: expected one or more positive numbers, got \(\)"):
+        ReconstructOptions(resolutions=())
 
 
 def test_tiny_model_with_metric_depth_files(tmp_path):
