@@ -14,7 +14,7 @@ Low-confidence depth is dropped before the consistency filter. Outputs in ``out_
     depth/<stem>.color.png  the same, colour-mapped
     depth/<stem>.confidence.png  model confidence, colour-mapped with a colour bar (models with
                           confidence only)
-    preview.png           point cloud | mesh, rendered offscreen from the central input camera
+    preview.png           point cloud | mesh from the central input camera | the points from 35 deg above it
     report.json           views, partners, scale, sparse agreement, kept fractions, counts, timings
                           (written last)
 """
@@ -52,6 +52,7 @@ from equiperceiver.reconstruct.options import ReconstructOptions
 from equiperceiver.reconstruct.scale import ScaleEstimate, estimate_scale
 
 AUTO_VOXEL_DIVISOR = 150.0  # auto voxel = median scene depth / this
+ORBIT_DEG = 35.0  # preview's third panel: the points from this far above the central camera
 REPORT_VERSION = 2
 
 
@@ -517,6 +518,10 @@ def _write_preview(
                 np.asarray(mesh.vertices), np.asarray(mesh.triangles), colours, k, pose, out_size
             )
         )
+    points = np.asarray(cloud.points)
+    if len(points):  # the points once more, seen from 35 degrees above that camera: depth errors show
+        side = preview.orbit_camera(pose, np.median(points, axis=0), ORBIT_DEG)
+        panels.append(preview.render_points(points, np.asarray(cloud.colors), k, side, out_size, voxel=voxel))
     return write_png_atomic(path, preview.side_by_side(panels))
 
 

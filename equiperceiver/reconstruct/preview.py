@@ -35,6 +35,23 @@ def preview_camera(
     return k, np.asarray(cam_from_world[best], dtype=np.float64), (out_h, width)
 
 
+def orbit_camera(cam_from_world: np.ndarray, centre: np.ndarray, degrees: float) -> np.ndarray:
+    """``cam_from_world (4, 4)`` moved on a circle about ``centre (3,)``: rotated by ``degrees`` about the
+    camera's own x axis through ``centre`` (positive: the camera rises and looks down more, in OpenCV axes).
+    Seen from an input camera, depth errors hide (every point lies on its pixel's ray); from the side they
+    show."""
+    from scipy.spatial.transform import Rotation
+
+    rot_cw = np.asarray(cam_from_world[:3, :3], dtype=np.float64)
+    cam_centre = -rot_cw.T @ cam_from_world[:3, 3]
+    turn = Rotation.from_rotvec(np.deg2rad(degrees) * rot_cw[0]).as_matrix()  # world axis = camera x
+    new_centre = centre + turn @ (cam_centre - centre)
+    new_rot = rot_cw @ turn.T
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = new_rot, -new_rot @ new_centre
+    return out
+
+
 def render_points(
     points: np.ndarray,
     colours: np.ndarray,

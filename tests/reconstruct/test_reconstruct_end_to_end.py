@@ -84,6 +84,8 @@ def _check_outputs(out, num_views: int, *, mesh: bool = True) -> dict:
         assert (out / "depth" / f"{stem}.color.png").is_file()
     preview = np.asarray(Image.open(out / "preview.png"))
     assert preview.ndim == 3 and preview.std() > 10  # something was drawn
+    panels = 3 if report["mesh"]["method"] != "none" else 2  # points | mesh | points from 35 degrees above
+    assert preview.shape[1] == panels * 480 + (panels - 1) * 4
     assert 0 < report["filter"]["kept_fraction"] <= 1
     assert report["timings"]["total"] > 0 and set(report["timings"]) >= {
         "depth",

@@ -141,3 +141,31 @@ def test_umeyama_recovers_a_similarity_and_metrics_of_exact_points():
     assert exact["chamfer"] < 1e-6 and exact["fscore"] == 1.0
     lifted = surface_metrics(samples + [0, 0, 0.05], vertices, triangles, samples, threshold=0.01)
     assert lifted["accuracy_mean"] == pytest.approx(0.05, abs=1e-6) and lifted["fscore"] == 0.0
+
+
+def test_orbit_camera_circles_the_centre_and_shows_depth_errors():
+    from equiperceiver.reconstruct.preview import orbit_camera, render_points
+
+    centre = np.array([0.3, -0.2, 4.0])
+    cam_from_world = look_at(np.array([0.0, 0.0, 0.0]), centre, up=(0, -1.0, 0))
+    side = orbit_camera(cam_from_world, centre, 35.0)
+    rot = side[:3, :3]
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+    old_c = -cam_from_world[:3, :3].T @ cam_from_world[:3, 3]
+    new_c = -rot.T @ side[:3, 3]
+    # same distance to the centre, which stays on the optical axis; 35 degrees between the two viewpoints
+    assert np.linalg.norm(new_c - centre) == pytest.approx(np.linalg.norm(old_c - centre))
+    np.testing.assert_allclose((side[:3, :3] @ centre + side[:3, 3])[:2], 0.0, atol=1e-9)
+    cos = np.dot(new_c - centre, old_c - centre) / np.linalg.norm(old_c - centre) ** 2
+    assert np.degrees(np.arccos(cos)) == pytest.approx(35.0)
+    np.testing.assert_allclose(orbit_camera(cam_from_world, centre, 0.0), cam_from_world, atol=1e-12)
+    # a wrong depth along one pixel's ray looks the same from the input camera, not from the orbit
+    k = np.array([[60.0, 0, 40], [0, 60.0, 30], [0, 0, 1]])
+    ray = centre - old_c
+    right, wrong = old_c + ray, old_c + 1.5 * ray
+    colour = np.ones((1, 3))
+    for pose, same in ((cam_from_world, True), (side, False)):
+        a = render_points(right[None], colour, k, pose, (60, 80), voxel=0.01)
+        b = render_points(wrong[None], colour, k, pose, (60, 80), voxel=0.01)
+        assert np.array_equal(a != a[0, 0], b != b[0, 0]) == same
