@@ -48,15 +48,14 @@ def resolutions_list(text: str) -> tuple[float, ...] | str:
 
 def resolution_factors(text: str) -> tuple[float, ...]:
     """argparse type: comma-separated positive numbers (``1,1.25,1.5``)."""
+    from equiperceiver.predict.resolutions import check_resolutions
+
     try:
-        resolutions = tuple(float(x) for x in text.split(","))
+        return check_resolutions(float(x) for x in text.split(","))
     except ValueError:
-        resolutions = ()
-    if not resolutions or not all(x > 0 and x == x and x != float("inf") for x in resolutions):
         raise argparse.ArgumentTypeError(
             f"expected comma-separated positive numbers such as 1,1.5, got {text!r}"
-        )
-    return resolutions
+        ) from None
 
 
 def add_resolutions_argument(parser: argparse.ArgumentParser) -> None:

@@ -240,9 +240,7 @@ def predict_scene(
             "task": predictor.spec.name,
             "kind": predictor.model_kind,
             "resolution": list(predictor.size),
-            "resolutions": [
-                float(x) for x in (predictor.resolutions if resolutions == "auto" else resolutions)
-            ],
+            "resolutions": list(predictor.resolve_resolutions(resolutions)),
             "device": str(predictor.device),
             "confidence": confidence is not None,
         },

@@ -37,7 +37,7 @@ import torch.nn.functional as F
 
 from equiperceiver.containers import Views
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
-from equiperceiver.predict.resolutions import model_sizes
+from equiperceiver.predict.resolutions import check_resolutions, model_sizes
 
 
 @dataclass(kw_only=True)
@@ -95,13 +95,12 @@ class DepthPredictor:
         self.size = (int(data["height"]), int(data["width"]))
         chosen = (trained.saved.get("inference") or {}).get("resolutions", [1.0])
         try:
-            model_sizes(self.size, chosen)
-        except (TypeError, ValueError):
+            self.resolutions = check_resolutions(chosen)
+        except ValueError:
             raise CheckpointError(
                 f"{self.path / CONFIG_FILE}: inference.resolutions: expected a list of positive numbers, "
                 f"got {chosen!r}"
             ) from None
-        self.resolutions = tuple(float(x) for x in chosen)
         self.device = torch.device(device)
         self.model = trained.model.to(self.device).eval()
         self.model_kind = trained.saved["model"].get("kind", "?")
@@ -194,6 +193,14 @@ class DepthPredictor:
         )
         return depth_from_pairs(views.num_views, pairs, predictions)
 
+    def resolve_resolutions(self, resolutions) -> tuple[float, ...]:
+        """``"auto"``: the checkpoint's :attr:`resolutions`; else ``resolutions`` checked, as floats."""
+        if isinstance(resolutions, str):
+            if resolutions != "auto":
+                raise ValueError(f"resolutions: expected 'auto' or a list of numbers, got {resolutions!r}")
+            return self.resolutions
+        return check_resolutions(resolutions)
+
     # --- pairs -----------------------------------------------------------------------------------
     def _pair_views(
         self, views: Views, i: int, j: int, metres_per_unit: float, size: tuple[int, int] | None = None
@@ -240,25 +247,19 @@ class DepthPredictor:
         units. With several ``resolutions`` each pair is predicted at every model size of :func:`model_sizes`
         and gets the per-pixel median depth and mean confidence over them.
         """
-        if isinstance(resolutions, str):
-            if resolutions != "auto":
-                raise ValueError(f"resolutions: expected 'auto' or a list of numbers, got {resolutions!r}")
-            resolutions = self.resolutions
-        sizes = model_sizes(self.size, resolutions)
+        sizes = model_sizes(self.size, self.resolve_resolutions(resolutions))
         out = []
         for start in range(0, len(pairs), batch_size):
             chunk = pairs[start : start + batch_size]
             per_size = [self._predict_chunk(views, chunk, start, metres_per_unit, size) for size in sizes]
-            if len(per_size) == 1:
-                out.extend(per_size[0])
-            else:
-                for k in range(len(chunk)):
-                    found = [p[k] for p in per_size]
-                    confidence = None
-                    if found[0].confidence is not None:
-                        confidence = np.mean(np.stack([p.confidence for p in found]), axis=0)
-                    depth = np.median(np.stack([p.depth for p in found]), axis=0)
-                    out.append(PairPrediction(depth=depth, confidence=confidence))
+            for found in zip(*per_size):  # one pair's predictions at every size
+                if len(found) == 1:
+                    out.append(found[0])
+                    continue
+                depth, confidence = median_depth_mean_confidence(
+                    [p.depth for p in found], [p.confidence for p in found]
+                )
+                out.append(PairPrediction(depth=depth, confidence=confidence))
             if progress is not None:
                 progress.update(len(chunk))
         return out
@@ -318,7 +319,16 @@ def depth_from_pairs(
     conf = np.zeros((num_views,) + shape, dtype=np.float32) if has_confidence else None
     for v, maps in enumerate(per_view):
         if maps:
-            out[v] = np.median(np.stack(maps), axis=0)
+            out[v], c = median_depth_mean_confidence(maps, per_view_conf[v] if has_confidence else None)
             if conf is not None:
-                conf[v] = np.mean(np.stack(per_view_conf[v]), axis=0)
+                conf[v] = c
     return out, conf
+
+
+def median_depth_mean_confidence(depths: list[np.ndarray], confidences: list | None):
+    """Several estimates of one depth map: the per-pixel median depth, and the per-pixel mean confidence
+    (None when ``confidences`` is None or holds a None: the median depth need not be any one estimate's)."""
+    depth = np.median(np.stack(depths), axis=0)
+    if confidences is None or any(c is None for c in confidences):
+        return depth, None
+    return depth, np.mean(np.stack(confidences), axis=0)

@@ -7,13 +7,22 @@ import numpy as np
 ENSEMBLE_RESOLUTIONS = (1.0, 1.25, 1.5, 1.75)  # the shipped EPIO's inference.resolutions
 
 
-def model_sizes(size: tuple[int, int], resolutions) -> list[tuple[int, int]]:
-    """The model sizes ``(h, w)``: the training ``size`` times each of ``resolutions`` (multiples of 8, at
-    least 8); raises ValueError naming ``resolutions`` for an empty list or a non-positive value."""
-    resolutions = tuple(resolutions)
+def check_resolutions(resolutions) -> tuple[float, ...]:
+    """``resolutions`` as a tuple of floats; raises ValueError naming ``resolutions`` for an empty list or a
+    value that is not a positive finite number."""
+    try:
+        resolutions = tuple(resolutions)
+    except TypeError:  # not a list at all
+        raise ValueError(f"resolutions: expected one or more positive numbers, got {resolutions!r}") from None
     if not resolutions or not all(
         isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) and x > 0
         for x in resolutions
     ):
         raise ValueError(f"resolutions: expected one or more positive numbers, got {resolutions!r}")
-    return [tuple(max(8, int(round(n * x / 8)) * 8) for n in size) for x in resolutions]
+    return tuple(float(x) for x in resolutions)
+
+
+def model_sizes(size: tuple[int, int], resolutions) -> list[tuple[int, int]]:
+    """The model sizes ``(h, w)``: the training ``size`` times each of ``resolutions`` (multiples of 8, at
+    least 8); raises as :func:`check_resolutions`."""
+    return [tuple(max(8, int(round(n * x / 8)) * 8) for n in size) for x in check_resolutions(resolutions)]

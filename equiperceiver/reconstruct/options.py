@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from equiperceiver.predict.resolutions import model_sizes
+from equiperceiver.predict.resolutions import check_resolutions
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
 from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
 
@@ -123,7 +123,7 @@ class ReconstructOptions:
         if not 0 <= self.min_confidence <= 1:
             raise ValueError(f"min_confidence: expected a confidence in [0, 1], got {self.min_confidence}")
         if self.resolutions != "auto":
-            model_sizes((8, 8), self.resolutions)  # raises for an empty list or a non-positive value
+            check_resolutions(self.resolutions)
         if self.partners < 1:
             raise ValueError(f"partners: expected >= 1, got {self.partners}")
         if self.voxel is not None and not self.voxel > 0:

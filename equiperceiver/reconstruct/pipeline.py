@@ -243,7 +243,7 @@ def _run(
             task=predictor.spec.name,
             model=predictor.model_kind,
             model_resolution=list(predictor.size),
-            resolutions=list(predictor.resolutions if opt.resolutions == "auto" else opt.resolutions),
+            resolutions=list(predictor.resolve_resolutions(opt.resolutions)),
             pairs=len(pairs),
             confidence=confidence is not None,
         )
