@@ -47,6 +47,28 @@ def train_step(model, views, queries, amp):
     loss.backward()
 
 
+def encoder_step(model, views, amp):
+    """Forward and backward of the encoder alone (a loss on the latents): the rest of a training step is
+    the decoder's and the head's."""
+    with torch.autocast(device_type=views.images.device.type, dtype=torch.bfloat16, enabled=amp):
+        latents = model.encode(views).latents
+    latents.float().square().mean().backward()
+
+
+def measure_encoder(model, views, *, repeats, amp, device):
+    model.train()
+    times = []
+    for i in range(repeats + 2):
+        model.zero_grad(set_to_none=True)
+        sync(device)
+        t0 = time.perf_counter()
+        encoder_step(model, views, amp)
+        sync(device)
+        if i >= 2:
+            times.append(time.perf_counter() - t0)
+    return min(times)
+
+
 def measure_train(model, views, queries, *, repeats, amp, device):
     model.train()
     times = []
@@ -126,12 +148,15 @@ def main(argv=None) -> None:
     for name, spec in (("EPIO", args.epio), ("DeFiNe", args.define)):
         torch.manual_seed(0)
         models[name] = build_model(load_model_config(spec, args.overrides), RAY_DEPTH).to(device)
-    results = {name: {"train": [], "decode": []} for name in models}
+    results = {name: {"train": [], "encoder": [], "decode": []} for name in models}
     for _ in range(2):  # interleave so machine noise hits both alike
         for name, model in models.items():
             t, mem = measure_train(model, views, train_q, repeats=args.repeats, amp=args.bf16, device=device)
             results[name]["train"].append(t)
             results[name]["memory"] = mem
+            results[name]["encoder"].append(
+                measure_encoder(model, views, repeats=args.repeats, amp=args.bf16, device=device)
+            )
             results[name]["decode"].append(
                 measure_decode(model, views, decode_q, repeats=args.repeats, amp=args.bf16, device=device)
             )
@@ -143,13 +168,16 @@ def main(argv=None) -> None:
     )
     for name, model in models.items():
         r = results[name]
+        encoder, rest = min(r["encoder"]), min(r["train"]) - min(r["encoder"])
         print(
             f"  {name:<7} {count_parameters(model):>12,} params | train step {min(r['train']) * 1e3:9.1f} "
-            f"ms | {mem_label} {r['memory'] / 2**20:8.1f} MiB | decode {min(r['decode']) * 1e6:7.2f} us/query"
+            f"ms (encoder {encoder * 1e3:.1f}, rest {rest * 1e3:.1f}) "
+            f"| {mem_label} {r['memory'] / 2**20:8.1f} MiB | decode {min(r['decode']) * 1e6:7.2f} us/query"
         )
     e, d = results["EPIO"], results["DeFiNe"]
     print(
-        f"ratios EPIO/DeFiNe: training {min(e['train']) / min(d['train']):.2f}x, memory "
+        f"ratios EPIO/DeFiNe: training {min(e['train']) / min(d['train']):.2f}x (encoder "
+        f"{min(e['encoder']) / min(d['encoder']):.2f}x), memory "
         f"{e['memory'] / d['memory']:.2f}x, per-query decode {min(e['decode']) / min(d['decode']):.2f}x"
     )
 

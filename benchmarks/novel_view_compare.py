@@ -23,9 +23,9 @@ from _runs import mean_spread, train_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
-    "EPIO": ["model=epio_stereo", "task.jitter=false"],
-    "DeFiNe + CCJ": ["model=define_stereo", "task.jitter=true"],
-    "DeFiNe": ["model=define_stereo", "task.jitter=false"],
+    "EPIO": ["model.preset=epio_stereo", "task.jitter=false"],
+    "DeFiNe + CCJ": ["model.preset=define_stereo", "task.jitter=true"],
+    "DeFiNe": ["model.preset=define_stereo", "task.jitter=false"],
 }
 #: the shared CPU budget (overridable on the command line): the default run's data and model, fixed steps
 BUDGET = [
@@ -73,10 +73,10 @@ def main(argv=None) -> None:
                 folder = out / f"{name.lower().replace(' + ', '_').replace(' ', '_')}_{n}views_seed{seed}"
                 overrides = [
                     *budget,
-                    *args.overrides,
                     *MODELS[name],
                     f"task.num_inputs={n}",
                     f"train.seed={seed}",
+                    *args.overrides,  # last, so they win (a later model=... would reset model.* keys)
                 ]
                 if args.preset == "smoke":
                     overrides.append(f"task.data.num_extra_views={max(1, n - 1)}")

@@ -97,7 +97,7 @@ def main(argv=None) -> None:
     runs = {
         (key, seed): (
             out / f"{key}_seed{seed}",
-            [*budget, *args.overrides, f"model={VARIANTS[key][1]}", f"train.seed={seed}"],
+            [*budget, *args.overrides, f"model.preset={VARIANTS[key][1]}", f"train.seed={seed}"],
         )
         for key in (args.variants or VARIANTS)
         for seed in args.seeds

@@ -21,9 +21,9 @@ from _runs import train_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
-    "EPIO (no jitter)": ["model=epio_stereo", "task.jitter=false"],
-    "DeFiNe (no jitter)": ["model=define_stereo", "task.jitter=false"],
-    "DeFiNe + CCJ": ["model=define_stereo", "task.jitter=true"],
+    "EPIO (no jitter)": ["model.preset=epio_stereo", "task.jitter=false"],
+    "DeFiNe (no jitter)": ["model.preset=define_stereo", "task.jitter=false"],
+    "DeFiNe + CCJ": ["model.preset=define_stereo", "task.jitter=true"],
 }
 COLUMNS = [("abs_rel", "Abs.Rel."), ("rmse", "RMSE"), ("a1", "δ<1.25")]
 

@@ -44,13 +44,16 @@ class MatchingFeatures(nn.Module):
 
 class PlaneSweepCost(nn.Module):
     """``(B, Q, 3)`` world-frame ray origins and unit directions -> ``(B, Q, 2K)``: K costs in [-1, 1]
-    and K fractions of the views that see each hypothesis."""
+    (the mean similarity over the pairs of views that see each hypothesis) and K fractions of the views
+    that see it; with ``pair_max``, ``(B, Q, 3K)``: then also the best such pair's similarity (0 where
+    fewer than two views see it)."""
 
-    def __init__(self, *, hypotheses: int, min_depth: float, max_depth: float):
+    def __init__(self, *, hypotheses: int, min_depth: float, max_depth: float, pair_max: bool = False):
         super().__init__()
         inverse = torch.linspace(1.0 / max_depth, 1.0 / min_depth, hypotheses)
         self.register_buffer("depths", 1.0 / inverse.flip(0), persistent=False)  # ascending metres
-        self.out_dim = 2 * hypotheses
+        self.pair_max = pair_max
+        self.out_dim = (3 if pair_max else 2) * hypotheses
 
     def forward(
         self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor
@@ -86,7 +89,20 @@ class PlaneSweepCost(nn.Module):
         cost = torch.where(
             pairs > 0, ((total * total).sum(1) - squares) / pairs.clamp_min(1.0), torch.zeros_like(pairs)
         )
-        return torch.cat([cost, seen / v], dim=-1)
+        if not self.pair_max:
+            return torch.cat([cost, seen / v], dim=-1)
+        return torch.cat([cost, seen / v, best_pair(sampled, inside.view(b, v, q, -1))], dim=-1)
+
+
+def best_pair(sampled: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
+    """The largest similarity over the pairs of views that both see a point: ``sampled (B, V, C, Q, K)``
+    features, ``inside (B, V, Q, K)`` bool -> ``(B, Q, K)``, 0 where no pair sees it."""
+    v = sampled.shape[1]
+    i, j = torch.triu_indices(v, v, 1, device=sampled.device)
+    sims = (sampled[:, i] * sampled[:, j]).sum(2)  # (B, P, Q, K)
+    both = inside[:, i] & inside[:, j]
+    best = torch.where(both, sims, torch.full_like(sims, -2.0)).amax(1)  # similarities lie in [-1, 1]
+    return torch.where(both.any(1), best, torch.zeros_like(best))
 
 
 class ImageCorrespondence(nn.Module):

@@ -49,3 +49,33 @@ def test_stereo_resolutions_writes_its_table(tmp_path):
     text = (tmp_path / "resolutions.md").read_text()
     assert "| EPIO | 96x128 | 1 |" in text and "| EPIO | 96x128 | median 1,1.5 |" in text
     assert "1.000x" in text
+
+
+def test_model_overrides_reach_every_compared_model(tmp_path):
+    """``key=value`` overrides of model keys are applied after each model's preset (and keep the smoke
+    preset's model keys), so a compared option really is on in both models."""
+    import yaml
+
+    command = [
+        sys.executable,
+        str(BENCHMARKS / "novel_view_compare.py"),
+        "--out",
+        str(tmp_path),
+        "--preset",
+        "smoke",
+        "--views",
+        "3",
+        "--seeds",
+        "0",
+        "--",
+        "model.matching.hypotheses=4",
+        "model.matching.pair_max=true",
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for folder, kind in (("epio_3views_seed0", "epio"), ("define_ccj_3views_seed0", "define")):
+        saved = yaml.safe_load((tmp_path / folder / "checkpoint" / "config.yaml").read_text())
+        model = saved["model"]
+        assert model["kind"] == kind, folder
+        assert model["matching"]["pair_max"] is True and model["matching"]["hypotheses"] == 4, folder
+        assert model["num_latents"] == 8, folder  # the smoke preset's model keys survive
