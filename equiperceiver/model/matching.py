@@ -11,6 +11,7 @@ invariant (exactly, up to rounding).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import torch
@@ -96,13 +97,18 @@ class PlaneSweepCost(nn.Module):
 
 def best_pair(sampled: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
     """The largest similarity over the pairs of views that both see a point: ``sampled (B, V, C, Q, K)``
-    features, ``inside (B, V, Q, K)`` bool -> ``(B, Q, K)``, 0 where no pair sees it."""
-    v = sampled.shape[1]
-    i, j = torch.triu_indices(v, v, 1, device=sampled.device)
-    sims = (sampled[:, i] * sampled[:, j]).sum(2)  # (B, P, Q, K)
-    both = inside[:, i] & inside[:, j]
-    best = torch.where(both, sims, torch.full_like(sims, -2.0)).amax(1)  # similarities lie in [-1, 1]
-    return torch.where(both.any(1), best, torch.zeros_like(best))
+    features, ``inside (B, V, Q, K)`` bool -> ``(B, Q, K)``, 0 where no pair sees it.
+
+    One product per pair of views (at most a few): about 3x faster, backward included, than gathering
+    all pairs with an index, whose backward scatters."""
+    views, seen = sampled.unbind(1), inside.unbind(1)
+    best = None
+    for i, j in itertools.combinations(range(len(views)), 2):
+        sim = torch.where(seen[i] & seen[j], (views[i] * views[j]).sum(1), -2.0)  # similarities are >= -1
+        best = sim if best is None else torch.maximum(best, sim)
+    if best is None:
+        return sampled.new_zeros(sampled.shape[0], *sampled.shape[3:])
+    return torch.where(best < -1.5, 0.0, best)
 
 
 class ImageCorrespondence(nn.Module):
