@@ -55,31 +55,28 @@ def encoder_step(model, views, amp):
     latents.float().square().mean().backward()
 
 
-def measure_encoder(model, views, *, repeats, amp, device):
+def fastest_step(model, step, *, repeats, device) -> float:
+    """Seconds of the fastest of ``repeats`` training-mode calls of ``step()`` (after two warm-ups)."""
     model.train()
     times = []
     for i in range(repeats + 2):
         model.zero_grad(set_to_none=True)
         sync(device)
         t0 = time.perf_counter()
-        encoder_step(model, views, amp)
+        step()
         sync(device)
         if i >= 2:
             times.append(time.perf_counter() - t0)
     return min(times)
 
 
+def measure_encoder(model, views, *, repeats, amp, device):
+    return fastest_step(model, lambda: encoder_step(model, views, amp), repeats=repeats, device=device)
+
+
 def measure_train(model, views, queries, *, repeats, amp, device):
-    model.train()
-    times = []
-    for i in range(repeats + 2):
-        model.zero_grad(set_to_none=True)
-        sync(device)
-        t0 = time.perf_counter()
-        train_step(model, views, queries, amp)
-        sync(device)
-        if i >= 2:
-            times.append(time.perf_counter() - t0)
+    step = lambda: train_step(model, views, queries, amp)  # noqa: E731
+    fastest = fastest_step(model, step, repeats=repeats, device=device)
     model.zero_grad(set_to_none=True)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
@@ -90,7 +87,7 @@ def measure_train(model, views, queries, *, repeats, amp, device):
         with saved_bytes_counter(counter):
             train_step(model, views, queries, amp)
         memory = counter[0]
-    return min(times), memory
+    return fastest, memory
 
 
 def measure_decode(model, views, queries, *, repeats, amp, device):

@@ -16,35 +16,30 @@ SCRIPTS = {
 }
 
 
+def run_script(script: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True, timeout=600
+    )
+
+
 @pytest.mark.parametrize("script", sorted(SCRIPTS))
 def test_benchmark_script_writes_its_table(script, tmp_path):
     args, table, row = SCRIPTS[script]
-    command = [sys.executable, str(BENCHMARKS / script), "--out", str(tmp_path), "--preset", "smoke", *args]
-    first = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    first = run_script(script, "--out", str(tmp_path), "--preset", "smoke", *args)
     assert first.returncode == 0, first.stderr[-2000:]
     text = (tmp_path / table).read_text()
     assert row in text and "constant depth" in text
-    again = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    again = run_script(script, "--out", str(tmp_path), "--preset", "smoke", *args)
     assert again.returncode == 0, again.stderr[-2000:]
     assert "read " in again.stdout and (tmp_path / table).read_text() == text
 
 
 def test_stereo_resolutions_writes_its_table(tmp_path):
-    command = [
-        sys.executable,
-        str(BENCHMARKS / "stereo_resolutions.py"),
-        "--out",
-        str(tmp_path),
-        "--pairs",
-        "1",
-        "--render",
-        "96x128",
-        "--factors",
-        "1,1.5",
-        "--model",
-        "EPIO=pretrained:stereo-epio",
-    ]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    done = run_script(
+        "stereo_resolutions.py",
+        *("--out", str(tmp_path), "--pairs", "1", "--render", "96x128", "--factors", "1,1.5"),
+        *("--model", "EPIO=pretrained:stereo-epio"),
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     text = (tmp_path / "resolutions.md").read_text()
     assert "| EPIO | 96x128 | 1 |" in text and "| EPIO | 96x128 | median 1,1.5 |" in text
@@ -56,22 +51,11 @@ def test_model_overrides_reach_every_compared_model(tmp_path):
     preset's model keys), so a compared option really is on in both models."""
     import yaml
 
-    command = [
-        sys.executable,
-        str(BENCHMARKS / "novel_view_compare.py"),
-        "--out",
-        str(tmp_path),
-        "--preset",
-        "smoke",
-        "--views",
-        "3",
-        "--seeds",
-        "0",
-        "--",
-        "model.matching.hypotheses=4",
-        "model.matching.pair_max=true",
-    ]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    done = run_script(
+        "novel_view_compare.py",
+        *("--out", str(tmp_path), "--preset", "smoke", "--views", "3", "--seeds", "0"),
+        *("--", "model.matching.hypotheses=4", "model.matching.pair_max=true"),
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     for folder, kind in (("epio_3views_seed0", "epio"), ("define_ccj_3views_seed0", "define")):
         saved = yaml.safe_load((tmp_path / folder / "checkpoint" / "config.yaml").read_text())
