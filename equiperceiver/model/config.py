@@ -42,13 +42,11 @@ class MatchingConfig:
     ``hypotheses`` depths, inverse-uniform in ``[min_depth, max_depth]`` metres; every point is projected
     into every input view, ``channels``-d learned unit features are sampled there, and the mean
     pairwise cosine similarity over the views that see the point (plus the fraction of views that
-    do) joins the query's features; with ``pair_max`` also the best pair's similarity, which one
-    occluded or unrelated view does not dilute (it equals the mean with two views). Only relative poses
-    enter, so the costs are invariant to the world frame; EPIO and DeFiNe use them alike."""
+    do) joins the query's features. Only relative poses enter, so the costs are invariant to the world
+    frame; EPIO and DeFiNe use them alike."""
 
     hypotheses: int = 0
     channels: int = 32
-    pair_max: bool = False
     # image queries: soft correspondences of the query image's cells x cells grid in every input view
     # (0 = off; see ImageCorrespondence)
     correspondence_cells: int = 0

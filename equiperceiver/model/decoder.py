@@ -42,9 +42,7 @@ class PerceiverDecoder(nn.Module):
             query_dim = image_query_dim(cfg)
         m = cfg.matching
         self.cost = (
-            PlaneSweepCost(
-                hypotheses=m.hypotheses, min_depth=m.min_depth, max_depth=m.max_depth, pair_max=m.pair_max
-            )
+            PlaneSweepCost(hypotheses=m.hypotheses, min_depth=m.min_depth, max_depth=m.max_depth)
             if m.hypotheses
             else None
         )

@@ -11,7 +11,6 @@ invariant (exactly, up to rounding).
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import torch
@@ -45,16 +44,13 @@ class MatchingFeatures(nn.Module):
 
 class PlaneSweepCost(nn.Module):
     """``(B, Q, 3)`` world-frame ray origins and unit directions -> ``(B, Q, 2K)``: K costs in [-1, 1]
-    (the mean similarity over the pairs of views that see each hypothesis) and K fractions of the views
-    that see it; with ``pair_max``, ``(B, Q, 3K)``: then also the best such pair's similarity (0 where
-    fewer than two views see it)."""
+    and K fractions of the views that see each hypothesis."""
 
-    def __init__(self, *, hypotheses: int, min_depth: float, max_depth: float, pair_max: bool = False):
+    def __init__(self, *, hypotheses: int, min_depth: float, max_depth: float):
         super().__init__()
         inverse = torch.linspace(1.0 / max_depth, 1.0 / min_depth, hypotheses)
         self.register_buffer("depths", 1.0 / inverse.flip(0), persistent=False)  # ascending metres
-        self.pair_max = pair_max
-        self.out_dim = (3 if pair_max else 2) * hypotheses
+        self.out_dim = 2 * hypotheses
 
     def forward(
         self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor
@@ -90,25 +86,7 @@ class PlaneSweepCost(nn.Module):
         cost = torch.where(
             pairs > 0, ((total * total).sum(1) - squares) / pairs.clamp_min(1.0), torch.zeros_like(pairs)
         )
-        if not self.pair_max:
-            return torch.cat([cost, seen / v], dim=-1)
-        return torch.cat([cost, seen / v, best_pair(sampled, inside.view(b, v, q, -1))], dim=-1)
-
-
-def best_pair(sampled: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
-    """The largest similarity over the pairs of views that both see a point: ``sampled (B, V, C, Q, K)``
-    features, ``inside (B, V, Q, K)`` bool -> ``(B, Q, K)``, 0 where no pair sees it.
-
-    One product per pair of views (at most a few): about 3x faster, backward included, than gathering
-    all pairs with an index, whose backward scatters."""
-    views, seen = sampled.unbind(1), inside.unbind(1)
-    best = None
-    for i, j in itertools.combinations(range(len(views)), 2):
-        sim = torch.where(seen[i] & seen[j], (views[i] * views[j]).sum(1), -2.0)  # similarities are >= -1
-        best = sim if best is None else torch.maximum(best, sim)
-    if best is None:
-        return sampled.new_zeros(sampled.shape[0], *sampled.shape[3:])
-    return torch.where(best < -1.5, 0.0, best)
+        return torch.cat([cost, seen / v], dim=-1)
 
 
 class ImageCorrespondence(nn.Module):

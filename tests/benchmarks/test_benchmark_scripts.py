@@ -54,12 +54,12 @@ def test_model_overrides_reach_every_compared_model(tmp_path):
     done = run_script(
         "novel_view_compare.py",
         *("--out", str(tmp_path), "--preset", "smoke", "--views", "3", "--seeds", "0"),
-        *("--", "model.matching.hypotheses=4", "model.matching.pair_max=true"),
+        *("--", "model.matching.hypotheses=4", "model.matching.channels=8"),
     )
     assert done.returncode == 0, done.stderr[-2000:]
     for folder, kind in (("epio_3views_seed0", "epio"), ("define_ccj_3views_seed0", "define")):
         saved = yaml.safe_load((tmp_path / folder / "checkpoint" / "config.yaml").read_text())
         model = saved["model"]
         assert model["kind"] == kind, folder
-        assert model["matching"]["pair_max"] is True and model["matching"]["hypotheses"] == 4, folder
+        assert model["matching"]["channels"] == 8 and model["matching"]["hypotheses"] == 4, folder
         assert model["num_latents"] == 8, folder  # the smoke preset's model keys survive

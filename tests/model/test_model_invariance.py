@@ -35,7 +35,6 @@ INVARIANT = {
     "epio_equidecoder": tiny("epio_small_equidecoder"),
     "epio_lmax1": tiny("epio_stereo_lmax1", ["hidden_irreps=16x0e+8x1o"]),
     "epio_lmax2": tiny("epio_stereo_lmax2", ["hidden_irreps=16x0e+8x1o+8x2e"]),
-    "epio_pair_max": tiny(extra=["matching.hypotheses=4", "matching.pair_max=true"]),
 }
 BREAKING = {
     "define": tiny("define_small"),
@@ -61,14 +60,6 @@ def test_equivariant_models_are_invariant(name, dtype):
     assert res["max_rel_change"] <= TOL[dtype], res
     if res["frame_error"] is not None:
         assert res["frame_error"] <= TOL[dtype], res
-
-
-def test_best_pair_costs_keep_the_model_invariant_with_three_views(dtype):
-    res = _check(INVARIANT["epio_pair_max"], dtype, views=3)
-    assert res["max_rel_change"] <= TOL[dtype], res
-    define = tiny("define_small", ["matching.hypotheses=4", "matching.pair_max=true"])
-    control = _check(define, dtype, views=3)
-    assert control["max_rel_change"] > 1e-3, control
 
 
 @pytest.mark.parametrize("name", sorted(BREAKING))
