@@ -75,8 +75,9 @@ def measure_encoder(model, views, *, repeats, amp, device):
 
 
 def measure_train(model, views, queries, *, repeats, amp, device):
-    step = lambda: train_step(model, views, queries, amp)  # noqa: E731
-    fastest = fastest_step(model, step, repeats=repeats, device=device)
+    fastest = fastest_step(
+        model, lambda: train_step(model, views, queries, amp), repeats=repeats, device=device
+    )
     model.zero_grad(set_to_none=True)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()

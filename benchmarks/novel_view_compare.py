@@ -73,10 +73,10 @@ def main(argv=None) -> None:
                 folder = out / f"{name.lower().replace(' + ', '_').replace(' ', '_')}_{n}views_seed{seed}"
                 overrides = [
                     *budget,
+                    *args.overrides,
                     *MODELS[name],
                     f"task.num_inputs={n}",
                     f"train.seed={seed}",
-                    *args.overrides,  # last, so they win (a later model=... would reset model.* keys)
                 ]
                 if args.preset == "smoke":
                     overrides.append(f"task.data.num_extra_views={max(1, n - 1)}")
