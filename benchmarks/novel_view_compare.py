@@ -10,6 +10,10 @@ it with all metrics to ``OUT/compare.json`` / ``OUT/compare.md``. A run folder t
     python benchmarks/novel_view_compare.py --out runs/novel_view --jobs 2          # ~40 min on 2 cores
     python benchmarks/novel_view_compare.py --out runs/nv --views 2 --seeds 0 train.steps=3000
     python benchmarks/novel_view_compare.py --out /tmp/nv --preset smoke --seeds 0  # check the script
+    python benchmarks/novel_view_compare.py --out runs/nv_mixed --mixed --jobs 2 train.steps=1500
+
+``--mixed`` trains one model per model and seed on every count of ``--views`` (``task.train_num_inputs``:
+each step draws one) and evaluates it with each count (``RUN/eval_{n}views``), instead of one model per count.
 """
 
 from __future__ import annotations
@@ -48,6 +52,80 @@ def table(results: dict, models: list[str], views: list[int], seeds: list[int], 
     return "\n".join(lines)
 
 
+def slug(name: str) -> str:
+    return name.lower().replace(" + ", "_").replace(" ", "_")
+
+
+def per_count_runs(args, out: Path, budget: list[str]) -> tuple[dict, dict]:
+    """One run per model, input count and seed. Returns ``{(model, count, seed): metrics}`` and the same
+    keyed by a readable name."""
+    runs = {}
+    for n in args.views:
+        for name in args.models:
+            for seed in args.seeds:
+                folder = out / f"{slug(name)}_{n}views_seed{seed}"
+                overrides = [
+                    *budget,
+                    *args.overrides,
+                    *MODELS[name],
+                    f"task.num_inputs={n}",
+                    f"train.seed={seed}",
+                ]
+                if args.preset == "smoke":
+                    overrides.append(f"task.data.num_extra_views={max(1, n - 1)}")
+                runs[(name, n, seed)] = (folder, overrides)
+    keyed = train_runs(
+        ROOT / "tasks" / "novel_view_depth",
+        {f"{k[0]}, {k[1]} views, seed {k[2]}": v for k, v in runs.items()},
+        preset=args.preset,
+        jobs=args.jobs,
+    )
+    results = dict(zip(runs, keyed.values()))
+    return results, keyed
+
+
+def mixed_runs(args, out: Path, budget: list[str]) -> tuple[dict, dict]:
+    """One run per model and seed trained on every count of ``args.views``, evaluated with each count."""
+    from equiperceiver.train.runner import evaluate_checkpoint
+
+    runs = {}
+    counts = sorted(args.views)
+    for seed in args.seeds:  # seed-major: with --jobs 2 the models of one seed train side by side
+        for name in args.models:
+            overrides = [
+                *budget,
+                *args.overrides,
+                *MODELS[name],
+                f"task.train_num_inputs=[{','.join(map(str, counts))}]",
+                f"task.num_inputs={counts[-1]}",
+                f"train.seed={seed}",
+            ]
+            if args.preset == "smoke":
+                overrides.append(f"task.data.num_extra_views={max(1, counts[-1] - 1)}")
+            runs[(name, seed)] = (out / f"{slug(name)}_mixed_seed{seed}", overrides)
+    train_runs(
+        ROOT / "tasks" / "novel_view_depth",
+        {f"{k[0]}, views {counts}, seed {k[1]}": v for k, v in runs.items()},
+        preset=args.preset,
+        jobs=args.jobs,
+    )
+    results, keyed = {}, {}
+    for (name, seed), (folder, _) in runs.items():
+        for n in counts:
+            eval_dir = folder / f"eval_{n}views"
+            done = eval_dir / "metrics.json"
+            if done.is_file():
+                metrics = json.loads(done.read_text())
+            else:
+                metrics = evaluate_checkpoint(
+                    folder, out_dir=eval_dir, overrides=[f"task.num_inputs={n}"], progress=False
+                )
+            print(f"{name}, seed {seed}, {n} views: abs_rel {metrics['dataset']['abs_rel']:.3f}", flush=True)
+            results[(name, n, seed)] = metrics
+            keyed[f"{name}, trained on {counts}, {n} views, seed {seed}"] = metrics
+    return results, keyed
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -59,6 +137,9 @@ def main(argv=None) -> None:
         "--models", nargs="+", choices=list(MODELS), default=["EPIO", "DeFiNe + CCJ"], help="models to train"
     )
     parser.add_argument("--jobs", type=int, default=1, help="runs trained at once (processes)")
+    parser.add_argument(
+        "--mixed", action="store_true", help="one model per model and seed, trained on all --views counts"
+    )
     parser.add_argument("--preset", default=None, help="task preset (smoke: check the script quickly)")
     parser.add_argument(
         "overrides", nargs="*", help="key=value overrides applied to every run (after the budget)"
@@ -66,35 +147,15 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     out = Path(args.out)
     budget = [] if args.preset else BUDGET
-    runs = {}
-    for n in args.views:
-        for name in args.models:
-            for seed in args.seeds:
-                folder = out / f"{name.lower().replace(' + ', '_').replace(' ', '_')}_{n}views_seed{seed}"
-                overrides = [
-                    *budget,
-                    *args.overrides,
-                    *MODELS[name],
-                    f"task.num_inputs={n}",
-                    f"train.seed={seed}",
-                ]
-                if args.preset == "smoke":
-                    overrides.append(f"task.data.num_extra_views={max(1, n - 1)}")
-                runs[(name, n, seed)] = (folder, overrides)
     t0 = time.perf_counter()
-    keyed = train_runs(
-        ROOT / "tasks" / "novel_view_depth",
-        {f"{k[0]}, {k[1]} views, seed {k[2]}": v for k, v in runs.items()},
-        preset=args.preset,
-        jobs=args.jobs,
-    )
-    results = dict(zip(runs, keyed.values()))
+    results, keyed = (mixed_runs if args.mixed else per_count_runs)(args, out, budget)
     md = table(results, args.models, args.views, args.seeds)
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.json").write_text(
         json.dumps(
             {
                 "budget": budget,
+                "mixed": args.mixed,
                 "overrides": args.overrides,
                 "seconds": time.perf_counter() - t0,
                 "results": keyed,

@@ -8,6 +8,34 @@ import torch
 from torch import nn
 
 
+class _SinCos(torch.autograd.Function):
+    """``phase -> (sin phase, cos phase)``; the backward reuses both instead of evaluating them again (the
+    decoder's canonical queries carry the frame's gradient through these features)."""
+
+    @staticmethod
+    def forward(ctx, phase: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        sin, cos = phase.sin(), phase.cos()
+        ctx.save_for_backward(sin, cos)
+        return sin, cos
+
+    @staticmethod
+    def backward(ctx, grad_sin: torch.Tensor | None, grad_cos: torch.Tensor | None) -> torch.Tensor:
+        sin, cos = ctx.saved_tensors
+        grad = torch.zeros_like(sin)
+        if grad_sin is not None:
+            grad = grad + grad_sin * cos
+        if grad_cos is not None:
+            grad = grad - grad_cos * sin
+        return grad
+
+
+def sin_cos(phase: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(sin phase, cos phase)`` with one evaluation of each, forward and backward."""
+    if phase.requires_grad:
+        return _SinCos.apply(phase)
+    return phase.sin(), phase.cos()
+
+
 class FourierEncoding(nn.Module):
     """``x (..., D) -> (..., D * (2 * num_bands + include_input))``.
 
@@ -37,7 +65,7 @@ class FourierEncoding(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         phase = x.unsqueeze(-1) * self.frequencies.to(x.dtype)  # (..., D, F)
-        parts = [phase.sin(), phase.cos()]
+        parts = list(sin_cos(phase))
         if self.include_input:
             parts.insert(0, x.unsqueeze(-1))
         return torch.cat(parts, dim=-1).flatten(-2)

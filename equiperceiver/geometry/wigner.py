@@ -1,10 +1,12 @@
-"""Wigner-D matrices ``D^l(R)`` in e3nn's basis, computed from e3nn's spherical harmonics.
+"""Wigner-D matrices ``D^l(R)`` in e3nn's basis, built from ``D^1`` with e3nn's Clebsch-Gordan coefficients.
 
-``Y^l(R x) = D^l(R) Y^l(x)`` for every ``x``, so with a fixed set ``X`` of ``N >= 2l+1`` points whose
-harmonics have full rank, ``D^l(R) = Y^l(R X) Y^l(X)^+``. Unlike e3nn's ``Irrep.D_from_matrix`` (Euler
-angles), this is a polynomial in the entries of ``R``: smooth everywhere (no gimbal-lock
-gradients), batched, in the dtype of ``R``, and finite for the near-degenerate frames a network can
-produce. It agrees with ``Irrep.D_from_matrix`` to float precision (tested).
+``D^1(R)`` is ``R`` in e3nn's ``1o`` basis. The type-``l`` part of the tensor product of types ``a`` and
+``b = l - a`` transforms with ``D^l``: with ``C`` the ``((2a+1)(2b+1), 2l+1)`` coefficients
+(``o3.wigner_3j(a, b, l)``, columns normalised), ``D^l(R) = C^T (D^a(R) ⊗ D^b(R)) C``. Splitting ``l``
+in halves gives ``D^2, D^4, D^8`` in three small products each. Unlike e3nn's ``Irrep.D_from_matrix``
+(Euler angles), this is a polynomial in the entries of ``R``: smooth everywhere (no gimbal-lock
+gradients), batched, in the dtype of ``R``, and a handful of kernels (forward and backward) for all the
+orders of a latent. It agrees with ``Irrep.D_from_matrix`` to float precision (tested).
 """
 
 from __future__ import annotations
@@ -14,37 +16,65 @@ import functools
 import torch
 from e3nn import o3
 
-from equiperceiver.geometry.harmonics import spherical_harmonics_cat
+
+def _halves(l: int) -> tuple[int, int]:
+    a = (l + 1) // 2
+    return a, l - a
 
 
 @functools.lru_cache(maxsize=None)
-def _fit(l: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Fixed sample points ``(N, 3)`` and the pseudo-inverse ``(N, 2l+1)`` of their harmonics (float64)."""
-    n = 2 * (2 * l + 1)
-    # Fibonacci sphere: deterministic, well spread, full rank for every l
-    i = torch.arange(n, dtype=torch.float64) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = i * torch.pi * (3.0 - 5.0**0.5)
-    r = torch.sqrt(1.0 - z * z)
-    points = torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], dim=-1)
-    y = o3.spherical_harmonics(l, points, normalize=False, normalization="component")  # (N, 2l+1)
-    return points, torch.linalg.pinv(y.T)  # Y(X) is (2l+1, N); right inverse (N, 2l+1)
+def _coupling(l: int) -> torch.Tensor:
+    """``((2a+1)(2b+1), 2l+1)`` float64 coefficients coupling types ``a, b = _halves(l)`` to ``l``,
+    with orthonormal columns."""
+    a, b = _halves(l)
+    c = o3.wigner_3j(a, b, l, dtype=torch.float64).reshape((2 * a + 1) * (2 * b + 1), 2 * l + 1)
+    return c / c.norm(dim=0, keepdim=True)
+
+
+_constants: dict = {}
+
+
+def _on(key: str, l: int, like: torch.Tensor) -> torch.Tensor:
+    """A cached float64 constant (``key``: ``coupling``, ``to_cartesian`` or ``from_cartesian``) in ``like``'s
+    dtype and device."""
+    k = (key, l, like.dtype, like.device)
+    if k not in _constants:
+        values = {"coupling": _coupling, "to_cartesian": lambda _: _l1_to_cartesian()}
+        values["from_cartesian"] = lambda _: torch.linalg.inv(_l1_to_cartesian())
+        value = values[key](l)
+        _constants[k] = value.to(device=like.device, dtype=like.dtype)
+    return _constants[k]
+
+
+def _wigner(l: int, rotation: torch.Tensor, done: dict[int, torch.Tensor]) -> torch.Tensor:
+    if l not in done:
+        if l == 0:
+            done[0] = torch.ones(rotation.shape[:-2] + (1, 1), dtype=rotation.dtype, device=rotation.device)
+        elif l == 1:
+            # D^1 = A^-1 R A with v_cartesian = A v_e3nn
+            done[1] = _on("from_cartesian", 1, rotation) @ rotation @ _on("to_cartesian", 1, rotation)
+        else:
+            a, b = _halves(l)
+            da, db = _wigner(a, rotation, done), _wigner(b, rotation, done)
+            na, nb = 2 * a + 1, 2 * b + 1
+            kron = (da[..., :, None, :, None] * db[..., None, :, None, :]).reshape(
+                rotation.shape[:-2] + (na * nb, na * nb)
+            )
+            c = _on("coupling", l, rotation)
+            done[l] = c.T @ kron @ c
+    return done[l]
 
 
 def wigner_d(l: int, rotation: torch.Tensor) -> torch.Tensor:
     """``(..., 3, 3)`` rotations -> ``(..., 2l+1, 2l+1)`` Wigner-D in e3nn's real basis."""
-    if l == 0:
-        return torch.ones(rotation.shape[:-2] + (1, 1), dtype=rotation.dtype, device=rotation.device)
-    points, pinv = _fit(l)
-    points, pinv = points.to(rotation), pinv.to(rotation)
-    rotated = torch.einsum("...ij,nj->...ni", rotation, points)  # (..., N, 3)
-    y = spherical_harmonics_cat((l,), rotated)  # (..., N, 2l+1)
-    return y.transpose(-1, -2) @ pinv
+    return _wigner(l, rotation, {})
 
 
 def irreps_wigner_blocks(irreps: o3.Irreps, rotation: torch.Tensor) -> dict[int, torch.Tensor]:
-    """``{l: D^l(R)}`` for every distinct ``l`` in ``irreps`` (``(..., 2l+1, 2l+1)`` each)."""
-    return {l: wigner_d(l, rotation) for l in sorted({ir.l for _, ir in o3.Irreps(irreps)})}
+    """``{l: D^l(R)}`` for every distinct ``l`` in ``irreps`` (``(..., 2l+1, 2l+1)`` each); the orders in
+    between (e.g. ``D^2`` for ``D^4``) are computed once."""
+    done: dict[int, torch.Tensor] = {}
+    return {l: _wigner(l, rotation, done) for l in sorted({ir.l for _, ir in o3.Irreps(irreps)})}
 
 
 def rotate_irreps(
@@ -60,16 +90,17 @@ def rotate_irreps(
     blocks = irreps_wigner_blocks(irreps, rotation)
     shape = x.shape
     x = x.reshape(shape[0], -1, shape[-1])
-    out = []
-    for (mul, ir), chunk in zip(irreps, x.split([mul * ir.dim for mul, ir in irreps], dim=-1)):
+    out, offset = [], 0
+    for mul, ir in irreps:
+        chunk = x[..., offset : offset + mul * ir.dim]
+        offset += mul * ir.dim
         if ir.l == 0:
             out.append(chunk)
             continue
         d = blocks[ir.l]  # (B, 2l+1, 2l+1)
         # row-vector layout: x_row @ D^T == D x ; x_row @ D == D^T x
         mat = d if transpose else d.transpose(-1, -2)
-        rot = torch.einsum("bncm,bmk->bnck", chunk.reshape(shape[0], -1, mul, ir.dim), mat)
-        out.append(rot.reshape(shape[0], -1, mul * ir.dim))
+        out.append((chunk.reshape(shape[0], -1, ir.dim) @ mat).reshape(chunk.shape))
     return torch.cat(out, dim=-1).reshape(shape)
 
 

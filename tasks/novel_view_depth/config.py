@@ -19,7 +19,10 @@ class NovelViewData(CameraSetData):
 @dataclass
 class NovelViewDepthConfig:
     data: NovelViewData = field(default_factory=NovelViewData)
-    num_inputs: int = 2  # input views (the paper: 2 to 4)
+    num_inputs: int = 2  # input views (the paper: 2 to 4); evaluation and prediction use this many
+    # training only: each step draws its input count from this list (the same for the whole batch), so one
+    # model learns every count; empty: always num_inputs
+    train_num_inputs: list[int] = field(default_factory=list)
     target_queries: int = 1024  # training rays of the query camera per sample
     input_queries: int = 256  # training rays of each input view per sample (auxiliary)
     input_weight: float = 0.2  # loss weight of the input-view rays
@@ -33,3 +36,5 @@ class NovelViewDepthConfig:
 
     def __post_init__(self) -> None:
         check_num_inputs(self.num_inputs, self.data, target="query (novel) camera")
+        for n in self.train_num_inputs:
+            check_num_inputs(n, self.data, target="query (novel) camera", key="train_num_inputs")

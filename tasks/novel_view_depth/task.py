@@ -2,8 +2,9 @@
 of each synthetic camera set, never an input); output its metric depth per pixel.
 
 Loss: L1 on log z-depth over the query camera's rays, plus ``input_weight`` x the same over rays of
-the input views (auxiliary). Metrics, reference and previews are those of stereo depth, on the query
-camera only.
+the input views (auxiliary). With ``train_num_inputs`` each training step uses the first ``n`` views of
+the sets, ``n`` drawn from that list, so one model learns every input count. Metrics, reference and
+previews are those of stereo depth, on the query camera only.
 """
 
 from __future__ import annotations
@@ -40,7 +41,16 @@ class NovelViewDepthTask(DepthTask):
 
     def build_dataset(self, split: str, source: str | None = None):
         base = camera_sets(self.cfg.data, split, source)
-        return InputsAndTarget(base, self.cfg.num_inputs)
+        counts = self.cfg.train_num_inputs if split == "train" else []
+        return InputsAndTarget(base, max(counts, default=self.cfg.num_inputs))
+
+    def step_num_inputs(self, step: int) -> int | None:
+        """The input count of training step ``step``, drawn from ``train_num_inputs`` (None: not set)."""
+        counts = self.cfg.train_num_inputs
+        if not counts:
+            return None
+        pick = torch.randint(len(counts), (), generator=keyed_generator(step, len(counts)))
+        return counts[int(pick)]
 
     def head_factory(self, width: int):
         return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
@@ -49,6 +59,9 @@ class NovelViewDepthTask(DepthTask):
     def training_loss(self, model, batch: dict, *, step: int):
         cfg = self.cfg
         views, target = batch["views"], batch["target"]
+        count = self.step_num_inputs(step)
+        if count is not None and count < views.num_views:
+            views = views.select(list(range(count)))
         gens = [keyed_generator(step, int(i)) for i in batch["index"]]
         kw = dict(min_depth=cfg.min_depth, max_depth=cfg.max_depth)
         per_sample = []

@@ -63,3 +63,23 @@ def test_model_overrides_reach_every_compared_model(tmp_path):
         assert model["kind"] == kind, folder
         assert model["matching"]["channels"] == 8 and model["matching"]["hypotheses"] == 4, folder
         assert model["num_latents"] == 8, folder  # the smoke preset's model keys survive
+
+
+def test_novel_view_mixed_trains_one_model_per_seed_and_evaluates_every_count(tmp_path):
+    import json
+
+    import yaml
+
+    args = ("--out", str(tmp_path), "--preset", "smoke", "--views", "2", "3", "--seeds", "0", "--mixed")
+    done = run_script("novel_view_compare.py", *args, "--models", "EPIO")
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = tmp_path / "epio_mixed_seed0"
+    saved = yaml.safe_load((run / "checkpoint" / "config.yaml").read_text())
+    task = saved["run"]["task"]
+    assert task["train_num_inputs"] == [2, 3] and task["num_inputs"] == 3
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["epio_mixed_seed0"]
+    scores = [json.loads((run / f"eval_{n}views" / "metrics.json").read_text()) for n in (2, 3)]
+    assert scores[0]["dataset"]["abs_rel"] != scores[1]["dataset"]["abs_rel"]  # 2 and 3 input views
+    assert "| EPIO |" in (tmp_path / "compare.md").read_text()
+    again = run_script("novel_view_compare.py", *args, "--models", "EPIO")
+    assert again.returncode == 0 and "read " in again.stdout, again.stderr[-2000:]

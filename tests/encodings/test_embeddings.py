@@ -92,6 +92,20 @@ def test_fourier_encoding_values(float64):
     assert torch.allclose(log.frequencies / torch.pi, torch.tensor([1.0, 2.0, 4.0, 8.0]))
 
 
+
+def test_fourier_encoding_gradient_is_the_plain_autograd_one(float64):
+    """The sine/cosine backward reuses the forward's values; its gradient is autograd's of sin and cos."""
+    enc = FourierEncoding(num_bands=6, max_frequency=8.0)
+    x = torch.randn(2, 7, 3, requires_grad=True)
+    weights = torch.randn(2, 7, enc.output_dim(3))
+    (ours,) = torch.autograd.grad((enc(x) * weights).sum(), x)
+    phase = x.unsqueeze(-1) * enc.frequencies
+    plain = torch.cat([x.unsqueeze(-1), phase.sin(), phase.cos()], dim=-1).flatten(-2)
+    (expect,) = torch.autograd.grad((plain * weights).sum(), x)
+    assert torch.allclose(ours, expect, rtol=1e-12, atol=1e-12)
+    assert torch.autograd.gradcheck(enc, (x,))
+
+
 @pytest.mark.parametrize("bad", ["nan", "shape"])
 def test_embedding_rejects_bad_rays(bad):
     emb = RayCameraEmbedding()

@@ -95,12 +95,12 @@ def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, spli
     return CachedDataset(base, description=f"render {split} data").fill()
 
 
-def check_num_inputs(num_inputs: int, data: CameraSetData, *, target: str) -> None:
+def check_num_inputs(num_inputs: int, data: CameraSetData, *, target: str, key: str = "num_inputs") -> None:
     """Raise unless ``1 <= num_inputs <= 1 + data.num_extra_views`` (the last view of a set is the
-    ``target``)."""
-    if not 1 <= num_inputs <= 1 + data.num_extra_views:
+    ``target``); the error names the config ``key``."""
+    if not isinstance(num_inputs, int) or not 1 <= num_inputs <= 1 + data.num_extra_views:
         raise ValueError(
-            f"num_inputs: expected 1..{1 + data.num_extra_views} (the last view of each set is the {target}; "
+            f"{key}: expected 1..{1 + data.num_extra_views} (the last view of each set is the {target}; "
             f"data.num_extra_views = {data.num_extra_views}), got {num_inputs}"
         )
 
