@@ -92,7 +92,6 @@ def test_fourier_encoding_values(float64):
     assert torch.allclose(log.frequencies / torch.pi, torch.tensor([1.0, 2.0, 4.0, 8.0]))
 
 
-
 def test_fourier_encoding_gradient_is_the_plain_autograd_one(float64):
     """The sine/cosine backward reuses the forward's values; its gradient is autograd's of sin and cos."""
     enc = FourierEncoding(num_bands=6, max_frequency=8.0)
