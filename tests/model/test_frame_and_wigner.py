@@ -1,4 +1,4 @@
-"""Canonical-frame pieces: SH-fitted Wigner-D equals e3nn's, Gram-Schmidt is equivariant and NaN-free."""
+"""Canonical-frame pieces: the Clebsch-Gordan Wigner-D equals e3nn's; Gram-Schmidt is equivariant, finite."""
 
 import pytest
 import torch
