@@ -13,6 +13,17 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 
+def add_seeded_run_arguments(parser, *, each: str) -> None:
+    """``--seeds``, ``--jobs``, ``--preset`` and the trailing ``key=value`` overrides (applied to ``each``
+    run, after the budget) of the scripts that train runs over several seeds."""
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds (train.seed)")
+    parser.add_argument("--jobs", type=int, default=1, help="runs trained at once (processes)")
+    parser.add_argument("--preset", default=None, help="task preset (smoke: check the script quickly)")
+    parser.add_argument(
+        "overrides", nargs="*", help=f"key=value overrides applied to every {each} (after the budget)"
+    )
+
+
 def mean_spread(values: list[float]) -> str:
     """A table cell: the mean, and with several values (seeds) ``± half their range``."""
     mean = statistics.fmean(values)

@@ -23,7 +23,7 @@ import json
 import time
 from pathlib import Path
 
-from _runs import mean_spread, train_runs
+from _runs import add_seeded_run_arguments, mean_spread, train_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
@@ -132,18 +132,13 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--out", default="runs/novel_view_compare")
     parser.add_argument("--views", type=int, nargs="+", default=[2, 3, 4], help="input-view counts")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds (train.seed)")
     parser.add_argument(
         "--models", nargs="+", choices=list(MODELS), default=["EPIO", "DeFiNe + CCJ"], help="models to train"
     )
-    parser.add_argument("--jobs", type=int, default=1, help="runs trained at once (processes)")
     parser.add_argument(
         "--mixed", action="store_true", help="one model per model and seed, trained on all --views counts"
     )
-    parser.add_argument("--preset", default=None, help="task preset (smoke: check the script quickly)")
-    parser.add_argument(
-        "overrides", nargs="*", help="key=value overrides applied to every run (after the budget)"
-    )
+    add_seeded_run_arguments(parser, each="run")
     args = parser.parse_args(argv)
     out = Path(args.out)
     budget = [] if args.preset else BUDGET

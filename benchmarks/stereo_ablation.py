@@ -18,7 +18,7 @@ import json
 import time
 from pathlib import Path
 
-from _runs import mean_spread, train_runs
+from _runs import add_seeded_run_arguments, mean_spread, train_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 # name -> (row label, model preset (configs/model/ablations/), the paper's Abs.Rel / RMSE / δ<1.25)
@@ -85,12 +85,7 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--out", default="runs/stereo_ablation")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), help="only these (default: all)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds (train.seed)")
-    parser.add_argument("--jobs", type=int, default=1, help="runs trained at once (processes)")
-    parser.add_argument("--preset", default=None, help="task preset (smoke: check the script quickly)")
-    parser.add_argument(
-        "overrides", nargs="*", help="key=value overrides applied to every variant (after the budget)"
-    )
+    add_seeded_run_arguments(parser, each="variant")
     args = parser.parse_args(argv)
     out = Path(args.out)
     budget = [] if args.preset else BUDGET
