@@ -19,14 +19,9 @@ class _SinCos(torch.autograd.Function):
         return sin, cos
 
     @staticmethod
-    def backward(ctx, grad_sin: torch.Tensor | None, grad_cos: torch.Tensor | None) -> torch.Tensor:
-        sin, cos = ctx.saved_tensors
-        grad = torch.zeros_like(sin)
-        if grad_sin is not None:
-            grad = grad + grad_sin * cos
-        if grad_cos is not None:
-            grad = grad - grad_cos * sin
-        return grad
+    def backward(ctx, grad_sin: torch.Tensor, grad_cos: torch.Tensor) -> torch.Tensor:
+        sin, cos = ctx.saved_tensors  # autograd materialises an unused output's gradient as zeros
+        return grad_sin * cos - grad_cos * sin
 
 
 def sin_cos(phase: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

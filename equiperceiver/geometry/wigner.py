@@ -31,19 +31,16 @@ def _coupling(l: int) -> torch.Tensor:
     return c / c.norm(dim=0, keepdim=True)
 
 
-_constants: dict = {}
+@functools.lru_cache(maxsize=None)
+def _coupling_as(l: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return _coupling(l).to(device=device, dtype=dtype)
 
 
-def _on(key: str, l: int, like: torch.Tensor) -> torch.Tensor:
-    """A cached float64 constant (``key``: ``coupling``, ``to_cartesian`` or ``from_cartesian``) in ``like``'s
-    dtype and device."""
-    k = (key, l, like.dtype, like.device)
-    if k not in _constants:
-        values = {"coupling": _coupling, "to_cartesian": lambda _: _l1_to_cartesian()}
-        values["from_cartesian"] = lambda _: torch.linalg.inv(_l1_to_cartesian())
-        value = values[key](l)
-        _constants[k] = value.to(device=like.device, dtype=like.dtype)
-    return _constants[k]
+@functools.lru_cache(maxsize=None)
+def _cartesian_as(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(A^-1, A)`` with ``v_cartesian = A v_e3nn`` for type 1, in ``dtype`` on ``device``."""
+    a = _l1_to_cartesian()
+    return torch.linalg.inv(a).to(device=device, dtype=dtype), a.to(device=device, dtype=dtype)
 
 
 def _wigner(l: int, rotation: torch.Tensor, done: dict[int, torch.Tensor]) -> torch.Tensor:
@@ -51,8 +48,8 @@ def _wigner(l: int, rotation: torch.Tensor, done: dict[int, torch.Tensor]) -> to
         if l == 0:
             done[0] = torch.ones(rotation.shape[:-2] + (1, 1), dtype=rotation.dtype, device=rotation.device)
         elif l == 1:
-            # D^1 = A^-1 R A with v_cartesian = A v_e3nn
-            done[1] = _on("from_cartesian", 1, rotation) @ rotation @ _on("to_cartesian", 1, rotation)
+            from_cartesian, to_cartesian = _cartesian_as(rotation.dtype, rotation.device)
+            done[1] = from_cartesian @ rotation @ to_cartesian
         else:
             a, b = _halves(l)
             da, db = _wigner(a, rotation, done), _wigner(b, rotation, done)
@@ -60,7 +57,7 @@ def _wigner(l: int, rotation: torch.Tensor, done: dict[int, torch.Tensor]) -> to
             kron = (da[..., :, None, :, None] * db[..., None, :, None, :]).reshape(
                 rotation.shape[:-2] + (na * nb, na * nb)
             )
-            c = _on("coupling", l, rotation)
+            c = _coupling_as(l, rotation.dtype, rotation.device)
             done[l] = c.T @ kron @ c
     return done[l]
 
