@@ -119,7 +119,10 @@ def main(argv=None) -> None:
         "--train-queries", type=int, default=2048, help="query rays per sample in a training step"
     )
     parser.add_argument("--decode-queries", type=int, default=8192)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls per round (the fastest counts)")
+    parser.add_argument(
+        "--rounds", type=int, default=2, help="interleaved rounds of both models (more resist machine noise)"
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--bf16", action="store_true", help="autocast to bfloat16")
     parser.add_argument("overrides", nargs="*", help="key=value overrides applied to both models")
@@ -147,7 +150,7 @@ def main(argv=None) -> None:
         torch.manual_seed(0)
         models[name] = build_model(load_model_config(spec, args.overrides), RAY_DEPTH).to(device)
     results = {name: {"train": [], "encoder": [], "decode": []} for name in models}
-    for _ in range(2):  # interleave so machine noise hits both alike
+    for _ in range(args.rounds):  # interleave so machine noise hits both alike
         for name, model in models.items():
             t, mem = measure_train(model, views, train_q, repeats=args.repeats, amp=args.bf16, device=device)
             results[name]["train"].append(t)

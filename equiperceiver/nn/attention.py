@@ -28,6 +28,14 @@ class EquivariantAttention(nn.Module):
     ``scaled_dot_product_attention`` call and an output linear that reads head-major input: no
     Python loop over types or heads, no gathers when the projections run dense.
 
+    Cross-attention to many narrow tokens (the encoder's: a few channels per type, ``K, V`` many) runs
+    reassociated (``key_path``): since ``K = x W_K + b_K`` and ``V = x W_V + b_V`` are linear,
+    ``Q_h . K_h = (Q_h W_K,h^T) . x + const`` and ``softmax_h V_h = (softmax_h x) W_V,h + b_V,h`` (the
+    weights sum to 1), so every head attends to the normalised tokens themselves with its query mapped
+    into token space, and ``W_V`` is applied to the ``Nq`` outputs: the same function and parameters
+    without the ``(B, Nk, dim K + dim V)`` projection. ``key_path``: ``"auto"`` (fewer multiply-adds
+    wins), ``"project"`` or ``"reassociate"``.
+
     Shapes: ``x_q (B, Nq, irreps_query.dim)``, ``x_kv (B, Nk, irreps_key.dim)`` ->
     ``(B, Nq, irreps_out.dim)``; optional ``key_mask (B, Nk)`` bool, True = attend.
     """
@@ -76,6 +84,18 @@ class EquivariantAttention(nn.Module):
         self.d_qk = self.irreps_qk.dim // num_heads
         self.d_v = self.irreps_value.dim // num_heads
         self.scale = 1.0 / math.sqrt(self.d_qk)
+        self.key_path = "auto"
+
+    def reassociates(self, num_queries: int, num_keys: int) -> bool:
+        """Whether cross-attention of ``num_queries`` to ``num_keys`` tokens runs reassociated."""
+        if self.is_self or self.key_path == "project":
+            return False
+        if self.key_path == "reassociate":
+            return True
+        d_in, d_qk, d_v = self.irreps_key.dim, self.irreps_qk.dim, self.irreps_value.dim
+        projected = num_keys * d_in * (d_qk + d_v) + num_queries * num_keys * (d_qk + d_v)
+        reassociated = num_queries * d_in * (d_qk + d_v) + 2 * num_queries * self.num_heads * num_keys * d_in
+        return reassociated < projected
 
     def _heads(self, x: torch.Tensor, d: int) -> torch.Tensor:
         """``(B, N, H d)`` head-major projections -> ``(B, H, N, d)`` (a view)."""
@@ -113,6 +133,8 @@ class EquivariantAttention(nn.Module):
             if x_kv is None:
                 raise ValueError("cross-attention: expected a key/value input")
             check_irreps(x_kv, self.irreps_key, "attention key/value input")
+            if self.reassociates(x_q.shape[1], x_kv.shape[1]):
+                return self.output(self._reassociated(self.query(x_q, "heads"), x_kv, key_mask), "heads")
             kv = self.kv(x_kv, "heads")
             k, v = kv.split([dq, dv], dim=-1)
             q = self.query(x_q, "heads")
@@ -121,3 +143,27 @@ class EquivariantAttention(nn.Module):
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=self.scale)  # (B, H, Nq, d_v)
         b, _, nq, _ = out.shape
         return self.output(out.transpose(1, 2).reshape(b, nq, dv), "heads")
+
+    def _reassociated(
+        self, q: torch.Tensor, x_kv: torch.Tensor, key_mask: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``q (B, Nq, dim Q)`` head-major, tokens ``x_kv (B, Nk, d_in)`` -> ``(B, Nq, dim V)`` head-major:
+        every head's query in token space attends to the tokens (heads stacked along the query axis, as
+        they share keys and values), then ``W_V,h`` and ``b_V,h`` per head."""
+        b, nq, _ = q.shape
+        heads, d_in = self.num_heads, x_kv.shape[-1]
+        weight, bias = self.kv.linear.dense_weight("heads")  # (d_in, dim Q + dim V)
+        weight = weight.to(q.dtype)
+        dq = self.irreps_qk.dim
+        w_k = weight[:, :dq].reshape(d_in, heads, self.d_qk).permute(1, 2, 0)  # (H, d_qk, d_in)
+        w_v = weight[:, dq:].reshape(d_in, heads, self.d_v).transpose(0, 1)  # (H, d_in, d_v)
+        q_tokens = self._heads(q, self.d_qk) @ w_k  # (B, H, Nq, d_in)
+        x = x_kv.to(q.dtype)[:, None]  # (B, 1, Nk, d_in)
+        mask = None if key_mask is None else key_mask[:, None, None, :]
+        mixed = F.scaled_dot_product_attention(
+            q_tokens.reshape(b, 1, heads * nq, d_in), x, x, attn_mask=mask, scale=self.scale
+        )
+        out = mixed.view(b, heads, nq, d_in) @ w_v  # (B, H, Nq, d_v)
+        if bias is not None:
+            out = out + bias[dq:].to(out.dtype).view(heads, 1, self.d_v)
+        return out.transpose(1, 2).reshape(b, nq, heads * self.d_v)

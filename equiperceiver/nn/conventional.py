@@ -14,6 +14,11 @@ class AttentionBlock(nn.Module):
     Self-attention when ``context_dim`` is None. Shapes: ``x (B, N, dim)``, ``context (B, M, context_dim)``
     -> ``(B, N, dim)``; optional ``key_mask (B, M)`` bool, True = attend. ``residual=False`` drops the
     attention residual (Perceiver IO's decoder, whose queries have another meaning than its output).
+
+    Cross-attention from few queries to many tokens runs reassociated (``key_path``, as in
+    :class:`~equiperceiver.nn.EquivariantAttention`): each head's query mapped into token space,
+    ``q_h W_K,h``, attends to the normalised tokens themselves, and ``W_V,h`` is applied after the softmax;
+    the same function and parameters without the ``(B, M, qk_dim + dim)`` projections of the tokens.
     """
 
     def __init__(
@@ -41,6 +46,19 @@ class AttentionBlock(nn.Module):
         self.to_out = nn.Linear(dim, dim)
         self.norm_mlp = nn.LayerNorm(dim)
         self.mlp = nn.Sequential(nn.Linear(dim, dim * mlp_ratio), nn.GELU(), nn.Linear(dim * mlp_ratio, dim))
+        self.key_path = "auto"  # "auto", "project" or "reassociate" (cross-attention only)
+
+    def reassociates(self, num_queries: int, num_keys: int) -> bool:
+        """Whether cross-attention of ``num_queries`` to ``num_keys`` tokens runs reassociated (``auto``:
+        fewer multiply-adds)."""
+        if self.norm_kv is None or self.key_path == "project":
+            return False
+        if self.key_path == "reassociate":
+            return True
+        d_in, d_qk, d_v = self.to_k.in_features, self.to_k.out_features, self.to_v.out_features
+        projected = num_keys * d_in * (d_qk + d_v) + num_queries * num_keys * (d_qk + d_v)
+        reassociated = num_queries * d_in * (d_qk + d_v) + 2 * num_queries * self.num_heads * num_keys * d_in
+        return reassociated < projected
 
     def forward(
         self, x: torch.Tensor, context: torch.Tensor | None = None, key_mask: torch.Tensor | None = None
@@ -49,6 +67,10 @@ class AttentionBlock(nn.Module):
         kv_in = q_in if self.norm_kv is None else self.norm_kv(context)
         h = self.num_heads
         q = rearrange(self.to_q(q_in), "b n (h d) -> b h n d", h=h)
+        if self.reassociates(x.shape[1], kv_in.shape[1]):
+            out = self.to_out(self._reassociated(q, kv_in, key_mask))
+            x = x + out if self.residual else out
+            return x + self.mlp(self.norm_mlp(x))
         k = rearrange(self.to_k(kv_in), "b m (h d) -> b h m d", h=h)
         v = rearrange(self.to_v(kv_in), "b m (h d) -> b h m d", h=h)
         mask = None if key_mask is None else key_mask[:, None, None, :]
@@ -56,3 +78,24 @@ class AttentionBlock(nn.Module):
         out = self.to_out(out)
         x = x + out if self.residual else out
         return x + self.mlp(self.norm_mlp(x))
+
+    def _reassociated(
+        self, q: torch.Tensor, tokens: torch.Tensor, key_mask: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``q (B, H, N, d_qk)``, normalised ``tokens (B, M, d_in)`` -> attention output ``(B, N, dim)``: the
+        heads share keys and values (the tokens), so they are stacked along the query axis of one call;
+        ``q_h . (W_K,h t + b_K,h)`` differs from ``(q_h W_K,h) . t`` by a per-query constant, which the
+        softmax ignores."""
+        b, h, n, d_qk = q.shape
+        d_in = tokens.shape[-1]
+        w_k = self.to_k.weight.to(q.dtype).view(h, d_qk, d_in)
+        w_v = self.to_v.weight.to(q.dtype).view(h, -1, d_in).transpose(1, 2)  # (H, d_in, d_v)
+        mask = None if key_mask is None else key_mask[:, None, None, :]
+        x = tokens.to(q.dtype)[:, None]  # (B, 1, M, d_in)
+        mixed = F.scaled_dot_product_attention(
+            (q @ w_k).reshape(b, 1, h * n, d_in), x, x, attn_mask=mask, scale=d_qk**-0.5
+        )
+        # b_K stays in the graph with its true gradient, 0, so DDP sees every parameter used
+        bias_v = self.to_v.bias + 0.0 * self.to_k.bias.sum()
+        out = mixed.view(b, h, n, d_in) @ w_v + bias_v.to(q.dtype).view(h, 1, -1)
+        return rearrange(out, "b h n d -> b n (h d)")

@@ -69,9 +69,11 @@ CASES = {
 }
 
 
+@pytest.mark.parametrize("key_path", ["project", "reassociate"])
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_fast_attention_matches_reference(float64, case):
+def test_fast_attention_matches_reference(float64, case, key_path):
     attn = EquivariantAttention(**CASES[case])
+    attn.key_path = key_path
     x_q = attn.irreps_query.randn(2, 5, -1)
     x_kv = attn.irreps_key.randn(2, 9, -1) if "irreps_key" in CASES[case] else x_q
     fast = attn(x_q, None if attn.is_self else x_kv)
@@ -80,8 +82,10 @@ def test_fast_attention_matches_reference(float64, case):
     assert (fast - ref).abs().max() <= 1e-12
 
 
-def test_key_mask_matches_reference(float64):
+@pytest.mark.parametrize("key_path", ["project", "reassociate"])
+def test_key_mask_matches_reference(float64, key_path):
     attn = EquivariantAttention(**CASES["cross_1_head"])
+    attn.key_path = key_path
     x_q, x_kv = attn.irreps_query.randn(2, 5, -1), attn.irreps_key.randn(2, 9, -1)
     mask = torch.rand(2, 9) > 0.4
     mask[:, 0] = True
@@ -93,3 +97,44 @@ def test_heads_must_divide_every_multiplicity():
         EquivariantAttention(
             irreps_query="64x0e+4x1o", irreps_qk="64x0e+4x1o", irreps_out="64x0e+4x1o", num_heads=8
         )
+
+
+@pytest.mark.parametrize("case", ["cross_1_head", "decoder_no_scalar_qk"])
+def test_reassociated_cross_attention_has_the_same_gradients(float64, case):
+    """Attending to the tokens themselves (queries mapped into token space, ``W_V`` after the softmax) is
+    the same function of the same parameters: outputs and every gradient agree, biases included."""
+    attn = EquivariantAttention(**CASES[case])
+    for p in attn.parameters():
+        torch.nn.init.normal_(p)
+    x_q = attn.irreps_query.randn(2, 5, -1, requires_grad=True)
+    x_kv = attn.irreps_key.randn(2, 9, -1, requires_grad=True)
+    mask = torch.rand(2, 9) > 0.3
+    mask[:, 0] = True
+    results = {}
+    for key_path in ("project", "reassociate"):
+        attn.key_path = key_path
+        attn.zero_grad()
+        x_q.grad = x_kv.grad = None
+        out = attn(x_q, x_kv, mask)
+        (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
+        grads = [p.grad.clone() for p in attn.parameters() if p.grad is not None]
+        results[key_path] = (out.detach(), x_q.grad.clone(), x_kv.grad.clone(), grads)
+    (out_p, gq_p, gk_p, gp_p), (out_r, gq_r, gk_r, gp_r) = results["project"], results["reassociate"]
+    assert (out_p - out_r).abs().max() <= 1e-12
+    assert (gq_p - gq_r).abs().max() <= 1e-12 and (gk_p - gk_r).abs().max() <= 1e-12
+    assert len(gp_p) == len(gp_r) and all((a - b).abs().max() <= 1e-12 for a, b in zip(gp_p, gp_r))
+
+
+def test_auto_key_path_reassociates_only_where_it_saves_work():
+    encoder_like = EquivariantAttention(
+        irreps_query="64x0e+16x1o+8x2e+8x4e+8x8e",
+        irreps_key="160x0e+2x1o+2x2e+2x4e+2x8e",
+        irreps_qk="64x0e+16x1o+8x2e+8x4e+8x8e",
+        irreps_out="64x0e+16x1o+8x2e+8x4e+8x8e",
+        num_heads=1,
+    )
+    assert encoder_like.reassociates(num_queries=64, num_keys=1024)  # few latents, many narrow tokens
+    assert not encoder_like.reassociates(num_queries=4096, num_keys=64)  # many queries, few keys
+    self_attention = EquivariantAttention(**CASES["self_8_heads"])
+    self_attention.key_path = "reassociate"
+    assert not self_attention.reassociates(64, 64)  # self-attention always projects
