@@ -14,6 +14,16 @@ from equiperceiver.nn.irreps_layout import check_irreps, head_major_permutation
 from equiperceiver.nn.linear import EquivariantLinear, FusedEquivariantLinear
 
 
+def reassociation_saves_work(
+    num_queries: int, num_keys: int, *, d_in: int, d_qk: int, d_v: int, heads: int
+) -> bool:
+    """Whether attending to ``num_keys`` tokens of width ``d_in`` themselves (queries mapped into token
+    space, ``W_V`` after the softmax) takes fewer multiply-adds than projecting them to ``d_qk + d_v``."""
+    projected = num_keys * d_in * (d_qk + d_v) + num_queries * num_keys * (d_qk + d_v)
+    reassociated = num_queries * d_in * (d_qk + d_v) + 2 * num_queries * heads * num_keys * d_in
+    return reassociated < projected
+
+
 class EquivariantAttention(nn.Module):
     """Self- or cross-attention between irrep-typed token sets.
 
@@ -92,10 +102,14 @@ class EquivariantAttention(nn.Module):
             return False
         if self.key_path == "reassociate":
             return True
-        d_in, d_qk, d_v = self.irreps_key.dim, self.irreps_qk.dim, self.irreps_value.dim
-        projected = num_keys * d_in * (d_qk + d_v) + num_queries * num_keys * (d_qk + d_v)
-        reassociated = num_queries * d_in * (d_qk + d_v) + 2 * num_queries * self.num_heads * num_keys * d_in
-        return reassociated < projected
+        return reassociation_saves_work(
+            num_queries,
+            num_keys,
+            d_in=self.irreps_key.dim,
+            d_qk=self.irreps_qk.dim,
+            d_v=self.irreps_value.dim,
+            heads=self.num_heads,
+        )
 
     def _heads(self, x: torch.Tensor, d: int) -> torch.Tensor:
         """``(B, N, H d)`` head-major projections -> ``(B, H, N, d)`` (a view)."""

@@ -7,6 +7,8 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
+from equiperceiver.nn.attention import reassociation_saves_work
+
 
 class AttentionBlock(nn.Module):
     """``x = x + MHA(LN(x), LN(ctx)); x = x + MLP(LN(x))``.
@@ -55,10 +57,14 @@ class AttentionBlock(nn.Module):
             return False
         if self.key_path == "reassociate":
             return True
-        d_in, d_qk, d_v = self.to_k.in_features, self.to_k.out_features, self.to_v.out_features
-        projected = num_keys * d_in * (d_qk + d_v) + num_queries * num_keys * (d_qk + d_v)
-        reassociated = num_queries * d_in * (d_qk + d_v) + 2 * num_queries * self.num_heads * num_keys * d_in
-        return reassociated < projected
+        return reassociation_saves_work(
+            num_queries,
+            num_keys,
+            d_in=self.to_k.in_features,
+            d_qk=self.to_k.out_features,
+            d_v=self.to_v.out_features,
+            heads=self.num_heads,
+        )
 
     def forward(
         self, x: torch.Tensor, context: torch.Tensor | None = None, key_mask: torch.Tensor | None = None

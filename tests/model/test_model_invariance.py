@@ -85,12 +85,19 @@ def test_gradients_reach_every_parameter(name):
         height=32, width=32, query_stride=4, generator=torch.Generator().manual_seed(0)
     )
     model(v, q).prediction.log().mean().backward()
+    # a key bias adds the same q . b_K to every logit of a query: the softmax ignores it, so its gradient is
+    # 0 (exactly so in the reassociated cross-attention); every other parameter must get a gradient
+    redundant = {n for n in dict(model.named_parameters()) if n.endswith("to_k.bias")}
     dead = [
         n
         for n, p in model.named_parameters()
-        if p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().max() == 0
+        if n not in redundant
+        and (p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().max() == 0)
     ]
     assert not dead, f"parameters without gradient: {dead}"
+    for n in redundant:
+        p = dict(model.named_parameters())[n]
+        assert p.grad is not None and p.grad.abs().max() <= 1e-6 * max(1.0, p.abs().max()), n
 
 
 @pytest.mark.parametrize(
