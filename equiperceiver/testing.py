@@ -116,3 +116,25 @@ def world_frame_check(
             if ref.frame is not None:
                 frame_err = max(frame_err, float((out.frame - g[:3, :3] @ ref.frame).abs().max()))
     return {"max_rel_change": worst, "frame_error": frame_err}
+
+
+def outputs_and_gradients_per_key_path(
+    module: torch.nn.Module, inputs: list[torch.Tensor], call
+) -> dict[str, list[torch.Tensor]]:
+    """For ``module.key_path`` in ``project`` and ``reassociate``: ``[output, d/d inputs..., d/d
+    parameters...]`` of a fixed linear functional of ``call()`` (the two attention paths must agree on all of
+    them). Every parameter must get a gradient (DDP needs one for each)."""
+    results = {}
+    for key_path in ("project", "reassociate"):
+        module.key_path = key_path
+        module.zero_grad(set_to_none=True)
+        for x in inputs:
+            x.grad = None
+        out = call()
+        (out * torch.linspace(-1, 1, out.shape[-1], dtype=out.dtype)).sum().backward()
+        params = [(n, p.grad) for n, p in module.named_parameters()]
+        missing = [n for n, g in params if g is None]
+        if missing:
+            raise AssertionError(f"key_path {key_path!r}: no gradient for {missing}")
+        results[key_path] = [out.detach()] + [x.grad.clone() for x in inputs] + [g.clone() for _, g in params]
+    return results

@@ -13,12 +13,19 @@ from torch import nn
 from equiperceiver.nn.irreps_layout import check_irreps, head_major_permutation
 from equiperceiver.nn.linear import EquivariantLinear, FusedEquivariantLinear
 
+KEY_PATHS = ("auto", "project", "reassociate")
 
-def reassociation_saves_work(
-    num_queries: int, num_keys: int, *, d_in: int, d_qk: int, d_v: int, heads: int
+
+def use_reassociation(
+    key_path: str, num_queries: int, num_keys: int, *, d_in: int, d_qk: int, d_v: int, heads: int
 ) -> bool:
-    """Whether attending to ``num_keys`` tokens of width ``d_in`` themselves (queries mapped into token
-    space, ``W_V`` after the softmax) takes fewer multiply-adds than projecting them to ``d_qk + d_v``."""
+    """Whether cross-attention to ``num_keys`` tokens of width ``d_in`` runs reassociated (queries mapped into
+    token space, ``W_V`` after the softmax): ``key_path`` ``"reassociate"``, ``"project"``, or ``"auto"``:
+    where that takes fewer multiply-adds than projecting the tokens to ``d_qk + d_v``."""
+    if key_path not in KEY_PATHS:
+        raise ValueError(f"attention key_path: expected one of {KEY_PATHS}, got {key_path!r}")
+    if key_path != "auto":
+        return key_path == "reassociate"
     projected = num_keys * d_in * (d_qk + d_v) + num_queries * num_keys * (d_qk + d_v)
     reassociated = num_queries * d_in * (d_qk + d_v) + 2 * num_queries * heads * num_keys * d_in
     return reassociated < projected
@@ -98,11 +105,8 @@ class EquivariantAttention(nn.Module):
 
     def reassociates(self, num_queries: int, num_keys: int) -> bool:
         """Whether cross-attention of ``num_queries`` to ``num_keys`` tokens runs reassociated."""
-        if self.is_self or self.key_path == "project":
-            return False
-        if self.key_path == "reassociate":
-            return True
-        return reassociation_saves_work(
+        return not self.is_self and use_reassociation(
+            self.key_path,
             num_queries,
             num_keys,
             d_in=self.irreps_key.dim,

@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from equiperceiver.nn.attention import reassociation_saves_work
+from equiperceiver.nn.attention import use_reassociation
 
 
 class AttentionBlock(nn.Module):
@@ -51,13 +51,9 @@ class AttentionBlock(nn.Module):
         self.key_path = "auto"  # "auto", "project" or "reassociate" (cross-attention only)
 
     def reassociates(self, num_queries: int, num_keys: int) -> bool:
-        """Whether cross-attention of ``num_queries`` to ``num_keys`` tokens runs reassociated (``auto``:
-        fewer multiply-adds)."""
-        if self.norm_kv is None or self.key_path == "project":
-            return False
-        if self.key_path == "reassociate":
-            return True
-        return reassociation_saves_work(
+        """Whether cross-attention of ``num_queries`` to ``num_keys`` tokens runs reassociated."""
+        return self.norm_kv is not None and use_reassociation(
+            self.key_path,
             num_queries,
             num_keys,
             d_in=self.to_k.in_features,

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from equiperceiver.nn import EquivariantAttention
+from equiperceiver.testing import outputs_and_gradients_per_key_path
 
 
 def reference_attention(attn: EquivariantAttention, x_q, x_kv, key_mask=None):
@@ -110,19 +111,9 @@ def test_reassociated_cross_attention_has_the_same_gradients(float64, case):
     x_kv = attn.irreps_key.randn(2, 9, -1, requires_grad=True)
     mask = torch.rand(2, 9) > 0.3
     mask[:, 0] = True
-    results = {}
-    for key_path in ("project", "reassociate"):
-        attn.key_path = key_path
-        attn.zero_grad()
-        x_q.grad = x_kv.grad = None
-        out = attn(x_q, x_kv, mask)
-        (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
-        grads = [p.grad.clone() for p in attn.parameters() if p.grad is not None]
-        results[key_path] = (out.detach(), x_q.grad.clone(), x_kv.grad.clone(), grads)
-    (out_p, gq_p, gk_p, gp_p), (out_r, gq_r, gk_r, gp_r) = results["project"], results["reassociate"]
-    assert (out_p - out_r).abs().max() <= 1e-12
-    assert (gq_p - gq_r).abs().max() <= 1e-12 and (gk_p - gk_r).abs().max() <= 1e-12
-    assert len(gp_p) == len(gp_r) and all((a - b).abs().max() <= 1e-12 for a, b in zip(gp_p, gp_r))
+    results = outputs_and_gradients_per_key_path(attn, [x_q, x_kv], lambda: attn(x_q, x_kv, mask))
+    for a, b in zip(results["project"], results["reassociate"], strict=True):
+        assert (a - b).abs().max() <= 1e-12
 
 
 def test_auto_key_path_reassociates_only_where_it_saves_work():
@@ -138,3 +129,6 @@ def test_auto_key_path_reassociates_only_where_it_saves_work():
     self_attention = EquivariantAttention(**CASES["self_8_heads"])
     self_attention.key_path = "reassociate"
     assert not self_attention.reassociates(64, 64)  # self-attention always projects
+    encoder_like.key_path = "fast"
+    with pytest.raises(ValueError, match="key_path"):
+        encoder_like.reassociates(64, 1024)

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from equiperceiver.nn.conventional import AttentionBlock
+from equiperceiver.testing import outputs_and_gradients_per_key_path
 
 
 @pytest.mark.parametrize("heads", [1, 4])
@@ -16,20 +17,11 @@ def test_reassociated_cross_attention_equals_the_projected_one(float64, heads):
     tokens = torch.randn(2, 11, 6, requires_grad=True)
     mask = torch.rand(2, 11) > 0.3
     mask[:, 0] = True
-    results = {}
-    for key_path in ("project", "reassociate"):
-        block.key_path = key_path
-        block.zero_grad()
-        x.grad = tokens.grad = None
-        out = block(x, tokens, mask)
-        (out * torch.linspace(-1, 1, 16)).sum().backward()
-        # every parameter gets a gradient (DDP needs them); the key bias's is 0 (it shifts logits alike)
-        results[key_path] = [out.detach(), x.grad.clone(), tokens.grad.clone()] + [
-            p.grad.clone() for p in block.parameters()
-        ]
+    results = outputs_and_gradients_per_key_path(block, [x, tokens], lambda: block(x, tokens, mask))
+    # the key bias shifts all logits of a query alike: its gradient is 0
     key_bias = 3 + [n for n, _ in block.named_parameters()].index("to_k.bias")
     assert results["project"][key_bias].abs().max() < 1e-12
-    for a, b in zip(results["project"], results["reassociate"]):
+    for a, b in zip(results["project"], results["reassociate"], strict=True):
         assert (a - b).abs().max() <= 1e-12
 
 
