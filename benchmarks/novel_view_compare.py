@@ -11,6 +11,8 @@ it with all metrics to ``OUT/compare.json`` / ``OUT/compare.md``. A run folder t
     python benchmarks/novel_view_compare.py --out runs/nv --views 2 --seeds 0 train.steps=3000
     python benchmarks/novel_view_compare.py --out /tmp/nv --preset smoke --seeds 0  # check the script
     python benchmarks/novel_view_compare.py --out runs/nv_mixed --mixed --jobs 2 train.steps=1500
+    python benchmarks/novel_view_compare.py --out runs/nvmix3x --mixed --jobs 2 -- train.steps=1500 \
+        task.data.train_scenes=600   # 1800 sets: better with every view (docs/tasks.md), ~80 min
 
 ``--mixed`` trains one model per model and seed on every count of ``--views`` (``task.train_num_inputs``:
 each step draws one) and evaluates it with each count (``RUN/eval_{n}views``), instead of one model per count.
