@@ -31,6 +31,21 @@ def use_reassociation(
     return reassociated < projected
 
 
+def attend_to_tokens(
+    queries: torch.Tensor, tokens: torch.Tensor, key_mask: torch.Tensor | None, scale: float
+) -> torch.Tensor:
+    """Reassociated attention's core: ``queries (B, H, Nq, d_in)`` already in token space attend to
+    ``tokens (B, Nk, d_in)``, which are every head's keys and values; the heads are stacked along the query
+    axis of one ``scaled_dot_product_attention`` call. ``-> (B, H, Nq, d_in)``."""
+    b, heads, nq, d_in = queries.shape
+    x = tokens.to(queries.dtype)[:, None]  # (B, 1, Nk, d_in)
+    mask = None if key_mask is None else key_mask[:, None, None, :]
+    mixed = F.scaled_dot_product_attention(
+        queries.reshape(b, 1, heads * nq, d_in), x, x, attn_mask=mask, scale=scale
+    )
+    return mixed.view(b, heads, nq, d_in)
+
+
 class EquivariantAttention(nn.Module):
     """Self- or cross-attention between irrep-typed token sets.
 
@@ -166,8 +181,7 @@ class EquivariantAttention(nn.Module):
         self, q: torch.Tensor, x_kv: torch.Tensor, key_mask: torch.Tensor | None
     ) -> torch.Tensor:
         """``q (B, Nq, dim Q)`` head-major, tokens ``x_kv (B, Nk, d_in)`` -> ``(B, Nq, dim V)`` head-major:
-        every head's query in token space attends to the tokens (heads stacked along the query axis, as
-        they share keys and values), then ``W_V,h`` and ``b_V,h`` per head."""
+        every head's query in token space attends to the tokens, then ``W_V,h`` and ``b_V,h`` per head."""
         b, nq, _ = q.shape
         heads, d_in = self.num_heads, x_kv.shape[-1]
         weight, bias = self.kv.linear.dense_weight("heads")  # (d_in, dim Q + dim V)
@@ -175,13 +189,8 @@ class EquivariantAttention(nn.Module):
         dq = self.irreps_qk.dim
         w_k = weight[:, :dq].reshape(d_in, heads, self.d_qk).permute(1, 2, 0)  # (H, d_qk, d_in)
         w_v = weight[:, dq:].reshape(d_in, heads, self.d_v).transpose(0, 1)  # (H, d_in, d_v)
-        q_tokens = self._heads(q, self.d_qk) @ w_k  # (B, H, Nq, d_in)
-        x = x_kv.to(q.dtype)[:, None]  # (B, 1, Nk, d_in)
-        mask = None if key_mask is None else key_mask[:, None, None, :]
-        mixed = F.scaled_dot_product_attention(
-            q_tokens.reshape(b, 1, heads * nq, d_in), x, x, attn_mask=mask, scale=self.scale
-        )
-        out = mixed.view(b, heads, nq, d_in) @ w_v  # (B, H, Nq, d_v)
+        mixed = attend_to_tokens(self._heads(q, self.d_qk) @ w_k, x_kv, key_mask, self.scale)
+        out = mixed @ w_v  # (B, H, Nq, d_v)
         if bias is not None:
             out = out + bias[dq:].to(out.dtype).view(heads, 1, self.d_v)
         return out.transpose(1, 2).reshape(b, nq, heads * self.d_v)

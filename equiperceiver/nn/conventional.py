@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from equiperceiver.nn.attention import use_reassociation
+from equiperceiver.nn.attention import attend_to_tokens, use_reassociation
 
 
 class AttentionBlock(nn.Module):
@@ -70,13 +70,12 @@ class AttentionBlock(nn.Module):
         h = self.num_heads
         q = rearrange(self.to_q(q_in), "b n (h d) -> b h n d", h=h)
         if self.reassociates(x.shape[1], kv_in.shape[1]):
-            out = self.to_out(self._reassociated(q, kv_in, key_mask))
-            x = x + out if self.residual else out
-            return x + self.mlp(self.norm_mlp(x))
-        k = rearrange(self.to_k(kv_in), "b m (h d) -> b h m d", h=h)
-        v = rearrange(self.to_v(kv_in), "b m (h d) -> b h m d", h=h)
-        mask = None if key_mask is None else key_mask[:, None, None, :]
-        out = rearrange(F.scaled_dot_product_attention(q, k, v, attn_mask=mask), "b h n d -> b n (h d)")
+            out = self._reassociated(q, kv_in, key_mask)
+        else:
+            k = rearrange(self.to_k(kv_in), "b m (h d) -> b h m d", h=h)
+            v = rearrange(self.to_v(kv_in), "b m (h d) -> b h m d", h=h)
+            mask = None if key_mask is None else key_mask[:, None, None, :]
+            out = rearrange(F.scaled_dot_product_attention(q, k, v, attn_mask=mask), "b h n d -> b n (h d)")
         out = self.to_out(out)
         x = x + out if self.residual else out
         return x + self.mlp(self.norm_mlp(x))
@@ -84,20 +83,14 @@ class AttentionBlock(nn.Module):
     def _reassociated(
         self, q: torch.Tensor, tokens: torch.Tensor, key_mask: torch.Tensor | None
     ) -> torch.Tensor:
-        """``q (B, H, N, d_qk)``, normalised ``tokens (B, M, d_in)`` -> attention output ``(B, N, dim)``: the
-        heads share keys and values (the tokens), so they are stacked along the query axis of one call;
+        """``q (B, H, N, d_qk)``, normalised ``tokens (B, M, d_in)`` -> attention output ``(B, N, dim)``;
         ``q_h . (W_K,h t + b_K,h)`` differs from ``(q_h W_K,h) . t`` by a per-query constant, which the
         softmax ignores."""
-        b, h, n, d_qk = q.shape
-        d_in = tokens.shape[-1]
+        h, d_qk, d_in = q.shape[1], q.shape[-1], tokens.shape[-1]
         w_k = self.to_k.weight.to(q.dtype).view(h, d_qk, d_in)
         w_v = self.to_v.weight.to(q.dtype).view(h, -1, d_in).transpose(1, 2)  # (H, d_in, d_v)
-        mask = None if key_mask is None else key_mask[:, None, None, :]
-        x = tokens.to(q.dtype)[:, None]  # (B, 1, M, d_in)
-        mixed = F.scaled_dot_product_attention(
-            (q @ w_k).reshape(b, 1, h * n, d_in), x, x, attn_mask=mask, scale=d_qk**-0.5
-        )
+        mixed = attend_to_tokens(q @ w_k, tokens, key_mask, d_qk**-0.5)
         # b_K stays in the graph with its true gradient, 0, so DDP sees every parameter used
         bias_v = self.to_v.bias + 0.0 * self.to_k.bias.sum()
-        out = mixed.view(b, h, n, d_in) @ w_v + bias_v.to(q.dtype).view(h, 1, -1)
+        out = mixed @ w_v + bias_v.to(q.dtype).view(h, 1, -1)
         return rearrange(out, "b h n d -> b n (h d)")

@@ -87,16 +87,17 @@ def test_gradients_reach_every_parameter(name):
     model(v, q).prediction.log().mean().backward()
     # a key bias adds the same q . b_K to every logit of a query: the softmax ignores it, so its gradient is
     # 0 (exactly so in the reassociated cross-attention); every other parameter must get a gradient
-    redundant = {n for n in dict(model.named_parameters()) if n.endswith("to_k.bias")}
+    params = dict(model.named_parameters())
+    redundant = {n for n in params if n.endswith("to_k.bias")}
     dead = [
         n
-        for n, p in model.named_parameters()
+        for n, p in params.items()
         if n not in redundant
         and (p.grad is None or not torch.isfinite(p.grad).all() or p.grad.abs().max() == 0)
     ]
     assert not dead, f"parameters without gradient: {dead}"
     for n in redundant:
-        p = dict(model.named_parameters())[n]
+        p = params[n]
         assert p.grad is not None and p.grad.abs().max() <= 1e-6 * max(1.0, p.abs().max()), n
 
 
