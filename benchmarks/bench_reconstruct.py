@@ -1,5 +1,6 @@
 """Reconstruction time and accuracy on a synthetic room: N rendered views -> SfM -> reconstruct (gt depth and
-a model: its default resolutions, then one pass at the training size).
+a model: its defaults, one scale for all views instead of the per-view alignment, one pass at the training
+size).
 
     python benchmarks/bench_reconstruct.py [--views 20] [--size 240x320] [--checkpoint RUN] [--out DIR]
                                            [--picture docs/images/reconstruct.png]
@@ -86,6 +87,9 @@ def main(argv=None) -> int:
         "gt depth": ReconstructOptions(depth_source="gt", progress=False),
         "model (default filter)": ReconstructOptions(
             depth_source="model", checkpoint=Path(checkpoint), progress=False
+        ),
+        "model (one scale for all views)": ReconstructOptions(
+            depth_source="model", checkpoint=Path(checkpoint), progress=False, align="global"
         ),
         "model (one resolution)": ReconstructOptions(
             depth_source="model", checkpoint=Path(checkpoint), progress=False, resolutions=(1.0,)

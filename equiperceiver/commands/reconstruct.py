@@ -14,6 +14,7 @@ from equiperceiver.commands.common import (
 )
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
 from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
+from equiperceiver.reconstruct.view_alignment import ALIGN_MODES
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -101,6 +102,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="METRES",
         help="model depth: scale the poses so the median sparse-point depth is this before inference "
         f"(default {DEFAULT_SCENE_DEPTH:g}, the middle of the indoor training range)",
+    )
+    parser.add_argument(
+        "--align",
+        choices=ALIGN_MODES,
+        default="auto",
+        help="model depth, after the global sparse-point scale: align each view to the sparse points it sees "
+        "by a scale, a scale and shift (affine), whichever predicts held-out points better (auto, the "
+        "default), or not at all (global); not with --metric/--scale",
     )
     add_resolutions_argument(parser)
     parser.add_argument(
@@ -199,6 +208,7 @@ def run(args: argparse.Namespace) -> int:
             metric=args.metric,
             scale=args.scale,
             scene_depth=args.scene_depth,
+            align=args.align,
             resolutions=args.resolutions,
             min_confidence=args.min_confidence,
             max_image_side=args.max_image_side or None,
@@ -247,6 +257,12 @@ def run(args: argparse.Namespace) -> int:
     print("agreement with the sparse points (" + rep["sparse_agreement"]["depth"] + "):")
     for name, a in rep["sparse_agreement"]["views"].items():
         print(agreement_line(name, a))
+    fits = rep["scale"]["alignment"]["views"]
+    if fits:
+        print(
+            f"per-view alignment ({rep['scale']['alignment']['mode']}): "
+            + ", ".join(f"{n} {f['method']} x{f['scale']:.3g}{f['shift']:+.3g}" for n, f in fits.items())
+        )
     print(
         f"{rep['num_views']} views, scale {rep['scale']['scale']:.6g} model units per depth unit "
         f"({rep['scale']['method']}), kept {100 * rep['filter']['kept_fraction']:.1f}% of the depths; "

@@ -9,6 +9,7 @@ from typing import Literal
 from equiperceiver.predict.resolutions import check_resolutions
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
 from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
+from equiperceiver.reconstruct.view_alignment import ALIGN_MODES
 
 DepthSource = Literal["model", "gt", "colmap"]
 MeshMethod = Literal["tsdf", "poisson", "none"]
@@ -40,6 +41,10 @@ class ReconstructOptions:
         scene_depth: ``depth_source="model"`` without ``metric``/``scale``: the poses are scaled so the median
             over views of each view's median sparse-point depth is this many metres before inference; depth
             is mapped back and then aligned to the sparse points (fine alignment).
+        align: how model depth is aligned to the sparse points after the global fine alignment (only where
+            that applies: no ``metric``/``scale``), see :mod:`~equiperceiver.reconstruct.view_alignment`: per
+            view ``scale``, ``affine`` (scale and shift), ``auto`` (per view the one with the lower held-out
+            error) or ``global`` (one scale for all views).
         resolutions: model resolutions (multiples of the training size) each stereo pair is predicted at; its
             depth is the per-pixel median over them; ``auto``: the checkpoint's recommended ones (``(1.0,)``:
             one pass at the training size).
@@ -76,6 +81,7 @@ class ReconstructOptions:
     metric: bool = False
     scale: float | None = None
     scene_depth: float = DEFAULT_SCENE_DEPTH
+    align: str = "auto"
     resolutions: tuple[float, ...] | str = "auto"
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     max_image_side: int | None = 640
@@ -120,6 +126,8 @@ class ReconstructOptions:
             raise ValueError(f"scale: expected positive metres per model unit, got {self.scale}")
         if not self.scene_depth > 0:
             raise ValueError(f"scene_depth: expected a positive depth in metres, got {self.scene_depth}")
+        if self.align not in ALIGN_MODES:
+            raise ValueError(f"align: expected one of {', '.join(ALIGN_MODES)}, got {self.align!r}")
         if not 0 <= self.min_confidence <= 1:
             raise ValueError(f"min_confidence: expected a confidence in [0, 1], got {self.min_confidence}")
         if self.resolutions != "auto":

@@ -43,6 +43,7 @@ from equiperceiver.reconstruct import (
     outputs,
     preview,
     selection,
+    view_alignment,
 )
 from equiperceiver.reconstruct import mesh as meshing
 from equiperceiver.reconstruct.confidence import confidence_filter, kept_fractions
@@ -265,6 +266,13 @@ def _run(
         agree = agreement.sparse_agreement(
             depths, cam_from_world, scene.points_xyz, scene.observations, names
         )
+    if _sparse_points_set_the_scale(opt, normalisation):  # then each view is aligned to its own points
+        depths, fits = view_alignment.align_views(
+            depths, cam_from_world, scene.points_xyz, scene.observations, opt.align
+        )
+        alignment = {"mode": opt.align, "views": {n: f.to_json() for n, f in zip(names, fits)}}
+    else:
+        alignment = {"mode": "none", "views": {}}
     agreement_warnings = agreement.agreement_warnings(agree)
     for line in agreement_warnings:
         print(line, file=sys.stderr)
@@ -381,6 +389,7 @@ def _run(
             **scale.to_json(names),
             "applied": applied,
             "normalisation": normalisation.to_json() if normalisation else None,
+            "alignment": alignment,
         },
         "sparse_agreement": {
             "views": agree,
@@ -447,13 +456,9 @@ def _scale(
         check = estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
     except ValueError:
         check = None
-    fixed = (
-        opt.depth_source == "colmap"
-        or opt.metric
-        or opt.scale is not None
-        or (normalisation is not None and normalisation.method != "scene-depth")
-    )
-    if not fixed:
+    if _sparse_points_set_the_scale(opt, normalisation) or (
+        opt.depth_source == "gt" and not opt.metric and opt.scale is None
+    ):
         if check is None:  # raises the clear error
             estimate_scale(depths, cam_from_world, scene.points_xyz, scene.observations)
         if normalisation is None:
@@ -488,6 +493,18 @@ def _scale(
         log_mad=check.log_mad if check else None,
         method=method,
     ), applied
+
+
+def _sparse_points_set_the_scale(opt: ReconstructOptions, normalisation: SceneNormalisation | None) -> bool:
+    """Model depth under the ``scene-depth`` normalisation (no ``metric``/``scale``): the sparse points align
+    it, globally and then per view (``align``)."""
+    return (
+        opt.depth_source == "model"
+        and normalisation is not None
+        and normalisation.method == "scene-depth"
+        and not opt.metric
+        and opt.scale is None
+    )
 
 
 def _mesh_stats(mesh) -> dict:

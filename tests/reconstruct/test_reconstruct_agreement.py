@@ -1,4 +1,5 @@
-"""Sparse-point agreement and the confidence filter on small exact inputs."""
+"""Sparse-point agreement, the per-view alignment to the sparse points and the confidence filter on small
+exact inputs."""
 
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ from equiperceiver.reconstruct.normalise import (
     scale_translations,
     scene_normalisation,
 )
+from equiperceiver.reconstruct.options import ReconstructOptions
+from equiperceiver.reconstruct.view_alignment import align_views
 
 H, W = 24, 32
 K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])
@@ -137,3 +140,66 @@ def test_confidence_filter_drops_low_confidence_only():
         keep.mean()
     )
     assert per_view["confidence"] == pytest.approx([keep[0].mean(), keep[1].mean()])
+
+
+def _distorted(depths):
+    """View 0 scaled by 1.3, view 1 affinely (0.5 d + 1), view 2 as it is."""
+    return np.stack([1.3 * depths[0], 0.5 * depths[1] + 1.0, depths[2]]).astype(np.float32)
+
+
+def test_per_view_alignment_undoes_each_views_scale_or_affine_error():
+    depths, poses, points, observations = _scene()
+    aligned, fits = align_views(_distorted(depths), poses, points, observations, "auto")
+    assert [f.method for f in fits] == ["scale", "affine", "scale"]
+    assert fits[0].scale == pytest.approx(1 / 1.3, rel=1e-6) and fits[0].shift == 0.0
+    assert fits[1].scale == pytest.approx(2.0, rel=1e-5) and fits[1].shift == pytest.approx(-2.0, rel=1e-5)
+    assert fits[2].scale == pytest.approx(1.0, rel=1e-6) and all(f.points == 40 for f in fits)
+    np.testing.assert_allclose(aligned, depths, rtol=1e-5)
+    # the affine fit was chosen on held-out points; a scale alone cannot undo view 1 (negative control)
+    assert fits[1].heldout["affine"] < 1e-5 < fits[1].heldout["scale"]
+    scaled, scale_fits = align_views(_distorted(depths), poses, points, observations, "scale")
+    assert scale_fits[1].method == "scale" and np.median(np.abs(scaled[1] - depths[1]) / depths[1]) > 0.02
+    np.testing.assert_allclose(scaled[[0, 2]], depths[[0, 2]], rtol=1e-5)
+    unaligned, none = align_views(_distorted(depths), poses, points, observations, "global")
+    np.testing.assert_array_equal(unaligned, _distorted(depths))
+    assert {f.method for f in none} == {"none"}
+
+
+def test_per_view_alignment_ignores_outliers_and_the_units():
+    depths, poses, points, observations = _scene()
+    moved = points.copy()
+    index = observations[1][0]
+    rng = np.random.default_rng(3)
+    bad = rng.choice(index, size=8, replace=False)  # 20% of view 1's points moved off its depth
+    moved[bad] += rng.normal(scale=1.0, size=(8, 3))
+    aligned, fits = align_views(_distorted(depths), poses, moved, observations, "affine")
+    np.testing.assert_allclose(aligned[1], depths[1], rtol=1e-4)
+    # every length x 7: the same choices, slopes and relative depth; shifts in the new units
+    big = poses.copy()
+    big[:, :3, 3] *= 7.0
+    big_aligned, big_fits = align_views(7.0 * _distorted(depths), big, 7.0 * moved, observations, "auto")
+    small_aligned, small_fits = align_views(_distorted(depths), poses, moved, observations, "auto")
+    assert [f.method for f in big_fits] == [f.method for f in small_fits]
+    for b, s in zip(big_fits, small_fits):
+        assert b.scale == pytest.approx(s.scale, rel=1e-6)
+        assert b.shift == pytest.approx(7.0 * s.shift, rel=1e-6)
+    np.testing.assert_allclose(big_aligned / 7.0, small_aligned, rtol=1e-5)
+
+
+def test_per_view_alignment_keeps_views_without_enough_points_and_drops_non_positive_depth():
+    depths, poses, points, observations = _scene()
+    few = [(i[:10], xy[:10]) for i, xy in observations]
+    aligned, fits = align_views(2.0 * depths, poses, points, few, "auto")
+    assert {f.method for f in fits} == {"none"} and np.array_equal(aligned, 2.0 * depths)
+    # view 1's fit is 2 d - 2: a depth of 0.8 there (no point observes it) would map below 0 and is dropped
+    distorted = _distorted(depths)
+    observed = set(map(tuple, np.floor(observations[1][1]).astype(int)[:, ::-1]))
+    row, col = next((r, c) for r in range(H) for c in range(W) if (r, c) not in observed)
+    distorted[1, row, col] = 0.8
+    aligned, fits = align_views(distorted, poses, points, observations, "affine")
+    assert fits[1].shift == pytest.approx(-2.0, rel=1e-5) and aligned[1, row, col] == 0.0
+    assert (aligned >= 0).all() and (aligned > 0).sum() == distorted.size - 1
+    with pytest.raises(ValueError, match="align: expected one of"):
+        align_views(depths, poses, points, observations, "median")
+    with pytest.raises(ValueError, match="align: expected one of"):
+        ReconstructOptions(align="median")

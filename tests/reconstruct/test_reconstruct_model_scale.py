@@ -61,6 +61,14 @@ def test_scaled_units_give_the_same_depth(scene, tmp_path):
     ok = (a.depth > 0) & (b.depth > 0)
     assert ok.mean() > 0.99
     np.testing.assert_allclose(b.depth[ok] / UNITS, a.depth[ok], rtol=1e-4)
+    # each view aligned to its own points the same way in both units (the shift in the model's units)
+    fits_a, fits_b = (r.report["scale"]["alignment"] for r in (a, b))
+    assert fits_a["mode"] == "auto" and len(fits_a["views"]) == 5
+    for name, fit in fits_a["views"].items():
+        other = fits_b["views"][name]
+        assert fit["method"] == other["method"] in ("scale", "affine") and fit["points"] > 100
+        assert other["scale"] == pytest.approx(fit["scale"], rel=1e-4)
+        assert other["shift"] == pytest.approx(UNITS * fit["shift"], rel=1e-3, abs=1e-4)
     # model units per metre of predicted depth scale with the units; the agreement does not move
     assert b.report["scale"]["scale"] == pytest.approx(UNITS * a.report["scale"]["scale"], rel=1e-4)
     for name, view in a.report["sparse_agreement"]["views"].items():
@@ -76,6 +84,7 @@ def test_without_normalisation_the_units_change_the_depth(scene, tmp_path):
     a = _reconstruct(metric, cap, tmp_path / "a", run, metric=True)
     b = _reconstruct(scaled, cap, tmp_path / "b", run, metric=True)
     assert a.report["scale"]["scale"] == 1.0 and a.report["scale"]["normalisation"]["method"] == "metric"
+    assert a.report["scale"]["alignment"] == {"mode": "none", "views": {}}  # metric depth is not aligned
     ok = (a.depth > 0) & (b.depth > 0)
     assert np.median(np.abs(b.depth[ok] / UNITS - a.depth[ok]) / a.depth[ok]) > 1e-2
     # --scale with the true metres per unit is the normalisation the metric model needs: same depth as metric
