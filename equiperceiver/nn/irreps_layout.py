@@ -121,12 +121,43 @@ class ColumnPermutation:
         rank = {run: pos for pos, run in enumerate(by_source)}
         self.order = [rank[i] for i in range(len(runs))]  # target run i = source piece order[i]
         self.is_identity = len(runs) <= 1 and (not perm or perm[0] == 0)
+        self.blocks = _interleaved_blocks(runs)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         if self.is_identity:
             return x
+        if self.blocks is not None:  # T source blocks of A rows each, rows interleaved: views and one cat
+            rows, sizes, order = self.blocks
+            pieces = x.split(sizes, dim=-1)
+            lead = x.shape[:-1]
+            out = torch.cat([pieces[i].reshape(*lead, rows, sizes[i] // rows) for i in order], dim=-1)
+            return out.view(*lead, x.shape[-1])
         pieces = x.split(self.sizes, dim=-1)
         return torch.cat([pieces[i] for i in self.order], dim=-1)
+
+
+def _interleaved_blocks(runs: list[list[int]]) -> tuple[int, list[int], list[int]] | None:
+    """``(rows A, block sizes in source order, target order of the blocks)`` when the target is ``A`` rows,
+    each one run from every block in turn (``T`` contiguous source blocks of ``A`` equal rows, e.g. the
+    types of a fused Q/K/V in head-major order), else None."""
+    for t in range(1, len(runs) // 2 + 1):
+        if len(runs) % t:
+            continue
+        a = len(runs) // t
+        first = runs[:t]
+        if all(
+            runs[r * t + i] == [first[i][0] + r * first[i][1], first[i][1]]
+            for r in range(a)
+            for i in range(t)
+        ):
+            blocks = sorted(range(t), key=lambda i: first[i][0])
+            starts = [first[i][0] for i in blocks]
+            sizes = [a * first[i][1] for i in blocks]
+            if starts[0] != 0 or any(s + n != e for s, n, e in zip(starts, sizes, starts[1:])):
+                return None
+            rank = {b: pos for pos, b in enumerate(blocks)}
+            return a, sizes, [rank[i] for i in range(t)]
+    return None
 
 
 def gather_last(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

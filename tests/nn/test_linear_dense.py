@@ -2,8 +2,10 @@
 
 import pytest
 import torch
+from e3nn import o3
 
 from equiperceiver.nn import EquivariantAttention, EquivariantLinear
+from equiperceiver.nn.irreps_layout import ColumnPermutation, head_major_permutation
 from equiperceiver.testing import rotation_equivariance_error
 
 # (irreps_in, irreps_out): types missing on either side, repeated (unsimplified) types, no path at all
@@ -84,3 +86,34 @@ def test_attention_is_the_same_in_both_modes(float64):
 def test_bad_mode_is_an_error():
     with pytest.raises(ValueError, match="mode"):
         EquivariantLinear("2x0e", "2x0e", mode="fast")
+
+
+def _fused_qkv_heads() -> torch.Tensor:
+    """The output order of a self-attention's fused Q/K/V projection in head-major layout."""
+    irreps = o3.Irreps("8x0e+4x1o+4x2e")
+    attn = EquivariantAttention(irreps_query=irreps, irreps_qk=irreps, irreps_out=irreps, num_heads=4)
+    heads = head_major_permutation(irreps, 4)
+    return torch.cat([attn.qkv.part_index(i)[heads] for i in range(3)])
+
+
+PERMUTATIONS = {  # name: (permutation, whether it is T blocks of interleaved rows)
+    "head_major": (head_major_permutation(o3.Irreps("64x0e+16x1o+8x2e+8x4e+8x8e"), 8), True),
+    "head_major_unsorted_types": (head_major_permutation(o3.Irreps("4x1o+4x0e"), 4), True),
+    "fused_qkv_heads": (_fused_qkv_heads(), True),
+    "two_swapped_runs": (torch.tensor([2, 3, 0, 1, 4, 5]), False),
+    "random": (torch.randperm(40, generator=torch.Generator().manual_seed(0)), False),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PERMUTATIONS))
+def test_column_permutation_equals_indexing(name, float64):
+    """Interleaved blocks (head-major orders) take the views-and-one-cat path; other permutations split into
+    runs; both equal indexing, forward and backward, exactly."""
+    perm, interleaved = PERMUTATIONS[name]
+    cp = ColumnPermutation(perm)
+    assert (cp.blocks is not None) == interleaved
+    x = torch.randn(3, 2, perm.numel(), requires_grad=True)
+    out = cp(x)
+    assert torch.equal(out, x[..., perm])
+    g = torch.randn_like(out)
+    assert torch.equal(torch.autograd.grad(out, x, g)[0], torch.autograd.grad(x[..., perm], x, g)[0])
