@@ -9,7 +9,7 @@ from typing import Literal
 from equiperceiver.predict.resolutions import check_resolutions
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
 from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
-from equiperceiver.reconstruct.view_alignment import ALIGN_MODES
+from equiperceiver.reconstruct.view_alignment import ALIGN_MODES, AlignMode
 
 DepthSource = Literal["model", "gt", "colmap"]
 MeshMethod = Literal["tsdf", "poisson", "none"]
@@ -81,7 +81,7 @@ class ReconstructOptions:
     metric: bool = False
     scale: float | None = None
     scene_depth: float = DEFAULT_SCENE_DEPTH
-    align: str = "auto"
+    align: AlignMode = "auto"
     resolutions: tuple[float, ...] | str = "auto"
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     max_image_side: int | None = 640

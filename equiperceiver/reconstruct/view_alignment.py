@@ -16,12 +16,14 @@ depend on the model's units.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
 from equiperceiver.reconstruct.agreement import depth_at
 
-ALIGN_MODES = ("auto", "affine", "scale", "global")
+AlignMode = Literal["auto", "affine", "scale", "global"]
+ALIGN_MODES: tuple[str, ...] = get_args(AlignMode)
 MIN_POINTS = 20  # fewer sparse points with depth: the view keeps its depth
 AFFINE_MARGIN = 0.05  # auto: the affine fit's held-out error must be this much lower than the scale fit's
 HUBER_K = 1.345  # Huber threshold in robust standard deviations (95% efficiency for Gaussian residuals)
