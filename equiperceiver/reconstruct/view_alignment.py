@@ -15,7 +15,7 @@ depend on the model's units.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Literal, get_args
 
 import numpy as np
@@ -32,23 +32,17 @@ HUBER_K = 1.345  # Huber threshold in robust standard deviations (95% efficiency
 @dataclass(frozen=True)
 class ViewFit:
     """How one view's depth was mapped: ``depth' = scale * depth + shift`` (model units), by ``method``
-    (``scale``, ``affine`` or ``none``) from ``points`` sparse points; ``heldout`` the held-out median
+    (``scale``, ``affine`` or ``none``) from ``points`` sparse points; ``heldout_error`` the held-out median
     relative error of each fit ``auto`` compared (empty otherwise)."""
 
     method: str
     scale: float
     shift: float
     points: int
-    heldout: dict
+    heldout_error: dict
 
     def to_json(self) -> dict:
-        return {
-            "method": self.method,
-            "scale": self.scale,
-            "shift": self.shift,
-            "points": self.points,
-            "heldout_error": self.heldout,
-        }
+        return asdict(self)
 
 
 def fit_scale(d: np.ndarray, z: np.ndarray) -> tuple[float, float]:
@@ -93,14 +87,14 @@ def fit_view(d: np.ndarray, z: np.ndarray, mode: str) -> ViewFit:
     d, z = d[ok].astype(np.float64), z[ok].astype(np.float64)
     if len(d) < MIN_POINTS:
         return ViewFit("none", 1.0, 0.0, len(d), {})
-    heldout = {}
+    errors = {}
     if mode == "auto":
-        heldout = {name: heldout_error(d, z, fit) for name, fit in FITS.items()}
-        mode = "affine" if heldout["affine"] < (1.0 - AFFINE_MARGIN) * heldout["scale"] else "scale"
+        errors = {name: heldout_error(d, z, fit) for name, fit in FITS.items()}
+        mode = "affine" if errors["affine"] < (1.0 - AFFINE_MARGIN) * errors["scale"] else "scale"
     a, b = FITS[mode](d, z)
     if not a > 0:  # a view whose depth decreases with the points' depth: the slope says nothing
         a, b, mode = fit_scale(d, z)[0], 0.0, "scale"
-    return ViewFit(mode, a, b, len(d), heldout)
+    return ViewFit(mode, a, b, len(d), errors)
 
 
 def align_views(
@@ -121,8 +115,7 @@ def align_views(
         return depths, [ViewFit("none", 1.0, 0.0, len(o[0]), {}) for o in observations]
     out, fits = depths.copy(), []
     for i, (index, xy) in enumerate(observations):
-        view_points = points[index]
-        z = view_points @ cam_from_world[i][2, :3] + cam_from_world[i][2, 3]
+        z = points[index] @ cam_from_world[i][2, :3] + cam_from_world[i][2, 3]
         fit = fit_view(depth_at(depths[i], np.asarray(xy, dtype=np.float64)), z, mode)
         valid = depths[i] > 0
         mapped = fit.scale * depths[i][valid].astype(np.float64) + fit.shift

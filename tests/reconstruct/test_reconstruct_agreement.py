@@ -156,7 +156,7 @@ def test_per_view_alignment_undoes_each_views_scale_or_affine_error():
     assert fits[2].scale == pytest.approx(1.0, rel=1e-6) and all(f.points == 40 for f in fits)
     np.testing.assert_allclose(aligned, depths, rtol=1e-5)
     # the affine fit was chosen on held-out points; a scale alone cannot undo view 1 (negative control)
-    assert fits[1].heldout["affine"] < 1e-5 < fits[1].heldout["scale"]
+    assert fits[1].heldout_error["affine"] < 1e-5 < fits[1].heldout_error["scale"]
     scaled, scale_fits = align_views(_distorted(depths), poses, points, observations, "scale")
     assert scale_fits[1].method == "scale" and np.median(np.abs(scaled[1] - depths[1]) / depths[1]) > 0.02
     np.testing.assert_allclose(scaled[[0, 2]], depths[[0, 2]], rtol=1e-5)
