@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from equiperceiver.tasks.toolkit.camera_sets import CameraSetData, check_num_inputs
 
@@ -17,6 +18,35 @@ class PoseData(CameraSetData):
     train_sets_per_scene: int = 4
     eval_scenes: int = 8
     eval_seed: int = 300_000
+
+
+@dataclass
+class PoseRefineConfig:
+    """Evaluation-time refinement of the head's pose by photometric alignment of the unposed image to the
+    input views (``equiperceiver.geometry.photometric_alignment``); needs the unposed image's intrinsics.
+
+    ``depth``: where the input views' depth comes from: ``"model"`` (a stereo depth checkpoint,
+    ``depth_checkpoint``, run on the input views resized by ``depth_scale`` at every ``depth_stride``-th
+    pixel, its depth resized back to the views), ``"inputs"`` (the camera sets' own depth maps, e.g. RGB-D
+    data), or ``"none"`` (no refinement: the head's pose). ``sigmas``, ``iterations``, ``robust_scale``: see
+    ``AlignmentOptions``."""
+
+    depth: Literal["model", "inputs", "none"] = "model"
+    depth_checkpoint: str = "pretrained:stereo-epio"
+    depth_scale: float = 1.5
+    depth_stride: int = 2
+    sigmas: list[float] = field(default_factory=lambda: [4.0, 2.0, 1.0])
+    iterations: int = 15
+    robust_scale: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.depth not in ("model", "inputs", "none"):
+            raise ValueError(f"refine.depth: expected 'model', 'inputs' or 'none', got {self.depth!r}")
+        if self.depth_scale <= 0 or self.depth_stride < 1:
+            raise ValueError(
+                "refine.depth_scale and refine.depth_stride: expected > 0 and >= 1, got "
+                f"{self.depth_scale!r} and {self.depth_stride!r}"
+            )
 
 
 @dataclass
@@ -35,6 +65,7 @@ class PoseConfig:
     jitter: bool = False
     jitter_rotation_deg: float = 20.0
     jitter_translation: float = 0.5
+    refine: PoseRefineConfig = field(default_factory=PoseRefineConfig)
 
     def __post_init__(self) -> None:
         check_num_inputs(self.num_inputs, self.data, target="unposed image")

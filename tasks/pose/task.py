@@ -4,8 +4,10 @@ pooled backbone features only: no ray, no pose); output that camera's ``world_fr
 The head predicts ``(R̃, t̃)`` in EPIO's canonical frame; ``world_from_cam = (R R̃, R t̃ + t̄)``, so the
 output is SE(3)-equivariant: a world change ``g`` moves the predicted pose by exactly ``g``.
 Loss: ``|R_pred - R_gt|_F^2 + translation_weight * |c_pred - c_gt|`` (+ ``correspondence_weight`` x the
-correspondence loss of the query's cells, from its GT depth). Metrics: rotation error (deg)
-and camera-centre error (m), mean and median; reference: the mean input camera.
+correspondence loss of the query's cells, from its GT depth). At evaluation the head's pose is refined by
+photometric alignment of the unposed image to the input views, lifted by a stereo model's depth
+(``refine``). Metrics: rotation error (deg) and camera-centre error (m), mean and median (with refinement
+also the head's, ``head_*``); reference: the mean input camera.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from equiperceiver.containers import ImageQueries, Views
 from equiperceiver.data.files import write_png_atomic
+from equiperceiver.geometry.photometric_alignment import AlignmentOptions, align_camera
 from equiperceiver.geometry.se3 import make_se3, mean_rotation
 from equiperceiver.metrics import pose_errors, summarize_pose_errors
 from equiperceiver.model import PoseHead, pose_from_output
@@ -39,14 +43,24 @@ def mean_camera(world_from_cam: torch.Tensor) -> torch.Tensor:
 class PoseTask(Task):
     queries = ImageQueries  # the unposed image's pooled backbone features: no ray, no pose
     equivariant_outputs = ("world_from_cam",)
+    summary_metrics = (
+        "rotation_error_deg",
+        "rotation_error_deg_median",
+        "translation_error",
+        "translation_error_median",
+        "within_10deg_50cm",
+        "head_rotation_error_deg_median",
+        "head_translation_error_median",
+    )
 
     def __init__(self, cfg: PoseConfig):
         self.cfg = cfg
+        self._depth_models: dict = {}
 
     def build_dataset(self, split: str, source: str | None = None):
         base = camera_sets(self.cfg.data, split, source)
-        # depth only supervises the correspondences in training
-        depth = split == "train" and self.cfg.correspondence_weight > 0
+        # depth supervises the correspondences in training, and is the refinement's with refine.depth: inputs
+        depth = (split == "train" and self.cfg.correspondence_weight > 0) or self.cfg.refine.depth == "inputs"
         return InputsAndTarget(base, self.cfg.num_inputs, depth=depth)
 
     def head_factory(self, width: int):
@@ -125,32 +139,108 @@ class PoseTask(Task):
 
     def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
         """Poses in the (possibly changed) world frame: predicted and GT query pose ``(B, 4, 4)``, input poses
-        ``(B, V, 4, 4)``."""
-        views, gt = batch["views"], batch["target"].world_from_cam[:, 0]
+        ``(B, V, 4, 4)``; with refinement (``refine.depth`` not ``none``) ``world_from_cam`` is the refined
+        pose and ``head_world_from_cam`` the head's."""
+        views, query = batch["views"], batch["target"]
+        gt = query.world_from_cam[:, 0]
         if new_from_old is not None:
             g = new_from_old.to(gt)
             views, gt = views.with_world_change(g), g @ gt
-        return {
-            "world_from_cam": self._forward(model, views, batch["target"]),
-            "gt_world_from_cam": gt,
-            "inputs_world_from_cam": views.world_from_cam,
-        }
+        head = self._forward(model, views, query)
+        out = {"world_from_cam": head, "gt_world_from_cam": gt, "inputs_world_from_cam": views.world_from_cam}
+        if self.cfg.refine.depth != "none":
+            out["head_world_from_cam"] = head
+            out["world_from_cam"] = self.refine(views, query, head)
+        return out
+
+    def refine(self, views: Views, query: Views, world_from_cam: torch.Tensor) -> torch.Tensor:
+        """The unposed image's pose ``(B, 4, 4)`` photometrically aligned to the input ``views``, starting at
+        ``world_from_cam``; the input views' depth comes from ``refine.depth``."""
+        cfg = self.cfg.refine
+        if cfg.depth == "inputs":
+            if views.depth is None:
+                raise ValueError(
+                    "task.refine.depth: 'inputs' needs camera sets with depth maps; these have none (use "
+                    "'model' for a stereo depth checkpoint)"
+                )
+            depth = views.depth if views.mask is None else torch.where(views.mask, views.depth, 0.0)
+        else:
+            depth = self._model_depth(views)
+        options = AlignmentOptions(
+            sigmas=tuple(cfg.sigmas), iterations=cfg.iterations, robust_scale=cfg.robust_scale
+        )
+        aligned = align_camera(
+            world_from_cam,
+            query.images[:, 0].to(world_from_cam),
+            query.intrinsics[:, 0].to(world_from_cam),
+            views.images.to(world_from_cam),
+            views.intrinsics.to(world_from_cam),
+            views.cam_from_world.to(world_from_cam),
+            depth.to(world_from_cam),
+            options,
+        )
+        return aligned.world_from_cam
+
+    def _model_depth(self, views: Views) -> torch.Tensor:
+        """Z-depth ``(B, V, H, W)`` of the input views from the ``refine.depth_checkpoint`` stereo model
+        (loaded once per device and dtype): run on the views resized by ``refine.depth_scale`` at every
+        ``refine.depth_stride``-th pixel, then resized to the views' own resolution."""
+        from equiperceiver.tasks.toolkit.depth_task import predict_depth_maps
+        from equiperceiver.train.trained import load_trained
+
+        cfg = self.cfg.refine
+        key = (views.images.device, views.images.dtype)
+        if key not in self._depth_models:
+            depth_model = load_trained(cfg.depth_checkpoint).model
+            self._depth_models[key] = depth_model.to(device=key[0], dtype=key[1]).eval()
+        b, v, _, h, w = views.images.shape
+        size = (
+            max(cfg.depth_stride, round(h * cfg.depth_scale)),
+            max(cfg.depth_stride, round(w * cfg.depth_scale)),
+        )
+        images = F.interpolate(
+            views.images.flatten(0, 1), size=size, mode="bilinear", align_corners=False, antialias=True
+        ).view(b, v, 3, *size)
+        intrinsics = views.intrinsics.clone()
+        intrinsics[..., 0, :] *= size[1] / w
+        intrinsics[..., 1, :] *= size[0] / h
+        resized = Views(images=images, intrinsics=intrinsics, cam_from_world=views.cam_from_world)
+        with torch.no_grad():
+            depth = predict_depth_maps(
+                self._depth_models[key],
+                resized,
+                intrinsics,
+                views.cam_from_world,
+                *size,
+                stride=cfg.depth_stride,
+            )[0]
+        return F.interpolate(depth, size=(h, w), mode="bilinear", align_corners=False)
 
     def apply_world_change(self, prediction: dict, g: torch.Tensor) -> dict:
         """Every pose moves with the world: ``world_from_cam -> g @ world_from_cam``."""
         out = dict(prediction)
-        for key in ("world_from_cam", "gt_world_from_cam"):
-            out[key] = g.to(prediction[key]) @ prediction[key]
-        out["inputs_world_from_cam"] = (
-            g.to(prediction["inputs_world_from_cam"]) @ prediction["inputs_world_from_cam"]
-        )
+        for key in ("world_from_cam", "head_world_from_cam", "gt_world_from_cam", "inputs_world_from_cam"):
+            if key in prediction:
+                out[key] = g.to(prediction[key]) @ prediction[key]
         return out
 
     def metrics(self, prediction: dict, batch: dict) -> list[dict]:
-        return pose_errors(prediction["world_from_cam"], prediction["gt_world_from_cam"])
+        """Errors of the (refined) pose; with refinement also the head's (``head_*``)."""
+        rows = pose_errors(prediction["world_from_cam"], prediction["gt_world_from_cam"])
+        if "head_world_from_cam" in prediction:
+            head = pose_errors(prediction["head_world_from_cam"], prediction["gt_world_from_cam"])
+            for row, h in zip(rows, head):
+                row.update({f"head_{k}": x for k, x in h.items()})
+        return rows
 
     def aggregate_metrics(self, rows: list[dict]) -> dict:
-        return summarize_pose_errors(rows)
+        out = summarize_pose_errors(rows)
+        if rows and "head_rotation_error_deg" in rows[0]:
+            head = summarize_pose_errors(
+                [{k[5:]: x for k, x in r.items() if k.startswith("head_")} for r in rows]
+            )
+            out.update({f"head_{k}": x for k, x in head.items()})
+        return out
 
     def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
         """The mean input camera as the guess (the unposed image's camera sees the same scene part)."""
@@ -158,7 +248,8 @@ class PoseTask(Task):
 
     def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
         """Per sample a PNG: the input images and the unposed image, above a 3D plot of the input cameras
-        (blue), the GT pose of the unposed image (green) and the prediction (red)."""
+        (blue), the GT pose of the unposed image (green), the prediction (red) and, with refinement, the
+        head's pose before it (orange)."""
         import matplotlib
 
         matplotlib.use("Agg")
@@ -184,6 +275,8 @@ class PoseTask(Task):
                 ax.axis("off")
             ax = fig.add_subplot(2, 1, 2, projection="3d")
             poses = [(p, "tab:blue") for p in prediction["inputs_world_from_cam"][b]]
+            if "head_world_from_cam" in prediction:
+                poses.append((prediction["head_world_from_cam"][b], "tab:orange"))
             poses += [
                 (prediction["gt_world_from_cam"][b], "tab:green"),
                 (prediction["world_from_cam"][b], "tab:red"),

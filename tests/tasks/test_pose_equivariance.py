@@ -60,6 +60,10 @@ def test_predicted_pose_moves_exactly_with_the_world(float64):
         )
         err, ref, moved = _pose_change(task, model, batch, g)
         assert err < 1e-9, err
+        # the default refines the head's pose photometrically: both move with the world
+        assert "head_world_from_cam" in ref
+        head = task.apply_world_change(ref, g)["head_world_from_cam"]
+        assert float((head - moved["head_world_from_cam"]).abs().max()) < 1e-9
         # and the errors against GT (moved with g too) are the same numbers
         before = pose_errors(ref["world_from_cam"], ref["gt_world_from_cam"])
         after = pose_errors(moved["world_from_cam"], moved["gt_world_from_cam"])

@@ -2,7 +2,7 @@
 preset's sizes with the default's frame, features and correspondences), a few dozen seeded training
 steps bring the median rotation and centre errors to at most half the mean-input-camera reference's.
 Untrained, the model is close to the reference (its head starts near the identity in the mean camera's
-axes)."""
+axes). The evaluation-time refinement is off here (tests/geometry/test_photometric_alignment.py checks it)."""
 
 from pathlib import Path
 
@@ -30,7 +30,8 @@ def test_pose_training_beats_the_mean_camera(fit, predict):
     run_cfg, _ = load_run_config(
         spec.default_config,
         preset="smoke",
-        overrides=["task.data.train_scenes=2", "task.data.train_sets_per_scene=3"],
+        # the head's learning is what this checks: no photometric refinement after it
+        overrides=["task.data.train_scenes=2", "task.data.train_sets_per_scene=3", "task.refine.depth=none"],
     )
     torch.manual_seed(0)
     built = build_task_and_model(spec, run_cfg)
