@@ -4,7 +4,9 @@
 # the mean input camera's axes (decoder.frame: cameras), so the head starts at the reference guess and
 # predicts the pose relative to it; the query image (ImageQueries: pooled features, no ray, no pose) also
 # brings soft correspondences of its 6x6 cells in the input views (matching.correspondence_cells), supervised
-# in training by where its GT depth puts each cell in the input views (task.correspondence_weight).
+# in training by where its GT depth puts each cell in the input views (task.correspondence_weight). At
+# evaluation the head's pose is refined by photometric alignment of the image to the input views, lifted by
+# the shipped stereo model's depth (task.refine; task.refine.depth=none: the head's pose as it is).
 # `model=define task.jitter=true`: DeFiNe + CCJ.
 model:
   preset: epio_stereo

@@ -9,7 +9,8 @@ import pytest
 from equiperceiver.train.runner import evaluate_trained
 from equiperceiver.train.trained import load_trained
 
-# name -> (task, overrides: a small held-out set from a fresh seed, {metric: (lower is better, margin)})
+# name -> (task, overrides: a small held-out set from a fresh seed, {metric: (lower is better, margin)});
+# pose: the default's refined pose, at most half the mean input camera's median errors
 SHIPPED = {
     "pretrained:novel-view-epio": (
         "novel_view_depth",
@@ -19,7 +20,7 @@ SHIPPED = {
     "pretrained:pose-epio": (
         "pose",
         ["task.data.eval_scenes=12", "task.data.eval_sets_per_scene=2", "task.data.eval_seed=770000"],
-        {"rotation_error_deg_median": (True, 1.0), "translation_error_median": (True, 1.0)},
+        {"rotation_error_deg_median": (True, 0.5), "translation_error_median": (True, 0.5)},
     ),
     "pretrained:pointcloud-field-epio": (
         "pointcloud_field",
