@@ -76,17 +76,20 @@ def blur(images: torch.Tensor, sigma: float) -> torch.Tensor:
 
 
 def _reference_points(
-    world_from_cam: torch.Tensor, references_from_world: torch.Tensor, intrinsics: torch.Tensor, depth
+    world_from_cam: torch.Tensor,
+    reference_cam_from_world: torch.Tensor,
+    intrinsics: torch.Tensor,
+    depth: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Points of every reference pixel in the initial camera's frame ``(B, V, H W, 3)`` and whether its depth
-    is known ``(B, V, H W)``."""
+    """Points of every reference pixel in the frame of the camera ``world_from_cam (B, 4, 4)``,
+    ``(B, V, H W, 3)``, and whether its depth is known ``(B, V, H W)``; ``depth (B, V, H, W)``."""
     b, v, h, w = depth.shape
     grid = pixel_grid(h, w, dtype=depth.dtype, device=depth.device).reshape(1, 1, h * w, 2)
     z = depth.reshape(b, v, h * w, 1)
     k = intrinsics[:, :, None].expand(b, v, h * w, 3, 3)
     cam_points = unproject_points(grid.expand(b, v, h * w, 2), z, k)
     # one composed transform per view: the initial camera from each reference camera
-    initial_from_reference = invert_se3(world_from_cam)[:, None] @ invert_se3(references_from_world)
+    initial_from_reference = invert_se3(world_from_cam)[:, None] @ invert_se3(reference_cam_from_world)
     points = (
         torch.einsum("bvij,bvnj->bvni", initial_from_reference[..., :3, :3], cam_points)
         + initial_from_reference[..., None, :3, 3]
@@ -95,7 +98,7 @@ def _reference_points(
     return torch.where(known[..., None], points, torch.zeros_like(points)), known
 
 
-def _clamp(step: torch.Tensor, limit) -> torch.Tensor:
+def _clamp(step: torch.Tensor, limit: float | torch.Tensor) -> torch.Tensor:
     """``step (B, 3)`` shortened to at most ``limit`` (a number or ``(B, 1)``) in length."""
     length = step.norm(dim=-1, keepdim=True)
     return step * torch.clamp(limit / length.clamp(min=1e-12), max=1.0)
