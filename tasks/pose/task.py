@@ -288,7 +288,12 @@ class PoseTask(Task):
             e = errors[b]
             ax.set_title(
                 f"rotation error {e['rotation_error_deg']:.1f} deg, centre error "
-                f"{e['translation_error']:.2f} m",
+                f"{e['translation_error']:.2f} m"
+                + (
+                    f" (head: {e['head_rotation_error_deg']:.1f} deg, {e['head_translation_error']:.2f} m)"
+                    if "head_rotation_error_deg" in e
+                    else ""
+                ),
                 fontsize=8,
             )
             buf = io.BytesIO()
