@@ -4,6 +4,7 @@ a folder written by ``equiperceiver synth``."""
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass
 from typing import Literal
 
@@ -81,6 +82,10 @@ def _read(source, normals, split):
     ).fill()
 
 
+RENDER_WORKERS = min(2, os.cpu_count() or 1)
+PARALLEL_RENDER_MIN = 200  # camera sets; below it, starting the workers costs more than it saves
+
+
 @functools.lru_cache(maxsize=8)
 def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, split, photo_like=False):
     from equiperceiver.data.cache import CachedDataset
@@ -92,7 +97,9 @@ def _rendered(height, width, hfov_deg, num_extra_views, scenes, sets, seed, spli
     else:
         synth = SynthConfig(height=height, width=width, hfov_deg=hfov_deg, num_extra_views=num_extra_views)
     base = SyntheticDataset(config=synth, num_scenes=scenes, sets_per_scene=sets, seed=seed)
-    return CachedDataset(base, description=f"render {split} data").fill()
+    # rendering is single-threaded: large sets render in worker processes, a scene's sets in one worker
+    workers = RENDER_WORKERS if scenes * sets >= PARALLEL_RENDER_MIN else 0
+    return CachedDataset(base, description=f"render {split} data").fill(workers=workers, chunk=sets)
 
 
 def check_num_inputs(num_inputs: int, data: CameraSetData, *, target: str, key: str = "num_inputs") -> None:
