@@ -49,9 +49,7 @@ class CachedDataset(Dataset):
         )
         bar.update(len(self._items))
         if workers > 0 and len(self._items) < len(self):
-            loader = DataLoader(
-                _Chunks(self.dataset, max(1, chunk)), batch_size=None, num_workers=workers, collate_fn=_as_is
-            )
+            loader = DataLoader(_Chunks(self.dataset, max(1, chunk)), batch_size=None, num_workers=workers)
             for chunk_bytes in loader:
                 pairs = pickle.loads(chunk_bytes)  # made by this process's own workers
                 for i, sample in pairs:
@@ -63,7 +61,3 @@ class CachedDataset(Dataset):
                 bar.update(1)
         bar.close()
         return self
-
-
-def _as_is(batch):
-    return batch

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from kornia.filters import gaussian_blur2d, spatial_gradient
 from kornia.geometry.camera.perspective import unproject_points
-from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix, vector_to_skew_symmetric_matrix
 
 from equiperceiver.geometry.cameras import pixel_grid
 from equiperceiver.geometry.se3 import invert_se3, make_se3
@@ -104,15 +104,6 @@ def _clamp(step: torch.Tensor, limit: float | torch.Tensor) -> torch.Tensor:
     return step * torch.clamp(limit / length.clamp(min=1e-12), max=1.0)
 
 
-def _skew(p: torch.Tensor) -> torch.Tensor:
-    """``(..., 3) -> (..., 3, 3)`` with ``skew(p) w = p x w``."""
-    x, y, z = p.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack(
-        [torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], -2
-    )
-
-
 @dataclass
 class _Linearised:
     """The robust problem at one pose: the Gauss-Newton normal equations ``hessian (B, 6, 6)``,
@@ -153,7 +144,7 @@ def _linearise(points, known, colours, maps, intrinsics, rotation, translation, 
         -2,
     )  # (B, N, 2, 3)
     # camera-frame update (R exp(omega), t + R v): p -> p + p x omega - v
-    skew = _skew(cam)
+    skew = vector_to_skew_symmetric_matrix(cam.reshape(-1, 3)).view(*cam.shape, 3)  # skew(p) w = p x w
     d_cam = torch.cat([skew, -torch.eye(3, dtype=cam.dtype, device=cam.device).expand_as(skew)], -1)
     jac = d_pix @ d_proj @ d_cam  # (B, N, 3, 6)
     weight = inside.to(cam.dtype) / (1 + squared)

@@ -40,8 +40,6 @@ class PoseRefineConfig:
     robust_scale: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.depth not in ("model", "inputs", "none"):
-            raise ValueError(f"refine.depth: expected 'model', 'inputs' or 'none', got {self.depth!r}")
         if self.depth_scale <= 0 or self.depth_stride < 1:
             raise ValueError(
                 "refine.depth_scale and refine.depth_stride: expected > 0 and >= 1, got "
