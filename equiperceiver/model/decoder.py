@@ -4,6 +4,7 @@ ablation."""
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
@@ -64,13 +65,9 @@ class PerceiverDecoder(nn.Module):
         self.chunk = dec.query_chunk
 
     def embed(self, queries) -> torch.Tensor:
-        """``(B, q, query_dim)`` input features of a chunk of queries."""
-        expected = _QUERY_TYPES[self.query_kind]
-        if not isinstance(queries, expected):
-            raise TypeError(
-                f"the task's queries are {self.query_kind!r}: expected {expected.__name__}, got "
-                f"{type(queries).__name__}"
-            )
+        """``(B, q, query_dim)`` input features of a chunk of queries (before the matching and neighbour
+        features)."""
+        self._check_queries(queries)
         if self.query_kind == "rays":
             return torch.cat(
                 [self.fourier_origin(queries.origins), self.fourier_ray(queries.directions)], dim=-1
@@ -78,6 +75,43 @@ class PerceiverDecoder(nn.Module):
         if self.query_kind == "points":
             return self.fourier_origin(queries.points)
         return queries.features
+
+    def _check_queries(self, queries) -> None:
+        expected = _QUERY_TYPES[self.query_kind]
+        if not isinstance(queries, expected):
+            raise TypeError(
+                f"the task's queries are {self.query_kind!r}: expected {expected.__name__}, got "
+                f"{type(queries).__name__}"
+            )
+
+    def project(self, queries, extra: list[torch.Tensor], world_queries=None) -> torch.Tensor:
+        """``query_proj([embed(queries), *extra])`` ``(B, q, width)``; ``extra`` are the chunk's matching
+        and neighbour features.
+
+        Rays whose ``world_queries`` origins (default ``queries``'; constants, not requiring a gradient)
+        repeat within a batch element get the origins' part once per distinct origin: ``queries`` are a
+        row-wise function of ``world_queries`` (e.g. canonical coordinates), so equal world rows give
+        equal rows here, and every gradient that leaves the decoder is the same."""
+        if self.query_kind != "rays":
+            embedded = self.embed(queries)
+            return self.query_proj(torch.cat([embedded, *[e.to(embedded) for e in extra]], dim=-1))
+        self._check_queries(queries)
+        world = queries if world_queries is None else world_queries
+        b, q, _ = queries.origins.shape
+        shared = None if world.origins.requires_grad else repeated_rows(world.origins)
+        if shared is None:
+            embedded = self.embed(queries)
+            return self.query_proj(torch.cat([embedded, *[e.to(embedded) for e in extra]], dim=-1))
+        first, inverse = shared
+        origins = queries.origins.reshape(b * q, 3)
+        n_origin = self.fourier_origin.output_dim(3)
+        weight, bias = self.query_proj.weight, self.query_proj.bias
+        rest = self.fourier_ray(queries.directions)
+        rest = torch.cat([rest, *[e.to(rest) for e in extra]], dim=-1) if extra else rest
+        per_origin = F.linear(self.fourier_origin(origins[first]), weight[:, :n_origin])  # (U, width)
+        # gathered as a product with the one-hot rows: its backward is a product too (no scatter)
+        pick = F.one_hot(inverse, first.numel()).to(per_origin.dtype)  # (B q, U)
+        return F.linear(rest, weight[:, n_origin:], bias) + (pick @ per_origin).view(b, q, -1)
 
     def forward(
         self,
@@ -106,29 +140,54 @@ class PerceiverDecoder(nn.Module):
         world_queries = queries if world_queries is None else world_queries
         out, parts = [], {}
         for start in range(0, queries.num_queries, self.chunk):
-            embedded = self.embed(queries.chunk(start, start + self.chunk))
+            chunk, world, extra = (
+                queries.chunk(start, start + self.chunk),
+                world_queries.chunk(start, start + self.chunk),
+                [],
+            )
             if self.cost is not None:
-                world = world_queries.chunk(start, start + self.chunk)
-                embedded = torch.cat(
-                    [embedded, self.cost(matching, world.origins, world.directions).to(embedded)], dim=-1
-                )
+                extra.append(self.cost(matching, world.origins, world.directions))
             if self.neighbours is not None:
-                world = world_queries.chunk(start, start + self.chunk)
-                local = self.neighbours(cloud.points, cloud.normals, world.points, centre)
-                embedded = torch.cat([embedded, local.to(embedded)], dim=-1)
+                extra.append(self.neighbours(cloud.points, cloud.normals, world.points, centre))
             if self.correspondence is not None:
-                chunk = queries.chunk(start, start + self.chunk)
                 if chunk.maps is None:
                     raise ValueError("decoder: image correspondences need the query images' matching maps")
-                found = self.correspondence(matching, chunk.maps, frame, centre, parts)
-                embedded = torch.cat([embedded, found.to(embedded)], dim=-1)
-            out.append(self.attn(self.query_proj(embedded), latents))
+                extra.append(self.correspondence(matching, chunk.maps, frame, centre, parts))
+            out.append(self.attn(self.project(chunk, extra, world), latents))
         if extras is not None:
             extras.update({k: torch.cat(c, dim=1) if isinstance(c, list) else c for k, c in parts.items()})
         return torch.cat(out, dim=1)
 
 
 _QUERY_TYPES = {"rays": RayQueries, "points": PointQueries, "image": FeatureQueries}
+_BITS = {
+    torch.float64: torch.int64,
+    torch.float32: torch.int32,
+    torch.float16: torch.int16,
+    torch.bfloat16: torch.int16,
+}
+
+
+def repeated_rows(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """``x (B, Q, 3)`` -> ``(first (U,), inverse (B Q,))`` over the flattened rows, with
+    ``x.flatten(0, 1)[first][inverse] == x.flatten(0, 1)`` exactly and rows grouped only within a batch
+    element, when at most half the rows are distinct; None otherwise. Rows are grouped by a hash of their
+    bits and the grouping is verified, so a hash collision only costs the sharing."""
+    b, q, _ = x.shape
+    n = b * q
+    if n < 2 or x.dtype not in _BITS:
+        return None
+    flat = x.detach().reshape(n, 3)
+    bits = flat.contiguous().view(_BITS[x.dtype]).long()
+    batch = torch.arange(b, device=x.device).repeat_interleave(q)
+    key = ((bits[:, 0] * 1000003 + bits[:, 1]) * 998244353 + bits[:, 2]) * 1000033 + batch  # wraps: a hash
+    distinct, inverse = torch.unique(key, return_inverse=True)
+    if 2 * distinct.numel() > n:
+        return None
+    first = torch.full_like(distinct, n).scatter_reduce(0, inverse, torch.arange(n, device=x.device), "amin")
+    if not (torch.equal(flat[first][inverse], flat) and torch.equal(batch[first][inverse], batch)):
+        return None
+    return first, inverse
 
 
 class CanonicalDecoder(nn.Module):
