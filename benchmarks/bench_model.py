@@ -7,6 +7,7 @@ the script prints absolute figures and the EPIO/DeFiNe ratios.
     python benchmarks/bench_model.py                       # small CPU presets, 128x192 stereo pairs
     python benchmarks/bench_model.py --epio epio_paper --define define_paper --size 128x192
     python benchmarks/bench_model.py --device cuda --bf16  # on a GPU
+    python benchmarks/bench_model.py --compile             # both training steps under torch.compile
 
 Memory: on CUDA, peak allocated bytes of one training step; on CPU (no allocator statistics), the
 bytes of the tensors autograd saves for backward (activation memory, which dominates the peak).
@@ -74,10 +75,13 @@ def measure_encoder(model, views, *, repeats, amp, device):
     return fastest_step(model, lambda: encoder_step(model, views, amp), repeats=repeats, device=device)
 
 
-def measure_train(model, views, queries, *, repeats, amp, device):
+def measure_train(model, views, queries, *, repeats, amp, device, eager=None):
+    """Fastest training step of ``model`` and the activation memory of one step of ``eager`` (default
+    ``model``: saved-tensor hooks are measured outside ``torch.compile``)."""
     fastest = fastest_step(
         model, lambda: train_step(model, views, queries, amp), repeats=repeats, device=device
     )
+    model = model if eager is None else eager
     model.zero_grad(set_to_none=True)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
@@ -106,6 +110,24 @@ def measure_decode(model, views, queries, *, repeats, amp, device):
     return min(times) / queries.num_queries
 
 
+def compile_models(models: dict, views, queries, *, amp, device) -> dict:
+    """``torch.compile`` each model; the first training step (the compilation) is timed and printed."""
+    from e3nn import o3
+
+    # e3nn's Irrep (a tuple) refuses len(); dynamo's guards on tuple attributes call it
+    o3.Irrep.__len__ = tuple.__len__
+    out = {}
+    for name, model in models.items():
+        out[name] = torch.compile(model, dynamic=False)
+        out[name].train()
+        sync(device)
+        t0 = time.perf_counter()
+        train_step(out[name], views, queries, amp)
+        sync(device)
+        print(f"  {name}: compiled in {time.perf_counter() - t0:.1f} s (the first training step)")
+    return out
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -125,6 +147,12 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--bf16", action="store_true", help="autocast to bfloat16")
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile both models (dynamic=False) and time their training steps; prints each model's "
+        "compile time (the first step); the encoder and decode figures stay eager",
+    )
     parser.add_argument("overrides", nargs="*", help="key=value overrides applied to both models")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
@@ -149,10 +177,13 @@ def main(argv=None) -> None:
     for name, spec in (("EPIO", args.epio), ("DeFiNe", args.define)):
         torch.manual_seed(0)
         models[name] = build_model(load_model_config(spec, args.overrides), RAY_DEPTH).to(device)
+    timed = compile_models(models, views, train_q, amp=args.bf16, device=device) if args.compile else models
     results = {name: {"train": [], "encoder": [], "decode": []} for name in models}
     for _ in range(args.rounds):  # interleave so machine noise hits both alike
         for name, model in models.items():
-            t, mem = measure_train(model, views, train_q, repeats=args.repeats, amp=args.bf16, device=device)
+            t, mem = measure_train(
+                timed[name], views, train_q, repeats=args.repeats, amp=args.bf16, device=device, eager=model
+            )
             results[name]["train"].append(t)
             results[name]["memory"] = mem
             results[name]["encoder"].append(
@@ -164,7 +195,8 @@ def main(argv=None) -> None:
     mem_label = "peak CUDA memory" if device.type == "cuda" else "activation memory (saved for backward)"
     print(
         f"{args.batch} x {args.views} views {h}x{w}, {args.train_queries} train queries/sample, "
-        f"{args.decode_queries} decode queries, device {device}{' bf16' if args.bf16 else ''}, "
+        f"{args.decode_queries} decode queries, device {device}{' bf16' if args.bf16 else ''}"
+        f"{', training steps compiled' if args.compile else ''}, "
         f"{torch.get_num_threads()} threads"
     )
     for name, model in models.items():
