@@ -44,15 +44,42 @@ class MatchingFeatures(nn.Module):
 
 class PlaneSweepCost(nn.Module):
     """``(B, Q, 3)`` world-frame ray origins and unit directions -> ``(B, Q, 2K)``: K costs in [-1, 1]
-    and K fractions of the views that see each hypothesis."""
+    and K fractions of the views that see each hypothesis.
 
-    def __init__(self, *, hypotheses: int, min_depth: float, max_depth: float):
+    The cost is ``sum_{v != w} <s_v, s_w> / (n (n - 1))`` over the ``n`` views that see the point (``s_v``
+    the sampled features, zero where unseen): pairwise dot products for up to ``PAIRWISE_VIEWS`` views,
+    ``|sum_v s_v|^2 - sum_v |s_v|^2`` beyond. Without a gradient the queries run in chunks of
+    ``inference_chunk`` (the samples of 8192 queries would be hundreds of MB).
+    """
+
+    PAIRWISE_VIEWS = 3
+
+    def __init__(self, *, hypotheses: int, min_depth: float, max_depth: float, inference_chunk: int = 2048):
         super().__init__()
         inverse = torch.linspace(1.0 / max_depth, 1.0 / min_depth, hypotheses)
         self.register_buffer("depths", 1.0 / inverse.flip(0), persistent=False)  # ascending metres
         self.out_dim = 2 * hypotheses
+        self.inference_chunk = inference_chunk
 
     def forward(
+        self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor
+    ) -> torch.Tensor:
+        q = origins.shape[1]
+        needs_grad = torch.is_grad_enabled() and (
+            context.features.requires_grad or origins.requires_grad or directions.requires_grad
+        )
+        if needs_grad or q <= self.inference_chunk:
+            return self._costs(context, origins, directions)
+        step = self.inference_chunk
+        return torch.cat(
+            [
+                self._costs(context, origins[:, i : i + step], directions[:, i : i + step])
+                for i in range(0, q, step)
+            ],
+            dim=1,
+        )
+
+    def _costs(
         self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor
     ) -> torch.Tensor:
         b, q, _ = origins.shape
@@ -79,13 +106,18 @@ class PlaneSweepCost(nn.Module):
             padding_mode="zeros",
             align_corners=False,
         ).view(b, v, c, q, -1)  # (B, V, C, Q, K)
-        total = sampled.sum(1)
-        squares = (sampled * sampled).sum((1, 2))
         seen = inside.to(origins).view(b, v, q, -1).sum(1)  # (B, Q, K)
         pairs = seen * (seen - 1.0)
-        cost = torch.where(
-            pairs > 0, ((total * total).sum(1) - squares) / pairs.clamp_min(1.0), torch.zeros_like(pairs)
-        )
+        if v <= self.PAIRWISE_VIEWS:  # fewer passes over the samples than the sum-of-squares identity
+            dots = torch.zeros_like(pairs)
+            for i in range(v):
+                for j in range(i + 1, v):
+                    dots = dots + (sampled[:, i] * sampled[:, j]).sum(1)
+            numerator = 2.0 * dots
+        else:
+            total = sampled.sum(1)
+            numerator = (total * total).sum(1) - (sampled * sampled).sum((1, 2))
+        cost = torch.where(pairs > 0, numerator / pairs.clamp_min(1.0), torch.zeros_like(pairs))
         return torch.cat([cost, seen / v], dim=-1)
 
 

@@ -1,0 +1,77 @@
+"""Plane-sweep costs: the pairwise form, the sum-of-squares form and a per-pair reference agree; chunked
+inference equals one pass."""
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from equiperceiver.model.matching import MatchingContext, PlaneSweepCost
+from equiperceiver.testing import random_views_and_queries
+
+
+def _setup(views: int, gen):
+    posed, queries = random_views_and_queries(
+        batch=2, views=views, height=48, width=64, query_stride=4, generator=gen
+    )
+    feats = F.normalize(torch.randn(2, views, 8, 12, 16, generator=gen, dtype=posed.images.dtype), dim=2)
+    return MatchingContext(feats, posed.intrinsics, posed.cam_from_world, (48, 64)), queries
+
+
+def _reference(cost: PlaneSweepCost, context: MatchingContext, origins, directions) -> torch.Tensor:
+    """Every view sampled on its own, the mean over ordered pairs of views that both see the point."""
+    b, q, _ = origins.shape
+    v = context.features.shape[1]
+    points = origins[:, :, None] + cost.depths[None, None, :, None] * directions[:, :, None]  # (B, Q, K, 3)
+    samples, seen = [], []
+    for i in range(v):
+        cam = (
+            points @ context.cam_from_world[:, i, None, :3, :3].transpose(-1, -2)
+            + context.cam_from_world[:, i, None, None, :3, 3]
+        )
+        pix = cam @ context.intrinsics[:, i, None].transpose(-1, -2)
+        z = cam[..., 2]
+        uv = pix[..., :2] / z.clamp_min(1e-6)[..., None]
+        grid = uv / torch.tensor([64 / 2.0, 48 / 2.0], dtype=uv.dtype) - 1.0
+        ok = (z > 1e-6) & (grid.abs() <= 1.0).all(-1)
+        s = F.grid_sample(
+            context.features[:, i], grid, mode="bilinear", padding_mode="zeros", align_corners=False
+        )
+        samples.append(s)  # (B, C, Q, K)
+        seen.append(ok)
+    total = torch.zeros(b, q, cost.depths.numel(), dtype=origins.dtype)
+    count = torch.stack(seen).sum(0).to(origins.dtype)
+    for i in range(v):
+        for j in range(v):
+            if i != j:
+                both = (seen[i] & seen[j]).to(origins.dtype)
+                total = total + both * (samples[i] * samples[j]).sum(1)
+    pairs = count * (count - 1)
+    costs = torch.where(pairs > 0, total / pairs.clamp_min(1.0), torch.zeros_like(total))
+    return torch.cat([costs, count / v], dim=-1)
+
+
+@pytest.mark.parametrize("views", [2, 3, 4])
+def test_costs_match_the_per_pair_reference(float64, views):
+    gen = torch.Generator().manual_seed(views)
+    context, queries = _setup(views, gen)
+    cost = PlaneSweepCost(hypotheses=6, min_depth=0.5, max_depth=6.0)
+    expected = _reference(cost, context, queries.origins, queries.directions)
+    got = cost(context, queries.origins, queries.directions)
+    assert expected[..., :6].abs().max() > 0.05  # the test sees real overlap
+    torch.testing.assert_close(got, expected, rtol=0, atol=1e-12)
+    cost.PAIRWISE_VIEWS = 0  # the sum-of-squares form
+    torch.testing.assert_close(
+        cost(context, queries.origins, queries.directions), expected, rtol=0, atol=1e-12
+    )
+
+
+def test_chunked_inference_equals_one_pass(float64):
+    gen = torch.Generator().manual_seed(7)
+    context, queries = _setup(2, gen)
+    whole = PlaneSweepCost(hypotheses=5, min_depth=0.5, max_depth=6.0, inference_chunk=10**9)
+    chunked = PlaneSweepCost(hypotheses=5, min_depth=0.5, max_depth=6.0, inference_chunk=7)
+    with torch.no_grad():
+        a = whole(context, queries.origins, queries.directions)
+        b = chunked(context, queries.origins, queries.directions)
+    assert queries.num_queries > 7
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-14)
