@@ -10,6 +10,8 @@ one per call from the number of rows.
 
 from __future__ import annotations
 
+import copy
+
 import torch
 import torch.nn.functional as F
 from e3nn import o3
@@ -28,6 +30,40 @@ RUN_MS = 0.01
 DENSE_FIXED_MS = 0.1
 ASSEMBLE_MS = 2.5e-6
 MAC_MS = 3e-8
+
+
+_TEMPLATES: dict[tuple, tuple[o3.Linear, nn.Module]] = {}
+
+
+def e3nn_linear(irreps_in: o3.Irreps, irreps_out: o3.Irreps, biases: list[bool]) -> o3.Linear:
+    """``o3.Linear(irreps_in, irreps_out, biases=biases)`` with fresh parameters, drawn as its constructor
+    draws them (the same random stream).
+
+    e3nn generates and optimises the contraction code of every layer anew (about 50 ms each); layers of one
+    shape share it here (the generated module is stateless: it takes the weights as inputs).
+    """
+    key = (
+        str(irreps_in),
+        str(irreps_out),
+        tuple(biases),
+        torch.get_default_dtype(),
+        torch.get_default_device(),
+    )
+    if key not in _TEMPLATES:
+        with torch.random.fork_rng(devices=[]):
+            template = o3.Linear(irreps_in, irreps_out, biases=biases)
+        generated = {name: getattr(template, name) for name in template.__codegen__}
+        for name in generated:
+            del template._modules[name]
+        del template.__codegen__
+        _TEMPLATES[key] = (template, generated)
+    template, generated = _TEMPLATES[key]
+    layer = copy.deepcopy(template)
+    layer._codegen_register(dict(generated))
+    if isinstance(layer.weight, nn.Parameter):
+        with torch.no_grad():
+            layer.weight.normal_()  # what the constructor's torch.randn(weight_numel) draws
+    return layer
 
 
 class EquivariantLinear(nn.Module):
@@ -52,7 +88,7 @@ class EquivariantLinear(nn.Module):
         # a bias only where a path feeds the block (e3nn 0.6 fails to build a bias-only 0e output)
         has_scalar_in = any(ir == o3.Irrep("0e") for _, ir in self.irreps_in)
         biases = [bias and has_scalar_in and ir == o3.Irrep("0e") for _, ir in self.irreps_out]
-        self.linear = o3.Linear(self.irreps_in, self.irreps_out, biases=biases)
+        self.linear = e3nn_linear(self.irreps_in, self.irreps_out, biases)
         self._build_dense_map()
         self.reorder: dict[str, tuple[ColumnPermutation | None, ColumnPermutation | None]] = {}
         self.add_layout("e3nn")
