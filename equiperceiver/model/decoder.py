@@ -68,6 +68,9 @@ class PerceiverDecoder(nn.Module):
         """``(B, q, query_dim)`` input features of a chunk of queries (before the matching and neighbour
         features)."""
         self._check_queries(queries)
+        return self._embed(queries)
+
+    def _embed(self, queries) -> torch.Tensor:
         if self.query_kind == "rays":
             return torch.cat(
                 [self.fourier_origin(queries.origins), self.fourier_ray(queries.directions)], dim=-1
@@ -92,16 +95,15 @@ class PerceiverDecoder(nn.Module):
         repeat within a batch element get the origins' part once per distinct origin: ``queries`` are a
         row-wise function of ``world_queries`` (e.g. canonical coordinates), so equal world rows give
         equal rows here, and every gradient that leaves the decoder is the same."""
-        if self.query_kind != "rays":
-            embedded = self.embed(queries)
-            return self.query_proj(torch.cat([embedded, *[e.to(embedded) for e in extra]], dim=-1))
         self._check_queries(queries)
-        world = queries if world_queries is None else world_queries
-        b, q, _ = queries.origins.shape
-        shared = None if world.origins.requires_grad else repeated_rows(world.origins)
+        shared = None
+        if self.query_kind == "rays":
+            world = queries if world_queries is None else world_queries
+            shared = None if world.origins.requires_grad else repeated_rows(world.origins)
         if shared is None:
-            embedded = self.embed(queries)
+            embedded = self._embed(queries)
             return self.query_proj(torch.cat([embedded, *[e.to(embedded) for e in extra]], dim=-1))
+        b, q, _ = queries.origins.shape
         first, inverse = shared
         origins = queries.origins.reshape(b * q, 3)
         n_origin = self.fourier_origin.output_dim(3)

@@ -32,7 +32,7 @@ ASSEMBLE_MS = 2.5e-6
 MAC_MS = 3e-8
 
 
-_TEMPLATES: dict[tuple, tuple[o3.Linear, nn.Module]] = {}
+_TEMPLATES: dict[tuple, tuple[o3.Linear, dict[str, nn.Module]]] = {}
 
 
 def e3nn_linear(irreps_in: o3.Irreps, irreps_out: o3.Irreps, biases: list[bool]) -> o3.Linear:
