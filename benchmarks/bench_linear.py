@@ -1,4 +1,4 @@
-"""EquivariantLinear: dense block-diagonal product vs e3nn's per-type products, forward + backward.
+"""EquivariantLinear: dense block-diagonal product vs per-type products, forward + backward.
 
 Prints both timings and what the ``auto`` cost model picks, for the linears of the small and paper
 presets (rows = tokens x batch), so the cost model's constants in ``equiperceiver/nn/linear.py``

@@ -1,16 +1,21 @@
 """Equivariant linear layer: one weight matrix per irrep type, bias on scalars only (e3nn ``o3.Linear``).
 
 The parameters live in an ``o3.Linear`` (``linear.weight``, ``linear.bias``: checkpoints are e3nn's).
-Small layers are computed as ONE dense matrix product: the block-diagonal matrix
-``blockdiag_l(alpha_l W_l ⊗ I_{2l+1})`` is assembled from the weight vector by one gather and one
-scatter per call, so the cost is a few kernels instead of a few per irrep type. Large layers (many
-tokens, wide types) keep e3nn's per-type products, which do fewer multiply-adds; a cost model picks
-one per call from the number of rows.
+Two exact ways to compute it, picked per call by a cost model from the number of rows:
+
+- dense: ONE matrix product with the block-diagonal matrix ``blockdiag_l(alpha_l W_l ⊗ I_{2l+1})``,
+  assembled from the weight vector by one gather and one scatter per call (few kernels, but every
+  zero of ``⊗ I`` is multiplied);
+- per type: one ``(rows (2l+1), mul_in) @ (mul_in, mul_out)`` product per weight path, with the
+  ``2l+1`` components moved into the rows (one copy in, one out), and the output assembled by one
+  concatenation, directly in a grouped (head-major) layout where one is registered. The same
+  contraction as e3nn's generated code in about half the kernels.
 """
 
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 import torch.nn.functional as F
@@ -73,7 +78,7 @@ class EquivariantLinear(nn.Module):
     is how the decoder's ``Q, K`` without type 0 are made (``W_0 = 0``). Equals e3nn's ``o3.Linear``
     (same parameters, path normalisation ``1/sqrt(mul_in)``) to float rounding.
 
-    ``mode``: ``"auto"`` (cost model per call), ``"dense"`` or ``"per_type"`` (e3nn's contraction).
+    ``mode``: ``"auto"`` (cost model per call), ``"dense"`` or ``"per_type"`` (one product per weight path).
     :meth:`add_layout` registers permuted input/output orders (e.g. attention heads) that the dense
     product absorbs for free; ``forward(x, layout=name)`` uses one.
     """
@@ -91,6 +96,7 @@ class EquivariantLinear(nn.Module):
         self.linear = e3nn_linear(self.irreps_in, self.irreps_out, biases)
         self._build_dense_map()
         self.reorder: dict[str, tuple[ColumnPermutation | None, ColumnPermutation | None]] = {}
+        self.groups: dict[str, tuple[Grouping | None, Grouping | None]] = {}
         self.add_layout("e3nn")
 
     def _build_dense_map(self) -> None:
@@ -98,12 +104,15 @@ class EquivariantLinear(nn.Module):
         slices_in, slices_out = self.irreps_in.slices(), self.irreps_out.slices()
         rows, cols, src, scale = [], [], [], []
         bias_cols, bias_scale = [], []
+        self.paths: list[tuple[int, int, int, int, int]] = []  # (i_in, i_out, mul_in, mul_out, 2l+1)
+        self.bias_blocks: list[int] = []  # the output block of each bias part, in e3nn's bias order
         offset, n_paths, block_macs = 0, 0, 0
         for ins in self.linear.instructions:
             out_block = self.irreps_out[ins.i_out]
             if ins.i_in == -1:
                 bias_cols.append(torch.arange(slices_out[ins.i_out].start, slices_out[ins.i_out].stop))
                 bias_scale.append(torch.full((out_block.dim,), float(ins.path_weight)))
+                self.bias_blocks.append(ins.i_out)
                 continue
             mul_in, mul_out = ins.path_shape
             d = out_block.ir.dim
@@ -111,6 +120,7 @@ class EquivariantLinear(nn.Module):
                 continue
             n_paths += 1
             block_macs += mul_in * mul_out * d
+            self.paths.append((ins.i_in, ins.i_out, mul_in, mul_out, d))
             w = torch.arange(offset, offset + mul_in * mul_out).view(mul_in, 1, mul_out)  # (u, ., w)
             m = torch.arange(d)
             # entry (u, m) -> (w, m): row start_in + u d + m, column start_out + w d + m
@@ -133,6 +143,8 @@ class EquivariantLinear(nn.Module):
             "bias_scale", torch.cat(bias_scale) if bias_scale else torch.zeros(0), persistent=False
         )
         self.n_paths, self.block_macs = n_paths, block_macs
+        self.path_sizes = [mul_in * mul_out for _, _, mul_in, mul_out, _ in self.paths]
+        self.bias_sizes = [self.irreps_out[i].dim for i in self.bias_blocks]
 
     def add_layout(
         self, name: str, *, input_order: torch.Tensor | None = None, output_order: torch.Tensor | None = None
@@ -162,6 +174,11 @@ class EquivariantLinear(nn.Module):
             ColumnPermutation(inv_in) if input_order is not None else None,
             ColumnPermutation(output_order) if output_order is not None else None,
         )
+        # grouped orders (head-major) are read and written by the per-type products directly
+        self.groups[name] = (
+            grouped_layout(input_order, self.irreps_in),
+            grouped_layout(output_order, self.irreps_out),
+        )
 
     def use_dense(self, rows: int, layout: str = "e3nn") -> bool:
         """Whether ``rows`` input rows in ``layout`` run as one dense product (the cost model, or
@@ -170,7 +187,11 @@ class EquivariantLinear(nn.Module):
             return self.mode == "dense"
         entries = self.irreps_in.dim * self.irreps_out.dim
         dense = DENSE_FIXED_MS + ASSEMBLE_MS * entries + MAC_MS * rows * entries
-        runs = sum(len(p.sizes) for p in self.reorder[layout] if p is not None and not p.is_identity)
+        runs = sum(
+            len(p.sizes)
+            for p, grouped in zip(self.reorder[layout], self.groups[layout])
+            if grouped is None and p is not None and not p.is_identity
+        )
         per_type = PER_PATH_MS * self.n_paths + RUN_MS * runs + MAC_MS * rows * self.block_macs
         return dense < per_type
 
@@ -198,17 +219,79 @@ class EquivariantLinear(nn.Module):
         if self.use_dense(x.numel() // max(x.shape[-1], 1), layout):
             w, b = self.dense_weight(layout)
             return F.linear(x, w.t(), b)  # autocast runs this in its dtype
-        to_e3nn, from_e3nn = self.reorder[layout]
-        y = self._per_type(x if to_e3nn is None else to_e3nn(x))
-        return y if from_e3nn is None else from_e3nn(y)
+        return self._per_type(x, layout)
 
-    def _per_type(self, x: torch.Tensor) -> torch.Tensor:
-        if torch.is_autocast_enabled(x.device.type):
-            # e3nn's contractions are not on autocast's list: run them in the autocast dtype explicitly
-            dtype = torch.get_autocast_dtype(x.device.type)
-            bias = self.linear.bias.to(dtype) if self.linear.bias_numel else self.linear.bias
-            return self.linear(x.to(dtype), self.linear.weight.to(dtype), bias)
-        return self.linear(x)
+    def _per_type(self, x: torch.Tensor, layout: str) -> torch.Tensor:
+        """One ``(rows (2l+1), mul_in) @ (mul_in, mul_out)`` product per weight path (autocast runs them in
+        its dtype); ``x (..., irreps_in.dim)`` and the result in ``layout``'s orders."""
+        lead, n_in, n_out = x.shape[:-1], self.irreps_in.dim, self.irreps_out.dim
+        rows = math.prod(lead)
+        x = x.reshape(rows, n_in)
+        to_e3nn, from_e3nn = self.reorder[layout]
+        grouped_in, grouped_out = self.groups[layout]
+        if grouped_in is None:
+            x, grouped_in = to_e3nn(x), grouped_layout(None, self.irreps_in)
+        groups, order = grouped_in
+        pieces = x.view(rows, groups, n_in // groups).split(
+            [self.irreps_in[i].dim // groups for i in order], dim=-1
+        )
+        block_in = dict(zip(order, pieces))  # (rows, groups, mul / groups * (2l+1)) per input block
+        weight = self.linear.weight
+        weights = (weight * self.weight_scale.to(weight.dtype)).split(self.path_sizes)
+        bias_of = {}
+        if self.linear.bias_numel:
+            bias = self.linear.bias * self.bias_scale.to(weight.dtype)
+            bias_of = dict(zip(self.bias_blocks, bias.split(self.bias_sizes)))
+        outs: dict[int, torch.Tensor] = {}  # output block -> (rows (2l+1), mul_out), components in the rows
+        for (i_in, i_out, mul_in, mul_out, d), w in zip(self.paths, weights):
+            rows_in = block_in[i_in].view(rows, groups, mul_in // groups, d).permute(0, 3, 1, 2)
+            rows_in = rows_in.reshape(rows * d, mul_in)
+            w = w.view(mul_in, mul_out)
+            if i_out in outs:
+                outs[i_out] = outs[i_out] + rows_in @ w
+            elif i_out in bias_of:  # a scalar block: the bias in the same kernel
+                outs[i_out] = torch.addmm(bias_of.pop(i_out), rows_in, w)
+            else:
+                outs[i_out] = rows_in @ w
+        dtype = next(iter(outs.values())).dtype if outs else x.dtype
+        for i_out, b in bias_of.items():  # a bias without a path
+            outs[i_out] = b.to(dtype).expand(rows, b.numel())
+        if grouped_out is None:
+            groups, order = grouped_layout(None, self.irreps_out)
+        else:
+            groups, order = grouped_out
+        chunks = []
+        for i in order:
+            mul, d = self.irreps_out[i].mul, self.irreps_out[i].ir.dim
+            y = outs.get(i)
+            if y is None:
+                chunks.append(x.new_zeros(rows, groups, mul // groups * d, dtype=dtype))
+            else:
+                y = y.view(rows, d, groups, mul // groups).permute(0, 2, 3, 1)
+                chunks.append(y.reshape(rows, groups, mul // groups * d))
+        out = torch.cat(chunks, dim=-1).view(rows, n_out) if chunks else x.new_zeros(rows, 0, dtype=dtype)
+        if grouped_out is None and from_e3nn is not None:
+            out = from_e3nn(out)
+        return out.view(*lead, n_out)
+
+
+Grouping = tuple[int, list[int]]
+
+
+def grouped_layout(order: torch.Tensor | None, irreps: o3.Irreps) -> Grouping | None:
+    """``(G, blocks)`` when ``x[..., order]`` (``x`` in e3nn's layout) is ``G`` equal groups, each the next
+    ``mul / G`` channels of every non-empty block of ``irreps``, in the order ``blocks`` (a head-major
+    order, or the heads of a fused Q/K/V); ``(1, e3nn's block order)`` for ``order=None``; else None."""
+    nonempty = [i for i, (mul, ir) in enumerate(irreps) if mul * ir.dim]
+    if order is None:
+        return 1, nonempty
+    blocks = ColumnPermutation(order).blocks
+    if blocks is None:
+        return None
+    groups, sizes, target = blocks
+    if sizes != [irreps[i].dim for i in nonempty] or any(irreps[i].mul % groups for i in nonempty):
+        return None
+    return groups, [nonempty[k] for k in target]
 
 
 class FusedEquivariantLinear(nn.Module):

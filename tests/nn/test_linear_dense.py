@@ -6,6 +6,7 @@ from e3nn import o3
 
 from equiperceiver.nn import EquivariantAttention, EquivariantLinear
 from equiperceiver.nn.irreps_layout import ColumnPermutation, head_major_permutation
+from equiperceiver.nn.linear import grouped_layout
 from equiperceiver.testing import rotation_equivariance_error
 
 # (irreps_in, irreps_out): types missing on either side, repeated (unsimplified) types, no path at all
@@ -33,9 +34,11 @@ def test_dense_equals_e3nn_linear(name, float64):
     assert (lin(x) - ref).abs().max() <= 1e-12
 
 
-def test_dense_gradients_equal_e3nn(float64):
-    irreps_in, irreps_out = PAIRS["missing_types_both_sides"]
-    lin = EquivariantLinear(irreps_in, irreps_out, mode="dense")
+@pytest.mark.parametrize("mode", ["dense", "per_type"])
+@pytest.mark.parametrize("name", ["missing_types_both_sides", "unsimplified"])
+def test_gradients_equal_e3nn(mode, name, float64):
+    irreps_in, irreps_out = PAIRS[name]
+    lin = EquivariantLinear(irreps_in, irreps_out, mode=mode)
     x = lin.irreps_in.randn(5, -1, requires_grad=True)
     grads = torch.autograd.grad(lin(x).square().sum(), [x, lin.linear.weight, lin.linear.bias])
     refs = torch.autograd.grad(lin.linear(x).square().sum(), [x, lin.linear.weight, lin.linear.bias])
@@ -63,6 +66,61 @@ def test_dense_linear_is_equivariant(name, float64):
         lin, lin.irreps_in, lin.irreps_out, batch_shape=(9,), dtype=torch.float64
     )
     assert err <= 1e-10
+
+
+def _head_major_layouts(lin: EquivariantLinear, heads: int) -> None:
+    lin.add_layout("heads_out", output_order=head_major_permutation(lin.irreps_out, heads))
+    lin.add_layout("heads_in", input_order=head_major_permutation(lin.irreps_in, heads))
+    lin.add_layout(
+        "heads_both",
+        input_order=head_major_permutation(lin.irreps_in, heads),
+        output_order=head_major_permutation(lin.irreps_out, heads),
+    )
+
+
+@pytest.mark.parametrize("layout", ["heads_out", "heads_in", "heads_both"])
+def test_per_type_reads_and_writes_head_major_layouts_directly(layout, float64):
+    """Grouped (head-major) orders are read and written by the per-type products themselves (no reordering
+    pass); values and gradients equal e3nn's contraction with the columns permuted."""
+    lin = EquivariantLinear("8x0e+4x1o+4x2e+4x0e", "4x1o+8x0e+8x4e", mode="per_type")
+    _head_major_layouts(lin, 4)
+    p_in = (
+        head_major_permutation(lin.irreps_in, 4) if layout != "heads_out" else torch.arange(lin.irreps_in.dim)
+    )
+    p_out = (
+        head_major_permutation(lin.irreps_out, 4)
+        if layout != "heads_in"
+        else torch.arange(lin.irreps_out.dim)
+    )
+    assert all(g is not None for g in lin.groups[layout])
+    with torch.no_grad():
+        lin.linear.bias.normal_()
+    x = lin.irreps_in.randn(2, 3, -1, requires_grad=True)
+    out = lin(x[..., p_in], layout)
+    ref = lin.linear(x)[..., p_out]
+    assert (out - ref).abs().max() <= 1e-12
+    g = torch.randn_like(out)
+    params = [x, lin.linear.weight, lin.linear.bias]
+    for a, b in zip(torch.autograd.grad(out, params, g), torch.autograd.grad(ref, params, g)):
+        assert (a - b).abs().max() <= 1e-12
+
+
+def test_per_type_falls_back_to_reordering_for_other_permutations():
+    lin = EquivariantLinear("8x0e+4x1o", "4x0e+4x1o", mode="per_type")
+    lin.add_layout("shuffled", output_order=torch.randperm(lin.irreps_out.dim))
+    assert lin.groups["shuffled"] == (grouped_layout(None, lin.irreps_in), None)
+    assert grouped_layout(head_major_permutation(lin.irreps_out, 4), lin.irreps_out) == (4, [0, 1])
+
+
+@pytest.mark.parametrize("mode", ["dense", "per_type"])
+def test_autocast_runs_both_modes_in_bfloat16(mode):
+    lin = EquivariantLinear("16x0e+8x1o+4x2e", "16x0e+8x1o+4x2e", mode=mode)
+    x = lin.irreps_in.randn(32, -1)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = lin(x)
+    assert out.dtype == torch.bfloat16
+    ref = lin(x)
+    assert (out.float() - ref).abs().max() <= 0.05 * ref.abs().max()
 
 
 def test_auto_mode_picks_dense_for_few_rows_and_per_type_for_many():
