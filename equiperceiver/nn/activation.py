@@ -47,18 +47,21 @@ class EquivariantActivation(LayoutModule):
             if self.layout.num_channels
             else None
         )
+        self.register_buffer("eps_row", torch.full((self.layout.num_channels,), float(eps)), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        scalars, vectors = self.split(x)
+        lead = x.shape[:-1]
+        scalars, vectors = self.split_rows(x)  # eps enters the products as their bias
         scalars = self.act(scalars)
         if self.direction is not None:
             direction = self.direction(vectors)
-            dnorm = torch.sqrt(self.channel_dot(direction, direction) + self.eps)
+            eps = self.eps_row.to(direction.dtype)
+            inv_norm = torch.rsqrt(torch.addmm(eps, direction * direction, self.channel_sum.to(eps.dtype)))
             p = self.channel_dot(vectors, direction)
             if self.projection == "unit":
-                p = p / dnorm
-            vectors = vectors + self.per_entry((self.act(p) - p) / dnorm) * direction
-        return self.merge(scalars, vectors)
+                p = p * inv_norm
+            vectors = torch.addcmul(vectors, self.per_entry((self.act(p) - p) * inv_norm), direction)
+        return self.merge(scalars, vectors).view(*lead, x.shape[-1])
 
 
 class GateActivation(nn.Module):

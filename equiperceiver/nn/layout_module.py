@@ -38,6 +38,12 @@ class LayoutModule(nn.Module):
             return scalars, vectors
         return gather_last(x, self.scalar_index), gather_last(x, self.vector_index)
 
+    def split_rows(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(..., dim) -> (rows, n_scalar), (rows, n_vec)``: :meth:`split` of the 2-D rows (whose products
+        can take a bias, e.g. ``addmm``); :meth:`merge` and ``view(*lead, dim)`` undo it."""
+        check_irreps(x, self.irreps_in, type(self).__name__ + " input")
+        return self.split(x.reshape(-1, x.shape[-1]))
+
     def merge(self, scalars: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
         out = torch.cat([scalars, vectors], dim=-1)
         return out if self.layout.split_is_identity else gather_last(out, self.merge_index)

@@ -40,10 +40,15 @@ class EquivariantLayerNorm(LayoutModule):
         counts = self.layout.group_sum.sum(0).clamp(min=1.0)
         group_mean = self.layout.group_sum / counts  # (n_c, n_groups)
         # (n_c, n_c): per channel, the mean over its type's channels (mean and broadcast in one product)
-        self.register_buffer("group_average", group_mean @ self.layout.group_sum.T, persistent=False)
+        average = group_mean @ self.layout.group_sum.T
+        self.register_buffer("group_average", average, persistent=False)
+        # (n_c, n_c): per channel, minus that mean (``norms @ group_centre`` centres in one product)
+        self.register_buffer("group_centre", torch.eye(n_c) - average, persistent=False)
+        self.register_buffer("eps_row", torch.full((n_c,), float(eps)), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        scalars, vectors = self.split(x)
+        lead = x.shape[:-1]
+        scalars, vectors = self.split_rows(x)  # eps enters the products as their bias
         if self.layout.num_scalar:
             scalars = F.layer_norm(
                 scalars, (self.layout.num_scalar,), self.scalar_weight, self.scalar_bias, self.eps
@@ -52,16 +57,18 @@ class EquivariantLayerNorm(LayoutModule):
             if self.vector_weight is not None:
                 vectors = vectors * self.per_entry(self.vector_weight.to(x.dtype))
         elif self.layout.num_channels:
-            norms = torch.sqrt(self.channel_dot(vectors, vectors) + self.eps)  # (..., n_c)
-            average = self.group_average.to(x.dtype)
+            eps, average = self.eps_row.to(x.dtype), self.group_average.to(x.dtype)
+            norms = torch.sqrt(
+                torch.addmm(eps, vectors * vectors, self.channel_sum.to(x.dtype))
+            )  # (rows, n_c)
             if self.vector_mode == "layer":
-                centred = norms - norms @ average
-                new_norms = centred * torch.rsqrt((centred * centred) @ average + self.eps)
+                norms_out = norms @ self.group_centre.to(x.dtype)
             else:
-                new_norms = norms * torch.rsqrt((norms * norms) @ average + self.eps)
-            if self.vector_weight is not None:
-                new_norms = new_norms * self.vector_weight
+                norms_out = norms
+            norms_out = norms_out * torch.rsqrt(torch.addmm(eps, norms_out * norms_out, average))
             if self.vector_bias is not None:
-                new_norms = new_norms + self.vector_bias
-            vectors = vectors * self.per_entry(new_norms / norms)
-        return self.merge(scalars, vectors)
+                norms_out = torch.addcmul(self.vector_bias, norms_out, self.vector_weight)
+            elif self.vector_weight is not None:
+                norms_out = norms_out * self.vector_weight
+            vectors = vectors * self.per_entry(norms_out / norms)
+        return self.merge(scalars, vectors).view(*lead, x.shape[-1])

@@ -160,3 +160,76 @@ def test_fused_projection_parts_are_independent_equivariant_linears(float64):
     # parts use disjoint output channels
     idx = torch.cat([fused.part_index(i) for i in range(3)])
     assert idx.unique().numel() == idx.numel() == fused.irreps_out.dim
+
+
+def _per_channel(x: torch.Tensor, irreps: o3.Irreps) -> list[tuple[slice, torch.Tensor]]:
+    """Per ``l > 0`` block: its columns and the ``(rows, mul, 2l+1)`` channels."""
+    out = []
+    for (mul, ir), sl in zip(irreps, irreps.slices()):
+        if ir.l > 0:
+            out.append((sl, x[:, sl].reshape(x.shape[0], mul, ir.dim)))
+    return out
+
+
+@pytest.mark.parametrize("mode", ["layer", "rms", "none"])
+def test_layer_norm_modes_match_a_per_block_reference(mode, float64):
+    """Every vector mode, with random affine parameters: values and gradients equal a per-block loop."""
+    irreps = o3.Irreps("6x0e+5x1o+3x2e+2x4e")
+    ln = EquivariantLayerNorm(irreps, eps=1e-3, vector_mode=mode)
+    with torch.no_grad():
+        for p in ln.parameters():
+            p.normal_()
+    x = irreps.randn(4, -1, requires_grad=True)
+
+    def reference(x):
+        parts = [torch.nn.functional.layer_norm(x[:, :6], (6,), ln.scalar_weight, ln.scalar_bias, 1e-3)]
+        first = 0
+        for _, block in _per_channel(x, irreps):
+            mul = block.shape[1]
+            w = ln.vector_weight[first : first + mul]
+            norms = torch.sqrt(block.square().sum(-1) + 1e-3)
+            if mode == "layer":
+                c = norms - norms.mean(-1, keepdim=True)
+                new = c / torch.sqrt(c.square().mean(-1, keepdim=True) + 1e-3) * w
+                new = new + ln.vector_bias[first : first + mul]
+            elif mode == "rms":
+                new = norms / torch.sqrt(norms.square().mean(-1, keepdim=True) + 1e-3) * w
+            else:
+                new = norms * w
+            parts.append((block * (new / norms).unsqueeze(-1)).reshape(4, -1))
+            first += mul
+        return torch.cat(parts, -1)
+
+    out, ref = ln(x), reference(x)
+    assert (out - ref).abs().max() <= 1e-12
+    params = [x] + list(ln.parameters())
+    g = torch.randn_like(out)
+    for a, b in zip(torch.autograd.grad(out, params, g), torch.autograd.grad(ref, params, g)):
+        assert (a - b).abs().max() <= 1e-10
+
+
+@pytest.mark.parametrize("projection", ["unit", "paper"])
+def test_vector_neuron_matches_a_per_block_reference(projection, float64):
+    """``H_l + (a(p) - p) d`` per channel: ``d = H'/|H'|``, ``p = <H, d>`` (unit) or ``<H, H'>`` (paper)."""
+    irreps = o3.Irreps("6x0e+5x1o+3x2e+2x4e")
+    act = EquivariantActivation(irreps, projection=projection, eps=1e-3)
+    x = irreps.randn(4, -1, requires_grad=True)
+
+    def reference(x):
+        parts = [torch.nn.functional.gelu(x[:, :6])]
+        direction = act.direction(x[:, 6:])
+        blocks = zip(_per_channel(x, irreps), _per_channel(direction, act.direction.irreps_out))
+        for (_, block), (_, d) in blocks:
+            dnorm = torch.sqrt(d.square().sum(-1, keepdim=True) + 1e-3)
+            p = (block * d).sum(-1, keepdim=True)
+            if projection == "unit":
+                p = p / dnorm
+            parts.append((block + (torch.nn.functional.gelu(p) - p) / dnorm * d).reshape(4, -1))
+        return torch.cat(parts, -1)
+
+    out, ref = act(x), reference(x)
+    assert (out - ref).abs().max() <= 1e-12
+    params = [x] + list(act.parameters())
+    g = torch.randn_like(out)
+    for a, b in zip(torch.autograd.grad(out, params, g), torch.autograd.grad(ref, params, g)):
+        assert (a - b).abs().max() <= 1e-10
