@@ -171,6 +171,16 @@ def _per_channel(x: torch.Tensor, irreps: o3.Irreps) -> list[tuple[slice, torch.
     return out
 
 
+def _assert_same_function(module, reference, x: torch.Tensor) -> None:
+    """Values to 1e-12 and gradients (input and every parameter) to 1e-10."""
+    out, ref = module(x), reference(x)
+    assert (out - ref).abs().max() <= 1e-12
+    params = [x] + list(module.parameters())
+    g = torch.randn_like(out)
+    for a, b in zip(torch.autograd.grad(out, params, g), torch.autograd.grad(ref, params, g)):
+        assert (a - b).abs().max() <= 1e-10
+
+
 @pytest.mark.parametrize("mode", ["layer", "rms", "none"])
 def test_layer_norm_modes_match_a_per_block_reference(mode, float64):
     """Every vector mode, with random affine parameters: values and gradients equal a per-block loop."""
@@ -200,12 +210,7 @@ def test_layer_norm_modes_match_a_per_block_reference(mode, float64):
             first += mul
         return torch.cat(parts, -1)
 
-    out, ref = ln(x), reference(x)
-    assert (out - ref).abs().max() <= 1e-12
-    params = [x] + list(ln.parameters())
-    g = torch.randn_like(out)
-    for a, b in zip(torch.autograd.grad(out, params, g), torch.autograd.grad(ref, params, g)):
-        assert (a - b).abs().max() <= 1e-10
+    _assert_same_function(ln, reference, x)
 
 
 @pytest.mark.parametrize("projection", ["unit", "paper"])
@@ -227,9 +232,4 @@ def test_vector_neuron_matches_a_per_block_reference(projection, float64):
             parts.append((block + (torch.nn.functional.gelu(p) - p) / dnorm * d).reshape(4, -1))
         return torch.cat(parts, -1)
 
-    out, ref = act(x), reference(x)
-    assert (out - ref).abs().max() <= 1e-12
-    params = [x] + list(act.parameters())
-    g = torch.randn_like(out)
-    for a, b in zip(torch.autograd.grad(out, params, g), torch.autograd.grad(ref, params, g)):
-        assert (a - b).abs().max() <= 1e-10
+    _assert_same_function(act, reference, x)
