@@ -17,6 +17,7 @@ from equiperceiver.model.latents import EquivariantLatents
 from equiperceiver.model.matching import MatchingContext, MatchingFeatures
 from equiperceiver.model.tokens import PixelTokens, backbone_maps, check_inputs, pixel_tokens
 from equiperceiver.nn import AttentionBlock, EquivariantAttentionBlock
+from equiperceiver.nn.irreps_layout import ComponentMajor
 
 
 @dataclass
@@ -78,7 +79,8 @@ def absolute_fourier(cfg: ModelConfig) -> tuple[FourierEncoding, FourierEncoding
 
 def equivariant_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Module, nn.ModuleList]:
     """EPIO's cross-attention block (latents <- tokens) and self-attention blocks (or their conventional
-    ablation)."""
+    ablation). The equivariant blocks run on component-major latents (:func:`stack_layout`), where their
+    per-type products need no transposes."""
     irreps = cfg.irreps
     if cfg.attention == "equivariant":
         kw = dict(
@@ -86,6 +88,7 @@ def equivariant_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Mo
             nonlinearity=cfg.nonlinearity,
             activation=cfg.activation,
             norm_mode=cfg.norm_mode,
+            component_major=True,
         )
         cross = EquivariantAttentionBlock(
             irreps,
@@ -110,13 +113,25 @@ def conventional_stack(cfg: ModelConfig, width: int, token_dim: int) -> tuple[nn
     )
 
 
+def stack_layout(cfg: ModelConfig) -> ComponentMajor | None:
+    """The conversion of the latents around :func:`equivariant_stack`'s blocks (None for the conventional
+    ablation, which reads e3nn's layout as plain features)."""
+    return ComponentMajor(cfg.irreps) if cfg.attention == "equivariant" else None
+
+
 def run_stack(
-    cross: nn.Module, blocks: nn.ModuleList, latents: torch.Tensor, context: torch.Tensor
+    cross: nn.Module,
+    blocks: nn.ModuleList,
+    latents: torch.Tensor,
+    context: torch.Tensor,
+    layout: ComponentMajor | None = None,
 ) -> torch.Tensor:
-    x = cross(latents, context)
+    """``latents (B, N, dim)`` (e3nn's layout) -> the cross-attention block, then the self-attention blocks;
+    with ``layout`` they run component-major in between."""
+    x = cross(latents if layout is None else layout.to_component_major(latents), context)
     for block in blocks:
         x = block(x)
-    return x
+    return x if layout is None else layout.to_e3nn(x)
 
 
 def token_subset(count: int, max_tokens: int, training: bool, device) -> torch.Tensor | None:
@@ -171,6 +186,7 @@ class EPIOEncoder(nn.Module):
             geometric=cfg.geometric_latent,
         )
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
+        self.stack_layout = stack_layout(cfg)
 
     def token_features(self, tokens: PixelTokens, centre: torch.Tensor) -> torch.Tensor:
         """``(B, M, irreps_tokens.dim)``."""
@@ -196,7 +212,9 @@ class EPIOEncoder(nn.Module):
         tokens = self.tokenizer.sampler(tokens)
         context = self.token_features(tokens, centre)
         world_from_cam_rotation = invert_se3(cam_from_world)[..., :3, :3]
-        latents = run_stack(self.cross, self.blocks, self.latents(world_from_cam_rotation), context)
+        latents = run_stack(
+            self.cross, self.blocks, self.latents(world_from_cam_rotation), context, self.stack_layout
+        )
         return Encoded(
             latents=latents,
             centre=centre,
@@ -286,6 +304,7 @@ class EPIOPointEncoder(nn.Module):
             geometric=cfg.geometric_latent,
         )
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
+        self.stack_layout = stack_layout(cfg)
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None = None) -> Encoded:
         _check_cloud(points, normals, self.normals)
@@ -305,7 +324,9 @@ class EPIOPointEncoder(nn.Module):
             scalars.append((normals * offsets).sum(-1, keepdim=True) / torch.sqrt(dist * dist + 1e-12))
         context = torch.cat([*scalars, self.embedding(offsets, normals)], dim=-1)
         return Encoded(
-            latents=run_stack(self.cross, self.blocks, self.latents(offsets, normals), context),
+            latents=run_stack(
+                self.cross, self.blocks, self.latents(offsets, normals), context, self.stack_layout
+            ),
             centre=centre,
             cloud=cloud,
         )

@@ -8,6 +8,7 @@ from e3nn import nn as e3nn_nn
 from e3nn import o3
 from torch import nn
 
+from equiperceiver.nn.irreps_layout import ComponentMajor, component_major_order
 from equiperceiver.nn.layout_module import LayoutModule
 from equiperceiver.nn.linear import EquivariantLinear
 
@@ -30,13 +31,20 @@ class EquivariantActivation(LayoutModule):
     ``projection="unit"`` (default) uses ``p = <H, d>`` (the component of ``H`` along ``d``, as in
     Vector Neurons: with ReLU it removes a negative component and keeps the layer positively
     homogeneous); ``projection="paper"`` uses ``p = <H, H'>`` exactly as the appendix writes it.
-    Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``.
+    Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``, in e3nn's layout or (``component_major``) the
+    component-major one.
     """
 
     def __init__(
-        self, irreps: o3.Irreps, *, activation: str = "gelu", projection: str = "unit", eps: float = 1e-6
+        self,
+        irreps: o3.Irreps,
+        *,
+        activation: str = "gelu",
+        projection: str = "unit",
+        eps: float = 1e-6,
+        component_major: bool = False,
     ):
-        super().__init__(irreps)
+        super().__init__(irreps, component_major=component_major)
         if projection not in ("unit", "paper"):
             raise ValueError(f"projection: expected 'unit' or 'paper', got {projection!r}")
         self.act = activation_fn(activation)
@@ -47,6 +55,10 @@ class EquivariantActivation(LayoutModule):
             if self.layout.num_channels
             else None
         )
+        self.direction_layout = "component" if component_major else "e3nn"
+        if component_major and self.direction is not None:
+            order = component_major_order(self.layout.irreps_vector)
+            self.direction.add_layout("component", input_order=order, output_order=order)
         self.register_buffer("eps_row", torch.full((self.layout.num_channels,), float(eps)), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -54,7 +66,7 @@ class EquivariantActivation(LayoutModule):
         scalars, vectors = self.split_rows(x)  # eps enters the products as their bias
         scalars = self.act(scalars)
         if self.direction is not None:
-            direction = self.direction(vectors)
+            direction = self.direction(vectors, self.direction_layout)
             eps = self.eps_row.to(direction.dtype)
             inv_norm = torch.rsqrt(torch.addmm(eps, direction * direction, self.channel_sum.to(eps.dtype)))
             p = self.channel_dot(vectors, direction)
@@ -69,9 +81,10 @@ class GateActivation(nn.Module):
     gate.
 
     A linear map first produces the gate scalars from the input, so ``irreps_out == irreps_in``.
+    ``component_major``: inputs and outputs in the component-major layout (converted around e3nn's layer).
     """
 
-    def __init__(self, irreps: o3.Irreps, *, activation: str = "gelu"):
+    def __init__(self, irreps: o3.Irreps, *, activation: str = "gelu", component_major: bool = False):
         super().__init__()
         self.irreps_in = self.irreps_out = o3.Irreps(irreps)
         scalars = o3.Irreps([(m, ir) for m, ir in self.irreps_in if ir.l == 0])
@@ -80,17 +93,20 @@ class GateActivation(nn.Module):
         act = activation_fn(activation)
         self.gate = e3nn_nn.Gate(scalars, [act] * len(scalars), gates, [torch.sigmoid] * len(gates), gated)
         self.pre = EquivariantLinear(self.irreps_in, self.gate.irreps_in)
+        self.convert = ComponentMajor(self.irreps_in) if component_major else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.gate(self.pre(x))
+        if self.convert is None:
+            return self.gate(self.pre(x))
+        return self.convert.to_component_major(self.gate(self.pre(self.convert.to_e3nn(x))))
 
 
 def build_activation(
-    irreps: o3.Irreps, *, kind: str = "vector_neuron", activation: str = "gelu"
+    irreps: o3.Irreps, *, kind: str = "vector_neuron", activation: str = "gelu", component_major: bool = False
 ) -> nn.Module:
     """``kind``: ``"vector_neuron"`` (the paper's layer) or ``"gate"`` (e3nn ``Gate``)."""
     if kind == "vector_neuron":
-        return EquivariantActivation(irreps, activation=activation)
+        return EquivariantActivation(irreps, activation=activation, component_major=component_major)
     if kind == "gate":
-        return GateActivation(irreps, activation=activation)
+        return GateActivation(irreps, activation=activation, component_major=component_major)
     raise ValueError(f"nonlinearity kind: expected 'vector_neuron' or 'gate', got {kind!r}")

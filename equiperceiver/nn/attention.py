@@ -10,7 +10,7 @@ import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.nn.irreps_layout import check_irreps, head_major_permutation
+from equiperceiver.nn.irreps_layout import check_irreps, component_major_order, head_major_permutation
 from equiperceiver.nn.linear import EquivariantLinear, FusedEquivariantLinear
 
 KEY_PATHS = ("auto", "project", "reassociate")
@@ -69,7 +69,9 @@ class EquivariantAttention(nn.Module):
     wins), ``"project"`` or ``"reassociate"``.
 
     Shapes: ``x_q (B, Nq, irreps_query.dim)``, ``x_kv (B, Nk, irreps_key.dim)`` ->
-    ``(B, Nq, irreps_out.dim)``; optional ``key_mask (B, Nk)`` bool, True = attend.
+    ``(B, Nq, irreps_out.dim)``; optional ``key_mask (B, Nk)`` bool, True = attend. With ``component_major``
+    ``x_q`` and the result are in the component-major layout (``x_kv`` stays in e3nn's); :meth:`project`
+    takes e3nn's layout either way.
     """
 
     def __init__(
@@ -81,6 +83,7 @@ class EquivariantAttention(nn.Module):
         num_heads: int,
         irreps_key: o3.Irreps | None = None,
         irreps_value: o3.Irreps | None = None,
+        component_major: bool = False,
     ):
         super().__init__()
         self.irreps_query = o3.Irreps(irreps_query)
@@ -93,6 +96,8 @@ class EquivariantAttention(nn.Module):
         self.is_self = irreps_key is None
         qk_heads = head_major_permutation(self.irreps_qk, num_heads)
         v_heads = head_major_permutation(self.irreps_value, num_heads)
+        self.component_major = component_major
+        query_order = component_major_order(self.irreps_query) if component_major else None
         # "heads" layouts: the projections emit Q, K, V head-major and the output linear reads V
         # head-major, so the dense products absorb the permutations (no gathers in the hot path)
         if self.is_self:
@@ -101,18 +106,24 @@ class EquivariantAttention(nn.Module):
             )
             parts = [self.qkv.part_index(i) for i in range(3)]
             self.qkv.linear.add_layout(
-                "heads", output_order=torch.cat([parts[0][qk_heads], parts[1][qk_heads], parts[2][v_heads]])
+                "heads",
+                input_order=query_order,
+                output_order=torch.cat([parts[0][qk_heads], parts[1][qk_heads], parts[2][v_heads]]),
             )
         else:
             self.query = EquivariantLinear(self.irreps_query, self.irreps_qk)
-            self.query.add_layout("heads", output_order=qk_heads)
+            self.query.add_layout("heads", input_order=query_order, output_order=qk_heads)
             self.kv = FusedEquivariantLinear(self.irreps_key, [self.irreps_qk, self.irreps_value])
             parts = [self.kv.part_index(i) for i in range(2)]
             self.kv.linear.add_layout(
                 "heads", output_order=torch.cat([parts[0][qk_heads], parts[1][v_heads]])
             )
         self.output = EquivariantLinear(self.irreps_value, self.irreps_out)
-        self.output.add_layout("heads", input_order=v_heads)
+        self.output.add_layout(
+            "heads",
+            input_order=v_heads,
+            output_order=component_major_order(self.irreps_out) if component_major else None,
+        )
         self.d_qk = self.irreps_qk.dim // num_heads
         self.d_v = self.irreps_value.dim // num_heads
         self.scale = 1.0 / math.sqrt(self.d_qk)

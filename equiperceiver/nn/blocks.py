@@ -8,6 +8,7 @@ from torch import nn
 
 from equiperceiver.nn.activation import build_activation
 from equiperceiver.nn.attention import EquivariantAttention
+from equiperceiver.nn.irreps_layout import component_major_order
 from equiperceiver.nn.linear import EquivariantLinear
 from equiperceiver.nn.norm import EquivariantLayerNorm
 
@@ -18,7 +19,7 @@ def scale_irreps(irreps: o3.Irreps, factor: int) -> o3.Irreps:
 
 class EquivariantMLP(nn.Module):
     """``Lin -> nonlinearity -> Lin`` with hidden irreps ``mlp_ratio x irreps``; ``(..., irreps.dim)`` in and
-    out."""
+    out, in e3nn's layout or (``component_major``) the component-major one, throughout."""
 
     def __init__(
         self,
@@ -28,17 +29,28 @@ class EquivariantMLP(nn.Module):
         nonlinearity: str = "vector_neuron",
         activation: str = "gelu",
         irreps_out: o3.Irreps | None = None,
+        component_major: bool = False,
     ):
         super().__init__()
         self.irreps_in = o3.Irreps(irreps)
         self.irreps_out = o3.Irreps(irreps_out) if irreps_out is not None else self.irreps_in
         hidden = scale_irreps(self.irreps_in, mlp_ratio)
         self.fc1 = EquivariantLinear(self.irreps_in, hidden)
-        self.act = build_activation(hidden, kind=nonlinearity, activation=activation)
+        self.act = build_activation(
+            hidden, kind=nonlinearity, activation=activation, component_major=component_major
+        )
         self.fc2 = EquivariantLinear(hidden, self.irreps_out)
+        self.layout = "component" if component_major else "e3nn"
+        if component_major:
+            for fc in (self.fc1, self.fc2):
+                fc.add_layout(
+                    "component",
+                    input_order=component_major_order(fc.irreps_in),
+                    output_order=component_major_order(fc.irreps_out),
+                )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fc2(self.act(self.fc1(x)))
+        return self.fc2(self.act(self.fc1(x, self.layout)), self.layout)
 
 
 class EquivariantAttentionBlock(nn.Module):
@@ -48,7 +60,8 @@ class EquivariantAttentionBlock(nn.Module):
     ``irreps``) to ``context`` (``irreps_context``). ``irreps_qk`` defaults to the types both sides
     share, with the query side's multiplicities. ``context_norm_mode`` (default ``norm_mode``) is the
     context tokens' vector norm mode. Shapes: ``x (B, N, irreps.dim)``,
-    ``context (B, M, irreps_context.dim)`` -> ``(B, N, irreps.dim)``.
+    ``context (B, M, irreps_context.dim)`` -> ``(B, N, irreps.dim)``; ``x`` and the result in the
+    component-major layout with ``component_major`` (the context in e3nn's).
     """
 
     def __init__(
@@ -63,6 +76,7 @@ class EquivariantAttentionBlock(nn.Module):
         activation: str = "gelu",
         norm_mode: str = "layer",
         context_norm_mode: str | None = None,
+        component_major: bool = False,
     ):
         super().__init__()
         self.irreps_in = self.irreps_out = o3.Irreps(irreps)
@@ -70,7 +84,9 @@ class EquivariantAttentionBlock(nn.Module):
         if irreps_qk is None:
             ctx_types = {ir for _, ir in (self.irreps_context or self.irreps_in)}
             irreps_qk = o3.Irreps([(m, ir) for m, ir in self.irreps_in if ir in ctx_types])
-        self.norm_q = EquivariantLayerNorm(self.irreps_in, vector_mode=norm_mode)
+        self.norm_q = EquivariantLayerNorm(
+            self.irreps_in, vector_mode=norm_mode, component_major=component_major
+        )
         self.norm_kv = (
             EquivariantLayerNorm(self.irreps_context, vector_mode=context_norm_mode or norm_mode)
             if self.irreps_context is not None
@@ -82,10 +98,17 @@ class EquivariantAttentionBlock(nn.Module):
             irreps_qk=irreps_qk,
             irreps_out=self.irreps_in,
             num_heads=num_heads,
+            component_major=component_major,
         )
-        self.norm_mlp = EquivariantLayerNorm(self.irreps_in, vector_mode=norm_mode)
+        self.norm_mlp = EquivariantLayerNorm(
+            self.irreps_in, vector_mode=norm_mode, component_major=component_major
+        )
         self.mlp = EquivariantMLP(
-            self.irreps_in, mlp_ratio=mlp_ratio, nonlinearity=nonlinearity, activation=activation
+            self.irreps_in,
+            mlp_ratio=mlp_ratio,
+            nonlinearity=nonlinearity,
+            activation=activation,
+            component_major=component_major,
         )
 
     def forward(

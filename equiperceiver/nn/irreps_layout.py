@@ -2,6 +2,8 @@
 
 e3nn layout: ``irreps = m1 x ir1 + m2 x ir2 + ...``; block ``i`` occupies ``m_i * (2 l_i + 1)``
 consecutive entries, channel-major (entry ``c * (2l+1) + m``). A *channel* is one ``(2l+1)``-vector.
+The component-major layout keeps the blocks where they are and stores each one ``(2l+1, mul)`` (entry
+``m * mul + c``), so a block of ``rows`` features is already a ``(rows (2l+1), mul)`` matrix for its linear.
 """
 
 from __future__ import annotations
@@ -41,8 +43,44 @@ def head_major_permutation(irreps: o3.Irreps, num_heads: int) -> torch.Tensor:
     return torch.tensor([i for head in index for i in head], dtype=torch.long)
 
 
+def component_major_order(irreps: o3.Irreps) -> torch.Tensor:
+    """``p`` with ``x[..., p]`` = ``x`` (e3nn's layout) in the component-major layout."""
+    index, offset = [], 0
+    for mul, ir in o3.Irreps(irreps):
+        index.append((offset + torch.arange(mul * ir.dim).view(mul, ir.dim).T).flatten())
+        offset += mul * ir.dim
+    return torch.cat(index) if index else torch.zeros(0, dtype=torch.long)
+
+
+class ComponentMajor:
+    """Features between e3nn's layout and the component-major one (:func:`component_major_order`): one
+    transposing copy per block with ``mul, 2l+1 > 1`` and one cat. ``(..., irreps.dim)`` both ways."""
+
+    def __init__(self, irreps: o3.Irreps):
+        self.blocks = [(mul, ir.dim) for mul, ir in o3.Irreps(irreps)]
+
+    def to_component_major(self, x: torch.Tensor) -> torch.Tensor:
+        return self._transpose_blocks(x, to_component_major=True)
+
+    def to_e3nn(self, x: torch.Tensor) -> torch.Tensor:
+        return self._transpose_blocks(x, to_component_major=False)
+
+    def _transpose_blocks(self, x: torch.Tensor, *, to_component_major: bool) -> torch.Tensor:
+        lead = x.shape[:-1]
+        pieces = x.split([mul * d for mul, d in self.blocks], dim=-1)
+        out = []
+        for (mul, d), piece in zip(self.blocks, pieces):
+            if mul == 1 or d == 1:
+                out.append(piece)
+                continue
+            rows, cols = (mul, d) if to_component_major else (d, mul)
+            out.append(piece.reshape(*lead, rows, cols).transpose(-1, -2).reshape(*lead, mul * d))
+        return torch.cat(out, dim=-1)
+
+
 class IrrepsLayout:
-    """Precomputed indices for one ``Irreps``.
+    """Precomputed indices for one ``Irreps``, in e3nn's layout or (``component_major``) the
+    component-major one.
 
     Attributes (all ``LongTensor``):
         scalar_index: positions of all ``l = 0`` entries, ``(n_scalar,)``.
@@ -54,8 +92,9 @@ class IrrepsLayout:
         split_is_identity: True when the layout is already ``[scalars | vectors]``.
     """
 
-    def __init__(self, irreps: o3.Irreps):
+    def __init__(self, irreps: o3.Irreps, *, component_major: bool = False):
         self.irreps = o3.Irreps(irreps)
+        self.component_major = component_major
         scalar, vector, channel_of_entry, group_of_channel = [], [], [], []
         groups: dict[o3.Irrep, int] = {}
         offset, channel = 0, 0
@@ -66,8 +105,10 @@ class IrrepsLayout:
             else:
                 g = groups.setdefault(ir, len(groups))
                 vector.extend(range(offset, offset + mul * d))
-                for c in range(mul):
-                    channel_of_entry.extend([channel + c] * d)
+                if component_major:
+                    channel_of_entry.extend([channel + c for _ in range(d) for c in range(mul)])
+                else:
+                    channel_of_entry.extend([channel + c for c in range(mul) for _ in range(d)])
                 group_of_channel.extend([g] * mul)
                 channel += mul
             offset += mul * d

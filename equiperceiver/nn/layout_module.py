@@ -16,10 +16,10 @@ class LayoutModule(nn.Module):
     backward passes are slow on CPU).
     """
 
-    def __init__(self, irreps: o3.Irreps):
+    def __init__(self, irreps: o3.Irreps, *, component_major: bool = False):
         super().__init__()
         self.irreps_in = self.irreps_out = o3.Irreps(irreps)
-        layout = IrrepsLayout(self.irreps_in)
+        layout = IrrepsLayout(self.irreps_in, component_major=component_major)
         self.layout = layout
         for name in ("scalar_index", "vector_index", "channel_of_entry", "group_of_channel", "merge_index"):
             self.register_buffer(name, getattr(layout, name), persistent=False)

@@ -16,21 +16,23 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.nn.irreps_layout import ColumnPermutation, check_irreps
+from equiperceiver.nn.irreps_layout import ColumnPermutation, check_irreps, component_major_order
 
 MODES = ("auto", "dense", "per_type")
 
 # Cost model (fwd + bwd on a 2-core CPU, milliseconds; measured with benchmarks/bench_linear.py):
-# per-type: PER_PATH_MS per weight path + RUN_MS per contiguous run of a permuted layout + MAC_MS per
-# multiply-add;
+# per-type: PER_PATH_MS per weight path (less COPY_MS for each side already in the component-major layout,
+# which needs no transposing copy) + RUN_MS per contiguous run of a permuted layout + MAC_MS per multiply-add;
 # dense: DENSE_FIXED_MS + ASSEMBLE_MS per entry of the dense matrix + MAC_MS per multiply-add.
 PER_PATH_MS = 0.2
+COPY_MS = 0.035
 RUN_MS = 0.01
 DENSE_FIXED_MS = 0.1
 ASSEMBLE_MS = 2.5e-6
@@ -96,7 +98,7 @@ class EquivariantLinear(nn.Module):
         self.linear = e3nn_linear(self.irreps_in, self.irreps_out, biases)
         self._build_dense_map()
         self.reorder: dict[str, tuple[ColumnPermutation | None, ColumnPermutation | None]] = {}
-        self.groups: dict[str, tuple[Grouping | None, Grouping | None]] = {}
+        self.block_orders: dict[str, tuple[BlockOrder | None, BlockOrder | None]] = {}
         self.add_layout("e3nn")
 
     def _build_dense_map(self) -> None:
@@ -175,9 +177,9 @@ class EquivariantLinear(nn.Module):
             ColumnPermutation(output_order) if output_order is not None else None,
         )
         # grouped orders (head-major) are read and written by the per-type products directly
-        self.groups[name] = (
-            grouped_layout(input_order, self.irreps_in),
-            grouped_layout(output_order, self.irreps_out),
+        self.block_orders[name] = (
+            block_order(input_order, self.irreps_in),
+            block_order(output_order, self.irreps_out),
         )
 
     def use_dense(self, rows: int, layout: str = "e3nn") -> bool:
@@ -189,10 +191,12 @@ class EquivariantLinear(nn.Module):
         dense = DENSE_FIXED_MS + ASSEMBLE_MS * entries + MAC_MS * rows * entries
         runs = sum(
             len(p.sizes)
-            for p, grouped in zip(self.reorder[layout], self.groups[layout])
+            for p, grouped in zip(self.reorder[layout], self.block_orders[layout])
             if grouped is None and p is not None and not p.is_identity
         )
-        per_type = PER_PATH_MS * self.n_paths + RUN_MS * runs + MAC_MS * rows * self.block_macs
+        component_sides = sum(side is not None and side.component_major for side in self.block_orders[layout])
+        per_path = PER_PATH_MS - COPY_MS * component_sides
+        per_type = per_path * self.n_paths + RUN_MS * runs + MAC_MS * rows * self.block_macs
         return dense < per_type
 
     def dense_weight(self, layout: str = "e3nn") -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -228,14 +232,14 @@ class EquivariantLinear(nn.Module):
         rows = math.prod(lead)
         x = x.reshape(rows, n_in)
         to_e3nn, from_e3nn = self.reorder[layout]
-        grouped_in, grouped_out = self.groups[layout]
-        if grouped_in is None:
-            x, grouped_in = to_e3nn(x), grouped_layout(None, self.irreps_in)
-        groups, order = grouped_in
+        side_in, side_out = self.block_orders[layout]
+        if side_in is None:
+            x, side_in = to_e3nn(x), block_order(None, self.irreps_in)
+        groups = side_in.groups
         pieces = x.view(rows, groups, n_in // groups).split(
-            [self.irreps_in[i].dim // groups for i in order], dim=-1
+            [self.irreps_in[i].dim // groups for i in side_in.blocks], dim=-1
         )
-        block_in = dict(zip(order, pieces))  # (rows, groups, mul / groups * (2l+1)) per input block
+        block_in = dict(zip(side_in.blocks, pieces))  # (rows, groups, mul / groups * (2l+1)) per input block
         weight = self.linear.weight
         weights = (weight * self.weight_scale.to(weight.dtype)).split(self.path_sizes)
         bias_of = {}
@@ -244,8 +248,11 @@ class EquivariantLinear(nn.Module):
             bias_of = dict(zip(self.bias_blocks, bias.split(self.bias_sizes)))
         outs: dict[int, torch.Tensor] = {}  # output block -> (rows (2l+1), mul_out), components in the rows
         for (i_in, i_out, mul_in, mul_out, d), w in zip(self.paths, weights):
-            rows_in = block_in[i_in].view(rows, groups, mul_in // groups, d).permute(0, 3, 1, 2)
-            rows_in = rows_in.reshape(rows * d, mul_in)
+            if side_in.component_major:  # (rows, 1, (2l+1) mul): already component-major
+                rows_in = block_in[i_in].reshape(rows * d, mul_in)
+            else:
+                rows_in = block_in[i_in].view(rows, groups, mul_in // groups, d).permute(0, 3, 1, 2)
+                rows_in = rows_in.reshape(rows * d, mul_in)
             w = w.view(mul_in, mul_out)
             if i_out in outs:
                 outs[i_out] = outs[i_out] + rows_in @ w
@@ -256,42 +263,51 @@ class EquivariantLinear(nn.Module):
         dtype = next(iter(outs.values())).dtype if outs else x.dtype
         for i_out, b in bias_of.items():  # a bias without a path
             outs[i_out] = b.to(dtype).expand(rows, b.numel())
-        if grouped_out is None:
-            groups, order = grouped_layout(None, self.irreps_out)
-        else:
-            groups, order = grouped_out
-        chunks = []
-        for i in order:
+        side = side_out if side_out is not None else block_order(None, self.irreps_out)
+        groups, chunks = side.groups, []
+        for i in side.blocks:
             mul, d = self.irreps_out[i].mul, self.irreps_out[i].ir.dim
             y = outs.get(i)
             if y is None:
                 chunks.append(x.new_zeros(rows, groups, mul // groups * d, dtype=dtype))
+            elif side.component_major:
+                chunks.append(y.view(rows, 1, d * mul))
             else:
                 y = y.view(rows, d, groups, mul // groups).permute(0, 2, 3, 1)
                 chunks.append(y.reshape(rows, groups, mul // groups * d))
         out = torch.cat(chunks, dim=-1).view(rows, n_out) if chunks else x.new_zeros(rows, 0, dtype=dtype)
-        if grouped_out is None and from_e3nn is not None:
+        if side_out is None and from_e3nn is not None:
             out = from_e3nn(out)
         return out.view(*lead, n_out)
 
 
-Grouping = tuple[int, list[int]]
+@dataclass(frozen=True)
+class BlockOrder:
+    """How one side of a layout stores the irreps blocks that the per-type products read or write:
+    ``groups`` equal groups (``x.view(rows, groups, -1)``), each holding the next ``mul / groups`` channels of
+    every non-empty block in the order ``blocks``, channel-major; or, with ``component_major``, one group of
+    every block stored ``(2l+1, mul)``."""
+
+    groups: int
+    blocks: list[int]
+    component_major: bool = False
 
 
-def grouped_layout(order: torch.Tensor | None, irreps: o3.Irreps) -> Grouping | None:
-    """``(G, blocks)`` when ``x[..., order]`` (``x`` in e3nn's layout) is ``G`` equal groups, each the next
-    ``mul / G`` channels of every non-empty block of ``irreps``, in the order ``blocks`` (a head-major
-    order, or the heads of a fused Q/K/V); ``(1, e3nn's block order)`` for ``order=None``; else None."""
+def block_order(order: torch.Tensor | None, irreps: o3.Irreps) -> BlockOrder | None:
+    """The :class:`BlockOrder` of ``x[..., order]`` (``x`` in e3nn's layout): e3nn's for ``order=None``,
+    the component-major layout, or groups (a head-major order, the heads of a fused Q/K/V); else None."""
     nonempty = [i for i, (mul, ir) in enumerate(irreps) if mul * ir.dim]
     if order is None:
-        return 1, nonempty
+        return BlockOrder(1, nonempty)
+    if torch.equal(order, component_major_order(irreps)):
+        return BlockOrder(1, nonempty, component_major=True)
     blocks = ColumnPermutation(order).blocks
     if blocks is None:
         return None
     groups, sizes, target = blocks
     if sizes != [irreps[i].dim for i in nonempty] or any(irreps[i].mul % groups for i in nonempty):
         return None
-    return groups, [nonempty[k] for k in target]
+    return BlockOrder(groups, [nonempty[k] for k in target])
 
 
 class FusedEquivariantLinear(nn.Module):

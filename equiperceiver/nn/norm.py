@@ -19,13 +19,20 @@ class EquivariantLayerNorm(LayoutModule):
     (``"none"``: only the learned per-channel scale). Norms use ``sqrt(|x|^2 + eps)``,
     so a zero channel gives 0 with a finite gradient.
 
-    Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``.
+    Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``, in e3nn's layout or (``component_major``) the
+    component-major one (:func:`~equiperceiver.nn.irreps_layout.component_major_order`).
     """
 
     def __init__(
-        self, irreps: o3.Irreps, *, eps: float = 1e-6, affine: bool = True, vector_mode: str = "layer"
+        self,
+        irreps: o3.Irreps,
+        *,
+        eps: float = 1e-6,
+        affine: bool = True,
+        vector_mode: str = "layer",
+        component_major: bool = False,
     ):
-        super().__init__(irreps)
+        super().__init__(irreps, component_major=component_major)
         if vector_mode not in ("layer", "rms", "none"):
             raise ValueError(f"vector_mode: expected 'layer', 'rms' or 'none', got {vector_mode!r}")
         self.eps = eps

@@ -6,7 +6,7 @@ from e3nn import o3
 
 from equiperceiver.nn import EquivariantAttention, EquivariantLinear
 from equiperceiver.nn.irreps_layout import ColumnPermutation, head_major_permutation
-from equiperceiver.nn.linear import grouped_layout
+from equiperceiver.nn.linear import BlockOrder, block_order
 from equiperceiver.testing import rotation_equivariance_error
 
 # (irreps_in, irreps_out): types missing on either side, repeated (unsimplified) types, no path at all
@@ -92,7 +92,7 @@ def test_per_type_reads_and_writes_head_major_layouts_directly(layout, float64):
         if layout != "heads_in"
         else torch.arange(lin.irreps_out.dim)
     )
-    assert all(g is not None for g in lin.groups[layout])
+    assert all(side is not None for side in lin.block_orders[layout])
     with torch.no_grad():
         lin.linear.bias.normal_()
     x = lin.irreps_in.randn(2, 3, -1, requires_grad=True)
@@ -108,8 +108,8 @@ def test_per_type_reads_and_writes_head_major_layouts_directly(layout, float64):
 def test_per_type_falls_back_to_reordering_for_other_permutations():
     lin = EquivariantLinear("8x0e+4x1o", "4x0e+4x1o", mode="per_type")
     lin.add_layout("shuffled", output_order=torch.randperm(lin.irreps_out.dim))
-    assert lin.groups["shuffled"] == (grouped_layout(None, lin.irreps_in), None)
-    assert grouped_layout(head_major_permutation(lin.irreps_out, 4), lin.irreps_out) == (4, [0, 1])
+    assert lin.block_orders["shuffled"] == (BlockOrder(1, [0, 1]), None)
+    assert block_order(head_major_permutation(lin.irreps_out, 4), lin.irreps_out) == BlockOrder(4, [0, 1])
 
 
 @pytest.mark.parametrize("mode", ["dense", "per_type"])
