@@ -39,12 +39,16 @@ def test_linear_in_component_major_layout_equals_e3nn(mode, float64):
         assert (a - b).abs().max() <= 1e-12
 
 
-@pytest.mark.parametrize("nonlinearity", ["vector_neuron", "gate"])
+@pytest.mark.parametrize("nonlinearity, mlp_ratio", [("vector_neuron", 1), ("vector_neuron", 2), ("gate", 1)])
 @pytest.mark.parametrize("cross", [False, True])
-def test_attention_block_in_component_major_layout_is_the_same_function(cross, nonlinearity, float64):
+def test_attention_block_in_component_major_layout_is_the_same_function(
+    cross, nonlinearity, mlp_ratio, float64
+):
     """Built with ``component_major`` and given the same parameters, a block maps component-major latents to
     exactly the component-major result of the e3nn-layout block (values and every gradient)."""
-    kw = dict(num_heads=2, nonlinearity=nonlinearity, irreps_context=TOKENS if cross else None)
+    kw = dict(
+        num_heads=2, nonlinearity=nonlinearity, mlp_ratio=mlp_ratio, irreps_context=TOKENS if cross else None
+    )
     torch.manual_seed(0)
     e3nn_block = EquivariantAttentionBlock(IRREPS, **kw)
     block = EquivariantAttentionBlock(IRREPS, component_major=True, **kw)
