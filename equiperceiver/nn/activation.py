@@ -8,7 +8,7 @@ from e3nn import nn as e3nn_nn
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.nn.irreps_layout import ComponentMajor, component_major_order
+from equiperceiver.nn.irreps_layout import ComponentMajor
 from equiperceiver.nn.layout_module import LayoutModule
 from equiperceiver.nn.linear import EquivariantLinear
 
@@ -49,7 +49,6 @@ class EquivariantActivation(LayoutModule):
             raise ValueError(f"projection: expected 'unit' or 'paper', got {projection!r}")
         self.act = activation_fn(activation)
         self.projection = projection
-        self.eps = eps
         self.direction = (
             EquivariantLinear(self.layout.irreps_vector, self.layout.irreps_vector, bias=False)
             if self.layout.num_channels
@@ -57,8 +56,7 @@ class EquivariantActivation(LayoutModule):
         )
         self.direction_layout = "component" if component_major else "e3nn"
         if component_major and self.direction is not None:
-            order = component_major_order(self.layout.irreps_vector)
-            self.direction.add_layout("component", input_order=order, output_order=order)
+            self.direction.add_component_major_layout()
         self.register_buffer("eps_row", torch.full((self.layout.num_channels,), float(eps)), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -67,8 +65,7 @@ class EquivariantActivation(LayoutModule):
         scalars = self.act(scalars)
         if self.direction is not None:
             direction = self.direction(vectors, self.direction_layout)
-            eps = self.eps_row.to(direction.dtype)
-            inv_norm = torch.rsqrt(torch.addmm(eps, direction * direction, self.channel_sum.to(eps.dtype)))
+            inv_norm = torch.rsqrt(self.channel_dot(direction, direction, plus=self.eps_row))
             p = self.channel_dot(vectors, direction)
             if self.projection == "unit":
                 p = p * inv_norm

@@ -96,7 +96,6 @@ class EquivariantAttention(nn.Module):
         self.is_self = irreps_key is None
         qk_heads = head_major_permutation(self.irreps_qk, num_heads)
         v_heads = head_major_permutation(self.irreps_value, num_heads)
-        self.component_major = component_major
         query_order = component_major_order(self.irreps_query) if component_major else None
         # "heads" layouts: the projections emit Q, K, V head-major and the output linear reads V
         # head-major, so the dense products absorb the permutations (no gathers in the hot path)

@@ -8,7 +8,6 @@ from torch import nn
 
 from equiperceiver.nn.activation import build_activation
 from equiperceiver.nn.attention import EquivariantAttention
-from equiperceiver.nn.irreps_layout import component_major_order
 from equiperceiver.nn.linear import EquivariantLinear
 from equiperceiver.nn.norm import EquivariantLayerNorm
 
@@ -42,12 +41,8 @@ class EquivariantMLP(nn.Module):
         self.fc2 = EquivariantLinear(hidden, self.irreps_out)
         self.layout = "component" if component_major else "e3nn"
         if component_major:
-            for fc in (self.fc1, self.fc2):
-                fc.add_layout(
-                    "component",
-                    input_order=component_major_order(fc.irreps_in),
-                    output_order=component_major_order(fc.irreps_out),
-                )
+            self.fc1.add_component_major_layout()
+            self.fc2.add_component_major_layout()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.fc2(self.act(self.fc1(x, self.layout)), self.layout)

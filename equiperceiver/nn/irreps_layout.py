@@ -94,7 +94,6 @@ class IrrepsLayout:
 
     def __init__(self, irreps: o3.Irreps, *, component_major: bool = False):
         self.irreps = o3.Irreps(irreps)
-        self.component_major = component_major
         scalar, vector, channel_of_entry, group_of_channel = [], [], [], []
         groups: dict[o3.Irrep, int] = {}
         offset, channel = 0, 0

@@ -48,9 +48,12 @@ class LayoutModule(nn.Module):
         out = torch.cat([scalars, vectors], dim=-1)
         return out if self.layout.split_is_identity else gather_last(out, self.merge_index)
 
-    def channel_dot(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        """Per-channel inner product of two vector parts: ``(..., n_vec) x2 -> (..., n_channels)``."""
-        return (a * b) @ self.channel_sum.to(a.dtype)
+    def channel_dot(self, a: torch.Tensor, b: torch.Tensor, plus: torch.Tensor | None = None) -> torch.Tensor:
+        """Per-channel inner product of two vector parts: ``(..., n_vec) x2 -> (..., n_channels)``; with
+        ``plus (n_channels,)`` (2-D rows only) that added in the same product (``addmm``)."""
+        if plus is None:
+            return (a * b) @ self.channel_sum.to(a.dtype)
+        return torch.addmm(plus.to(a.dtype), a * b, self.channel_sum.to(a.dtype))
 
     def per_entry(self, per_channel: torch.Tensor) -> torch.Tensor:
         """Broadcast ``(..., n_channels) -> (..., n_vec)`` (repeat each channel's value over its 2l+1

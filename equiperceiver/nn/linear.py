@@ -182,6 +182,14 @@ class EquivariantLinear(nn.Module):
             block_order(output_order, self.irreps_out),
         )
 
+    def add_component_major_layout(self, name: str = "component") -> None:
+        """Register ``name``: input and output both in the component-major layout."""
+        self.add_layout(
+            name,
+            input_order=component_major_order(self.irreps_in),
+            output_order=component_major_order(self.irreps_out),
+        )
+
     def use_dense(self, rows: int, layout: str = "e3nn") -> bool:
         """Whether ``rows`` input rows in ``layout`` run as one dense product (the cost model, or
         ``mode``)."""
@@ -234,7 +242,7 @@ class EquivariantLinear(nn.Module):
         to_e3nn, from_e3nn = self.reorder[layout]
         side_in, side_out = self.block_orders[layout]
         if side_in is None:
-            x, side_in = to_e3nn(x), block_order(None, self.irreps_in)
+            x, side_in = to_e3nn(x), self.block_orders["e3nn"][0]
         groups = side_in.groups
         pieces = x.view(rows, groups, n_in // groups).split(
             [self.irreps_in[i].dim // groups for i in side_in.blocks], dim=-1
@@ -263,7 +271,7 @@ class EquivariantLinear(nn.Module):
         dtype = next(iter(outs.values())).dtype if outs else x.dtype
         for i_out, b in bias_of.items():  # a bias without a path
             outs[i_out] = b.to(dtype).expand(rows, b.numel())
-        side = side_out if side_out is not None else block_order(None, self.irreps_out)
+        side = side_out if side_out is not None else self.block_orders["e3nn"][1]
         groups, chunks = side.groups, []
         for i in side.blocks:
             mul, d = self.irreps_out[i].mul, self.irreps_out[i].ir.dim

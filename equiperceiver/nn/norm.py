@@ -65,9 +65,7 @@ class EquivariantLayerNorm(LayoutModule):
                 vectors = vectors * self.per_entry(self.vector_weight.to(x.dtype))
         elif self.layout.num_channels:
             eps, average = self.eps_row.to(x.dtype), self.group_average.to(x.dtype)
-            norms = torch.sqrt(
-                torch.addmm(eps, vectors * vectors, self.channel_sum.to(x.dtype))
-            )  # (rows, n_c)
+            norms = torch.sqrt(self.channel_dot(vectors, vectors, plus=eps))  # (rows, n_c)
             if self.vector_mode == "layer":
                 norms_out = norms @ self.group_centre.to(x.dtype)
             else:

@@ -25,7 +25,7 @@ def test_conversion_is_the_component_major_permutation_and_round_trips(float64):
 def test_linear_in_component_major_layout_equals_e3nn(mode, float64):
     lin = EquivariantLinear(IRREPS, "4x0e+6x1o+2x2e+3x4e", mode=mode)
     p_in, p_out = component_major_order(lin.irreps_in), component_major_order(lin.irreps_out)
-    lin.add_layout("component", input_order=p_in, output_order=p_out)
+    lin.add_component_major_layout()
     assert lin.block_orders["component"] == (
         BlockOrder(1, [0, 1, 2, 3], True),
         BlockOrder(1, [0, 1, 2, 3], True),
