@@ -12,8 +12,7 @@ import torch
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.geometry.harmonics import spherical_harmonics_cat
-from equiperceiver.nn.irreps_layout import ColumnPermutation
+from equiperceiver.geometry.harmonics import harmonic_blocks
 
 
 def sh_irrep(l: int) -> o3.Irrep:
@@ -30,7 +29,7 @@ def spherical_harmonics(orders: Sequence[int], x: torch.Tensor, *, normalize: bo
     """
     if normalize:
         x = x / torch.sqrt((x * x).sum(-1, keepdim=True) + torch.finfo(x.dtype).tiny ** 0.5)
-    return list(spherical_harmonics_cat(orders, x).split([2 * int(l) + 1 for l in orders], dim=-1))
+    return harmonic_blocks(orders, x)
 
 
 def _check_points(x: torch.Tensor, name: str) -> None:
@@ -75,25 +74,22 @@ class RayCameraEmbedding(nn.Module):
         centres = torch.linspace(0.0, radial_max, num_radial)
         self.register_buffer("radial_centres", centres, persistent=False)
         self.radial_width = radial_max / max(num_radial - 1, 1)
-        total, start, index = sum(2 * l + 1 for l in self.orders), 0, []
-        for l in self.orders:  # [ray | offset] harmonics (2, total) flattened -> per order [ray, offset]
-            index += list(range(start, start + 2 * l + 1)) + list(
-                range(total + start, total + start + 2 * l + 1)
-            )
-            start += 2 * l + 1
-        self.interleave = ColumnPermutation(torch.tensor(index))
 
-    def forward(self, rays: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, rays: torch.Tensor, offsets: torch.Tensor, offset_index: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``rays (..., M, 3)`` and ``offsets (..., M, 3)`` (broadcast) -> ``(..., M, irreps_out.dim)``; or
+        per-camera ``offsets (..., V, 3)`` with ``offset_index (M,)``, the camera of each ray (the camera
+        harmonics are then evaluated once per camera)."""
         _check_points(rays, "rays")
         _check_points(offsets, "camera offsets")
-        rays, offsets = torch.broadcast_tensors(rays, offsets)
-        if self.radial == "power":
-            # rays and offsets in one evaluation; interleave per order: [Y^l(r), Y^l(t - t̄)]
-            both = spherical_harmonics_cat(self.orders, torch.stack([rays, offsets], dim=-2))  # (..., 2, S)
-            return self.interleave(both.flatten(-2))
+        if offset_index is None:
+            rays, offsets = torch.broadcast_tensors(rays, offsets)
         ray_sh = spherical_harmonics(self.orders, rays, normalize=False)
-        blocks = [torch.cat([yr, yc], dim=-1) for yr, yc in zip(ray_sh, self.offset_harmonics(offsets))]
-        return torch.cat(blocks, dim=-1)
+        cam_sh = self.offset_harmonics(offsets)
+        if offset_index is not None:
+            cam_sh = [y.index_select(-2, offset_index) for y in cam_sh]
+        return torch.cat([y for pair in zip(ray_sh, cam_sh) for y in pair], dim=-1)  # per order [ray, camera]
 
     def offset_harmonics(self, offsets: torch.Tensor) -> list[torch.Tensor]:
         """Per order, the ``num_camera_channels`` type-``l`` channels of ``offsets (..., 3)``:

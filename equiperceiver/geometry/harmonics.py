@@ -1,11 +1,13 @@
-"""e3nn's real spherical harmonics evaluated as ``monomials(x) @ C``: a handful of kernels for any order.
+"""e3nn's real spherical harmonics by a Clebsch-Gordan recurrence: a few kernels for any set of orders.
 
-``Y^l`` (e3nn, ``normalize=False``, ``"component"``) is a homogeneous polynomial of degree ``l`` in
-``x, y, z``; its coefficients in the monomial basis ``x^a y^b z^c`` (``a + b + c = l``) are fitted
-once, in float64, from e3nn's own harmonics on a fixed point set (exact up to rounding: the monomials
-of degree ``l`` are linearly independent on the sphere). e3nn's generated code runs hundreds of
-small element-wise kernels per call (about 2000 for ``l <= 8``, 6000 with the backward pass); this
-runs about fifteen.
+``Y^l`` (e3nn, ``normalize=False``, ``"component"``) is a harmonic homogeneous polynomial of degree ``l``.
+The type-``l`` part of ``Y^a(x) ⊗ Y^b(x)`` with ``a + b = l`` is one too, and it transforms with ``D^l``,
+so by Schur's lemma it is ``Y^l(x)`` times a constant: ``Y^l(x) = k_l (Y^a(x) ⊗ Y^b(x)) C`` with ``C``
+e3nn's ``wigner_3j(a, b, l)`` (the same coupling :mod:`~equiperceiver.geometry.wigner` builds ``D^l``
+with) and ``k_l`` fitted once in float64 from e3nn's own harmonics. An identity of polynomials, so it
+holds off the sphere too. Splitting ``l`` in halves gives ``Y^2, Y^4, Y^8`` in one product and one
+matrix product each; the harmonics are built feature-major (``(2l+1, rows)``), where the outer products
+are long contiguous rows. e3nn's generated code runs about 2000 element-wise kernels for ``l <= 8``.
 """
 
 from __future__ import annotations
@@ -16,68 +18,68 @@ from typing import Sequence
 import torch
 from e3nn import o3
 
-
-def _monomials(l: int) -> list[tuple[int, int, int]]:
-    return [(a, b, l - a - b) for a in range(l, -1, -1) for b in range(l - a, -1, -1)]
+from equiperceiver.geometry.wigner import coupling, halves
 
 
-@functools.lru_cache(maxsize=None)
-def _fit(l: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Exponents ``(n, 3)`` and float64 coefficients ``(n, 2l+1)`` with ``Y^l(x) = prod_k x_k^e_k @ C``."""
-    exps = torch.tensor(_monomials(l), dtype=torch.float64)
-    gen = torch.Generator().manual_seed(l)
-    points = torch.randn(8 * len(exps) + 16, 3, generator=gen, dtype=torch.float64)
-    points = points / points.norm(dim=-1, keepdim=True)
-    mono = (points[:, None, :] ** exps[None]).prod(-1)  # (N, n)
-    target = o3.spherical_harmonics(l, points, normalize=False, normalization="component")
-    coeff = torch.linalg.lstsq(mono, target, driver="gelsd").solution
-    return exps.long(), coeff
+def _e3nn_harmonics(l: int, x: torch.Tensor) -> torch.Tensor:
+    return o3.spherical_harmonics(l, x, normalize=False, normalization="component")
 
 
 @functools.lru_cache(maxsize=None)
-def _plan(orders: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Gather indices ``(3, n_mono)`` into the stacked powers and the block coefficient matrix."""
-    lmax = max(orders)
-    exps, blocks = [], []
-    for l in orders:
-        e, c = _fit(l)
-        exps.append(e)
-        blocks.append(c)
-    exps = torch.cat(exps)  # (n_mono, 3)
-    index = exps.T + torch.arange(3)[:, None] * (lmax + 1)  # into powers flattened as (3, lmax + 1)
-    return index, torch.block_diag(*blocks)
+def _product_coefficients(l: int) -> torch.Tensor:
+    """Float64 ``(2l+1, (2a+1)(2b+1))`` with ``Y^l(x) = M vec(Y^a(x) ⊗ Y^b(x))`` for ``a, b = halves(l)``
+    (``M = k_l C^T``); ``Y^1(x) = M x`` for ``l = 1``."""
+    if l == 1:
+        return _e3nn_harmonics(1, torch.eye(3, dtype=torch.float64)).T
+    a, b = halves(l)
+    points = torch.randn(64, 3, generator=torch.Generator().manual_seed(l), dtype=torch.float64)
+    ya, yb = _e3nn_harmonics(a, points), _e3nn_harmonics(b, points)
+    coupled = (ya[:, :, None] * yb[:, None, :]).flatten(1) @ coupling(l)
+    target = _e3nn_harmonics(l, points)
+    scale = (coupled * target).sum() / (coupled * coupled).sum()
+    return (scale * coupling(l)).T
 
 
 _cache: dict = {}
 
 
-def _plan_on(
-    orders: tuple[int, ...], dtype: torch.dtype, device: torch.device
-) -> tuple[torch.Tensor, torch.Tensor]:
-    key = (orders, dtype, device)
+def _coefficients_on(l: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    key = (l, dtype, device)
     if key not in _cache:
-        index, coeff = _plan(orders)
-        _cache[key] = (index.to(device), coeff.to(device=device, dtype=dtype))
+        _cache[key] = _product_coefficients(l).to(device=device, dtype=dtype)
     return _cache[key]
 
 
-def spherical_harmonics_cat(orders: Sequence[int], x: torch.Tensor) -> torch.Tensor:
-    """``cat_l Y^l(x)``: ``(..., 3) -> (..., sum_l (2l+1))``, e3nn's ``spherical_harmonics(l, x,
-    normalize=False, normalization="component")`` for each ``l`` in ``orders`` (any order of ``l >= 0``).
+def harmonic_blocks(orders: Sequence[int], x: torch.Tensor) -> list[torch.Tensor]:
+    """``[Y^l(x) for l in orders]``, each ``(..., 2l+1)`` (a transposed view of a feature-major
+    ``(2l+1, rows)`` tensor): e3nn's ``spherical_harmonics(l, x, normalize=False, normalization="component")``
+    for each ``l >= 0`` in ``orders``, in any order.
 
     Evaluated in ``x``'s dtype even under autocast (high orders need the precision).
     """
     orders = tuple(int(l) for l in orders)
     if x.shape[-1] != 3:
         raise ValueError(f"spherical harmonics: expected points (..., 3), got {tuple(x.shape)}")
-    lmax = max(orders)
-    index, coeff = _plan_on(orders, x.dtype, x.device)
-    powers = [torch.ones_like(x), x]
-    for _ in range(lmax - 1):
-        powers.append(powers[-1] * x)
-    # (rows, 3 (lmax+1)): entry k (lmax+1) + e = x_k^e; one 2-D gather picks (x^a, y^b, z^c) per monomial
-    stacked = torch.stack(powers[: lmax + 1], dim=-1).reshape(-1, 3 * (lmax + 1))
-    factors = stacked.index_select(1, index.flatten()).view(-1, 3, index.shape[1])
-    mono = factors[:, 0] * factors[:, 1] * factors[:, 2]
+    points = x.reshape(-1, 3).T  # (3, rows)
+    rows = points.shape[1]
+    done: dict[int, torch.Tensor] = {}  # l -> Y^l (2l+1, rows)
+
+    def harmonic(l: int) -> torch.Tensor:
+        if l not in done:
+            if l == 0:
+                done[0] = points.new_ones(1, rows)
+            elif l == 1:
+                done[1] = _coefficients_on(1, x.dtype, x.device) @ points
+            else:
+                a, b = halves(l)
+                outer = (harmonic(a)[:, None, :] * harmonic(b)[None, :, :]).view(-1, rows)
+                done[l] = _coefficients_on(l, x.dtype, x.device) @ outer
+        return done[l]
+
     with torch.autocast(x.device.type, enabled=False):
-        return (mono @ coeff).view(*x.shape[:-1], coeff.shape[1])
+        return [harmonic(l).T.view(*x.shape[:-1], 2 * l + 1) for l in orders]
+
+
+def spherical_harmonics_cat(orders: Sequence[int], x: torch.Tensor) -> torch.Tensor:
+    """``cat_l Y^l(x)``: ``(..., 3) -> (..., sum_l (2l+1))`` (:func:`harmonic_blocks`, concatenated)."""
+    return torch.cat(harmonic_blocks(orders, x), dim=-1)

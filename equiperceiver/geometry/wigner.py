@@ -17,23 +17,23 @@ import torch
 from e3nn import o3
 
 
-def _halves(l: int) -> tuple[int, int]:
+def halves(l: int) -> tuple[int, int]:
     a = (l + 1) // 2
     return a, l - a
 
 
 @functools.lru_cache(maxsize=None)
-def _coupling(l: int) -> torch.Tensor:
-    """``((2a+1)(2b+1), 2l+1)`` float64 coefficients coupling types ``a, b = _halves(l)`` to ``l``,
+def coupling(l: int) -> torch.Tensor:
+    """``((2a+1)(2b+1), 2l+1)`` float64 coefficients coupling types ``a, b = halves(l)`` to ``l``,
     with orthonormal columns."""
-    a, b = _halves(l)
+    a, b = halves(l)
     c = o3.wigner_3j(a, b, l, dtype=torch.float64).reshape((2 * a + 1) * (2 * b + 1), 2 * l + 1)
     return c / c.norm(dim=0, keepdim=True)
 
 
 @functools.lru_cache(maxsize=None)
 def _coupling_as(l: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    return _coupling(l).to(device=device, dtype=dtype)
+    return coupling(l).to(device=device, dtype=dtype)
 
 
 @functools.lru_cache(maxsize=None)
@@ -51,7 +51,7 @@ def _wigner(l: int, rotation: torch.Tensor, done: dict[int, torch.Tensor]) -> to
             from_cartesian, to_cartesian = _cartesian_as(rotation.dtype, rotation.device)
             done[1] = from_cartesian @ rotation @ to_cartesian
         else:
-            a, b = _halves(l)
+            a, b = halves(l)
             da, db = _wigner(a, rotation, done), _wigner(b, rotation, done)
             na, nb = 2 * a + 1, 2 * b + 1
             kron = (da[..., :, None, :, None] * db[..., None, :, None, :]).reshape(
@@ -87,10 +87,9 @@ def rotate_irreps(
     blocks = irreps_wigner_blocks(irreps, rotation)
     shape = x.shape
     x = x.reshape(shape[0], -1, shape[-1])
-    out, offset = [], 0
-    for mul, ir in irreps:
-        chunk = x[..., offset : offset + mul * ir.dim]
-        offset += mul * ir.dim
+    out = []
+    # split, not slices: the backward is one cat (a slice's zero-fills a whole gradient per block)
+    for (mul, ir), chunk in zip(irreps, x.split([mul * ir.dim for mul, ir in irreps], dim=-1)):
         if ir.l == 0:
             out.append(chunk)
             continue

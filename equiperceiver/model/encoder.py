@@ -126,9 +126,10 @@ def run_stack(
     context: torch.Tensor,
     layout: ComponentMajor | None = None,
 ) -> torch.Tensor:
-    """``latents (B, N, dim)`` (e3nn's layout) -> the cross-attention block, then the self-attention blocks;
-    with ``layout`` they run component-major in between."""
-    x = cross(latents if layout is None else layout.to_component_major(latents), context)
+    """``latents (B, N, dim)`` -> the cross-attention block, then the self-attention blocks -> ``(B, N, dim)``
+    in e3nn's layout. With ``layout`` (:func:`stack_layout`) the latents come in, and the blocks run, in the
+    component-major layout (:class:`EquivariantLatents` builds them so)."""
+    x = cross(latents, context)
     for block in blocks:
         x = block(x)
     return x if layout is None else layout.to_e3nn(x)
@@ -184,17 +185,18 @@ class EPIOEncoder(nn.Module):
             irreps=self.irreps,
             orders=enc.sh_orders,
             geometric=cfg.geometric_latent,
+            component_major=cfg.attention == "equivariant",
         )
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
         self.stack_layout = stack_layout(cfg)
 
     def token_features(self, tokens: PixelTokens, centre: torch.Tensor) -> torch.Tensor:
         """``(B, M, irreps_tokens.dim)``."""
-        offsets = tokens.origins - centre[:, None, :]
         kind = self.cfg.encoding.kind
-        if kind == "sh":
-            geometry = [self.embedding(tokens.rays, offsets)]
+        if kind == "sh":  # the camera harmonics once per view
+            geometry = [self.embedding(tokens.rays, tokens.centres - centre[:, None, :], tokens.views)]
         elif kind == "fourier":
+            offsets = tokens.origins - centre[:, None, :]
             geometry = [self.fourier_origin(offsets), self.fourier_ray(tokens.rays)]
         else:
             geometry = []
@@ -302,6 +304,7 @@ class EPIOPointEncoder(nn.Module):
             orders=enc.sh_orders,
             embedding=moments,
             geometric=cfg.geometric_latent,
+            component_major=cfg.attention == "equivariant",
         )
         self.cross, self.blocks = equivariant_stack(cfg, self.irreps_tokens)
         self.stack_layout = stack_layout(cfg)

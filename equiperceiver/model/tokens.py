@@ -17,16 +17,24 @@ class PixelTokens:
     """Flattened over views and pixels (view-major, ``M = V * h * w``).
 
     Fields: ``features (B, M, C)`` invariant image features; ``rays (B, M, 3)`` world unit rays;
-    ``origins (B, M, 3)`` camera centre of each token; ``centres (B, V, 3)`` per view.
+    ``origins (B, M, 3)`` camera centre of each token; ``centres (B, V, 3)`` per view; ``views (M,)`` the view
+    of each token (``origins[:, i] == centres[:, views[i]]``).
     """
 
     features: torch.Tensor
     rays: torch.Tensor
     origins: torch.Tensor
     centres: torch.Tensor
+    views: torch.Tensor
 
     def subset(self, index: torch.Tensor) -> "PixelTokens":
-        return PixelTokens(self.features[:, index], self.rays[:, index], self.origins[:, index], self.centres)
+        return PixelTokens(
+            self.features[:, index],
+            self.rays[:, index],
+            self.origins[:, index],
+            self.centres,
+            self.views[index],
+        )
 
 
 def check_inputs(images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor) -> None:
@@ -75,6 +83,7 @@ def pixel_tokens(
         rays=rays.reshape(b, -1, 3),
         origins=origins.reshape(b, -1, 3),
         centres=centres,
+        views=torch.arange(v, device=rays.device).repeat_interleave(rays.shape[2] * rays.shape[3]),
     )
 
 
