@@ -42,14 +42,17 @@ class CanonicalFrame(nn.Module):
         self.start, self.mul = found[0], found[1]
         vec = o3.Irreps(f"{self.mul}x1o")
         hidden = o3.Irreps(f"{channels or self.mul}x1o")
-        self.mlp = EquivariantMLP(vec, irreps_out=hidden)
+        # component-major ((3, mul) per latent): every product is one matrix product, with no transposes
+        self.mlp = EquivariantMLP(vec, irreps_out=hidden, component_major=True)
         self.out = EquivariantLinear(hidden, o3.Irreps("2x1o"), bias=False)
+        self.out.add_component_major_layout()
 
     def forward(self, latents: torch.Tensor) -> torch.Tensor:
-        vectors = latents[..., self.start : self.start + 3 * self.mul]
-        pooled = self.mlp(vectors).mean(dim=1)  # (B, hidden 1o)
-        v = self.out(pooled)  # (B, 6) e3nn basis
-        v1, v2 = l1_to_cartesian(v[:, :3]), l1_to_cartesian(v[:, 3:])
+        b, n = latents.shape[:2]
+        vectors = latents[..., self.start : self.start + 3 * self.mul].reshape(b, n, self.mul, 3)
+        pooled = self.mlp(vectors.transpose(-1, -2).reshape(b, n, 3 * self.mul)).mean(dim=1)  # (B, 3 hidden)
+        v = self.out(pooled, "component").view(b, 3, 2)  # (B, e3nn basis, 2 vectors)
+        v1, v2 = l1_to_cartesian(v.transpose(1, 2)).unbind(1)
         return gram_schmidt(v1, v2)
 
 

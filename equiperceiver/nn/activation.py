@@ -8,7 +8,9 @@ from e3nn import nn as e3nn_nn
 from e3nn import o3
 from torch import nn
 
+from equiperceiver.nn import kernels
 from equiperceiver.nn.irreps_layout import ComponentMajor
+from equiperceiver.nn.kernels import functions as fused
 from equiperceiver.nn.layout_module import LayoutModule
 from equiperceiver.nn.linear import EquivariantLinear
 
@@ -32,7 +34,8 @@ class EquivariantActivation(LayoutModule):
     Vector Neurons: with ReLU it removes a negative component and keeps the layer positively
     homogeneous); ``projection="paper"`` uses ``p = <H, H'>`` exactly as the appendix writes it.
     Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``, in e3nn's layout or (``component_major``) the
-    component-major one.
+    component-major one. On CPU in float32 and float64 everything after the direction's linear runs as one
+    fused kernel forward and one backward (:mod:`equiperceiver.nn.kernels`); the code below is the reference.
     """
 
     def __init__(
@@ -48,7 +51,7 @@ class EquivariantActivation(LayoutModule):
         if projection not in ("unit", "paper"):
             raise ValueError(f"projection: expected 'unit' or 'paper', got {projection!r}")
         self.act = activation_fn(activation)
-        self.projection = projection
+        self.activation, self.projection, self.eps = activation, projection, eps
         self.direction = (
             EquivariantLinear(self.layout.irreps_vector, self.layout.irreps_vector, bias=False)
             if self.layout.num_channels
@@ -62,9 +65,15 @@ class EquivariantActivation(LayoutModule):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
         scalars, vectors = self.split_rows(x)  # eps enters the products as their bias
-        scalars = self.act(scalars)
-        if self.direction is not None:
-            direction = self.direction(vectors, self.direction_layout)
+        direction = None if self.direction is None else self.direction(vectors, self.direction_layout)
+        ops = kernels.usable(x) if direction is not None else None
+        if ops is not None:
+            y = fused.vector_neuron(ops, self, x.reshape(-1, x.shape[-1]), direction)
+            if y is not None:
+                return y.view(*lead, x.shape[-1])
+        if self.layout.num_scalar:
+            scalars = self.act(scalars)
+        if direction is not None:
             inv_norm = torch.rsqrt(self.channel_dot(direction, direction, plus=self.eps_row))
             p = self.channel_dot(vectors, direction)
             if self.projection == "unit":

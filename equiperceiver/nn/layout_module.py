@@ -28,10 +28,16 @@ class LayoutModule(nn.Module):
             "channel_expand", layout.channel_sum.T.contiguous(), persistent=False
         )  # (n_c, n_vec)
         self.register_buffer("group_sum", layout.group_sum, persistent=False)  # (n_c, n_groups)
+        self.register_buffer("group_count", layout.group_sum.sum(0).clamp(min=1.0), persistent=False)
+
+    def check_input(self, x: torch.Tensor) -> None:
+        check_irreps(x, self.irreps_in, type(self).__name__ + " input")
 
     def split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(..., dim) -> (..., n_scalar), (..., n_vec)``."""
-        check_irreps(x, self.irreps_in, type(self).__name__ + " input")
+        self.check_input(x)
+        if self.layout.split_is_identity and not self.layout.num_scalar:
+            return x[..., :0], x
         if self.layout.split_is_identity:
             # torch.split: its backward is one concatenation (slicing would zero-fill per part)
             scalars, vectors = x.split([self.layout.num_scalar, x.shape[-1] - self.layout.num_scalar], dim=-1)
@@ -41,10 +47,12 @@ class LayoutModule(nn.Module):
     def split_rows(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(..., dim) -> (rows, n_scalar), (rows, n_vec)``: :meth:`split` of the 2-D rows (whose products
         can take a bias, e.g. ``addmm``); :meth:`merge` and ``view(*lead, dim)`` undo it."""
-        check_irreps(x, self.irreps_in, type(self).__name__ + " input")
+        self.check_input(x)
         return self.split(x.reshape(-1, x.shape[-1]))
 
     def merge(self, scalars: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
+        if self.layout.split_is_identity and not self.layout.num_scalar:
+            return vectors
         out = torch.cat([scalars, vectors], dim=-1)
         return out if self.layout.split_is_identity else gather_last(out, self.merge_index)
 

@@ -283,7 +283,10 @@ class EquivariantLinear(nn.Module):
             else:
                 y = y.view(rows, d, groups, mul // groups).permute(0, 2, 3, 1)
                 chunks.append(y.reshape(rows, groups, mul // groups * d))
-        out = torch.cat(chunks, dim=-1).view(rows, n_out) if chunks else x.new_zeros(rows, 0, dtype=dtype)
+        if len(chunks) == 1:  # one block: no concatenation (a copy)
+            out = chunks[0].reshape(rows, n_out)
+        else:
+            out = torch.cat(chunks, dim=-1).view(rows, n_out) if chunks else x.new_zeros(rows, 0, dtype=dtype)
         if side_out is None and from_e3nn is not None:
             out = from_e3nn(out)
         return out.view(*lead, n_out)

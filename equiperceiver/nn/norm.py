@@ -7,6 +7,8 @@ import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
+from equiperceiver.nn import kernels
+from equiperceiver.nn.kernels import functions as fused
 from equiperceiver.nn.layout_module import LayoutModule
 
 
@@ -20,7 +22,9 @@ class EquivariantLayerNorm(LayoutModule):
     so a zero channel gives 0 with a finite gradient.
 
     Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``, in e3nn's layout or (``component_major``) the
-    component-major one (:func:`~equiperceiver.nn.irreps_layout.component_major_order`).
+    component-major one (:func:`~equiperceiver.nn.irreps_layout.component_major_order`). On CPU in float32
+    and float64 it runs as one fused kernel forward and one backward (:mod:`equiperceiver.nn.kernels`); the
+    code below is the reference.
     """
 
     def __init__(
@@ -44,8 +48,7 @@ class EquivariantLayerNorm(LayoutModule):
         self.vector_bias = (
             nn.Parameter(torch.zeros(n_c)) if affine and n_c and vector_mode == "layer" else None
         )
-        counts = self.layout.group_sum.sum(0).clamp(min=1.0)
-        group_mean = self.layout.group_sum / counts  # (n_c, n_groups)
+        group_mean = self.layout.group_sum / self.group_count  # (n_c, n_groups)
         # (n_c, n_c): per channel, the mean over its type's channels (mean and broadcast in one product)
         average = group_mean @ self.layout.group_sum.T
         self.register_buffer("group_average", average, persistent=False)
@@ -55,6 +58,12 @@ class EquivariantLayerNorm(LayoutModule):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
+        ops = kernels.usable(x)
+        if ops is not None:
+            self.check_input(x)
+            y = fused.layer_norm(ops, self, x.reshape(-1, x.shape[-1]))
+            if y is not None:
+                return y.view(*lead, x.shape[-1])
         scalars, vectors = self.split_rows(x)  # eps enters the products as their bias
         if self.layout.num_scalar:
             scalars = F.layer_norm(

@@ -14,6 +14,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from equiperceiver.nn import kernels
 from equiperceiver.train.checkpoint import load_trainer_state, rng_state, save_checkpoint, set_rng_state
 from equiperceiver.train.config import TrainConfig
 from equiperceiver.train.distributed import DistInfo, local_slice
@@ -114,6 +115,8 @@ def train(
                 },
             )
 
+    if device.type == "cpu" and kernels.enabled():
+        kernels.load()  # a first use compiles the fused kernels: before the time budget starts
     t0 = time.perf_counter()
     bar = tqdm(
         total=cfg.steps,

@@ -1,0 +1,397 @@
+// Fused CPU kernels for the equivariant layer norm and the vector-neuron nonlinearity: forward and backward
+// of each in one pass over the rows (float32 and float64). The layout of a row is given by index arrays, so
+// one kernel serves e3nn's layout and the component-major one:
+//   scalar_index (n_s)      positions of the l = 0 entries
+//   vector_index (n_v)      positions of the l > 0 entries
+//   channel_of_entry (n_v)  channel of each vector entry, in [0, n_c)
+//   group_of_channel (n_c)  type group of each channel, in [0, n_g); group_count (n_g) channels per group
+// The Python modules (equiperceiver/nn/norm.py, activation.py) hold the reference implementations; the tests
+// check these against them, values and gradients.
+
+#include <torch/extension.h>
+#include <ATen/Parallel.h>
+
+#include <cmath>
+#include <vector>
+
+namespace {
+
+constexpr int64_t kGrain = 16;  // rows per task
+
+struct Layout {
+  const int64_t* scalar;
+  int64_t ns;
+  const int64_t* vector;
+  const int64_t* channel;
+  int64_t nv;
+  const int64_t* group;
+  int64_t nc;
+  int64_t ng;
+};
+
+Layout layout_of(const torch::Tensor& si, const torch::Tensor& vi, const torch::Tensor& ch, const torch::Tensor& grp,
+                 const torch::Tensor& count) {
+  return {si.data_ptr<int64_t>(), si.numel(), vi.data_ptr<int64_t>(), ch.data_ptr<int64_t>(), vi.numel(),
+          grp.data_ptr<int64_t>(), grp.numel(), count.numel()};
+}
+
+template <typename T>
+const T* ptr_or_null(const c10::optional<torch::Tensor>& t) {
+  return t.has_value() && t->defined() ? t->data_ptr<T>() : nullptr;
+}
+
+void check_rows(const torch::Tensor& x, const char* name) {
+  TORCH_CHECK(x.dim() == 2 && x.device().is_cpu(), name, ": expected a 2-D CPU tensor, got ", x.sizes());
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// Layer norm. mode 0 "layer": per group, the channel norms are centred and divided by their RMS;
+// 1 "rms": divided by their RMS; 2 "none": only the per-channel weight. Norms are sqrt(|v|^2 + eps).
+// Saved per row: the scalars' mean and 1/std, the channel norms n and normalised norms o, and each group's
+// 1/RMS r.
+
+template <typename T>
+void norm_forward_rows(const T* x, T* y, int64_t rows, int64_t dim, const Layout& L, const T* count,
+                       const T* sw, const T* sb, const T* vw, const T* vb, T eps, int64_t mode, T* s_mean, T* s_rstd,
+                       T* n_all, T* o_all, T* r_all) {
+  at::parallel_for(0, rows, kGrain, [&](int64_t begin, int64_t end) {
+    std::vector<T> factor(L.nc), group(L.ng);
+    for (int64_t r = begin; r < end; ++r) {
+      const T* xr = x + r * dim;
+      T* yr = y + r * dim;
+      if (L.ns) {
+        T mean = 0, var = 0;
+        for (int64_t i = 0; i < L.ns; ++i) mean += xr[L.scalar[i]];
+        mean /= T(L.ns);
+        for (int64_t i = 0; i < L.ns; ++i) {
+          const T d = xr[L.scalar[i]] - mean;
+          var += d * d;
+        }
+        const T rstd = T(1) / std::sqrt(var / T(L.ns) + eps);
+        s_mean[r] = mean;
+        s_rstd[r] = rstd;
+        for (int64_t i = 0; i < L.ns; ++i) {
+          const T v = (xr[L.scalar[i]] - mean) * rstd;
+          yr[L.scalar[i]] = sw ? v * sw[i] + sb[i] : v;
+        }
+      }
+      if (!L.nv) continue;
+      if (mode == 2) {
+        for (int64_t e = 0; e < L.nv; ++e) yr[L.vector[e]] = vw ? xr[L.vector[e]] * vw[L.channel[e]] : xr[L.vector[e]];
+        continue;
+      }
+      T* n = n_all + r * L.nc;
+      T* o = o_all + r * L.nc;
+      T* rg = r_all + r * L.ng;
+      for (int64_t c = 0; c < L.nc; ++c) factor[c] = 0;
+      for (int64_t e = 0; e < L.nv; ++e) {
+        const T v = xr[L.vector[e]];
+        factor[L.channel[e]] += v * v;
+      }
+      for (int64_t c = 0; c < L.nc; ++c) n[c] = std::sqrt(factor[c] + eps);
+      for (int64_t g = 0; g < L.ng; ++g) group[g] = 0;
+      if (mode == 0) {
+        for (int64_t c = 0; c < L.nc; ++c) group[L.group[c]] += n[c];
+        for (int64_t g = 0; g < L.ng; ++g) group[g] /= count[g];
+        for (int64_t c = 0; c < L.nc; ++c) o[c] = n[c] - group[L.group[c]];
+      } else {
+        for (int64_t c = 0; c < L.nc; ++c) o[c] = n[c];
+      }
+      for (int64_t g = 0; g < L.ng; ++g) group[g] = 0;
+      for (int64_t c = 0; c < L.nc; ++c) group[L.group[c]] += o[c] * o[c];
+      for (int64_t g = 0; g < L.ng; ++g) rg[g] = T(1) / std::sqrt(group[g] / count[g] + eps);
+      for (int64_t c = 0; c < L.nc; ++c) {
+        o[c] *= rg[L.group[c]];
+        const T affine = vw ? o[c] * vw[c] + (vb ? vb[c] : T(0)) : o[c];
+        factor[c] = affine / n[c];
+      }
+      for (int64_t e = 0; e < L.nv; ++e) yr[L.vector[e]] = xr[L.vector[e]] * factor[L.channel[e]];
+    }
+  });
+}
+
+template <typename T>
+void norm_backward_rows(const T* g, const T* x, T* gx, int64_t rows, int64_t dim, const Layout& L, const T* count,
+                        const T* sw, const T* vw, const T* vb, int64_t mode, const T* s_mean, const T* s_rstd,
+                        const T* n_all, const T* o_all, const T* r_all, T* g_sw, T* g_sb, T* g_vw, T* g_vb) {
+  // parameter gradients: one accumulator per task, summed at the end (deterministic for a thread count)
+  const int64_t tasks = (rows + kGrain - 1) / kGrain;
+  const int64_t width = 2 * L.ns + 2 * L.nc;
+  std::vector<T> acc(std::max<int64_t>(tasks, 1) * width, T(0));
+  at::parallel_for(0, tasks, 1, [&](int64_t task_begin, int64_t task_end) {
+    std::vector<T> factor(L.nc), g_factor(L.nc), g_o(L.nc), mean_g(L.ng), mean_go(L.ng);
+    for (int64_t task = task_begin; task < task_end; ++task) {
+      T* a = acc.data() + task * width;
+      T* a_vw = a + 2 * L.ns;
+      T* a_vb = a_vw + L.nc;
+      for (int64_t r = task * kGrain; r < std::min(rows, (task + 1) * kGrain); ++r) {
+        const T* xr = x + r * dim;
+        const T* gr = g + r * dim;
+        T* gxr = gx + r * dim;
+        if (L.ns) {
+          const T mean = s_mean[r], rstd = s_rstd[r];
+          T m1 = 0, m2 = 0;
+          for (int64_t i = 0; i < L.ns; ++i) {
+            const T xh = (xr[L.scalar[i]] - mean) * rstd, gy = gr[L.scalar[i]];
+            const T gh = sw ? gy * sw[i] : gy;
+            if (sw) {
+              a[i] += gy * xh;
+              a[L.ns + i] += gy;
+            }
+            m1 += gh;
+            m2 += gh * xh;
+          }
+          m1 /= T(L.ns);
+          m2 /= T(L.ns);
+          for (int64_t i = 0; i < L.ns; ++i) {
+            const T xh = (xr[L.scalar[i]] - mean) * rstd;
+            const T gh = sw ? gr[L.scalar[i]] * sw[i] : gr[L.scalar[i]];
+            gxr[L.scalar[i]] = rstd * (gh - m1 - xh * m2);
+          }
+        }
+        if (!L.nv) continue;
+        if (mode == 2) {
+          for (int64_t e = 0; e < L.nv; ++e) {
+            const int64_t k = L.vector[e];
+            gxr[k] = vw ? gr[k] * vw[L.channel[e]] : gr[k];
+            if (vw) a_vw[L.channel[e]] += gr[k] * xr[k];
+          }
+          continue;
+        }
+        const T* n = n_all + r * L.nc;
+        const T* o = o_all + r * L.nc;
+        const T* rg = r_all + r * L.ng;
+        for (int64_t c = 0; c < L.nc; ++c) {
+          factor[c] = (vw ? o[c] * vw[c] + (vb ? vb[c] : T(0)) : o[c]) / n[c];
+          g_factor[c] = 0;
+        }
+        for (int64_t e = 0; e < L.nv; ++e) g_factor[L.channel[e]] += gr[L.vector[e]] * xr[L.vector[e]];
+        for (int64_t c = 0; c < L.nc; ++c) {
+          const T g_affine = g_factor[c] / n[c];
+          if (vw) {
+            a_vw[c] += g_affine * o[c];
+            if (vb) a_vb[c] += g_affine;
+          }
+          g_o[c] = vw ? g_affine * vw[c] : g_affine;
+        }
+        for (int64_t k = 0; k < L.ng; ++k) mean_g[k] = mean_go[k] = 0;
+        for (int64_t c = 0; c < L.nc; ++c) {
+          mean_g[L.group[c]] += g_o[c];
+          mean_go[L.group[c]] += g_o[c] * o[c];
+        }
+        for (int64_t k = 0; k < L.ng; ++k) {
+          mean_g[k] /= count[k];
+          mean_go[k] /= count[k];
+        }
+        for (int64_t c = 0; c < L.nc; ++c) {
+          const int64_t k = L.group[c];
+          // through the normalisation (a layer norm of the norms, or their RMS scaling) and the factor's 1/n
+          T g_n = rg[k] * (g_o[c] - (mode == 0 ? mean_g[k] : T(0)) - o[c] * mean_go[k]);
+          g_n -= g_factor[c] * factor[c] / n[c];
+          g_factor[c] = g_n / n[c];  // d n / d x = x / n
+        }
+        for (int64_t e = 0; e < L.nv; ++e) {
+          const int64_t k = L.vector[e];
+          gxr[k] = gr[k] * factor[L.channel[e]] + xr[k] * g_factor[L.channel[e]];
+        }
+      }
+    }
+  });
+  for (int64_t task = 0; task < tasks; ++task) {
+    const T* a = acc.data() + task * width;
+    for (int64_t i = 0; i < L.ns; ++i) {
+      if (g_sw) g_sw[i] += a[i];
+      if (g_sb) g_sb[i] += a[L.ns + i];
+    }
+    for (int64_t c = 0; c < L.nc; ++c) {
+      if (g_vw) g_vw[c] += a[2 * L.ns + c];
+      if (g_vb) g_vb[c] += a[2 * L.ns + L.nc + c];
+    }
+  }
+}
+
+std::vector<torch::Tensor> norm_forward(torch::Tensor x, torch::Tensor si, torch::Tensor vi, torch::Tensor ch,
+                                        torch::Tensor grp, torch::Tensor count, c10::optional<torch::Tensor> sw,
+                                        c10::optional<torch::Tensor> sb, c10::optional<torch::Tensor> vw,
+                                        c10::optional<torch::Tensor> vb, double eps, int64_t mode) {
+  check_rows(x, "equivariant layer norm input");
+  x = x.contiguous();
+  const Layout L = layout_of(si, vi, ch, grp, count);
+  const int64_t rows = x.size(0), dim = x.size(1);
+  auto y = torch::empty_like(x);
+  auto opts = x.options();
+  auto s_mean = torch::empty({rows}, opts), s_rstd = torch::empty({rows}, opts);
+  auto n = torch::empty({rows, L.nc}, opts), o = torch::empty({rows, L.nc}, opts);
+  auto r = torch::empty({rows, L.ng}, opts);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "equivariant_norm_forward", [&] {
+    auto c = count.to(x.scalar_type()).contiguous();
+    norm_forward_rows<scalar_t>(x.data_ptr<scalar_t>(), y.data_ptr<scalar_t>(), rows, dim, L, c.data_ptr<scalar_t>(),
+                                ptr_or_null<scalar_t>(sw), ptr_or_null<scalar_t>(sb), ptr_or_null<scalar_t>(vw),
+                                ptr_or_null<scalar_t>(vb), scalar_t(eps), mode, s_mean.data_ptr<scalar_t>(),
+                                s_rstd.data_ptr<scalar_t>(), n.data_ptr<scalar_t>(), o.data_ptr<scalar_t>(),
+                                r.data_ptr<scalar_t>());
+  });
+  return {y, s_mean, s_rstd, n, o, r};
+}
+
+std::vector<torch::Tensor> norm_backward(torch::Tensor g, torch::Tensor x, torch::Tensor si, torch::Tensor vi,
+                                         torch::Tensor ch, torch::Tensor grp, torch::Tensor count,
+                                         c10::optional<torch::Tensor> sw, c10::optional<torch::Tensor> vw,
+                                         c10::optional<torch::Tensor> vb, int64_t mode, torch::Tensor s_mean,
+                                         torch::Tensor s_rstd, torch::Tensor n, torch::Tensor o, torch::Tensor r) {
+  g = g.contiguous().to(x.scalar_type());
+  x = x.contiguous();
+  const Layout L = layout_of(si, vi, ch, grp, count);
+  const int64_t rows = x.size(0), dim = x.size(1);
+  auto gx = torch::empty_like(x);
+  auto opts = x.options();
+  const bool has_sw = sw.has_value() && sw->defined(), has_vw = vw.has_value() && vw->defined();
+  const bool has_vb = vb.has_value() && vb->defined();
+  auto g_sw = torch::zeros({has_sw ? L.ns : 0}, opts), g_sb = torch::zeros({has_sw ? L.ns : 0}, opts);
+  auto g_vw = torch::zeros({has_vw ? L.nc : 0}, opts), g_vb = torch::zeros({has_vb ? L.nc : 0}, opts);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "equivariant_norm_backward", [&] {
+    auto c = count.to(x.scalar_type()).contiguous();
+    auto out = [](torch::Tensor& t) -> scalar_t* { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
+    norm_backward_rows<scalar_t>(g.data_ptr<scalar_t>(), x.data_ptr<scalar_t>(), gx.data_ptr<scalar_t>(), rows, dim, L,
+                                 c.data_ptr<scalar_t>(), ptr_or_null<scalar_t>(sw), ptr_or_null<scalar_t>(vw),
+                                 ptr_or_null<scalar_t>(vb), mode, s_mean.data_ptr<scalar_t>(),
+                                 s_rstd.data_ptr<scalar_t>(), n.data_ptr<scalar_t>(), o.data_ptr<scalar_t>(),
+                                 r.data_ptr<scalar_t>(), out(g_sw), out(g_sb), out(g_vw), out(g_vb));
+  });
+  return {gx, g_sw, g_sb, g_vw, g_vb};
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// Vector-neuron nonlinearity, given the learned directions d (n_v per row, in vector_index order):
+// scalars -> a(s); per channel inv = 1/sqrt(<d,d> + eps), p = <v,d> (* inv with the unit projection),
+// v -> v + (a(p) - p) inv d.
+
+enum Activation : int64_t { kGelu = 0, kRelu = 1, kSilu = 2, kLeakyRelu = 3, kTanh = 4 };
+
+template <typename T>
+inline void activate(int64_t kind, T x, T& value, T& slope) {
+  switch (kind) {
+    case kGelu: {
+      const T cdf = T(0.5) * (T(1) + std::erf(x * T(M_SQRT1_2)));
+      value = x * cdf;
+      slope = cdf + x * std::exp(T(-0.5) * x * x) * T(0.5 * M_2_SQRTPI * M_SQRT1_2);
+      return;
+    }
+    case kRelu:
+      value = x > T(0) ? x : T(0);
+      slope = x > T(0) ? T(1) : T(0);
+      return;
+    case kSilu: {
+      const T s = T(1) / (T(1) + std::exp(-x));
+      value = x * s;
+      slope = s * (T(1) + x * (T(1) - s));
+      return;
+    }
+    case kLeakyRelu:
+      value = x > T(0) ? x : T(0.01) * x;
+      slope = x > T(0) ? T(1) : T(0.01);
+      return;
+    default: {
+      const T t = std::tanh(x);
+      value = t;
+      slope = T(1) - t * t;
+    }
+  }
+}
+
+template <typename T>
+void vector_neuron_rows(const T* x, const T* d, const T* g, T* y, T* gx, T* gd, int64_t rows, int64_t dim,
+                        const Layout& L, T eps, int64_t kind, bool unit) {
+  at::parallel_for(0, rows, kGrain, [&](int64_t begin, int64_t end) {
+    std::vector<T> dd(L.nc), pr(L.nc), coef(L.nc), g_coef(L.nc);
+    for (int64_t r = begin; r < end; ++r) {
+      const T* xr = x + r * dim;
+      const T* dr = d + r * L.nv;
+      const T* grow = g ? g + r * dim : nullptr;
+      for (int64_t i = 0; i < L.ns; ++i) {
+        const int64_t k = L.scalar[i];
+        T value, slope;
+        activate(kind, xr[k], value, slope);
+        if (grow)
+          gx[r * dim + k] = grow[k] * slope;
+        else
+          y[r * dim + k] = value;
+      }
+      if (!L.nv) continue;
+      for (int64_t c = 0; c < L.nc; ++c) dd[c] = pr[c] = g_coef[c] = 0;
+      for (int64_t e = 0; e < L.nv; ++e) {
+        const int64_t c = L.channel[e];
+        dd[c] += dr[e] * dr[e];
+        pr[c] += xr[L.vector[e]] * dr[e];
+      }
+      if (grow)
+        for (int64_t e = 0; e < L.nv; ++e) g_coef[L.channel[e]] += grow[L.vector[e]] * dr[e];
+      for (int64_t c = 0; c < L.nc; ++c) {
+        const T inv = T(1) / std::sqrt(dd[c] + eps);
+        const T p = unit ? pr[c] * inv : pr[c];
+        T a, slope;
+        activate(kind, p, a, slope);
+        coef[c] = (a - p) * inv;
+        if (grow) {
+          // reuse the per-channel buffers: pr <- dL/dp_raw, dd <- dL/d<d,d>
+          const T g_p = g_coef[c] * (slope - T(1)) * inv;
+          T g_inv = g_coef[c] * (a - p);
+          if (unit) g_inv += g_p * pr[c];
+          pr[c] = unit ? g_p * inv : g_p;
+          dd[c] = T(-0.5) * g_inv * inv * inv * inv;
+        }
+      }
+      for (int64_t e = 0; e < L.nv; ++e) {
+        const int64_t k = L.vector[e], c = L.channel[e];
+        if (grow) {
+          gx[r * dim + k] = grow[k] + pr[c] * dr[e];
+          gd[r * L.nv + e] = grow[k] * coef[c] + pr[c] * xr[k] + T(2) * dd[c] * dr[e];
+        } else {
+          y[r * dim + k] = xr[k] + coef[c] * dr[e];
+        }
+      }
+    }
+  });
+}
+
+torch::Tensor vector_neuron_forward(torch::Tensor x, torch::Tensor d, torch::Tensor si, torch::Tensor vi,
+                                    torch::Tensor ch, torch::Tensor grp, torch::Tensor count, double eps, int64_t kind,
+                                    bool unit) {
+  check_rows(x, "vector-neuron input");
+  check_rows(d, "vector-neuron directions");
+  x = x.contiguous();
+  d = d.contiguous().to(x.scalar_type());
+  const Layout L = layout_of(si, vi, ch, grp, count);
+  auto y = torch::empty_like(x);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "vector_neuron_forward", [&] {
+    vector_neuron_rows<scalar_t>(x.data_ptr<scalar_t>(), d.data_ptr<scalar_t>(), nullptr, y.data_ptr<scalar_t>(),
+                                 nullptr, nullptr, x.size(0), x.size(1), L, scalar_t(eps), kind, unit);
+  });
+  return y;
+}
+
+std::vector<torch::Tensor> vector_neuron_backward(torch::Tensor g, torch::Tensor x, torch::Tensor d, torch::Tensor si,
+                                                  torch::Tensor vi, torch::Tensor ch, torch::Tensor grp,
+                                                  torch::Tensor count, double eps, int64_t kind, bool unit) {
+  x = x.contiguous();
+  d = d.contiguous().to(x.scalar_type());
+  g = g.contiguous().to(x.scalar_type());
+  const Layout L = layout_of(si, vi, ch, grp, count);
+  auto gx = torch::empty_like(x);
+  auto gd = torch::empty_like(d);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "vector_neuron_backward", [&] {
+    vector_neuron_rows<scalar_t>(x.data_ptr<scalar_t>(), d.data_ptr<scalar_t>(), g.data_ptr<scalar_t>(), nullptr,
+                                 gx.data_ptr<scalar_t>(), gd.data_ptr<scalar_t>(), x.size(0), x.size(1), L,
+                                 scalar_t(eps), kind, unit);
+  });
+  return {gx, gd};
+}
+
+}  // namespace
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("norm_forward", &norm_forward);
+  m.def("norm_backward", &norm_backward);
+  m.def("vector_neuron_forward", &vector_neuron_forward);
+  m.def("vector_neuron_backward", &vector_neuron_backward);
+}

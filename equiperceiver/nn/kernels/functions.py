@@ -1,0 +1,91 @@
+"""Autograd functions over the fused kernels: ``(rows, dim)`` in, ``(rows, dim)`` out, in the layout that the
+module's index buffers describe (:class:`~equiperceiver.nn.layout_module.LayoutModule`)."""
+
+from __future__ import annotations
+
+import torch
+from torch.autograd.function import once_differentiable
+
+NORM_MODES = {"layer": 0, "rms": 1, "none": 2}
+ACTIVATIONS = {"gelu": 0, "relu": 1, "silu": 2, "leaky_relu": 3, "tanh": 4}
+
+
+def _layout(module) -> tuple[torch.Tensor, ...]:
+    return (
+        module.scalar_index,
+        module.vector_index,
+        module.channel_of_entry,
+        module.group_of_channel,
+        module.group_count,
+    )
+
+
+class _LayerNorm(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, scalar_weight, scalar_bias, vector_weight, vector_bias, ops, layout, eps, mode):
+        y, *stats = ops.norm_forward(
+            x, *layout, scalar_weight, scalar_bias, vector_weight, vector_bias, eps, mode
+        )
+        ctx.save_for_backward(x, scalar_weight, vector_weight, vector_bias, *stats)
+        ctx.ops, ctx.layout, ctx.mode = ops, layout, mode
+        return y
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        x, scalar_weight, vector_weight, vector_bias, *stats = ctx.saved_tensors
+        gx, g_sw, g_sb, g_vw, g_vb = ctx.ops.norm_backward(
+            grad, x, *ctx.layout, scalar_weight, vector_weight, vector_bias, ctx.mode, *stats
+        )
+        has_sw, has_vw, has_vb = (t is not None for t in (scalar_weight, vector_weight, vector_bias))
+        return (
+            gx,
+            g_sw if has_sw else None,
+            g_sb if has_sw else None,
+            g_vw if has_vw else None,
+            g_vb if has_vb else None,
+            None,
+            None,
+            None,
+            None,
+        )
+
+
+class _VectorNeuron(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, direction, ops, layout, eps, kind, unit):
+        ctx.save_for_backward(x, direction)
+        ctx.ops, ctx.layout, ctx.eps, ctx.kind, ctx.unit = ops, layout, eps, kind, unit
+        return ops.vector_neuron_forward(x, direction, *layout, eps, kind, unit)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        x, direction = ctx.saved_tensors
+        gx, gd = ctx.ops.vector_neuron_backward(grad, x, direction, *ctx.layout, ctx.eps, ctx.kind, ctx.unit)
+        return gx, gd.to(direction.dtype), None, None, None, None, None
+
+
+def _same_dtype(x: torch.Tensor, *tensors) -> bool:
+    return all(t is None or (t.dtype == x.dtype and t.device == x.device) for t in tensors)
+
+
+def layer_norm(ops, module, x: torch.Tensor) -> torch.Tensor | None:
+    """:class:`~equiperceiver.nn.norm.EquivariantLayerNorm` of ``x (rows, dim)``, or None where the kernel
+    does not apply (parameters of another dtype)."""
+    params = (module.scalar_weight, module.scalar_bias, module.vector_weight, module.vector_bias)
+    if not _same_dtype(x, *params):
+        return None
+    mode = NORM_MODES[module.vector_mode]
+    return _LayerNorm.apply(x, *params, ops, _layout(module), float(module.eps), mode)
+
+
+def vector_neuron(ops, module, x: torch.Tensor, direction: torch.Tensor) -> torch.Tensor | None:
+    """:class:`~equiperceiver.nn.activation.EquivariantActivation` of ``x (rows, dim)`` given the learned
+    ``direction (rows, n_vec)``, or None where the kernel does not apply."""
+    kind = ACTIVATIONS.get(module.activation)
+    if kind is None or not _same_dtype(x, direction):
+        return None
+    return _VectorNeuron.apply(
+        x, direction, ops, _layout(module), float(module.eps), kind, module.projection == "unit"
+    )

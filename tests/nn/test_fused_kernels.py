@@ -1,0 +1,123 @@
+"""The fused CPU kernels equal the modules' PyTorch reference code: values and every gradient, in each layout,
+norm mode, projection and activation; the attention block and the model take them and stay equivariant."""
+
+import shutil
+
+import pytest
+import torch
+from e3nn import o3
+
+from equiperceiver.nn import EquivariantAttentionBlock, kernels
+from equiperceiver.nn.activation import ACTIVATIONS, EquivariantActivation
+from equiperceiver.nn.norm import EquivariantLayerNorm
+
+IRREPS = o3.Irreps("6x0e+4x1o+2x2e+2x4e+2x8e")
+
+
+@pytest.fixture(scope="module")
+def ops():
+    if shutil.which("c++") is None and shutil.which("g++") is None:
+        pytest.skip("no C++ compiler: the fused kernels can't be built here")
+    module = kernels.load()
+    assert module is not None, "a C++ compiler is present but the fused kernels did not build"
+    return module
+
+
+def _both(monkeypatch, module, x, grad):
+    """``[output, input gradient, parameter gradients...]`` with the reference code and with the kernels."""
+    results = []
+    for flag in ("0", "1"):
+        monkeypatch.setenv(kernels.ENV, flag)
+        x.grad = None
+        module.zero_grad()
+        y = module(x)
+        y.backward(grad)
+        results.append([y.detach(), x.grad.clone()] + [p.grad.clone() for p in module.parameters()])
+    return results
+
+
+def _assert_close(reference, fused, tol):
+    assert len(reference) == len(fused)
+    for a, b in zip(reference, fused):
+        scale = max(1.0, float(a.abs().max()))
+        assert (a - b).abs().max() <= tol * scale
+
+
+@pytest.mark.parametrize("mode", ["layer", "rms", "none"])
+@pytest.mark.parametrize("component_major", [False, True])
+@pytest.mark.parametrize("affine", [True, False])
+def test_layer_norm_kernel_equals_reference(ops, monkeypatch, float64, mode, component_major, affine):
+    norm = EquivariantLayerNorm(IRREPS, vector_mode=mode, component_major=component_major, affine=affine)
+    with torch.no_grad():
+        for p in norm.parameters():
+            p.normal_()
+    x = torch.randn(3, 11, IRREPS.dim, requires_grad=True)
+    with torch.no_grad():
+        x[0, 0, 6:] = 0.0  # zero channels: finite gradients both ways
+    reference, fused = _both(monkeypatch, norm, x, torch.randn(3, 11, IRREPS.dim))
+    _assert_close(reference, fused, 1e-11)
+    assert all(torch.isfinite(t).all() for t in fused)
+
+
+@pytest.mark.parametrize("activation", sorted(ACTIVATIONS))
+@pytest.mark.parametrize("projection", ["unit", "paper"])
+@pytest.mark.parametrize("component_major", [False, True])
+def test_vector_neuron_kernel_equals_reference(
+    ops, monkeypatch, float64, activation, projection, component_major
+):
+    act = EquivariantActivation(
+        IRREPS, activation=activation, projection=projection, component_major=component_major
+    )
+    x = torch.randn(2, 13, IRREPS.dim, requires_grad=True)
+    reference, fused = _both(monkeypatch, act, x, torch.randn(2, 13, IRREPS.dim))
+    _assert_close(reference, fused, 1e-11)
+
+
+@pytest.mark.parametrize("irreps", [IRREPS, o3.Irreps("16x0e+8x1o+8x2e+8x4e"), o3.Irreps("5x1o")])
+@pytest.mark.parametrize("kind", [EquivariantLayerNorm, EquivariantActivation])
+def test_float32_kernels_are_as_accurate_as_the_reference(ops, monkeypatch, irreps, kind):
+    """In float32 both paths are compared with a float64 evaluation: the kernels' error is at most the
+    reference code's (two-channel groups, as in ``IRREPS``, make the layer norm's gradient
+    ill-conditioned)."""
+    torch.manual_seed(0)
+    module = kind(irreps)
+    x = torch.randn(64, irreps.dim, requires_grad=True)
+    grad = torch.randn(64, irreps.dim)
+    reference, fused = _both(monkeypatch, module, x, grad)
+    monkeypatch.setenv(kernels.ENV, "0")
+    exact = module.double()
+    x64 = x.detach().double().requires_grad_()
+    exact(x64).backward(grad.double())
+    truth = [exact(x64).detach(), x64.grad] + [p.grad for p in exact.parameters()]
+    for r, f, t in zip(reference, fused, truth):
+        scale = float(t.abs().max())
+        error, reference_error = (float((v.double() - t).abs().max()) for v in (f, r))
+        assert error <= max(2 * reference_error, 1e-6 * scale)
+
+
+def test_attention_block_with_kernels_equals_reference(ops, monkeypatch, float64):
+    block = EquivariantAttentionBlock(IRREPS, num_heads=2, component_major=True)
+    x = torch.randn(2, 9, IRREPS.dim, requires_grad=True)
+    reference, fused = _both(monkeypatch, block, x, torch.randn(2, 9, IRREPS.dim))
+    _assert_close(reference, fused, 1e-11)
+
+
+def test_kernel_gradients_pass_gradcheck(ops, float64):
+    norm = EquivariantLayerNorm(IRREPS, component_major=True)
+    act = EquivariantActivation(IRREPS, component_major=True)
+    x = torch.randn(5, IRREPS.dim, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda t: act(norm(t)), (x,))
+
+
+def test_bfloat16_and_disabled_take_the_reference(ops, monkeypatch):
+    norm = EquivariantLayerNorm(IRREPS)
+    calls = []
+    monkeypatch.setattr(kernels, "load", lambda: calls.append(1) or ops)
+    norm(torch.randn(4, IRREPS.dim, dtype=torch.bfloat16).float())
+    assert calls, "float32 input should use the kernels"
+    calls.clear()
+    norm.to(torch.bfloat16)(torch.randn(4, IRREPS.dim, dtype=torch.bfloat16))
+    assert not calls
+    monkeypatch.setenv(kernels.ENV, "0")
+    norm.float()(torch.randn(4, IRREPS.dim))
+    assert not calls
