@@ -121,3 +121,24 @@ def test_bfloat16_and_disabled_take_the_reference(ops, monkeypatch):
     monkeypatch.setenv(kernels.ENV, "0")
     norm.float()(torch.randn(4, IRREPS.dim))
     assert not calls
+
+
+@pytest.mark.parametrize("transpose", [False, True])
+@pytest.mark.parametrize("irreps", ["64x0e+16x1o+8x2e+8x4e+8x8e", "2x0e+3x1o+2x3o+1x5e+2x1o+1x6e", "4x0e"])
+def test_rotate_irreps_kernel_equals_reference(ops, monkeypatch, float64, transpose, irreps):
+    from equiperceiver.geometry.wigner import rotate_irreps
+
+    irreps = o3.Irreps(irreps)
+    x = torch.randn(2, 5, irreps.dim, requires_grad=True)
+    rotation = o3.rand_matrix(2).requires_grad_()
+    grad = torch.randn(2, 5, irreps.dim)
+    results = []
+    for flag in ("0", "1"):
+        monkeypatch.setenv(kernels.ENV, flag)
+        x.grad = rotation.grad = None
+        y = rotate_irreps(x, irreps, rotation, transpose=transpose)
+        y.backward(grad)
+        # 0e only: the rotation is unused
+        g_rotation = torch.zeros(2, 3, 3) if rotation.grad is None else rotation.grad.clone()
+        results.append([y.detach(), x.grad.clone(), g_rotation])
+    _assert_close(*results, 1e-12)

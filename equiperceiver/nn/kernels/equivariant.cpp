@@ -387,6 +387,114 @@ std::vector<torch::Tensor> vector_neuron_backward(torch::Tensor g, torch::Tensor
   return {gx, gd};
 }
 
+// ---------------------------------------------------------------------------------------------------------
+// Rotation of irreps features by Wigner-D matrices built from R (the recurrence of
+// equiperceiver/geometry/wigner.py: D^1 = F R T, D^l = C_l^T (D^a ⊗ D^b) C_l with a, b the halves of l), forward
+// and backward with ATen operations: no autograd graph of about a hundred small nodes.
+// blocks: (mul, l) per irreps block, in order; orders: every l > 0 to build, increasing (halves included);
+// couplings[k]: C for orders[k] (unused for l = 1); halves: (a, b) per order.
+
+using Tensors = std::vector<torch::Tensor>;
+
+Tensors wigner_blocks(const torch::Tensor& R, const torch::Tensor& F, const torch::Tensor& T,
+                      const std::vector<int64_t>& orders, const std::vector<int64_t>& halves, const Tensors& couplings) {
+  Tensors D(orders.size());
+  const int64_t b = R.size(0);
+  auto index = [&](int64_t l) {
+    for (size_t k = 0; k < orders.size(); ++k)
+      if (orders[k] == l) return static_cast<int64_t>(k);
+    TORCH_CHECK(false, "rotate_irreps: order ", l, " was not planned");
+    return int64_t(-1);
+  };
+  for (size_t k = 0; k < orders.size(); ++k) {
+    if (orders[k] == 1) {
+      D[k] = at::matmul(F, at::matmul(R, T));
+      continue;
+    }
+    const auto& da = D[index(halves[2 * k])];
+    const auto& db = D[index(halves[2 * k + 1])];
+    const int64_t na = da.size(1), nb = db.size(1);
+    auto kron = (da.view({b, na, 1, na, 1}) * db.view({b, 1, nb, 1, nb})).reshape({b, na * nb, na * nb});
+    D[k] = at::matmul(couplings[k].t(), at::matmul(kron, couplings[k]));
+  }
+  return D;
+}
+
+// x (B, M, dim) -> (B, M, dim): block (mul, l) of each row, as (mul, 2l+1), times D^l (transpose) or D^l^T
+Tensors rotate_irreps_forward(torch::Tensor x, torch::Tensor R, torch::Tensor F, torch::Tensor T,
+                              std::vector<int64_t> blocks, std::vector<int64_t> orders, std::vector<int64_t> halves,
+                              Tensors couplings, bool transpose) {
+  Tensors D = wigner_blocks(R, F, T, orders, halves, couplings);
+  const int64_t b = x.size(0), m = x.size(1);
+  Tensors out;
+  int64_t offset = 0;
+  for (size_t i = 0; i < blocks.size() / 2; ++i) {
+    const int64_t mul = blocks[2 * i], l = blocks[2 * i + 1], d = 2 * l + 1;
+    auto chunk = x.narrow(-1, offset, mul * d);
+    offset += mul * d;
+    if (l == 0) {
+      out.push_back(chunk);
+      continue;
+    }
+    size_t k = 0;
+    while (orders[k] != l) ++k;
+    auto mat = transpose ? D[k] : D[k].transpose(1, 2);
+    out.push_back(at::matmul(chunk.reshape({b, m * mul, d}), mat).view({b, m, mul * d}));
+  }
+  Tensors result{at::cat(out, -1)};
+  result.insert(result.end(), D.begin(), D.end());
+  return result;
+}
+
+// -> (grad x, grad R)
+Tensors rotate_irreps_backward(torch::Tensor g, torch::Tensor x, torch::Tensor R, torch::Tensor F, torch::Tensor T,
+                               std::vector<int64_t> blocks, std::vector<int64_t> orders, std::vector<int64_t> halves,
+                               Tensors couplings, Tensors D, bool transpose) {
+  const int64_t b = x.size(0), m = x.size(1);
+  Tensors gD(orders.size());
+  Tensors gx;
+  int64_t offset = 0;
+  for (size_t i = 0; i < blocks.size() / 2; ++i) {
+    const int64_t mul = blocks[2 * i], l = blocks[2 * i + 1], d = 2 * l + 1;
+    auto gchunk = g.narrow(-1, offset, mul * d);
+    auto chunk = x.narrow(-1, offset, mul * d);
+    offset += mul * d;
+    if (l == 0) {
+      gx.push_back(gchunk);
+      continue;
+    }
+    size_t k = 0;
+    while (orders[k] != l) ++k;
+    auto mat = transpose ? D[k] : D[k].transpose(1, 2);
+    auto g_rows = gchunk.reshape({b, m * mul, d});
+    gx.push_back(at::matmul(g_rows, mat.transpose(1, 2)).view({b, m, mul * d}));
+    auto g_mat = at::matmul(chunk.reshape({b, m * mul, d}).transpose(1, 2), g_rows);  // (B, d, d)
+    g_mat = transpose ? g_mat : g_mat.transpose(1, 2);
+    gD[k] = gD[k].defined() ? gD[k] + g_mat : g_mat;
+  }
+  auto grad_x = at::cat(gx, -1);
+  for (int64_t k = static_cast<int64_t>(orders.size()) - 1; k >= 0; --k) {
+    if (!gD[k].defined() || orders[k] == 1) continue;
+    auto index = [&](int64_t l) {
+      size_t j = 0;
+      while (orders[j] != l) ++j;
+      return j;
+    };
+    const size_t ia = index(halves[2 * k]), ib = index(halves[2 * k + 1]);
+    const int64_t na = D[ia].size(1), nb = D[ib].size(1);
+    auto gk = at::matmul(couplings[k], at::matmul(gD[k], couplings[k].t())).view({b, na, nb, na, nb});
+    auto ga = (gk * D[ib].view({b, 1, nb, 1, nb})).sum({2, 4});
+    auto gb = (gk * D[ia].view({b, na, 1, na, 1})).sum({1, 3});
+    gD[ia] = gD[ia].defined() ? gD[ia] + ga : ga;
+    gD[ib] = gD[ib].defined() ? gD[ib] + gb : gb;
+  }
+  torch::Tensor grad_R;
+  for (size_t k = 0; k < orders.size(); ++k)
+    if (orders[k] == 1 && gD[k].defined()) grad_R = at::matmul(F.t(), at::matmul(gD[k], T.t()));
+  if (!grad_R.defined()) grad_R = at::zeros_like(R);
+  return {grad_x, grad_R};
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
@@ -394,4 +502,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("norm_backward", &norm_backward);
   m.def("vector_neuron_forward", &vector_neuron_forward);
   m.def("vector_neuron_backward", &vector_neuron_backward);
+  m.def("rotate_irreps_forward", &rotate_irreps_forward);
+  m.def("rotate_irreps_backward", &rotate_irreps_backward);
 }

@@ -89,3 +89,30 @@ def vector_neuron(ops, module, x: torch.Tensor, direction: torch.Tensor) -> torc
     return _VectorNeuron.apply(
         x, direction, ops, _layout(module), float(module.eps), kind, module.projection == "unit"
     )
+
+
+class _RotateIrreps(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, rotation, ops, plan, transpose):
+        y, *wigner = ops.rotate_irreps_forward(x, rotation, *plan, transpose)
+        ctx.save_for_backward(x, rotation, *wigner)
+        ctx.ops, ctx.plan, ctx.transpose = ops, plan, transpose
+        return y
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        x, rotation, *wigner = ctx.saved_tensors
+        gx, g_rotation = ctx.ops.rotate_irreps_backward(grad, x, rotation, *ctx.plan, wigner, ctx.transpose)
+        return gx, g_rotation, None, None, None
+
+
+def rotate_irreps(
+    ops, x: torch.Tensor, rotation: torch.Tensor, plan: tuple, transpose: bool
+) -> torch.Tensor | None:
+    """:func:`~equiperceiver.geometry.wigner.rotate_irreps` of ``x (B, M, dim)`` by ``rotation (B, 3, 3)``
+    with ``plan = (F, T, blocks, orders, halves, couplings)`` (see ``equivariant.cpp``), or None where the
+    kernel does not apply."""
+    if not _same_dtype(x, rotation):
+        return None
+    return _RotateIrreps.apply(x, rotation, ops, plan, transpose)
