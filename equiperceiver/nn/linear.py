@@ -23,7 +23,9 @@ import torch.nn.functional as F
 from e3nn import o3
 from torch import nn
 
+from equiperceiver.nn import kernels
 from equiperceiver.nn.irreps_layout import ColumnPermutation, check_irreps, component_major_order
+from equiperceiver.nn.kernels import functions as fused
 
 MODES = ("auto", "dense", "per_type")
 
@@ -99,6 +101,7 @@ class EquivariantLinear(nn.Module):
         self._build_dense_map()
         self.reorder: dict[str, tuple[ColumnPermutation | None, ColumnPermutation | None]] = {}
         self.block_orders: dict[str, tuple[BlockOrder | None, BlockOrder | None]] = {}
+        self._plans: dict = {}
         self.add_layout("e3nn")
 
     def _build_dense_map(self) -> None:
@@ -243,6 +246,58 @@ class EquivariantLinear(nn.Module):
         side_in, side_out = self.block_orders[layout]
         if side_in is None:
             x, side_in = to_e3nn(x), self.block_orders["e3nn"][0]
+        out = self._fused(x, side_in, side_out)
+        if out is None:
+            out = self._products(x, side_in, side_out)
+        if side_out is None and from_e3nn is not None:
+            out = from_e3nn(out)
+        return out.view(*lead, n_out)
+
+    def _fused(
+        self, x: torch.Tensor, side_in: "BlockOrder", side_out: "BlockOrder | None"
+    ) -> torch.Tensor | None:
+        """The per-type products as one fused function forward and one backward (CPU, float32/64), or None."""
+        ops = kernels.usable(x)
+        if ops is None:
+            return None
+        side_out = side_out if side_out is not None else self.block_orders["e3nn"][1]
+        if not (side_in.blocks and side_out.blocks):
+            return None
+        bias = self.linear.bias if self.linear.bias_numel else None
+        return fused.linear(ops, x, self.linear.weight, bias, self.kernel_plan(side_in, side_out))
+
+    def kernel_plan(self, side_in: "BlockOrder", side_out: "BlockOrder") -> tuple:
+        """The fused kernel's description of the products between two sides (see ``equivariant.cpp``)."""
+        key = (id(side_in), id(side_out), self.weight_scale.dtype, self.weight_scale.device)
+        plan = self._plans.get(key)
+        if plan is None:
+            sides, position = [], []
+            for side, irreps in ((side_in, self.irreps_in), (side_out, self.irreps_out)):
+                desc, offset, where = [side.groups, int(side.component_major)], 0, {}
+                for k, i in enumerate(side.blocks):
+                    size = irreps[i].dim // side.groups
+                    desc += [offset, size, irreps[i].mul, irreps[i].ir.dim]
+                    offset, where[i] = offset + size, k
+                sides.append(desc)
+                position.append(where)
+            paths, offset = [], 0
+            for i_in, i_out, mul_in, mul_out, _ in self.paths:
+                paths += [position[0][i_in], position[1][i_out], mul_in, mul_out, offset]
+                offset += mul_in * mul_out
+            bias_blocks, offset = [], 0
+            for i, size in zip(self.bias_blocks, self.bias_sizes):
+                bias_blocks += [position[1][i], offset]
+                offset += size
+            plan = (self.weight_scale, self.bias_scale, *sides, paths, bias_blocks)
+            self._plans[key] = plan
+        return plan
+
+    def _products(
+        self, x: torch.Tensor, side_in: "BlockOrder", side_out: "BlockOrder | None"
+    ) -> torch.Tensor:
+        """The reference per-type products: ``x (rows, dim_in)`` -> ``(rows, dim_out)`` (the fused kernel's
+        PyTorch counterpart)."""
+        rows, n_in, n_out = x.shape[0], self.irreps_in.dim, self.irreps_out.dim
         groups = side_in.groups
         pieces = x.view(rows, groups, n_in // groups).split(
             [self.irreps_in[i].dim // groups for i in side_in.blocks], dim=-1
@@ -284,12 +339,8 @@ class EquivariantLinear(nn.Module):
                 y = y.view(rows, d, groups, mul // groups).permute(0, 2, 3, 1)
                 chunks.append(y.reshape(rows, groups, mul // groups * d))
         if len(chunks) == 1:  # one block: no concatenation (a copy)
-            out = chunks[0].reshape(rows, n_out)
-        else:
-            out = torch.cat(chunks, dim=-1).view(rows, n_out) if chunks else x.new_zeros(rows, 0, dtype=dtype)
-        if side_out is None and from_e3nn is not None:
-            out = from_e3nn(out)
-        return out.view(*lead, n_out)
+            return chunks[0].reshape(rows, n_out)
+        return torch.cat(chunks, dim=-1).view(rows, n_out) if chunks else x.new_zeros(rows, 0, dtype=dtype)
 
 
 @dataclass(frozen=True)

@@ -142,3 +142,55 @@ def test_rotate_irreps_kernel_equals_reference(ops, monkeypatch, float64, transp
         g_rotation = torch.zeros(2, 3, 3) if rotation.grad is None else rotation.grad.clone()
         results.append([y.detach(), x.grad.clone(), g_rotation])
     _assert_close(*results, 1e-12)
+
+
+def _linear_cases():
+    from equiperceiver.nn.irreps_layout import component_major_order, head_major_permutation
+
+    irreps = o3.Irreps("8x0e+4x1o+2x2e+2x4e")
+    uneven_in, uneven_out = o3.Irreps("3x0e+2x1o+1x1o+2x2e+1x5o"), o3.Irreps("2x0e+3x1o+1x3o+2x0e")
+    return {
+        "e3nn": (irreps, irreps, {}),
+        "component": (irreps, irreps, dict(input_order=component_major_order(irreps), output_order=None)),
+        "heads out": (irreps, irreps, dict(output_order=head_major_permutation(irreps, 2))),
+        "heads in": (
+            irreps,
+            irreps,
+            dict(input_order=head_major_permutation(irreps, 2), output_order=component_major_order(irreps)),
+        ),
+        "unsimplified, unused and path-less blocks": (uneven_in, uneven_out, {}),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_linear_cases()))
+@pytest.mark.parametrize("bias", [True, False])
+def test_linear_kernel_equals_reference(ops, monkeypatch, float64, case, bias):
+    from equiperceiver.nn.linear import EquivariantLinear
+
+    irreps_in, irreps_out, orders = _linear_cases()[case]
+    lin = EquivariantLinear(irreps_in, irreps_out, bias=bias, mode="per_type")
+    lin.add_layout("test", **orders)
+    with torch.no_grad():
+        for p in lin.parameters():
+            p.normal_()
+    x = torch.randn(3, 4, irreps_in.dim, requires_grad=True)
+    grad = torch.randn(3, 4, irreps_out.dim)
+    results = []
+    for flag in ("0", "1"):
+        monkeypatch.setenv(kernels.ENV, flag)
+        x.grad = None
+        lin.zero_grad()
+        lin(x, "test").backward(grad)
+        results.append([lin(x, "test").detach(), x.grad.clone()] + [p.grad.clone() for p in lin.parameters()])
+    _assert_close(*results, 1e-12)
+
+
+def test_linear_under_autocast_takes_the_reference(ops, monkeypatch):
+    from equiperceiver.nn.linear import EquivariantLinear
+
+    lin = EquivariantLinear(IRREPS, IRREPS, mode="per_type")
+    calls = []
+    monkeypatch.setattr(kernels.functions._Linear, "apply", lambda *a: calls.append(1) or None)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y = lin(torch.randn(4, IRREPS.dim))
+    assert y.dtype == torch.bfloat16 and not calls

@@ -495,6 +495,125 @@ Tensors rotate_irreps_backward(torch::Tensor g, torch::Tensor x, torch::Tensor R
   return {grad_x, grad_R};
 }
 
+// ---------------------------------------------------------------------------------------------------------
+// Equivariant linear, one matrix product per weight path (equiperceiver/nn/linear.py, "per type"), forward and
+// backward in one C++ function each. A side (input or output) of rows is described per block by
+// (offset, size) within one of `groups` equal groups of columns, its (mul, 2l+1), and whether the block is
+// stored component-major ((2l+1, mul)) or channel-major ((mul / groups, 2l+1) per group).
+// side: flattened [groups, component_major, then per block: offset, size, mul, d] (blocks in column order).
+// paths: flattened [i_in, i_out, mul_in, mul_out, weight offset]; bias_blocks: flattened [i_out, bias offset].
+
+struct Side {
+  int64_t groups = 1;
+  bool component_major = false;
+  std::vector<int64_t> offset, size, mul, d;  // per block, by block id (the position in `side`)
+};
+
+Side side_of(const std::vector<int64_t>& v) {
+  Side s;
+  s.groups = v[0];
+  s.component_major = v[1] != 0;
+  for (size_t i = 2; i + 3 < v.size() + 1; i += 4) {
+    s.offset.push_back(v[i]);
+    s.size.push_back(v[i + 1]);
+    s.mul.push_back(v[i + 2]);
+    s.d.push_back(v[i + 3]);
+  }
+  return s;
+}
+
+// (rows, n) in the side's order -> block k as (rows (2l+1), mul)
+torch::Tensor block_rows(const torch::Tensor& x, const Side& s, int64_t k) {
+  const int64_t rows = x.size(0), n = x.size(1), mul = s.mul[k], d = s.d[k];
+  if (s.component_major) return x.narrow(1, s.offset[k], s.size[k]).reshape({rows * d, mul});
+  auto piece = x.view({rows, s.groups, n / s.groups}).narrow(2, s.offset[k], s.size[k]);
+  return piece.view({rows, s.groups, mul / s.groups, d}).permute({0, 3, 1, 2}).reshape({rows * d, mul});
+}
+
+// blocks (rows (2l+1), mul) or undefined (zeros) -> (rows, n) in the side's order
+torch::Tensor assemble(const Tensors& blocks, const Side& s, int64_t rows, const torch::TensorOptions& opts) {
+  Tensors chunks;
+  for (size_t k = 0; k < blocks.size(); ++k) {
+    const int64_t mul = s.mul[k], d = s.d[k], per = mul / s.groups;
+    if (!blocks[k].defined()) {
+      chunks.push_back(at::zeros({rows, s.groups, per * d}, opts));
+    } else if (s.component_major) {
+      chunks.push_back(blocks[k].view({rows, 1, d * mul}));
+    } else {
+      chunks.push_back(blocks[k].view({rows, d, s.groups, per}).permute({0, 2, 3, 1}).reshape({rows, s.groups, per * d}));
+    }
+  }
+  int64_t n = 0;
+  for (size_t k = 0; k < blocks.size(); ++k) n += s.mul[k] * s.d[k];
+  if (chunks.size() == 1) return chunks[0].reshape({rows, n});
+  return at::cat(chunks, -1).view({rows, n});
+}
+
+// -> [y, scaled weight, the input blocks' rows (saved for the weight gradient)]
+Tensors linear_forward(torch::Tensor x, torch::Tensor weight, c10::optional<torch::Tensor> bias, torch::Tensor w_scale,
+                       torch::Tensor b_scale, std::vector<int64_t> side_in, std::vector<int64_t> side_out,
+                       std::vector<int64_t> paths, std::vector<int64_t> bias_blocks) {
+  const Side in = side_of(side_in), out = side_of(side_out);
+  const int64_t rows = x.size(0);
+  auto w = weight * w_scale;
+  Tensors rows_in(in.mul.size()), outs(out.mul.size());
+  std::vector<bool> has_bias(out.mul.size(), false);
+  torch::Tensor b;
+  if (bias.has_value() && bias->defined()) b = *bias * b_scale;
+  std::vector<int64_t> bias_offset(out.mul.size(), -1);
+  for (size_t i = 0; i + 1 < bias_blocks.size(); i += 2) bias_offset[bias_blocks[i]] = bias_blocks[i + 1];
+  for (size_t p = 0; p + 4 < paths.size(); p += 5) {
+    const int64_t i_in = paths[p], i_out = paths[p + 1], mi = paths[p + 2], mo = paths[p + 3], off = paths[p + 4];
+    if (!rows_in[i_in].defined()) rows_in[i_in] = block_rows(x, in, i_in);
+    auto wp = w.narrow(0, off, mi * mo).view({mi, mo});
+    if (outs[i_out].defined()) {
+      outs[i_out] = outs[i_out] + at::mm(rows_in[i_in], wp);
+    } else if (b.defined() && bias_offset[i_out] >= 0) {
+      outs[i_out] = at::addmm(b.narrow(0, bias_offset[i_out], mo), rows_in[i_in], wp);
+      has_bias[i_out] = true;
+    } else {
+      outs[i_out] = at::mm(rows_in[i_in], wp);
+    }
+  }
+  for (size_t k = 0; k < outs.size(); ++k)  // a bias without a path
+    if (!outs[k].defined() && b.defined() && bias_offset[k] >= 0)
+      outs[k] = b.narrow(0, bias_offset[k], out.mul[k] * out.d[k]).expand({rows, out.mul[k] * out.d[k]}).contiguous();
+  Tensors result{assemble(outs, out, rows, x.options()), w};
+  for (auto& t : rows_in) result.push_back(t.defined() ? t : torch::Tensor());
+  return result;
+}
+
+// -> [grad x, grad weight, grad bias (undefined without one)]
+Tensors linear_backward(torch::Tensor g, torch::Tensor w, Tensors rows_in, torch::Tensor w_scale, torch::Tensor b_scale,
+                        bool has_bias, std::vector<int64_t> side_in, std::vector<int64_t> side_out,
+                        std::vector<int64_t> paths, std::vector<int64_t> bias_blocks) {
+  const Side in = side_of(side_in), out = side_of(side_out);
+  g = g.contiguous();
+  const int64_t rows = g.size(0);
+  Tensors g_out(out.mul.size()), g_in(in.mul.size()), g_w;
+  auto rows_of = [&](int64_t k) {
+    if (!g_out[k].defined()) g_out[k] = block_rows(g, out, k);
+    return g_out[k];
+  };
+  for (size_t p = 0; p + 4 < paths.size(); p += 5) {
+    const int64_t i_in = paths[p], i_out = paths[p + 1], mi = paths[p + 2], mo = paths[p + 3], off = paths[p + 4];
+    auto go = rows_of(i_out);
+    auto wp = w.narrow(0, off, mi * mo).view({mi, mo});
+    auto gi = at::mm(go, wp.t());
+    g_in[i_in] = g_in[i_in].defined() ? g_in[i_in] + gi : gi;
+    g_w.push_back(at::mm(rows_in[i_in].t(), go.to(rows_in[i_in].scalar_type())).flatten());
+  }
+  auto grad_x = assemble(g_in, in, rows, g.options());
+  auto grad_w = (g_w.empty() ? at::zeros_like(w) : at::cat(g_w)).to(w.scalar_type()) * w_scale;
+  torch::Tensor grad_b;
+  if (has_bias) {
+    Tensors parts;
+    for (size_t i = 0; i + 1 < bias_blocks.size(); i += 2) parts.push_back(rows_of(bias_blocks[i]).sum(0));
+    grad_b = at::cat(parts).to(w.scalar_type()) * b_scale;
+  }
+  return {grad_x, grad_w, grad_b};
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
@@ -504,4 +623,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("vector_neuron_backward", &vector_neuron_backward);
   m.def("rotate_irreps_forward", &rotate_irreps_forward);
   m.def("rotate_irreps_backward", &rotate_irreps_backward);
+  m.def("linear_forward", &linear_forward);
+  m.def("linear_backward", &linear_backward);
 }

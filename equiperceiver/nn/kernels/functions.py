@@ -116,3 +116,33 @@ def rotate_irreps(
     if not _same_dtype(x, rotation):
         return None
     return _RotateIrreps.apply(x, rotation, ops, plan, transpose)
+
+
+class _Linear(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, weight, bias, ops, plan):
+        y, scaled, *rows_in = ops.linear_forward(x, weight, bias, *plan)
+        ctx.save_for_backward(scaled, *(x.new_zeros(0) if r is None else r for r in rows_in))  # None: no path
+        ctx.ops, ctx.plan, ctx.has_bias = ops, plan, bias is not None
+        return y
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        scaled, *rows_in = ctx.saved_tensors
+        w_scale, b_scale, side_in, side_out, paths, bias_blocks = ctx.plan
+        gx, gw, gb = ctx.ops.linear_backward(
+            grad, scaled, rows_in, w_scale, b_scale, ctx.has_bias, side_in, side_out, paths, bias_blocks
+        )
+        return gx, gw, gb if ctx.has_bias else None, None, None
+
+
+def linear(
+    ops, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, plan: tuple
+) -> torch.Tensor | None:
+    """The per-type products of :class:`~equiperceiver.nn.linear.EquivariantLinear` on ``x (rows, dim_in)``
+    (``plan``: its :meth:`~equiperceiver.nn.linear.EquivariantLinear.kernel_plan`), or None where the kernel
+    does not apply (autocast, other dtypes)."""
+    if torch.is_autocast_enabled(x.device.type) or not _same_dtype(x, weight, bias):
+        return None
+    return _Linear.apply(x, weight, bias, ops, plan)
