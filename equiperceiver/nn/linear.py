@@ -9,7 +9,9 @@ Two exact ways to compute it, picked per call by a cost model from the number of
 - per type: one ``(rows (2l+1), mul_in) @ (mul_in, mul_out)`` product per weight path, with the
   ``2l+1`` components moved into the rows (one copy in, one out), and the output assembled by one
   concatenation, directly in a grouped (head-major) layout where one is registered. The same
-  contraction as e3nn's generated code in about half the kernels.
+  contraction as e3nn's generated code in about half the kernels; on CPU in float32 and float64 (no autocast)
+  one fused function forward and one backward (:mod:`equiperceiver.nn.kernels`), this module's code the
+  reference.
 """
 
 from __future__ import annotations
@@ -32,8 +34,9 @@ MODES = ("auto", "dense", "per_type")
 # Cost model (fwd + bwd on a 2-core CPU, milliseconds; measured with benchmarks/bench_linear.py):
 # per-type: PER_PATH_MS per weight path (less COPY_MS for each side already in the component-major layout,
 # which needs no transposing copy) + RUN_MS per contiguous run of a permuted layout + MAC_MS per multiply-add;
-# dense: DENSE_FIXED_MS + ASSEMBLE_MS per entry of the dense matrix + MAC_MS per multiply-add.
-PER_PATH_MS = 0.2
+# dense: DENSE_FIXED_MS + ASSEMBLE_MS per entry of the dense matrix + MAC_MS per multiply-add. PER_PATH_MS is
+# that of the fused kernel (equiperceiver/nn/kernels); the PyTorch fallback takes about 0.2.
+PER_PATH_MS = 0.14
 COPY_MS = 0.035
 RUN_MS = 0.01
 DENSE_FIXED_MS = 0.1

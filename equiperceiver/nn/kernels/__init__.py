@@ -3,8 +3,8 @@
 At 128-row latents these layers are bound by the number of small PyTorch kernels they launch (about 15
 forward and 35 backward each), not by arithmetic; one C++ pass over the rows forward and one backward does
 the same work several times faster. The extension is compiled with ``torch.utils.cpp_extension`` on first
-use (about a minute, once per machine and torch version; cached under ``TORCH_EXTENSIONS_DIR``, by default
-``~/.cache/torch_extensions``). Without a C++ compiler, or with ``EQUIPERCEIVER_FUSED_KERNELS=0``, the
+use (about a minute, once per machine, source and torch version; cached under ``TORCH_EXTENSIONS_DIR``, by
+default ``~/.cache/torch_extensions``). Without a C++ compiler, or with ``EQUIPERCEIVER_FUSED_KERNELS=0``, the
 modules run their PyTorch code, which stays the reference: the tests check the kernels against it.
 
 Used for float32 and float64 CPU tensors outside ``torch.compile``; anything else (CUDA, bfloat16 inputs)
@@ -13,6 +13,8 @@ takes the PyTorch path.
 
 from __future__ import annotations
 
+import hashlib
+import importlib.util
 import logging
 import os
 import warnings
@@ -22,6 +24,8 @@ import torch
 
 ENV = "EQUIPERCEIVER_FUSED_KERNELS"
 _SOURCE = Path(__file__).with_name("equivariant.cpp")
+_NAME = "equiperceiver_fused_kernels"
+_FLAGS = ("-O3", "-fopenmp")
 _state: dict = {}
 log = logging.getLogger(__name__)
 
@@ -31,21 +35,52 @@ def enabled() -> bool:
     return os.environ.get(ENV, "1") != "0"
 
 
+def _build_directory() -> Path:
+    """A folder per source, torch version and flags: a cached build is imported directly (about 1 ms; torch's
+    ``load`` re-checks the build with ninja on every call, about 2 s)."""
+    root = Path(os.environ.get("TORCH_EXTENSIONS_DIR", Path.home() / ".cache" / "torch_extensions"))
+    key = hashlib.sha256(_SOURCE.read_bytes() + f"{torch.__version__} {_FLAGS}".encode()).hexdigest()[:16]
+    return root / f"{_NAME}_{key}"
+
+
+def _import(path: Path):
+    spec = importlib.util.spec_from_file_location(_NAME, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _build(directory: Path):
+    from torch.utils.cpp_extension import load as load_extension
+
+    log.warning(
+        "equiperceiver: compiling the fused CPU kernels (once per machine and torch version, about a minute)"
+    )
+    directory.mkdir(parents=True, exist_ok=True)
+    module = load_extension(
+        name=_NAME,
+        sources=[str(_SOURCE)],
+        extra_cflags=list(_FLAGS),
+        extra_ldflags=["-fopenmp"],
+        build_directory=str(directory),
+        verbose=False,
+    )
+    ready = directory / "ready"
+    tmp = directory / f"ready.{os.getpid()}"
+    tmp.write_text(module.__file__)
+    tmp.replace(ready)  # other processes import the library only once it is complete
+    return module
+
+
 def load():
     """The compiled extension (building it on first use), or None where it can't be built (warns once)."""
     if "module" not in _state:
         _state["module"] = None
         try:
-            from torch.utils.cpp_extension import load as load_extension
-
-            log.info("fused kernels: compiling %s on first use (about a minute, cached)", _SOURCE.name)
-            _state["module"] = load_extension(
-                name="equiperceiver_fused_kernels",
-                sources=[str(_SOURCE)],
-                extra_cflags=["-O3", "-fopenmp"],
-                extra_ldflags=["-fopenmp"],
-                verbose=False,
-            )
+            directory = _build_directory()
+            library = directory / f"{_NAME}.so"
+            ready = (directory / "ready").is_file() and library.is_file()
+            _state["module"] = _import(library) if ready else _build(directory)
         except Exception as error:  # no compiler, no headers: the PyTorch path serves
             warnings.warn(
                 f"equiperceiver: fused CPU kernels unavailable ({type(error).__name__}: {error}); using the "
