@@ -42,7 +42,7 @@ def _coupling_as(l: int, dtype: torch.dtype, device: torch.device) -> torch.Tens
 @functools.lru_cache(maxsize=None)
 def _cartesian_as(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     """``(A^-1, A)`` with ``v_cartesian = A v_e3nn`` for type 1, in ``dtype`` on ``device``."""
-    a = _l1_to_cartesian()
+    a = l1_cartesian_matrix()
     return torch.linalg.inv(a).to(device=device, dtype=dtype), a.to(device=device, dtype=dtype)
 
 
@@ -136,7 +136,8 @@ def rotate_irreps(
 
 
 @functools.lru_cache(maxsize=None)
-def _l1_to_cartesian() -> torch.Tensor:
+def l1_cartesian_matrix() -> torch.Tensor:
+    """Float64 ``A (3, 3)`` with ``v_cartesian = A v_e3nn`` for a type-1 feature."""
     y = o3.spherical_harmonics(
         1, torch.eye(3, dtype=torch.float64), normalize=False, normalization="component"
     )
@@ -145,4 +146,4 @@ def _l1_to_cartesian() -> torch.Tensor:
 
 def l1_to_cartesian(v: torch.Tensor) -> torch.Tensor:
     """A type-1 (``1o``) feature ``(..., 3)`` in e3nn's basis -> the Cartesian vector it represents."""
-    return v @ _l1_to_cartesian().to(v).T
+    return v @ l1_cartesian_matrix().to(v).T

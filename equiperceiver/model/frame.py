@@ -6,8 +6,10 @@ import torch
 from e3nn import o3
 from torch import nn
 
-from equiperceiver.geometry.wigner import l1_to_cartesian, rotate_irreps
+from equiperceiver.geometry.wigner import l1_cartesian_matrix, l1_to_cartesian, rotate_irreps
+from equiperceiver.nn import kernels
 from equiperceiver.nn.blocks import EquivariantMLP
+from equiperceiver.nn.kernels import functions as fused
 from equiperceiver.nn.linear import EquivariantLinear
 
 
@@ -49,7 +51,13 @@ class CanonicalFrame(nn.Module):
 
     def forward(self, latents: torch.Tensor) -> torch.Tensor:
         b, n = latents.shape[:2]
-        vectors = latents[..., self.start : self.start + 3 * self.mul].reshape(b, n, self.mul, 3)
+        vectors = latents[..., self.start : self.start + 3 * self.mul]
+        ops = kernels.usable(latents)
+        if ops is not None and latents.dim() == 3:  # the whole frame as one fused function each way
+            frame = fused.canonical_frame(ops, self, vectors, l1_cartesian_matrix().to(latents))
+            if frame is not None:
+                return frame
+        vectors = vectors.reshape(b, n, self.mul, 3)
         pooled = self.mlp(vectors.transpose(-1, -2).reshape(b, n, 3 * self.mul)).mean(dim=1)  # (B, 3 hidden)
         v = self.out(pooled, "component").view(b, 3, 2)  # (B, e3nn basis, 2 vectors)
         v1, v2 = l1_to_cartesian(v.transpose(1, 2)).unbind(1)

@@ -194,3 +194,26 @@ def test_linear_under_autocast_takes_the_reference(ops, monkeypatch):
     with torch.autocast("cpu", dtype=torch.bfloat16):
         y = lin(torch.randn(4, IRREPS.dim))
     assert y.dtype == torch.bfloat16 and not calls
+
+
+@pytest.mark.parametrize("channels", [0, 6])
+def test_canonical_frame_kernel_equals_reference(ops, monkeypatch, float64, channels):
+    from equiperceiver.model.frame import CanonicalFrame
+
+    irreps = o3.Irreps("4x0e+5x1o+2x2e")
+    frame = CanonicalFrame(irreps, channels=channels)
+    latents = torch.randn(2, 7, irreps.dim, requires_grad=True)
+    grad = torch.randn(2, 3, 3)
+    results = []
+    for flag in ("0", "1"):
+        monkeypatch.setenv(kernels.ENV, flag)
+        latents.grad = None
+        frame.zero_grad()
+        rotation = frame(latents)
+        rotation.backward(grad)
+        grads = [p.grad.clone() for p in frame.parameters()]
+        results.append([rotation.detach(), latents.grad.clone()] + grads)
+    _assert_close(*results, 1e-11)
+    rotation = results[1][0]
+    # orthonormal up to the eps of its normalisations
+    assert torch.allclose(rotation.transpose(1, 2) @ rotation, torch.eye(3).expand(2, 3, 3), atol=1e-8)

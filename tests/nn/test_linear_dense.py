@@ -125,7 +125,8 @@ def test_autocast_runs_both_modes_in_bfloat16(mode):
 
 def test_auto_mode_picks_dense_for_few_rows_and_per_type_for_many():
     lin = EquivariantLinear("64x0e+16x1o+8x2e+8x4e+8x8e", "64x0e+16x1o+8x2e+8x4e+8x8e")
-    assert lin.use_dense(128) and not lin.use_dense(100_000)
+    # e3nn's layout: with the fused per-type products the crossover is at about 75 rows
+    assert lin.use_dense(16) and not lin.use_dense(128) and not lin.use_dense(100_000)
 
 
 def test_attention_is_the_same_in_both_modes(float64):

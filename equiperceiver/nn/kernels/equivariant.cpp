@@ -614,6 +614,82 @@ Tensors linear_backward(torch::Tensor g, torch::Tensor w, Tensors rows_in, torch
   return {grad_x, grad_w, grad_b};
 }
 
+// ---------------------------------------------------------------------------------------------------------
+// The canonical frame (equiperceiver/model/frame.py): type-1 latents (B, N, mul 1o), component-major rows
+// (R = B N rows of (3, mul)); an equivariant MLP of single-path linears W1, then the vector-neuron layer (its
+// direction Wd), then W2; the mean over latents; Wo to two vectors; e3nn basis -> Cartesian (A); Gram-Schmidt.
+// Weights are the path-normalised matrices (mul_in, mul_out). layout: the vector-neuron layer's index arrays.
+
+torch::Tensor to_component_rows(const torch::Tensor& vectors) {  // (B, N, mul 3) e3nn -> (B N 3, mul)
+  const int64_t mul = vectors.size(2) / 3;
+  return vectors.reshape({-1, mul, 3}).transpose(1, 2).reshape({-1, mul});
+}
+
+// -> [frame (B, 3, 3), saved...]
+Tensors frame_forward(torch::Tensor vectors, torch::Tensor w1, torch::Tensor wd, torch::Tensor w2, torch::Tensor wo,
+                      torch::Tensor A, torch::Tensor si, torch::Tensor vi, torch::Tensor ch, torch::Tensor grp,
+                      torch::Tensor count, double eps_vn, int64_t kind, bool unit, double eps_gs) {
+  const int64_t b = vectors.size(0), n = vectors.size(1);
+  auto x0 = to_component_rows(vectors);  // (R 3, mul)
+  auto x1 = at::mm(x0, w1);
+  auto d = at::mm(x1, wd);
+  const int64_t h = x1.size(1), rows = x1.size(0) / 3;
+  auto x2 = vector_neuron_forward(x1.view({rows, 3 * h}), d.view({rows, 3 * h}), si, vi, ch, grp, count, eps_vn, kind, unit);
+  auto x3 = at::mm(x2.view({rows * 3, h}), w2);
+  const int64_t h2 = x3.size(1);
+  auto pooled = x3.view({b, n, 3, h2}).mean(1);                 // (B, 3, h2)
+  auto v = at::matmul(pooled, wo);                                // (B, 3, 2) e3nn basis
+  auto c = at::matmul(A, v);                                      // (B, 3, 2) Cartesian
+  auto v1 = c.select(2, 0), v2 = c.select(2, 1);
+  auto n1 = at::sqrt((v1 * v1).sum(-1, true) + eps_gs * eps_gs);
+  auto e1 = v1 / n1;
+  auto s = (v2 * e1).sum(-1, true);
+  auto u2 = v2 - s * e1;
+  auto n2 = at::sqrt((u2 * u2).sum(-1, true) + eps_gs * eps_gs);
+  auto e2 = u2 / n2;
+  auto e3 = at::linalg_cross(e1, e2, -1);
+  auto frame = at::stack({e1, e2, e3}, -1);
+  return {frame, x0, x1, d, x2, pooled, c, n1, e1, s, u2, n2, e2};
+}
+
+// -> [grad vectors, grad w1, grad wd, grad w2, grad wo]
+Tensors frame_backward(torch::Tensor g, Tensors saved, torch::Tensor vectors, torch::Tensor w1, torch::Tensor wd,
+                       torch::Tensor w2, torch::Tensor wo, torch::Tensor A, torch::Tensor si, torch::Tensor vi,
+                       torch::Tensor ch, torch::Tensor grp, torch::Tensor count, double eps_vn, int64_t kind,
+                       bool unit) {
+  auto x0 = saved[0], x1 = saved[1], d = saved[2], x2 = saved[3], pooled = saved[4], c = saved[5];
+  auto n1 = saved[6], e1 = saved[7], s = saved[8], u2 = saved[9], n2 = saved[10], e2 = saved[11];
+  const int64_t b = vectors.size(0), n = vectors.size(1), mul = vectors.size(2) / 3;
+  auto g_e1 = g.select(2, 0).clone(), g_e2 = g.select(2, 1).clone(), g_e3 = g.select(2, 2);
+  g_e1 += at::linalg_cross(e2, g_e3, -1);  // e3 = e1 x e2
+  g_e2 += at::linalg_cross(g_e3, e1, -1);
+  auto g_u2 = g_e2 / n2 - u2 * ((u2 * g_e2).sum(-1, true) / (n2 * n2 * n2));  // e2 = u2 / n2
+  auto e1_gu2 = (e1 * g_u2).sum(-1, true);
+  auto v2 = c.select(2, 1);
+  auto g_v2 = g_u2 - e1 * e1_gu2;           // u2 = v2 - (v2 . e1) e1
+  g_e1 = g_e1 - s * g_u2 - v2 * e1_gu2;
+  auto v1 = c.select(2, 0);
+  auto g_v1 = g_e1 / n1 - v1 * ((v1 * g_e1).sum(-1, true) / (n1 * n1 * n1));  // e1 = v1 / n1
+  auto g_c = at::stack({g_v1, g_v2}, -1);   // (B, 3, 2)
+  auto g_v = at::matmul(A.t(), g_c);
+  auto g_wo = at::matmul(pooled.transpose(1, 2), g_v).sum(0);
+  auto g_pooled = at::matmul(g_v, wo.t());  // (B, 3, h2)
+  const int64_t h = x1.size(1), h2 = g_pooled.size(2), rows = x1.size(0) / 3;
+  auto g_x3 = (g_pooled / double(n)).unsqueeze(1).expand({b, n, 3, h2}).reshape({rows * 3, h2});
+  auto x2_rows = x2.view({rows * 3, h});
+  auto g_w2 = at::mm(x2_rows.t(), g_x3);
+  auto g_x2 = at::mm(g_x3, w2.t());
+  auto vn = vector_neuron_backward(g_x2.view({rows, 3 * h}), x1.view({rows, 3 * h}), d.view({rows, 3 * h}), si, vi,
+                                   ch, grp, count, eps_vn, kind, unit);
+  auto g_d = vn[1].view({rows * 3, h});
+  auto g_wd = at::mm(x1.t(), g_d);
+  auto g_x1 = vn[0].view({rows * 3, h}) + at::mm(g_d, wd.t());
+  auto g_w1 = at::mm(x0.t(), g_x1);
+  auto g_x0 = at::mm(g_x1, w1.t());  // (R 3, mul) -> (B, N, mul 3) e3nn
+  auto g_vectors = g_x0.view({-1, 3, mul}).transpose(1, 2).reshape({b, n, mul * 3});
+  return {g_vectors, g_w1, g_wd, g_w2, g_wo};
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
@@ -625,4 +701,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("rotate_irreps_backward", &rotate_irreps_backward);
   m.def("linear_forward", &linear_forward);
   m.def("linear_backward", &linear_backward);
+  m.def("frame_forward", &frame_forward);
+  m.def("frame_backward", &frame_backward);
 }

@@ -146,3 +146,43 @@ def linear(
     if torch.is_autocast_enabled(x.device.type) or not _same_dtype(x, weight, bias):
         return None
     return _Linear.apply(x, weight, bias, ops, plan)
+
+
+class _CanonicalFrame(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, vectors, w1, wd, w2, wo, ops, scales, shapes, cartesian, layout, vn):
+        mats = [(w * s).view(shape) for w, s, shape in zip((w1, wd, w2, wo), scales, shapes)]
+        frame, *saved = ops.frame_forward(vectors, *mats, cartesian, *layout, *vn, 1e-6)
+        ctx.save_for_backward(vectors, *mats, *saved)
+        ctx.ops, ctx.scales, ctx.cartesian, ctx.layout, ctx.vn = ops, scales, cartesian, layout, vn
+        return frame
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        vectors, *rest = ctx.saved_tensors
+        mats, saved = rest[:4], rest[4:]
+        g_vectors, *g_mats = ctx.ops.frame_backward(
+            grad.contiguous(), saved, vectors, *mats, ctx.cartesian, *ctx.layout, *ctx.vn
+        )
+        g_weights = [(g * s).flatten() for g, s in zip(g_mats, ctx.scales)]
+        return (g_vectors, *g_weights, None, None, None, None, None, None)
+
+
+def canonical_frame(ops, frame, vectors: torch.Tensor, cartesian: torch.Tensor) -> torch.Tensor | None:
+    """:class:`~equiperceiver.model.frame.CanonicalFrame` of its type-1 latents ``vectors (B, N, mul 1o)``
+    (e3nn's layout) -> ``(B, 3, 3)``, or None where the kernel does not apply. ``cartesian``: ``A`` with
+    ``v_cartesian = A v_e3nn``."""
+    mlp = frame.mlp
+    act = mlp.act
+    linears = (mlp.fc1, getattr(act, "direction", None), mlp.fc2, frame.out)
+    kind = ACTIVATIONS.get(getattr(act, "activation", None))
+    if kind is None or any(lin is None or lin.n_paths != 1 or lin.linear.bias_numel for lin in linears):
+        return None
+    weights = [lin.linear.weight for lin in linears]
+    if torch.is_autocast_enabled("cpu") or not _same_dtype(vectors, *weights, cartesian):
+        return None
+    scales = [float(lin.weight_scale[0]) for lin in linears]
+    shapes = [(lin.paths[0][2], lin.paths[0][3]) for lin in linears]
+    vn = (float(act.eps), kind, act.projection == "unit")
+    return _CanonicalFrame.apply(vectors, *weights, ops, scales, shapes, cartesian, _layout(act), vn)
