@@ -42,6 +42,8 @@ RUN_MS = 0.01
 DENSE_FIXED_MS = 0.1
 ASSEMBLE_MS = 2.5e-6
 MAC_MS = 3e-8
+# per-type products of at most this many multiply-adds (rows x weights' 2l+1 copies) run as loops over the rows
+LOOP_MACS = 2_000_000
 
 
 _TEMPLATES: dict[tuple, tuple[o3.Linear, dict[str, nn.Module]]] = {}
@@ -267,7 +269,45 @@ class EquivariantLinear(nn.Module):
         if not (side_in.blocks and side_out.blocks):
             return None
         bias = self.linear.bias if self.linear.bias_numel else None
+        if x.shape[0] * self.block_macs <= LOOP_MACS:
+            return fused.small_linear(ops, x, self.linear.weight, bias, self.loop_plan(side_in, side_out))
         return fused.linear(ops, x, self.linear.weight, bias, self.kernel_plan(side_in, side_out))
+
+    def loop_plan(self, side_in: "BlockOrder", side_out: "BlockOrder") -> tuple:
+        """The row-loop kernel's description of the products between two sides: per path the positions of its
+        ``(2l+1, mul)`` inputs and outputs in a row (see ``equivariant.cpp``)."""
+        key = ("loop", id(side_in), id(side_out), self.weight_scale.dtype, self.weight_scale.device)
+        plan = self._plans.get(key)
+        if plan is None:
+            pos_in = block_positions(side_in, self.irreps_in)
+            pos_out = block_positions(side_out, self.irreps_out)
+            index_in, index_out, meta, w_offset = [], [], [], 0
+            for i_in, i_out, mul_in, mul_out, d in self.paths:
+                a, b = pos_in[i_in], pos_out[i_out]
+                consecutive = bool(
+                    torch.equal(a - a[:, :1], torch.arange(mul_in).expand_as(a))
+                    and torch.equal(b - b[:, :1], torch.arange(mul_out).expand_as(b))
+                )
+                offsets = [sum(map(len, index_in)), sum(map(len, index_out)), w_offset]
+                meta += [mul_in, mul_out, d, *offsets, int(consecutive), 0]
+                index_in.append(a.flatten())
+                index_out.append(b.flatten())
+                w_offset += mul_in * mul_out
+            empty = torch.zeros(0, dtype=torch.long)
+            device = self.weight_scale.device
+            bias_pos = [pos_out[i].flatten() for i in self.bias_blocks]
+            plan = (
+                self.weight_scale,
+                self.bias_scale,
+                (torch.cat(bias_pos) if bias_pos else empty).to(device),
+                (torch.cat(index_in) if index_in else empty).to(device),
+                (torch.cat(index_out) if index_out else empty).to(device),
+                torch.tensor(meta, dtype=torch.long, device=device),
+                self.irreps_out.dim,
+                max((p[3] for p in self.paths), default=1),
+            )
+            self._plans[key] = plan
+        return plan
 
     def kernel_plan(self, side_in: "BlockOrder", side_out: "BlockOrder") -> tuple:
         """The fused kernel's description of the products between two sides (see ``equivariant.cpp``)."""
@@ -344,6 +384,21 @@ class EquivariantLinear(nn.Module):
         if len(chunks) == 1:  # one block: no concatenation (a copy)
             return chunks[0].reshape(rows, n_out)
         return torch.cat(chunks, dim=-1).view(rows, n_out) if chunks else x.new_zeros(rows, 0, dtype=dtype)
+
+
+def block_positions(side: "BlockOrder", irreps: o3.Irreps) -> dict[int, torch.Tensor]:
+    """Per block of ``side``: the positions in a row of its entries, ``(2l+1, mul)`` (component, channel)."""
+    width, offset, out = irreps.dim // side.groups, 0, {}
+    for i in side.blocks:
+        mul, d = irreps[i].mul, irreps[i].ir.dim
+        m, u = torch.arange(d).view(d, 1), torch.arange(mul).view(1, mul)
+        if side.component_major:
+            out[i] = offset + m * mul + u
+        else:  # channel u = g (mul / groups) + c of group g, channel-major within the group
+            per = mul // side.groups
+            out[i] = (u // per) * width + offset + (u % per) * d + m
+        offset += irreps[i].dim // side.groups
+    return out
 
 
 @dataclass(frozen=True)

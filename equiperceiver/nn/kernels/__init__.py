@@ -1,14 +1,16 @@
-"""Fused CPU kernels (``equivariant.cpp``) for the equivariant layer norm and the vector-neuron nonlinearity.
+"""Fused CPU kernels (``equivariant.cpp``): the equivariant layer norm, the vector-neuron nonlinearity, the
+per-type products of an equivariant linear, the Wigner-D rotation of irreps features and the canonical frame.
 
-At 128-row latents these layers are bound by the number of small PyTorch kernels they launch (about 15
-forward and 35 backward each), not by arithmetic; one C++ pass over the rows forward and one backward does
-the same work several times faster. The extension is compiled with ``torch.utils.cpp_extension`` on first
-use (about a minute, once per machine, source and torch version; cached under ``TORCH_EXTENSIONS_DIR``, by
-default ``~/.cache/torch_extensions``). Without a C++ compiler, or with ``EQUIPERCEIVER_FUSED_KERNELS=0``, the
-modules run their PyTorch code, which stays the reference: the tests check the kernels against it.
+At the small presets' 128-row latents these layers are bound by the number of small PyTorch kernels they
+launch (a linear about 15 forward and 25 backward, a norm 15 and 35), not by arithmetic; one C++ function
+forward and one backward (loops over the rows, or a few ATen calls with no autograd graph) does the same work
+1.5-4x faster. The extension is compiled with ``torch.utils.cpp_extension`` on first use (about a minute, once
+per machine, source and torch version; cached under ``TORCH_EXTENSIONS_DIR``, by default
+``~/.cache/torch_extensions``). Without a C++ compiler, or with ``EQUIPERCEIVER_FUSED_KERNELS=0``, the modules
+run their PyTorch code, which stays the reference: the tests check the kernels against it.
 
-Used for float32 and float64 CPU tensors outside ``torch.compile``; anything else (CUDA, bfloat16 inputs)
-takes the PyTorch path.
+Used for float32 and float64 CPU tensors outside ``torch.compile`` (the linears also outside autocast);
+anything else (CUDA, bfloat16) takes the PyTorch path.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import hashlib
 import importlib.util
 import logging
 import os
+import platform
 import warnings
 from pathlib import Path
 
@@ -25,7 +28,7 @@ import torch
 ENV = "EQUIPERCEIVER_FUSED_KERNELS"
 _SOURCE = Path(__file__).with_name("equivariant.cpp")
 _NAME = "equiperceiver_fused_kernels"
-_FLAGS = ("-O3", "-fopenmp")
+_FLAGS = ("-O3", "-march=native", "-fopenmp")
 _state: dict = {}
 log = logging.getLogger(__name__)
 
@@ -39,8 +42,19 @@ def _build_directory() -> Path:
     """A folder per source, torch version and flags: a cached build is imported directly (about 1 ms; torch's
     ``load`` re-checks the build with ninja on every call, about 2 s)."""
     root = Path(os.environ.get("TORCH_EXTENSIONS_DIR", Path.home() / ".cache" / "torch_extensions"))
-    key = hashlib.sha256(_SOURCE.read_bytes() + f"{torch.__version__} {_FLAGS}".encode()).hexdigest()[:16]
+    # -march=native: a build is this CPU's (a cache shared between machines keeps one per CPU model)
+    key = f"{torch.__version__} {_FLAGS} {platform.machine()} {_cpu_model()}".encode()
+    key = hashlib.sha256(_SOURCE.read_bytes() + key).hexdigest()[:16]
     return root / f"{_NAME}_{key}"
+
+
+def _cpu_model() -> str:
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor()
+    lines = [line for line in info.splitlines() if line.startswith(("model name", "flags"))]
+    return " ".join(sorted(set(lines)))
 
 
 def _import(path: Path):

@@ -186,3 +186,32 @@ def canonical_frame(ops, frame, vectors: torch.Tensor, cartesian: torch.Tensor) 
     shapes = [(lin.paths[0][2], lin.paths[0][3]) for lin in linears]
     vn = (float(act.eps), kind, act.projection == "unit")
     return _CanonicalFrame.apply(vectors, *weights, ops, scales, shapes, cartesian, _layout(act), vn)
+
+
+class _SmallLinear(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, weight, bias, ops, plan):
+        w_scale, b_scale, bias_pos, in_pos, out_pos, meta, n_out, max_out = plan
+        w = weight * w_scale
+        b = bias * b_scale if bias is not None else x.new_zeros(0)
+        ctx.save_for_backward(x, w)
+        ctx.ops, ctx.plan, ctx.has_bias = ops, plan, bias is not None
+        return ops.small_linear_forward(x, w, b, bias_pos, in_pos, out_pos, meta, n_out, max_out)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        x, w = ctx.saved_tensors
+        w_scale, b_scale, bias_pos, in_pos, out_pos, meta, _, max_out = ctx.plan
+        gx, gw, gb = ctx.ops.small_linear_backward(grad, x, w, bias_pos, in_pos, out_pos, meta, max_out)
+        return gx, gw * w_scale, gb * b_scale if ctx.has_bias else None, None, None
+
+
+def small_linear(
+    ops, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, plan: tuple
+) -> torch.Tensor | None:
+    """:func:`linear` as loops over the rows (``plan``: :meth:`~equiperceiver.nn.linear.EquivariantLinear.
+    loop_plan`), for layers too small for matrix products to pay off; None where the kernel does not apply."""
+    if torch.is_autocast_enabled(x.device.type) or not _same_dtype(x, weight, bias):
+        return None
+    return _SmallLinear.apply(x, weight, bias, ops, plan)
