@@ -42,7 +42,7 @@ RUN_MS = 0.01
 DENSE_FIXED_MS = 0.1
 ASSEMBLE_MS = 2.5e-6
 MAC_MS = 3e-8
-# per-type products of at most this many multiply-adds (rows x weights' 2l+1 copies) run as loops over the rows
+# per-type products of at most this many multiply-adds (rows x the weights' 2l+1 copies) run as row loops
 LOOP_MACS = 2_000_000
 
 
