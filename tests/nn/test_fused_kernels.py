@@ -207,16 +207,7 @@ def test_canonical_frame_kernel_equals_reference(ops, monkeypatch, float64, chan
     irreps = o3.Irreps("4x0e+5x1o+2x2e")
     frame = CanonicalFrame(irreps, channels=channels)
     latents = torch.randn(2, 7, irreps.dim, requires_grad=True)
-    grad = torch.randn(2, 3, 3)
-    results = []
-    for flag in ("0", "1"):
-        monkeypatch.setenv(kernels.ENV, flag)
-        latents.grad = None
-        frame.zero_grad()
-        rotation = frame(latents)
-        rotation.backward(grad)
-        grads = [p.grad.clone() for p in frame.parameters()]
-        results.append([rotation.detach(), latents.grad.clone()] + grads)
+    results = _both(monkeypatch, frame, latents, torch.randn(2, 3, 3))
     _assert_close(*results, 1e-11)
     rotation = results[1][0]
     # orthonormal up to the eps of its normalisations

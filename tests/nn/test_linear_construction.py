@@ -41,7 +41,8 @@ def test_layers_share_only_the_generated_code():
         second.linear.weight.zero_()
     assert first(x).abs().sum() > 0 and second(x)[..., 8:].abs().sum() == 0
     clone = copy.deepcopy(first).double()  # e3nn's pickling path still works on a shared layer
-    torch.testing.assert_close(clone(x.double()), first(x).double())
+    # the float32 layer's result, at float32's tolerances
+    torch.testing.assert_close(clone(x.double()).float(), first(x))
 
 
 def test_layers_follow_the_default_dtype(float64):

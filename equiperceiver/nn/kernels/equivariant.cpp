@@ -420,6 +420,25 @@ Tensors wigner_blocks(const torch::Tensor& R, const torch::Tensor& F, const torc
   return D;
 }
 
+struct RotatedBlock {
+  int64_t offset, mul, d, order;  // order: the index of D^l in `orders`, -1 for l = 0
+};
+
+std::vector<RotatedBlock> rotated_blocks(const std::vector<int64_t>& blocks, const std::vector<int64_t>& orders) {
+  std::vector<RotatedBlock> out;
+  int64_t offset = 0;
+  for (size_t i = 0; i + 1 < blocks.size(); i += 2) {
+    const int64_t mul = blocks[i], l = blocks[i + 1];
+    int64_t order = -1;
+    for (size_t k = 0; k < orders.size() && l > 0; ++k)
+      if (orders[k] == l) order = static_cast<int64_t>(k);
+    TORCH_CHECK(l == 0 || order >= 0, "rotate_irreps: order ", l, " was not planned");
+    out.push_back({offset, mul, 2 * l + 1, order});
+    offset += mul * (2 * l + 1);
+  }
+  return out;
+}
+
 // x (B, M, dim) -> (B, M, dim): block (mul, l) of each row, as (mul, 2l+1), times D^l (transpose) or D^l^T
 Tensors rotate_irreps_forward(torch::Tensor x, torch::Tensor R, torch::Tensor F, torch::Tensor T,
                               std::vector<int64_t> blocks, std::vector<int64_t> orders, std::vector<int64_t> halves,
@@ -427,19 +446,14 @@ Tensors rotate_irreps_forward(torch::Tensor x, torch::Tensor R, torch::Tensor F,
   Tensors D = wigner_blocks(R, F, T, orders, halves, couplings);
   const int64_t b = x.size(0), m = x.size(1);
   Tensors out;
-  int64_t offset = 0;
-  for (size_t i = 0; i < blocks.size() / 2; ++i) {
-    const int64_t mul = blocks[2 * i], l = blocks[2 * i + 1], d = 2 * l + 1;
-    auto chunk = x.narrow(-1, offset, mul * d);
-    offset += mul * d;
-    if (l == 0) {
+  for (const auto& blk : rotated_blocks(blocks, orders)) {
+    auto chunk = x.narrow(-1, blk.offset, blk.mul * blk.d);
+    if (blk.order < 0) {
       out.push_back(chunk);
       continue;
     }
-    size_t k = 0;
-    while (orders[k] != l) ++k;
-    auto mat = transpose ? D[k] : D[k].transpose(1, 2);
-    out.push_back(at::matmul(chunk.reshape({b, m * mul, d}), mat).view({b, m, mul * d}));
+    auto mat = transpose ? D[blk.order] : D[blk.order].transpose(1, 2);
+    out.push_back(at::matmul(chunk.reshape({b, m * blk.mul, blk.d}), mat).view({b, m, blk.mul * blk.d}));
   }
   Tensors result{at::cat(out, -1)};
   result.insert(result.end(), D.begin(), D.end());
@@ -453,22 +467,18 @@ Tensors rotate_irreps_backward(torch::Tensor g, torch::Tensor x, torch::Tensor R
   const int64_t b = x.size(0), m = x.size(1);
   Tensors gD(orders.size());
   Tensors gx;
-  int64_t offset = 0;
-  for (size_t i = 0; i < blocks.size() / 2; ++i) {
-    const int64_t mul = blocks[2 * i], l = blocks[2 * i + 1], d = 2 * l + 1;
-    auto gchunk = g.narrow(-1, offset, mul * d);
-    auto chunk = x.narrow(-1, offset, mul * d);
-    offset += mul * d;
-    if (l == 0) {
+  for (const auto& blk : rotated_blocks(blocks, orders)) {
+    auto gchunk = g.narrow(-1, blk.offset, blk.mul * blk.d);
+    if (blk.order < 0) {
       gx.push_back(gchunk);
       continue;
     }
-    size_t k = 0;
-    while (orders[k] != l) ++k;
+    const int64_t k = blk.order, mul = blk.mul, d = blk.d;
     auto mat = transpose ? D[k] : D[k].transpose(1, 2);
     auto g_rows = gchunk.reshape({b, m * mul, d});
     gx.push_back(at::matmul(g_rows, mat.transpose(1, 2)).view({b, m, mul * d}));
-    auto g_mat = at::matmul(chunk.reshape({b, m * mul, d}).transpose(1, 2), g_rows);  // (B, d, d)
+    auto rows = x.narrow(-1, blk.offset, mul * d).reshape({b, m * mul, d});
+    auto g_mat = at::matmul(rows.transpose(1, 2), g_rows);  // (B, d, d)
     g_mat = transpose ? g_mat : g_mat.transpose(1, 2);
     gD[k] = gD[k].defined() ? gD[k] + g_mat : g_mat;
   }
