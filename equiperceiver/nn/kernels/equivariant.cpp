@@ -1,12 +1,14 @@
-// Fused CPU kernels for the equivariant layer norm and the vector-neuron nonlinearity: forward and backward
-// of each in one pass over the rows (float32 and float64). The layout of a row is given by index arrays, so
-// one kernel serves e3nn's layout and the component-major one:
+// Fused CPU kernels, forward and backward of each (float32 and float64): the equivariant layer norm and the
+// vector-neuron nonlinearity (one pass over the rows each), the equivariant linear's per-type products (row loops
+// or ATen products), the Wigner-D rotation of irreps features and the canonical frame (ATen operations with no
+// autograd graph). The norm and the nonlinearity take the layout of a row as index arrays, so one kernel
+// serves e3nn's layout and the component-major one:
 //   scalar_index (n_s)      positions of the l = 0 entries
 //   vector_index (n_v)      positions of the l > 0 entries
 //   channel_of_entry (n_v)  channel of each vector entry, in [0, n_c)
 //   group_of_channel (n_c)  type group of each channel, in [0, n_g); group_count (n_g) channels per group
-// The Python modules (equiperceiver/nn/norm.py, activation.py) hold the reference implementations; the tests
-// check these against them, values and gradients.
+// The Python modules (equiperceiver/nn/norm.py, activation.py, linear.py, geometry/wigner.py, model/frame.py)
+// hold the reference implementations; tests/nn/test_fused_kernels.py checks these against them.
 
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
@@ -567,7 +569,6 @@ Tensors linear_forward(torch::Tensor x, torch::Tensor weight, c10::optional<torc
   const int64_t rows = x.size(0);
   auto w = weight * w_scale;
   Tensors rows_in(in.mul.size()), outs(out.mul.size());
-  std::vector<bool> has_bias(out.mul.size(), false);
   torch::Tensor b;
   if (bias.has_value() && bias->defined()) b = *bias * b_scale;
   std::vector<int64_t> bias_offset(out.mul.size(), -1);
@@ -580,7 +581,6 @@ Tensors linear_forward(torch::Tensor x, torch::Tensor weight, c10::optional<torc
       outs[i_out] = outs[i_out] + at::mm(rows_in[i_in], wp);
     } else if (b.defined() && bias_offset[i_out] >= 0) {
       outs[i_out] = at::addmm(b.narrow(0, bias_offset[i_out], mo), rows_in[i_in], wp);
-      has_bias[i_out] = true;
     } else {
       outs[i_out] = at::mm(rows_in[i_in], wp);
     }
@@ -589,7 +589,7 @@ Tensors linear_forward(torch::Tensor x, torch::Tensor weight, c10::optional<torc
     if (!outs[k].defined() && b.defined() && bias_offset[k] >= 0)
       outs[k] = b.narrow(0, bias_offset[k], out.mul[k] * out.d[k]).expand({rows, out.mul[k] * out.d[k]}).contiguous();
   Tensors result{assemble(outs, out, rows, x.options()), w};
-  for (auto& t : rows_in) result.push_back(t.defined() ? t : torch::Tensor());
+  result.insert(result.end(), rows_in.begin(), rows_in.end());  // undefined (None) for unused blocks
   return result;
 }
 
