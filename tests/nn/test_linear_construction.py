@@ -40,9 +40,11 @@ def test_layers_share_only_the_generated_code():
     with torch.no_grad():
         second.linear.weight.zero_()
     assert first(x).abs().sum() > 0 and second(x)[..., 8:].abs().sum() == 0
-    clone = copy.deepcopy(first).double()  # e3nn's pickling path still works on a shared layer
-    # the float32 layer's result, at float32's tolerances
-    torch.testing.assert_close(clone(x.double()).float(), first(x))
+    # e3nn's pickling path still works on a shared layer: a copy computes what the layer does, bit for bit,
+    # and in float64 what e3nn's own contraction of the same weights gives, at float64's tolerances
+    torch.testing.assert_close(copy.deepcopy(first)(x), first(x), rtol=0, atol=0)
+    clone = copy.deepcopy(first).double()
+    torch.testing.assert_close(clone(x.double()), clone.linear(x.double()))
 
 
 def test_layers_follow_the_default_dtype(float64):
