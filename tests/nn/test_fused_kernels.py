@@ -1,6 +1,9 @@
 """The fused CPU kernels equal the modules' PyTorch reference code: values and every gradient, in each layout,
 norm mode, projection and activation; the attention block and the model take them and stay equivariant."""
 
+import copy
+import math
+import os
 import shutil
 
 import pytest
@@ -16,7 +19,14 @@ IRREPS = o3.Irreps("6x0e+4x1o+2x2e+2x4e+2x8e")
 
 @pytest.fixture(scope="module")
 def ops():
+    """The built extension. Skipped where the kernels are switched off (``EQUIPERCEIVER_FUSED_KERNELS=0``: the
+    suite then tests the PyTorch path alone) or no compiler exists, unless ``EQUIPERCEIVER_REQUIRE_KERNELS=1``
+    (CI) says a compiler is expected: then a missing one fails."""
+    if not kernels.enabled():
+        pytest.skip(f"{kernels.ENV}=0: the PyTorch path is tested alone")
     if shutil.which("c++") is None and shutil.which("g++") is None:
+        if os.environ.get("EQUIPERCEIVER_REQUIRE_KERNELS") == "1":
+            pytest.fail("EQUIPERCEIVER_REQUIRE_KERNELS=1 but no C++ compiler (c++ or g++) is on PATH")
         pytest.skip("no C++ compiler: the fused kernels can't be built here")
     module = kernels.load()
     assert module is not None, "a C++ compiler is present but the fused kernels did not build"
@@ -73,26 +83,77 @@ def test_vector_neuron_kernel_equals_reference(
     _assert_close(reference, fused, 1e-11)
 
 
+EPS32 = torch.finfo(torch.float32).eps
+
+
+def _rounding_unit(module, x, grad, truth, trials=8):
+    """Per output tensor, the largest change of the float64 results when every input (``x``, ``grad`` and
+    the parameters) is perturbed by a relative ``EPS32`` with random signs, plus ``EPS32`` times the result's
+    size: the error that rounding the inputs and the result to float32 alone causes, i.e. the conditioning of
+    that output at float32's precision."""
+    state = {k: v.double() for k, v in module.state_dict().items()}
+    spread = [torch.zeros_like(t) for t in truth]
+    for trial in range(trials):
+        generator = torch.Generator().manual_seed(1000 + trial)
+
+        def nudge(t):
+            signs = torch.randint(0, 2, t.shape, generator=generator, dtype=torch.float64) * 2 - 1
+            return t.double() * (1 + EPS32 * signs)
+
+        perturbed = copy.deepcopy(module).double()
+        perturbed.load_state_dict({k: nudge(v) for k, v in state.items()})
+        out = _evaluate(perturbed, nudge(x), nudge(grad))
+        spread = [torch.maximum(s, (o - t).abs()) for s, o, t in zip(spread, out, truth)]
+    return [float(s.max()) + EPS32 * float(t.abs().max()) for s, t in zip(spread, truth)]
+
+
+def _evaluate(module, x, grad):
+    """``[output, input gradient, parameter gradients...]`` of ``module`` at ``x`` (a copy)."""
+    x = x.detach().clone().requires_grad_()
+    module.zero_grad()
+    y = module(x)
+    y.backward(grad)
+    return [y.detach(), x.grad.clone()] + [p.grad.clone() for p in module.parameters()]
+
+
+def _float32_error_ratios(module, x, grad, results) -> dict[str, float]:
+    """Each float32 result's error against a float64 evaluation over the bound derived from the problem, not
+    from one CPU's measured error. A backward-stable float32 evaluation equals the exact result at inputs
+    perturbed by at most ``k`` roundings, ``k`` the longest chain of rounded operations (a sum over the
+    largest irreps block, at most ``block`` terms; random rounding errors add up like ``sqrt(k)``), so its
+    error is at most ``sqrt(k)`` rounding units (:func:`_rounding_unit`); a factor 4 covers the tail of that
+    sum. The bound holds for any compiler's or CPU's order of operations (with or without fused
+    multiply-adds)."""
+    truth = _evaluate(copy.deepcopy(module).double(), x.double(), grad.double())
+    units = _rounding_unit(module, x, grad, truth)
+    block = max(mul * ir.dim for mul, ir in module.irreps_in)
+    factor = 4 * math.sqrt(block)
+    names = ["output", "input gradient"] + [f"gradient of {n}" for n, _ in module.named_parameters()]
+    assert len(names) == len(results) == len(truth) == len(units)
+    ratios = {}
+    for name, value, t, unit in zip(names, results, truth, units):
+        assert unit < 1e-2 * float(t.abs().max()), f"{name}: too ill-conditioned to test in float32"
+        ratios[name] = float((value.double() - t).abs().max()) / (factor * unit)
+    return ratios
+
+
 @pytest.mark.parametrize("irreps", [IRREPS, o3.Irreps("16x0e+8x1o+8x2e+8x4e"), o3.Irreps("5x1o")])
 @pytest.mark.parametrize("kind", [EquivariantLayerNorm, EquivariantActivation])
 def test_float32_kernels_are_as_accurate_as_the_reference(ops, monkeypatch, irreps, kind):
-    """In float32 both paths are compared with a float64 evaluation: the kernels' error is of the order of the
-    reference code's (two-channel groups, as in ``IRREPS``, make the layer norm's gradient ill-conditioned, so
-    both errors are far above float32's epsilon and differ by chance, e.g. with fused multiply-adds)."""
+    """Both paths' float32 results within the derived bound (:func:`_float32_error_ratios`); the reference
+    code must meet it too (a check of the bound itself). Negative control: the same layer with its input
+    rounded to float16 first, an error a wrong kernel (a float16 intermediate) would make, exceeds it."""
     torch.manual_seed(0)
     module = kind(irreps)
     x = torch.randn(64, irreps.dim, requires_grad=True)
     grad = torch.randn(64, irreps.dim)
     reference, fused = _both(monkeypatch, module, x, grad)
     monkeypatch.setenv(kernels.ENV, "0")
-    exact = module.double()
-    x64 = x.detach().double().requires_grad_()
-    exact(x64).backward(grad.double())
-    truth = [exact(x64).detach(), x64.grad] + [p.grad for p in exact.parameters()]
-    for r, f, t in zip(reference, fused, truth):
-        scale = float(t.abs().max())
-        error, reference_error = (float((v.double() - t).abs().max()) for v in (f, r))
-        assert error <= 5 * reference_error + 1e-6 * scale
+    for path, results in (("reference", reference), ("kernel", fused)):
+        ratios = _float32_error_ratios(module, x, grad, results)
+        assert max(ratios.values()) <= 1.0, f"{path}: errors over the float32 bound: {ratios}"
+    coarse = _evaluate(module, x.detach().half().float(), grad)
+    assert _float32_error_ratios(module, x, grad, coarse)["output"] > 10.0
 
 
 def test_attention_block_with_kernels_equals_reference(ops, monkeypatch, float64):
