@@ -75,11 +75,13 @@ def add_resolutions_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def add_task_argument(parser: argparse.ArgumentParser) -> None:
-    """``--task PATH``: the user's choice of a task folder for a checkpoint (never the checkpoint's)."""
+    """``--task NAME|PATH``: the user's choice of the task for a checkpoint (never the checkpoint's); a bare
+    name is a registered task, a folder is imported only when written as a path."""
     parser.add_argument(
         "--task",
         default=None,
-        metavar="PATH",
-        help="load the checkpoint's task from this folder (trusted code you choose) instead of its "
-        "registered task name; a checkpoint never chooses code to import",
+        metavar="NAME|PATH",
+        help="load the checkpoint's task from this registered task or task folder (trusted code you choose, "
+        "written as a path: ./my_task) instead of its registered task name; a checkpoint never chooses code "
+        "to import",
     )

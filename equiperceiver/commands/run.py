@@ -9,7 +9,11 @@ from equiperceiver.commands.common import add_device_argument, device_from_args
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("run", help="train and evaluate a task (folder path or registered name)")
-    parser.add_argument("task", help="task folder (tasks/stereo_depth) or registered name (stereo_depth)")
+    parser.add_argument(
+        "task",
+        help="registered task name (stereo_depth) or task folder written as a path (tasks/stereo_depth, "
+        "./my_task); a bare name never imports a folder of that name here",
+    )
     parser.add_argument(
         "overrides", nargs="*", help="key=value config overrides, e.g. model=define train.steps=100"
     )

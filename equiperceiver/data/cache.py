@@ -7,6 +7,8 @@ import pickle
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
+from equiperceiver.progress import bars_shown
+
 
 class _Chunks(Dataset):
     """Item ``k``: the samples ``[k chunk, (k + 1) chunk)`` of ``dataset`` as pickled ``(index, sample)``
@@ -25,7 +27,8 @@ class _Chunks(Dataset):
 
 
 class CachedDataset(Dataset):
-    """Keeps every sample after its first access; ``fill()`` loads all of them with a progress bar."""
+    """Keeps every sample after its first access; ``fill()`` loads all of them with a progress bar (none
+    inside a quiet command: :mod:`equiperceiver.progress`)."""
 
     def __init__(self, dataset: Dataset, *, description: str = "data"):
         self.dataset = dataset
@@ -45,7 +48,11 @@ class CachedDataset(Dataset):
         processes, ``chunk`` consecutive samples per task (e.g. the camera sets of one scene, so a worker
         builds each scene once); the samples must not depend on the order they are made in."""
         bar = tqdm(
-            total=len(self), desc=self.description, unit="sample", disable=not progress, dynamic_ncols=True
+            total=len(self),
+            desc=self.description,
+            unit="sample",
+            disable=not bars_shown(progress),
+            dynamic_ncols=True,
         )
         bar.update(len(self._items))
         if workers > 0 and len(self._items) < len(self):

@@ -75,6 +75,19 @@ def blur(images: torch.Tensor, sigma: float) -> torch.Tensor:
     return gaussian_blur2d(images, (size, size), (sigma, sigma), border_type="replicate")
 
 
+def masked_blur(images: torch.Tensor, known: torch.Tensor, sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``images (N, C, H, W)`` blurred over their ``known (N, H, W)`` pixels only (a normalised convolution),
+    0 where no known pixel is in reach, and where the result is known ``(N, H, W)``."""
+    if bool(known.all()):
+        return blur(images, sigma), known
+    filled = torch.where(known[:, None], images, torch.zeros_like(images))
+    if sigma <= 0:
+        return filled, known
+    weight = blur(known[:, None].to(images.dtype), sigma)
+    reached = weight > 0
+    return torch.where(reached, blur(filled, sigma) / weight.clamp(min=1e-30), 0.0), reached[:, 0]
+
+
 def _reference_points(
     world_from_cam: torch.Tensor,
     reference_cam_from_world: torch.Tensor,
@@ -108,7 +121,8 @@ def _clamp(step: torch.Tensor, limit: float | torch.Tensor) -> torch.Tensor:
 class _Linearised:
     """The robust problem at one pose: the Gauss-Newton normal equations ``hessian (B, 6, 6)``,
     ``gradient (B, 6)`` of the Cauchy-weighted RGB residuals of the points the camera sees, and per point
-    ``inside (B, N)`` (seen) and ``consistent (B, N)`` (seen with a residual below the robust scale)."""
+    ``inside (B, N)`` (seen on known pixels) and ``consistent (B, N)`` (seen with a residual below the robust
+    scale)."""
 
     hessian: torch.Tensor
     gradient: torch.Tensor
@@ -118,8 +132,8 @@ class _Linearised:
 
 def _linearise(points, known, colours, maps, intrinsics, rotation, translation, opts) -> _Linearised:
     """Residuals and Gauss-Newton normal equations of the camera ``(rotation, translation)`` (in the initial
-    camera's frame) for ``points (B, N, 3)`` with ``colours (B, N, 3)`` against ``maps (B, 9, H, W)``
-    (the blurred image and its u/v derivatives per channel)."""
+    camera's frame) for ``points (B, N, 3)`` with ``colours (B, N, 3)`` against ``maps (B, 10, H, W)``
+    (the blurred image, its u/v derivatives per channel, and 1 where they are unknown, else 0)."""
     b, _, h, w = maps.shape
     cam = torch.einsum("bji,bnj->bni", rotation, points - translation[:, None])  # R^T (P - t)
     z = cam[..., 2]
@@ -127,12 +141,13 @@ def _linearise(points, known, colours, maps, intrinsics, rotation, translation, 
     zs = torch.where(front, z, torch.ones_like(z))
     pix = torch.einsum("bij,bnj->bni", intrinsics, cam)[..., :2] / zs[..., None]
     norm = torch.stack([pix[..., 0] / w, pix[..., 1] / h], -1) * 2 - 1
-    inside = front & (norm.abs() < 1).all(-1)
     sampled = F.grid_sample(maps, norm[:, None], align_corners=False)
     sampled = sampled[:, :, 0].transpose(1, 2)
+    # seen: in front, in the image, and interpolated from known pixels only
+    inside = front & (norm.abs() < 1).all(-1) & (sampled[..., 9] == 0)
     residual = sampled[..., :3] - colours  # (B, N, 3)
     squared = residual.square().sum(-1) / opts.robust_scale**2
-    d_pix = sampled[..., 3:].reshape(b, -1, 3, 2)  # dI/du, dI/dv per channel
+    d_pix = sampled[..., 3:9].reshape(b, -1, 3, 2)  # dI/du, dI/dv per channel
     x, y = cam[..., 0], cam[..., 1]
     fx, fy = intrinsics[:, 0, 0, None], intrinsics[:, 1, 1, None]
     zero = torch.zeros_like(z)
@@ -163,12 +178,16 @@ def align_camera(
     reference_cam_from_world: torch.Tensor,
     reference_depth: torch.Tensor,
     options: AlignmentOptions | None = None,
+    *,
+    image_mask: torch.Tensor | None = None,
 ) -> Alignment:
     """Refine ``world_from_cam (B, 4, 4)``, the initial pose of ``image (B, 3, H, W)`` with pinhole
     ``intrinsics (B, 3, 3)``, against reference views ``reference_images (B, V, 3, H', W')``,
     ``reference_intrinsics (B, V, 3, 3)``, ``reference_cam_from_world (B, V, 4, 4)`` and z-depth
-    ``reference_depth (B, V, H', W')`` (0 or non-finite where unknown). Runs without autograd; the
-    inputs' dtype is the working precision."""
+    ``reference_depth (B, V, H', W')`` (0 or non-finite where unknown). Pixels of ``image`` that are
+    non-finite or False in ``image_mask (B, H, W)`` are unknown: the blur fills them from their known
+    neighbours and no point is compared where none is in reach; reference pixels with a non-finite colour
+    are unused. Runs without autograd; the inputs' dtype is the working precision."""
     opts = options or AlignmentOptions()
     b, _, h, w = image.shape
     v = reference_images.shape[1]
@@ -177,11 +196,23 @@ def align_camera(
             f"reference_depth: expected {tuple(reference_images.shape[:2] + reference_images.shape[3:])} "
             f"(one map per reference image), got {tuple(reference_depth.shape)}"
         )
+    if image_mask is not None and image_mask.shape != (b, h, w):
+        raise ValueError(
+            f"image_mask: expected {(b, h, w)} (one per image pixel), got {tuple(image_mask.shape)}"
+        )
+    image_known = torch.isfinite(image).all(1)
+    if image_mask is not None:
+        image_known = image_known & image_mask.to(torch.bool)
+    empty = (~image_known.flatten(1).any(-1)).nonzero().flatten().tolist()
+    if empty:
+        masked = " and not masked out by image_mask" if image_mask is not None else ""
+        raise ValueError(f"image: no finite pixel{masked} to align (image {empty[0]} of the batch)")
+    reference_known = torch.isfinite(reference_images).all(2)  # (B, V, H', W')
     with torch.no_grad():
         points, known = _reference_points(
             world_from_cam, reference_cam_from_world, reference_intrinsics, reference_depth
         )
-        points, known = points.reshape(b, -1, 3), known.reshape(b, -1)
+        points, known = points.reshape(b, -1, 3), (known & reference_known.flatten(2)).reshape(b, -1)
         # the median distance of the reference points bounds the step of the centre
         scene_depth = torch.stack(
             [p[k].norm(dim=-1).median() if k.any() else p.new_ones(()) for p, k in zip(points, known)]
@@ -190,10 +221,14 @@ def align_camera(
         translation = torch.zeros(b, 3, dtype=image.dtype, device=image.device)
         ref_scale = reference_images.shape[-1] / w  # blur the references in their own pixels
         for sigma in opts.sigmas:
-            target = blur(image, sigma)
+            target, reached = masked_blur(image, image_known, sigma)
             gradient = spatial_gradient(target, mode="diff", normalized=True)  # (B, 3, 2, H, W) d/du, d/dv
-            maps = torch.cat([target, gradient.flatten(1, 2)], dim=1)  # (B, 9, H, W)
-            colours = blur(reference_images.flatten(0, 1), sigma * ref_scale)
+            # the derivatives at a pixel take its 3x3 neighbours: unknown if any of them is
+            unknown = F.max_pool2d((~reached)[:, None].to(image.dtype), 3, stride=1, padding=1)
+            maps = torch.cat([target, gradient.flatten(1, 2), unknown], dim=1)  # (B, 10, H, W)
+            colours, _ = masked_blur(
+                reference_images.flatten(0, 1), reference_known.flatten(0, 1), sigma * ref_scale
+            )
             colours = colours.view(b, v, 3, -1).permute(0, 1, 3, 2).reshape(b, -1, 3)
             for _ in range(opts.iterations):
                 state = _linearise(points, known, colours, maps, intrinsics, rotation, translation, opts)

@@ -7,6 +7,10 @@ name ``equiperceiver_task_<folder>_<hash of its path>`` (two folders of one name
 loop calls is rejected with the names of what is missing. An entry point names a ``TaskSpec``
 object (``my_pkg.task:TASK``) or a function returning one. A plugin that fails to import or is
 malformed yields a :class:`TaskLoadError` naming the plugin and the cause; the others still load.
+
+Users name a task by its registered name (``stereo_depth``: a built-in folder or an entry point) or by a
+folder written as a path (``./stereo_depth``, ``tasks/stereo_depth``); a bare name never imports a folder
+of that name in the current directory.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import hashlib
 import importlib.metadata
 import importlib.util
 import inspect
+import os
 import sys
 import typing
 import warnings
@@ -198,23 +203,51 @@ def _add(found: dict, spec: TaskSpec) -> None:
     found[spec.name] = spec
 
 
-def load_task(name_or_path: str | Path) -> TaskSpec:
-    """``tasks/stereo_depth`` (a folder) or ``stereo_depth`` (a registered name)."""
-    path = Path(name_or_path)
-    if path.is_dir():
-        return load_task_folder(path)
-    if BUILTIN_TASKS_DIR.is_dir() and (BUILTIN_TASKS_DIR / str(name_or_path)).is_dir():
-        return load_task_folder(BUILTIN_TASKS_DIR / str(name_or_path))
+def is_task_path(ref: str | Path) -> bool:
+    """Whether ``ref`` names a task folder: a :class:`~pathlib.Path`, or text with a path separator or
+    starting with ``.`` or ``~``. Anything else is a registered task name, whatever folders the cwd holds."""
+    if isinstance(ref, Path):
+        return True
+    separators = {"/", os.sep} | ({os.altsep} if os.altsep else set())
+    return ref.startswith((".", "~")) or any(sep in ref for sep in separators)
+
+
+def _registered(name: str) -> tuple[TaskSpec | None, dict[str, TaskSpec], list[TaskLoadError]]:
+    """The task registered as ``name`` (or None), and, when it is not found, every task found and the
+    plugins that failed to load."""
+    if name and BUILTIN_TASKS_DIR.is_dir() and (BUILTIN_TASKS_DIR / name).is_dir():
+        return load_task_folder(BUILTIN_TASKS_DIR / name), {}, []
     for ep in _entry_points():
-        if ep.name == str(name_or_path):
-            return load_entry_point(ep)
+        if ep.name == name:
+            return load_entry_point(ep), {}, []
     known, errors = discover_tasks()
-    if str(name_or_path) in known:
-        return known[str(name_or_path)]
-    hint = f"; known tasks: {', '.join(sorted(known)) or 'none'}"
+    return known.get(name), known, errors
+
+
+def load_task(name_or_path: str | Path) -> TaskSpec:
+    """``stereo_depth`` (a registered name) or a folder written as a path (``tasks/stereo_depth``,
+    ``./stereo_depth``, an absolute path, a :class:`~pathlib.Path`). A bare name never imports a folder of
+    that name in the cwd (a cloned repo or unpacked data set there would run)."""
+    if is_task_path(name_or_path):
+        folder = Path(name_or_path).expanduser()
+        if not folder.is_dir():
+            known, _ = discover_tasks()
+            raise TaskLoadError(
+                str(name_or_path),
+                f"no such folder (registered tasks, run by name: {', '.join(sorted(known)) or 'none'})",
+            )
+        return load_task_folder(folder)
+    name = str(name_or_path)
+    spec, known, errors = _registered(name)
+    if spec is not None:
+        return spec
+    hint = f"registered: {', '.join(sorted(known)) or 'none'}"
     if errors:
         hint += "; plugins that failed to load: " + "; ".join(str(e) for e in errors)
-    raise TaskLoadError(str(name_or_path), "no such folder or registered task" + hint)
+    here = Path(name)
+    if here.is_dir() and ((here / "task.py").is_file() or (here / "__init__.py").is_file()):
+        hint += f"; for the task folder {name} here write it as a path: ./{name}"
+    raise TaskLoadError(name, f"no such registered task ({hint})")
 
 
 def load_registered_task(name: str) -> TaskSpec:
@@ -228,14 +261,9 @@ def load_registered_task(name: str) -> TaskSpec:
             "not a registered task name (a checkpoint names its task by name only; "
             "pass --task PATH to load a task folder you trust)",
         )
-    if BUILTIN_TASKS_DIR.is_dir() and (BUILTIN_TASKS_DIR / name).is_dir():
-        return load_task_folder(BUILTIN_TASKS_DIR / name)
-    for ep in _entry_points():
-        if ep.name == name:
-            return load_entry_point(ep)
-    known, _ = discover_tasks()
-    if name in known:
-        return known[name]
+    spec, known, _ = _registered(name)
+    if spec is not None:
+        return spec
     raise TaskLoadError(
         name,
         "no such registered task (known: "

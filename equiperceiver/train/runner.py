@@ -25,6 +25,7 @@ import yaml
 from equiperceiver.config import from_dict, to_dict
 from equiperceiver.data.files import write_json_atomic, write_text_atomic
 from equiperceiver.model import count_parameters
+from equiperceiver.progress import honours_progress
 from equiperceiver.tasks import load_task
 from equiperceiver.train.checkpoint import init_weights, load_weights
 from equiperceiver.train.config import RunConfig, load_run_config, resolved_dict
@@ -107,6 +108,7 @@ def holds_run(folder: Path) -> bool:
     )
 
 
+@honours_progress  # progress=False: no bar of any kind, the task's data rendering included
 def run_task(
     task_ref: str | Path,
     *,
@@ -304,6 +306,7 @@ def evaluate_run(
     return metrics
 
 
+@honours_progress
 def evaluate_checkpoint(
     path: str | Path,
     *,
@@ -330,6 +333,7 @@ def evaluate_checkpoint(
     )
 
 
+@honours_progress
 def evaluate_trained(
     trained,
     *,

@@ -109,3 +109,39 @@ def test_alignment_rejects_bad_input():
         AlignmentOptions(iterations=0)
     with pytest.raises(ValueError, match="robust_scale"):
         dataclasses.replace(AlignmentOptions(), robust_scale=0.0)
+
+
+def test_non_finite_pixels_of_the_image_are_skipped():
+    """One NaN pixel in the unposed image: the pose is the one of that pixel masked out (and close to the
+    clean image's); an image with no finite pixel is an error naming it."""
+    stack, depth = _rendered_sets(2)
+    gt = invert_se3(stack["cam_from_world"][:, 2])
+    init = _perturbed(gt, degrees=3.0, metres=0.1, seed=2)
+    clean = _align(stack, depth, init).world_from_cam
+    holed = dict(stack, images=stack["images"].clone())
+    holed["images"][:, 2, :, 20, 30] = float("nan")
+    aligned = _align(holed, depth, init)
+    assert torch.isfinite(aligned.world_from_cam).all() and torch.isfinite(aligned.visible).all()
+    masked = dict(stack, images=stack["images"].clone())
+    masked["images"][:, 2, :, 20, 30] = 0.25  # any value: the mask says it is unknown
+    valid = torch.ones(2, 64, 80, dtype=torch.bool)
+    valid[:, 20, 30] = False
+    args = (
+        stack["intrinsics"][:, 2],
+        stack["images"][:, :2],
+        stack["intrinsics"][:, :2],
+        stack["cam_from_world"][:, :2],
+        depth[:, :2],
+    )
+    by_mask = align_camera(init, masked["images"][:, 2], *args, image_mask=valid).world_from_cam
+    assert torch.equal(aligned.world_from_cam, by_mask)
+    rot, centre = _errors(aligned.world_from_cam, clean)
+    assert rot.max() < 0.1 and centre.max() < 0.005, (rot, centre)
+    # a non-finite reference colour: that reference pixel is not used
+    references = stack["images"][:, :2].clone()
+    references[:, 0, 1, 10, 10] = float("inf")
+    spoilt = align_camera(init, stack["images"][:, 2], args[0], references, *args[2:]).world_from_cam
+    assert torch.isfinite(spoilt).all()
+    blank = torch.full_like(stack["images"][:, 2], float("nan"))
+    with pytest.raises(ValueError, match="image: no finite pixel"):
+        align_camera(init, blank, *args)

@@ -56,7 +56,7 @@ def test_load_by_path_and_clear_error(plugin_root):
     assert load_task(plugin_root / "good_one").name == "good_one"
     with pytest.raises(TaskLoadError, match="broken_import: import failed: ModuleNotFoundError"):
         load_task(plugin_root / "broken_import")
-    with pytest.raises(TaskLoadError, match="no such folder or registered task"):
+    with pytest.raises(TaskLoadError, match="no such registered task"):
         load_task("no_task_by_this_name_anywhere")
 
 
@@ -88,3 +88,29 @@ def test_entry_point_tasks(tmp_path, monkeypatch):
 def test_builtin_tasks_are_found():
     found, errors = discover_tasks()
     assert "stereo_depth" in found, errors
+
+
+MARKER_THEN_GOOD = (
+    """
+from pathlib import Path
+Path({marker!r}).write_text("a folder in the cwd was imported")
+"""
+    + GOOD
+)
+
+
+def test_a_bare_name_is_the_registered_task_never_a_folder_in_the_cwd(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from equiperceiver.resources import BUILTIN_TASKS_DIR
+
+    marker = tmp_path / "EXECUTED"
+    for name in ("stereo_depth", "only_here"):
+        _write(tmp_path, name, MARKER_THEN_GOOD.format(marker=str(marker), name=name))
+    monkeypatch.chdir(tmp_path)
+    assert Path(load_task("stereo_depth").source) == (BUILTIN_TASKS_DIR / "stereo_depth").resolve()
+    with pytest.raises(TaskLoadError, match=r"no such registered task .*stereo_depth.*\./only_here"):
+        load_task("only_here")
+    assert not marker.exists()
+    # written as a path, the folder is the user's choice
+    assert load_task("./only_here").source == str((tmp_path / "only_here").resolve()) and marker.exists()

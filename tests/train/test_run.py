@@ -258,3 +258,22 @@ def test_eval_checkpoint_on_a_colmap_model_with_depth(smoke_run, tmp_path):
     assert metrics["num_images"] >= 4
     # SfM units are not metres, so the median-scaled metrics are the meaningful ones here
     assert 0.0 < metrics["dataset"]["abs_rel_median_scaled"] < 2.0
+
+
+def test_quiet_run_shows_no_progress_bar(tmp_path, capfd):
+    """``run --quiet`` and ``eval --quiet``: no bar of the data rendering (the render cache is emptied so
+    it runs), training or evaluation."""
+    from equiperceiver.cli import main
+    from equiperceiver.tasks.toolkit import camera_sets
+
+    camera_sets._rendered.cache_clear()
+    capfd.readouterr()
+    assert (
+        main(["run", str(ROOT / TASK), "--preset", "smoke", "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    )
+    err = capfd.readouterr().err
+    assert "render" not in err and "it/s" not in err and "%|" not in err, err
+    camera_sets._rendered.cache_clear()
+    assert main(["eval", str(tmp_path / "run"), "--quiet"]) == 0
+    err = capfd.readouterr().err
+    assert "render" not in err and "it/s" not in err and "%|" not in err, err

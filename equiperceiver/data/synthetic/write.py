@@ -47,6 +47,8 @@ def write_synthetic_dataset(
     """
     from tqdm import tqdm
 
+    from equiperceiver.progress import bars_shown
+
     config = config or SynthConfig()
     out_dir = Path(out_dir)
     if num_scenes < 1 or views_per_scene < 1:
@@ -70,7 +72,9 @@ def write_synthetic_dataset(
     cache = SceneCache(config, seed, capacity=1)
     sets_per_scene = views_per_scene // config.set_size
     scene_names = [f"scene_{s:04d}" for s in range(num_scenes)]
-    bar = tqdm(total=num_scenes * views_per_scene, unit="view", desc="synth", disable=not progress)
+    bar = tqdm(
+        total=num_scenes * views_per_scene, unit="view", desc="synth", disable=not bars_shown(progress)
+    )
     for s, scene_name in enumerate(scene_names):
         samples = []
         for k in range(sets_per_scene):
