@@ -157,9 +157,202 @@ def _nothing(env: Env) -> None:
     return None
 
 
+PLANE_K = [[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]]
+
+
+def _plane(env: Env, names: tuple[str, ...] = ("0.png", "1.png", "2.png")) -> Path:
+    """A scene that reconstructs in seconds: 64x48 views 0.2 apart along x looking at the plane z = 2
+    (``scene/images``, gt depth 2 m in ``scene/depth``, ``scene/cameras.json``); returns its COLMAP text
+    model (``scene/sparse/0``, a grid of points on the plane). A name listed twice is two entries."""
+    import json
+
+    scene = env.root / "scene"
+    model, images, depth = scene / "sparse" / "0", scene / "images", scene / "depth"
+    for folder in (model, images, depth):
+        folder.mkdir(parents=True, exist_ok=True)
+    k = np.array(PLANE_K)
+    points = np.array([[x, y, 2.0] for x in np.linspace(-0.6, 0.8, 8) for y in np.linspace(-0.4, 0.4, 5)])
+    tracks: list[list[str]] = [[] for _ in points]
+    entries, views = [], []
+    for j, name in enumerate(names):
+        x = 0.2 * j
+        uv = (points - [x, 0.0, 0.0]) @ k.T
+        xy = uv[:, :2] / uv[:, 2:]
+        obs = []
+        for i in np.flatnonzero((xy[:, 0] > 0) & (xy[:, 0] < 64) & (xy[:, 1] > 0) & (xy[:, 1] < 48)):
+            tracks[i].append(f"{j + 1} {len(obs)}")
+            obs.append(f"{xy[i, 0]:.6f} {xy[i, 1]:.6f} {i + 1}")
+        entries.append(f"{j + 1} 1 0 0 0 {-x:g} 0 0 1 {name}\n{' '.join(obs)}\n")
+        views.append({"image": f"images/{name}", "K": PLANE_K, "world_from_cam": np.eye(4).tolist()})
+        views[-1]["world_from_cam"][0][3] = x
+        rgb = np.random.default_rng(j).integers(0, 255, (48, 64, 3), np.uint8)
+        Image.fromarray(rgb).save(images / name)
+        Image.fromarray(np.full((48, 64), 2000, np.uint16)).save(depth / f"{Path(name).stem}.png")
+    (model / "cameras.txt").write_text("1 PINHOLE 64 48 50 50 32 24\n")
+    (model / "images.txt").write_text("".join(entries))
+    (model / "points3D.txt").write_text(
+        "".join(
+            f"{i + 1} {p[0]:g} {p[1]:g} {p[2]:g} 128 128 128 0.1 {' '.join(t)}\n"
+            for i, (p, t) in enumerate(zip(points, tracks))
+            if t
+        )
+    )
+    (scene / "cameras.json").write_text(json.dumps({"views": views}))
+    return model
+
+
+def _files(folder: Path, *names: str) -> None:
+    """Files a user (or an earlier run) left in ``folder``."""
+    for name in names:
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_bytes(b"kept: " + name.encode())
+
+
+def _huge_png(path: Path, width: int = 20000, height: int = 10000) -> Path:
+    """A PNG whose header says ``width x height`` (its pixel data is cut short: only the header is read)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    idat = zlib.compress(b"\0" * 64)
+    signature = b"\x89PNG\r\n\x1a\n"
+    path.write_bytes(signature + chunk(b"IHDR", header) + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+    return path
+
+
+def _photos_and_old_sfm(env: Env) -> Path:
+    """A folder of photos (no model: predict/reconstruct run SfM into out/colmap) and an earlier
+    out/colmap/."""
+    photos = _plane(env).parents[1] / "images"
+    _files(env.root / "out" / "colmap", "database.db", "sparse/0/cameras.bin")
+    return photos
+
+
+def _predict_files(env: Env) -> list[str]:
+    cameras = env.root / "scene" / "cameras.json"
+    out = str(env.root / "out")
+    return ["predict", "--cameras", str(cameras), "--checkpoint", str(env.run), "--out", out, "--no-progress"]
+
+
+def _reconstruct_gt(env: Env, model: Path) -> list[str]:
+    args = ["--depth-source", "gt", "--mesh", "none", "--no-progress", "--out", str(env.root / "out")]
+    return ["reconstruct", str(model), *args]
+
+
 R = "--quiet"
 # id, setup(env) (its return value is available to argv as `x`), argv(env, x), exit code, texts the line names
 ROWS = [
+    # --- export, predict, reconstruct never replace what --out holds without --overwrite (issue 29) ---
+    (
+        "export-into-a-folder-of-other-files",
+        lambda e: _files(e.root / "mydir", "notes.txt", "photos/a.jpg"),
+        lambda e, x: ["export", str(e.run), "--out", str(e.root / "mydir")],
+        1,
+        ["mydir", "not a checkpoint"],
+    ),
+    (
+        "export-beside-a-user-folder-named-like-its-temporary",
+        lambda e: _files(e.root / "exp.tmp", "notes.txt"),
+        lambda e, x: ["export", str(e.run), "--out", str(e.root / "exp")],
+        1,
+        ["exp.tmp", "not a checkpoint", "notes.txt"],
+    ),
+    (
+        "export-over-a-checkpoint-with-other-files",
+        lambda e: (shutil.copytree(e.ckpt, e.root / "exp"), _files(e.root / "exp", "notes.txt")),
+        lambda e, x: ["export", str(e.run), "--out", str(e.root / "exp"), "--overwrite"],
+        1,
+        ["exp", "notes.txt"],
+    ),
+    (
+        "export-over-a-checkpoint",
+        lambda e: shutil.copytree(e.ckpt, e.root / "exported"),
+        lambda e, x: ["export", str(e.run), "--out", str(e.root / "exported")],
+        1,
+        ["exported", "already holds a checkpoint", "--overwrite"],
+    ),
+    (
+        "predict-existing-sfm-folder",
+        _photos_and_old_sfm,
+        lambda e, x: ["predict", str(x), *_predict_files(e)[3:]],
+        1,
+        ["colmap/database.db", "--overwrite"],
+    ),
+    (
+        "reconstruct-existing-sfm-folder",
+        _photos_and_old_sfm,
+        lambda e, x: _reconstruct_gt(e, x),
+        1,
+        ["colmap/database.db", "--overwrite"],
+    ),
+    (
+        "reconstruct-existing-outputs",
+        lambda e: (_plane(e), _files(e.root / "out", "points.ply", "preview.png", "depth/0.png"))[0],
+        lambda e, x: _reconstruct_gt(e, x),
+        1,
+        ["out/points.ply", "--overwrite"],
+    ),
+    (
+        "reconstruct-existing-depth-png",
+        lambda e: (_plane(e), _files(e.root / "out", "depth/1.color.png"))[0],
+        lambda e, x: _reconstruct_gt(e, x),
+        1,
+        ["out/depth/1.color.png", "--overwrite"],
+    ),
+    (
+        "predict-existing-npy",
+        lambda e: (_plane(e), _files(e.root / "out", "depth/1.npy"))[0],
+        lambda e, x: _predict_files(e),
+        1,
+        ["out/depth/1.npy", "--overwrite"],
+    ),
+    (
+        "predict-existing-point-cloud",
+        lambda e: (_plane(e), _files(e.root / "out", "points/2.ply"))[0],
+        lambda e, x: ["predict", str(x), *_predict_files(e)[3:]],
+        1,
+        ["out/points/2.ply", "--overwrite"],
+    ),
+    # --- outputs are named by the image's stem: two images of one stem would write the same files ------
+    (
+        "predict-views-share-a-stem",
+        lambda e: _plane(e, ("a.png", "a.jpg")),
+        lambda e, x: _predict_files(e),
+        1,
+        ["cameras.json", "a.png", "a.jpg"],
+    ),
+    (
+        "reconstruct-views-share-a-stem",
+        lambda e: _plane(e, ("a.png", "b.png", "a.jpg")),
+        lambda e, x: _reconstruct_gt(e, x),
+        1,
+        ["images.txt", "a.png", "a.jpg"],
+    ),
+    (
+        "reconstruct-image-listed-twice",
+        lambda e: _plane(e, ("0.png", "1.png", "0.png")),
+        lambda e, x: _reconstruct_gt(e, x),
+        1,
+        ["images.txt", "0.png", "twice"],
+    ),
+    # --- an image too large to decode is named, not an internal error ---------------------------------
+    (
+        "predict-image-too-large",
+        lambda e: _huge_png(_plane(e, ("0.png", "big.png")).parents[1] / "images" / "big.png"),
+        lambda e, x: _predict_files(e),
+        1,
+        ["images/big.png", "image too large (20000x10000 pixels, at most 89,478,485)"],
+    ),
+    (
+        "reconstruct-image-too-large",
+        lambda e: (m := _plane(e, ("0.png", "big.png")), _huge_png(m.parents[1] / "images" / "big.png"))[0],
+        lambda e, x: _reconstruct_gt(e, x),
+        1,
+        ["images/big.png", "image too large"],
+    ),
     # --- run: config values, named by key --------------------------------------------------------------
     ("run-unknown-task", _nothing, lambda e, x: ["run", "no_such_task", R], 2, ["no_such_task"]),
     (
@@ -581,6 +774,28 @@ ROWS = [
         lambda e, x: ["sfm", str(x), "--out", str(e.root / "sfm"), "--no-progress"],
         1,
         ["1.png", "unreadable"],
+    ),
+    # --- a bare task name is the registered task, never a folder of that name in the cwd ------------------
+    (
+        "run-bare-name-is-the-registered-task",
+        lambda e: _evil_folder(e, "stereo_depth"),
+        lambda e, x: ["run", "stereo_depth", "--preset", "smoke", "train.lr=-1", R],
+        2,
+        ["train.lr"],
+    ),
+    (
+        "eval-bare-task-name-is-the-registered-task",
+        lambda e: _evil_folder(e, "pose"),
+        lambda e, x: ["eval", str(e.run), "--task", "pose", R],
+        2,
+        ["pose", "stereo_depth"],
+    ),
+    (
+        "run-unknown-name-of-a-folder-here",
+        lambda e: _evil_folder(e, "my_task"),
+        lambda e, x: ["run", "my_task", R],
+        2,
+        ["my_task", "stereo_depth", "./my_task"],
     ),
 ]
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from equiperceiver.commands.common import resolution_factors
 
@@ -14,7 +15,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "no frozen pretrained backbone weights)",
     )
     parser.add_argument("checkpoint", help="run folder or its checkpoint/ folder")
-    parser.add_argument("--out", required=True, help="folder to write (model.safetensors + config.yaml)")
+    parser.add_argument(
+        "--out", required=True, help="a new or empty folder to write (model.safetensors + config.yaml)"
+    )
     parser.add_argument("--dtype", choices=("float16", "float32"), default="float16")
     parser.add_argument(
         "--resolutions",
@@ -24,8 +27,36 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="record the model resolutions (multiples of the training size) that predict/reconstruct use "
         "by default for this model (inference.resolutions; default: none recorded, i.e. 1)",
     )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the checkpoint already in --out (a folder holding other files is never replaced)",
+    )
     parser.set_defaults(func=run)
     return parser
+
+
+def check_out(out: Path, *, overwrite: bool) -> None:
+    """``--out`` may be new, an empty folder, or (with ``overwrite``) a folder holding only a checkpoint's
+    files: the export replaces the whole folder, so anything else in it would be lost."""
+    from equiperceiver.data.errors import DataError
+    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.train.checkpoint import CONFIG_FILE, MANIFEST_FILE, MODEL_FILE, TRAINER_FILE
+
+    check_writable_dir(out, "--out")
+    held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    if not held:
+        return
+    others = [n for n in held if n not in (MODEL_FILE, CONFIG_FILE, MANIFEST_FILE, TRAINER_FILE)]
+    if others or not {MODEL_FILE, CONFIG_FILE} <= set(held):
+        shown = f"it holds {others[0]}" if others else f"it has no {MODEL_FILE} and {CONFIG_FILE}"
+        raise DataError(
+            out,
+            f"not a checkpoint folder ({shown}), and an export replaces the whole --out folder; "
+            "give --out a new or empty folder",
+        )
+    if not overwrite:
+        raise DataError(out, "already holds a checkpoint; pass --overwrite to replace it")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -34,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from equiperceiver.train.checkpoint import MODEL_FILE, export_checkpoint
     from equiperceiver.train.trained import load_trained
 
+    check_out(Path(args.out), overwrite=args.overwrite)  # before anything loads
     trained = load_trained(args.checkpoint)
     extra = {"task_source": "", "exported_from": str(trained.path)}
     if args.resolutions is not None:

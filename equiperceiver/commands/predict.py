@@ -111,7 +111,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     add_resolutions_argument(parser)
     add_device_argument(parser)
-    parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an earlier result in OUT_DIR (without it, a file the run would write that exists "
+        "already is refused before any work)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
     return parser
@@ -151,11 +156,12 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from equiperceiver.data.errors import DataError
-    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.data.files import check_absent, check_writable_dir
     from equiperceiver.predict import load
     from equiperceiver.predict.pipeline import (
         load_colmap_scene,
         load_file_scene,
+        output_files,
         predict_scene,
     )
     from equiperceiver.pretrained import DEFAULT_STEREO
@@ -165,6 +171,11 @@ def run(args: argparse.Namespace) -> int:
     out = check_writable_dir(args.out, "--out")
     if (out / "report.json").exists() and not args.overwrite:
         raise DataError(out, "already holds a prediction (report.json); pass --overwrite to replace it")
+    planned = output_files(
+        out, colmap_dir=args.colmap_dir, images=args.images, cameras=args.cameras, image_files=args.image
+    )
+    if not args.overwrite:  # every file the run will write, before any work
+        check_absent(planned, hint="pass --overwrite to replace it")
     checkpoint = args.checkpoint
     if checkpoint is None:
         checkpoint = DEFAULT_STEREO
@@ -176,7 +187,12 @@ def run(args: argparse.Namespace) -> int:
         scene = load_file_scene(args.cameras, args.image, max_image_side=side)
     else:
         scene = load_colmap_scene(
-            args.colmap_dir, args.images, out_dir=out, max_image_side=side, progress=not args.no_progress
+            args.colmap_dir,
+            args.images,
+            out_dir=out,
+            max_image_side=side,
+            progress=not args.no_progress,
+            overwrite=args.overwrite,
         )
     report = predict_scene(
         scene,

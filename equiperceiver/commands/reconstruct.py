@@ -176,7 +176,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="SfM camera model for a folder of images (default SIMPLE_RADIAL; SIMPLE_PINHOLE with gt depth)",
     )
-    parser.add_argument("--overwrite", action="store_true", help="replace an earlier result in OUT_DIR")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an earlier result in OUT_DIR (without it, a file the run would write that exists "
+        "already is refused before any work)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
     return parser

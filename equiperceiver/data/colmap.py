@@ -117,8 +117,39 @@ def read_colmap_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame = "rais
     return model
 
 
-def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapModel:
-    check_on_bad_frame(on_bad_frame)
+def images_file(model_dir: str | Path) -> Path:
+    """The model's ``images.bin`` or ``images.txt`` (the file that names the images)."""
+    return _model_file(Path(model_dir), "images")
+
+
+def model_image_names(model_dir: str | Path) -> list[str]:
+    """The names of the registered images of a COLMAP model, sorted, without reading its points or checking
+    its cameras and poses (:func:`read_colmap_model` does); DataError for a missing, unreadable or empty
+    model, or one that lists an image twice."""
+    rec, _ = _reconstruction(model_dir)
+    return sorted(image.name for image in rec.images.values() if _is_registered(image))
+
+
+def _check_names_once(rec, names_file: Path) -> None:
+    """DataError naming ``names_file`` when two entries name the same image: views, partners, scale and
+    fusion look poses up by name, so one entry's depth would be fused with the other's pose."""
+    ids: dict[str, list[int]] = {}
+    for image_id, image in rec.images.items():
+        ids.setdefault(image.name, []).append(int(image_id))
+    repeated = sorted((sorted(v), name) for name, v in ids.items() if len(v) > 1)
+    if repeated:
+        listed, name = repeated[0]
+        times = "twice" if len(listed) == 2 else f"{len(listed)} times"
+        shown = ", ".join(map(str, listed[:-1])) + f" and {listed[-1]}"
+        raise DataError(
+            names_file,
+            f"the image {name} is listed {times} (image ids {shown}); each image must be listed once",
+        )
+
+
+def _reconstruction(model_dir: str | Path):
+    """``(pycolmap.Reconstruction, model_dir)`` of a model that exists, parses, has images and names each
+    once."""
     pycolmap = _pycolmap()
     model_dir = require_dir(model_dir, "COLMAP model folder")
     present = [
@@ -137,16 +168,23 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
         rec = pycolmap.Reconstruction(model_dir)
     except Exception as exc:  # pycolmap raises ValueError/RuntimeError with its parser's message
         raise DataError(model_dir, f"unreadable COLMAP model ({str(exc).strip()})") from exc
-    cameras_file, images_file = _model_file(model_dir, "cameras"), _model_file(model_dir, "images")
-    # pycolmap >= 3.12 stores poses per frame (frames.bin/.txt); older models keep them in images.
-    frames_file = _model_file(model_dir, "frames")
-    poses_file = frames_file if frames_file.exists() else images_file
     if rec.num_images() == 0:
         raise DataError(
-            images_file,
+            images_file(model_dir),
             f"the COLMAP model is empty: no registered images ({rec.num_cameras()} cameras, "
             f"{rec.num_points3D()} points)",
         )
+    _check_names_once(rec, images_file(model_dir))
+    return rec, model_dir
+
+
+def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapModel:
+    check_on_bad_frame(on_bad_frame)
+    rec, model_dir = _reconstruction(model_dir)
+    cameras_file, names_file = _model_file(model_dir, "cameras"), images_file(model_dir)
+    # pycolmap >= 3.12 stores poses per frame (frames.bin/.txt); older models keep them in images.
+    frames_file = _model_file(model_dir, "frames")
+    poses_file = frames_file if frames_file.exists() else names_file
 
     point_ids = np.array(sorted(rec.points3D.keys()), dtype=np.int64)
     index_of = {int(pid): i for i, pid in enumerate(point_ids)}
@@ -183,7 +221,7 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
         if not _is_registered(image):
             unregistered += 1
             skipped.append(
-                SkippedFrame(name=image.name, reason=f"{images_file}: {image.name}: not registered (no pose)")
+                SkippedFrame(name=image.name, reason=f"{names_file}: {image.name}: not registered (no pose)")
             )
             continue
         try:
@@ -221,7 +259,7 @@ def _read_model(model_dir: str | Path, *, on_bad_frame: OnBadFrame) -> ColmapMod
     if not images:
         what = "registered" if unregistered == rec.num_images() else "usable"
         raise DataError(
-            images_file,
+            names_file,
             f"the COLMAP model has no {what} images ({rec.num_images()} images, {unregistered} unregistered)",
         )
     return ColmapModel(

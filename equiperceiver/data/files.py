@@ -11,6 +11,7 @@ import json
 import os
 import re
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +116,14 @@ def check_writable_dir(path: str | Path, what: str = "output folder") -> Path:
     return path
 
 
+def check_absent(paths: Iterable[str | Path], *, hint: str) -> None:
+    """DataError naming the first of ``paths`` that exists (a run would replace it), then ``hint`` (how to
+    allow that). Checked before a run starts, so that a refused run has written nothing."""
+    for path in map(Path, paths):
+        if path.exists() or path.is_symlink():
+            raise DataError(path, f"already exists (an earlier result?); {hint}")
+
+
 # --- reading ------------------------------------------------------------------------------------
 def require_file(path: str | Path, what: str = "file") -> Path:
     path = Path(path)
@@ -130,12 +139,55 @@ def require_dir(path: str | Path, what: str = "folder") -> Path:
     return path
 
 
+# The most pixels an image may have: PIL's default Image.MAX_IMAGE_PIXELS (about 9460x9460), above which PIL
+# warns of a decompression bomb (and refuses past twice this). Larger photos are refused before decoding.
+MAX_IMAGE_PIXELS = 89_478_485
+
+
+def _header_size(path: Path) -> tuple[int, int] | None:
+    """``(W, H)`` from the image header, read by the format plugins without PIL's decompression bomb check
+    (which raises before the size is returned); None if no plugin reads it."""
+    with open(path, "rb") as fh:
+        prefix = fh.read(16)
+        for name in Image.ID:
+            factory, accept = Image.OPEN[name]
+            found = accept is None or accept(prefix)  # as Image.open: a str is a reason to skip
+            if not found or isinstance(found, str):
+                continue
+            fh.seek(0)
+            try:
+                return factory(fh, str(path)).size
+            except Exception:  # noqa: BLE001 - not this format after all
+                continue
+    return None
+
+
+def _too_large(path: Path, pixels: str) -> DataError:
+    return DataError(path, f"image too large ({pixels} pixels, at most {MAX_IMAGE_PIXELS:,})")
+
+
 def _open_image(path: Path) -> Image.Image:
+    """The opened image (header read, pixels not yet decoded); DataError naming ``path`` when it is not an
+    image or has more than :data:`MAX_IMAGE_PIXELS` pixels."""
+    import warnings
+
     require_file(path, "image")
     try:
-        return Image.open(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # the check below decides
+            image = Image.open(path)
+    except Image.DecompressionBombError as exc:  # beyond twice PIL's limit: its message counts the pixels
+        size = _header_size(path)
+        counted = re.search(r"\((\d+) pixels\)", str(exc))
+        shown = f"{size[0]}x{size[1]}" if size else f"{int(counted[1]):,}" if counted else "too many"
+        raise _too_large(path, shown) from None
     except (UnidentifiedImageError, OSError) as exc:
         raise DataError(path, f"unreadable image ({exc.__class__.__name__}: {exc})") from exc
+    width, height = image.size
+    if width * height > MAX_IMAGE_PIXELS:
+        image.close()
+        raise _too_large(path, f"{width}x{height}")
+    return image
 
 
 def image_size(path: str | Path) -> tuple[int, int]:

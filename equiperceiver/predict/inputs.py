@@ -1,10 +1,10 @@
 """The public predictor's inputs: numpy or torch images, ``K`` and ``world_from_cam`` checked and turned into
 Views.
 
-Images are ``(V, H, W, 3)`` numpy (uint8, or float in [0, 1]) or ``(V, 3, H, W)`` torch (float in [0, 1], or
-uint8); ``K (V, 3, 3)`` pinhole intrinsics of the images as given (pixel centres at ``+0.5``, as COLMAP);
-``world_from_cam (V, 4, 4)`` rigid camera-to-world transforms (OpenCV axes). Every problem is a ValueError
-naming the argument (and view) and what was expected.
+Images are ``(V, H, W, 3)`` numpy (uint8, or float in [0, 1]; or a list of ``(H, W, 3)`` views of one size and
+dtype) or ``(V, 3, H, W)`` torch (float in [0, 1], or uint8); ``K (V, 3, 3)`` pinhole intrinsics of the images
+as given (pixel centres at ``+0.5``, as COLMAP); ``world_from_cam (V, 4, 4)`` rigid camera-to-world transforms
+(OpenCV axes). Every problem is a ValueError naming the argument (and view) and what was expected.
 """
 
 from __future__ import annotations
@@ -41,6 +41,22 @@ def _as_numpy(value, name: str) -> np.ndarray:
         ) from None
 
 
+def _stack_views(images: list | tuple) -> np.ndarray:
+    """A list of ``(H, W, 3)`` images as one ``(V, H, W, 3)`` array; the views must share one size."""
+    arrays = [np.asarray(image) for image in images]
+    for n, array in enumerate(arrays):
+        if array.ndim != 3 or array.shape[-1] != 3:
+            raise ValueError(f"images[{n}]: expected a (H, W, 3) colour image, got shape {array.shape}")
+    for n, array in enumerate(arrays[1:], start=1):
+        if array.shape != arrays[0].shape:
+            (h0, w0), (h, w) = arrays[0].shape[:2], array.shape[:2]
+            raise ValueError(f"images: views must share one size (view 0 is {h0}x{w0}, view {n} is {h}x{w})")
+    dtypes = {array.dtype for array in arrays}
+    if len(dtypes) > 1:
+        raise ValueError(f"images: views must share one dtype, got {', '.join(sorted(map(str, dtypes)))}")
+    return np.stack(arrays) if arrays else np.asarray(images)
+
+
 def _images_chw(images) -> tuple[torch.Tensor, bool, torch.device | None]:
     """``(V, 3, H, W)`` float32 CPU in [0, 1], whether the input was torch, and its device."""
     if isinstance(images, torch.Tensor):
@@ -49,7 +65,7 @@ def _images_chw(images) -> tuple[torch.Tensor, bool, torch.device | None]:
         data, torch_in, device = images.detach().cpu(), True, images.device
         layout = "(V, 3, H, W)"
     else:
-        array = np.asarray(images)
+        array = _stack_views(images) if isinstance(images, (list, tuple)) else np.asarray(images)
         if array.ndim != 4 or array.shape[-1] != 3:
             raise ValueError(f"images: expected a numpy array (V, H, W, 3), got shape {array.shape}")
         data, torch_in, device = (

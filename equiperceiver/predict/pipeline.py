@@ -38,15 +38,43 @@ class Scene:
     source: dict
 
 
+def output_files(
+    out_dir: Path,
+    *,
+    colmap_dir: str | Path | None = None,
+    images: str | Path | None = None,
+    cameras: str | Path | None = None,
+    image_files: list[str | Path] | None = None,
+) -> list[Path]:
+    """Every file a prediction of a COLMAP model (``colmap_dir``, ``images``) or of ``image_files`` with
+    ``cameras`` writes into ``out_dir`` (SfM's too, for a folder of photos), but report.json. The inputs'
+    names are checked on the way (found, distinct output names); nothing is written or loaded."""
+    from equiperceiver.predict.write import output_files as view_outputs
+    from equiperceiver.reconstruct.inputs import find_inputs, sfm_files, view_names
+
+    if cameras is not None:
+        return view_outputs(out_dir, [e.path.name for e in file_scene_entries(cameras, image_files)])
+    found = find_inputs(colmap_dir, images)
+    return [*sfm_files(found, out_dir), *view_outputs(out_dir, view_names(found))]
+
+
 def load_colmap_scene(
-    path: str | Path, images: str | Path | None, *, out_dir: Path, max_image_side: int | None, progress: bool
+    path: str | Path,
+    images: str | Path | None,
+    *,
+    out_dir: Path,
+    max_image_side: int | None,
+    progress: bool,
+    overwrite: bool = False,
 ) -> Scene:
-    """A COLMAP model (or project, or a folder of photos after SfM into ``out_dir/colmap``) with its
-    images."""
+    """A COLMAP model (or project, or a folder of photos after SfM into ``out_dir/colmap``, replacing an
+    earlier SfM there only with ``overwrite``) with its images."""
     from equiperceiver.data.colmap import SfmOptions
     from equiperceiver.reconstruct.inputs import load_registered, resolve_inputs
 
-    found = resolve_inputs(path, images, out_dir=out_dir, sfm_options=SfmOptions(), progress=progress)
+    found = resolve_inputs(
+        path, images, out_dir=out_dir, sfm_options=SfmOptions(), progress=progress, overwrite=overwrite
+    )
     scene, cam_from_world, caught = load_registered(
         found, max_image_side=max_image_side, what="depth prediction"
     )
@@ -69,23 +97,30 @@ def load_colmap_scene(
     )
 
 
-def load_file_scene(
-    cameras: str | Path, images: list[str | Path] | None, *, max_image_side: int | None
-) -> Scene:
-    """The ``images`` (default: every view of ``cameras``) with their cameras from ``cameras.json``."""
-    from equiperceiver.data.transforms import fit_size, resize_rgb, scale_intrinsics
+def file_scene_entries(cameras: str | Path, images: list[str | Path] | None) -> list:
+    """The ``cameras.json`` entries (:class:`~equiperceiver.predict.cameras.CameraEntry`) of ``images``
+    (default: every view), checked: two or more, whose output files (named by the file name without its
+    suffix) differ."""
     from equiperceiver.predict.cameras import read_cameras_json, select_images
+    from equiperceiver.reconstruct.outputs import check_distinct_stems
 
     cameras = Path(cameras)
     entries = select_images(read_cameras_json(cameras), images, cameras)
     if len(entries) < 2:
         raise DataError(cameras, f"depth prediction needs two or more images, got {len(entries)}")
+    check_distinct_stems([e.path.name for e in entries], cameras)
+    return entries
+
+
+def load_file_scene(
+    cameras: str | Path, images: list[str | Path] | None, *, max_image_side: int | None
+) -> Scene:
+    """The ``images`` (default: every view of ``cameras``) with their cameras from ``cameras.json``."""
+    from equiperceiver.data.transforms import fit_size, resize_rgb, scale_intrinsics
+
+    cameras = Path(cameras)
+    entries = file_scene_entries(cameras, images)
     names = [e.path.name for e in entries]
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:
-        raise DataError(
-            cameras, f"two images share the file name {repeated[0]} (output files are named by it)"
-        )
     rgb, intrinsics = [], []
     for e in entries:
         image = read_rgb(e.path)

@@ -128,8 +128,8 @@ class DepthPredictor:
         """Per-view depth (and confidence) of two or more posed images of any size.
 
         Args:
-            images: ``(V, H, W, 3)`` numpy uint8 or float in [0, 1], or ``(V, 3, H, W)`` torch float in
-                [0, 1].
+            images: ``(V, H, W, 3)`` numpy uint8 or float in [0, 1] (or a list of ``(H, W, 3)`` views of
+                one size), or ``(V, 3, H, W)`` torch float in [0, 1].
             K: ``(V, 3, 3)`` pinhole intrinsics of the images as given (numpy or torch).
             world_from_cam: ``(V, 4, 4)`` rigid camera-to-world poses, OpenCV axes (numpy or torch).
             pairs: view index pairs ``(i, j)`` to predict; default: each view with up to ``partners`` views

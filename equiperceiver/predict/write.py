@@ -26,6 +26,25 @@ from equiperceiver.reconstruct.outputs import (
 MILLIMETRES = 1000.0
 
 
+def view_files(name: str) -> dict[str, str]:
+    """The files (relative to the output folder) :func:`write_views` writes for the image ``name``."""
+    stem = view_file_stem(name)
+    return {
+        "npy": f"depth/{stem}.npy",
+        "png": f"depth/{stem}.png",
+        "color": f"depth/{stem}.color.png",
+        "confidence": f"depth/{stem}.confidence.png",
+        "json": f"depth/{stem}.json",
+        "points": f"points/{stem}.ply",
+    }
+
+
+def output_files(out_dir: Path, names: list[str]) -> list[Path]:
+    """Every file :func:`write_views` may write for views ``names`` (the confidence PNG whether or not the
+    model has confidence)."""
+    return [Path(out_dir) / f for name in names for f in view_files(name).values()]
+
+
 def write_views(
     out_dir: Path,
     names: list[str],
@@ -58,8 +77,8 @@ def write_views(
         write_confidence_pngs(out_dir, names, confidence, valid)
     records = []
     for i, name in enumerate(names):
-        stem = view_file_stem(name)
-        write_npy_atomic(out_dir / "depth" / f"{stem}.npy", depth[i].astype(np.float32))
+        files = view_files(name)
+        write_npy_atomic(out_dir / files["npy"], depth[i].astype(np.float32))
         points, colours, _ = lift_views(
             rgb[i : i + 1],
             depth[i : i + 1],
@@ -69,14 +88,10 @@ def write_views(
         )
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
         cloud.colors = o3d.utility.Vector3dVector(np.clip(colours, 0.0, 1.0))
-        write_point_cloud_ply(out_dir / "points" / f"{stem}.ply", cloud)
-        files = {
-            "npy": f"depth/{stem}.npy",
-            "png": f"depth/{stem}.png",
-            "color": f"depth/{stem}.color.png",
-            "confidence": f"depth/{stem}.confidence.png" if confidence is not None else None,
-            "points": f"points/{stem}.ply",
-        }
+        write_point_cloud_ply(out_dir / files["points"], cloud)
+        record_files = {k: v for k, v in files.items() if k != "json"}
+        if confidence is None:
+            record_files["confidence"] = None
         record = {
             "image": name,
             "size": [int(depth.shape[1]), int(depth.shape[2])],
@@ -95,9 +110,9 @@ def write_views(
             "partners": [names[j] for j in partners[i]],
             "K": intrinsics[i].tolist(),
             "cam_from_world": cam_from_world[i].tolist(),
-            "files": files,
+            "files": record_files,
         }
-        write_json_atomic(out_dir / "depth" / f"{stem}.json", record)
+        write_json_atomic(out_dir / files["json"], record)
         records.append(record)
         if progress is not None:
             progress.update()

@@ -14,19 +14,23 @@ from equiperceiver.data.colmap import (
     ColmapScene,
     SfmOptions,
     SfmResult,
+    images_file,
     load_colmap,
+    model_image_names,
     read_colmap_model,
     run_sfm,
 )
 from equiperceiver.data.errors import DataError
+from equiperceiver.reconstruct.outputs import check_distinct_stems
 
 
 @dataclass(kw_only=True)
 class Inputs:
-    """``model_dir``: the sparse model used; ``image_dir``: the folder its image names are relative to;
-    ``sfm``: the SfM run made here when the input was a folder of images (else None)."""
+    """``model_dir``: the sparse model used (None while SfM is still to run on the folder of images);
+    ``image_dir``: the folder its image names are relative to; ``sfm``: the SfM run made here when the input
+    was a folder of images (else None)."""
 
-    model_dir: Path
+    model_dir: Path | None
     image_dir: Path
     sfm: SfmResult | None = None
 
@@ -48,16 +52,9 @@ def _has_images(folder: Path) -> bool:
     return any(p.suffix.lower() in IMAGE_SUFFIXES for p in folder.rglob("*") if p.is_file())
 
 
-def resolve_inputs(
-    path: str | Path,
-    images: str | Path | None,
-    *,
-    out_dir: Path,
-    sfm_options: SfmOptions,
-    progress: bool = True,
-) -> Inputs:
-    """Find the model and images; run SfM into ``out_dir/colmap`` when ``path`` is a folder of images without
-    a model."""
+def find_inputs(path: str | Path, images: str | Path | None) -> Inputs:
+    """Find the model and images, writing nothing; ``model_dir`` is None when ``path`` is a folder of images
+    without a model (:func:`run_sfm_if_needed` makes one)."""
     path = Path(path)
     if not path.exists():
         raise DataError(path, "COLMAP model or image folder not found")
@@ -90,8 +87,62 @@ def resolve_inputs(
         raise DataError(
             path, f"is a folder of images without a model; --images {images} would not be used (leave it out)"
         )
-    sfm = run_sfm(path, out_dir / "colmap", options=sfm_options, progress=progress, overwrite=True)
-    return Inputs(model_dir=sfm.model_dirs[0], image_dir=path, sfm=sfm)
+    return Inputs(model_dir=None, image_dir=path)
+
+
+def sfm_files(found: Inputs, out_dir: Path) -> list[Path]:
+    """What SfM will write into ``out_dir/colmap`` (nothing when ``found`` has a model)."""
+    return (
+        []
+        if found.model_dir is not None
+        else [out_dir / "colmap" / "database.db", out_dir / "colmap" / "sparse"]
+    )
+
+
+def view_names(found: Inputs) -> list[str]:
+    """The names the run's views will have, checked to name distinct output files: the model's registered
+    images; before SfM every image in the folder (SfM registers some of them)."""
+    if found.model_dir is None:
+        names = sorted(
+            p.relative_to(found.image_dir).as_posix()
+            for p in found.image_dir.rglob("*")
+            if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+        )
+        check_distinct_stems(names, found.image_dir)
+    else:
+        names = model_image_names(found.model_dir)
+        check_distinct_stems(names, images_file(found.model_dir))
+    return names
+
+
+def run_sfm_if_needed(
+    found: Inputs, *, out_dir: Path, sfm_options: SfmOptions, progress: bool = True, overwrite: bool = False
+) -> Inputs:
+    """``found`` with a model: as it is; else with the model SfM makes in ``out_dir/colmap`` (replacing an
+    earlier one only with ``overwrite``)."""
+    if found.model_dir is not None:
+        return found
+    sfm = run_sfm(
+        found.image_dir, out_dir / "colmap", options=sfm_options, progress=progress, overwrite=overwrite
+    )
+    return Inputs(model_dir=sfm.model_dirs[0], image_dir=found.image_dir, sfm=sfm)
+
+
+def resolve_inputs(
+    path: str | Path,
+    images: str | Path | None,
+    *,
+    out_dir: Path,
+    sfm_options: SfmOptions,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> Inputs:
+    """Find the model and images; run SfM into ``out_dir/colmap`` when ``path`` is a folder of images without
+    a model (an earlier SfM there is replaced only with ``overwrite``)."""
+    found = find_inputs(path, images)
+    return run_sfm_if_needed(
+        found, out_dir=out_dir, sfm_options=sfm_options, progress=progress, overwrite=overwrite
+    )
 
 
 def load_registered(
@@ -103,6 +154,7 @@ def load_registered(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         scene = load_colmap(found.model_dir, found.image_dir, max_image_side=max_image_side)
+    check_distinct_stems(scene.views.names, images_file(found.model_dir))
     if scene.views.num_views < 2:
         raise DataError(
             found.model_dir,

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from equiperceiver.data.depth_preview import colorize_depth
+from equiperceiver.data.errors import DataError
 from equiperceiver.data.files import ordinary_permissions, write_bytes_atomic, write_png_atomic
 
 MAX_UINT16 = 65535
@@ -202,6 +203,24 @@ def write_confidence_pngs(
 def view_file_stem(name: str) -> str:
     """A flat file stem for an image name (sub-folders joined with ``__``, suffix dropped)."""
     return Path(name).with_suffix("").as_posix().replace("/", "__")
+
+
+def check_distinct_stems(names: list[str], source: str | Path) -> None:
+    """DataError naming ``source`` when two image names have one :func:`view_file_stem` (``a.png`` and
+    ``a.jpg``): their views would write the same output files, the first view's lost."""
+    first: dict[str, str] = {}
+    for name in names:
+        stem = view_file_stem(name)
+        if stem not in first:
+            first[stem] = name
+        elif first[stem] == name:
+            raise DataError(source, f"two images share the file name {name} (output files are named by it)")
+        else:
+            raise DataError(
+                source,
+                f"images {first[stem]} and {name} would write the same output files ({stem}.*: output files "
+                "are named without the suffix); rename one",
+            )
 
 
 def write_depth_pngs(

@@ -33,7 +33,7 @@ from equiperceiver.data.colmap import (
     SfmOptions,
 )
 from equiperceiver.data.errors import DataError
-from equiperceiver.data.files import write_json_atomic, write_png_atomic
+from equiperceiver.data.files import check_absent, write_json_atomic, write_png_atomic
 from equiperceiver.geometry.camera_arrays import camera_centres
 from equiperceiver.reconstruct import (
     agreement,
@@ -47,7 +47,14 @@ from equiperceiver.reconstruct import (
 )
 from equiperceiver.reconstruct import mesh as meshing
 from equiperceiver.reconstruct.confidence import confidence_filter, kept_fractions
-from equiperceiver.reconstruct.inputs import load_registered, resolve_inputs
+from equiperceiver.reconstruct.inputs import (
+    Inputs,
+    find_inputs,
+    load_registered,
+    run_sfm_if_needed,
+    sfm_files,
+    view_names,
+)
 from equiperceiver.reconstruct.normalise import SceneNormalisation, scene_normalisation
 from equiperceiver.reconstruct.options import ReconstructOptions
 from equiperceiver.reconstruct.scale import ScaleEstimate, estimate_scale
@@ -123,7 +130,8 @@ def reconstruct(
             ``sparse/0``, or a folder of images without a model (SfM runs into ``out_dir/colmap``).
         images: the folder the model's image names are relative to (default: ``images/`` beside the model).
         options: see :class:`ReconstructOptions`.
-        overwrite: replace an earlier result in ``out_dir``.
+        overwrite: replace an earlier result in ``out_dir``; without it, a file the run would write (or an
+            earlier SfM in ``out_dir/colmap``) that exists already is refused before any work.
         sfm_options: for a folder of images (default: SIMPLE_PINHOLE cameras with ``gt`` depth, which
             synthetic captures have, else SIMPLE_RADIAL).
 
@@ -136,16 +144,36 @@ def reconstruct(
             out_dir,
             "already holds a reconstruction (report.json); pass overwrite=True (--overwrite) to replace it",
         )
+    found = find_inputs(path, images)
+    planned = [*sfm_files(found, out_dir), *output_files(out_dir, view_names(found), options)]
+    if not overwrite:  # every file the run will write, before any work
+        check_absent(planned, hint="pass overwrite=True (--overwrite) to replace it")
     out_dir.mkdir(parents=True, exist_ok=True)
     stages = _Stages(STAGES, options.progress)
     try:
-        return _run(path, images, out_dir, options, sfm_options, stages, t_total)
+        return _run(found, out_dir, options, sfm_options, overwrite, stages, t_total)
     finally:
         stages.close()
 
 
+def output_files(out_dir: Path, names: list[str], opt: ReconstructOptions) -> list[Path]:
+    """The files a reconstruction of views ``names`` writes into ``out_dir`` (module docstring), but
+    report.json."""
+    files = ["points.ply", *([f"mesh.{opt.mesh_format}"] if opt.mesh != "none" else []), "preview.png"]
+    suffixes = [".png", ".color.png", *([".confidence.png"] if opt.depth_source == "model" else [])]
+    for name in names:
+        files += [f"depth/{outputs.view_file_stem(name)}{suffix}" for suffix in suffixes]
+    return [out_dir / f for f in files]
+
+
 def _run(
-    path, images, out_dir: Path, opt: ReconstructOptions, sfm_options, stages: _Stages, t_total: float
+    found: Inputs,
+    out_dir: Path,
+    opt: ReconstructOptions,
+    sfm_options,
+    overwrite: bool,
+    stages: _Stages,
+    t_total: float,
 ) -> ReconstructResult:
     # --- inputs and loading ------------------------------------------------------------------------
     stages.start("inputs")
@@ -153,7 +181,9 @@ def _run(
         sfm_options = SfmOptions(
             camera_model="SIMPLE_PINHOLE" if opt.depth_source == "gt" else "SIMPLE_RADIAL"
         )
-    found = resolve_inputs(path, images, out_dir=out_dir, sfm_options=sfm_options, progress=opt.progress)
+    found = run_sfm_if_needed(
+        found, out_dir=out_dir, sfm_options=sfm_options, progress=opt.progress, overwrite=overwrite
+    )
     stages.start("load", str(found.model_dir))
     scene, cam_from_world, skipped_warning = load_registered(
         found, max_image_side=opt.max_image_side, what="reconstruction"

@@ -37,6 +37,27 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used (missing, truncated, another model's weights); names the file."""
 
 
+CHECKPOINT_FILES = frozenset({MODEL_FILE, CONFIG_FILE, TRAINER_FILE, MANIFEST_FILE})
+
+
+def _remove_leftover(folder: Path) -> None:
+    """Delete ``folder``, a ``.tmp`` or ``.old`` left by an interrupted write, only if it holds nothing but
+    checkpoint files: a user's folder that happens to have that name is refused, never deleted."""
+    if not folder.exists() and not folder.is_symlink():
+        return
+    foreign = (
+        sorted(f.name for f in folder.iterdir() if f.name not in CHECKPOINT_FILES or not f.is_file())
+        if folder.is_dir() and not folder.is_symlink()
+        else [folder.name]
+    )
+    if foreign:
+        raise CheckpointError(
+            f"{folder}: in the way of the checkpoint write and not a checkpoint (holds {foreign[0]}); "
+            "move it away"
+        )
+    shutil.rmtree(folder)
+
+
 def _write_manifest(folder: Path) -> None:
     """Record every file's size in ``manifest.json`` and fsync all files and the folder (the manifest last).
     Every file gets the umask's ordinary mode (safetensors writes 0600)."""
@@ -134,7 +155,7 @@ def save_checkpoint(
     """Write ``directory`` (a folder) atomically; returns it."""
     directory = Path(directory)
     tmp = directory.with_name(directory.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
+    _remove_leftover(tmp)
     tmp.mkdir(parents=True)
     save_model(model, str(tmp / MODEL_FILE))
     (tmp / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
@@ -148,7 +169,7 @@ def save_checkpoint(
 def _swap_in(tmp: Path, directory: Path) -> None:
     """``directory`` -> ``.old``, ``tmp`` -> ``directory``, drop ``.old`` (see :func:`recover_checkpoint`)."""
     old = directory.with_name(directory.name + ".old")
-    shutil.rmtree(old, ignore_errors=True)
+    _remove_leftover(old)
     if directory.exists():
         os.replace(directory, old)
     os.replace(tmp, directory)
@@ -307,7 +328,7 @@ def export_checkpoint(
     }
     out_dir = Path(out_dir)
     tmp = out_dir.with_name(out_dir.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
+    _remove_leftover(tmp)
     tmp.mkdir(parents=True)
     save_file(
         state,
