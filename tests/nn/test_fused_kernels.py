@@ -4,7 +4,6 @@ norm mode, projection and activation; the attention block and the model take the
 import copy
 import math
 import os
-import shutil
 
 import pytest
 import torch
@@ -24,10 +23,11 @@ def ops():
     (CI) says a compiler is expected: then a missing one fails."""
     if not kernels.enabled():
         pytest.skip(f"{kernels.ENV}=0: the PyTorch path is tested alone")
-    if shutil.which("c++") is None and shutil.which("g++") is None:
+    missing = kernels.missing_tools()
+    if missing is not None:
         if os.environ.get("EQUIPERCEIVER_REQUIRE_KERNELS") == "1":
-            pytest.fail("EQUIPERCEIVER_REQUIRE_KERNELS=1 but no C++ compiler (c++ or g++) is on PATH")
-        pytest.skip("no C++ compiler: the fused kernels can't be built here")
+            pytest.fail(f"EQUIPERCEIVER_REQUIRE_KERNELS=1 but the kernels can't be built: {missing}")
+        pytest.skip(f"the fused kernels can't be built here: {missing}")
     module = kernels.load()
     assert module is not None, "a C++ compiler is present but the fused kernels did not build"
     return module
