@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Callable
 
 import torch
@@ -15,6 +16,54 @@ def relative_change(reference: torch.Tensor, other: torch.Tensor) -> float:
     if scale == 0:
         return float(diff)
     return float(diff / scale)
+
+
+def float32_rotation_check(
+    module: torch.nn.Module,
+    irreps_in: o3.Irreps,
+    irreps_out: o3.Irreps,
+    *,
+    call: Callable[[torch.nn.Module, torch.Tensor], torch.Tensor] | None = None,
+    batch_shape: tuple[int, ...] = (4, 7),
+    trials: int = 3,
+) -> tuple[float, float]:
+    """``(error, bound)``: the float32 relative equivariance error of ``module`` (as
+    :func:`rotation_equivariance_error`) and the part of it that float32 rounding alone explains, derived on
+    the same inputs and rotations rather than fixed. With ``f`` a float64 copy (same weights), ``x`` the
+    float32 input, ``D``/``D32`` the float64/float32 Wigner matrices and ``y = fl(x D32^T)``, the triangle
+    inequality gives ``|f32(y) - f32(x) D32^T| <= |f32(y) - f(y)| + |f32(x) - f(x)| + |f(y) - f(x D^T)| +
+    |f(x) (D - D32)^T| + |f(x D^T) - f(x) D^T|``: the two evaluations' rounding, the rounded input's and
+    Wigner matrix's effect (all measured), and the float64 equivariance error (1e-14 for an equivariant
+    ``module``). Twice their sum plus 32 epsilon (the product with ``D32``) bounds the float32 error on any
+    CPU; none of these terms grows when ``module`` breaks equivariance, so the check still fails then."""
+    call = call or (lambda m, x: m(x))
+    irreps_in, irreps_out = o3.Irreps(irreps_in), o3.Irreps(irreps_out)
+    exact = copy.deepcopy(module).double()
+    error = bound = 0.0
+    with torch.no_grad():
+        for _ in range(trials):
+            x = torch.randn(*batch_shape, irreps_in.dim, dtype=torch.float32)
+            g = o3.rand_matrix(dtype=torch.float64)
+            d_in, d_out = irreps_in.D_from_matrix(g), irreps_out.D_from_matrix(g)
+            d_in32, d_out32 = d_in.float(), d_out.float()
+            y = x @ d_in32.T
+            fx, fy = call(module, x), call(module, y)
+            ex, ey, ex_rot = (
+                call(exact, x.double()),
+                call(exact, y.double()),
+                call(exact, x.double() @ d_in.T),
+            )
+            scale = float(ex.abs().max())
+            error = max(error, relative_change(fx @ d_out32.T, fy))
+            terms = [
+                (fy.double() - ey),
+                (fx.double() - ex),
+                (ey - ex_rot),
+                ex @ (d_out - d_out32.double()).T,
+            ]
+            explained = sum(float(t.abs().max()) for t in terms) / scale
+            bound = max(bound, 2 * explained + 32 * torch.finfo(torch.float32).eps)
+    return error, bound
 
 
 def rotation_equivariance_error(

@@ -14,31 +14,64 @@ def _cameras(b=2, v=3):
     return k, world_from_cam
 
 
-def _embed(embedding, k, world_from_cam):
-    """Geometry in float64 (so the check isolates the embedding's own error), embedding in the test dtype."""
+def _embed(embedding, k, world_from_cam, *, camera_frame_rays=False, centred=True):
+    """Geometry in float64 (so the check isolates the embedding's own error), embedding in the test dtype.
+
+    The negative controls: ``camera_frame_rays`` embeds the rays in each camera's frame, so the ray harmonics
+    do not rotate with the world; ``centred=False`` embeds the camera centres instead of their offsets from
+    the mean centre."""
     dtype = torch.get_default_dtype()
     rays, centres = pixel_rays(
         k.double(), invert_se3(world_from_cam.double()), 24, 32, stride=4
     )  # (B,V,h,w,3), (B,V,3)
-    offsets = centres - centres.mean(dim=1, keepdim=True)
+    if camera_frame_rays:  # R^T r per camera
+        rays = torch.einsum("bvji,bvhwj->bvhwi", world_from_cam[..., :3, :3].double(), rays)
+    offsets = centres - centres.mean(dim=1, keepdim=True) if centred else centres
     return embedding(rays.to(dtype), offsets[:, :, None, None, :].to(dtype))
+
+
+def _rel(out: torch.Tensor, expect: torch.Tensor) -> float:
+    return float((out - expect).abs().max() / expect.abs().max())
+
+
+def _world_change_errors(emb, **variant) -> dict:
+    """Relative errors of the embedding of random cameras: ``rotation`` ``|PE(g x) - D(g) PE(x)|`` under a
+    random world change ``g``, ``translation`` ``|PE(x + t) - PE(x)|`` under a pure translation, and
+    ``moved``: how far ``PE(g x)`` is from ``PE(x)`` (the embedding is not constant)."""
+    dtype = torch.get_default_dtype()
+    k, world_from_cam = _cameras()
+    g = random_se3(translation_scale=3.0, dtype=torch.float64)
+    out = _embed(emb, k, world_from_cam, **variant)
+    out_g = _embed(emb, k, apply_world_change(world_from_cam, g), **variant)
+    d = emb.irreps_out.D_from_matrix(g[:3, :3].to(dtype))
+    shift = random_se3(translation_scale=5.0, dtype=torch.float64)
+    shift[:3, :3] = torch.eye(3)
+    out_t = _embed(emb, k, apply_world_change(world_from_cam, shift), **variant)
+    return {
+        "rotation": float((out_g - out @ d.T).abs().max() / out.abs().max()),
+        "translation": float((out_t - out).abs().max() / out.abs().max()),
+        "moved": float((out_g - out).abs().max() / out.abs().max()),
+    }
 
 
 @pytest.mark.parametrize("radial", ["power", "basis"])
 def test_ray_camera_embedding_rotates_and_ignores_translation(dtype, radial):
-    emb = RayCameraEmbedding(radial=radial)
-    k, world_from_cam = _cameras()
-    g = random_se3(translation_scale=3.0, dtype=torch.float64)
-    out = _embed(emb, k, world_from_cam)
-    out_g = _embed(emb, k, apply_world_change(world_from_cam, g))
-    d = emb.irreps_out.D_from_matrix(g[:3, :3].to(dtype))
+    err = _world_change_errors(RayCameraEmbedding(radial=radial))
     tol = 1e-10 if dtype == torch.float64 else 1e-5
-    assert float((out_g - out @ d.T).abs().max() / out.abs().max()) <= tol
+    assert err["rotation"] <= tol, err
     # a pure translation of the world leaves the embedding unchanged
-    shift = random_se3(translation_scale=5.0, dtype=torch.float64)
-    shift[:3, :3] = torch.eye(3)
-    out_t = _embed(emb, k, apply_world_change(world_from_cam, shift))
-    assert float((out_t - out).abs().max() / out.abs().max()) <= tol
+    assert err["translation"] <= tol, err
+    assert err["moved"] > 1e3 * tol, err  # while a rotation moves it
+
+
+@pytest.mark.parametrize("radial", ["power", "basis"])
+def test_ray_camera_embedding_controls_fail_the_same_checks(dtype, radial):
+    """Camera-frame rays do not rotate with the world; uncentred camera centres move with translations."""
+    tol = 1e-10 if dtype == torch.float64 else 1e-5
+    camera_frame = _world_change_errors(RayCameraEmbedding(radial=radial), camera_frame_rays=True)
+    assert camera_frame["rotation"] > 1e3 * tol, camera_frame
+    uncentred = _world_change_errors(RayCameraEmbedding(radial=radial), centred=False)
+    assert uncentred["translation"] > 1e3 * tol, uncentred
 
 
 def test_embedding_layout_matches_the_paper(float64):
@@ -67,17 +100,37 @@ def test_basis_radial_stays_bounded_where_power_explodes(float64):
     assert torch.isfinite(basis(ray, torch.zeros(4, 3))).all()
 
 
-def test_camera_rotation_embedding_rotates(dtype):
+def _camera_rotation_errors(*, cam_from_world=False) -> tuple[float, float]:
+    """``(|E(g R) - D(g) E(R)|, |E(g R) - E(R)|)`` relative, for the embedding of random camera rotations
+    ``R``; the negative control (``cam_from_world``) embeds the inverse rotations ``R^T``, which change to
+    ``R^T g^T`` instead."""
+    dtype = torch.get_default_dtype()
     emb = CameraRotationEmbedding()
     assert str(emb.irreps_out) == "3x1o+3x2e+3x4e+3x8e"
     _, world_from_cam = _cameras(2, 4)
     g = random_se3(translation_scale=2.0, dtype=torch.float64)
-    out = emb(world_from_cam[..., :3, :3].to(dtype))
-    out_g = emb(apply_world_change(world_from_cam, g)[..., :3, :3].to(dtype))
+
+    def embed(w):
+        rot = w[..., :3, :3]
+        return emb((rot.transpose(-1, -2) if cam_from_world else rot).to(dtype))
+
+    out, out_g = embed(world_from_cam), embed(apply_world_change(world_from_cam, g))
     d = emb.irreps_out.D_from_matrix(g[:3, :3].to(dtype))
-    tol = 1e-10 if dtype == torch.float64 else 1e-5
     assert out.shape == (2, emb.irreps_out.dim)
-    assert float((out_g - out @ d.T).abs().max() / out.abs().max()) <= tol
+    scale = out.abs().max()
+    return float((out_g - out @ d.T).abs().max() / scale), float((out_g - out).abs().max() / scale)
+
+
+def test_camera_rotation_embedding_rotates(dtype):
+    tol = 1e-10 if dtype == torch.float64 else 1e-5
+    err, moved = _camera_rotation_errors()
+    assert err <= tol and moved > 1e3 * tol, (err, moved)
+
+
+def test_camera_rotation_embedding_of_inverse_rotations_fails_the_same_check(dtype):
+    tol = 1e-10 if dtype == torch.float64 else 1e-5
+    err, _ = _camera_rotation_errors(cam_from_world=True)
+    assert err > 1e3 * tol, err
 
 
 def test_fourier_encoding_values(float64):
@@ -115,8 +168,9 @@ def test_embedding_rejects_bad_rays(bad):
         emb(rays, torch.zeros(3, 3))
 
 
-def test_embedding_of_float32_cameras_end_to_end():
-    """Whole float32 path (pose arithmetic included): error stays at float32 precision amplified by l = 8."""
+def _float32_end_to_end_errors(*, camera_frame_rays=False) -> tuple[float, float]:
+    """Whole float32 path (pose arithmetic included): ``(|PE(g x) - D(g) PE(x)|, |PE(g x) - PE(x)|)``
+    relative; ``camera_frame_rays`` is the negative control of :func:`_embed`."""
     emb = RayCameraEmbedding()
     k = torch.tensor([[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]]).expand(2, 3, 3, 3)
     world_from_cam = random_se3(2, 3, translation_scale=0.5)
@@ -124,11 +178,20 @@ def test_embedding_of_float32_cameras_end_to_end():
 
     def embed(w):
         rays, centres = pixel_rays(k, invert_se3(w), 24, 32, stride=4)
+        if camera_frame_rays:
+            rays = torch.einsum("bvji,bvhwj->bvhwi", w[..., :3, :3], rays)
         return emb(rays, (centres - centres.mean(dim=1, keepdim=True))[:, :, None, None, :])
 
-    out = embed(world_from_cam)
+    out, out_g = embed(world_from_cam), embed(apply_world_change(world_from_cam, g))
     d = emb.irreps_out.D_from_matrix(g[:3, :3])
-    assert (
-        float((embed(apply_world_change(world_from_cam, g)) - out @ d.T).abs().max() / out.abs().max())
-        <= 1e-4
-    )
+    scale = out.abs().max()
+    return float((out_g - out @ d.T).abs().max() / scale), float((out_g - out).abs().max() / scale)
+
+
+def test_embedding_of_float32_cameras_end_to_end():
+    """The error stays at float32 precision amplified by l = 8; the embedding does move (100x the bound)."""
+    err, moved = _float32_end_to_end_errors()
+    assert err <= 1e-4 and moved > 1e-2, (err, moved)
+    # negative control: camera-frame rays fail the same check by 100x its bound
+    err, _ = _float32_end_to_end_errors(camera_frame_rays=True)
+    assert err > 1e-2, err

@@ -52,14 +52,33 @@ def test_strided_grid_samples_block_centres():
     )
 
 
-def test_world_change_moves_rays_and_centres(float64):
-    k = torch.tensor([[40.0, 0, 8], [0, 40.0, 8], [0, 0, 1]]).expand(1, 2, 3, 3)
+def _ray_world_change_errors(rays_of) -> dict:
+    """Under a world change ``g``: ``rays`` ``|r(g x) - R r(x)|``, ``centres`` ``|c(g x) - (R c(x) + t)|`` and
+    ``moved`` ``|r(g x) - r(x)|`` (the rays do move), for ``rays_of(world_from_cam) -> (rays, centres)``."""
     world_from_cam = random_se3(1, 2)
     g = random_se3(translation_scale=3.0)
-    rays, centres = pixel_rays(k, invert_se3(world_from_cam), 16, 16)
-    rays_g, centres_g = pixel_rays(k, invert_se3(apply_world_change(world_from_cam, g)), 16, 16)
-    assert torch.allclose(rays_g, rays @ g[:3, :3].T)
-    assert torch.allclose(centres_g, centres @ g[:3, :3].T + g[:3, 3])
+    rays, centres = rays_of(world_from_cam)
+    rays_g, centres_g = rays_of(apply_world_change(world_from_cam, g))
+    return {
+        "rays": float((rays_g - rays @ g[:3, :3].T).abs().max()),
+        "centres": float((centres_g - (centres @ g[:3, :3].T + g[:3, 3])).abs().max()),
+        "moved": float((rays_g - rays).abs().max()),
+    }
+
+
+K = torch.tensor([[40.0, 0, 8], [0, 40.0, 8], [0, 0, 1]], dtype=torch.float64).expand(1, 2, 3, 3)
+
+
+def test_world_change_moves_rays_and_centres(float64):
+    err = _ray_world_change_errors(lambda w: pixel_rays(K, invert_se3(w), 16, 16))
+    assert err["rays"] <= 1e-12 and err["centres"] <= 1e-12, err
+    assert err["moved"] > 0.1, err
+
+
+def test_rays_of_the_uninverted_pose_fail_the_same_check(float64):
+    """Negative control: world_from_cam passed where cam_from_world belongs (rays R^T K^-1 p)."""
+    err = _ray_world_change_errors(lambda w: pixel_rays(K, w, 16, 16))
+    assert err["rays"] > 0.1 and err["centres"] > 0.1, err
 
 
 def test_bad_geometry_inputs_raise_clear_errors():

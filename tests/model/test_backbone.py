@@ -97,8 +97,10 @@ def test_lite0_imagenet_weights_are_sane_on_real_photos():
     original Lite models' scaling (255 x - 127) / 128."""
     from PIL import Image
 
+    paths = sorted(KAPTURE_IMAGES.glob("*.jpg"))
+    assert len(paths) == 4, paths
     photos = []
-    for path in sorted(KAPTURE_IMAGES.glob("*.jpg")):
+    for path in paths:
         img = Image.open(path).convert("RGB").resize((398, 224))
         photos.append(torch.from_numpy(np.array(img, dtype=np.float32)).permute(2, 0, 1))
     x = (torch.stack(photos) - 127.0) / 128.0

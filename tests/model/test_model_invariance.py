@@ -7,7 +7,7 @@ import torch
 from equiperceiver.containers import Views
 from equiperceiver.model import RAY_DEPTH, build_model
 from equiperceiver.model.presets import load_model_config
-from equiperceiver.testing import random_views_and_queries, world_frame_check
+from equiperceiver.testing import random_views_and_queries, relative_change, world_frame_check
 
 TINY = [
     "backbone.widths=[8,8,8,8]",
@@ -42,30 +42,58 @@ BREAKING = {
     "epio_conventional_attention": tiny("epio_stereo_conventional_attention"),
 }
 TOL = {torch.float32: 1e-4, torch.float64: 1e-8}
+# a breaking model must change by 100x the float32 tolerance (1e5x the float64 one)
+CONTROL = {torch.float32: 1e-2, torch.float64: 1e-3}
+# every model's output must change by 100x the float32 tolerance for other views: a constant-output model
+# passes the invariance check trivially
+CHANGE = 1e-2
+# the models without a canonical frame: the equivariant decoder's and DeFiNe
+WITHOUT_FRAME = {"epio_equidecoder", "define"}
 
 
-def _check(cfg, dtype, trials=3, **views_kw):
+def _check(cfg, dtype, trials=3, *, other_views=False, **views_kw):
+    """``world_frame_check`` of the model on random views; with ``other_views`` also ``other_views_change``,
+    the relative change of its prediction when other random views (images and cameras) replace them, for the
+    same queries."""
     torch.manual_seed(0)
     model = build_model(cfg, RAY_DEPTH).to(dtype)
     gen = torch.Generator().manual_seed(1)
     v, q = random_views_and_queries(
         height=32, width=32, query_stride=4, dtype=dtype, generator=gen, **views_kw
     )
-    return world_frame_check(model, v, q, trials=trials, generator=gen)
+    res = world_frame_check(model, v, q, trials=trials, generator=gen)
+    if not other_views:
+        return res
+    other, _ = random_views_and_queries(
+        height=32,
+        width=32,
+        query_stride=4,
+        dtype=dtype,
+        generator=torch.Generator().manual_seed(2),
+        **views_kw,
+    )
+    with torch.no_grad():
+        res["other_views_change"] = relative_change(model(v, q).prediction, model(other, q).prediction)
+    return res
 
 
 @pytest.mark.parametrize("name", sorted(INVARIANT))
 def test_equivariant_models_are_invariant(name, dtype):
-    res = _check(INVARIANT[name], dtype)
+    res = _check(INVARIANT[name], dtype, other_views=True)
     assert res["max_rel_change"] <= TOL[dtype], res
+    assert (res["frame_error"] is None) == (name in WITHOUT_FRAME), res
     if res["frame_error"] is not None:
         assert res["frame_error"] <= TOL[dtype], res
+    assert res["other_views_change"] > CHANGE, f"{name}: other views leave the output unchanged: {res}"
 
 
 @pytest.mark.parametrize("name", sorted(BREAKING))
 def test_negative_controls_change_under_world_frames(name, dtype):
     res = _check(BREAKING[name], dtype)
-    assert res["max_rel_change"] > 1e-3, f"{name} should not be invariant: {res}"
+    assert res["max_rel_change"] > CONTROL[dtype], f"{name} should not be invariant: {res}"
+    assert (res["frame_error"] is None) == (name in WITHOUT_FRAME), res
+    if res["frame_error"] is not None:  # nor its canonical frame equivariant
+        assert res["frame_error"] > CONTROL[dtype], f"{name} should not have an equivariant frame: {res}"
 
 
 def test_canonical_frame_is_a_rotation(float64):

@@ -13,7 +13,7 @@ from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.model import DepthHead, ModelConfig, ModelContract, build_model
 from equiperceiver.model.config import BackboneConfig, DecoderConfig, EncodingConfig, PointInputConfig
 from equiperceiver.model.neighbours import PointNeighbourFeatures
-from equiperceiver.testing import random_views_and_queries, world_frame_check
+from equiperceiver.testing import random_views_and_queries, relative_change, world_frame_check
 
 _head = DepthHead
 SMALL = dict(
@@ -22,6 +22,12 @@ SMALL = dict(
     num_self_attention=1,
     decoder=DecoderConfig(width=32),
 )
+
+
+def _change(model, inputs, other_inputs) -> float:
+    """Relative change of the eval-mode prediction between two ``(inputs, queries)`` pairs."""
+    with torch.no_grad():
+        return relative_change(model.eval()(*inputs).prediction, model(*other_inputs).prediction)
 
 
 def _cloud(gen, batch=2, n=96):
@@ -47,10 +53,14 @@ def test_point_model_is_invariant(float64, normals, neighbours):
     if not normals:
         cloud = PointCloud(cloud.points)
     queries = PointQueries(torch.randn(2, 50, 3, generator=gen))
-    check = world_frame_check(
-        build_model(cfg, contract).double(), cloud, queries, translation_scale=3.0, generator=gen
-    )
+    model = build_model(cfg, contract).double()
+    check = world_frame_check(model, cloud, queries, translation_scale=3.0, generator=gen)
     assert check["max_rel_change"] < 1e-9 and check["frame_error"] < 1e-9
+    # not a constant: the cloud moved alone (queries fixed) gives other predictions
+    moved = cloud.with_world_change(
+        random_se3(translation_scale=0.5, dtype=torch.float64, generator=torch.Generator().manual_seed(9))
+    )
+    assert _change(model, (cloud, queries), (moved, queries)) > 1e-3
     control = world_frame_check(
         build_model(dataclasses.replace(cfg, kind="define"), contract).double(), cloud, queries, generator=gen
     )
@@ -94,6 +104,11 @@ def test_image_queries_are_invariant_features(float64):
         a = model.eval()(views, queries).prediction
         b = model(views, ImageQueries(torch.rand(2, 3, 3, 32, 32, generator=gen))).prediction
     assert (a - b).abs().max() > 1e-4
+    # and the views matter too: other views, the same query images
+    other_views, _ = random_views_and_queries(
+        batch=2, height=32, width=32, generator=torch.Generator().manual_seed(9)
+    )
+    assert _change(model, (views, queries), (other_views, queries)) > 1e-3
     control = world_frame_check(
         build_model(dataclasses.replace(cfg, kind="define"), contract).double(), views, queries, generator=gen
     )

@@ -56,12 +56,24 @@ def test_predictions_are_continuous_across_unit_offsets():
 
 @pytest.mark.parametrize("half_baseline", [5e-4, 2e-3])
 def test_float32_invariance_at_millimetre_baselines(half_baseline):
-    assert _float32_frame_error("rms", half_baseline) < 1e-4
-    # negative control: with the layer norm the eps floor amplifies round-off of the tiny offsets
-    assert _float32_frame_error("layer", 5e-4) > 1e-4
+    res = _float32_changes("rms", half_baseline)
+    assert res["world_change"] < 1e-4, res
+    # not a constant: other images in the same cameras change the prediction by 100x the bound
+    assert res["other_images"] > 1e-2, res
 
 
-def _float32_frame_error(mode: str, half_baseline: float) -> float:
+def test_float32_layer_norm_fails_the_same_check():
+    """Negative control: with the layer norm the eps floor amplifies round-off of the tiny offsets. 20 m world
+    translations scale that round-off, and the error there is > 100x the 1e-4 bound, which the rms norm still
+    meets."""
+    assert _float32_changes("layer", 5e-4)["world_change"] > 1e-4
+    assert _float32_changes("rms", 5e-4, translation_scale=20.0)["world_change"] < 1e-4
+    assert _float32_changes("layer", 5e-4, translation_scale=20.0)["world_change"] > 1e-2
+
+
+def _float32_changes(mode: str, half_baseline: float, translation_scale: float = 2.0) -> dict:
+    """Relative changes of the float32 prediction: the largest over 3 random world changes (``world_change``)
+    and, for the same cameras, with other random images (``other_images``)."""
     model = _model(mode)
     views, queries = random_views_and_queries(
         height=32, width=32, dtype=torch.float32, generator=torch.Generator().manual_seed(5)
@@ -72,8 +84,13 @@ def _float32_frame_error(mode: str, half_baseline: float) -> float:
         worst = 0.0
         for seed in range(3):
             g = random_se3(
-                translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+                translation_scale=translation_scale,
+                dtype=torch.float64,
+                generator=torch.Generator().manual_seed(seed),
             ).float()
             out = model(views.with_world_change(g), queries.with_world_change(g)).prediction
             worst = max(worst, float((out - ref).abs().max() / ref.abs().max()))
-    return worst
+        images = torch.rand(views.images.shape, generator=torch.Generator().manual_seed(6))
+        other = Views(images=images, intrinsics=views.intrinsics, cam_from_world=views.cam_from_world)
+        other_images = float((model(other, queries).prediction - ref).abs().max() / ref.abs().max())
+    return {"world_change": worst, "other_images": other_images}

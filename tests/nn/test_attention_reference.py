@@ -91,6 +91,7 @@ def test_key_mask_matches_reference(float64, key_path):
     mask = torch.rand(2, 9) > 0.4
     mask[:, 0] = True
     assert torch.allclose(attn(x_q, x_kv, mask), reference_attention(attn, x_q, x_kv, mask), atol=1e-12)
+    assert (attn(x_q, x_kv, mask) - attn(x_q, x_kv)).abs().max() > 1e-3  # the mask matters
 
 
 def test_heads_must_divide_every_multiplicity():
@@ -112,6 +113,8 @@ def test_reassociated_cross_attention_has_the_same_gradients(float64, case):
     mask = torch.rand(2, 9) > 0.3
     mask[:, 0] = True
     results = outputs_and_gradients_per_key_path(attn, [x_q, x_kv], lambda: attn(x_q, x_kv, mask))
+    with torch.no_grad():  # the mask both paths get matters
+        assert (attn(x_q, x_kv, mask) - attn(x_q, x_kv)).abs().max() > 1e-3
     for a, b in zip(results["project"], results["reassociate"], strict=True):
         assert (a - b).abs().max() <= 1e-12
 

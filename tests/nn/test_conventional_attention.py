@@ -18,6 +18,8 @@ def test_reassociated_cross_attention_equals_the_projected_one(float64, heads):
     mask = torch.rand(2, 11) > 0.3
     mask[:, 0] = True
     results = outputs_and_gradients_per_key_path(block, [x, tokens], lambda: block(x, tokens, mask))
+    with torch.no_grad():  # the mask both paths get matters
+        assert (block(x, tokens, mask) - block(x, tokens)).abs().max() > 1e-3
     # the key bias shifts all logits of a query alike: its gradient is 0
     key_bias = 3 + [n for n, _ in block.named_parameters()].index("to_k.bias")
     assert results["project"][key_bias].abs().max() < 1e-12

@@ -3,7 +3,7 @@
 import pytest
 import torch
 from e3nn import o3
-from e3nn.util.test import assert_equivariant
+from e3nn.util.test import assert_equivariant, equivariance_error
 
 from equiperceiver.nn import (
     AttentionBlock,
@@ -15,7 +15,7 @@ from equiperceiver.nn import (
     EquivariantMLP,
     GateActivation,
 )
-from equiperceiver.testing import rotation_equivariance_error
+from equiperceiver.testing import float32_rotation_check, relative_change, rotation_equivariance_error
 
 HIDDEN = o3.Irreps("32x0e+16x1o+8x2e+8x3o+4x4e")
 TOKENS = o3.Irreps("24x0e+2x1o+2x2e+2x4e+2x8e")
@@ -37,23 +37,50 @@ LAYERS = {
 }
 
 
+# a control must fail the check it shares with its layer by far more than that check's tolerance: 1e3x the
+# float32 one (1e8x the float64 one)
+CONTROL_ERROR = 1e-2
+# and every layer's output must move when its input rotates (a constant or invariant output passes the
+# equivariance check trivially)
+OUTPUT_CHANGE = 1e-2
+
+
 def _as_func(module, irreps_in):
-    if isinstance(module, (EquivariantAttention, EquivariantAttentionBlock)):
-        return lambda x: module(x.reshape(4, 7, irreps_in.dim)).reshape(28, -1)
+    if isinstance(module, (EquivariantAttention, EquivariantAttentionBlock, AttentionBlock)):
+        return lambda x: module(x.reshape(4, 7, -1)).reshape(28, -1)
     return module
+
+
+def _rotation_change(func, irreps_in, dtype) -> float:
+    """Relative change of ``func``'s output when its input is rotated by a random ``D(g)``."""
+    x = torch.randn(28, irreps_in.dim, dtype=dtype)
+    d = irreps_in.D_from_matrix(o3.rand_matrix(dtype=dtype)).to(dtype)
+    with torch.no_grad():
+        return relative_change(func(x), func(x @ d.T))
 
 
 @pytest.mark.parametrize("name", sorted(LAYERS))
 def test_layer_is_rotation_equivariant(name, dtype, tol):
     module = LAYERS[name]().to(dtype)
-    err = rotation_equivariance_error(
-        _as_func(module, module.irreps_in),
-        module.irreps_in,
-        module.irreps_out,
-        batch_shape=(28,),
-        dtype=dtype,
-    )
+    func = _as_func(module, module.irreps_in)
+    if dtype == torch.float32:  # the bound float32 rounding explains on these inputs (derived, not fixed)
+        call = lambda m, x: _as_func(m, m.irreps_in)(x)  # noqa: E731
+        err, tol = float32_rotation_check(
+            module, module.irreps_in, module.irreps_out, call=call, batch_shape=(28,)
+        )
+    else:
+        err = rotation_equivariance_error(
+            func, module.irreps_in, module.irreps_out, batch_shape=(28,), dtype=dtype
+        )
     assert err <= tol, f"{name}: relative equivariance error {err:.3g} > {tol:g}"
+    change = _rotation_change(func, module.irreps_in, dtype)
+    assert change > OUTPUT_CHANGE, f"{name}: output does not move under rotations ({change:.3g})"
+
+
+def _e3nn_error(module, irreps_in, irreps_out) -> float:
+    """e3nn's own check (rotations, parity and translations of ``equivariance_error``): the largest error."""
+    errors = equivariance_error(module, [irreps_in.randn(1, -1)], [irreps_in], [irreps_out], ntrials=1)
+    return max(float(e.abs().max()) for e in errors.values())
 
 
 @pytest.mark.parametrize("name", ["linear", "layer_norm", "vector_neuron", "gate", "mlp"])
@@ -63,58 +90,145 @@ def test_layer_passes_e3nn_assert_equivariant(name, float64):
         module, irreps_in=[module.irreps_in], irreps_out=[module.irreps_out], tolerance=1e-10
     )
     assert max(float(e.abs().max()) for e in errors.values()) <= 1e-10
+    assert _e3nn_error(module, module.irreps_in, module.irreps_out) <= 1e-10
+    assert _rotation_change(module, module.irreps_in, torch.float64) > OUTPUT_CHANGE
+
+
+def _plain_query(attn: EquivariantAttention) -> EquivariantAttention:
+    """``attn`` with its query projection replaced by a plain ``torch.nn.Linear``, which mixes the components
+    of each vector: the negative control of the attention checks below."""
+
+    class PlainLinear(torch.nn.Linear):
+        def forward(self, x, layout=None):  # the layout name the attention passes is ignored
+            return super().forward(x)
+
+    w = next(attn.parameters())
+    attn.query = PlainLinear(attn.irreps_query.dim, attn.irreps_qk.dim).to(w.dtype)
+    return attn
+
+
+def _cross_equivariance_error(func, irreps_x, irreps_ctx, irreps_out, *, trials=3, nx=5, nctx=11) -> float:
+    """Largest relative ``|f(D x, D ctx) - D f(x, ctx)|`` over ``trials`` random rotations."""
+    worst = 0.0
+    with torch.no_grad():
+        for _ in range(trials):
+            x, ctx = irreps_x.randn(2, nx, -1), irreps_ctx.randn(2, nctx, -1)
+            g = o3.rand_matrix()
+            dx, dc, do = (irreps.D_from_matrix(g) for irreps in (irreps_x, irreps_ctx, irreps_out))
+            worst = max(worst, relative_change(func(x, ctx) @ do.T, func(x @ dx.T, ctx @ dc.T)))
+    return worst
+
+
+def _cross_output_changes(func, irreps_x, irreps_ctx, *, nx=5, nctx=11) -> tuple[float, float]:
+    """Relative output changes when (x, ctx) rotate together, and when only the context is redrawn."""
+    x, ctx = irreps_x.randn(2, nx, -1), irreps_ctx.randn(2, nctx, -1)
+    g = o3.rand_matrix()
+    with torch.no_grad():
+        ref = func(x, ctx)
+        rotated = func(x @ irreps_x.D_from_matrix(g).T, ctx @ irreps_ctx.D_from_matrix(g).T)
+        other_context = func(x, irreps_ctx.randn(2, nctx, -1))
+    return relative_change(ref, rotated), relative_change(ref, other_context)
+
+
+def _cross_block(dtype, plain_query=False):
+    block = EquivariantAttentionBlock(HIDDEN, num_heads=1, irreps_context=TOKENS).to(dtype)
+    if plain_query:
+        _plain_query(block.attn)
+    return block
 
 
 def test_cross_attention_between_different_irreps(dtype, tol):
-    block = EquivariantAttentionBlock(HIDDEN, num_heads=1, irreps_context=TOKENS).to(dtype)
+    block = _cross_block(dtype)
     assert block.attn.irreps_qk == o3.Irreps("32x0e+16x1o+8x2e+4x4e")  # the types both sides share
-    worst = 0.0
-    for _ in range(3):
-        x, ctx = HIDDEN.randn(2, 5, -1), TOKENS.randn(2, 11, -1)
-        g = o3.rand_matrix()
-        dh, dt = HIDDEN.D_from_matrix(g), TOKENS.D_from_matrix(g)
-        ref = block(x, ctx) @ dh.T
-        out = block(x @ dh.T, ctx @ dt.T)
-        worst = max(worst, float((ref - out).abs().max().detach() / ref.abs().max().detach()))
-    assert worst <= tol
+    assert _cross_equivariance_error(block, HIDDEN, TOKENS, HIDDEN) <= tol
+    rotated, other_context = _cross_output_changes(block, HIDDEN, TOKENS)
+    assert rotated > OUTPUT_CHANGE and other_context > OUTPUT_CHANGE, (rotated, other_context)
 
 
-def test_decoder_variant_attention_without_scalar_qk(dtype, tol):
+def test_cross_attention_with_a_plain_query_fails_the_same_check(dtype):
+    err = _cross_equivariance_error(_cross_block(dtype, plain_query=True), HIDDEN, TOKENS, HIDDEN)
+    assert err > CONTROL_ERROR, err
+
+
+DECODER_QUERIES = o3.Irreps("2x1o+2x2e+2x4e+2x8e")
+
+
+def _decoder_attention(dtype, plain_query=False):
     """Q and K without type 0 (the paper's EquiDecoder): logits from l >= 1 only, V keeps every type."""
-    queries = o3.Irreps("2x1o+2x2e+2x4e+2x8e")
     attn = EquivariantAttention(
-        irreps_query=queries,
+        irreps_query=DECODER_QUERIES,
         irreps_key=HIDDEN,
         irreps_qk=o3.Irreps("4x1o+4x2e+4x4e"),
         irreps_out=HIDDEN,
         num_heads=1,
     ).to(dtype)
-    g = o3.rand_matrix()
-    dq, dh = queries.D_from_matrix(g), HIDDEN.D_from_matrix(g)
-    xq, xk = queries.randn(2, 9, -1), HIDDEN.randn(2, 6, -1)
-    ref = attn(xq, xk) @ dh.T
-    with torch.no_grad():
-        assert float((attn(xq @ dq.T, xk @ dh.T) - ref).abs().max() / ref.abs().max()) <= tol
+    return _plain_query(attn) if plain_query else attn
+
+
+def test_decoder_variant_attention_without_scalar_qk(dtype, tol):
+    attn = _decoder_attention(dtype)
+    assert _cross_equivariance_error(attn, DECODER_QUERIES, HIDDEN, HIDDEN, nx=9, nctx=6) <= tol
+    rotated, other_keys = _cross_output_changes(attn, DECODER_QUERIES, HIDDEN, nx=9, nctx=6)
+    assert rotated > OUTPUT_CHANGE and other_keys > OUTPUT_CHANGE, (rotated, other_keys)
+
+
+def test_decoder_variant_with_a_plain_query_fails_the_same_check(dtype):
+    attn = _decoder_attention(dtype, plain_query=True)
+    err = _cross_equivariance_error(attn, DECODER_QUERIES, HIDDEN, HIDDEN, nx=9, nctx=6)
+    assert err > CONTROL_ERROR, err
 
 
 # ---- negative controls: the same check fails for layers that mix the components of a vector -----
 
-NON_EQUIVARIANT = {
-    "nn.Linear": lambda: torch.nn.Linear(HIDDEN.dim, HIDDEN.dim),
-    "nn.LayerNorm": lambda: torch.nn.LayerNorm(HIDDEN.dim),
-    "elementwise_gelu": lambda: torch.nn.GELU(),
-    "conventional_attention_block": lambda: AttentionBlock(HIDDEN.dim, num_heads=1),
+NON_EQUIVARIANT = {  # name: (layer, irreps in)
+    "nn.Linear": (lambda: torch.nn.Linear(HIDDEN.dim, HIDDEN.dim), HIDDEN),
+    "nn.Linear_mixed_types": (lambda: torch.nn.Linear(TOKENS.dim, HIDDEN.dim), TOKENS),
+    "nn.LayerNorm": (lambda: torch.nn.LayerNorm(HIDDEN.dim), HIDDEN),
+    "elementwise_gelu": (lambda: torch.nn.GELU(), HIDDEN),
+    "plain_mlp": (
+        lambda: torch.nn.Sequential(
+            torch.nn.Linear(HIDDEN.dim, 2 * HIDDEN.dim),
+            torch.nn.GELU(),
+            torch.nn.Linear(2 * HIDDEN.dim, HIDDEN.dim),
+        ),
+        HIDDEN,
+    ),
+    "conventional_attention_block": (lambda: AttentionBlock(HIDDEN.dim, num_heads=1), HIDDEN),
 }
+# the control of each equivariant layer above
+CONTROL_OF = {
+    "linear": "nn.Linear",
+    "linear_mixed_types": "nn.Linear_mixed_types",
+    "layer_norm": "nn.LayerNorm",
+    "layer_norm_rms": "nn.LayerNorm",
+    "vector_neuron": "elementwise_gelu",
+    "vector_neuron_paper": "elementwise_gelu",
+    "gate": "elementwise_gelu",
+    "mlp": "plain_mlp",
+    "self_attention": "conventional_attention_block",
+    "self_attention_block": "conventional_attention_block",
+    "self_attention_block_gate": "conventional_attention_block",
+}
+
+
+def test_every_layer_has_a_control():
+    assert set(CONTROL_OF) == set(LAYERS) and set(CONTROL_OF.values()) == set(NON_EQUIVARIANT)
 
 
 @pytest.mark.parametrize("name", sorted(NON_EQUIVARIANT))
 def test_negative_control_fails_the_same_check(name, dtype):
-    module = NON_EQUIVARIANT[name]().to(dtype)
-    func = (
-        (lambda x: module(x.reshape(4, 7, -1)).reshape(28, -1)) if name.startswith("conventional") else module
+    factory, irreps_in = NON_EQUIVARIANT[name]
+    module = factory().to(dtype)
+    err = rotation_equivariance_error(
+        _as_func(module, irreps_in), irreps_in, HIDDEN, batch_shape=(28,), dtype=dtype
     )
-    err = rotation_equivariance_error(func, HIDDEN, HIDDEN, batch_shape=(28,), dtype=dtype)
-    assert err > 1e-2, f"{name} unexpectedly passed the equivariance check (error {err:.3g})"
+    assert err > CONTROL_ERROR, f"{name} unexpectedly passed the equivariance check (error {err:.3g})"
+
+
+@pytest.mark.parametrize("name", ["nn.Linear", "nn.LayerNorm", "elementwise_gelu", "plain_mlp"])
+def test_negative_control_fails_e3nn_check(name, float64):
+    factory, irreps_in = NON_EQUIVARIANT[name]
+    assert _e3nn_error(factory(), irreps_in, HIDDEN) > CONTROL_ERROR
 
 
 def test_layer_norm_is_safe_at_zero_norm(float64):
@@ -157,6 +271,10 @@ def test_fused_projection_parts_are_independent_equivariant_linears(float64):
     for i, part in enumerate(parts):
         func = lambda x, i=i: fused(x).index_select(-1, fused.part_index(i))  # noqa: E731
         assert rotation_equivariance_error(func, HIDDEN, part, batch_shape=(9,)) <= 1e-10
+        assert _rotation_change(func, HIDDEN, torch.float64) > OUTPUT_CHANGE
+        # negative control: the part's columns in reverse order mix the components of its vectors
+        wrong = lambda x, i=i: fused(x).index_select(-1, fused.part_index(i).flip(0))  # noqa: E731
+        assert rotation_equivariance_error(wrong, HIDDEN, part, batch_shape=(9,)) > CONTROL_ERROR
     # parts use disjoint output channels
     idx = torch.cat([fused.part_index(i) for i in range(3)])
     assert idx.unique().numel() == idx.numel() == fused.irreps_out.dim

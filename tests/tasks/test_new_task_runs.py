@@ -33,15 +33,24 @@ def _run(task: str, out: Path, *overrides: str) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
+def _previews(out: Path, metrics: dict, suffix: str, count: int) -> list[Path]:
+    """``previews/*{suffix}`` of a run: ``count`` files (checked before any is read), exactly those
+    metrics.json lists."""
+    found = sorted((out / "previews").glob(f"*{suffix}"))
+    listed = sorted(Path(p).name for p in metrics["previews"] if p.endswith(suffix))
+    assert len(found) == count and [p.name for p in found] == listed, (found, listed)
+    return found
+
+
 def test_novel_view_depth_smoke(tmp_path):
     metrics = _run("novel_view_depth", tmp_path / "run")
     assert metrics["steps"] == 3 and metrics["num_images"] == 2  # one query camera per camera set
     for section in ("dataset", "random_se3", "reference"):
         assert {"abs_rel", "rmse", "a1", "abs_rel_median_scaled"} <= set(metrics[section])
     assert metrics["dataset"]["abs_rel"] == pytest.approx(metrics["random_se3"]["abs_rel"], rel=1e-4)
-    pngs = sorted((tmp_path / "run" / "previews").glob("*.png"))
-    with Image.open(pngs[0]) as im:
-        assert im.size == (4 * 32, 32)  # query camera: image | GT | prediction | error
+    for png in _previews(tmp_path / "run", metrics, ".png", 2):  # one per camera set of the previewed batch
+        with Image.open(png) as im:
+            assert im.size == (4 * 32, 32)  # query camera: image | GT | prediction | error
 
 
 def test_pose_smoke(tmp_path):
@@ -58,7 +67,7 @@ def test_pose_smoke(tmp_path):
     # errors are frame-independent and EPIO's pose moves with the frame: the same numbers in random frames
     for k in names:
         assert metrics["dataset"][k] == pytest.approx(metrics["random_se3"][k], rel=1e-3, abs=1e-3)
-    assert list((tmp_path / "run" / "previews").glob("*.png"))
+    _previews(tmp_path / "run", metrics, ".png", 2)  # one per camera set of the previewed batch
 
 
 def test_pointcloud_field_smoke(tmp_path):
@@ -71,9 +80,11 @@ def test_pointcloud_field_smoke(tmp_path):
     )  # float32 flips at the threshold
     # the ball reference is a real shape guess: positive IoU, finite Chamfer
     assert metrics["reference"]["iou"] > 0.2 and metrics["reference"]["chamfer_l1"] < 0.5
-    previews = tmp_path / "run" / "previews"
-    assert list(previews.glob("*.png"))
-    for ply in previews.glob("*.ply"):
-        import open3d as o3d
+    _previews(tmp_path / "run", metrics, ".png", 2)  # one per shape of the previewed (only) batch
+    # a mesh per shape whose marching cubes found a surface: the eval set is that one batch of 2 shapes
+    meshes = round(2 * (1 - metrics["dataset"]["mesh_empty"]))
+    assert meshes >= 1  # so the mesh check below reads a file
+    import open3d as o3d
 
+    for ply in _previews(tmp_path / "run", metrics, ".ply", meshes):
         assert len(o3d.io.read_triangle_mesh(str(ply)).triangles) > 0

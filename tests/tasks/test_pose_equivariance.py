@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from equiperceiver.containers import ImageQueries
 from equiperceiver.geometry.se3 import make_se3, random_rotation, random_se3
 from equiperceiver.metrics import pose_errors, rotation_error_deg, summarize_pose_errors
 from equiperceiver.model import pose_from_output
@@ -44,12 +45,20 @@ def _setup(kind):
     return task, model, batch
 
 
-def _pose_change(task, model, batch, g):
+def _pose_change(task, model, batch, g, key="world_from_cam"):
+    """``max |P(g x) - g P(x)|`` of the predicted pose ``key``, and both predictions."""
     with torch.no_grad():
         ref = task.predict(model, batch)
         moved = task.predict(model, batch, new_from_old=g)
-    expected = task.apply_world_change(ref, g)["world_from_cam"]
-    return float((expected - moved["world_from_cam"]).abs().max()), ref, moved
+    expected = task.apply_world_change(ref, g)[key]
+    return float((expected - moved[key]).abs().max()), ref, moved
+
+
+def _head_pose(model, views, query_images):
+    """The head's ``world_from_cam (B, 4, 4)`` of the query images (no refinement)."""
+    with torch.no_grad():
+        out = model(views, ImageQueries(query_images))
+    return pose_from_output(out.prediction, out.frame, out.centre)[:, 0]
 
 
 def test_predicted_pose_moves_exactly_with_the_world(float64):
@@ -69,13 +78,21 @@ def test_predicted_pose_moves_exactly_with_the_world(float64):
         after = pose_errors(moved["world_from_cam"], moved["gt_world_from_cam"])
         for a, b in zip(before, after):
             assert a == pytest.approx(b, rel=1e-7, abs=1e-7)
+    # not a function of the input cameras alone: other query images give another head pose
+    views, query = batch["views"], batch["target"]
+    assert float((_head_pose(model, views, query.images) - ref["head_world_from_cam"]).abs().max()) < 1e-12
+    other = torch.rand(query.images.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(7))
+    change = float((_head_pose(model, views, other) - ref["head_world_from_cam"]).abs().max())
+    assert change > 1e-3, change
 
 
 def test_define_pose_does_not_follow_the_world(float64):
     task, model, batch = _setup("define")
     g = random_se3(translation_scale=3.0, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    err, _, _ = _pose_change(task, model, batch, g)
+    err, ref, moved = _pose_change(task, model, batch, g)
     assert err > 1e-3
+    head = task.apply_world_change(ref, g)["head_world_from_cam"]  # the head's pose neither
+    assert float((head - moved["head_world_from_cam"]).abs().max()) > 1e-3
 
 
 def test_pose_from_output_maps_the_canonical_pose(float64):

@@ -1,7 +1,8 @@
 """One world-frame test for every registered task: invariant outputs stay, equivariant ones move with g.
 
-A new plugin is covered without new test code: it only needs a ``smoke`` preset. The DeFiNe
-baseline on the same task is the negative control (its outputs change).
+A new plugin is covered without new test code: it only needs a ``smoke`` preset (whose eval set has 2
+samples: their outputs must differ, or a constant-output model would pass). The DeFiNe baseline on the
+same task is the negative control (its outputs change).
 """
 
 import dataclasses
@@ -47,6 +48,19 @@ def _change(task, pred_a, pred_b, g):
     return worst
 
 
+# the float32 bound of the check, and 100x it: what a baseline's change and the difference between the
+# outputs of two samples must exceed (a constant-output model passes the check trivially)
+TOL = 1e-4
+CHANGE = 1e-2
+
+
+def _sample_difference(task, pred):
+    """Relative difference of the checked outputs between the batch's first two samples."""
+    keys = list(task.equivariant_outputs or task.invariant_outputs)
+    assert pred[keys[0]].shape[0] >= 2, "the smoke preset's eval set needs 2 samples"
+    return max(float((pred[k][0] - pred[k][1]).abs().max() / pred[k].abs().max()) for k in keys)
+
+
 @pytest.mark.parametrize("name", sorted(TASKS))
 def test_task_outputs_follow_the_world_frame(name):
     task, model, batch = _setup(name, "epio")
@@ -56,7 +70,8 @@ def test_task_outputs_follow_the_world_frame(name):
             g = random_se3(
                 translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
             )
-            assert _change(task, ref, task.predict(model, batch, new_from_old=g), g) <= 1e-4
+            assert _change(task, ref, task.predict(model, batch, new_from_old=g), g) <= TOL
+    assert _sample_difference(task, ref) > CHANGE
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
@@ -64,4 +79,5 @@ def test_baseline_on_the_task_is_not_invariant(name):
     task, model, batch = _setup(name, "define")
     g = random_se3(translation_scale=2.0, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
-        assert _change(task, task.predict(model, batch), task.predict(model, batch, new_from_old=g), g) > 1e-3
+        change = _change(task, task.predict(model, batch), task.predict(model, batch, new_from_old=g), g)
+    assert change > CHANGE, change
