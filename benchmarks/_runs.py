@@ -24,6 +24,34 @@ def add_seeded_run_arguments(parser, *, each: str) -> None:
     )
 
 
+def threads_per_run(jobs: int, overrides: list[str]) -> int | str:
+    """The intra-op threads of each run :func:`train_runs` trains (for a results file): ``train.threads`` of
+    the overrides, else cores / jobs for ``jobs > 1``, else the run's own choice from the load."""
+    for item in reversed(overrides):
+        key, _, value = item.partition("=")
+        if key == "train.threads" and value.isdigit() and int(value) > 0:
+            return int(value)
+    if jobs > 1:
+        return max(1, multiprocessing.cpu_count() // jobs)
+    return "chosen by each run from the load (train.threads 0)"
+
+
+def add_json_argument(parser) -> None:
+    parser.add_argument(
+        "--json", metavar="PATH", help="also write the table here (the schema of benchmarks/report.py)"
+    )
+
+
+def write_results(path, **fields) -> None:
+    """``report.write_results`` (benchmarks/report.py, beside this module)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from report import write_results as write
+
+    write(path, **fields)
+
+
 def mean_spread(values: list[float]) -> str:
     """A table cell: the mean, and with several values (seeds) ``± half their range``."""
     mean = statistics.fmean(values)

@@ -1,13 +1,16 @@
 """Forward+backward time of one equivariant attention block vs a conventional transformer block.
 
 Same number of tokens, same total feature width (``irreps.dim``), same heads, same process;
-prints the ratio. Run: ``python benchmarks/bench_layers.py`` (or ``equiperceiver bench layers``).
+prints the ratio. Run: ``python benchmarks/bench_layers.py`` (or ``equiperceiver bench layers``);
+``--json PATH`` also writes the result for docs/benchmarks.md (``benchmarks/report.py``).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import torch
 from e3nn import o3
@@ -37,6 +40,9 @@ def main(argv=None) -> None:
     parser.add_argument("--heads", type=int, default=8)
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument(
+        "--json", metavar="PATH", help="also write the result here (benchmarks/report.py's schema)"
+    )
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -60,6 +66,28 @@ def main(argv=None) -> None:
     print(f"equivariant block : {te * 1e3:8.2f} ms fwd+bwd  ({n_e:,} params)")
     print(f"conventional block: {tc * 1e3:8.2f} ms fwd+bwd  ({n_c:,} params)")
     print(f"ratio equivariant/conventional: {te / tc:.2f}x")
+    if args.json:
+        # report.py beside this script, also under `equiperceiver bench`
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from report import write_results
+
+        columns = ["irreps", "batch x tokens", "heads", "equivariant (ms)", "conventional (ms)", "ratio"]
+        row = [
+            str(irreps),
+            f"{args.batch} x {args.tokens}",
+            args.heads,
+            round(te * 1e3, 2),
+            round(tc * 1e3, 2),
+        ]
+        write_results(
+            args.json,
+            title="One equivariant attention block against one conventional transformer block of the same "
+            f"feature width, forward and backward ({n_e:,} and {n_c:,} parameters)",
+            script=__file__,
+            columns=columns,
+            rows=[dict(zip(columns, [*row, f"{te / tc:.2f}x"]))],
+            threads=torch.get_num_threads(),
+        )
 
 
 if __name__ == "__main__":

@@ -5,13 +5,17 @@ presets (rows = tokens x batch), in e3nn's layout, head-major and component-majo
 encoders' attention stack), so the cost model's constants in ``equiperceiver/nn/linear.py`` can be
 checked on a machine:
 
-    python benchmarks/bench_linear.py [--threads 1]
+    python benchmarks/bench_linear.py [--threads 1] [--json PATH]
+
+``--json PATH`` also writes the table for docs/benchmarks.md (``benchmarks/report.py``).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import torch
 
@@ -56,10 +60,14 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument(
+        "--json", metavar="PATH", help="also write the table here (benchmarks/report.py's schema)"
+    )
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"{torch.get_num_threads()} threads; fwd+bwd ms (min of {args.repeats})")
+    table = []
     for name, irreps_in, irreps_out, rows, heads, component in CASES:
         lin = EquivariantLinear(irreps_in, irreps_out)
         layout = "e3nn"
@@ -87,6 +95,23 @@ def main(argv=None) -> None:
         print(
             f"  {name:<26} rows {rows:>5}: dense {result['dense']:7.2f}  per-type {result['per_type']:7.2f}  "
             f"auto picks {pick:<8} {'ok' if pick == best else 'WRONG'}"
+        )
+        table.append(
+            [name, rows, round(result["dense"], 3), round(result["per_type"], 3), pick, pick == best]
+        )
+    if args.json:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))  # report.py beside this script
+        from report import write_results
+
+        columns = ["layer", "rows", "dense (ms)", "per-type (ms)", "auto picks", "right pick"]
+        write_results(
+            args.json,
+            title="EquivariantLinear forward and backward: one dense block-diagonal product against per-type "
+            "products, and what the auto cost model picks, for the small and paper presets' layers",
+            script=__file__,
+            columns=columns,
+            rows=[dict(zip(columns, [*r[:5], "yes" if r[5] else "no"])) for r in table],
+            threads=torch.get_num_threads(),
         )
 
 

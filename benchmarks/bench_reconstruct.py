@@ -3,18 +3,20 @@ a model: its defaults, one scale for all views instead of the per-view alignment
 size).
 
     python benchmarks/bench_reconstruct.py [--views 20] [--size 240x320] [--checkpoint RUN] [--out DIR]
-                                           [--picture docs/images/reconstruct.png]
+                                           [--picture docs/images/reconstruct.png] [--json PATH]
 
 Without --checkpoint a smoke-sized stereo model is trained first (seconds; not accurate). Accuracy is
 measured in metres after the Sim(3) of the SfM camera centres onto the ground truth: accuracy (points
 to GT mesh), completeness (GT surface seen by the views to points), Chamfer (their mean) and F-score
-at --threshold. Times are wall clock of `reconstruct` (SfM reported separately).
+at --threshold. Times are wall clock of `reconstruct` (SfM reported separately). ``--json PATH`` also writes
+the table for docs/benchmarks.md (``benchmarks/report.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,7 +36,10 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--threshold", type=float, default=0.02, help="F-score threshold in metres")
     parser.add_argument("--out", default=None, help="work folder (default: a temporary one)")
-    parser.add_argument("--picture", default=None, help="write the README picture here (PNG)")
+    parser.add_argument("--picture", default=None, help="write the picture of docs/reconstruct.md here (PNG)")
+    parser.add_argument(
+        "--json", metavar="PATH", help="also write the table here (benchmarks/report.py's schema)"
+    )
     args = parser.parse_args(argv)
     height, width = (int(x) for x in args.size.split("x"))
     work = Path(args.out or tempfile.mkdtemp(prefix="bench_reconstruct_"))
@@ -85,16 +90,16 @@ def main(argv=None) -> int:
 
     runs = {
         "gt depth": ReconstructOptions(depth_source="gt", progress=False),
-        "model (default filter)": ReconstructOptions(
+        "model (defaults)": ReconstructOptions(
             depth_source="model", checkpoint=Path(checkpoint), progress=False
         ),
-        "model (one scale for all views)": ReconstructOptions(
+        "model (--align global)": ReconstructOptions(
             depth_source="model", checkpoint=Path(checkpoint), progress=False, align="global"
         ),
-        "model (one resolution)": ReconstructOptions(
+        "model (--resolutions 1)": ReconstructOptions(
             depth_source="model", checkpoint=Path(checkpoint), progress=False, resolutions=(1.0,)
         ),
-        "model (1 view, 5%)": ReconstructOptions(
+        "model (--min-consistent 1 --consistency-depth 0.05)": ReconstructOptions(
             depth_source="model",
             checkpoint=Path(checkpoint),
             progress=False,
@@ -157,11 +162,41 @@ def main(argv=None) -> int:
     for r in rows:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in r["timings"].items() if k not in ("total", "per_view"))
         print(f"{r['run']}: {stages} s")
+    if args.json:
+        write_json(args, rows, views=len(model.images), size=(height, width))
     if args.picture:
         write_picture(
             Path(args.picture), cap, model, [Path(r["out"]) / "preview.png" for r in (rows[0], rows[-1])]
         )
     return 0
+
+
+def write_json(args, rows: list[dict], *, views: int, size: tuple[int, int]) -> None:
+    """The table in benchmarks/report.py's schema."""
+    import torch
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # report.py beside this script
+    from report import write_results
+
+    f_label = f"F@{100 * args.threshold:g}cm"
+    columns = ["run", "total (s)", "s/view", "scale / true", "kept", "points", "accuracy (cm)"]
+    columns += ["completeness (cm)", "Chamfer (cm)", f_label]
+    table = [
+        [r["run"], round(r["seconds"], 1), round(r["per_view"], 2), round(r["scale_ratio"], 3)]
+        + [f"{100 * r['kept']:.1f}%", r["points"], round(100 * r["accuracy_mean"], 2)]
+        + [round(100 * r["completeness_mean"], 2), round(100 * r["chamfer"], 2), round(r["fscore"], 3)]
+        for r in rows
+    ]
+    write_results(
+        args.json,
+        title=f"Reconstruction of {views} rendered views of synthetic room {args.seed} ({size[0]}x{size[1]}) "
+        "after SfM, Sim(3)-aligned to the ground truth: ground-truth depth, and "
+        f"{args.checkpoint or 'a smoke-trained model'} with its defaults and with one option changed",
+        script=__file__,
+        columns=columns,
+        rows=[dict(zip(columns, r)) for r in table],
+        threads=torch.get_num_threads(),
+    )
 
 
 def write_picture(path: Path, cap, model, previews: list[Path]) -> None:

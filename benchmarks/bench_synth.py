@@ -1,14 +1,15 @@
 """Benchmark: synthetic views rendered per second (Open3D ray casting + procedural shading), CPU.
 
 Run from a source checkout:  python benchmarks/bench_synth.py [--size 240x320] [--views 40] [--scenes 3]
-    [--items 8] [--photo]
+    [--items 8] [--photo] [--json PATH]
 
 ``--photo`` times the stereo task's handheld-photo variety (``photo_synth_config``: cluttered rooms and
 outdoor yards, photo textures, 1-3 lights, a random camera per set, exposure and vignetting).
 
 Prints, for the given size: shaded views/s (texture + lighting + shadow rays), geometry-only
 views/s (depth, normals, mask), and end-to-end camera sets/s of ``SyntheticDataset`` (scene build,
-camera sampling and rendering of each stereo pair, one scene per item: the worst case).
+camera sampling and rendering of each stereo pair, one scene per item: the worst case). ``--json PATH`` also
+writes them for docs/benchmarks.md (``benchmarks/report.py``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +33,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--photo", action="store_true", help="the handheld-photo variety (stereo task default)"
+    )
+    parser.add_argument(
+        "--json", metavar="PATH", help="also write the result here (benchmarks/report.py's schema)"
     )
     args = parser.parse_args()
     height, width = (int(x) for x in args.size.lower().split("x"))
@@ -115,6 +121,26 @@ def main() -> None:
         "SyntheticDataset end to end (new scene + camera sampling + 2 views per item): "
         f"{len(dataset) / sets_s:.2f} items/s"
     )
+    if args.json:
+        # report.py beside this script, also under `equiperceiver bench`
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from report import write_results
+
+        columns = ["rooms", "size", "scene + BVH build (ms)", "shaded views/s", "geometry-only views/s"]
+        columns.append("SyntheticDataset items/s")
+        row = ["photo-like (--photo)" if args.photo else "plain (the default)", f"{height}x{width}"]
+        row += [round(1000 * build_s / args.scenes), round(count / shaded_s, 1), round(count / geometry_s, 1)]
+        write_results(
+            args.json,
+            title="Synthetic renderer (Open3D ray casting, procedural shading) and SyntheticDataset end "
+            "to end",
+            script=__file__,
+            columns=columns,
+            rows=[dict(zip(columns, [*row, round(len(dataset) / sets_s, 2)]))],
+            threads="rendering in numpy and Open3D, torch not used",
+            note="A shaded view is RGB, depth, normals and mask with shadow rays; an item builds a new "
+            "scene, samples a camera pair and renders it.",
+        )
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ it with all metrics to ``OUT/compare.json`` / ``OUT/compare.md``. A run folder t
 
 ``--mixed`` trains one model per model and seed on every count of ``--views`` (``task.train_num_inputs``:
 each step draws one) and evaluates it with each count (``RUN/eval_{n}views``), instead of one model per count.
+``--json PATH`` also writes the table for docs/benchmarks.md (``benchmarks/report.py``).
 """
 
 from __future__ import annotations
@@ -25,7 +26,14 @@ import json
 import time
 from pathlib import Path
 
-from _runs import add_seeded_run_arguments, mean_spread, train_runs
+from _runs import (
+    add_json_argument,
+    add_seeded_run_arguments,
+    mean_spread,
+    threads_per_run,
+    train_runs,
+    write_results,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
@@ -43,15 +51,24 @@ BUDGET = [
 ]
 
 
-def table(results: dict, models: list[str], views: list[int], seeds: list[int], key: str = "abs_rel") -> str:
-    lines = ["| model | " + " | ".join(f"{n} views" for n in views) + " |", "|" + "---|" * (1 + len(views))]
+def table_rows(
+    results: dict, models: list[str], views: list[int], seeds: list[int], key: str = "abs_rel"
+) -> tuple[list[str], list[list[str]]]:
+    """The table's column names and rows (cells as text)."""
+    columns, rows = ["model", *(f"{n} views" for n in views)], []
     for frame, suffix in (("dataset", ""), ("random_se3", ", random SE(3) frames")):
         for name in models:
             cells = [mean_spread([results[(name, n, s)][frame][key] for s in seeds]) for n in views]
-            lines.append(f"| {name}{suffix} | " + " | ".join(cells) + " |")
+            rows.append([f"{name}{suffix}", *cells])
     ref = [results[(models[0], n, seeds[0])]["reference"][key] for n in views]
-    lines.append("| constant depth (train median) | " + " | ".join(f"{r:.3f}" for r in ref) + " |")
-    return "\n".join(lines)
+    rows.append(["constant depth (train median)", *(f"{r:.3f}" for r in ref)])
+    return columns, rows
+
+
+def table(results: dict, models: list[str], views: list[int], seeds: list[int], key: str = "abs_rel") -> str:
+    columns, rows = table_rows(results, models, views, seeds, key)
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
 def slug(name: str) -> str:
@@ -141,6 +158,7 @@ def main(argv=None) -> None:
         "--mixed", action="store_true", help="one model per model and seed, trained on all --views counts"
     )
     add_seeded_run_arguments(parser, each="run")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     out = Path(args.out)
     budget = [] if args.preset else BUDGET
@@ -163,6 +181,19 @@ def main(argv=None) -> None:
     (out / "compare.md").write_text(md + "\n")
     print(md)
     print(f"total {time.perf_counter() - t0:.0f} s")
+    if args.json:
+        columns, rows = table_rows(results, args.models, args.views, args.seeds)
+        how = "one model per model and seed trained on every count" if args.mixed else "one model per count"
+        write_results(
+            args.json,
+            title=f"Novel-view depth abs_rel with {', '.join(map(str, args.views))} input views, {how}, "
+            f"{' against '.join(args.models)} under one budget; mean ± half the range over training "
+            f"seed{'s' if len(args.seeds) > 1 else ''} {', '.join(map(str, args.seeds))}",
+            script=__file__,
+            columns=columns,
+            rows=[dict(zip(columns, row)) for row in rows],
+            threads=threads_per_run(args.jobs, args.overrides),
+        )
 
 
 if __name__ == "__main__":

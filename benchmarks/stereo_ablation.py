@@ -18,7 +18,14 @@ import json
 import time
 from pathlib import Path
 
-from _runs import add_seeded_run_arguments, mean_spread, train_runs
+from _runs import (
+    add_json_argument,
+    add_seeded_run_arguments,
+    mean_spread,
+    threads_per_run,
+    train_runs,
+    write_results,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 # name -> (row label, model preset (configs/model/ablations/), the paper's Abs.Rel / RMSE / δ<1.25)
@@ -35,6 +42,11 @@ VARIANTS = {
         "w/o equi-attention (conventional)",
         "epio_stereo_conventional_attention",
         (0.127, 0.314, 0.851),
+    ),
+    "spherical_grid_attention": (
+        "w/ spherical-grid attention (appendix)",
+        "epio_stereo_spherical_grid_attention",
+        None,
     ),
     "lmax1": ("l_max = 1", "epio_stereo_lmax1", (0.134, 0.310, 0.869)),
     "lmax2": ("l_max = 2", "epio_stereo_lmax2", (0.125, 0.302, 0.875)),
@@ -56,26 +68,29 @@ BUDGET = [
 COLUMNS = [("abs_rel", "Abs.Rel."), ("rmse", "RMSE"), ("a1", "δ<1.25")]
 
 
-def table(results: dict, seeds: list[int]) -> str:
-    """Markdown: ours in the dataset frame and in random frames (mean ± half the range over the seeds), the
-    paper's, and the constant predictor."""
-    lines = [
-        "| variant | "
-        + " | ".join(c for _, c in COLUMNS)
-        + " | Abs.Rel. (random SE(3)) | paper Abs.Rel. / RMSE / δ<1.25 |",
-        "|" + "---|" * (len(COLUMNS) + 3),
-    ]
+HEADER = ["variant", *(c for _, c in COLUMNS), "Abs.Rel. (random SE(3))", "paper Abs.Rel. / RMSE / δ<1.25"]
+
+
+def table_rows(results: dict, seeds: list[int]) -> list[list]:
+    """One row per variant: ours in the dataset frame and in random frames (mean ± half the range over the
+    seeds), the paper's; then the constant predictor (cells as :data:`HEADER`, None for none)."""
+    rows = []
     for key in dict.fromkeys(k for k, _ in results):
         label, _, paper = VARIANTS[key]
         runs = [results[(key, s)] for s in seeds]
-        ours = " | ".join(mean_spread([m["dataset"][k] for m in runs]) for k, _ in COLUMNS)
+        ours = [mean_spread([m["dataset"][k] for m in runs]) for k, _ in COLUMNS]
         moved = mean_spread([m["random_se3"]["abs_rel"] for m in runs])
-        paper_cells = " / ".join(f"{v:.3f}" for v in paper) if paper else "—"
-        lines.append(f"| {label} | {ours} | {moved} | {paper_cells} |")
+        rows.append([label, *ours, moved, " / ".join(f"{v:.3f}" for v in paper) if paper else None])
     ref = next(iter(results.values()))["reference"]
-    lines.append(
-        "| constant depth (train median) | " + " | ".join(f"{ref[k]:.3f}" for k, _ in COLUMNS) + " | — | — |"
-    )
+    rows.append(["constant depth (train median)", *(f"{ref[k]:.3f}" for k, _ in COLUMNS), None, None])
+    return rows
+
+
+def table(results: dict, seeds: list[int]) -> str:
+    """:func:`table_rows` as markdown."""
+    cell = lambda v: "—" if v is None else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    lines += ["| " + " | ".join(map(cell, row)) + " |" for row in table_rows(results, seeds)]
     return "\n".join(lines)
 
 
@@ -86,6 +101,7 @@ def main(argv=None) -> None:
     parser.add_argument("--out", default="runs/stereo_ablation")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), help="only these (default: all)")
     add_seeded_run_arguments(parser, each="variant")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     out = Path(args.out)
     budget = [] if args.preset else BUDGET
@@ -113,6 +129,21 @@ def main(argv=None) -> None:
     (out / "ablation.md").write_text(md + "\n")
     print(md)
     print(f"total {time.perf_counter() - t0:.0f} s")
+    if args.json:
+        steps = next(
+            (o.partition("=")[2] for o in [*budget, *args.overrides][::-1] if o.startswith("train.steps=")),
+            "?",
+        )
+        write_results(
+            args.json,
+            title="The paper's Table-4 ablation on the stereo model: epio_stereo with one change each "
+            f"(configs/model/ablations/), {steps} steps, training seeds {', '.join(map(str, args.seeds))}; "
+            "mean ± half the range over the seeds, the paper's ScanNet numbers beside",
+            script=__file__,
+            columns=HEADER,
+            rows=[dict(zip(HEADER, row)) for row in table_rows(results, args.seeds)],
+            threads=threads_per_run(args.jobs, args.overrides),
+        )
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ table and writes it with all metrics to ``OUT/compare.json`` / ``OUT/compare.md`
     python benchmarks/stereo_compare.py --out runs/compare train.steps=600 train.max_minutes=0
     python benchmarks/stereo_compare.py --out /tmp/compare --preset smoke --jobs 3  # check the script
 
-A run folder that already holds ``metrics.json`` is read, not retrained.
+A run folder that already holds ``metrics.json`` is read, not retrained. ``--json PATH`` also writes the table
+for docs/benchmarks.md (``benchmarks/report.py``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
-from _runs import train_runs
+from _runs import add_json_argument, threads_per_run, train_runs, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
@@ -28,29 +29,28 @@ MODELS = {
 COLUMNS = [("abs_rel", "Abs.Rel."), ("rmse", "RMSE"), ("a1", "δ<1.25")]
 
 
-def table(results: dict) -> str:
-    head = (
-        "| model | "
-        + " | ".join(f"{c} (dataset)" for _, c in COLUMNS)
-        + " | "
-        + " | ".join(f"{c} (random SE(3))" for _, c in COLUMNS)
-        + " |"
-    )
-    lines = [head, "|" + "---|" * (1 + 2 * len(COLUMNS))]
-    for name, m in results.items():
-        cells = [f"{m['dataset'][k]:.3f}" for k, _ in COLUMNS] + [
-            f"{m['random_se3'][k]:.3f}" for k, _ in COLUMNS
+def table_rows(results: dict) -> tuple[list[str], list[list[str]]]:
+    """The table's column names and rows (cells as text)."""
+    columns = ["model", *(f"{c} (dataset)" for _, c in COLUMNS), *(f"{c} (random SE(3))" for _, c in COLUMNS)]
+    rows = [
+        [
+            name,
+            *(f"{m['dataset'][k]:.3f}" for k, _ in COLUMNS),
+            *(f"{m['random_se3'][k]:.3f}" for k, _ in COLUMNS),
         ]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        for name, m in results.items()
+    ]
     ref = next(iter(results.values()))["reference"]
-    lines.append(
-        "| constant depth (train median) | "
-        + " | ".join(f"{ref[k]:.3f}" for k, _ in COLUMNS)
-        + " | "
-        + " | ".join("—" for _ in COLUMNS)
-        + " |"
+    rows.append(
+        ["constant depth (train median)", *(f"{ref[k]:.3f}" for k, _ in COLUMNS), *("—" for _ in COLUMNS)]
     )
-    return "\n".join(lines)
+    return columns, rows
+
+
+def table(results: dict) -> str:
+    columns, rows = table_rows(results)
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
 def main(argv=None) -> None:
@@ -65,6 +65,7 @@ def main(argv=None) -> None:
     parser.add_argument(
         "overrides", nargs="*", help="key=value overrides applied to every model (the shared budget)"
     )
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     out = Path(args.out)
     runs = {
@@ -83,6 +84,17 @@ def main(argv=None) -> None:
     )
     (out / "compare.md").write_text(md + "\n")
     print(md)
+    if args.json:
+        columns, rows = table_rows(results)
+        write_results(
+            args.json,
+            title=f"The paper's Table 3 on the stereo task: {', '.join(results)} under one budget "
+            f"({budget['steps']} steps), in the dataset's frame and in random SE(3) world frames",
+            script=__file__,
+            columns=columns,
+            rows=[dict(zip(columns, row)) for row in rows],
+            threads=threads_per_run(args.jobs, args.overrides),
+        )
 
 
 if __name__ == "__main__":

@@ -8,6 +8,10 @@ pair at its training resolution (median of 3, interleaved between the checkpoint
 
     python benchmarks/stereo_model_card.py --out /tmp/card \\
         --colmap SCENE/sparse/0 --images SCENE/images      # defaults: both shipped models
+
+``--json PATH`` also writes the tables for docs/benchmarks.md (``benchmarks/report.py``): the accuracy to
+PATH, the timings to ``<PATH stem>_speed.json`` and the sparse-point agreement to ``<PATH stem>_colmap.json``
+beside it.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import time
 from pathlib import Path
 
 import torch
-from _runs import add_checkpoint_arguments, chosen_checkpoints
+from _runs import add_checkpoint_arguments, add_json_argument, chosen_checkpoints, write_results
 
 COLUMNS = ("abs_rel", "rmse", "a1", "abs_rel_median_scaled", "pred_over_gt")
 SPARSIFICATION = ("abs_rel_conf_25", "abs_rel_conf_50", "abs_rel_conf_75", "abs_rel_conf_100")
@@ -82,6 +86,7 @@ def main(argv=None) -> None:
     add_checkpoint_arguments(parser)
     parser.add_argument("--colmap", help="a COLMAP model folder with real photos (sparse-point agreement)")
     parser.add_argument("--images", help="its images folder")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     models = chosen_checkpoints(args)
     out = Path(args.out)
@@ -144,6 +149,71 @@ def main(argv=None) -> None:
     (out / "card.json").write_text(json.dumps(results, indent=1, default=float))
     (out / "card.md").write_text(md + "\n")
     print(md)
+    if args.json:
+        write_json(Path(args.json), results, colmap=bool(args.colmap))
+
+
+def write_json(path: Path, results: dict, *, colmap: bool) -> None:
+    """The card's tables in benchmarks/report.py's schema (see the module docstring)."""
+
+    def value(row: dict, key: str):
+        v = row.get(key)
+        return None if v is None or v != v else round(float(v), 3)
+
+    columns = ["model", "frame", "abs_rel", "rmse", "δ<1.25", "abs_rel median-scaled", "pred/GT"]
+    columns.append("abs_rel of the 25% / 50% / 75% most confident pixels")
+    rows = []
+    for name, r in results.items():
+        for frame, label in (("dataset", "dataset"), ("random_se3", "random SE(3)")):
+            m = r["synthetic"][frame]
+            conf = [m.get(k) for k in SPARSIFICATION[:3]]
+            sparsification = (
+                " / ".join(f"{v:.3f}" for v in conf) if all(v is not None for v in conf) else None
+            )
+            rows.append([name, label, *(value(m, k) for k in COLUMNS), sparsification])
+    ref = next(iter(results.values()))["synthetic"]["reference"]
+    rows.append(["constant (training median)", None, *(value(ref, k) for k in COLUMNS[:4]), None, None])
+    common = dict(script=__file__, threads=torch.get_num_threads())
+    write_results(
+        path,
+        title="Stereo checkpoints on held-out photo-like scenes of their training config (other seeds), in "
+        "the dataset's frame and averaged over random SE(3) world frames",
+        columns=columns,
+        rows=[dict(zip(columns, row)) for row in rows],
+        note="pred/GT is the median of predicted over true depth, 1 for a metric scale.",
+        **common,
+    )
+    columns = ["model", "load + predict (s)", "predict (s)"]
+    write_results(
+        path.with_name(f"{path.stem}_speed.json"),
+        title="Time to load a stereo checkpoint and predict one 96x128 pair in one pass at its training size "
+        "(median of 3, imports done)",
+        columns=columns,
+        rows=[
+            dict(zip(columns, [name, round(r["load_and_predict_s"], 2), round(r["predict_s"], 2)]))
+            for name, r in results.items()
+        ],
+        **common,
+    )
+    if colmap:
+        columns = ["model", "view", "points", "abs_rel", "abs_rel median-scaled", "Spearman"]
+        rows = [
+            [name, view, a["points"], round(a["abs_rel"], 3), round(a["abs_rel_median_scaled"], 3)]
+            + [round(a["spearman"], 2)]
+            for name, r in results.items()
+            for view, a in r["colmap"]["views"].items()
+        ]
+        write_results(
+            path.with_name(f"{path.stem}_colmap.json"),
+            title="Agreement of the checkpoints' depth with the sparse points of a real COLMAP model, per "
+            "view, through equiperceiver reconstruct",
+            columns=columns,
+            rows=[dict(zip(columns, row)) for row in rows],
+            note="abs_rel is taken after reconstruct scales the scene to a 2.5 m median depth and so "
+            "includes that guess, while the median-scaled abs_rel and the rank correlation (Spearman) do "
+            "not.",
+            **common,
+        )
 
 
 if __name__ == "__main__":

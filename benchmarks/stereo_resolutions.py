@@ -9,6 +9,9 @@ come from seed 555000 (training used seed 0, the stereo evaluation 100000).
 
     python benchmarks/stereo_resolutions.py --out /tmp/res                 # both shipped models
     python benchmarks/stereo_resolutions.py --out /tmp/res --pairs 4       # check the script
+
+``--json PATH`` also writes the table for docs/benchmarks.md (``benchmarks/report.py``), one row per model and
+render size.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _runs import add_checkpoint_arguments, chosen_checkpoints
+from _runs import add_checkpoint_arguments, add_json_argument, chosen_checkpoints, write_results
 from tqdm import tqdm
 
 SEED = 555000
@@ -86,6 +89,7 @@ def main(argv=None) -> None:
         default="1,1.25,1.5,1.75",
         help="model resolutions (x the training size), the first 1 (default 1,1.25,1.5,1.75)",
     )
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     models = chosen_checkpoints(args)
     factors = [float(x) for x in args.factors.split(",")]
@@ -104,6 +108,34 @@ def main(argv=None) -> None:
     print(text)
     (out / "resolutions.json").write_text(json.dumps(results, indent=1))
     (out / "resolutions.md").write_text(text + "\n")
+    if args.json:
+        write_json(args.json, results, factors, pairs=args.pairs)
+
+
+def write_json(path: str, results: dict, factors: list[float], *, pairs: int) -> None:
+    """One row per model and render size: abs_rel at each factor and of each median, with the ratio to
+    the training size's in brackets."""
+    singles = [f"{f:g}" for f in factors]
+    medians = [",".join(singles[:k]) for k in range(2, len(factors) + 1)]
+    columns = ["model", "rendered at", *(f"x{f}" for f in singles)]
+    columns += [f"median x{singles[0]}-{m.split(',')[-1]}" for m in medians]
+    rows = []
+    for name, per_render in results.items():
+        for render, r in per_render.items():
+            base = r["single"][singles[0]]
+            values = [r["single"][f] for f in singles] + [r["median"][m] for m in medians]
+            cells = [f"{base:.3f}"] + [f"{v:.3f} ({v / base:.2f}x)" for v in values[1:]]
+            rows.append(dict(zip(columns, [name, render, *cells])))
+    write_results(
+        path,
+        title=f"Stereo checkpoints' abs_rel on {pairs} held-out photo-like pairs (seed {SEED}) predicted at "
+        "multiples of the training size and as the per-pixel median over them; in brackets the ratio to one "
+        "pass at the training size",
+        script=__file__,
+        columns=columns,
+        rows=rows,
+        threads=torch.get_num_threads(),
+    )
 
 
 if __name__ == "__main__":

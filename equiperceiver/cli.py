@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "equiperceiver.commands.predict",
     "equiperceiver.commands.reconstruct",
     "equiperceiver.commands.export",
+    "equiperceiver.commands.visualize",
 ]
 
 

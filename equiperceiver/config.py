@@ -14,11 +14,9 @@ from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_
 
 import yaml
 
+from equiperceiver.errors import ConfigError
+
 T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """A config value or key is not what its dataclass declares; the message names the key path."""
 
 
 def _convert(value: Any, annotation: Any, path: str) -> Any:

@@ -8,7 +8,6 @@ command is unchanged afterwards (nothing lost, nothing half-written).
 from __future__ import annotations
 
 import hashlib
-import pickle
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -876,12 +875,14 @@ def test_a_pickled_payload_in_trainer_pt_is_not_run(smoke_run, tmp_path, monkeyp
         load_trainer_state(env.ckpt)
     assert "weights_only" not in str(exc.value) and "\n" not in str(exc.value)
     assert not (tmp_path / "EXECUTED_BY_PICKLE").exists()
-    assert pickle  # the payload class above is a real pickle __reduce__ gadget
+    # negative control: the payload is a real pickle __reduce__ gadget, run by a plain (unsafe) unpickling
+    torch.load(env.ckpt / "trainer.pt", weights_only=False)
+    assert (tmp_path / "EXECUTED_BY_PICKLE").read_text() == "unpickled"
 
 
 # --- silent wrong results ----------------------------------------------------------------------------------
 def test_sixteen_bit_photos_are_scaled_not_clipped(tmp_path):
-    from equiperceiver.data.files import read_rgb
+    from equiperceiver.files import read_rgb
 
     grey = np.random.default_rng(0).integers(0, 65536, (24, 32)).astype(np.uint16)
     Image.fromarray(grey).save(tmp_path / "g.png")

@@ -71,7 +71,7 @@ def _model_listing_an_image_twice(c: Ctx) -> Path:
 
 
 def _read_over_a_lowered_limit(c: Ctx):
-    from equiperceiver.data import files
+    from equiperceiver import files
 
     c.monkeypatch.setattr(files, "MAX_IMAGE_PIXELS", 1000)
     return files.read_rgb(_small_png(c.tmp / "small.png"))
@@ -84,13 +84,13 @@ def _read_colmap_model(c: Ctx):
 
 
 def _read_rgb(c: Ctx):
-    from equiperceiver.data.files import read_rgb
+    from equiperceiver.files import read_rgb
 
     return read_rgb(_huge_png(c.tmp / "big.png"))
 
 
 def _image_size(c: Ctx):
-    from equiperceiver.data.files import image_size
+    from equiperceiver.files import image_size
 
     return image_size(_huge_png(c.tmp / "big.png"))
 

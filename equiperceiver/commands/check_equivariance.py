@@ -4,7 +4,8 @@ frames."""
 from __future__ import annotations
 
 import argparse
-import json
+
+from equiperceiver.commands.common import add_common_arguments, print_json
 
 TOLERANCE = {"float64": 1e-8, "float32": 1e-4}
 
@@ -24,8 +25,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--size", default="64x64", help="input image size HxW")
     parser.add_argument("--views", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", action="store_true", help="print one JSON object keyed by model name")
     parser.add_argument("overrides", nargs="*", help="key=value overrides of the model config")
+    add_common_arguments(
+        parser, json="per model (epio, define) its max_rel_change, frame_error, tolerance, passed"
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -81,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         overrides=args.overrides,
     )
     if args.json:
-        print(json.dumps(results))
+        print_json(results)
     else:
         print(
             f"model {args.model}, {args.dtype}, {args.trials} random SE(3) world frames, {args.views} views "

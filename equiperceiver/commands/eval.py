@@ -5,7 +5,14 @@ from __future__ import annotations
 
 import argparse
 
-from equiperceiver.commands.common import add_device_argument, add_task_argument, device_from_args
+from equiperceiver.commands.common import (
+    add_common_arguments,
+    add_device_argument,
+    add_task_argument,
+    device_from_args,
+    print_json,
+    say,
+)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -27,8 +34,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "overrides", nargs="*", help="key=value overrides of the saved run config (e.g. eval.random_frames=5)"
     )
     add_task_argument(parser)
-    parser.add_argument("--quiet", action="store_true")
     add_device_argument(parser)
+    add_common_arguments(
+        parser,
+        quiet=True,
+        overwrite="replace an earlier evaluation in the output folder (its metrics.json; without it, that is "
+        "refused before any evaluation)",
+        json="the metrics written to metrics.json",
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -39,8 +52,9 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from equiperceiver.config import ConfigError
+    from equiperceiver.errors import DataError
     from equiperceiver.pretrained import DEFAULT_STEREO
-    from equiperceiver.reconstruct.agreement import agreement_line
+    from equiperceiver.scenes.agreement import agreement_line
     from equiperceiver.train.runner import evaluate_trained
     from equiperceiver.train.trained import load_trained
 
@@ -56,11 +70,21 @@ def run(args: argparse.Namespace) -> int:
         checkpoint = DEFAULT_STEREO
         if args.out is None:  # not beside the checkpoint: that folder is part of the install
             args.out = str(Path("eval") / DEFAULT_STEREO.partition(":")[2])
-        print(f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})")
+        say(
+            args, f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})"
+        )
     trained = load_trained(checkpoint, task=args.task, overrides=overrides)
+    out = Path(args.out) if args.out is not None else trained.path.parent / "eval"  # where metrics.json goes
+    if (out / "metrics.json").exists() and not args.overwrite:
+        raise DataError(out, "already holds an evaluation (metrics.json); pass --overwrite to replace it")
     metrics = evaluate_trained(
         trained, source=args.data, out_dir=args.out, progress=not args.quiet, device=device
     )
+    if args.json:
+        for line in metrics.get("sparse_agreement", {}).get("warnings", []):
+            print(line, file=sys.stderr)
+        print_json(metrics)
+        return 0
     keys = trained.task.summary_metrics or tuple(sorted(metrics.get("dataset", {}))[:6])
     for section in ("dataset", "random_se3", "reference"):
         row = metrics.get(section, {})

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from equiperceiver.commands.common import resolution_factors
+from equiperceiver.commands.common import add_common_arguments, resolution_factors
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -27,10 +27,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="record the model resolutions (multiples of the training size) that predict/reconstruct use "
         "by default for this model (inference.resolutions; default: none recorded, i.e. 1)",
     )
-    parser.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace the checkpoint already in --out (a folder holding other files is never replaced)",
+    add_common_arguments(
+        parser,
+        overwrite="replace the checkpoint already in --out (a folder holding other files is never replaced)",
     )
     parser.set_defaults(func=run)
     return parser
@@ -40,7 +39,7 @@ def check_out(out: Path, *, overwrite: bool) -> None:
     """``--out`` may be new, an empty folder, or (with ``overwrite``) a folder holding only a checkpoint's
     files: the export replaces the whole folder, so anything else in it would be lost."""
     from equiperceiver.data.errors import DataError
-    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.files import check_writable_dir
     from equiperceiver.train.checkpoint import CONFIG_FILE, MANIFEST_FILE, MODEL_FILE, TRAINER_FILE
 
     check_writable_dir(out, "--out")

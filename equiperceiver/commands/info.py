@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_common_arguments, print_json
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
@@ -11,6 +13,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument("--model", default="epio_small", help="preset name (configs/model/) or YAML path")
     parser.add_argument("overrides", nargs="*", help="key=value overrides of the model config")
+    add_common_arguments(
+        parser, json="the model's kind, its parameter count and every stage's irreps and parameters"
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -47,19 +52,22 @@ def describe(model) -> list[tuple[str, str, int]]:
             )
         )
         qk = getattr(enc.cross, "attn", None)
-        rows.append(
-            (
-                f"cross-attention ({cfg.cross_heads} head)",
-                f"qk {qk.irreps_qk}" if qk is not None else f"conventional, width {cfg.irreps.dim}",
-                count_parameters(enc.cross),
+        if cfg.attention == "spherical_grid":
+            grid = enc.cross.grid
+            sphere = (
+                f"spherical grid {grid.resolution}x{grid.resolution - 1} (band limit {grid.band_limit}), "
+                f"{grid.num_channels} sphere channels"
             )
-        )
+            cross, stack = sphere, sphere
+        elif qk is not None:
+            cross, stack = f"qk {qk.irreps_qk}", str(cfg.irreps)
+        else:
+            cross = stack = f"conventional, width {cfg.irreps.dim}"
+        rows.append((f"cross-attention ({cfg.cross_heads} head)", cross, count_parameters(enc.cross)))
         rows.append(
             (
                 f"self-attention x{cfg.num_self_attention} ({cfg.self_heads} heads)",
-                str(cfg.irreps)
-                if cfg.attention == "equivariant"
-                else f"conventional, width {cfg.irreps.dim}",
+                stack,
                 count_parameters(enc.blocks),
             )
         )
@@ -129,8 +137,14 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_model_config(args.model, args.overrides)
     model = build_model(cfg, RAY_DEPTH)
-    print(f"model {args.model}: {cfg.kind}, {count_parameters(model):,} parameters")
     rows = describe(model)
+    if args.json:
+        stages = [{"stage": stage, "irreps": irreps, "parameters": n} for stage, irreps, n in rows]
+        print_json(
+            {"model": args.model, "kind": cfg.kind, "parameters": count_parameters(model), "stages": stages}
+        )
+        return 0
+    print(f"model {args.model}: {cfg.kind}, {count_parameters(model):,} parameters")
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     for stage, irreps, n in rows:

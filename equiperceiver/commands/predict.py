@@ -6,11 +6,11 @@ from __future__ import annotations
 import argparse
 
 from equiperceiver.commands.common import (
-    add_device_argument,
-    add_resolutions_argument,
-    add_task_argument,
+    add_posed_image_arguments,
     device_from_args,
     positive_int,
+    print_json,
+    say,
 )
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
 
@@ -44,12 +44,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "first); leave out with --cameras",
     )
     parser.add_argument(
-        "--images",
-        default=None,
-        metavar="DIR",
-        help="COLMAP: the images the model names (default: images/ beside the model)",
-    )
-    parser.add_argument(
         "--image",
         action="append",
         default=None,
@@ -72,52 +66,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help=f"auto pairs: partner views per image (default {DEFAULT_PARTNERS}); a view's depth is "
         "the per-pixel median over its pairs",
     )
-    parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
-    parser.add_argument(
-        "--checkpoint",
-        default=None,
-        metavar="RUN_OR_CKPT",
-        help="trained stereo run or checkpoint folder, or pretrained:NAME (default pretrained:stereo-epio)",
+    add_posed_image_arguments(
+        parser,
+        scene_depth=None,  # None: --cameras refuses it; COLMAP models get the default
+        summary="the run's report (report.json) and the files written",
+        notes={
+            "--images": " (COLMAP only)",
+            "--metric": " (COLMAP only)",
+            "--scale": "; cameras.json: when its poses are not in metres",
+            "--max-image-side": "; outputs are at this size",
+        },
     )
-    add_task_argument(parser)
-    parser.add_argument(
-        "--metric", action="store_true", help="COLMAP: the model is metric (no scale normalisation)"
-    )
-    parser.add_argument(
-        "--scale",
-        type=float,
-        default=None,
-        metavar="METRES_PER_UNIT",
-        help="metres per unit of the poses' translations (COLMAP: instead of --scene-depth; "
-        "cameras.json: when its poses are not in metres)",
-    )
-    parser.add_argument(
-        "--scene-depth",
-        type=float,
-        default=None,
-        metavar="METRES",
-        help="COLMAP: scale the poses so the median sparse-point depth is this before inference "
-        "(default 2.5)",
-    )
-    parser.add_argument(
-        "--max-image-side",
-        type=int,
-        default=640,
-        metavar="PX",
-        help="shrink images to this longer side (default 640; 0 = full size); outputs are at this size",
-    )
-    parser.add_argument(
-        "--batch-size", type=positive_int, default=4, help="pairs per forward pass (default 4)"
-    )
-    add_resolutions_argument(parser)
-    add_device_argument(parser)
-    parser.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an earlier result in OUT_DIR (without it, a file the run would write that exists "
-        "already is refused before any work)",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
     return parser
 
@@ -156,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from equiperceiver.data.errors import DataError
-    from equiperceiver.data.files import check_absent, check_writable_dir
+    from equiperceiver.files import check_absent, check_writable_dir
     from equiperceiver.predict import load
     from equiperceiver.predict.pipeline import (
         load_colmap_scene,
@@ -179,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = args.checkpoint
     if checkpoint is None:
         checkpoint = DEFAULT_STEREO
-        print(f"no --checkpoint: using the shipped model {DEFAULT_STEREO}")
+        say(args, f"no --checkpoint: using the shipped model {DEFAULT_STEREO}")
     predictor = load(checkpoint, device=device, task=args.task)
     side = args.max_image_side or None
     out.mkdir(parents=True, exist_ok=True)
@@ -191,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
             args.images,
             out_dir=out,
             max_image_side=side,
-            progress=not args.no_progress,
+            progress=not args.quiet,
             overwrite=args.overwrite,
         )
     report = predict_scene(
@@ -205,8 +164,17 @@ def run(args: argparse.Namespace) -> int:
         scene_depth=args.scene_depth,
         batch_size=args.batch_size,
         resolutions=args.resolutions,
-        progress=not args.no_progress,
+        refine=args.refine,
+        progress=not args.quiet,
     )
+    written = {
+        "depth": Path(out) / "depth",
+        "points": Path(out) / "points",
+        "report": Path(out) / "report.json",
+    }
+    if args.json:
+        print_json({"outputs": written, "report": report})
+        return 0
     scale = report["scale"]
     pairs = report["pairs"]
     print(
@@ -214,5 +182,5 @@ def run(args: argparse.Namespace) -> int:
         f"{scale['method']}; depth in {scale['units']} (.npy), millimetres (16-bit PNG); "
         f"{report['timings']['total']:.1f} s"
     )
-    print(f"wrote {Path(out) / 'depth'}, {Path(out) / 'points'}, {Path(out) / 'report.json'}")
+    print(f"wrote {', '.join(str(path) for path in written.values())}")
     return 0

@@ -6,15 +6,15 @@ from __future__ import annotations
 import argparse
 
 from equiperceiver.commands.common import (
-    add_device_argument,
-    add_resolutions_argument,
-    add_task_argument,
+    add_posed_image_arguments,
     device_from_args,
     positive_int,
+    print_json,
+    say,
 )
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
-from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
 from equiperceiver.reconstruct.view_alignment import ALIGN_MODES
+from equiperceiver.scenes.normalise import DEFAULT_SCENE_DEPTH
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -35,21 +35,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="COLMAP_DIR",
         help="COLMAP model folder, a project folder with sparse/0, or a folder of images (SfM runs first)",
     )
-    parser.add_argument(
-        "--images",
-        default=None,
-        metavar="DIR",
-        help="the images the model names (default: images/ beside the model)",
+    add_posed_image_arguments(
+        parser,
+        scene_depth=DEFAULT_SCENE_DEPTH,
+        summary="the run's report (report.json) and the files written",
+        device_what="the depth model",
+        refine=False,
+        notes={
+            "--checkpoint": "; with --depth-source model (the default)",
+            "--metric": ", no scale estimate (reported as a check)",
+        },
     )
-    parser.add_argument(
-        "--checkpoint",
-        default=None,
-        metavar="RUN_OR_CKPT",
-        help="trained stereo run or checkpoint folder, or pretrained:NAME (default with --depth-source "
-        "model or none given: pretrained:stereo-epio, the shipped model)",
-    )
-    add_task_argument(parser)
-    parser.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder")
     parser.add_argument(
         "--depth-source",
         choices=("model", "gt", "colmap"),
@@ -83,27 +79,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="fusion voxel size in model units (default: median depth / 150)",
     )
     parser.add_argument(
-        "--metric",
-        action="store_true",
-        help="the model frame is metric: no scale normalisation, no scale estimate (reported as a check)",
-    )
-    parser.add_argument(
-        "--scale",
-        type=float,
-        default=None,
-        metavar="METRES_PER_UNIT",
-        help="metres per model unit, if known: the model sees the poses times this "
-        "(instead of --scene-depth)",
-    )
-    parser.add_argument(
-        "--scene-depth",
-        type=float,
-        default=DEFAULT_SCENE_DEPTH,
-        metavar="METRES",
-        help="model depth: scale the poses so the median sparse-point depth is this before inference "
-        f"(default {DEFAULT_SCENE_DEPTH:g}, the middle of the indoor training range)",
-    )
-    parser.add_argument(
         "--align",
         choices=ALIGN_MODES,
         default="auto",
@@ -111,7 +86,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "by a scale, a scale and shift (affine), whichever predicts held-out points better (auto, the "
         "default), or not at all (global); not with --metric/--scale",
     )
-    add_resolutions_argument(parser)
     parser.add_argument(
         "--min-confidence",
         type=float,
@@ -119,13 +93,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="C",
         help="drop depths whose model confidence (0-1) is below C before the consistency filter "
         f"(default {DEFAULT_MIN_CONFIDENCE:g}; needs a model with a confidence output)",
-    )
-    parser.add_argument(
-        "--max-image-side",
-        type=int,
-        default=640,
-        metavar="PX",
-        help="shrink images to this longer side (default 640; 0 = full size)",
     )
     parser.add_argument(
         "--depth-dir", default=None, metavar="DIR", help="gt: depth files folder (default IMAGES/../depth)"
@@ -168,21 +135,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="share of lowest-density Poisson vertices removed (default 0.02; 0 keeps it closed)",
     )
     parser.add_argument(
-        "--batch-size", type=positive_int, default=4, help="stereo pairs per forward pass (default 4)"
-    )
-    add_device_argument(parser, what="the depth model")
-    parser.add_argument(
         "--camera-model",
         default=None,
         help="SfM camera model for a folder of images (default SIMPLE_RADIAL; SIMPLE_PINHOLE with gt depth)",
     )
-    parser.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace an earlier result in OUT_DIR (without it, a file the run would write that exists "
-        "already is refused before any work)",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
     return parser
 
@@ -192,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
 
     from equiperceiver.config import ConfigError
     from equiperceiver.data.colmap import SfmOptions
-    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.files import check_writable_dir
     from equiperceiver.pretrained import DEFAULT_STEREO
     from equiperceiver.reconstruct import ReconstructOptions, reconstruct
 
@@ -201,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = args.checkpoint
     if source == "model" and checkpoint is None:
         checkpoint = DEFAULT_STEREO
-        print(f"no --checkpoint: using the shipped model {DEFAULT_STEREO}")
+        say(args, f"no --checkpoint: using the shipped model {DEFAULT_STEREO}")
     try:
         options = ReconstructOptions(
             depth_source=source,
@@ -215,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
             scene_depth=args.scene_depth,
             align=args.align,
             resolutions=args.resolutions,
+            refine=args.refine,
             min_confidence=args.min_confidence,
             max_image_side=args.max_image_side or None,
             depth_dir=Path(args.depth_dir) if args.depth_dir else None,
@@ -227,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
             poisson_trim=args.poisson_trim,
             batch_size=args.batch_size,
             device=device,
-            progress=not args.no_progress,
+            progress=not args.quiet,
             task=args.task,
         )
     except ValueError as exc:
@@ -244,10 +201,14 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         sfm_options=sfm,
     )
-    from equiperceiver.reconstruct.agreement import agreement_line
-    from equiperceiver.reconstruct.normalise import SceneNormalisation
+    from equiperceiver.scenes.agreement import agreement_line
+    from equiperceiver.scenes.normalise import SceneNormalisation
 
     rep = result.report
+    if args.json:
+        written = {"points": result.points, "mesh": result.mesh, "preview": result.preview}
+        print_json({"outputs": {**written, "report": result.report_path}, "report": rep})
+        return 0
     mesh = rep["mesh"]
     norm = rep["scale"]["normalisation"]
     if norm is not None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from equiperceiver.commands.common import add_device_argument, device_from_args
+from equiperceiver.commands.common import add_common_arguments, add_device_argument, device_from_args
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -23,9 +23,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument(
         "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
     )
-    parser.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_device_argument(parser, default=None, what="training and evaluation")
+    add_common_arguments(
+        parser, quiet="no progress bars and no summary", overwrite="replace the run already in --out"
+    )
     parser.set_defaults(func=run)
     return parser
 

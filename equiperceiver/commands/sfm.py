@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_common_arguments
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
@@ -42,11 +44,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--threads", type=int, default=-1, help="threads (default: all cores)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--text", action="store_true", help="also write the model in text format")
-    parser.add_argument(
-        "--overwrite", action="store_true", help="replace database.db and sparse/ in COLMAP_DIR"
-    )
     parser.add_argument("--verbose", action="store_true", help="show COLMAP's own log")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_common_arguments(parser, quiet=True, overwrite="replace database.db and sparse/ in COLMAP_DIR")
     parser.set_defaults(func=run)
     return parser
 
@@ -79,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
             args.images,
             args.out,
             options=options,
-            progress=not args.no_progress,
+            progress=not args.quiet,
             verbose=args.verbose,
             overwrite=args.overwrite,
         )

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_common_arguments
+
 
 def _size(text: str) -> tuple[int, int]:
     try:
@@ -49,8 +51,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default="png16",
         help="png16: 16-bit PNG in millimetres (default); npy: float32 metres",
     )
-    parser.add_argument("--overwrite", action="store_true", help="replace a dataset already in DIR")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_common_arguments(parser, quiet=True, overwrite="replace a dataset already in DIR")
     parser.set_defaults(func=run)
     return parser
 
@@ -71,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             depth_format=args.depth_format,
             overwrite=args.overwrite,
-            progress=not args.no_progress,
+            progress=not args.quiet,
         )
     except (DataError, ValueError) as exc:
         raise SystemExit(f"equiperceiver synth: {exc}") from None

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from equiperceiver.commands.common import add_common_arguments, print_json
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
@@ -12,6 +14,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--folder", action="append", help="also scan this folder of task folders (repeatable)"
+    )
+    add_common_arguments(
+        parser,
+        json="tasks (name: description, source), errors (plugin, cause) and shipped checkpoints "
+        "(pretrained:NAME: description)",
     )
     parser.set_defaults(func=run)
     return parser
@@ -24,6 +31,18 @@ def run(args: argparse.Namespace) -> int:
 
     folders = [BUILTIN_TASKS_DIR] + [Path(f) for f in (args.folder or [])]
     found, errors = discover_tasks(folders)
+    if args.json:
+        print_json(
+            {
+                "tasks": {
+                    name: {"description": spec.description, "source": spec.source}
+                    for name, spec in sorted(found.items())
+                },
+                "errors": [{"plugin": err.plugin, "cause": err.cause} for err in errors],
+                "shipped": shipped_checkpoints(),
+            }
+        )
+        return 1 if errors and not found else 0
     width = max([len(n) for n in found] + [4])
     for name, spec in sorted(found.items()):
         print(f"{name:<{width}}  {spec.description}  [{spec.source}]")

@@ -8,7 +8,8 @@
 * :mod:`~equiperceiver.data.rgbd`: ScanNet and TUM RGB-D layouts (:func:`load_scannet`, :func:`load_tum`).
 * :mod:`~equiperceiver.data.pairs`: stereo pairs by frame gap, pose distance or pair-list file;
   :class:`PairDataset`.
-* :func:`collate_views`: batching. :class:`DataError`: the one error type for bad input.
+* :func:`collate_views`: batching. :class:`DataError` (of :mod:`equiperceiver.errors`): the one error type for
+  bad input. Files are read and written by :mod:`equiperceiver.files`.
 
 Heavy dependencies load on first use: Open3D when a scene is rendered, pycolmap when a model is read.
 """
@@ -25,7 +26,7 @@ from equiperceiver.data.colmap import (
     read_colmap_model,
     run_sfm,
 )
-from equiperceiver.data.errors import DataError, SkippedFrame, SkippedFramesWarning
+from equiperceiver.data.errors import SkippedFrame, SkippedFramesWarning
 from equiperceiver.data.pairs import (
     PairDataset,
     PairEntry,
@@ -44,6 +45,7 @@ from equiperceiver.data.synthetic.dataset import (
 from equiperceiver.data.synthetic.generate import SynthConfig
 from equiperceiver.data.synthetic.scene_folder import SyntheticSceneFolder
 from equiperceiver.data.synthetic.write import write_synthetic_dataset
+from equiperceiver.errors import DataError
 
 __all__ = [
     "ColmapModel",

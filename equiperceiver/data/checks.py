@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.errors import DataError
+from equiperceiver.errors import DataError
 
 # Poses in text files carry ~6 significant digits: allow that much deviation from orthonormality.
 ROTATION_ATOL = 1e-3

@@ -33,16 +33,11 @@ import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.data.checks import check_intrinsics_matrix, check_pose
-from equiperceiver.data.errors import (
-    DataError,
-    OnBadFrame,
-    SkippedFrame,
-    check_on_bad_frame,
-    report_skipped,
-)
-from equiperceiver.data.files import image_size, read_rgb, require_dir
+from equiperceiver.data.errors import OnBadFrame, SkippedFrame, check_on_bad_frame, report_skipped
 from equiperceiver.data.transforms import fit_size, resize_depth, resize_rgb, scale_intrinsics
 from equiperceiver.data.undistort import Undistortion, acts_as_pinhole
+from equiperceiver.errors import DataError
+from equiperceiver.files import image_size, read_rgb, require_dir
 from equiperceiver.geometry.camera_arrays import project, transform_points
 
 PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")

@@ -1,6 +1,7 @@
-"""The one error type for bad input data, and the record of frames a loader skipped.
+"""Bad frames in a loader: raise, or skip them and say so.
 
-Every loader raises :class:`DataError` (a ``ValueError``) for input it cannot use: missing or
+Every loader raises :class:`~equiperceiver.errors.DataError` (a ``ValueError``, defined in
+:mod:`equiperceiver.errors` and importable from here too) for input it cannot use: missing or
 unreadable files, image/depth size mismatches, non-finite or non-rotation poses, non-positive
 focal lengths, empty or unregistered COLMAP models, unsupported camera models. The message always
 starts with the offending file (or folder) followed by what is wrong, e.g.::
@@ -21,18 +22,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from equiperceiver.errors import DataError
+
+__all__ = [
+    "DataError",
+    "OnBadFrame",
+    "SkippedFrame",
+    "SkippedFramesWarning",
+    "check_on_bad_frame",
+    "report_skipped",
+]
+
 OnBadFrame = Literal["raise", "skip"]
 
 log = logging.getLogger("equiperceiver.data")
-
-
-class DataError(ValueError):
-    """Bad input data. ``path`` is the offending file or folder, ``problem`` says what is wrong."""
-
-    def __init__(self, path: str | Path | None, problem: str):
-        self.path = None if path is None else Path(path)
-        self.problem = problem
-        super().__init__(problem if path is None else f"{path}: {problem}")
 
 
 class SkippedFramesWarning(UserWarning):

@@ -23,14 +23,9 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from equiperceiver.containers import Views
-from equiperceiver.data.errors import (
-    DataError,
-    OnBadFrame,
-    SkippedFrame,
-    check_on_bad_frame,
-    report_skipped,
-)
-from equiperceiver.data.files import read_text_lines
+from equiperceiver.data.errors import OnBadFrame, SkippedFrame, check_on_bad_frame, report_skipped
+from equiperceiver.errors import DataError
+from equiperceiver.files import read_text_lines
 
 
 class ViewSource(Protocol):

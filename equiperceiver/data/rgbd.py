@@ -36,14 +36,14 @@ from equiperceiver.data.checks import (
     check_pose,
     check_same_size,
 )
-from equiperceiver.data.errors import (
-    DataError,
-    OnBadFrame,
-    SkippedFrame,
-    check_on_bad_frame,
-    report_skipped,
+from equiperceiver.data.errors import OnBadFrame, SkippedFrame, check_on_bad_frame, report_skipped
+from equiperceiver.data.transforms import (
+    opencv_to_pixel_corner,
+    resize_rgb,
+    scale_intrinsics,
 )
-from equiperceiver.data.files import (
+from equiperceiver.errors import DataError
+from equiperceiver.files import (
     image_size,
     read_depth_png,
     read_matrix_txt,
@@ -51,11 +51,6 @@ from equiperceiver.data.files import (
     read_text_lines,
     require_dir,
     require_file,
-)
-from equiperceiver.data.transforms import (
-    opencv_to_pixel_corner,
-    resize_rgb,
-    scale_intrinsics,
 )
 
 SCANNET_DEPTH_UNITS = 1000.0

@@ -39,19 +39,27 @@ def _check_points(x: torch.Tensor, name: str) -> None:
         raise ValueError(f"{name}: expected finite values, got non-finite entries")
 
 
-class RayCameraEmbedding(nn.Module):
-    """``PE(r, t) = ⊕_{l in L} (Y^l(r) ⊕ Y^l(t - t̄))`` for every token.
+class GaussianBasis(nn.Module):
+    """``num`` invariant Gaussian bases of a distance: centres spread evenly over ``[0, radial_max]``, width
+    their spacing. ``dist (..., 1)`` -> ``(..., num)``."""
 
-    Radial treatment of the camera offset ``t - t̄`` (rays are unit vectors either way):
+    def __init__(self, num: int, radial_max: float):
+        super().__init__()
+        self.register_buffer("centres", torch.linspace(0.0, radial_max, num), persistent=False)
+        self.width = radial_max / max(num - 1, 1)
 
-    * ``"power"`` (paper default): ``||t - t̄||^l Y^l(dir)``; 2 channels per order.
-    * ``"basis"``: unit direction times ``num_radial`` invariant Gaussian radial bases of
-      ``||t - t̄||`` (centres spread over ``[0, radial_max]``); ``1 + num_radial`` channels per order.
-      Bounded at any scale, unlike ``||x||^8``.
+    def forward(self, dist: torch.Tensor) -> torch.Tensor:
+        return torch.exp(-(((dist - self.centres.to(dist)) / self.width) ** 2))
 
-    Input: rays ``(..., 3)`` world-frame unit directions, offsets ``(..., 3)`` = camera centre minus
-    the mean input camera centre. Output: ``(..., irreps_out.dim)`` with
-    ``irreps_out = ⊕_l (1 + n_cam) x l``.
+
+class OffsetHarmonics(nn.Module):
+    """Per order ``l``, the type-``l`` channels of offsets ``x (..., 3)`` with their radial treatment:
+
+    * ``"power"`` (paper default): ``||x||^l Y^l(x / ||x||)``; 1 channel per order.
+    * ``"basis"``: ``Y^l(x / ||x||)`` times ``num_radial`` :class:`GaussianBasis` of ``||x||`` (centres
+      over ``[0, radial_max]``); ``num_radial`` channels per order. Bounded at any scale, unlike ``||x||^8``.
+
+    ``(..., 3)`` -> per order ``(..., num_channels (2l+1))`` (``irreps_out = ⊕_l num_channels x l``).
     """
 
     def __init__(
@@ -69,11 +77,38 @@ class RayCameraEmbedding(nn.Module):
             raise ValueError(f"orders: expected spherical-harmonic orders >= 1, got {list(orders)}")
         self.orders = tuple(int(l) for l in orders)
         self.radial = radial
-        self.num_camera_channels = 1 if radial == "power" else num_radial
+        self.num_channels = 1 if radial == "power" else num_radial
+        self.irreps_out = o3.Irreps([(self.num_channels, sh_irrep(l)) for l in self.orders])
+        self.basis = GaussianBasis(num_radial, radial_max)
+
+    def forward(self, offsets: torch.Tensor) -> list[torch.Tensor]:
+        if self.radial == "power":
+            return spherical_harmonics(self.orders, offsets, normalize=False)
+        sh = spherical_harmonics(self.orders, offsets, normalize=True)
+        basis = self.basis(offsets.norm(dim=-1, keepdim=True))  # (..., K)
+        return [(basis.unsqueeze(-1) * y.unsqueeze(-2)).flatten(-2) for y in sh]
+
+
+class RayCameraEmbedding(nn.Module):
+    """``PE(r, t) = ⊕_{l in L} (Y^l(r) ⊕ Y^l(t - t̄))`` for every token.
+
+    The camera offset ``t - t̄`` gets the radial treatment of :class:`OffsetHarmonics` (``radial``:
+    ``"power"``, the paper's ``||t - t̄||^l Y^l(dir)``, or ``"basis"``, ``num_radial`` Gaussian bases of
+    ``||t - t̄||``); rays are unit vectors either way.
+
+    Input: rays ``(..., 3)`` world-frame unit directions, offsets ``(..., 3)`` = camera centre minus
+    the mean input camera centre. Output: ``(..., irreps_out.dim)`` with
+    ``irreps_out = ⊕_l (1 + n_cam) x l``.
+    """
+
+    def __init__(self, **offset_options):
+        """``offset_options``: :class:`OffsetHarmonics`'s (``orders``, ``radial``, ``num_radial``,
+        ``radial_max``), for the camera offsets; the rays get the same ``orders``."""
+        super().__init__()
+        self.camera = OffsetHarmonics(**offset_options)
+        self.orders, self.radial = self.camera.orders, self.camera.radial
+        self.num_camera_channels = self.camera.num_channels
         self.irreps_out = o3.Irreps([(1 + self.num_camera_channels, sh_irrep(l)) for l in self.orders])
-        centres = torch.linspace(0.0, radial_max, num_radial)
-        self.register_buffer("radial_centres", centres, persistent=False)
-        self.radial_width = radial_max / max(num_radial - 1, 1)
 
     def forward(
         self, rays: torch.Tensor, offsets: torch.Tensor, offset_index: torch.Tensor | None = None
@@ -94,36 +129,22 @@ class RayCameraEmbedding(nn.Module):
     def offset_harmonics(self, offsets: torch.Tensor) -> list[torch.Tensor]:
         """Per order, the ``num_camera_channels`` type-``l`` channels of ``offsets (..., 3)``:
         ``(..., n_cam (2l+1))``."""
-        if self.radial == "power":
-            return spherical_harmonics(self.orders, offsets, normalize=False)
-        cam_sh = spherical_harmonics(self.orders, offsets, normalize=True)
-        dist = offsets.norm(dim=-1, keepdim=True)
-        basis = torch.exp(-(((dist - self.radial_centres.to(dist)) / self.radial_width) ** 2))  # (..., K)
-        return [(basis.unsqueeze(-1) * yc.unsqueeze(-2)).flatten(-2) for yc in cam_sh]
+        return self.camera(offsets)
 
 
 class PointEmbedding(nn.Module):
-    """Equivariant point tokens: ``⊕_l Y^l(p - p̄)`` (radial treatment as :class:`RayCameraEmbedding`'s
-    camera offsets) with the normal ``Y^1(n)`` as one more type-1 channel.
+    """Equivariant point tokens: ``⊕_l Y^l(p - p̄)`` (radial treatment of :class:`OffsetHarmonics`, as
+    :class:`RayCameraEmbedding`'s camera offsets) with the normal ``Y^1(n)`` as one more type-1 channel.
 
     ``offsets (..., 3)`` = ``p - p̄``, ``normals (..., 3)`` or None -> ``(..., irreps_out.dim)``.
     """
 
-    def __init__(
-        self,
-        *,
-        orders: Sequence[int] = (1, 2, 4, 8),
-        radial: str = "power",
-        num_radial: int = 2,
-        radial_max: float = 2.0,
-        normals: bool = True,
-    ):
+    def __init__(self, *, normals: bool = True, **offset_options):
+        """``offset_options``: :class:`OffsetHarmonics`'s, for the point offsets."""
         super().__init__()
-        self.offsets = RayCameraEmbedding(
-            orders=orders, radial=radial, num_radial=num_radial, radial_max=radial_max
-        )
+        self.offsets = OffsetHarmonics(**offset_options)
         self.orders, self.normals = self.offsets.orders, normals
-        n = self.offsets.num_camera_channels
+        n = self.offsets.num_channels
         self.irreps_out = o3.Irreps([(n + int(normals and l == 1), sh_irrep(l)) for l in self.orders])
 
     def forward(self, offsets: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
@@ -133,7 +154,7 @@ class PointEmbedding(nn.Module):
                 f"point embedding: built with normals={self.normals}, called "
                 f"with{'out' if normals is None else ''} normals"
             )
-        blocks = self.offsets.offset_harmonics(offsets)
+        blocks = self.offsets(offsets)
         if normals is not None:
             blocks = [
                 torch.cat([y, spherical_harmonics([1], normals, normalize=True)[0]], dim=-1) if l == 1 else y

@@ -7,6 +7,9 @@ in halves gives ``D^2, D^4, D^8`` in three small products each. Unlike e3nn's ``
 (Euler angles), this is a polynomial in the entries of ``R``: smooth everywhere (no gimbal-lock
 gradients), batched, in the dtype of ``R``, and a handful of kernels (forward and backward) for all the
 orders of a latent. It agrees with ``Irrep.D_from_matrix`` to float precision (tested).
+
+This is the PyTorch reference; :class:`equiperceiver.nn.rotation.IrrepsRotation` runs :func:`rotate_irreps`
+as a fused op where it can.
 """
 
 from __future__ import annotations
@@ -15,9 +18,6 @@ import functools
 
 import torch
 from e3nn import o3
-
-from equiperceiver.nn import kernels
-from equiperceiver.nn.kernels import functions as fused
 
 
 def halves(l: int) -> tuple[int, int]:
@@ -77,31 +77,6 @@ def irreps_wigner_blocks(irreps: o3.Irreps, rotation: torch.Tensor) -> dict[int,
     return {l: _wigner(l, rotation, done) for l in sorted({ir.l for _, ir in o3.Irreps(irreps)})}
 
 
-@functools.lru_cache(maxsize=None)
-def _plan(irreps: o3.Irreps, dtype: torch.dtype, device: torch.device) -> tuple:
-    """The fused kernel's description of :func:`rotate_irreps`: ``(F, T, blocks, orders, halves, couplings)``
-    with ``D^1 = F R T``, ``blocks`` the flattened ``(mul, l)`` of ``irreps``, ``orders`` every ``l > 0``
-    the recurrence builds (increasing), ``halves`` their flattened ``(a, b)``, ``couplings`` their ``C``."""
-    needed = set()
-
-    def add(l: int) -> None:
-        if l > 0 and l not in needed:
-            needed.add(l)
-            if l > 1:
-                for half in halves(l):
-                    add(half)
-
-    for _, ir in irreps:
-        add(ir.l)
-    orders = sorted(needed)
-    from_cartesian, to_cartesian = _cartesian_as(dtype, device)
-    empty = torch.zeros(0, dtype=dtype, device=device)
-    couplings = [empty if l == 1 else _coupling_as(l, dtype, device) for l in orders]
-    split = [h for l in orders for h in (halves(l) if l > 1 else (0, 0))]
-    blocks = [v for mul, ir in irreps for v in (mul, ir.l)]
-    return from_cartesian, to_cartesian, blocks, orders, split, couplings
-
-
 def rotate_irreps(
     x: torch.Tensor, irreps: o3.Irreps, rotation: torch.Tensor, *, transpose: bool = False
 ) -> torch.Tensor:
@@ -112,13 +87,6 @@ def rotate_irreps(
         rotation: ``(B, 3, 3)``, one rotation per batch element (broadcast over the middle dims).
     """
     irreps = o3.Irreps(irreps)
-    ops = kernels.usable(x)
-    if ops is not None and x.dim() >= 2:
-        y = fused.rotate_irreps(
-            ops, x.reshape(x.shape[0], -1, x.shape[-1]), rotation, _plan(irreps, x.dtype, x.device), transpose
-        )
-        if y is not None:
-            return y.view(x.shape)
     blocks = irreps_wigner_blocks(irreps, rotation)
     shape = x.shape
     x = x.reshape(shape[0], -1, shape[-1])

@@ -130,6 +130,33 @@ class PointInputConfig:
 
 
 @dataclass
+class SphereGridConfig:
+    """The sphere samples of ``attention: spherical_grid`` (the appendix's alternative attention: type-``l``
+    latents read as spherical-harmonic coefficients, a conventional transformer block on the sampled
+    functions): e3nn's grid of ``resolution`` betas x ``resolution - 1`` alphas. ``resolution`` is even and
+    at least ``2 (L + 1)``, ``L`` the band limit (the largest ``l`` of the latents and of the tokens'
+    harmonics); 0 takes that minimum, where the transforms are exact for band-limited functions but the
+    nonlinearities' higher frequencies alias most. Finer grids are more nearly equivariant and cost about
+    linearly more."""
+
+    resolution: int = 0
+
+    def __post_init__(self) -> None:
+        if self.resolution < 0 or self.resolution % 2:
+            raise ValueError(f"sphere_grid.resolution: expected 0 or an even number, got {self.resolution}")
+
+    def grid_resolution(self, band_limit: int) -> int:
+        """The resolution used for functions of ``band_limit``; ValueError when it is too coarse for them."""
+        minimum = 2 * (band_limit + 1)
+        if self.resolution and self.resolution < minimum:
+            raise ValueError(
+                f"sphere_grid.resolution: expected >= 2 (l_max + 1) = {minimum} for band limit {band_limit} "
+                f"(the latents' and tokens' largest l), got {self.resolution}"
+            )
+        return self.resolution or minimum
+
+
+@dataclass
 class ModelConfig:
     """EPIO (``kind="epio"``) or the DeFiNe baseline (``kind="define"``) at the same latent count and width.
 
@@ -149,7 +176,11 @@ class ModelConfig:
     cross_heads: int = 1
     self_heads: int = 8
     mlp_ratio: int = 1
-    attention: Literal["equivariant", "conventional"] = "equivariant"
+    # equivariant: the paper's attention; conventional: the Table-4 ablation on flattened irreps (not
+    # equivariant); spherical_grid: the appendix's alternative, a conventional block on sphere samples
+    # (equivariant up to sampling; see sphere_grid)
+    attention: Literal["equivariant", "conventional", "spherical_grid"] = "equivariant"
+    sphere_grid: SphereGridConfig = field(default_factory=SphereGridConfig)
     nonlinearity: Literal["vector_neuron", "gate"] = "vector_neuron"
     activation: Literal["gelu", "relu", "silu", "leaky_relu"] = "gelu"
     norm_mode: Literal["layer", "rms"] = "layer"
@@ -184,6 +215,30 @@ class ModelConfig:
             )
         if any(l < 1 for l in self.encoding.sh_orders):
             raise ValueError(f"encoding.sh_orders: expected orders >= 1, got {self.encoding.sh_orders}")
+        if self.kind == "epio" and self.attention == "spherical_grid":
+            self._check_spherical_grid(irreps)
+
+    def _check_spherical_grid(self, irreps: o3.Irreps) -> None:
+        wrong = [str(ir) for _, ir in irreps if ir.p != (-1) ** ir.l]
+        if wrong:
+            raise ValueError(
+                "hidden_irreps: attention: spherical_grid reads type-l latents as sphere functions, whose "
+                f"parity is (-1)^l (0e, 1o, 2e, 3o, 4e, ...); got {', '.join(dict.fromkeys(wrong))}"
+            )
+        channels = irreps.num_irreps
+        for key, heads in (("self_heads", self.self_heads), ("cross_heads", self.cross_heads)):
+            if heads < 1 or channels % heads:
+                raise ValueError(
+                    f"{key}: attention: spherical_grid splits the {channels} sphere channels of "
+                    f"hidden_irreps into heads; {heads} does not divide them"
+                )
+        self.sphere_grid.grid_resolution(self.band_limit)
+
+    @property
+    def band_limit(self) -> int:
+        """The largest ``l`` of the latents and of the tokens' harmonics (what a sphere grid must resolve)."""
+        orders = self.encoding.sh_orders if self.encoding.kind == "sh" else []
+        return max([ir.l for _, ir in self.irreps] + list(orders))
 
     @property
     def irreps(self) -> o3.Irreps:

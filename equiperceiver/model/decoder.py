@@ -18,6 +18,7 @@ from equiperceiver.model.neighbours import PointNeighbourFeatures
 from equiperceiver.model.tokens import image_query_dim
 from equiperceiver.nn import AttentionBlock, EquivariantAttention, EquivariantLinear
 from equiperceiver.nn.layout_module import LayoutModule
+from equiperceiver.nn.rotation import IrrepsRotation
 
 
 class PerceiverDecoder(nn.Module):
@@ -203,6 +204,7 @@ class CanonicalDecoder(nn.Module):
         self.irreps = cfg.irreps
         learned = cfg.decoder.frame == "learned"
         self.frame = CanonicalFrame(self.irreps, channels=cfg.decoder.frame_channels) if learned else None
+        self.rotation = IrrepsRotation(self.irreps)  # no parameters: the fused op's constants
         self.decoder = PerceiverDecoder(
             cfg, latent_dim=self.irreps.dim, query_kind=query_kind, point_normals=point_normals
         )
@@ -219,7 +221,7 @@ class CanonicalDecoder(nn.Module):
             )
         else:
             frame = encoded.camera_rotation.to(encoded.latents)
-        latents = invariant_latents(encoded.latents, self.irreps, frame)
+        latents = invariant_latents(encoded.latents, self.rotation, frame)
         canonical = queries.canonical(encoded.centre, frame)
         out = self.decoder(
             latents,

@@ -18,6 +18,7 @@ from equiperceiver.model.matching import MatchingContext, MatchingFeatures
 from equiperceiver.model.tokens import PixelTokens, backbone_maps, check_inputs, pixel_tokens
 from equiperceiver.nn import AttentionBlock, EquivariantAttentionBlock
 from equiperceiver.nn.irreps_layout import ComponentMajor
+from equiperceiver.nn.sphere_attention import SphereAttentionBlock
 
 
 @dataclass
@@ -79,9 +80,11 @@ def absolute_fourier(cfg: ModelConfig) -> tuple[FourierEncoding, FourierEncoding
 
 def equivariant_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Module, nn.ModuleList]:
     """EPIO's cross-attention block (latents <- tokens) and self-attention blocks (or their conventional
-    ablation). The equivariant blocks run on component-major latents (:func:`stack_layout`), where their
-    per-type products need no transposes."""
+    ablation, or the spherical-grid alternative). The equivariant blocks run on component-major latents
+    (:func:`stack_layout`), where their per-type products need no transposes."""
     irreps = cfg.irreps
+    if cfg.attention == "spherical_grid":
+        return sphere_stack(cfg, irreps_tokens)
     if cfg.attention == "equivariant":
         kw = dict(
             mlp_ratio=cfg.mlp_ratio,
@@ -90,17 +93,7 @@ def equivariant_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Mo
             norm_mode=cfg.norm_mode,
             component_major=True,
         )
-        cross = EquivariantAttentionBlock(
-            irreps,
-            num_heads=cfg.cross_heads,
-            irreps_context=irreps_tokens,
-            context_norm_mode=cfg.token_norm,
-            **kw,
-        )
-        return cross, nn.ModuleList(
-            EquivariantAttentionBlock(irreps, num_heads=cfg.self_heads, **kw)
-            for _ in range(cfg.num_self_attention)
-        )
+        return attention_stack(EquivariantAttentionBlock, cfg, irreps_tokens, **kw)
     # ablation: conventional attention on the flattened irrep features
     return conventional_stack(cfg, irreps.dim, irreps_tokens.dim)
 
@@ -113,9 +106,35 @@ def conventional_stack(cfg: ModelConfig, width: int, token_dim: int) -> tuple[nn
     )
 
 
+def sphere_stack(cfg: ModelConfig, irreps_tokens: o3.Irreps) -> tuple[nn.Module, nn.ModuleList]:
+    """The appendix's spherical-grid attention: conventional blocks on the latents' sphere samples, on a grid
+    resolving the latents' and the tokens' largest ``l`` (e3nn layout throughout)."""
+    irreps = cfg.irreps
+    band_limit = max(ir.l for _, ir in irreps + o3.Irreps(irreps_tokens))
+    kw = dict(resolution=cfg.sphere_grid.grid_resolution(band_limit), mlp_ratio=cfg.mlp_ratio)
+    return attention_stack(SphereAttentionBlock, cfg, irreps_tokens, **kw)
+
+
+def attention_stack(
+    block, cfg: ModelConfig, irreps_tokens: o3.Irreps, **kw
+) -> tuple[nn.Module, nn.ModuleList]:
+    """A cross-attention ``block`` (latents <- tokens, the tokens normalised by ``cfg.token_norm``) and
+    ``cfg.num_self_attention`` self-attention ``block``s on ``cfg.irreps``; ``kw`` go to every block."""
+    cross = block(
+        cfg.irreps,
+        num_heads=cfg.cross_heads,
+        irreps_context=irreps_tokens,
+        context_norm_mode=cfg.token_norm,
+        **kw,
+    )
+    return cross, nn.ModuleList(
+        block(cfg.irreps, num_heads=cfg.self_heads, **kw) for _ in range(cfg.num_self_attention)
+    )
+
+
 def stack_layout(cfg: ModelConfig) -> ComponentMajor | None:
     """The conversion of the latents around :func:`equivariant_stack`'s blocks (None for the conventional
-    ablation, which reads e3nn's layout as plain features)."""
+    ablation, which reads e3nn's layout as plain features, and for the spherical-grid blocks)."""
     return ComponentMajor(cfg.irreps) if cfg.attention == "equivariant" else None
 
 
@@ -154,7 +173,26 @@ class TokenSampler(nn.Module):
         return tokens if index is None else tokens.subset(index)
 
 
-class EPIOEncoder(nn.Module):
+class ImageEncoder(nn.Module):
+    """What the image encoders share: the :class:`ImageTokenizer` (``self.tokenizer``, built from ``cfg``)
+    and the first step of their forward."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.tokenizer = ImageTokenizer(cfg)
+
+    @property
+    def backbone(self) -> nn.Module:
+        return self.tokenizer.backbone
+
+    def image_tokens(self, images, intrinsics, cam_from_world):
+        """``(every token, the tokens the encoder attends to (sampled in training), the matching output)``."""
+        every, matching = self.tokenizer(images, intrinsics, cam_from_world)
+        return every, self.tokenizer.sampler(every), matching
+
+
+class EPIOEncoder(ImageEncoder):
     """Equivariant Perceiver IO encoder.
 
     Tokens ``f ⊕ PE(r, t - t̄)`` with irreps ``C0x0e + ⊕_l 2x l`` (``sh``); latents ``R'_0``; one
@@ -163,10 +201,8 @@ class EPIOEncoder(nn.Module):
     """
 
     def __init__(self, cfg: ModelConfig):
-        super().__init__()
-        self.cfg = cfg
+        super().__init__(cfg)
         self.irreps = cfg.irreps
-        self.tokenizer = ImageTokenizer(cfg)
         c0 = self.backbone.out_channels
         enc = cfg.encoding
         if enc.kind == "sh":
@@ -202,16 +238,11 @@ class EPIOEncoder(nn.Module):
             geometry = []
         return torch.cat([tokens.features, *geometry], dim=-1)
 
-    @property
-    def backbone(self) -> nn.Module:
-        return self.tokenizer.backbone
-
     def forward(
         self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor
     ) -> Encoded:
-        tokens, matching = self.tokenizer(images, intrinsics, cam_from_world)
-        centre = tokens.centres.mean(dim=1)  # t̄ (B, 3)
-        tokens = self.tokenizer.sampler(tokens)
+        every, tokens, matching = self.image_tokens(images, intrinsics, cam_from_world)
+        centre = every.centres.mean(dim=1)  # t̄ (B, 3)
         context = self.token_features(tokens, centre)
         world_from_cam_rotation = invert_se3(cam_from_world)[..., :3, :3]
         latents = run_stack(
@@ -227,14 +258,12 @@ class EPIOEncoder(nn.Module):
         )
 
 
-class DefineEncoder(nn.Module):
+class DefineEncoder(ImageEncoder):
     """DeFiNe: tokens ``f ⊕ Fourier(t_i) ⊕ Fourier(r)`` in absolute world coordinates, conventional
     pre-norm Perceiver IO encoder with learned latents ``(N_R, width)``, ``width = hidden_irreps.dim``."""
 
     def __init__(self, cfg: ModelConfig):
-        super().__init__()
-        self.cfg = cfg
-        self.tokenizer = ImageTokenizer(cfg)
+        super().__init__(cfg)
         self.fourier_origin, self.fourier_ray = absolute_fourier(cfg)
         token_dim = (
             self.backbone.out_channels + self.fourier_origin.output_dim(3) + self.fourier_ray.output_dim(3)
@@ -242,15 +271,10 @@ class DefineEncoder(nn.Module):
         self.latent_array = nn.Parameter(torch.randn(cfg.num_latents, cfg.irreps.dim) * 0.02)
         self.cross, self.blocks = conventional_stack(cfg, cfg.irreps.dim, token_dim)
 
-    @property
-    def backbone(self) -> nn.Module:
-        return self.tokenizer.backbone
-
     def forward(
         self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor
     ) -> Encoded:
-        tokens, matching = self.tokenizer(images, intrinsics, cam_from_world)
-        tokens = self.tokenizer.sampler(tokens)
+        _, tokens, matching = self.image_tokens(images, intrinsics, cam_from_world)
         context = torch.cat(
             [tokens.features, self.fourier_origin(tokens.origins), self.fourier_ray(tokens.rays)], dim=-1
         )

@@ -10,7 +10,6 @@ from torch import nn
 
 from equiperceiver.nn import kernels
 from equiperceiver.nn.irreps_layout import ComponentMajor
-from equiperceiver.nn.kernels import functions as fused
 from equiperceiver.nn.layout_module import LayoutModule
 from equiperceiver.nn.linear import EquivariantLinear
 
@@ -35,7 +34,8 @@ class EquivariantActivation(LayoutModule):
     homogeneous); ``projection="paper"`` uses ``p = <H, H'>`` exactly as the appendix writes it.
     Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``, in e3nn's layout or (``component_major``) the
     component-major one. On CPU in float32 and float64 everything after the direction's linear runs as one
-    fused kernel forward and one backward (:mod:`equiperceiver.nn.kernels`); the code below is the reference.
+    fused op forward and one backward (``torch.ops.equiperceiver.vector_neuron``,
+    :mod:`equiperceiver.nn.kernels`); the code below is the reference.
     """
 
     def __init__(
@@ -52,6 +52,7 @@ class EquivariantActivation(LayoutModule):
             raise ValueError(f"projection: expected 'unit' or 'paper', got {projection!r}")
         self.act = activation_fn(activation)
         self.activation, self.projection, self.eps = activation, projection, eps
+        self.kernel_kind = kernels.ops.ACTIVATIONS.get(activation)  # (every ACTIVATIONS entry has one)
         self.direction = (
             EquivariantLinear(self.layout.irreps_vector, self.layout.irreps_vector, bias=False)
             if self.layout.num_channels
@@ -66,11 +67,13 @@ class EquivariantActivation(LayoutModule):
         lead = x.shape[:-1]
         scalars, vectors = self.split_rows(x)  # eps enters the products as their bias
         direction = None if self.direction is None else self.direction(vectors, self.direction_layout)
-        ops = kernels.usable(x) if direction is not None else None
-        if ops is not None:
-            y = fused.vector_neuron(ops, self, x.reshape(-1, x.shape[-1]), direction)
-            if y is not None:
-                return y.view(*lead, x.shape[-1])
+        if direction is not None and self.kernel_kind is not None and kernels.fused(x, direction):
+            rows = x.reshape(-1, x.shape[-1])
+            unit = self.projection == "unit"
+            y = kernels.ops.vector_neuron(
+                rows, direction, self.kernel_layout(), float(self.eps), self.kernel_kind, unit
+            )
+            return y.view(*lead, x.shape[-1])
         if self.layout.num_scalar:
             scalars = self.act(scalars)
         if direction is not None:

@@ -19,6 +19,9 @@ class LayoutModule(nn.Module):
     def __init__(self, irreps: o3.Irreps, *, component_major: bool = False):
         super().__init__()
         self.irreps_in = self.irreps_out = o3.Irreps(irreps)
+        self.irreps_dim = (
+            self.irreps_in.dim
+        )  # (an int: forward reads no Irreps, which torch.compile can't guard)
         layout = IrrepsLayout(self.irreps_in, component_major=component_major)
         self.layout = layout
         for name in ("scalar_index", "vector_index", "channel_of_entry", "group_of_channel", "merge_index"):
@@ -31,7 +34,18 @@ class LayoutModule(nn.Module):
         self.register_buffer("group_count", layout.group_sum.sum(0).clamp(min=1.0), persistent=False)
 
     def check_input(self, x: torch.Tensor) -> None:
-        check_irreps(x, self.irreps_in, type(self).__name__ + " input")
+        if x.dim() == 0 or x.shape[-1] != self.irreps_dim:
+            check_irreps(x, self.irreps_in, type(self).__name__ + " input")
+
+    def kernel_layout(self) -> tuple[torch.Tensor, ...]:
+        """The index tensors that the fused ops take for this layout (see ``nn/kernels/common.h``)."""
+        return (
+            self.scalar_index,
+            self.vector_index,
+            self.channel_of_entry,
+            self.group_of_channel,
+            self.group_count,
+        )
 
     def split(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(..., dim) -> (..., n_scalar), (..., n_vec)``."""

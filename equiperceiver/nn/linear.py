@@ -10,8 +10,11 @@ Two exact ways to compute it, picked per call by a cost model from the number of
   ``2l+1`` components moved into the rows (one copy in, one out), and the output assembled by one
   concatenation, directly in a grouped (head-major) layout where one is registered. The same
   contraction as e3nn's generated code in about half the kernels; on CPU in float32 and float64 (no autocast)
-  one fused function forward and one backward (:mod:`equiperceiver.nn.kernels`), this module's code the
-  reference.
+  one fused op forward and one backward (``torch.ops.equiperceiver.linear``, or ``small_linear``: loops over
+  the rows, for small layers; :mod:`equiperceiver.nn.kernels`), this module's code the reference.
+
+The cost model is the CPU's (its constants were measured there); on other devices (CUDA) ``"auto"`` is always
+dense, one matrix product.
 """
 
 from __future__ import annotations
@@ -27,7 +30,6 @@ from torch import nn
 
 from equiperceiver.nn import kernels
 from equiperceiver.nn.irreps_layout import ColumnPermutation, check_irreps, component_major_order
-from equiperceiver.nn.kernels import functions as fused
 
 MODES = ("auto", "dense", "per_type")
 
@@ -99,6 +101,7 @@ class EquivariantLinear(nn.Module):
         self.mode = mode
         self.irreps_in = o3.Irreps(irreps_in)
         self.irreps_out = o3.Irreps(irreps_out)
+        self.dim_in, self.dim_out = self.irreps_in.dim, self.irreps_out.dim  # (forward reads no Irreps)
         # a bias only where a path feeds the block (e3nn 0.6 fails to build a bias-only 0e output)
         has_scalar_in = any(ir == o3.Irrep("0e") for _, ir in self.irreps_in)
         biases = [bias and has_scalar_in and ir == o3.Irrep("0e") for _, ir in self.irreps_out]
@@ -106,7 +109,9 @@ class EquivariantLinear(nn.Module):
         self._build_dense_map()
         self.reorder: dict[str, tuple[ColumnPermutation | None, ColumnPermutation | None]] = {}
         self.block_orders: dict[str, tuple[BlockOrder | None, BlockOrder | None]] = {}
-        self._plans: dict = {}
+        self._cost: dict[str, tuple[int, int]] = {}  # per layout: the cost model's runs and component sides
+        # per layout: the fused ops' plans (matrix products, row loops), None where they don't apply
+        self._kernel_plans: dict[str, tuple[tuple, tuple] | None] = {}
         self.add_layout("e3nn")
 
     def _build_dense_map(self) -> None:
@@ -189,6 +194,20 @@ class EquivariantLinear(nn.Module):
             block_order(input_order, self.irreps_in),
             block_order(output_order, self.irreps_out),
         )
+        runs = sum(
+            len(p.sizes)
+            for p, grouped in zip(self.reorder[name], self.block_orders[name])
+            if grouped is None and p is not None and not p.is_identity
+        )
+        component_sides = sum(side is not None and side.component_major for side in self.block_orders[name])
+        self._cost[name] = (runs, component_sides)
+        # the sides that the per-type products read and write (e3nn's where the layout has no block order)
+        side_in = self.block_orders[name][0] or self.block_orders["e3nn"][0]
+        side_out = self.block_orders[name][1] or self.block_orders["e3nn"][1]
+        fusable = bool(side_in.blocks and side_out.blocks)
+        self._kernel_plans[name] = (
+            (self.kernel_plan(side_in, side_out), self.loop_plan(side_in, side_out)) if fusable else None
+        )
 
     def add_component_major_layout(self, name: str = "component") -> None:
         """Register ``name``: input and output both in the component-major layout."""
@@ -198,19 +217,16 @@ class EquivariantLinear(nn.Module):
             output_order=component_major_order(self.irreps_out),
         )
 
-    def use_dense(self, rows: int, layout: str = "e3nn") -> bool:
-        """Whether ``rows`` input rows in ``layout`` run as one dense product (the cost model, or
-        ``mode``)."""
+    def use_dense(self, rows: int, layout: str = "e3nn", device: torch.device | None = None) -> bool:
+        """Whether ``rows`` input rows in ``layout`` run as one dense product: ``mode``, else the CPU's cost
+        model (on another ``device``: dense)."""
         if self.mode != "auto":
             return self.mode == "dense"
-        entries = self.irreps_in.dim * self.irreps_out.dim
+        if device is not None and device.type != "cpu":
+            return True
+        entries = self.dim_in * self.dim_out
         dense = DENSE_FIXED_MS + ASSEMBLE_MS * entries + MAC_MS * rows * entries
-        runs = sum(
-            len(p.sizes)
-            for p, grouped in zip(self.reorder[layout], self.block_orders[layout])
-            if grouped is None and p is not None and not p.is_identity
-        )
-        component_sides = sum(side is not None and side.component_major for side in self.block_orders[layout])
+        runs, component_sides = self._cost[layout]
         per_path = PER_PATH_MS - COPY_MS * component_sides
         per_type = per_path * self.n_paths + RUN_MS * runs + MAC_MS * rows * self.block_macs
         return dense < per_type
@@ -219,7 +235,7 @@ class EquivariantLinear(nn.Module):
         """``W (in, out)`` and the bias ``(out,)`` (None without one) in ``layout``'s orders."""
         weight = self.linear.weight
         values = (weight * self.weight_scale.to(weight.dtype))[self.dense_src]
-        n_in, n_out = self.irreps_in.dim, self.irreps_out.dim
+        n_in, n_out = self.dim_in, self.dim_out
         w = (
             weight.new_zeros(n_in * n_out)
             .index_copy(0, getattr(self, f"pos_{layout}"), values)
@@ -231,12 +247,13 @@ class EquivariantLinear(nn.Module):
         return w, weight.new_zeros(n_out).index_copy(0, getattr(self, f"bias_pos_{layout}"), bias)
 
     def forward(self, x: torch.Tensor, layout: str = "e3nn") -> torch.Tensor:
-        check_irreps(x, self.irreps_in, "EquivariantLinear input")
+        if x.dim() == 0 or x.shape[-1] != self.dim_in:
+            check_irreps(x, self.irreps_in, "EquivariantLinear input")
         if layout not in self.reorder:
             raise ValueError(
                 f"EquivariantLinear: unknown layout {layout!r}; registered: {sorted(self.reorder)}"
             )
-        if self.use_dense(x.numel() // max(x.shape[-1], 1), layout):
+        if self.use_dense(x.numel() // max(x.shape[-1], 1), layout, x.device):
             w, b = self.dense_weight(layout)
             return F.linear(x, w.t(), b)  # autocast runs this in its dtype
         return self._per_type(x, layout)
@@ -244,103 +261,93 @@ class EquivariantLinear(nn.Module):
     def _per_type(self, x: torch.Tensor, layout: str) -> torch.Tensor:
         """One ``(rows (2l+1), mul_in) @ (mul_in, mul_out)`` product per weight path (autocast runs them in
         its dtype); ``x (..., irreps_in.dim)`` and the result in ``layout``'s orders."""
-        lead, n_in, n_out = x.shape[:-1], self.irreps_in.dim, self.irreps_out.dim
+        lead, n_in, n_out = x.shape[:-1], self.dim_in, self.dim_out
         rows = math.prod(lead)
         x = x.reshape(rows, n_in)
         to_e3nn, from_e3nn = self.reorder[layout]
         side_in, side_out = self.block_orders[layout]
         if side_in is None:
             x, side_in = to_e3nn(x), self.block_orders["e3nn"][0]
-        out = self._fused(x, side_in, side_out)
+        out = self._fused(x, layout)
         if out is None:
             out = self._products(x, side_in, side_out)
         if side_out is None and from_e3nn is not None:
             out = from_e3nn(out)
         return out.view(*lead, n_out)
 
-    def _fused(
-        self, x: torch.Tensor, side_in: "BlockOrder", side_out: "BlockOrder | None"
-    ) -> torch.Tensor | None:
-        """The per-type products as one fused function forward and one backward (CPU, float32/64), or None."""
-        ops = kernels.usable(x)
-        if ops is None:
-            return None
-        side_out = side_out if side_out is not None else self.block_orders["e3nn"][1]
-        if not (side_in.blocks and side_out.blocks):
-            return None
+    def _fused(self, x: torch.Tensor, layout: str) -> torch.Tensor | None:
+        """The per-type products of ``x (rows, dim_in)`` as one fused op forward and one backward (CPU,
+        float32/64, no autocast), or None."""
+        plans = self._kernel_plans[layout]
+        weight = self.linear.weight
         bias = self.linear.bias if self.linear.bias_numel else None
+        if plans is None or not kernels.fused(x, weight, bias, allow_autocast=False):
+            return None
+        scales = (self.weight_scale, self.bias_scale)
         if x.shape[0] * self.block_macs <= LOOP_MACS:
-            return fused.small_linear(ops, x, self.linear.weight, bias, self.loop_plan(side_in, side_out))
-        return fused.linear(ops, x, self.linear.weight, bias, self.kernel_plan(side_in, side_out))
+            return kernels.ops.small_linear(x, weight, bias, *scales, plans[1])
+        return kernels.ops.linear(x, weight, bias, *scales, plans[0])
 
     def loop_plan(self, side_in: "BlockOrder", side_out: "BlockOrder") -> tuple:
-        """The row-loop kernel's description of the products between two sides: per path the positions of its
-        ``(2l+1, mul)`` inputs and outputs in a row (see ``equivariant.cpp``)."""
-        key = ("loop", id(side_in), id(side_out), self.weight_scale.dtype, self.weight_scale.device)
-        plan = self._plans.get(key)
-        if plan is None:
-            pos_in = block_positions(side_in, self.irreps_in)
-            pos_out = block_positions(side_out, self.irreps_out)
-            index_in, index_out, meta, w_offset = [], [], [], 0
-            for i_in, i_out, mul_in, mul_out, d in self.paths:
-                a, b = pos_in[i_in], pos_out[i_out]
-                consecutive = bool(
-                    torch.equal(a - a[:, :1], torch.arange(mul_in).expand_as(a))
-                    and torch.equal(b - b[:, :1], torch.arange(mul_out).expand_as(b))
-                )
-                offsets = [sum(map(len, index_in)), sum(map(len, index_out)), w_offset]
-                meta += [mul_in, mul_out, d, *offsets, int(consecutive), 0]
-                index_in.append(a.flatten())
-                index_out.append(b.flatten())
-                w_offset += mul_in * mul_out
-            empty = torch.zeros(0, dtype=torch.long)
-            device = self.weight_scale.device
-            bias_pos = [pos_out[i].flatten() for i in self.bias_blocks]
-            plan = (
-                self.weight_scale,
-                self.bias_scale,
-                (torch.cat(bias_pos) if bias_pos else empty).to(device),
-                (torch.cat(index_in) if index_in else empty).to(device),
-                (torch.cat(index_out) if index_out else empty).to(device),
-                torch.tensor(meta, dtype=torch.long, device=device),
-                self.irreps_out.dim,
-                max((p[3] for p in self.paths), default=1),
+        """The row-loop op's description of the products between two sides: ``(bias_pos, in_pos, out_pos,
+        meta, n_out, max_out)``, per path the positions of its ``(2l+1, mul)`` inputs and outputs in a row
+        (CPU index tensors; see ``kernels/small_linear.cpp``)."""
+        pos_in = block_positions(side_in, self.irreps_in)
+        pos_out = block_positions(side_out, self.irreps_out)
+        index_in, index_out, meta, w_offset = [], [], [], 0
+        for i_in, i_out, mul_in, mul_out, d in self.paths:
+            a, b = pos_in[i_in], pos_out[i_out]
+            consecutive = bool(
+                torch.equal(a - a[:, :1], torch.arange(mul_in).expand_as(a))
+                and torch.equal(b - b[:, :1], torch.arange(mul_out).expand_as(b))
             )
-            self._plans[key] = plan
-        return plan
+            offsets = [sum(map(len, index_in)), sum(map(len, index_out)), w_offset]
+            meta += [mul_in, mul_out, d, *offsets, int(consecutive), 0]
+            index_in.append(a.flatten())
+            index_out.append(b.flatten())
+            w_offset += mul_in * mul_out
+        empty = torch.zeros(0, dtype=torch.long)
+        bias_pos = [pos_out[i].flatten() for i in self.bias_blocks]
+        return (
+            torch.cat(bias_pos) if bias_pos else empty,
+            torch.cat(index_in) if index_in else empty,
+            torch.cat(index_out) if index_out else empty,
+            torch.tensor(meta, dtype=torch.long),
+            self.dim_out,
+            max((p[3] for p in self.paths), default=1),
+        )
 
     def kernel_plan(self, side_in: "BlockOrder", side_out: "BlockOrder") -> tuple:
-        """The fused kernel's description of the products between two sides (see ``equivariant.cpp``)."""
-        key = (id(side_in), id(side_out), self.weight_scale.dtype, self.weight_scale.device)
-        plan = self._plans.get(key)
-        if plan is None:
-            sides, position = [], []
-            for side, irreps in ((side_in, self.irreps_in), (side_out, self.irreps_out)):
-                desc, offset, where = [side.groups, int(side.component_major)], 0, {}
-                for k, i in enumerate(side.blocks):
-                    size = irreps[i].dim // side.groups
-                    desc += [offset, size, irreps[i].mul, irreps[i].ir.dim]
-                    offset, where[i] = offset + size, k
-                sides.append(desc)
-                position.append(where)
-            paths, offset = [], 0
-            for i_in, i_out, mul_in, mul_out, _ in self.paths:
-                paths += [position[0][i_in], position[1][i_out], mul_in, mul_out, offset]
-                offset += mul_in * mul_out
-            bias_blocks, offset = [], 0
-            for i, size in zip(self.bias_blocks, self.bias_sizes):
-                bias_blocks += [position[1][i], offset]
-                offset += size
-            plan = (self.weight_scale, self.bias_scale, *sides, paths, bias_blocks)
-            self._plans[key] = plan
-        return plan
+        """The matrix-product op's description of the products between two sides: ``(side_in, side_out, paths,
+        bias_blocks, saved)``, int lists (see ``kernels/linear.cpp``)."""
+        sides, position = [], []
+        for side, irreps in ((side_in, self.irreps_in), (side_out, self.irreps_out)):
+            desc, offset, where = [side.groups, int(side.component_major)], 0, {}
+            for k, i in enumerate(side.blocks):
+                size = irreps[i].dim // side.groups
+                desc += [offset, size, irreps[i].mul, irreps[i].ir.dim]
+                offset, where[i] = offset + size, k
+            sides.append(desc)
+            position.append(where)
+        paths, offset = [], 0
+        for i_in, i_out, mul_in, mul_out, _ in self.paths:
+            paths += [position[0][i_in], position[1][i_out], mul_in, mul_out, offset]
+            offset += mul_in * mul_out
+        bias_blocks, offset = [], 0
+        for i, size in zip(self.bias_blocks, self.bias_sizes):
+            bias_blocks += [position[1][i], offset]
+            offset += size
+        # the input blocks whose (rows (2l+1), mul) rows are a copy (kept for the backward), not a view of x
+        used = {i_in for i_in, *_ in self.paths}
+        saved = [int(i in used and not _rows_are_view(sides[0], k)) for k, i in enumerate(side_in.blocks)]
+        return sides[0], sides[1], paths, bias_blocks, saved
 
     def _products(
         self, x: torch.Tensor, side_in: "BlockOrder", side_out: "BlockOrder | None"
     ) -> torch.Tensor:
         """The reference per-type products: ``x (rows, dim_in)`` -> ``(rows, dim_out)`` (the fused kernel's
         PyTorch counterpart)."""
-        rows, n_in, n_out = x.shape[0], self.irreps_in.dim, self.irreps_out.dim
+        rows, n_in, n_out = x.shape[0], self.dim_in, self.dim_out
         groups = side_in.groups
         pieces = x.view(rows, groups, n_in // groups).split(
             [self.irreps_in[i].dim // groups for i in side_in.blocks], dim=-1
@@ -384,6 +391,21 @@ class EquivariantLinear(nn.Module):
         if len(chunks) == 1:  # one block: no concatenation (a copy)
             return chunks[0].reshape(rows, n_out)
         return torch.cat(chunks, dim=-1).view(rows, n_out) if chunks else x.new_zeros(rows, 0, dtype=dtype)
+
+
+def _rows_are_view(side: list[int], k: int) -> bool:
+    """Whether block ``k`` of a side (:meth:`EquivariantLinear.kernel_plan`) as ``(rows (2l+1), mul)`` rows is
+    a view of the input (as ``kernels/linear.cpp`` takes it, on a meta tensor of two rows), not a copy."""
+    groups, component_major = side[0], side[1]
+    offset, size, mul, d = side[2 + 4 * k : 6 + 4 * k]
+    n = sum(side[3::4]) * groups
+    x = torch.empty(2, n, device="meta")
+    if component_major:
+        rows = x.narrow(1, offset, size).view(2, d, mul)
+    else:
+        rows = x.view(2, groups, n // groups).narrow(2, offset, size).view(2, groups, mul // groups, d)
+        rows = rows.permute(0, 3, 1, 2)
+    return rows.reshape(2 * d, mul)._is_view()
 
 
 def block_positions(side: "BlockOrder", irreps: o3.Irreps) -> dict[int, torch.Tensor]:

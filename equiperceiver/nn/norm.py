@@ -8,7 +8,6 @@ from e3nn import o3
 from torch import nn
 
 from equiperceiver.nn import kernels
-from equiperceiver.nn.kernels import functions as fused
 from equiperceiver.nn.layout_module import LayoutModule
 
 
@@ -23,8 +22,8 @@ class EquivariantLayerNorm(LayoutModule):
 
     Shapes: ``(..., irreps.dim) -> (..., irreps.dim)``, in e3nn's layout or (``component_major``) the
     component-major one (:func:`~equiperceiver.nn.irreps_layout.component_major_order`). On CPU in float32
-    and float64 it runs as one fused kernel forward and one backward (:mod:`equiperceiver.nn.kernels`); the
-    code below is the reference.
+    and float64 it runs as one fused op forward and one backward (``torch.ops.equiperceiver.layer_norm``,
+    :mod:`equiperceiver.nn.kernels`); the code below is the reference.
     """
 
     def __init__(
@@ -41,6 +40,7 @@ class EquivariantLayerNorm(LayoutModule):
             raise ValueError(f"vector_mode: expected 'layer', 'rms' or 'none', got {vector_mode!r}")
         self.eps = eps
         self.vector_mode = vector_mode
+        self.kernel_mode = kernels.ops.NORM_MODES[vector_mode]
         n_s, n_c = self.layout.num_scalar, self.layout.num_channels
         self.scalar_weight = nn.Parameter(torch.ones(n_s)) if affine and n_s else None
         self.scalar_bias = nn.Parameter(torch.zeros(n_s)) if affine and n_s else None
@@ -58,12 +58,12 @@ class EquivariantLayerNorm(LayoutModule):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
-        ops = kernels.usable(x)
-        if ops is not None:
+        params = (self.scalar_weight, self.scalar_bias, self.vector_weight, self.vector_bias)
+        if kernels.fused(x, *params):
             self.check_input(x)
-            y = fused.layer_norm(ops, self, x.reshape(-1, x.shape[-1]))
-            if y is not None:
-                return y.view(*lead, x.shape[-1])
+            rows = x.reshape(-1, x.shape[-1])
+            y = kernels.ops.layer_norm(rows, self.kernel_layout(), *params, float(self.eps), self.kernel_mode)
+            return y.view(*lead, x.shape[-1])
         scalars, vectors = self.split_rows(x)  # eps enters the products as their bias
         if self.layout.num_scalar:
             scalars = F.layer_norm(

@@ -5,7 +5,9 @@
 ``predictor.py`` the loader and predictor (pairs resized the way the model was trained, the per-view median
 over partners); ``inputs.py`` checks of numpy/torch inputs; ``pairs.py`` partner choice and ``--pairs`` files;
 ``cameras.py`` the ``predict`` command's ``cameras.json``; ``pipeline.py`` and ``write.py`` the command's flow
-and per-view files. Names are imported on first use (the CLI's ``--help`` does not load torch).
+and per-view files. Built on :mod:`equiperceiver.scenes` (inputs, partners, scale, fusion, per-view files);
+:mod:`equiperceiver.reconstruct` builds on this package, never the other way. Names are imported on first
+use (the CLI's ``--help`` does not load torch).
 """
 
 __all__ = ["DepthPrediction", "DepthPredictor", "load"]

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from equiperceiver.data.checks import check_intrinsics_matrix, check_pose
-from equiperceiver.data.errors import DataError
-from equiperceiver.data.files import read_json
+from equiperceiver.errors import DataError
+from equiperceiver.files import read_json
 
 POSE_KEYS = ("world_from_cam", "cam_from_world")
 K_KEYS = ("K", "intrinsics")

@@ -1,7 +1,7 @@
 """Which views predict together: partners by pose (no sparse points) or by co-visibility, and ``--pairs``
 files.
 
-Both go through :func:`equiperceiver.reconstruct.selection.select_partners`. Without sparse points every
+Both go through :func:`equiperceiver.scenes.selection.select_partners`. Without sparse points every
 partner is a pose partner: the nearest camera centres among cameras whose optical axes differ by less than
 60 degrees (views that likely overlap), then the others.
 """
@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.errors import DataError
-from equiperceiver.data.files import read_text_lines
-from equiperceiver.reconstruct.selection import Partners, select_partners
+from equiperceiver.errors import DataError
+from equiperceiver.files import read_text_lines
+from equiperceiver.scenes.selection import Partners, select_partners
 
 DEFAULT_PARTNERS = 2  # partner views per view when pairs are chosen automatically
 

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from equiperceiver.containers import Views
-from equiperceiver.data.errors import DataError
-from equiperceiver.data.files import read_rgb, write_json_atomic
+from equiperceiver.errors import DataError
+from equiperceiver.files import read_rgb, write_json_atomic
 
 REPORT_VERSION = 1
 
@@ -50,7 +50,7 @@ def output_files(
     ``cameras`` writes into ``out_dir`` (SfM's too, for a folder of photos), but report.json. The inputs'
     names are checked on the way (found, distinct output names); nothing is written or loaded."""
     from equiperceiver.predict.write import output_files as view_outputs
-    from equiperceiver.reconstruct.inputs import find_inputs, sfm_files, view_names
+    from equiperceiver.scenes.inputs import find_inputs, sfm_files, view_names
 
     if cameras is not None:
         return view_outputs(out_dir, [e.path.name for e in file_scene_entries(cameras, image_files)])
@@ -70,7 +70,7 @@ def load_colmap_scene(
     """A COLMAP model (or project, or a folder of photos after SfM into ``out_dir/colmap``, replacing an
     earlier SfM there only with ``overwrite``) with its images."""
     from equiperceiver.data.colmap import SfmOptions
-    from equiperceiver.reconstruct.inputs import load_registered, resolve_inputs
+    from equiperceiver.scenes.inputs import load_registered, resolve_inputs
 
     found = resolve_inputs(
         path, images, out_dir=out_dir, sfm_options=SfmOptions(), progress=progress, overwrite=overwrite
@@ -102,7 +102,7 @@ def file_scene_entries(cameras: str | Path, images: list[str | Path] | None) -> 
     (default: every view), checked: two or more, whose output files (named by the file name without its
     suffix) differ."""
     from equiperceiver.predict.cameras import read_cameras_json, select_images
-    from equiperceiver.reconstruct.outputs import check_distinct_stems
+    from equiperceiver.scenes.outputs import check_distinct_stems
 
     cameras = Path(cameras)
     entries = select_images(read_cameras_json(cameras), images, cameras)
@@ -177,10 +177,7 @@ def choose_scale(
     scene: Scene, *, metric: bool, metres_per_unit: float | None, scene_depth: float | None
 ) -> dict:
     """``metres_per_unit`` the model sees the poses times, ``units`` of the written depth, ``method``."""
-    from equiperceiver.reconstruct.normalise import (
-        DEFAULT_SCENE_DEPTH,
-        scene_normalisation,
-    )
+    from equiperceiver.scenes.normalise import DEFAULT_SCENE_DEPTH, scene_normalisation
 
     if scene.points is None:  # cameras.json: metric unless told
         if metres_per_unit is None:
@@ -226,11 +223,12 @@ def predict_scene(
     scene_depth: float | None = None,
     batch_size: int = 4,
     resolutions=(1.0,),
+    refine: bool = True,
     progress: bool = True,
 ) -> dict:
     """Predict every view of ``scene`` with ``predictor`` and write the files into ``out_dir``; returns the
-    report. ``resolutions``: model resolutions per pair (median over them, see
-    ``DepthPredictor.predict_pairs``)."""
+    report. ``resolutions``: model resolutions per pair (median over them), ``refine``: each pair's depth
+    refined at the images' resolution (see ``DepthPredictor.predict_pairs``)."""
     from tqdm import tqdm
 
     from equiperceiver.predict.pairs import partners_of
@@ -249,6 +247,7 @@ def predict_scene(
             metres_per_unit=scale["metres_per_unit"],
             resolutions=resolutions,
             batch_size=batch_size,
+            refine=refine,
             progress=bar,
         )
     t_predict = time.perf_counter() - t0
@@ -276,6 +275,7 @@ def predict_scene(
             "kind": predictor.model_kind,
             "resolution": list(predictor.size),
             "resolutions": list(predictor.resolve_resolutions(resolutions)),
+            "refine": bool(refine),
             "device": str(predictor.device),
             "confidence": confidence is not None,
         },

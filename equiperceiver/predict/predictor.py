@@ -69,7 +69,7 @@ def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | N
     naming the file for a checkpoint that cannot be used (wrong format version, missing training size, weights
     that do not fit).
     """
-    from equiperceiver.train.runner import choose_device
+    from equiperceiver.devices import choose_device
     from equiperceiver.train.trained import load_trained
 
     chosen = choose_device(device, key="device")
@@ -83,7 +83,8 @@ class DepthPredictor:
     ``model_kind``."""
 
     def __init__(self, trained, *, device: torch.device):
-        from equiperceiver.train.checkpoint import CONFIG_FILE, CheckpointError
+        from equiperceiver.errors import CheckpointError
+        from equiperceiver.train.checkpoint import CONFIG_FILE
 
         self.path, self.saved, self.spec, self.task = trained.path, trained.saved, trained.spec, trained.task
         data = (trained.saved["run"].get("task") or {}).get("data") or {}
@@ -123,6 +124,7 @@ class DepthPredictor:
         metres_per_unit: float = 1.0,
         resolutions=(1.0,),
         batch_size: int = 4,
+        refine: bool = True,
         progress=None,
     ) -> DepthPrediction:
         """Per-view depth (and confidence) of two or more posed images of any size.
@@ -139,6 +141,9 @@ class DepthPredictor:
                 depth is the per-pixel median over them (four: ~8x the time); ``"auto"``: the checkpoint's
                 recommended ones.
             batch_size: pairs per forward pass; progress: an optional tqdm-like bar (``update(n)`` per pair).
+            refine: refine each pair's depth at the images' resolution (:mod:`equiperceiver.stereo.refine`:
+                a plane sweep of classical matching costs around the model's depth, aggregated semi-globally;
+                where it is not reliable the model's depth, rescaled); False: the model's depth alone.
         """
         from equiperceiver.predict.inputs import check_pairs, views_from_arrays
         from equiperceiver.predict.pairs import partners_by_pose
@@ -157,6 +162,7 @@ class DepthPredictor:
             metres_per_unit=metres_per_unit,
             resolutions=resolutions,
             batch_size=batch_size,
+            refine=refine,
             progress=progress,
         )
         if inputs.torch_out:
@@ -172,6 +178,7 @@ class DepthPredictor:
         metres_per_unit: float = 1.0,
         resolutions=(1.0,),
         batch_size: int = 4,
+        refine: bool = False,
         progress=None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs``
@@ -189,6 +196,7 @@ class DepthPredictor:
             batch_size=batch_size,
             metres_per_unit=metres_per_unit,
             resolutions=resolutions,
+            refine=refine,
             progress=progress,
         )
         return depth_from_pairs(views.num_views, pairs, predictions)
@@ -208,7 +216,7 @@ class DepthPredictor:
         """Views ``i, j`` squeezed to ``size`` (default: the training size), translations times
         ``metres_per_unit``; depth unknown."""
         from equiperceiver.data.transforms import resize_views
-        from equiperceiver.reconstruct.normalise import scale_translations
+        from equiperceiver.scenes.normalise import scale_translations
 
         pair = Views(
             images=views.images[[i, j]],
@@ -238,6 +246,7 @@ class DepthPredictor:
         batch_size: int = 4,
         metres_per_unit: float = 1.0,
         resolutions=(1.0,),
+        refine: bool = False,
         progress=None,
     ) -> list[PairPrediction]:
         """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views'
@@ -245,24 +254,40 @@ class DepthPredictor:
 
         The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views'
         units. With several ``resolutions`` each pair is predicted at every model size of :func:`model_sizes`
-        and gets the per-pixel median depth and mean confidence over them.
+        and gets the per-pixel median depth and mean confidence over them. ``refine``: then each pair's depth
+        is refined at the views' size (:func:`~equiperceiver.stereo.refine.refine_pair`).
         """
         sizes = model_sizes(self.size, self.resolve_resolutions(resolutions))
         out = []
         for start in range(0, len(pairs), batch_size):
             chunk = pairs[start : start + batch_size]
             per_size = [self._predict_chunk(views, chunk, start, metres_per_unit, size) for size in sizes]
-            for found in zip(*per_size):  # one pair's predictions at every size
+            for (i, j), found in zip(chunk, zip(*per_size)):  # one pair's predictions at every size
                 if len(found) == 1:
-                    out.append(found[0])
-                    continue
-                depth, confidence = median_depth_mean_confidence(
-                    [p.depth for p in found], [p.confidence for p in found]
-                )
-                out.append(PairPrediction(depth=depth, confidence=confidence))
+                    pair = found[0]
+                else:
+                    depth, confidence = median_depth_mean_confidence(
+                        [p.depth for p in found], [p.confidence for p in found]
+                    )
+                    pair = PairPrediction(depth=depth, confidence=confidence)
+                out.append(self._refined(views, i, j, pair, metres_per_unit) if refine else pair)
             if progress is not None:
                 progress.update(len(chunk))
         return out
+
+    def _refined(
+        self, views: Views, i: int, j: int, pair: PairPrediction, metres_per_unit: float
+    ) -> PairPrediction:
+        """``pair`` (views i, j) with its depth refined at the views' size, in metres (so its planes do not
+        depend on the poses' units)."""
+        from equiperceiver.scenes.normalise import scale_translations
+        from equiperceiver.stereo.refine import refine_pair
+
+        poses = scale_translations(views.cam_from_world[[i, j]].double(), metres_per_unit)
+        depth = torch.from_numpy(np.ascontiguousarray(pair.depth)).double() * metres_per_unit
+        refined, _ = refine_pair(views.images[[i, j]], views.intrinsics[[i, j]], poses, depth.float())
+        depth = (refined.double() / metres_per_unit).float().numpy()
+        return PairPrediction(depth=depth, confidence=pair.confidence)
 
     def _predict_chunk(
         self,

@@ -14,14 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.files import write_json_atomic, write_npy_atomic
-from equiperceiver.reconstruct.fusion import lift_views
-from equiperceiver.reconstruct.outputs import (
-    view_file_stem,
-    write_confidence_pngs,
-    write_depth_pngs,
-    write_point_cloud_ply,
-)
+from equiperceiver.files import write_json_atomic, write_npy_atomic
+from equiperceiver.scenes.fusion import lift_views
+from equiperceiver.scenes.outputs import view_file_stem, write_confidence_pngs, write_depth_pngs
+from equiperceiver.scenes.ply import write_point_cloud_ply
 
 MILLIMETRES = 1000.0
 

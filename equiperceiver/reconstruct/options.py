@@ -8,8 +8,8 @@ from typing import Literal
 
 from equiperceiver.predict.resolutions import check_resolutions
 from equiperceiver.reconstruct.confidence import DEFAULT_MIN_CONFIDENCE
-from equiperceiver.reconstruct.normalise import DEFAULT_SCENE_DEPTH
 from equiperceiver.reconstruct.view_alignment import ALIGN_MODES, AlignMode
+from equiperceiver.scenes.normalise import DEFAULT_SCENE_DEPTH
 
 DepthSource = Literal["model", "gt", "colmap"]
 MeshMethod = Literal["tsdf", "poisson", "none"]
@@ -48,6 +48,7 @@ class ReconstructOptions:
         resolutions: model resolutions (multiples of the training size) each stereo pair is predicted at; its
             depth is the per-pixel median over them; ``auto``: the checkpoint's recommended ones (``(1.0,)``:
             one pass at the training size).
+        refine: refine each pair's model depth at the images' resolution (:mod:`equiperceiver.stereo.refine`).
         min_confidence: drop depths whose model confidence is below this before the consistency filter
             (needs a model with a confidence output; 0 keeps all).
         max_image_side: images (and their intrinsics) are shrunk to this longer side; None = full size.
@@ -83,6 +84,7 @@ class ReconstructOptions:
     scene_depth: float = DEFAULT_SCENE_DEPTH
     align: AlignMode = "auto"
     resolutions: tuple[float, ...] | str = "auto"
+    refine: bool = False
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     max_image_side: int | None = 640
     depth_dir: Path | None = None

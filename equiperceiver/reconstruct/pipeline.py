@@ -1,12 +1,13 @@
 """``reconstruct``: posed images -> per-view depth -> scale -> consistency filter -> point cloud + mesh +
 preview.
 
-Stages (one progress bar each): inputs (SfM if needed), load, select, depth, scale, filter, fuse,
-mesh, write. Everything lives in the COLMAP model's frame and units. A depth model sees the poses
-scaled to (guessed or given) metres first (:mod:`~equiperceiver.reconstruct.normalise`) and its depth
-is mapped back; the sparse points then give the scale of metric depth (model: a fine alignment; gt:
-the whole scale) and a per-view agreement check (:mod:`~equiperceiver.reconstruct.agreement`).
-Low-confidence depth is dropped before the consistency filter. Outputs in ``out_dir``::
+Stages (one progress bar each, one function each below): inputs (SfM if needed), load, select, depth,
+scale (with the sparse agreement and the per-view alignment), filter, fuse, mesh, write. Everything lives in
+the COLMAP model's frame and units. A depth model sees the poses scaled to (guessed or given) metres first
+(:mod:`~equiperceiver.scenes.normalise`) and its depth is mapped back; the sparse points then give the
+scale of metric depth (model: a fine alignment; gt: the whole scale) and a per-view agreement check
+(:mod:`~equiperceiver.scenes.agreement`). Low-confidence depth is dropped before the consistency filter.
+Outputs in ``out_dir``::
 
     points.ply            fused coloured point cloud with normals
     mesh.ply|glb|obj      TSDF or Poisson mesh with vertex colours (unless mesh="none"; ``mesh_format``)
@@ -29,25 +30,16 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.colmap import (
-    SfmOptions,
-)
-from equiperceiver.data.errors import DataError
-from equiperceiver.data.files import check_absent, write_json_atomic, write_png_atomic
+from equiperceiver.data.colmap import ColmapScene, SfmOptions
+from equiperceiver.errors import DataError
+from equiperceiver.files import check_absent, write_json_atomic, write_png_atomic
 from equiperceiver.geometry.camera_arrays import camera_centres
-from equiperceiver.reconstruct import (
-    agreement,
-    consistency,
-    depth_files,
-    fusion,
-    outputs,
-    preview,
-    selection,
-    view_alignment,
-)
+from equiperceiver.reconstruct import consistency, outputs, preview, view_alignment
 from equiperceiver.reconstruct import mesh as meshing
 from equiperceiver.reconstruct.confidence import confidence_filter, kept_fractions
-from equiperceiver.reconstruct.inputs import (
+from equiperceiver.reconstruct.options import ReconstructOptions
+from equiperceiver.scenes import agreement, depth_files, fusion, selection
+from equiperceiver.scenes.inputs import (
     Inputs,
     find_inputs,
     load_registered,
@@ -55,9 +47,14 @@ from equiperceiver.reconstruct.inputs import (
     sfm_files,
     view_names,
 )
-from equiperceiver.reconstruct.normalise import SceneNormalisation, scene_normalisation
-from equiperceiver.reconstruct.options import ReconstructOptions
-from equiperceiver.reconstruct.scale import ScaleEstimate, estimate_scale
+from equiperceiver.scenes.normalise import SceneNormalisation, scene_normalisation
+from equiperceiver.scenes.outputs import (
+    depth_png_units,
+    view_file_stem,
+    write_confidence_pngs,
+    write_depth_pngs,
+)
+from equiperceiver.scenes.scale import ScaleEstimate, estimate_scale
 
 AUTO_VOXEL_DIVISOR = 150.0  # auto voxel = median scene depth / this
 ORBIT_DEG = 35.0  # preview's third panel: the points from this far above the central camera
@@ -162,7 +159,7 @@ def output_files(out_dir: Path, names: list[str], opt: ReconstructOptions) -> li
     files = ["points.ply", *([f"mesh.{opt.mesh_format}"] if opt.mesh != "none" else []), "preview.png"]
     suffixes = [".png", ".color.png", *([".confidence.png"] if opt.depth_source == "model" else [])]
     for name in names:
-        files += [f"depth/{outputs.view_file_stem(name)}{suffix}" for suffix in suffixes]
+        files += [f"depth/{view_file_stem(name)}{suffix}" for suffix in suffixes]
     return [out_dir / f for f in files]
 
 
@@ -175,48 +172,133 @@ def _run(
     stages: _Stages,
     t_total: float,
 ) -> ReconstructResult:
-    # --- inputs and loading ------------------------------------------------------------------------
+    """The stages in order; each hands the next what it made."""
     stages.start("inputs")
+    found = _sfm_if_needed(found, out_dir, opt, sfm_options, overwrite)
+    stages.start("load", str(found.model_dir))
+    loaded = _load(found, opt)
+    stages.start("select")
+    partners = _select(loaded, opt)
+    stages.start("depth", opt.depth_source)
+    depth = _depth(loaded, partners, opt, stages)
+    stages.start("scale")
+    scaled = _scale_stage(loaded, depth, opt)
+    stages.start("filter")
+    filtered = _filter(loaded, partners, depth, scaled.depths, opt, stages)
+    stages.start("fuse")
+    fused = _fuse(loaded, filtered, opt, stages)
+    stages.start("mesh", opt.mesh)
+    mesh = _mesh(loaded, filtered, fused, opt, stages)
+    stages.start("write")
+    written = _write(out_dir, loaded, depth, scaled, filtered, fused, mesh, opt)
+    mesh_stats = _mesh_stats(mesh)
+    stages.close()
+    total = time.perf_counter() - t_total
+    report = _report(
+        out_dir, loaded, partners, depth, scaled, filtered, fused, written, opt, mesh_stats, stages, total
+    )
+    report_path = write_json_atomic(out_dir / "report.json", report)
+    return ReconstructResult(
+        out_dir=out_dir,
+        points=written.points,
+        mesh=written.mesh,
+        preview=written.preview,
+        report_path=report_path,
+        depth_pngs=written.depth_pngs,
+        report=report,
+        depth=filtered.depths,
+        confidence=depth.confidence,
+    )
+
+
+# --- inputs ---------------------------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class _Loaded:
+    """The registered views: ``found`` (the model after SfM), the loaded ``scene``, float64
+    ``cam_from_world (V, 4, 4)`` and ``intrinsics (V, 3, 3)``, ``rgb (V, H, W, 3)`` float32 in [0, 1], view
+    ``names``, image ``size (H, W)``, and the warnings raised while loading (skipped images)."""
+
+    found: Inputs
+    scene: ColmapScene
+    cam_from_world: np.ndarray
+    intrinsics: np.ndarray
+    rgb: np.ndarray
+    names: list[str]
+    size: tuple[int, int]
+    warnings: list[str]
+
+
+def _sfm_if_needed(
+    found: Inputs, out_dir: Path, opt: ReconstructOptions, sfm_options, overwrite: bool
+) -> Inputs:
+    """``found``, with the model SfM makes in ``out_dir/colmap`` when it is a folder of photos (default
+    cameras: SIMPLE_PINHOLE for ``gt`` depth, which synthetic captures have, else SIMPLE_RADIAL)."""
     if sfm_options is None:
         sfm_options = SfmOptions(
             camera_model="SIMPLE_PINHOLE" if opt.depth_source == "gt" else "SIMPLE_RADIAL"
         )
-    found = run_sfm_if_needed(
+    return run_sfm_if_needed(
         found, out_dir=out_dir, sfm_options=sfm_options, progress=opt.progress, overwrite=overwrite
     )
-    stages.start("load", str(found.model_dir))
+
+
+def _load(found: Inputs, opt: ReconstructOptions) -> _Loaded:
+    """The registered images at most ``max_image_side`` pixels on the longer side, with their cameras."""
     scene, cam_from_world, skipped_warning = load_registered(
         found, max_image_side=opt.max_image_side, what="reconstruction"
     )
     views = scene.views
-    names = list(views.names)
-    intrinsics = views.intrinsics.double().numpy()
-    rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
-    size = views.image_size
     if opt.depth_source == "colmap" and any(u is not None for u in scene.undistortions):
         warnings.warn(
             f"{found.model_dir}: cameras use {sorted(set(scene.camera_models))}; COLMAP dense depth maps "
             "belong to the undistorted workspace: load its sparse/ model and images/",
-            stacklevel=3,
+            stacklevel=4,  # the caller of reconstruct()
         )
+    return _Loaded(
+        found=found,
+        scene=scene,
+        cam_from_world=cam_from_world,
+        intrinsics=views.intrinsics.double().numpy(),
+        rgb=views.images.permute(0, 2, 3, 1).numpy().astype(np.float32),
+        names=list(views.names),
+        size=views.image_size,
+        warnings=skipped_warning,
+    )
 
-    # --- view selection -----------------------------------------------------------------------------
-    stages.start("select")
-    centres = camera_centres(cam_from_world)
-    axes = np.stack([p[2, :3] for p in cam_from_world])  # optical axis = third row of R_cw
-    partners = selection.select_partners(
-        centres,
-        axes,
-        [o[0] for o in scene.observations],
-        scene.points_xyz,
+
+def _select(loaded: _Loaded, opt: ReconstructOptions) -> selection.Partners:
+    """Each view's partners: co-visibility of the sparse points weighted by triangulation angle, then pose."""
+    cam_from_world = loaded.cam_from_world
+    return selection.select_partners(
+        camera_centres(cam_from_world),
+        np.stack([p[2, :3] for p in cam_from_world]),  # optical axis = third row of R_cw
+        [o[0] for o in loaded.scene.observations],
+        loaded.scene.points_xyz,
         num=opt.partners,
         theta0_deg=opt.selection_angle_deg,
         min_shared=opt.min_shared_points,
     )
 
-    # --- depth --------------------------------------------------------------------------------------
-    stages.start("depth", opt.depth_source)
-    depth_info: dict = {"source": opt.depth_source}
+
+# --- depth ----------------------------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class _Depth:
+    """``maps (V, H, W)``: each view's depth from the source (model depth in model units, mapped back by the
+    ``normalisation``; gt metric; colmap in model units); ``confidence (V, H, W)`` or None; ``info``: the
+    report's description of the source; ``valid_fraction`` per view."""
+
+    maps: np.ndarray
+    confidence: np.ndarray | None
+    normalisation: SceneNormalisation | None
+    info: dict
+    valid_fraction: list[float]
+
+
+def _depth(loaded: _Loaded, partners: selection.Partners, opt: ReconstructOptions, stages: _Stages) -> _Depth:
+    """Depth from ``opt.depth_source``: ground-truth files beside the images, COLMAP's dense maps, or the
+    stereo model on the partner pairs; DataError when no view holds any."""
+    names, size, found = loaded.names, loaded.size, loaded.found
+    info: dict = {"source": opt.depth_source}
     confidence = None
     normalisation = None
     if opt.depth_source == "gt":
@@ -226,252 +308,133 @@ def _run(
             image_dir=found.image_dir,
             depth_dir=opt.depth_dir,
             units_per_metre=opt.depth_units_per_metre,
-            scene=scene,
+            scene=loaded.scene,
         )
-        depth_info.update(
+        info.update(
             folder=str(depth_files.gt_depth_folder(found.image_dir, opt.depth_dir)),
             units_per_metre=depth_files.gt_depth_units(found.image_dir, opt.depth_units_per_metre),
         )
     elif opt.depth_source == "colmap":
         folder = depth_files.colmap_depth_folder(found.model_dir, found.image_dir, opt.colmap_depth_dir)
         depths, kinds = depth_files.read_colmap_depth(names, size, folder=folder)
-        depth_info.update(folder=str(folder), kinds={n: k for n, k in zip(names, kinds)})
+        info.update(folder=str(folder), kinds={n: k for n, k in zip(names, kinds)})
     else:
-        from equiperceiver.predict import load
-        from equiperceiver.pretrained import DEFAULT_STEREO
-        from equiperceiver.train.runner import choose_device
-
-        device = choose_device(opt.device, key="--device")  # errors name the flag
-        predictor = load(
-            opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO,
-            device=str(device),
-            task=opt.task,
-        )
-        try:
-            normalisation = scene_normalisation(
-                cam_from_world,
-                scene.points_xyz,
-                scene.observations,
-                metric=opt.metric,
-                metres_per_unit=opt.scale,
-                scene_depth=opt.scene_depth,
-            )
-        except ValueError as exc:
-            raise DataError(found.model_dir, str(exc)) from None
-        pairs = partners.pairs()
-        bar = stages.inner(len(pairs), "stereo pairs")
-        depths, confidence = predictor.predict_views(
-            views,
-            pairs,
-            batch_size=opt.batch_size,  # model units
-            metres_per_unit=normalisation.metres_per_unit,
-            resolutions=opt.resolutions,
-            progress=bar,
-        )
-        bar.close()
-        depth_info.update(
-            checkpoint=str(predictor.path),
-            task=predictor.spec.name,
-            model=predictor.model_kind,
-            model_resolution=list(predictor.size),
-            resolutions=list(predictor.resolve_resolutions(opt.resolutions)),
-            pairs=len(pairs),
-            confidence=confidence is not None,
-        )
+        depths, confidence, normalisation = _model_depth(loaded, partners, opt, stages, info)
     valid_fraction = [float((d > 0).mean()) for d in depths]
     if not any(v > 0 for v in valid_fraction):
         raise DataError(found.image_dir, f"the {opt.depth_source} depth maps hold no valid depth")
+    return _Depth(
+        maps=depths,
+        confidence=confidence,
+        normalisation=normalisation,
+        info=info,
+        valid_fraction=valid_fraction,
+    )
 
-    # --- scale --------------------------------------------------------------------------------------
-    stages.start("scale")
-    scale, applied = _scale(opt, depths, cam_from_world, scene, normalisation)
-    if (
-        opt.depth_source == "model"
-    ):  # the model's own scale (after the normalisation, before the fine alignment)
-        agree = agreement.sparse_agreement(
-            depths, cam_from_world, scene.points_xyz, scene.observations, names
-        )
-    depths = depths * np.float32(applied)
-    if opt.depth_source != "model":  # gt needs the sparse scale to be comparable at all
-        agree = agreement.sparse_agreement(
-            depths, cam_from_world, scene.points_xyz, scene.observations, names
-        )
-    if _sparse_points_set_the_scale(opt, normalisation):  # then each view is aligned to its own points
-        depths, fits = view_alignment.align_views(
-            depths, cam_from_world, scene.points_xyz, scene.observations, opt.align
-        )
-        alignment = {"mode": opt.align, "views": {n: f.to_json() for n, f in zip(names, fits)}}
-    else:
-        alignment = {"mode": "none", "views": {}}
-    agreement_warnings = agreement.agreement_warnings(agree)
-    for line in agreement_warnings:
-        print(line, file=sys.stderr)
 
-    # --- confidence and consistency -----------------------------------------------------------------
-    stages.start("filter")
-    confidence_note = None
-    if opt.min_confidence > 0 and confidence is None:
-        confidence_note = (
-            f"min_confidence {opt.min_confidence:g} ignored: the {opt.depth_source} depth has no "
-            "confidence"
-            + (" (the checkpoint has no confidence output)" if opt.depth_source == "model" else "")
+def _model_depth(
+    loaded: _Loaded, partners: selection.Partners, opt: ReconstructOptions, stages: _Stages, info: dict
+) -> tuple[np.ndarray, np.ndarray | None, SceneNormalisation]:
+    """The stereo model's depth (model units) and confidence on the partner pairs, the poses shown to it in
+    (guessed or given) metres; adds the model's description to ``info``."""
+    from equiperceiver.devices import choose_device
+    from equiperceiver.predict import load
+    from equiperceiver.pretrained import DEFAULT_STEREO
+
+    device = choose_device(opt.device, key="--device")  # errors name the flag
+    predictor = load(
+        opt.checkpoint if opt.checkpoint is not None else DEFAULT_STEREO,
+        device=str(device),
+        task=opt.task,
+    )
+    try:
+        normalisation = scene_normalisation(
+            loaded.cam_from_world,
+            loaded.scene.points_xyz,
+            loaded.scene.observations,
+            metric=opt.metric,
+            metres_per_unit=opt.scale,
+            scene_depth=opt.scene_depth,
         )
-        print(f"warning: {confidence_note}", file=sys.stderr)
-    confident = confidence_filter(depths, confidence, opt.min_confidence)
-    bar = stages.inner(len(names), "consistency")
-    model_pixel = depths.shape[-1] / depth_info["model_resolution"][1] if opt.depth_source == "model" else 1.0
-    min_consistent, px_tolerance, depth_tolerance = opt.consistency_settings(model_pixel)
-    masks = consistency.consistency_masks(
-        confident,
-        intrinsics,
-        cam_from_world,
-        partners.partners,
-        min_consistent=min_consistent,
-        px_tolerance=px_tolerance,
-        depth_tolerance=depth_tolerance,
+    except ValueError as exc:
+        raise DataError(loaded.found.model_dir, str(exc)) from None
+    pairs = partners.pairs()
+    bar = stages.inner(len(pairs), "stereo pairs")
+    depths, confidence = predictor.predict_views(
+        loaded.scene.views,
+        pairs,
+        batch_size=opt.batch_size,  # model units
+        metres_per_unit=normalisation.metres_per_unit,
+        resolutions=opt.resolutions,
+        refine=opt.refine,
         progress=bar,
     )
     bar.close()
-    valid = depths > 0
-    kept = [float(m.sum() / max(v.sum(), 1)) for m, v in zip(masks, valid)]
-    kept_total = float(masks.sum() / max(valid.sum(), 1))
-    stage_kept, stage_kept_per_view = kept_fractions(
-        {"depth": valid, "confidence": confident > 0, "consistency": masks}
+    info.update(
+        checkpoint=str(predictor.path),
+        task=predictor.spec.name,
+        model=predictor.model_kind,
+        model_resolution=list(predictor.size),
+        resolutions=list(predictor.resolve_resolutions(opt.resolutions)),
+        refine=opt.refine,
+        pairs=len(pairs),
+        confidence=confidence is not None,
     )
-    if not masks.any():
-        raise DataError(
-            found.model_dir,
-            "no pixel passed the confidence and multi-view consistency checks: the "
-            "depth maps disagree (wrong scale? try --min-consistent 0 and "
-            "--min-confidence 0 to see the unfiltered depth)",
-        )
-    filtered = np.where(masks, depths, 0.0).astype(np.float32)
+    return depths, confidence, normalisation
 
-    # --- fusion -------------------------------------------------------------------------------------
-    stages.start("fuse")
-    voxel = opt.voxel if opt.voxel is not None else float(np.median(filtered[masks])) / AUTO_VOXEL_DIVISOR
-    bar = stages.inner(len(names), "lift")
-    points, colours, to_camera = fusion.lift_views(
-        rgb, filtered, masks, intrinsics, cam_from_world, progress=bar
-    )
-    bar.close()
-    cloud = fusion.fuse_point_cloud(points, colours, to_camera, voxel=voxel)
 
-    # --- mesh ---------------------------------------------------------------------------------------
-    stages.start("mesh", opt.mesh)
-    mesh = None
-    if opt.mesh == "tsdf":
-        bar = stages.inner(len(names), "tsdf")
-        mesh = meshing.tsdf_mesh(
-            rgb,
-            filtered,
-            intrinsics,
-            cam_from_world,
-            voxel=voxel,
-            points=np.asarray(cloud.points),
-            progress=bar,
-        )
-        bar.close()
-    elif opt.mesh == "poisson":
-        mesh = meshing.poisson_mesh(cloud, depth=opt.poisson_depth, trim=opt.poisson_trim)
+# --- scale, agreement, alignment ------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class _Scaled:
+    """``depths``: in model units, after the scale and the per-view ``alignment``; ``scale`` and the factor
+    ``applied``; the sparse ``agreement`` per view and its ``warnings``."""
 
-    # --- outputs ------------------------------------------------------------------------------------
-    stages.start("write")
-    points_path = outputs.write_point_cloud_ply(out_dir / "points.ply", cloud)
-    mesh_path = (
-        outputs.write_mesh(out_dir / f"mesh.{opt.mesh_format}", mesh, file_format=opt.mesh_format)
-        if mesh is not None
-        else None
+    depths: np.ndarray
+    scale: ScaleEstimate
+    applied: float
+    alignment: dict
+    agreement: dict
+    warnings: list[str]
+
+
+def _scale_stage(loaded: _Loaded, depth: _Depth, opt: ReconstructOptions) -> _Scaled:
+    """Depth into model units (:func:`_scale`), checked against the sparse points (:func:`_agreement`), then
+    aligned per view to them where they set the scale (:func:`_align`); agreement warnings go to stderr."""
+    scale, applied = _scale(opt, depth.maps, loaded.cam_from_world, loaded.scene, depth.normalisation)
+    scaled = depth.maps * np.float32(applied)
+    # model depth is checked at its own scale (after the normalisation, before the fine alignment); gt
+    # depth needs the sparse scale to be comparable at all
+    agree = _agreement(depth.maps if opt.depth_source == "model" else scaled, loaded)
+    aligned, alignment = _align(scaled, loaded, depth.normalisation, opt)
+    lines = agreement.agreement_warnings(agree)
+    for line in lines:
+        print(line, file=sys.stderr)
+    return _Scaled(
+        depths=aligned, scale=scale, applied=applied, alignment=alignment, agreement=agree, warnings=lines
     )
-    metric_source = opt.depth_source != "colmap"
-    png_units = outputs.depth_png_units(filtered, 1000.0 / scale.scale if metric_source else 1000.0)
-    depth_pngs = outputs.write_depth_pngs(out_dir, names, filtered, units=png_units)
-    confidence_pngs = (
-        outputs.write_confidence_pngs(out_dir, names, confidence, valid) if confidence is not None else []
+
+
+def _agreement(depths: np.ndarray, loaded: _Loaded) -> dict:
+    """Per view, ``depths`` against the sparse points it observes
+    (:func:`~equiperceiver.scenes.agreement.sparse_agreement`)."""
+    scene = loaded.scene
+    return agreement.sparse_agreement(
+        depths, loaded.cam_from_world, scene.points_xyz, scene.observations, loaded.names
     )
-    preview_path = _write_preview(
-        out_dir / "preview.png", cloud, mesh, intrinsics, cam_from_world, size, voxel, opt.preview_width
+
+
+def _align(
+    depths: np.ndarray, loaded: _Loaded, normalisation: SceneNormalisation | None, opt: ReconstructOptions
+) -> tuple[np.ndarray, dict]:
+    """Where the sparse points set the scale, each view aligned to its own points (``opt.align``); the
+    depths and the report's alignment section."""
+    if not _sparse_points_set_the_scale(opt, normalisation):
+        return depths, {"mode": "none", "views": {}}
+    scene = loaded.scene
+    depths, fits = view_alignment.align_views(
+        depths, loaded.cam_from_world, scene.points_xyz, scene.observations, opt.align
     )
-    mesh_stats = _mesh_stats(mesh)
-    stages.close()
-    total = time.perf_counter() - t_total
-    report = {
-        "version": REPORT_VERSION,
-        "inputs": {
-            "model": str(found.model_dir),
-            "images": str(found.image_dir),
-            "sfm_run": found.sfm is not None,
-            "image_size": [int(size[0]), int(size[1])],
-            "skipped": [s.name for s in scene.skipped],
-            "warnings": skipped_warning,
-        },
-        "options": _options_json(opt),
-        "views_used": names,
-        "num_views": len(names),
-        "partners": {
-            n: {"views": [names[j] for j in p], "method": m, "score": s, "shared_points": c}
-            for n, p, m, s, c in zip(
-                names, partners.partners, partners.method, partners.score, partners.shared
-            )
-        },
-        "depth": {**depth_info, "valid_fraction": dict(zip(names, valid_fraction))},
-        "scale": {
-            **scale.to_json(names),
-            "applied": applied,
-            "normalisation": normalisation.to_json() if normalisation else None,
-            "alignment": alignment,
-        },
-        "sparse_agreement": {
-            "views": agree,
-            "trustworthy": {n: a["trustworthy"] for n, a in agree.items()},
-            "min_spearman": agreement.MIN_SPEARMAN,
-            "warnings": agreement_warnings,
-            "depth": "model depth after the normalisation, before the fine alignment"
-            if opt.depth_source == "model"
-            else "depth after the scale",
-        },
-        "filter": {
-            "kept_fraction": kept_total,
-            "kept_fraction_per_view": dict(zip(names, kept)),
-            "kept_fraction_of_pixels": stage_kept,
-            "kept_fraction_of_pixels_per_view": {
-                k: dict(zip(names, v)) for k, v in stage_kept_per_view.items()
-            },
-            "min_confidence": opt.min_confidence,
-            "confidence_note": confidence_note,
-            "min_consistent": min_consistent,
-            "px_tolerance": px_tolerance,
-            "depth_tolerance": depth_tolerance,
-        },
-        "voxel": voxel,
-        "points": {"lifted": len(points), "fused": len(cloud.points)},
-        "mesh": {"method": opt.mesh, **mesh_stats},
-        "depth_png_units": png_units,
-        "outputs": {
-            "points": points_path.name,
-            "mesh": mesh_path.name if mesh_path else None,
-            "preview": preview_path.name,
-            "depth": [str(p.relative_to(out_dir)) for p in depth_pngs],
-            "confidence": [str(p.relative_to(out_dir)) for p in confidence_pngs],
-        },
-        "timings": {
-            **{k: round(v, 4) for k, v in stages.timings.items()},
-            "total": round(total, 4),
-            "per_view": round(total / len(names), 4),
-        },
-    }
-    report_path = write_json_atomic(out_dir / "report.json", report)
-    return ReconstructResult(
-        out_dir=out_dir,
-        points=points_path,
-        mesh=mesh_path,
-        preview=preview_path,
-        report_path=report_path,
-        depth_pngs=depth_pngs,
-        report=report,
-        depth=filtered,
-        confidence=confidence,
-    )
+    return depths, {"mode": opt.align, "views": {n: f.to_json() for n, f in zip(loaded.names, fits)}}
 
 
 def _scale(
@@ -535,6 +498,255 @@ def _sparse_points_set_the_scale(opt: ReconstructOptions, normalisation: SceneNo
         and not opt.metric
         and opt.scale is None
     )
+
+
+# --- filters --------------------------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class _Filtered:
+    """``depths (V, H, W)`` float32 with 0 where a pixel was dropped, ``masks`` the pixels kept, ``valid`` the
+    pixels with depth before the filters, and the report's ``filter`` section."""
+
+    depths: np.ndarray
+    masks: np.ndarray
+    valid: np.ndarray
+    report: dict
+
+
+def _filter(
+    loaded: _Loaded,
+    partners: selection.Partners,
+    depth: _Depth,
+    depths: np.ndarray,
+    opt: ReconstructOptions,
+    stages: _Stages,
+) -> _Filtered:
+    """Low-confidence depth dropped, then the multi-view consistency check against the partners; DataError
+    when no pixel is left."""
+    names, confidence = loaded.names, depth.confidence
+    confidence_note = None
+    if opt.min_confidence > 0 and confidence is None:
+        confidence_note = (
+            f"min_confidence {opt.min_confidence:g} ignored: the {opt.depth_source} depth has no "
+            "confidence"
+            + (" (the checkpoint has no confidence output)" if opt.depth_source == "model" else "")
+        )
+        print(f"warning: {confidence_note}", file=sys.stderr)
+    confident = confidence_filter(depths, confidence, opt.min_confidence)
+    bar = stages.inner(len(names), "consistency")
+    model_pixel = depths.shape[-1] / depth.info["model_resolution"][1] if opt.depth_source == "model" else 1.0
+    min_consistent, px_tolerance, depth_tolerance = opt.consistency_settings(model_pixel)
+    masks = consistency.consistency_masks(
+        confident,
+        loaded.intrinsics,
+        loaded.cam_from_world,
+        partners.partners,
+        min_consistent=min_consistent,
+        px_tolerance=px_tolerance,
+        depth_tolerance=depth_tolerance,
+        progress=bar,
+    )
+    bar.close()
+    valid = depths > 0
+    kept = [float(m.sum() / max(v.sum(), 1)) for m, v in zip(masks, valid)]
+    kept_total = float(masks.sum() / max(valid.sum(), 1))
+    stage_kept, stage_kept_per_view = kept_fractions(
+        {"depth": valid, "confidence": confident > 0, "consistency": masks}
+    )
+    if not masks.any():
+        raise DataError(
+            loaded.found.model_dir,
+            "no pixel passed the confidence and multi-view consistency checks: the "
+            "depth maps disagree (wrong scale? try --min-consistent 0 and "
+            "--min-confidence 0 to see the unfiltered depth)",
+        )
+    report = {
+        "kept_fraction": kept_total,
+        "kept_fraction_per_view": dict(zip(names, kept)),
+        "kept_fraction_of_pixels": stage_kept,
+        "kept_fraction_of_pixels_per_view": {k: dict(zip(names, v)) for k, v in stage_kept_per_view.items()},
+        "min_confidence": opt.min_confidence,
+        "confidence_note": confidence_note,
+        "min_consistent": min_consistent,
+        "px_tolerance": px_tolerance,
+        "depth_tolerance": depth_tolerance,
+    }
+    filtered = np.where(masks, depths, 0.0).astype(np.float32)
+    return _Filtered(depths=filtered, masks=masks, valid=valid, report=report)
+
+
+# --- fusion and mesh ------------------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class _Fused:
+    """The fused coloured ``cloud`` (Open3D, with normals), its ``voxel`` size and the number of points
+    ``lifted`` before the voxel downsampling."""
+
+    cloud: object
+    voxel: float
+    lifted: int
+
+
+def _fuse(loaded: _Loaded, filtered: _Filtered, opt: ReconstructOptions, stages: _Stages) -> _Fused:
+    """Every kept pixel lifted to the world with its colour, voxel-downsampled into one cloud (voxel: the
+    given size, else the median kept depth / ``AUTO_VOXEL_DIVISOR``)."""
+    depths, masks = filtered.depths, filtered.masks
+    voxel = opt.voxel if opt.voxel is not None else float(np.median(depths[masks])) / AUTO_VOXEL_DIVISOR
+    bar = stages.inner(len(loaded.names), "lift")
+    points, colours, to_camera = fusion.lift_views(
+        loaded.rgb, depths, masks, loaded.intrinsics, loaded.cam_from_world, progress=bar
+    )
+    bar.close()
+    cloud = fusion.fuse_point_cloud(points, colours, to_camera, voxel=voxel)
+    return _Fused(cloud=cloud, voxel=voxel, lifted=len(points))
+
+
+def _mesh(loaded: _Loaded, filtered: _Filtered, fused: _Fused, opt: ReconstructOptions, stages: _Stages):
+    """The TSDF or Poisson mesh (Open3D), or None for ``mesh="none"``."""
+    if opt.mesh == "tsdf":
+        bar = stages.inner(len(loaded.names), "tsdf")
+        mesh = meshing.tsdf_mesh(
+            loaded.rgb,
+            filtered.depths,
+            loaded.intrinsics,
+            loaded.cam_from_world,
+            voxel=fused.voxel,
+            points=np.asarray(fused.cloud.points),
+            progress=bar,
+        )
+        bar.close()
+        return mesh
+    if opt.mesh == "poisson":
+        return meshing.poisson_mesh(fused.cloud, depth=opt.poisson_depth, trim=opt.poisson_trim)
+    return None
+
+
+# --- outputs --------------------------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class _Written:
+    """The files written (but report.json) and the depth PNGs' units per model unit."""
+
+    points: Path
+    mesh: Path | None
+    preview: Path
+    depth_pngs: list[Path]
+    confidence_pngs: list[Path]
+    png_units: float
+
+
+def _write(
+    out_dir: Path,
+    loaded: _Loaded,
+    depth: _Depth,
+    scaled: _Scaled,
+    filtered: _Filtered,
+    fused: _Fused,
+    mesh,
+    opt: ReconstructOptions,
+) -> _Written:
+    """points.ply, the mesh, the per-view depth (and confidence) PNGs and preview.png."""
+    cloud = fused.cloud
+    points_path = outputs.write_point_cloud_ply(out_dir / "points.ply", cloud)
+    mesh_path = (
+        outputs.write_mesh(out_dir / f"mesh.{opt.mesh_format}", mesh, file_format=opt.mesh_format)
+        if mesh is not None
+        else None
+    )
+    metric_source = opt.depth_source != "colmap"
+    png_units = depth_png_units(filtered.depths, 1000.0 / scaled.scale.scale if metric_source else 1000.0)
+    depth_pngs = write_depth_pngs(out_dir, loaded.names, filtered.depths, units=png_units)
+    confidence_pngs = (
+        write_confidence_pngs(out_dir, loaded.names, depth.confidence, filtered.valid)
+        if depth.confidence is not None
+        else []
+    )
+    preview_path = _write_preview(
+        out_dir / "preview.png",
+        cloud,
+        mesh,
+        loaded.intrinsics,
+        loaded.cam_from_world,
+        loaded.size,
+        fused.voxel,
+        opt.preview_width,
+    )
+    return _Written(
+        points=points_path,
+        mesh=mesh_path,
+        preview=preview_path,
+        depth_pngs=depth_pngs,
+        confidence_pngs=confidence_pngs,
+        png_units=png_units,
+    )
+
+
+def _report(
+    out_dir: Path,
+    loaded: _Loaded,
+    partners: selection.Partners,
+    depth: _Depth,
+    scaled: _Scaled,
+    filtered: _Filtered,
+    fused: _Fused,
+    written: _Written,
+    opt: ReconstructOptions,
+    mesh_stats: dict,
+    stages: _Stages,
+    total: float,
+) -> dict:
+    """The content of report.json (module docstring)."""
+    found, names, size = loaded.found, loaded.names, loaded.size
+    return {
+        "version": REPORT_VERSION,
+        "inputs": {
+            "model": str(found.model_dir),
+            "images": str(found.image_dir),
+            "sfm_run": found.sfm is not None,
+            "image_size": [int(size[0]), int(size[1])],
+            "skipped": [s.name for s in loaded.scene.skipped],
+            "warnings": loaded.warnings,
+        },
+        "options": _options_json(opt),
+        "views_used": names,
+        "num_views": len(names),
+        "partners": {
+            n: {"views": [names[j] for j in p], "method": m, "score": s, "shared_points": c}
+            for n, p, m, s, c in zip(
+                names, partners.partners, partners.method, partners.score, partners.shared
+            )
+        },
+        "depth": {**depth.info, "valid_fraction": dict(zip(names, depth.valid_fraction))},
+        "scale": {
+            **scaled.scale.to_json(names),
+            "applied": scaled.applied,
+            "normalisation": depth.normalisation.to_json() if depth.normalisation else None,
+            "alignment": scaled.alignment,
+        },
+        "sparse_agreement": {
+            "views": scaled.agreement,
+            "trustworthy": {n: a["trustworthy"] for n, a in scaled.agreement.items()},
+            "min_spearman": agreement.MIN_SPEARMAN,
+            "warnings": scaled.warnings,
+            "depth": "model depth after the normalisation, before the fine alignment"
+            if opt.depth_source == "model"
+            else "depth after the scale",
+        },
+        "filter": filtered.report,
+        "voxel": fused.voxel,
+        "points": {"lifted": fused.lifted, "fused": len(fused.cloud.points)},
+        "mesh": {"method": opt.mesh, **mesh_stats},
+        "depth_png_units": written.png_units,
+        "outputs": {
+            "points": written.points.name,
+            "mesh": written.mesh.name if written.mesh else None,
+            "preview": written.preview.name,
+            "depth": [str(p.relative_to(out_dir)) for p in written.depth_pngs],
+            "confidence": [str(p.relative_to(out_dir)) for p in written.confidence_pngs],
+        },
+        "timings": {
+            **{k: round(v, 4) for k, v in stages.timings.items()},
+            "total": round(total, 4),
+            "per_view": round(total / len(names), 4),
+        },
+    }
 
 
 def _mesh_stats(mesh) -> dict:

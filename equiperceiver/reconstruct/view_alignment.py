@@ -5,7 +5,7 @@ per-view scale can differ by tens of per cent, so the fused views disagree and t
 most of them. Each view's depth ``d`` is instead mapped by ``z = a d`` (``scale``: the median of the ratios,
 as the global scale) or ``z = a d + b`` (``affine``: a Huber fit of the relative residuals ``(a d + b - z) /
 z``, iteratively reweighted) to the z-depths ``z`` of the sparse points it observes (sampled like the
-agreement check, :func:`~equiperceiver.reconstruct.agreement.depth_at`). ``auto`` picks per view the fit with
+agreement check, :func:`~equiperceiver.scenes.agreement.depth_at`). ``auto`` picks per view the fit with
 the lower held-out error: the median relative error on one half of the points of a fit to the other half,
 both ways round (fixed halves, so the choice is reproducible); the affine fit must be ``AFFINE_MARGIN``
 better to win. A view with fewer than ``MIN_POINTS`` points keeps its depth, a non-positive affine slope
@@ -20,7 +20,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from equiperceiver.reconstruct.agreement import depth_at
+from equiperceiver.scenes.agreement import depth_at
 
 AlignMode = Literal["auto", "affine", "scale", "global"]
 ALIGN_MODES: tuple[str, ...] = get_args(AlignMode)

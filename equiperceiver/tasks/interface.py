@@ -1,16 +1,18 @@
 """What a task plugin provides: a :class:`TaskSpec` naming a :class:`Task` class and its typed config.
 
-A task writes at most five methods (``build_dataset``, ``head_factory``, ``training_loss``, ``predict``,
-``metrics``) and declares its model contract once with the class attributes ``inputs`` and
-``queries`` (plus ``head_factory``); everything else has a default here.
+The contract is :class:`Task` itself: its abstract methods are what a task writes (:data:`REQUIRED_METHODS`),
+the methods it implements are the defaults the run loop may also call (:data:`DEFAULT_METHODS`), and its
+class attributes ``inputs`` and ``queries`` (plus ``head_factory``) declare the model contract. The batch
+keys tasks and the core share are :class:`Batch`.
 """
 
 from __future__ import annotations
 
+import inspect
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Literal
+from typing import Any, Callable, ClassVar, Literal, TypedDict
 
 import torch
 from torch import nn
@@ -20,26 +22,35 @@ from equiperceiver.containers import RayQueries, Views
 from equiperceiver.metrics.averages import mean_metrics
 from equiperceiver.model.contract import ModelContract
 
-#: the methods every task writes (abstract in :class:`Task`)
-REQUIRED_METHODS = ("build_dataset", "head_factory", "training_loss", "predict", "metrics")
-#: the methods the run loop also calls, with defaults in :class:`Task`
-DEFAULT_METHODS = (
-    "collate",
-    "train_statistics",
-    "reference_metrics",
-    "export",
-    "aggregate_metrics",
-    "apply_world_change",
-    "model_contract",
-)
+
+class Batch(TypedDict, total=False):
+    """What :meth:`Task.collate` returns and ``training_loss`` / ``predict`` / ``metrics`` / ``export``
+    read: a plain dict. These keys mean the same in every task and in the core (``predict``,
+    ``visualize`` and the shipped tasks build or read them); a task adds its own beside them (the
+    point-cloud task: ``cloud``, ``queries``, ``occupancy``, ...).
+
+    * ``views``: the model's input :class:`~equiperceiver.containers.Views`, batched ``(B, V, ...)``
+      (image tasks);
+    * ``target``: the query camera of a task that predicts for another view, ``Views (B, 1, ...)`` with its
+      GT (novel-view depth, pose); never a model input;
+    * ``index``: ``(B,)`` dataset indices of the samples, the key of per-sample randomness
+      (:func:`~equiperceiver.tasks.toolkit.seeding.keyed_generator`).
+
+    What ``predict`` returns is the task's own (``invariant_outputs`` / ``equivariant_outputs`` name the
+    keys that a world-frame change keeps or moves); the depth tasks' keys are
+    :class:`~equiperceiver.tasks.toolkit.depth_evaluation.DepthPrediction`.
+    """
+
+    views: Views
+    target: Views
+    index: torch.Tensor
 
 
 class Task(ABC):
     """The object a :class:`TaskSpec` builds from its config; the run loop only calls these methods.
 
-    ``batch`` is whatever :meth:`collate` returns (image tasks carry their input views as
-    ``batch["views"]``, a batched :class:`~equiperceiver.containers.Views`); the task itself moves inputs
-    and queries to another world frame in :meth:`predict`.
+    ``batch`` is whatever :meth:`collate` returns (keys: :class:`Batch`); the task itself moves inputs and
+    queries to another world frame in :meth:`predict`.
     """
 
     #: the model contract: the input container the task feeds the model (``Views`` or ``PointCloud``)
@@ -67,19 +78,19 @@ class Task(ABC):
 
     @abstractmethod
     def training_loss(
-        self, model: nn.Module, batch: dict, *, step: int
+        self, model: nn.Module, batch: Batch, *, step: int
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """Build the step's queries and targets (augmentations included), run the model, return the loss."""
 
     @abstractmethod
     def predict(
-        self, model: nn.Module, batch: dict, *, new_from_old: torch.Tensor | None = None
+        self, model: nn.Module, batch: Batch, *, new_from_old: torch.Tensor | None = None
     ) -> dict[str, torch.Tensor]:
         """Evaluation forward pass. With ``new_from_old (4, 4)`` every input and query camera is first
         moved to that world frame; returned predictions are in the task's own output convention."""
 
     @abstractmethod
-    def metrics(self, prediction: dict, batch: dict) -> list[dict[str, float]]:
+    def metrics(self, prediction: dict, batch: Batch) -> list[dict[str, float]]:
         """Per-image metrics (one dict per image; :meth:`aggregate_metrics` makes one number each)."""
 
     # --- defaults -------------------------------------------------------------------------------
@@ -89,7 +100,7 @@ class Task(ABC):
             inputs=self.inputs, queries=self.queries, head=self.head_factory, point_normals=self.point_normals
         )
 
-    def collate(self, samples: list) -> dict:
+    def collate(self, samples: list) -> Batch:
         """Stack samples; :class:`Views` values become batched views (``collate_views``)."""
         from equiperceiver.data.collate import collate_views
 
@@ -100,12 +111,12 @@ class Task(ABC):
         default."""
         return {}
 
-    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict[str, float]]:
+    def reference_metrics(self, batch: Batch, train_statistics: dict) -> list[dict[str, float]]:
         """Metrics of a trivial reference predictor (e.g. constant depth), to show learning happened; none by
         default."""
         return []
 
-    def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
+    def export(self, prediction: dict, batch: Batch, out_dir: Path, *, prefix: str) -> list[Path]:
         """Write what a person wants to look at (PNG previews, meshes); return the paths. Nothing by
         default."""
         return []
@@ -124,6 +135,27 @@ class Task(ABC):
                 "apply_world_change"
             )
         return prediction
+
+    def dataset_report(self, model: nn.Module, dataset: Dataset, *, device: torch.device) -> dict:
+        """Extra entries for ``metrics.json`` after evaluating ``dataset`` (e.g. stereo depth: the agreement
+        of a ``colmap:`` source's predictions with its sparse points); none by default."""
+        return {}
+
+
+def _is_abstract(member) -> bool:
+    return getattr(member, "__isabstractmethod__", False)
+
+
+#: the methods every task writes: :class:`Task`'s abstract methods, in declaration order
+REQUIRED_METHODS = tuple(
+    name for name, member in vars(Task).items() if inspect.isfunction(member) and _is_abstract(member)
+)
+#: the methods the run loop also calls, with defaults in :class:`Task`: every other public method it defines
+DEFAULT_METHODS = tuple(
+    name
+    for name, member in vars(Task).items()
+    if inspect.isfunction(member) and not name.startswith("_") and not _is_abstract(member)
+)
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,8 @@ import torch
 import yaml
 from safetensors.torch import save_model
 
+from equiperceiver.errors import CheckpointError
+
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.yaml"
 TRAINER_FILE = "trainer.pt"
@@ -31,11 +33,6 @@ MANIFEST_FILE = "manifest.json"
 # The checkpoint layout this code reads and writes, recorded in manifest.json as "format_version". A manifest
 # without it (written before versions were recorded) is version 1: the same layout.
 FORMAT_VERSION = 1
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used (missing, truncated, another model's weights); names the file."""
-
 
 CHECKPOINT_FILES = frozenset({MODEL_FILE, CONFIG_FILE, TRAINER_FILE, MANIFEST_FILE})
 
@@ -61,7 +58,7 @@ def _remove_leftover(folder: Path) -> None:
 def _write_manifest(folder: Path) -> None:
     """Record every file's size in ``manifest.json`` and fsync all files and the folder (the manifest last).
     Every file gets the umask's ordinary mode (safetensors writes 0600)."""
-    from equiperceiver.data.files import ordinary_permissions
+    from equiperceiver.files import ordinary_permissions
 
     sizes = {f.name: f.stat().st_size for f in sorted(folder.iterdir()) if f.name != MANIFEST_FILE}
     (folder / MANIFEST_FILE).write_text(

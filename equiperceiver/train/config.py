@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from equiperceiver.config import ConfigError, from_dict, load_yaml, merge, parse_overrides, to_dict
+from equiperceiver.devices import DEVICE_PATTERN
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.presets import model_config_dict
-
-DEVICE_PATTERN = re.compile(r"auto|cpu|cuda(:\d+)?|mps")
 
 
 def _require(obj, section: str, **checks: tuple[bool, str]) -> None:

@@ -7,10 +7,10 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from equiperceiver.devices import move_to
 from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.metrics.averages import mean_metrics  # noqa: F401 - re-exported for callers
 from equiperceiver.train.config import EvalConfig
-from equiperceiver.train.loop import move_to
 
 
 def random_frames(cfg: EvalConfig, dtype=torch.float64) -> list[torch.Tensor]:

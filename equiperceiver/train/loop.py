@@ -14,6 +14,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from equiperceiver.devices import move_to
 from equiperceiver.nn import kernels
 from equiperceiver.train.checkpoint import load_trainer_state, rng_state, save_checkpoint, set_rng_state
 from equiperceiver.train.config import TrainConfig
@@ -112,6 +113,7 @@ def train(
                     "scheduler": scheduler.state_dict(),
                     "rng": rng_state(),
                     "step": step,
+                    "threads": torch.get_num_threads(),
                 },
             )
 
@@ -180,19 +182,6 @@ def train(
         last_loss=loss_value,
         writer=writer,
     )
-
-
-def move_to(obj, device: torch.device):
-    """Tensors (also inside dicts, lists and dataclasses with ``.to``) to ``device``."""
-    if isinstance(obj, torch.Tensor):
-        return obj.to(device)
-    if isinstance(obj, dict):
-        return {k: move_to(v, device) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(move_to(v, device) for v in obj)
-    if hasattr(obj, "to") and callable(obj.to) and device.type != "cpu":
-        return obj.to(device=device)
-    return obj
 
 
 def check_ranks_in_sync(model: torch.nn.Module, *, atol: float = 1e-6) -> None:

@@ -23,7 +23,8 @@ import torch
 import yaml
 
 from equiperceiver.config import from_dict, to_dict
-from equiperceiver.data.files import write_json_atomic, write_text_atomic
+from equiperceiver.devices import choose_device
+from equiperceiver.files import write_json_atomic, write_text_atomic
 from equiperceiver.model import count_parameters
 from equiperceiver.progress import honours_progress
 from equiperceiver.tasks import load_task
@@ -34,28 +35,6 @@ from equiperceiver.train.evaluate import evaluate
 from equiperceiver.train.loop import train
 from equiperceiver.train.threads import apply_threads
 from equiperceiver.train.trained import build_task_and_model
-
-
-def choose_device(name: str, *, key: str = "train.device") -> torch.device:
-    """``auto`` (cuda if available, else cpu), ``cpu``, ``cuda[:N]`` or ``mps``; ConfigError naming ``key``
-    for an unknown or unavailable device."""
-    from equiperceiver.config import ConfigError
-    from equiperceiver.train.config import DEVICE_PATTERN
-
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if DEVICE_PATTERN.fullmatch(name) is None:
-        raise ConfigError(f"{key}: expected auto, cpu, cuda, cuda:N or mps, got {name!r}")
-    if name.startswith("cuda"):
-        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        index = int(name.partition(":")[2] or 0)
-        if index >= count:
-            raise ConfigError(
-                f"{key}: {name} is not available on this machine ({count} CUDA device(s)); use cpu or auto"
-            )
-    if name == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
-        raise ConfigError(f"{key}: mps is not available on this machine; use cpu or auto")
-    return torch.device(name)
 
 
 def seed_everything(seed: int) -> None:
@@ -126,7 +105,7 @@ def run_task(
     the run there; without either an ``out_dir`` holding a run is refused. Nothing in ``out_dir`` is touched
     until the config, task, model, data and (resuming) checkpoint have all loaded."""
     from equiperceiver.config import ConfigError, load_yaml, merge, parse_overrides
-    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.files import check_writable_dir
     from equiperceiver.train.checkpoint import CheckpointError, find_checkpoint, load_trainer_state
     from equiperceiver.train.config import _normalise_model
 
@@ -174,7 +153,8 @@ def run_task(
             spec.default_config, preset=preset, config_file=config_file, overrides=overrides
         )
     device = choose_device(run_cfg.train.device)
-    threads = apply_threads(run_cfg.train.threads)
+    # a resumed run keeps the thread count it started with: other counts round differently
+    threads = apply_threads(run_cfg.train.threads, saved=(trainer_state or {}).get("threads"))
     dist_info = init_distributed(device)
     seed_everything(run_cfg.train.seed)
     built = build_task_and_model(spec, run_cfg)
@@ -298,9 +278,7 @@ def evaluate_run(
         preview_dir=out / "previews",
         progress=progress,
     )
-    report = getattr(task, "dataset_report", None)  # optional Task hook: source-specific extra output
-    if report is not None:
-        metrics.update(report(model, eval_ds, device=device))
+    metrics.update(task.dataset_report(model, eval_ds, device=device))  # source-specific extra output
     metrics["eval_seconds"] = time.perf_counter() - t0
     metrics["train_statistics"] = stats
     return metrics
@@ -346,8 +324,8 @@ def evaluate_trained(
     ``out_dir`` (default beside the checkpoint: ``RUN/eval``) on ``device`` (None: the saved
     ``train.device``). Fails with a DataError naming the data when no evaluation image has valid ground truth
     (the metrics would be empty)."""
-    from equiperceiver.data.errors import DataError
-    from equiperceiver.data.files import check_writable_dir
+    from equiperceiver.errors import DataError
+    from equiperceiver.files import check_writable_dir
 
     device = (
         choose_device(device, key="--device")

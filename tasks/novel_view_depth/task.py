@@ -12,13 +12,13 @@ from __future__ import annotations
 import torch
 
 from equiperceiver.model import DepthHead
-from equiperceiver.tasks import TaskSpec
+from equiperceiver.tasks import Batch, TaskSpec
 from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
 from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
 from equiperceiver.tasks.toolkit.depth_task import (
     DepthEvaluation,
     DepthTask,
-    sample_depth_rays,
+    sample_rays_per_view,
     stack_depth_rays,
     two_part_log_l1,
     valid_depth,
@@ -56,7 +56,7 @@ class NovelViewDepthTask(DepthTask):
         return DepthHead(width, min_depth=self.cfg.min_depth, max_depth=self.cfg.max_depth)
 
     # --- training -------------------------------------------------------------------------------
-    def training_loss(self, model, batch: dict, *, step: int):
+    def training_loss(self, model, batch: Batch, *, step: int):
         cfg = self.cfg
         views, target = batch["views"], batch["target"]
         count = self.step_num_inputs(step)
@@ -64,32 +64,16 @@ class NovelViewDepthTask(DepthTask):
             views = views.select(list(range(count)))
         gens = [keyed_generator(step, int(i)) for i in batch["index"]]
         kw = dict(min_depth=cfg.min_depth, max_depth=cfg.max_depth)
+        target_valid = valid_depth(target.depth, target.mask, **kw)  # (B, 1, H, W)
+        inputs_valid = valid_depth(views.depth, views.mask, **kw) if cfg.input_queries else None
         per_sample = []
         for b, gen in enumerate(gens):
-            rays = [
-                sample_depth_rays(
-                    target.depth[b, 0],
-                    valid_depth(target.depth[b, 0], target.mask[b, 0], **kw),
-                    target.intrinsics[b, 0],
-                    target.cam_from_world[b, 0],
-                    count=cfg.target_queries,
-                    generator=gen,
-                )
-            ]
+            # the target's rays first (is_target below), then each input view's
+            rays = sample_rays_per_view(target, b, target_valid[b], count=cfg.target_queries, generator=gen)
             if cfg.input_queries:
-                for v in range(views.num_views):
-                    valid = valid_depth(views.depth[b, v], views.mask[b, v], **kw)
-                    rays.append(
-                        sample_depth_rays(
-                            views.depth[b, v],
-                            valid,
-                            views.intrinsics[b, v],
-                            views.cam_from_world[b, v],
-                            count=cfg.input_queries,
-                            generator=gen,
-                            weight=cfg.input_weight,
-                        )
-                    )
+                rays += sample_rays_per_view(
+                    views, b, inputs_valid[b], count=cfg.input_queries, generator=gen, weight=cfg.input_weight
+                )
             per_sample.append(rays)
         queries, rays = stack_depth_rays(per_sample)
         if cfg.jitter:

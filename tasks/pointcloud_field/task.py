@@ -19,7 +19,7 @@ from torch.utils.data import default_collate
 from equiperceiver.containers import PointCloud, PointQueries
 from equiperceiver.data.cache import CachedDataset
 from equiperceiver.data.depth_preview import colorize_depth
-from equiperceiver.data.files import write_png_atomic
+from equiperceiver.files import write_png_atomic
 from equiperceiver.geometry.fields import grid_points, marching_cubes
 from equiperceiver.metrics.surface import chamfer_l1, occupancy_iou, sample_surface
 from equiperceiver.tasks import Task, TaskSpec

@@ -20,12 +20,12 @@ import torch
 import torch.nn.functional as F
 
 from equiperceiver.containers import ImageQueries, Views
-from equiperceiver.data.files import write_png_atomic
+from equiperceiver.files import write_png_atomic
 from equiperceiver.geometry.photometric_alignment import AlignmentOptions, align_camera
 from equiperceiver.geometry.se3 import make_se3, mean_rotation
 from equiperceiver.metrics import pose_errors, summarize_pose_errors
 from equiperceiver.model import PoseHead, pose_from_output
-from equiperceiver.tasks import Task, TaskSpec
+from equiperceiver.tasks import Batch, Task, TaskSpec
 from equiperceiver.tasks.toolkit.camera_jitter import camera_jitter
 from equiperceiver.tasks.toolkit.camera_sets import InputsAndTarget, camera_sets
 from equiperceiver.tasks.toolkit.correspondence_loss import correspondence_loss
@@ -74,7 +74,7 @@ class PoseTask(Task):
     def _pose(out) -> torch.Tensor:
         return pose_from_output(out.prediction, out.frame, out.centre)[:, 0]
 
-    def _swap_roles(self, batch: dict, step: int) -> tuple[Views, Views]:
+    def _swap_roles(self, batch: Batch, step: int) -> tuple[Views, Views]:
         """``(inputs, query)`` where, with probability ``swap_roles`` per sample (keyed by step and index),
         the query is a random input view and the original query joins the inputs in its place."""
         views, query = batch["views"], batch["target"]
@@ -106,7 +106,7 @@ class PoseTask(Task):
 
         return part(order[:, :n]), part(order[:, n:])
 
-    def training_loss(self, model, batch: dict, *, step: int):
+    def training_loss(self, model, batch: Batch, *, step: int):
         views, query = batch["views"], batch["target"]
         if self.cfg.swap_roles > 0:
             views, query = self._swap_roles(batch, step)
@@ -137,7 +137,7 @@ class PoseTask(Task):
             logs.update(extra_logs)
         return loss, logs
 
-    def predict(self, model, batch: dict, *, new_from_old: torch.Tensor | None = None) -> dict:
+    def predict(self, model, batch: Batch, *, new_from_old: torch.Tensor | None = None) -> dict:
         """Poses in the (possibly changed) world frame: predicted and GT query pose ``(B, 4, 4)``, input poses
         ``(B, V, 4, 4)``; with refinement (``refine.depth`` not ``none``) ``world_from_cam`` is the refined
         pose and ``head_world_from_cam`` the head's."""
@@ -185,13 +185,13 @@ class PoseTask(Task):
         """Z-depth ``(B, V, H, W)`` of the input views from the ``refine.depth_checkpoint`` stereo model
         (loaded once per device and dtype): run on the views resized by ``refine.depth_scale`` at every
         ``refine.depth_stride``-th pixel, then resized to the views' own resolution."""
-        from equiperceiver.tasks.toolkit.depth_task import predict_depth_maps
-        from equiperceiver.train.trained import load_trained
+        import equiperceiver
+        from equiperceiver.tasks.toolkit.depth_evaluation import predict_depth_maps
 
         cfg = self.cfg.refine
         key = (views.images.device, views.images.dtype)
         if key not in self._depth_models:
-            depth_model = load_trained(cfg.depth_checkpoint).model
+            depth_model = equiperceiver.load(cfg.depth_checkpoint, device="cpu").model
             self._depth_models[key] = depth_model.to(device=key[0], dtype=key[1]).eval()
         b, v, _, h, w = views.images.shape
         size = (
@@ -224,7 +224,7 @@ class PoseTask(Task):
                 out[key] = g.to(prediction[key]) @ prediction[key]
         return out
 
-    def metrics(self, prediction: dict, batch: dict) -> list[dict]:
+    def metrics(self, prediction: dict, batch: Batch) -> list[dict]:
         """Errors of the (refined) pose; with refinement also the head's (``head_*``)."""
         rows = pose_errors(prediction["world_from_cam"], prediction["gt_world_from_cam"])
         if "head_world_from_cam" in prediction:
@@ -242,11 +242,11 @@ class PoseTask(Task):
             out.update({f"head_{k}": x for k, x in head.items()})
         return out
 
-    def reference_metrics(self, batch: dict, train_statistics: dict) -> list[dict]:
+    def reference_metrics(self, batch: Batch, train_statistics: dict) -> list[dict]:
         """The mean input camera as the guess (the unposed image's camera sees the same scene part)."""
         return pose_errors(mean_camera(batch["views"].world_from_cam), batch["target"].world_from_cam[:, 0])
 
-    def export(self, prediction: dict, batch: dict, out_dir: Path, *, prefix: str) -> list[Path]:
+    def export(self, prediction: dict, batch: Batch, out_dir: Path, *, prefix: str) -> list[Path]:
         """Per sample a PNG: the input images and the unposed image, above a 3D plot of the input cameras
         (blue), the GT pose of the unposed image (green), the prediction (red) and, with refinement, the
         head's pose before it (orange)."""

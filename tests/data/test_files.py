@@ -8,19 +8,19 @@ from PIL import Image
 
 from equiperceiver.data import DataError
 from equiperceiver.data.depth_preview import colorize_depth, preview_grid
-from equiperceiver.data.files import (
+from equiperceiver.data.transforms import (
+    fit_size,
+    opencv_to_pixel_corner,
+    resize_depth,
+    scale_intrinsics,
+)
+from equiperceiver.files import (
     compact_json,
     read_depth_png,
     read_matrix_txt,
     read_rgb,
     write_bytes_atomic,
     write_png_atomic,
-)
-from equiperceiver.data.transforms import (
-    fit_size,
-    opencv_to_pixel_corner,
-    resize_depth,
-    scale_intrinsics,
 )
 
 

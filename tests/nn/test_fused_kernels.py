@@ -1,13 +1,17 @@
 """The fused CPU kernels equal the modules' PyTorch reference code: values and every gradient, in each layout,
-norm mode, projection and activation; the attention block and the model take them and stay equivariant."""
+norm mode, projection and activation; the attention block and the model take them and stay equivariant.
+Each comparison also checks that the kernels' run called the ``torch.ops.equiperceiver`` ops (forward and
+backward): a silent fallback to the reference would compare the reference with itself."""
 
+import collections
+import contextlib
 import copy
 import math
-import os
 
 import pytest
 import torch
 from e3nn import o3
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from equiperceiver.nn import EquivariantAttentionBlock, kernels
 from equiperceiver.nn.activation import ACTIVATIONS, EquivariantActivation
@@ -16,32 +20,43 @@ from equiperceiver.nn.norm import EquivariantLayerNorm
 IRREPS = o3.Irreps("6x0e+4x1o+2x2e+2x4e+2x8e")
 
 
-@pytest.fixture(scope="module")
-def ops():
-    """The built extension. Skipped where the kernels are switched off (``EQUIPERCEIVER_FUSED_KERNELS=0``: the
-    suite then tests the PyTorch path alone) or no compiler exists, unless ``EQUIPERCEIVER_REQUIRE_KERNELS=1``
-    (CI) says a compiler is expected: then a missing one fails."""
-    if not kernels.enabled():
-        pytest.skip(f"{kernels.ENV}=0: the PyTorch path is tested alone")
-    missing = kernels.missing_tools()
-    if missing is not None:
-        if os.environ.get("EQUIPERCEIVER_REQUIRE_KERNELS") == "1":
-            pytest.fail(f"EQUIPERCEIVER_REQUIRE_KERNELS=1 but the kernels can't be built: {missing}")
-        pytest.skip(f"the fused kernels can't be built here: {missing}")
-    module = kernels.load()
-    assert module is not None, "a C++ compiler is present but the fused kernels did not build"
-    return module
+class CountOps(TorchDispatchMode):
+    """Counts the calls of ``torch.ops.equiperceiver`` ops (by name, backward ops included) while active."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = collections.Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func.namespace == "equiperceiver":
+            self.calls[func.__name__.split(".")[0]] += 1
+        return func(*args, **(kwargs or {}))
 
 
-def _both(monkeypatch, module, x, grad):
-    """``[output, input gradient, parameter gradients...]`` with the reference code and with the kernels."""
+@contextlib.contextmanager
+def expect_ops(flag: str, *names: str):
+    """With the kernels on (``flag == "1"``), each op of ``names`` and its backward must be called; off,
+    none."""
+    with CountOps() as counter:
+        yield counter
+    if flag == "1":
+        missing = [n for name in names for n in (name, name + "_backward") if not counter.calls[n]]
+        assert not missing, f"the fused run did not call {missing} (called: {dict(counter.calls)})"
+    else:
+        assert not counter.calls, f"the reference run called fused ops: {dict(counter.calls)}"
+
+
+def _both(monkeypatch, module, x, grad, ops=()):
+    """``[output, input gradient, parameter gradients...]`` with the reference code and with the kernels
+    (which must call ``ops``)."""
     results = []
     for flag in ("0", "1"):
         monkeypatch.setenv(kernels.ENV, flag)
         x.grad = None
         module.zero_grad()
-        y = module(x)
-        y.backward(grad)
+        with expect_ops(flag, *ops):
+            y = module(x)
+            y.backward(grad)
         results.append([y.detach(), x.grad.clone()] + [p.grad.clone() for p in module.parameters()])
     return results
 
@@ -64,7 +79,7 @@ def test_layer_norm_kernel_equals_reference(ops, monkeypatch, float64, mode, com
     x = torch.randn(3, 11, IRREPS.dim, requires_grad=True)
     with torch.no_grad():
         x[0, 0, 6:] = 0.0  # zero channels: finite gradients both ways
-    reference, fused = _both(monkeypatch, norm, x, torch.randn(3, 11, IRREPS.dim))
+    reference, fused = _both(monkeypatch, norm, x, torch.randn(3, 11, IRREPS.dim), ["layer_norm"])
     _assert_close(reference, fused, 1e-11)
     assert all(torch.isfinite(t).all() for t in fused)
 
@@ -79,7 +94,7 @@ def test_vector_neuron_kernel_equals_reference(
         IRREPS, activation=activation, projection=projection, component_major=component_major
     )
     x = torch.randn(2, 13, IRREPS.dim, requires_grad=True)
-    reference, fused = _both(monkeypatch, act, x, torch.randn(2, 13, IRREPS.dim))
+    reference, fused = _both(monkeypatch, act, x, torch.randn(2, 13, IRREPS.dim), ["vector_neuron"])
     _assert_close(reference, fused, 1e-11)
 
 
@@ -147,7 +162,8 @@ def test_float32_kernels_are_as_accurate_as_the_reference(ops, monkeypatch, irre
     module = kind(irreps)
     x = torch.randn(64, irreps.dim, requires_grad=True)
     grad = torch.randn(64, irreps.dim)
-    reference, fused = _both(monkeypatch, module, x, grad)
+    op = "layer_norm" if kind is EquivariantLayerNorm else "vector_neuron"
+    reference, fused = _both(monkeypatch, module, x, grad, [op])
     monkeypatch.setenv(kernels.ENV, "0")
     for path, results in (("reference", reference), ("kernel", fused)):
         ratios = _float32_error_ratios(module, x, grad, results)
@@ -159,7 +175,8 @@ def test_float32_kernels_are_as_accurate_as_the_reference(ops, monkeypatch, irre
 def test_attention_block_with_kernels_equals_reference(ops, monkeypatch, float64):
     block = EquivariantAttentionBlock(IRREPS, num_heads=2, component_major=True)
     x = torch.randn(2, 9, IRREPS.dim, requires_grad=True)
-    reference, fused = _both(monkeypatch, block, x, torch.randn(2, 9, IRREPS.dim))
+    ops = ["layer_norm", "vector_neuron"]  # (at 18 rows the linears are dense products)
+    reference, fused = _both(monkeypatch, block, x, torch.randn(2, 9, IRREPS.dim), ops)
     _assert_close(reference, fused, 1e-11)
 
 
@@ -167,7 +184,8 @@ def test_kernel_gradients_pass_gradcheck(ops, float64):
     norm = EquivariantLayerNorm(IRREPS, component_major=True)
     act = EquivariantActivation(IRREPS, component_major=True)
     x = torch.randn(5, IRREPS.dim, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda t: act(norm(t)), (x,))
+    with expect_ops("1", "layer_norm", "vector_neuron"):
+        assert torch.autograd.gradcheck(lambda t: act(norm(t)), (x,))
 
 
 def test_bfloat16_and_disabled_take_the_reference(ops, monkeypatch):
@@ -187,7 +205,7 @@ def test_bfloat16_and_disabled_take_the_reference(ops, monkeypatch):
 @pytest.mark.parametrize("transpose", [False, True])
 @pytest.mark.parametrize("irreps", ["64x0e+16x1o+8x2e+8x4e+8x8e", "2x0e+3x1o+2x3o+1x5e+2x1o+1x6e", "4x0e"])
 def test_rotate_irreps_kernel_equals_reference(ops, monkeypatch, float64, transpose, irreps):
-    from equiperceiver.geometry.wigner import rotate_irreps
+    from equiperceiver.nn.rotation import rotate_irreps
 
     irreps = o3.Irreps(irreps)
     x = torch.randn(2, 5, irreps.dim, requires_grad=True)
@@ -197,8 +215,9 @@ def test_rotate_irreps_kernel_equals_reference(ops, monkeypatch, float64, transp
     for flag in ("0", "1"):
         monkeypatch.setenv(kernels.ENV, flag)
         x.grad = rotation.grad = None
-        y = rotate_irreps(x, irreps, rotation, transpose=transpose)
-        y.backward(grad)
+        with expect_ops(flag, "rotate_irreps"):
+            y = rotate_irreps(x, irreps, rotation, transpose=transpose)
+            y.backward(grad)
         # 0e only: the rotation is unused
         g_rotation = torch.zeros(2, 3, 3) if rotation.grad is None else rotation.grad.clone()
         results.append([y.detach(), x.grad.clone(), g_rotation])
@@ -245,7 +264,8 @@ def test_linear_kernel_equals_reference(ops, monkeypatch, float64, case, bias, l
         monkeypatch.setenv(kernels.ENV, flag)
         x.grad = None
         lin.zero_grad()
-        lin(x, "test").backward(grad)
+        with expect_ops(flag, "small_linear" if loops else "linear"):
+            lin(x, "test").backward(grad)
         results.append([lin(x, "test").detach(), x.grad.clone()] + [p.grad.clone() for p in lin.parameters()])
     _assert_close(*results, 1e-12)
 
@@ -254,11 +274,12 @@ def test_linear_under_autocast_takes_the_reference(ops, monkeypatch):
     from equiperceiver.nn.linear import EquivariantLinear
 
     lin = EquivariantLinear(IRREPS, IRREPS, mode="per_type")
-    calls = []
-    monkeypatch.setattr(kernels.functions._Linear, "apply", lambda *a: calls.append(1) or None)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
+    with CountOps() as counter, torch.autocast("cpu", dtype=torch.bfloat16):
         y = lin(torch.randn(4, IRREPS.dim))
-    assert y.dtype == torch.bfloat16 and not calls
+    assert y.dtype == torch.bfloat16 and not counter.calls
+    with CountOps() as counter:  # and without autocast the op serves
+        lin(torch.randn(4, IRREPS.dim))
+    assert counter.calls["small_linear"] == 1
 
 
 @pytest.mark.parametrize("channels", [0, 6])
@@ -268,8 +289,51 @@ def test_canonical_frame_kernel_equals_reference(ops, monkeypatch, float64, chan
     irreps = o3.Irreps("4x0e+5x1o+2x2e")
     frame = CanonicalFrame(irreps, channels=channels)
     latents = torch.randn(2, 7, irreps.dim, requires_grad=True)
-    results = _both(monkeypatch, frame, latents, torch.randn(2, 3, 3))
+    results = _both(monkeypatch, frame, latents, torch.randn(2, 3, 3), ["canonical_frame"])
     _assert_close(*results, 1e-11)
     rotation = results[1][0]
     # orthonormal up to the eps of its normalisations
     assert torch.allclose(rotation.transpose(1, 2) @ rotation, torch.eye(3).expand(2, 3, 3), atol=1e-8)
+
+
+def test_linear_cost_model_is_the_cpus():
+    """On another device than the CPU, ``mode="auto"`` is one dense product (the cost model's constants are
+    the CPU's); ``meta`` stands in for CUDA (the same branch)."""
+    from equiperceiver.nn.linear import EquivariantLinear
+
+    lin = EquivariantLinear(IRREPS, IRREPS)
+    rows = 100_000  # per type on the CPU
+    assert not lin.use_dense(rows) and not lin.use_dense(rows, device=torch.device("cpu"))
+    assert lin.use_dense(rows, device=torch.device("cuda")) and lin.use_dense(
+        rows, device=torch.device("meta")
+    )
+    with CountOps() as counter:
+        y = lin.to("meta")(torch.empty(rows, IRREPS.dim, device="meta"))
+    assert y.shape == (rows, IRREPS.dim) and not counter.calls
+
+
+def test_kernels_and_geometry_import_no_model():
+    """The kernels package imports nothing of equiperceiver but itself (the modules pass it what it needs);
+    geometry imports no nn (the fused rotation is nn's: ``equiperceiver.nn.rotation``)."""
+    import ast
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    for path in Path(kernels.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            names += [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            for name in names:
+                assert not name.startswith("equiperceiver") or name.startswith("equiperceiver.nn.kernels"), (
+                    f"{path.name} imports {name}"
+                )
+    code = (
+        "import sys, pkgutil, importlib, equiperceiver.geometry as g\n"
+        "for m in pkgutil.iter_modules(g.__path__):\n"
+        "    importlib.import_module('equiperceiver.geometry.' + m.name)\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('equiperceiver.nn', 'equiperceiver.model'))))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]", result.stdout

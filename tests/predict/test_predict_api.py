@@ -72,19 +72,21 @@ def _task_evaluation(predictor, views: Views):
 
 def test_predict_depth_matches_the_task_evaluation_at_another_size(predictor, scene):
     pair = scene.select([0, 1])
-    out = predictor.predict_depth(*_arrays(pair))
+    out = predictor.predict_depth(*_arrays(pair), refine=False)  # the model alone: the task's evaluation
     assert isinstance(out.depth, np.ndarray) and out.depth.shape == (2, *SIZE) and out.pairs == [(0, 1)]
     ref_depth, ref_conf = _task_evaluation(predictor, pair)
     np.testing.assert_allclose(out.depth, ref_depth, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(out.confidence, ref_conf, rtol=1e-5, atol=1e-6)
     assert ((out.confidence > 0) & (out.confidence <= 1)).all()
-    # and it is depth: better than the training set's median depth as a constant, at the input resolution
+    # and it is depth: better than the training set's median depth as a constant, at the input resolution,
+    # with the refinement too (the default)
+    refined = predictor.predict_depth(*_arrays(pair))
     median = predictor.saved["train_statistics"]["median_depth"]
     for v in range(2):
         gt, valid = pair.depth[v], pair.mask[v]
-        model = depth_metrics(torch.from_numpy(out.depth[v]), gt, valid)["abs_rel"]
         constant = depth_metrics(torch.full_like(gt, median), gt, valid)["abs_rel"]
-        assert model < 0.8 * constant
+        for found in (out, refined):
+            assert depth_metrics(torch.from_numpy(found.depth[v]), gt, valid)["abs_rel"] < 0.8 * constant
 
 
 def test_numpy_and_torch_inputs_agree(predictor, scene):
@@ -115,10 +117,18 @@ def test_three_views_take_the_median_over_partners(predictor, scene):
     # metres_per_unit: poses in centimetres give the same depth in centimetres
     cm = pose.copy()
     cm[:, :3, 3] *= 100.0
-    scaled = predictor.predict_depth(images[:2], k[:2], cm[:2], metres_per_unit=0.01)
+    scaled = predictor.predict_depth(images[:2], k[:2], cm[:2], metres_per_unit=0.01, refine=False)
     np.testing.assert_allclose(
-        scaled.depth / 100.0, predictor.predict_depth(images[:2], k[:2], pose[:2]).depth, rtol=1e-4
+        scaled.depth / 100.0,
+        predictor.predict_depth(images[:2], k[:2], pose[:2], refine=False).depth,
+        rtol=1e-4,
     )
+    # refined (in metres either way): the same to float32 rounding, which moves a few pixels at depth edges
+    # (tests/stereo/test_refine.py)
+    scaled = predictor.predict_depth(images[:2], k[:2], cm[:2], metres_per_unit=0.01).depth / 100.0
+    metres = predictor.predict_depth(images[:2], k[:2], pose[:2]).depth
+    change = np.abs(scaled - metres) / metres
+    assert np.median(change) <= 1e-5 and change.max() <= 0.05, (np.median(change), change.max())
 
 
 @pytest.mark.parametrize(

@@ -10,9 +10,10 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from accuracy_bars import assert_predict_bar, best_constant_depth, constant_depth
 
 from equiperceiver.cli import main
-from equiperceiver.data.files import read_depth_png
+from equiperceiver.files import read_depth_png
 from equiperceiver.reconstruct.synthetic import (
     write_capture_colmap_model,
     write_synthetic_capture,
@@ -91,6 +92,7 @@ def test_predict_image_files_with_cameras_json(capture, tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["inputs"]["num_views"] == 2 and report["pairs"]["pairs"] == [["0000.png", "0002.png"]]
     assert report["scale"]["units"] == "metres" and report["model"]["confidence"] is True
+    depths, gts = [], []
     for stem, gt_index in (("0000", 0), ("0002", 2)):
         meta, depth = _check_view_files(out, stem, png_per_unit=1000.0)
         assert meta["npy_units"] == "metres"
@@ -98,6 +100,12 @@ def test_predict_image_files_with_cameras_json(capture, tmp_path, capsys):
         gt = cap.depth[gt_index]
         ok = gt > 0
         assert np.median(np.abs(depth[ok] - gt[ok]) / gt[ok]) < 0.5  # metric depth of the right size
+        depths.append(depth)
+        gts.append(gt)
+    # the depth's shape beats any constant (measured: 0.143 vs 0.233, 0.61x)
+    print(
+        "median-scaled abs_rel, model vs best constant:", assert_predict_bar(depths, gts, np.stack(gts) > 0)
+    )
     # again without --overwrite: refused, nothing changed
     before = (out / "report.json").read_bytes()
     code, printed = _run(["--cameras", str(cap.scene_dir / "cameras.json"), "--out", str(out)], capsys)
@@ -118,13 +126,28 @@ def test_predict_colmap_model_with_a_pairs_file(capture, tmp_path, capsys):
     assert report["model"]["resolutions"] == [1.0, 1.25, 1.5, 1.75]  # auto: the shipped model's own
     scale = report["scale"]
     assert scale["units"] == "COLMAP model units" and scale["normalisation"]["method"] == "scene-depth"
+    depths = []
     for i, stem in enumerate(("0000", "0001", "0002")):
         meta, depth = _check_view_files(out, stem, png_per_unit=1000.0 * scale["metres_per_unit"])
         _check_points(out, stem, meta, depth)
         gt_units = cap.depth[i] * 4.0  # the model's units are 4 per metre
         ok = gt_units > 0
         assert np.median(np.abs(depth[ok] - gt_units[ok]) / gt_units[ok]) < 0.5
+        depths.append(depth / 4.0)  # metres: the metrics' 0.1-10 m GT range
+    # the depth's shape beats any constant (measured: 0.147 vs 0.247, 0.60x)
+    gt = cap.depth[:3]
+    print("median-scaled abs_rel, model vs best constant:", assert_predict_bar(depths, gt, gt > 0))
     assert json.loads((out / "depth" / "0001.json").read_text())["partners"] == ["0000.png", "0002.png"]
+
+
+def test_a_constant_fails_the_predict_bar(capture):
+    """Negative control of the bar above: constant depth maps (the shipped model's training median, each
+    view's GT median) on the same views fail it."""
+    cap, _ = capture
+    gt = cap.depth
+    for constant in (constant_depth(gt, 2.2), best_constant_depth(gt, gt > 0)):
+        with pytest.raises(AssertionError):
+            assert_predict_bar(constant, gt, gt > 0)
 
 
 def test_predict_errors_are_one_line(capture, tmp_path, capsys):

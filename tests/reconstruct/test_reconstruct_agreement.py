@@ -7,21 +7,21 @@ import numpy as np
 import pytest
 
 from equiperceiver.data.synthetic.camera_sampling import look_at
-from equiperceiver.reconstruct.agreement import (
+from equiperceiver.reconstruct.confidence import confidence_filter, kept_fractions
+from equiperceiver.reconstruct.options import ReconstructOptions
+from equiperceiver.reconstruct.view_alignment import align_views
+from equiperceiver.scenes.agreement import (
     MIN_SPEARMAN,
     agreement_warnings,
     depth_at,
     sparse_agreement,
     view_agreement,
 )
-from equiperceiver.reconstruct.confidence import confidence_filter, kept_fractions
-from equiperceiver.reconstruct.normalise import (
+from equiperceiver.scenes.normalise import (
     median_sparse_depth,
     scale_translations,
     scene_normalisation,
 )
-from equiperceiver.reconstruct.options import ReconstructOptions
-from equiperceiver.reconstruct.view_alignment import align_views
 
 H, W = 24, 32
 K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])

@@ -15,8 +15,8 @@ from equiperceiver.reconstruct import (
     write_colmap_array,
 )
 from equiperceiver.reconstruct.consistency import agreeing_neighbours, consistency_masks
-from equiperceiver.reconstruct.scale import estimate_scale
-from equiperceiver.reconstruct.selection import select_partners
+from equiperceiver.scenes.scale import estimate_scale
+from equiperceiver.scenes.selection import select_partners
 
 H, W = 24, 32
 K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])

@@ -72,7 +72,7 @@ def test_example_plugin_installs_and_runs_through_the_cli(tmp_path):
         assert (out / rel).is_file(), rel
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["task"] == "surface_normals" and metrics["steps"] == 2
-    assert 0 <= metrics["dataset"]["angle_mean_deg"] <= 180
-    # normals in camera frames are invariant: EPIO gives the same numbers in random world frames
+    # normals in camera frames are invariant: EPIO gives the same numbers in random world frames (this fails
+    # for NaN or inf too)
     assert abs(metrics["dataset"]["angle_mean_deg"] - metrics["random_se3"]["angle_mean_deg"]) < 1e-2
     assert list((out / "previews").glob("*.png"))

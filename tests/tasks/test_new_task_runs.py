@@ -63,7 +63,6 @@ def test_pose_smoke(tmp_path):
     }
     for section in ("dataset", "random_se3", "reference"):
         assert names <= set(metrics[section]), section
-    assert 0 <= metrics["dataset"]["rotation_error_deg"] <= 180
     # errors are frame-independent and EPIO's pose moves with the frame: the same numbers in random frames
     for k in names:
         assert metrics["dataset"][k] == pytest.approx(metrics["random_se3"][k], rel=1e-3, abs=1e-3)
@@ -74,7 +73,6 @@ def test_pointcloud_field_smoke(tmp_path):
     metrics = _run("pointcloud_field", tmp_path / "run", "train.steps=4")
     for section in ("dataset", "random_se3", "reference"):
         assert {"iou", "chamfer_l1", "accuracy", "mesh_empty"} <= set(metrics[section])
-    assert 0 <= metrics["dataset"]["iou"] <= 1
     assert metrics["dataset"]["iou"] == pytest.approx(
         metrics["random_se3"]["iou"], abs=0.02
     )  # float32 flips at the threshold

@@ -10,12 +10,14 @@ from equiperceiver.train.runner import evaluate_trained
 from equiperceiver.train.trained import load_trained
 
 # name -> (task, overrides: a small held-out set from a fresh seed, {metric: (lower is better, margin)});
+# novel view: these 48 images are documented (docs/tasks.md) and measured at 0.293 vs 0.389,
+# 0.75x the constant; 0.80x stays below the 0.84x / 0.93x of a model that had memorised its 120 training sets;
 # pose: the default's refined pose, at most half the mean input camera's median errors
 SHIPPED = {
     "pretrained:novel-view-epio": (
         "novel_view_depth",
         ["task.data.eval_scenes=24", "task.data.eval_sets_per_scene=2", "task.data.eval_seed=770000"],
-        {"abs_rel": (True, 0.9)},
+        {"abs_rel": (True, 0.80)},
     ),
     "pretrained:pose-epio": (
         "pose",

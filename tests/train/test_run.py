@@ -1,6 +1,7 @@
 """End to end on the stereo-depth smoke preset: artefacts, resume, eval reproducibility, DDP."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -188,7 +189,20 @@ def test_eval_checkpoint_on_a_scannet_folder(smoke_run, tmp_path):
         smoke_run, source=f"scannet:{tmp_path / 'scannet'}", out_dir=tmp_path / "eval", progress=False
     )
     assert metrics["data"].startswith("scannet:") and metrics["num_images"] >= 2
-    assert 0.0 < metrics["dataset"]["abs_rel"] < 10.0 and 0.0 < metrics["reference"]["abs_rel"] < 10.0
+    # the reference is the training-median constant on these frames' GT: recomputed here from the pairs
+    from accuracy_bars import constant_depth, mean_image_metric
+
+    from equiperceiver.train.trained import load_trained
+
+    trained = load_trained(smoke_run)
+    pairs = trained.task.build_dataset("eval", source=f"scannet:{tmp_path / 'scannet'}")
+    views = [pairs[i]["views"] for i in range(len(pairs))]
+    gt = torch.stack([v.depth for v in views])
+    valid = torch.stack([v.mask if v.mask is not None else v.depth > 0 for v in views])
+    assert metrics["num_images"] == gt.shape[0] * gt.shape[1]
+    constant = constant_depth(gt, trained.saved["train_statistics"]["median_depth"])
+    assert metrics["reference"]["abs_rel"] == pytest.approx(mean_image_metric(constant, gt, valid), rel=1e-6)
+    assert math.isfinite(metrics["dataset"]["abs_rel"]) and metrics["dataset"]["abs_rel"] > 0
 
 
 def test_bf16_autocast_training_runs(tmp_path):
@@ -196,7 +210,14 @@ def test_bf16_autocast_training_runs(tmp_path):
         ROOT / TASK, preset="smoke", overrides=["train.bf16=true"], out_dir=tmp_path / "bf16", progress=False
     )
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["steps"] == 3 and metrics["final_loss"] == metrics["final_loss"]  # finite, not NaN
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(out / "tb"))
+    events.Reload()
+    first = events.Scalars("train/loss")[0]  # step 1's loss (logged at step 1, then every log_every)
+    assert metrics["steps"] == 3 and first.step == 1 and math.isfinite(metrics["final_loss"])
+    # no blow-up in bf16: measured 2.83 after 3.16 at step 1 (0.90x; each step has another batch)
+    assert metrics["final_loss"] < 1.2 * first.value, (first.value, metrics["final_loss"])
     # evaluation runs in float32: EPIO stays invariant
     assert abs(metrics["dataset"]["abs_rel"] - metrics["random_se3"]["abs_rel"]) <= 1e-4
 

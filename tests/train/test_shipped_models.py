@@ -1,24 +1,35 @@
-"""The stereo checkpoints shipped in the package: they load by name, beat the constant predictor on a
-fixed held-out synthetic pair, and their depth and confidence do not move in random world frames."""
+"""The stereo checkpoints shipped in the package: they load by name, beat the constant predictors by bars
+set from their documented results on held-out generated pairs (tests/data/accuracy_bars.py; constants as the
+negative control), EPIO beats DeFiNe + CCJ in random world frames, and EPIO's depth and confidence do not
+move in random world frames."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+from accuracy_bars import assert_stereo_bar, best_constant_depth, constant_depth, mean_image_metric
 
 from equiperceiver.data.collate import collate_views
 from equiperceiver.data.synthetic.dataset import SyntheticDataset
 from equiperceiver.data.synthetic.generate import photo_synth_config
 from equiperceiver.geometry.se3 import random_se3
-from equiperceiver.metrics import depth_metrics
+from equiperceiver.train.config import EvalConfig
+from equiperceiver.train.evaluate import random_frames
 from equiperceiver.train.trained import load_trained
 
 NAMES = ["pretrained:stereo-epio", "pretrained:stereo-define-ccj"]
+# the first 2 of the documented evaluation's random world frames (eval.seed 1234)
+FRAMES = random_frames(EvalConfig(random_frames=2))
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {name: load_trained(name) for name in NAMES}
 
 
 @pytest.fixture(scope="module", params=NAMES)
-def shipped(request):
-    return request.param, load_trained(request.param)
+def shipped(request, models):
+    return request.param, models[request.param]
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +42,36 @@ def pair():
     return collate_views([{"views": v.select([0, 1]), "index": i} for i, v in enumerate(views)])
 
 
+@pytest.fixture(scope="module")
+def held_out():
+    """The first 12 pairs (6 scenes x 2 camera sets) of the documented held-out set (eval seed 100000, not
+    trained on; docs/models.md's numbers are for all 40). Measured on them: abs_rel EPIO 0.328
+    (0.35x the training-median constant's 0.943, 0.62x each image's GT median's 0.528), DeFiNe + CCJ 0.419
+    (0.44x / 0.79x)."""
+    data = SyntheticDataset(
+        config=photo_synth_config(height=96, width=128), num_scenes=6, sets_per_scene=2, seed=100_000
+    )
+    return collate_views([{"views": data[i], "index": i} for i in range(len(data))])
+
+
+@pytest.fixture(scope="module")
+def predictions(models, held_out):
+    """``predict(name, k)``: the held-out prediction of model ``name`` in the dataset's frame (``k = None``)
+    or in ``FRAMES[k]``, computed once."""
+    done = {}
+
+    def predict(name, k=None):
+        if (name, k) not in done:
+            trained = models[name]
+            with torch.no_grad():
+                done[name, k] = trained.task.predict(
+                    trained.model, held_out, new_from_old=None if k is None else FRAMES[k]
+                )
+        return done[name, k]
+
+    return predict
+
+
 def test_shipped_models_load_by_name(shipped):
     name, trained = shipped
     assert trained.spec.name == "stereo_depth"
@@ -38,18 +79,47 @@ def test_shipped_models_load_by_name(shipped):
     assert trained.saved["run"]["task"]["jitter"] == name.endswith("ccj")
 
 
-def test_shipped_models_beat_the_constant_predictor(shipped, pair):
-    _, trained = shipped
-    with torch.no_grad():
-        pred = trained.task.predict(trained.model, pair)
+def test_shipped_models_beat_the_constant_predictor(shipped, predictions):
+    name, trained = shipped
+    pred = predictions(name)
     median = trained.saved["train_statistics"]["median_depth"]
-    model_err, const_err = [], []
-    for b in range(pred["depth"].shape[0]):
-        for v in range(pred["depth"].shape[1]):
-            gt, valid = pred["gt"][b, v], pred["valid"][b, v]
-            model_err.append(depth_metrics(pred["depth"][b, v], gt, valid)["abs_rel"])
-            const_err.append(depth_metrics(torch.full_like(gt, median), gt, valid)["abs_rel"])
-    assert sum(model_err) / len(model_err) < 0.8 * sum(const_err) / len(const_err)
+    scores = assert_stereo_bar(name, pred["depth"], pred["gt"], pred["valid"], median_depth=median)
+    print(name, {k: round(v, 4) for k, v in scores.items()})
+
+
+def test_a_constant_fails_the_shipped_model_bars(models, predictions):
+    """Negative control: the training-median constant and each image's GT median, on the same pixels, fail
+    both models' bars."""
+    pred = predictions(NAMES[0])
+    gt, valid = pred["gt"], pred["valid"]
+    for name, trained in models.items():
+        median = trained.saved["train_statistics"]["median_depth"]
+        for constant in (constant_depth(gt, median), best_constant_depth(gt, valid)):
+            with pytest.raises(AssertionError):
+                assert_stereo_bar(name, constant, gt, valid, median_depth=median)
+
+
+def test_shipped_epio_beats_define_ccj_in_random_world_frames(predictions):
+    """The same held-out pixels in 2 random SE(3) world frames: EPIO's abs_rel is the same in every frame,
+    DeFiNe + CCJ's moves with the frame, and EPIO's is at most 0.85x DeFiNe + CCJ's in each. Documented over 3
+    frames and all 80 images (docs/models.md): 0.367 vs 0.508, 0.72x (measured per frame: 0.69x-0.77x); on
+    these 24 images 0.50x and 0.62x (DeFiNe + CCJ 0.662, 0.533)."""
+    epio, define = NAMES
+    ref = predictions(epio)
+    gt, valid = ref["gt"], ref["valid"]
+
+    def score(name, k=None):
+        return mean_image_metric(predictions(name, k)["depth"], gt, valid)
+
+    epio_ref, define_ref = score(epio), score(define)
+    epio_frames = [score(epio, k) for k in range(len(FRAMES))]
+    define_frames = [score(define, k) for k in range(len(FRAMES))]
+    print("abs_rel, dataset frame and random frames: EPIO", epio_ref, epio_frames)
+    print("DeFiNe + CCJ", define_ref, define_frames)
+    assert epio_frames == pytest.approx([epio_ref] * len(FRAMES), rel=1e-4)
+    assert max(define_frames + [define_ref]) - min(define_frames + [define_ref]) > 0.01
+    for ours, theirs in zip(epio_frames, define_frames):
+        assert ours <= 0.85 * theirs, (epio_frames, define_frames)
 
 
 def test_shipped_epio_is_invariant_to_the_world_frame(pair):

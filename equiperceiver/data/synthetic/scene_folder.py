@@ -30,14 +30,9 @@ from equiperceiver.data.checks import (
     check_same_size,
 )
 from equiperceiver.data.depth_preview import preview_grid
-from equiperceiver.data.errors import (
-    DataError,
-    OnBadFrame,
-    SkippedFrame,
-    check_on_bad_frame,
-    report_skipped,
-)
-from equiperceiver.data.files import (
+from equiperceiver.data.errors import OnBadFrame, SkippedFrame, check_on_bad_frame, report_skipped
+from equiperceiver.errors import DataError
+from equiperceiver.files import (
     image_size,
     read_depth_npy,
     read_depth_png,

@@ -9,8 +9,6 @@ import numpy as np
 import torch
 
 from equiperceiver.containers import Views
-from equiperceiver.data.errors import DataError
-from equiperceiver.data.files import write_json_atomic
 from equiperceiver.data.synthetic.generate import (
     SceneCache,
     SynthConfig,
@@ -22,6 +20,8 @@ from equiperceiver.data.synthetic.scene_folder import (
     VERSION,
     write_scene_folder,
 )
+from equiperceiver.errors import DataError
+from equiperceiver.files import write_json_atomic
 
 
 def set_roles(set_size: int) -> list[str]:

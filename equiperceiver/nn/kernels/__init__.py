@@ -1,15 +1,22 @@
-"""Fused CPU kernels (``equivariant.cpp``): the equivariant layer norm, the vector-neuron nonlinearity, the
-per-type products of an equivariant linear, the Wigner-D rotation of irreps features and the canonical frame.
+"""Fused CPU kernels as ``torch.library`` ops (``torch.ops.equiperceiver.*``, :mod:`.ops`): the equivariant
+layer norm, the vector-neuron nonlinearity, the per-type products of an equivariant linear (matrix products or
+row loops), the Wigner-D rotation of irreps features and the canonical frame, each with a backward op.
 
 At the small presets' 128-row latents these layers are bound by the number of small PyTorch kernels they
 launch (a linear about 15 forward and 25 backward, a norm 15 and 35), not by arithmetic; one C++ function
 forward and one backward (loops over the rows, or a few ATen calls with no autograd graph) does the same work
-1.5-4x faster. Used for float32 and float64 CPU tensors outside ``torch.compile`` (the linears also outside
-autocast); anything else (CUDA, bfloat16) takes the PyTorch path.
+1.5-4x faster. The modules ask :func:`fused` once per call: float32 and float64 CPU tensors take the ops
+(also under ``torch.compile``, which traces them through their fake implementations); anything else (CUDA,
+bfloat16, half; CPU autocast for the linears) takes the PyTorch code, which stays the reference.
+
+Sources: one ``*.cpp`` per op (``norm``, ``vector_neuron``, ``linear``, ``small_linear``, ``rotate_irreps``,
+``frame``), ``common.h`` shared by them, ``bindings.cpp`` the Python module around them. The op schemas, fake
+implementations and autograd formulas are Python (:mod:`.ops`, defined at import, no build needed); the
+extension, built on first use, registers the CPU implementations (``TORCH_LIBRARY_IMPL``) when imported.
 
 Build. The extension is compiled with ``torch.utils.cpp_extension`` on first use (about a minute) into a
 folder under ``TORCH_EXTENSIONS_DIR`` (by default ``~/.cache/torch_extensions``) named by a hash of the
-source, the torch and Python versions, the compiler (``CXX``, default ``c++``) and the flags. Builds are
+sources, the torch and Python versions, the compiler (``CXX``, default ``c++``) and the flags. Builds are
 serialised by an OS lock on ``<folder>.lock`` beside the folder (released when its holder dies, however it
 dies) and run in a fresh scratch folder whose library is renamed into place, so a killed build leaves nothing
 that later processes wait on or import. The ``ready`` file records the library's size and sha256; a library
@@ -55,7 +62,9 @@ except ImportError:  # no flock (Windows): concurrent builds are still safe, onl
 
 ENV = "EQUIPERCEIVER_FUSED_KERNELS"
 NATIVE_ENV = "EQUIPERCEIVER_NATIVE_KERNELS"
-_SOURCE = Path(__file__).with_name("equivariant.cpp")
+_FOLDER = Path(__file__).parent
+_SOURCES = tuple(sorted(_FOLDER.glob("*.cpp")))  # one per op, and bindings.cpp
+_HEADERS = tuple(sorted(_FOLDER.glob("*.h")))
 _NAME = "equiperceiver_fused_kernels"
 _PORTABLE_FLAGS = ("-O3", "-ffp-contract=off", "-fopenmp")
 _NATIVE_FLAGS = ("-O3", "-march=native", "-fopenmp")
@@ -93,13 +102,17 @@ def _compiler() -> str:
 
 
 def _build_directory() -> Path:
-    """A folder per source, torch and Python version, compiler and flags (and CPU model for a native build):
-    a cached build is imported directly (a few ms; torch's ``load`` re-checks it with ninja, about 2 s)."""
+    """A folder per set of sources, torch and Python version, compiler and flags (and CPU model for a native
+    build): a cached build is imported directly (a few ms; torch's ``load`` re-checks it with ninja, about
+    2 s)."""
     root = Path(os.environ.get("TORCH_EXTENSIONS_DIR", Path.home() / ".cache" / "torch_extensions"))
     parts = [torch.__version__, str(sys.implementation.cache_tag), platform.machine(), _compiler(), *flags()]
     if native():
         parts.append(_cpu_model())  # -march=native: a build is this CPU's
-    key = hashlib.sha256(_SOURCE.read_bytes() + "\0".join(parts).encode()).hexdigest()[:16]
+    digest = hashlib.sha256("\0".join(parts).encode())
+    for path in (*_SOURCES, *_HEADERS):  # every source and header, by name and content
+        digest.update(f"\0{path.name}\0".encode() + path.read_bytes())
+    key = digest.hexdigest()[:16]
     return root / f"{_NAME}_{'native_' if native() else ''}{key}"
 
 
@@ -233,7 +246,7 @@ def _compile(scratch: Path, log_file: Path):
             try:
                 return load_extension(
                     name=_NAME,
-                    sources=[str(_SOURCE)],
+                    sources=[str(path) for path in _SOURCES],
                     extra_cflags=list(flags()),
                     extra_ldflags=["-fopenmp"],
                     build_directory=str(scratch),
@@ -317,10 +330,33 @@ def load():
     return _state["module"]
 
 
+_DTYPES = (torch.float32, torch.float64)
+
+
+@torch.compiler.assume_constant_result
+def available() -> bool:
+    """Whether the ops can run here: enabled and the extension built (it is built on the first call). Under
+    ``torch.compile`` read once, at tracing."""
+    return enabled() and load() is not None
+
+
+def fused(x: torch.Tensor, *others: torch.Tensor | None, allow_autocast: bool = True) -> bool:
+    """Whether a module's call on ``x`` takes the fused ops: ``x`` a float32 or float64 CPU tensor, ``others``
+    (parameters; None: absent) of its dtype and device, the ops :func:`available`, and with
+    ``allow_autocast=False`` (products that CPU autocast would run in its dtype) no autocast."""
+    if x.device.type != "cpu" or x.dtype not in _DTYPES:
+        return False
+    for t in others:
+        if t is not None and (t.dtype != x.dtype or t.device.type != "cpu"):
+            return False
+    if not allow_autocast and torch.is_autocast_enabled("cpu"):
+        return False
+    return available()
+
+
 def usable(x: torch.Tensor):
-    """The extension when ``x`` may run through it, else None."""
-    if not enabled() or x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
-        return None
-    if torch.compiler.is_compiling():
-        return None
-    return load()
+    """The extension when ``x`` may run through the ops (:func:`fused`), else None."""
+    return load() if fused(x) else None
+
+
+from equiperceiver.nn.kernels import ops  # noqa: E402, F401  (the op definitions; no build)

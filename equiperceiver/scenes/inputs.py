@@ -20,8 +20,8 @@ from equiperceiver.data.colmap import (
     read_colmap_model,
     run_sfm,
 )
-from equiperceiver.data.errors import DataError
-from equiperceiver.reconstruct.outputs import check_distinct_stems
+from equiperceiver.errors import DataError
+from equiperceiver.scenes.outputs import check_distinct_stems
 
 
 @dataclass(kw_only=True)

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from equiperceiver.data.errors import DataError
-from equiperceiver.data.files import require_file, write_bytes_atomic
+from equiperceiver.errors import DataError
+from equiperceiver.files import require_file, write_bytes_atomic
 
 
 def read_colmap_array(path: str | Path) -> np.ndarray:

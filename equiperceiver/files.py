@@ -1,8 +1,10 @@
-"""Reading and writing the files datasets are made of, with :class:`DataError` on bad files and atomic writes.
+"""Files in and out: checked reads (:class:`~equiperceiver.errors.DataError` naming the file) and atomic
+writes.
 
-Writes go to a temporary file in the destination folder and are renamed over the target, so an
-interrupted run never leaves a half-written file under the final name. Written files get the mode a
-plain ``open()`` gives (umask-respecting: 0644 under umask 022), not ``mkstemp``'s 0600.
+Every write goes through :func:`atomic_path`: a temporary file in the destination folder, synced and renamed
+over the target, so an interrupted run never leaves a half-written file under the final name. Written files
+get the mode a plain ``open()`` gives (umask-respecting: 0644 under umask 022), not ``mkstemp``'s 0600.
+Images are refused above :data:`MAX_IMAGE_PIXELS` before they are decoded.
 """
 
 from __future__ import annotations
@@ -11,14 +13,15 @@ import json
 import os
 import re
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from equiperceiver.data.errors import DataError
+from equiperceiver.errors import ConfigError, DataError
 
 
 # --- atomic writes ------------------------------------------------------------------------------
@@ -37,22 +40,31 @@ def ordinary_permissions(path: str | Path) -> Path:
     return path
 
 
-def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+@contextmanager
+def atomic_path(path: str | Path, *, suffix: str = ".tmp") -> Iterator[str]:
+    """The name of a new temporary file beside ``path``, ending in ``suffix`` (a writer that picks the format
+    by the name needs the target's): what the block writes there is synced and renamed over ``path`` when
+    the block ends; on any failure the temporary file is removed and ``path`` is left as it was."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        yield tmp
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
         ordinary_permissions(tmp)  # mkstemp makes 0600 files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through :func:`atomic_path`."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+    return Path(path)
 
 
 def write_json_atomic(path: str | Path, obj: Any) -> Path:
@@ -99,8 +111,6 @@ def write_npy_atomic(path: str | Path, array: np.ndarray) -> Path:
 
 def check_writable_dir(path: str | Path, what: str = "output folder") -> Path:
     """ConfigError unless ``path`` is a writable folder or can be created as one (checked without writing)."""
-    from equiperceiver.config import ConfigError
-
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"{what} {path}: exists and is not a folder")

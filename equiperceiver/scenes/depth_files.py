@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from equiperceiver.data.errors import DataError
-from equiperceiver.data.files import read_depth_npy, read_depth_png, read_json
 from equiperceiver.data.transforms import resize_depth
-from equiperceiver.reconstruct.colmap_array import read_colmap_array
+from equiperceiver.errors import DataError
+from equiperceiver.files import read_depth_npy, read_depth_png, read_json
+from equiperceiver.scenes.colmap_array import read_colmap_array
 
 if TYPE_CHECKING:
     from equiperceiver.data.colmap import ColmapScene
