@@ -1,0 +1,260 @@
+// Classical stereo at the photo's resolution (equiperceiver/stereo): the plane-sweep ZNCC cost volume and its
+// semi-global aggregation, inference only (no backward). The PyTorch reference is
+// equiperceiver/stereo/matching.py (zncc_costs_reference, aggregate_reference); tests/stereo compares them.
+// Both ops take and return (H, W, D) volumes: a pixel's D costs are contiguous, as the paths read them.
+#include "common.h"
+
+#include <algorithm>
+#include <limits>
+
+namespace equiperceiver {
+namespace {
+
+// Window means of K (h, w) images over (2r+1)^2 windows clipped to the image (avg_pool2d with
+// count_include_pad=False): window sums along each row, then a sliding sum down the rows (in double), so
+// every pass reads memory in order.
+template <int K>
+void box_means(const float* const* in, float* const* out, std::vector<float>& rows, std::vector<double>& acc,
+               int64_t h, int64_t w, int64_t r) {
+  std::vector<double> prefix(w + 1);
+  for (int k = 0; k < K; ++k) {
+    float* hk = rows.data() + k * h * w;
+    for (int64_t y = 0; y < h; ++y) {
+      const float* row = in[k] + y * w;
+      prefix[0] = 0.0;
+      for (int64_t x = 0; x < w; ++x) prefix[x + 1] = prefix[x] + row[x];
+      float* o = hk + y * w;
+      for (int64_t x = 0; x < w; ++x) {
+        const int64_t a = std::max<int64_t>(x - r, 0), b = std::min<int64_t>(x + r + 1, w);
+        o[x] = static_cast<float>(prefix[b] - prefix[a]);
+      }
+    }
+  }
+  std::vector<double> inv_nx(w);
+  for (int64_t x = 0; x < w; ++x)
+    inv_nx[x] = 1.0 / static_cast<double>(std::min<int64_t>(x + r + 1, w) - std::max<int64_t>(x - r, 0));
+  for (int k = 0; k < K; ++k) {
+    const float* hk = rows.data() + k * h * w;
+    double* a = acc.data();
+    std::fill(a, a + w, 0.0);
+    for (int64_t y = 0; y < std::min<int64_t>(r, h); ++y)
+      for (int64_t x = 0; x < w; ++x) a[x] += hk[y * w + x];
+    for (int64_t y = 0; y < h; ++y) {
+      if (y + r < h)
+        for (int64_t x = 0; x < w; ++x) a[x] += hk[(y + r) * w + x];
+      if (y - r - 1 >= 0)
+        for (int64_t x = 0; x < w; ++x) a[x] -= hk[(y - r - 1) * w + x];
+      const double ny = static_cast<double>(std::min<int64_t>(y + r + 1, h) - std::max<int64_t>(y - r, 0));
+      float* o = out[k] + y * w;
+      for (int64_t x = 0; x < w; ++x) o[x] = static_cast<float>(a[x] * inv_nx[x] / ny);
+    }
+  }
+}
+
+// grid_sample(bilinear, zeros padding, align_corners=False) of a (hs, ws) image at pixel position (u, v),
+// pixel centres at +0.5
+inline float bilinear(const float* src, int64_t hs, int64_t ws, float u, float v) {
+  const float fx = u - 0.5f, fy = v - 0.5f;
+  // floor without a libm call (the portable build has no SSE4.1 rounding instruction); the clamp keeps the
+  // conversion defined for points far outside
+  const float cx = std::min(std::max(fx, -1e6f), 1e6f), cy = std::min(std::max(fy, -1e6f), 1e6f);
+  int64_t x0 = static_cast<int64_t>(cx), y0 = static_cast<int64_t>(cy);
+  x0 -= cx < static_cast<float>(x0);
+  y0 -= cy < static_cast<float>(y0);
+  const float ax = fx - static_cast<float>(x0), ay = fy - static_cast<float>(y0);
+  if (x0 >= 0 && y0 >= 0 && x0 + 1 < ws && y0 + 1 < hs) {  // inside: the four pixels, no checks
+    const float* p = src + y0 * ws + x0;
+    const float top = p[0] + ax * (p[1] - p[0]), bottom = p[ws] + ax * (p[ws + 1] - p[ws]);
+    return (1.0f - ay) * top + ay * bottom;
+  }
+  float s = 0.0f;
+  const int64_t xs[2] = {x0, x0 + 1}, ys[2] = {y0, y0 + 1};
+  const float wx[2] = {1.0f - ax, ax}, wy[2] = {1.0f - ay, ay};
+  for (int j = 0; j < 2; ++j) {
+    if (ys[j] < 0 || ys[j] >= hs) continue;
+    for (int i = 0; i < 2; ++i) {
+      if (xs[i] < 0 || xs[i] >= ws) continue;
+      s += wy[j] * wx[i] * src[ys[j] * ws + xs[i]];
+    }
+  }
+  return s;
+}
+
+}  // namespace
+
+// costs (H, W, D): (1 - ZNCC) / 2 of window x window patches of ref (H, W) and src (Hs, Ws) warped onto the
+// planes of depth depths (D); a reference pixel p at depth d lands at directions[:, p] * d + translation
+// (homogeneous partner pixel coordinates). 0.5 where the partner does not see the point or either patch
+// has a standard deviation below min_texture.
+at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const at::Tensor& directions,
+                            const at::Tensor& translation, const at::Tensor& depths, int64_t window,
+                            double min_texture) {
+  TORCH_CHECK(ref.dim() == 2 && src.dim() == 2, "plane_sweep_zncc: expected 2-D ref and src");
+  TORCH_CHECK(ref.scalar_type() == at::kFloat && src.scalar_type() == at::kFloat,
+              "plane_sweep_zncc: expected float32 images");
+  const int64_t h = ref.size(0), w = ref.size(1), hs = src.size(0), ws = src.size(1), n = h * w;
+  TORCH_CHECK(directions.dim() == 2 && directions.size(0) == 3 && directions.size(1) == n,
+              "plane_sweep_zncc: expected directions (3, H*W)");
+  for (const at::Tensor* x : {&directions, &translation, &depths})
+    TORCH_CHECK(x->scalar_type() == at::kFloat, "plane_sweep_zncc: expected float32 geometry");
+  const at::Tensor r = ref.contiguous(), s = src.contiguous();
+  const at::Tensor dirs = directions.contiguous(), t = translation.contiguous(), dep = depths.contiguous();
+  const int64_t planes = dep.size(0), rad = window / 2;
+  const float* rp = r.data_ptr<float>();
+  const float* sp = s.data_ptr<float>();
+  const float* mp = dirs.data_ptr<float>();
+  const float* tp = t.data_ptr<float>();
+  const float* dp = dep.data_ptr<float>();
+  const float tex2 = static_cast<float>(min_texture * min_texture);
+
+  std::vector<float> mu_r(n), var_r(n), sq(n);
+  {
+    std::vector<float> rows(2 * n);
+    std::vector<double> acc(w);
+    for (int64_t i = 0; i < n; ++i) sq[i] = rp[i] * rp[i];
+    const float* in[2] = {rp, sq.data()};
+    float* out[2] = {mu_r.data(), var_r.data()};
+    box_means<2>(in, out, rows, acc, h, w, rad);
+    for (int64_t i = 0; i < n; ++i) var_r[i] = std::max(var_r[i] - mu_r[i] * mu_r[i], 0.0f);
+  }
+  at::Tensor out = at::empty({h, w, planes}, ref.options());
+  float* op = out.data_ptr<float>();
+  at::parallel_for(0, planes, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> warped(n), warped2(n), product(n), mu_w(n), m2(n), mc(n), rows(3 * n);
+    std::vector<unsigned char> seen(n);
+    std::vector<double> acc(w);
+    for (int64_t k = begin; k < end; ++k) {
+      const float d = dp[k];
+      for (int64_t i = 0; i < n; ++i) {
+        const float a = mp[i] * d + tp[0], b = mp[n + i] * d + tp[1], c = mp[2 * n + i] * d + tp[2];
+        const float cz = std::max(c, 1e-12f);
+        const float u = a / cz, v = b / cz;
+        seen[i] = c > 1e-9f && u >= 0.5f && u <= ws - 0.5f && v >= 0.5f && v <= hs - 0.5f;
+        const float x = bilinear(sp, hs, ws, u, v);
+        warped[i] = x;
+        warped2[i] = x * x;
+        product[i] = x * rp[i];
+      }
+      const float* in[3] = {warped.data(), warped2.data(), product.data()};
+      float* means[3] = {mu_w.data(), m2.data(), mc.data()};
+      box_means<3>(in, means, rows, acc, h, w, rad);
+      for (int64_t i = 0; i < n; ++i) {
+        const float var_w = std::max(m2[i] - mu_w[i] * mu_w[i], 0.0f);
+        const float cov = mc[i] - mu_w[i] * mu_r[i];
+        const float zncc = cov / std::sqrt(var_r[i] * var_w + 1e-12f);
+        const float cost = std::min(std::max((1.0f - zncc) * 0.5f, 0.0f), 1.0f);
+        const bool ok = seen[i] && var_r[i] > tex2 && var_w > tex2;
+        op[i * planes + k] = ok ? cost : 0.5f;
+      }
+    }
+  });
+  return out;
+}
+
+namespace {
+
+// One semi-global path over `length` pixels at `stride` (in pixels) from `first`, added to `total`.
+void path(const float* costs, float* total, int64_t first, int64_t stride, int64_t length, int64_t planes,
+          float p1, float p2, std::vector<float>& prev, std::vector<float>& cur) {
+  const float inf = std::numeric_limits<float>::infinity();
+  for (int64_t step = 0; step < length; ++step) {
+    const int64_t pixel = first + step * stride;
+    const float* c = costs + pixel * planes;
+    if (step == 0) {
+      for (int64_t d = 0; d < planes; ++d) cur[d] = c[d];
+    } else {
+      float best = inf;
+      for (int64_t d = 0; d < planes; ++d) best = std::min(best, prev[d]);
+      for (int64_t d = 0; d < planes; ++d) {
+        const float up = d + 1 < planes ? prev[d + 1] : inf;
+        const float down = d > 0 ? prev[d - 1] : inf;
+        const float m = std::min(std::min(prev[d], std::min(up, down) + p1), best + p2);
+        cur[d] = (c[d] + m) - best;
+      }
+    }
+    float* tot = total + pixel * planes;
+    for (int64_t d = 0; d < planes; ++d) tot[d] += cur[d];
+    std::swap(prev, cur);
+  }
+}
+
+}  // namespace
+
+// The sum of 4 semi-global paths (down + up, then right + left, as the reference adds them) of costs
+// (H, W, D): a change of one plane between neighbours costs p1, a larger one p2.
+at::Tensor sgm_aggregate(const at::Tensor& costs, double p1, double p2) {
+  TORCH_CHECK(costs.dim() == 3 && costs.scalar_type() == at::kFloat,
+              "sgm_aggregate: expected float32 costs (H, W, D)");
+  const at::Tensor c = costs.contiguous();
+  const int64_t h = c.size(0), w = c.size(1), planes = c.size(2);
+  at::Tensor rows = at::zeros({h, w, planes}, c.options());
+  at::Tensor cols = at::zeros({h, w, planes}, c.options());
+  const float* cp = c.data_ptr<float>();
+  float* rp = rows.data_ptr<float>();
+  float* kp = cols.data_ptr<float>();
+  const float a = static_cast<float>(p1), b = static_cast<float>(p2);
+  at::parallel_for(0, w, 1, [&](int64_t begin, int64_t end) {  // down and up each column
+    std::vector<float> prev(planes), cur(planes);
+    for (int64_t x = begin; x < end; ++x) {
+      path(cp, rp, x, w, h, planes, a, b, prev, cur);
+      path(cp, rp, (h - 1) * w + x, -w, h, planes, a, b, prev, cur);
+    }
+  });
+  at::parallel_for(0, h, 1, [&](int64_t begin, int64_t end) {  // right and left each row
+    std::vector<float> prev(planes), cur(planes);
+    for (int64_t y = begin; y < end; ++y) {
+      path(cp, kp, y * w, 1, w, planes, a, b, prev, cur);
+      path(cp, kp, y * w + w - 1, -1, w, planes, a, b, prev, cur);
+    }
+  });
+  rows += cols;
+  return rows;
+}
+
+// The best plane of each pixel of total (H, W, D), refined by the vertex of the parabola through its
+// neighbours' costs (uniform in inverse depth: inverse (D,) the planes' inverse depths; its curvature taken as
+// at least min_curvature, so a flat minimum's vertex does not swing with rounding), and the ratio of the
+// best cost to the best cost more than one plane away (1 when there is none). Returns depth (H, W) and that
+// ratio (H, W).
+std::tuple<at::Tensor, at::Tensor> sgm_winner(const at::Tensor& total, const at::Tensor& inverse,
+                                              double min_curvature) {
+  TORCH_CHECK(total.dim() == 3 && total.scalar_type() == at::kFloat && inverse.scalar_type() == at::kFloat,
+              "sgm_winner: expected float32 total (H, W, D) and inverse (D,)");
+  const at::Tensor t = total.contiguous(), inv = inverse.contiguous();
+  const int64_t h = t.size(0), w = t.size(1), planes = t.size(2), n = h * w;
+  at::Tensor depth = at::empty({h, w}, t.options()), unique = at::empty({h, w}, t.options());
+  const float* tp = t.data_ptr<float>();
+  const float* ip = inv.data_ptr<float>();
+  float* dp = depth.data_ptr<float>();
+  float* up = unique.data_ptr<float>();
+  const float step = (ip[planes - 1] - ip[0]) / static_cast<float>(std::max<int64_t>(planes - 1, 1));
+  at::parallel_for(0, n, 4096, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      const float* c = tp + i * planes;
+      int64_t k = 0;
+      for (int64_t d = 1; d < planes; ++d)
+        if (c[d] < c[k]) k = d;
+      const float best = c[k];
+      float offset = 0.0f;
+      if (k > 0 && k < planes - 1) {
+        const float c0 = c[k - 1], c2 = c[k + 1];
+        const float denom = std::max(c0 - 2 * best + c2, static_cast<float>(min_curvature));
+        offset = std::min(std::max(0.5f * (c0 - c2) / denom, -0.5f), 0.5f);
+      }
+      float second = std::numeric_limits<float>::infinity();
+      for (int64_t d = 0; d < planes; ++d)
+        if (d < k - 1 || d > k + 1) second = std::min(second, c[d]);
+      dp[i] = 1.0f / (ip[k] + offset * step);
+      up[i] = second > 0.0f && second < std::numeric_limits<float>::infinity() ? best / second : 1.0f;
+    }
+  });
+  return {depth, unique};
+}
+
+}  // namespace equiperceiver
+
+TORCH_LIBRARY_IMPL(equiperceiver, CPU, m) {
+  m.impl("plane_sweep_zncc", &equiperceiver::plane_sweep_zncc);
+  m.impl("sgm_aggregate", &equiperceiver::sgm_aggregate);
+  m.impl("sgm_winner", &equiperceiver::sgm_winner);
+}

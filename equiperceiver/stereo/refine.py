@@ -1,0 +1,235 @@
+"""Depth refined at the photo's resolution: a plane sweep of classical matching costs around a model's
+depth, aggregated semi-globally, with sub-plane precision.
+
+A stereo model runs at its training resolution (e.g. 96x128) and matches features at a quarter of that, so
+on a 741x500 photo one matching cell covers ~20 pixels. Here, for one view (the reference) and a partner:
+
+1. **Hypotheses** from the model's depth: planes of constant depth in the reference camera, uniform in
+   inverse depth over ``[p2 / range_factor, p98 * range_factor]`` of the model's depth (snapped to a fixed
+   grid, so a slightly different model depth gives the same planes), as many as make one plane about
+   ``plane_step_px`` pixels of epipolar motion (at most ``max_planes``).
+2. **Costs** of the raw pixels, independent of appearance statistics: ``(1 - ZNCC) / 2`` of ``window``
+   x ``window`` patches of the grey images (the partner warped onto each plane, bilinear), in [0, 1];
+   ``0.5`` where the partner does not see the point or the reference patch has no texture.
+3. **Aggregation** along 4 image paths (left, right, up, down), as semi-global matching does: a change of
+   one plane between neighbours costs ``p1``, a larger jump ``p2``.
+4. **Winner and sub-plane refinement**: the best plane per pixel, then the vertex of the parabola through
+   its aggregated cost and its neighbours' (uniform in inverse depth; its curvature at least ``p1``).
+5. **Reliability**, a weight in [0, 1] continuous in the costs (so a rounding-sized change of the input
+   moves the output by about as much): the best aggregated cost clearly below the best beyond its
+   neighbours (ratio under ``uniqueness``), the raw cost at the refined depth under ``max_cost``, and (in
+   :func:`refine_pair`) the two views' depths agreeing within ``consistency`` when one is projected into
+   the other. The output blends the refined depth with the model's, the latter scaled by the weighted mean
+   ratio of refined to model depth (so the model's scale error goes with them).
+
+Only the relative pose and the intrinsics enter, so the refined depth does not change with the world frame
+(the relative pose is formed in float64). Shapes: images ``(3, H, W)`` float in [0, 1], ``K (3, 3)`` of the
+images (pixel centres at +0.5), depth ``(H, W)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from equiperceiver.geometry.cameras import pixel_grid
+from equiperceiver.stereo.matching import aggregate, sample_bilinear, winner, zncc_costs
+
+#: inverse-depth search bounds are snapped to multiples of this factor (0.5% steps)
+_SNAP = math.log(1.005)
+
+
+@dataclass(frozen=True)
+class RefineOptions:
+    """The refinement's parameters (see the module docstring)."""
+
+    window: int = 5
+    max_planes: int = 160
+    plane_step_px: float = 1.0
+    range_factor: float = 1.6
+    p1: float = 0.03
+    p2: float = 0.25
+    uniqueness: float = 0.97
+    max_cost: float = 0.3
+    consistency: float = 0.02
+    min_texture: float = 0.01
+
+    def __post_init__(self):
+        checks = {
+            "window": self.window >= 3 and self.window % 2 == 1,
+            "max_planes": self.max_planes >= 8,
+            "plane_step_px": self.plane_step_px > 0,
+            "range_factor": self.range_factor >= 1.0,
+            "p1": 0 <= self.p1 <= self.p2,
+            "uniqueness": 0.05 < self.uniqueness <= 1,
+            "max_cost": 0 < self.max_cost <= 1,
+            "consistency": self.consistency > 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"refine options: invalid {', '.join(bad)} ({self})")
+
+
+def grey(image: torch.Tensor) -> torch.Tensor:
+    """``(3, H, W)`` -> ``(H, W)`` luma."""
+    r, g, b = image.unbind(0)
+    return 0.299 * r + 0.587 * g + 0.114 * b
+
+
+def relative_pose(cam_from_world_ref: torch.Tensor, cam_from_world_src: torch.Tensor) -> torch.Tensor:
+    """``src_from_ref (4, 4)`` in float64 (world-frame independent up to float64 rounding)."""
+    world_from_ref = torch.linalg.inv(cam_from_world_ref.double())
+    return cam_from_world_src.double() @ world_from_ref
+
+
+def plane_depths(
+    model_depth: torch.Tensor, K_ref, K_src, src_from_ref, size, options: RefineOptions
+) -> torch.Tensor:
+    """``(D,)`` ascending-in-inverse-depth plane depths for the reference view (module docstring, step 1)."""
+    valid = model_depth[torch.isfinite(model_depth) & (model_depth > 0)]
+    if valid.numel() == 0:
+        raise ValueError("refine: the model depth has no positive finite value")
+    lo, hi = torch.quantile(
+        valid.double()[:: max(1, valid.numel() // 100_000)], torch.tensor([0.02, 0.98]).double()
+    )
+    inv_near = 1.0 / (float(lo) / options.range_factor)
+    inv_far = 1.0 / (float(hi) * options.range_factor)
+    inv_near = math.exp(math.ceil(math.log(inv_near) / _SNAP) * _SNAP)
+    inv_far = math.exp(math.floor(math.log(inv_far) / _SNAP) * _SNAP)
+    h, w = size
+    # epipolar motion between the bounds at the image's corners and centre, in partner pixels
+    u = torch.tensor([0.5, w - 0.5, 0.5, w - 0.5, w / 2], dtype=torch.float64)
+    v = torch.tensor([0.5, 0.5, h - 0.5, h - 0.5, h / 2], dtype=torch.float64)
+    rays = torch.linalg.solve(K_ref.double(), torch.stack([u, v, torch.ones_like(u)]))  # (3, 5)
+    ends = []
+    for inv in (inv_near, inv_far):
+        x = src_from_ref[:3, :3] @ (rays / inv) + src_from_ref[:3, 3:]
+        p = K_src.double() @ x
+        ends.append(p[:2] / p[2:].clamp_min(1e-9))
+    motion = float((ends[0] - ends[1]).norm(dim=0).max())
+    planes = int(min(options.max_planes, max(8, math.ceil(motion / options.plane_step_px) + 1)))
+    inverse = torch.linspace(inv_far, inv_near, planes, dtype=torch.float64)
+    return 1.0 / inverse
+
+
+def camera_rays(K: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """``(3, H W)`` float64 rays ``K^-1 (u, v, 1)`` of the pixel centres (z = 1), row-major."""
+    uv = pixel_grid(height, width, dtype=torch.float64).reshape(-1, 2)
+    return torch.linalg.solve(K.double(), torch.cat([uv, torch.ones_like(uv[:, :1])], dim=-1).T)
+
+
+def cost_volume(ref, src, K_ref, K_src, src_from_ref, depths, options) -> torch.Tensor:
+    """``(H, W, D)`` costs of the reference grey image ``ref (H, W)`` against the partner's ``src (H', W')``
+    on the planes ``depths (D,)`` (module docstring, step 2)."""
+    rays = camera_rays(K_ref, *ref.shape)
+    directions = K_src.double() @ src_from_ref[:3, :3] @ rays  # (3, HW)
+    translation = K_src.double() @ src_from_ref[:3, 3]  # (3,)
+    return zncc_costs(ref, src, directions, translation, depths, options.window, options.min_texture)
+
+
+def _ramp(x: torch.Tensor, good: float, bad: float) -> torch.Tensor:
+    """1 at ``x <= good``, 0 at ``x >= bad``, linear between: a weight continuous in ``x``."""
+    return ((bad - x) / (bad - good)).clamp(0.0, 1.0)
+
+
+def _sample(volume: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
+    """``volume (H, W, D)`` at the fractional plane index ``position (H, W)`` (linear)."""
+    d = volume.shape[-1]
+    k0 = position.floor().clamp(0, d - 1)
+    frac = (position - k0).clamp(0, 1)
+    lo = volume.gather(-1, k0.long()[..., None])[..., 0]
+    hi = volume.gather(-1, (k0.long() + 1).clamp_max(d - 1)[..., None])[..., 0]
+    return lo + frac * (hi - lo)
+
+
+def refine_view(
+    ref_image, src_image, K_ref, K_src, cam_from_world_ref, cam_from_world_src, model_depth, options=None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The reference view's refined depth ``(H, W)`` (before the fallback) and its match weight ``(H, W)``
+    in [0, 1]: 1 for a distinct (``uniqueness``) and good (``max_cost``) match, 0 for none, continuous
+    between."""
+    options = options or RefineOptions()
+    src_from_ref = relative_pose(cam_from_world_ref, cam_from_world_src)
+    depths = plane_depths(model_depth, K_ref, K_src, src_from_ref, ref_image.shape[-2:], options)
+    costs = cost_volume(grey(ref_image), grey(src_image), K_ref, K_src, src_from_ref, depths, options)
+    total = aggregate(costs, options.p1, options.p2)
+    depth, ratio = winner(total, depths, options.p1)
+    del total
+    inverse = 1.0 / depths.to(depth.dtype)
+    position = (1.0 / depth - inverse[0]) / ((inverse[-1] - inverse[0]) / max(len(depths) - 1, 1))
+    matched = _sample(costs, position)  # the raw cost at the refined depth
+    weight = _ramp(ratio, options.uniqueness - 0.05, options.uniqueness) * _ramp(
+        matched, 0.5 * options.max_cost, options.max_cost
+    )
+    return depth, weight
+
+
+def _agreement(depth_a, depth_b, weight_b, K_a, K_b, b_from_a, tolerance: float) -> torch.Tensor:
+    """Weight ``(H, W)`` of view a's depth agreeing with view b's where it lands there: 1 within
+    ``tolerance`` (relative), 0 beyond twice that, times b's own weight there and a one-pixel ramp at b's
+    border (b's weight and weighted depth sampled bilinearly: continuous in both views' costs)."""
+    h, w = depth_a.shape
+    hb, wb = depth_b.shape
+    rays = camera_rays(K_a, h, w)
+    x = b_from_a[:3, :3] @ (rays * depth_a.double().reshape(1, -1)) + b_from_a[:3, 3:]
+    p = K_b.double() @ x
+    z = p[2].clamp_min(1e-12)
+    u, v = p[0] / z, p[1] / z
+    margin = torch.minimum(torch.minimum(u - 0.5, wb - 0.5 - u), torch.minimum(v - 0.5, hb - 0.5 - v))
+    inside = (margin.clamp(0, 1) * (p[2] > 0)).reshape(h, w).to(depth_a.dtype)
+    # b's depth interpolated with its weights (a depth of weight 0, which may jump, adds nothing)
+    stack = torch.stack([weight_b * depth_b, weight_b])
+    found = sample_bilinear(stack, u.reshape(1, h, w), v.reshape(1, h, w))[0]
+    depth_found = found[0] / found[1].clamp_min(1e-12)
+    rel = ((depth_found.double() - z.reshape(h, w)).abs() / z.reshape(h, w)).to(depth_a.dtype)
+    return _ramp(rel, tolerance, 2 * tolerance) * found[1].clamp(0, 1) * inside
+
+
+def fill_unreliable(refined: torch.Tensor, weight: torch.Tensor, model_depth: torch.Tensor) -> torch.Tensor:
+    """``weight`` x ``refined`` + (1 - ``weight``) x the model depth times the scale of refined to model
+    depth (the ``weight``-weighted geometric mean of their ratio, continuous in the weights; module
+    docstring, step 5); the model depth alone where the weights sum to under 100 pixels."""
+    total = float(weight.double().sum())
+    if total < 100:
+        return model_depth.to(refined.dtype)
+    ok = (weight > 0) & (model_depth > 0) & (refined > 0)
+    log_ratio = torch.log(refined[ok].double() / model_depth[ok].double())
+    ratio = torch.exp((weight[ok].double() * log_ratio).sum() / weight[ok].double().sum())
+    fallback = (model_depth.double() * ratio).to(refined.dtype)
+    return weight * refined + (1 - weight) * fallback
+
+
+def refine_pair(
+    images: torch.Tensor,
+    K: torch.Tensor,
+    cam_from_world: torch.Tensor,
+    model_depth: torch.Tensor,
+    options: RefineOptions | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both views of a pair refined: ``images (2, 3, H, W)``, ``K (2, 3, 3)``, ``cam_from_world (2, 4, 4)``,
+    ``model_depth (2, H, W)`` -> depth ``(2, H, W)`` and its weight ``(2, H, W)`` in [0, 1] (distinct, good
+    and consistent between the views; the rest of the depth is the scaled model depth). In float64 when the
+    images are float64 (the PyTorch reference throughout), else float32."""
+    options = options or RefineOptions()
+    dtype = torch.float64 if images.dtype == torch.float64 else torch.float32
+    images, model_depth = images.to(dtype), model_depth.to(dtype)
+    found = [
+        refine_view(
+            images[a], images[b], K[a], K[b], cam_from_world[a], cam_from_world[b], model_depth[a], options
+        )
+        for a, b in ((0, 1), (1, 0))
+    ]
+    depth = torch.stack([d for d, _ in found])
+    b_from_a = relative_pose(cam_from_world[0], cam_from_world[1])
+    a_from_b = relative_pose(cam_from_world[1], cam_from_world[0])
+    w0, w1 = found[0][1], found[1][1]
+    weight = torch.stack(
+        [
+            w0 * _agreement(depth[0], depth[1], w1, K[0], K[1], b_from_a, options.consistency),
+            w1 * _agreement(depth[1], depth[0], w0, K[1], K[0], a_from_b, options.consistency),
+        ]
+    )
+    filled = torch.stack([fill_unreliable(depth[v], weight[v], model_depth[v]) for v in range(2)])
+    return filled, weight

@@ -1,0 +1,193 @@
+"""Classical refinement at the photo's resolution (equiperceiver/stereo): the fused ops equal the PyTorch
+reference (bounds derived from float32 rounding), the refinement recovers a generated pair's depth from a
+biased coarse one and falls back to it where nothing matches (negative control), and it depends on relative
+poses only: the same output in a moved world frame, a different one when only one camera moves."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from equiperceiver.data.synthetic.dataset import SyntheticDataset
+from equiperceiver.data.synthetic.generate import photo_synth_config
+from equiperceiver.geometry.se3 import random_se3
+from equiperceiver.stereo import matching
+from equiperceiver.stereo.refine import (
+    RefineOptions,
+    camera_rays,
+    cost_volume,
+    grey,
+    plane_depths,
+    refine_pair,
+    relative_pose,
+)
+
+EPS32 = torch.finfo(torch.float32).eps
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """A generated photo-like pair at 96x128 (images, K, cam_from_world, GT depth, valid)."""
+    data = SyntheticDataset(
+        config=photo_synth_config(height=96, width=128), num_scenes=1, sets_per_scene=1, seed=424_242
+    )
+    v = data[0]
+    gt = v.depth[:2].double()
+    return v.images[:2], v.intrinsics[:2], v.cam_from_world[:2], gt, v.mask[:2] & (gt > 0.25) & (gt < 10)
+
+
+def _volume_inputs(pair):
+    images, K, cam_from_world, gt, _ = pair
+    src_from_ref = relative_pose(cam_from_world[0], cam_from_world[1])
+    depths = plane_depths(gt[0].float(), K[0], K[1], src_from_ref, images.shape[-2:], RefineOptions())
+    return images, K, src_from_ref, depths
+
+
+def test_fused_costs_meet_the_float32_bound(ops, pair):
+    """Both the float32 reference and the fused op are within a bound of the float64 reference: 8 times the
+    float64 result's spread when every input (images, geometry) is perturbed by a relative float32 epsilon,
+    plus ``16 eps32 kappa`` for the ZNCC's own arithmetic (its conditioning ``kappa = (mean|r w| +
+    |mu_r mu_w|) / (sd_r sd_w) + mean(w^2) / sd_w^2 + mean(r^2) / sd_r^2``: the covariance's and the
+    variances' cancellations). Pixels next to the texture threshold (where a rounding flips the cost to 0.5)
+    are left out."""
+    images, K, src_from_ref, depths = _volume_inputs(pair)
+    ref, src = grey(images[0]), grey(images[1])
+    h, w = ref.shape
+    rays = camera_rays(K[0], h, w)
+    inputs = [
+        ref,
+        src,
+        K[1].double() @ src_from_ref[:3, :3] @ rays,
+        K[1].double() @ src_from_ref[:3, 3],
+        depths,
+    ]
+    inputs = [x.float() for x in inputs]
+    exact = matching.zncc_costs_reference(*(x.double() for x in inputs), 5, 0.01)
+    gen = torch.Generator().manual_seed(1)
+    spread = torch.zeros_like(exact)
+    for _ in range(3):
+        moved = [
+            x.double() * (1 + EPS32 * (2 * torch.rand(x.shape, generator=gen, dtype=torch.float64) - 1))
+            for x in inputs
+        ]
+        spread = torch.maximum(spread, (matching.zncc_costs_reference(*moved, 5, 0.01) - exact).abs())
+    box = lambda x: matching._box(x, 5)  # noqa: E731
+    r64, s64, dirs, tr, d64 = (x.double() for x in inputs)
+    mu_r = box(r64[None])[0]
+    sd_r = (box(r64[None] ** 2)[0] - mu_r**2).clamp_min(0).sqrt()
+    kappa = torch.empty_like(exact)
+    near_threshold = torch.zeros_like(exact, dtype=torch.bool)  # a patch's sd within 1% of min_texture
+    for k, d in enumerate(d64):
+        a, b, c = (dirs[i] * d + tr[i] for i in range(3))
+        warped = matching.sample_bilinear(s64[None], (a / c).reshape(1, h, w), (b / c).reshape(1, h, w))[:, 0]
+        mu_w = box(warped)[0]
+        sd_w = (box(warped**2)[0] - mu_w**2).clamp_min(0).sqrt()
+        m2_w, m2_r = box(warped**2)[0], box(r64[None] ** 2)[0]
+        near_threshold[..., k] = ((sd_w / 0.01 - 1).abs() < 0.01) | ((sd_r / 0.01 - 1).abs() < 0.01)
+        kappa[..., k] = (box((warped * r64).abs())[0] + (mu_r * mu_w).abs()) / (sd_r * sd_w + 1e-12) + (
+            m2_w / (sd_w**2 + 1e-12) + m2_r / (sd_r**2 + 1e-12)
+        )
+    decided = (exact != 0.5) & ~near_threshold & (spread < 0.01)
+    bound = 8 * spread + 16 * EPS32 * kappa
+    fused = torch.ops.equiperceiver.plane_sweep_zncc(*inputs, 5, 0.01)
+    reference = matching.zncc_costs_reference(*inputs, 5, 0.01)
+    for name, got in (("reference", reference), ("fused", fused)):
+        err = (got.double() - exact).abs()
+        worst = torch.where(decided, err / bound, torch.zeros_like(err)).argmax()
+        where = [int(i) for i in torch.unravel_index(worst, err.shape)]
+        assert (err[decided] <= bound[decided]).all(), (
+            name,
+            float((err / bound).flatten()[worst]),
+            where,
+            float(err.flatten()[worst]),
+            float(spread.flatten()[worst]),
+            float(kappa.flatten()[worst]),
+            float(exact.flatten()[worst]),
+        )
+    assert decided.float().mean() > 0.15  # the textured, seen part of the volume
+    assert not torch.equal(fused, torch.full_like(fused, 0.5))
+
+
+def test_fused_aggregation_and_winner_equal_the_reference(ops, pair):
+    images, K, src_from_ref, depths = _volume_inputs(pair)
+    costs = cost_volume(grey(images[0]), grey(images[1]), K[0], K[1], src_from_ref, depths, RefineOptions())
+    fused = torch.ops.equiperceiver.sgm_aggregate(costs, 0.03, 0.25)
+    exact = matching.aggregate_reference(costs.double(), 0.03, 0.25)
+    # each path step adds one cost and rounds values bounded by the path's largest: a relative float32 epsilon
+    # per step, over at most H + W steps of the 4 paths
+    bound = 4 * (costs.shape[0] + costs.shape[1]) * EPS32 * exact.abs().max()
+    assert (fused.double() - exact).abs().max() <= bound
+    assert (matching.aggregate_reference(costs, 0.03, 0.25).double() - exact).abs().max() <= bound
+    depth, ratio = torch.ops.equiperceiver.sgm_winner(fused, (1.0 / depths).float(), 0.03)
+    ref_depth, ref_ratio = matching.winner_reference(fused, depths.float(), 0.03)
+    assert torch.allclose(depth, ref_depth, rtol=64 * EPS32)
+    assert torch.allclose(ratio, ref_ratio, rtol=4 * EPS32)
+    assert ratio.min() < 0.9 and ratio.max() <= 1.0
+
+
+def _abs_rel(depth, gt, valid):
+    return float(((depth.double() - gt).abs() / gt)[valid].mean())
+
+
+def test_refinement_recovers_depth_from_a_biased_coarse_one(pair):
+    """A coarse depth 1.3x too far and blurred to the model's matching grid (4x4 blocks of 96x128's quarter):
+    the refined depth's abs_rel is at most half the coarse one's. Negative control: with the partner image
+    replaced by noise nothing matches, so the output stays the coarse depth rescaled (no gain)."""
+    images, K, cam_from_world, gt, valid = pair
+    coarse = torch.nn.functional.avg_pool2d(gt[:, None].float() * 1.3, 16)
+    coarse = torch.nn.functional.interpolate(coarse, size=gt.shape[-2:], mode="bilinear")[:, 0]
+    refined, weight = refine_pair(images, K, cam_from_world, coarse)
+    reliable = weight > 0.5
+    before, after = _abs_rel(coarse, gt, valid), _abs_rel(refined, gt, valid)
+    print(f"abs_rel coarse {before:.3f}, refined {after:.3f}, reliable {reliable.float().mean():.2f}")
+    assert after <= 0.5 * before
+    noise = images.clone()
+    noise[1] = torch.rand(noise[1].shape, generator=torch.Generator().manual_seed(0))
+    blind, blind_weight = refine_pair(noise, K, cam_from_world, coarse)
+    print(f"noise partner: reliable {(blind_weight > 0.5).float().mean():.3f}")
+    assert (blind_weight > 0.5).float().mean() < 0.2 * reliable.float().mean()
+    assert _abs_rel(blind, gt, valid) > 0.8 * before
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+def test_refinement_depends_on_relative_poses_only(pair, dtype):
+    """Moving the world frame (both cameras by one SE(3)) leaves the refined depth as it is: to 1e-10 in
+    float64 (the reliability weights are continuous in the costs, so a rounding-sized change moves little);
+    in float32, where the moved poses themselves round, the median pixel by under 1000 eps32 and none by
+    over 5%.
+    Moving one camera changes it (negative control)."""
+    images, K, cam_from_world, gt, valid = pair
+    images, cam_from_world = images.to(dtype), cam_from_world.double()
+    # float32: the largest moves sit at depth edges, where the consistency weight interpolates between
+    # two depths and a rounding-sized change of either weight moves it
+    coarse = (gt * 1.2).to(dtype)
+    refined, _ = refine_pair(images, K.double(), cam_from_world.to(dtype), coarse)
+    g = random_se3(1, generator=torch.Generator().manual_seed(3), dtype=torch.float64)[0]
+    moved = cam_from_world @ torch.linalg.inv(g)
+    again, _ = refine_pair(images, K.double(), moved.to(dtype), coarse)
+    change = ((again - refined).abs() / refined)[valid]
+    print(f"{dtype}: world-frame change median {float(change.median()):.1e}, max {float(change.max()):.1e}")
+    assert change.max() <= (1e-10 if dtype == torch.float64 else 0.05), float(change.max())
+    # float32 median: the moved poses round at eps32 relative to their translations (up to ~10x the baseline
+    # here), and the costs' changes reach the weights through ramps ~20-50x steeper: ~1000 eps32
+    assert float(change.median()) <= (1e-12 if dtype == torch.float64 else 1000 * EPS32)
+    one = cam_from_world.clone()
+    one[1] = moved[1]  # the partner alone moves
+    other, _ = refine_pair(images, K.double(), one.to(dtype), coarse)
+    assert ((other - refined).abs() / refined)[valid].median() > 0.01
+
+
+def test_snapped_planes_do_not_follow_small_changes_of_the_coarse_depth(pair):
+    images, K, cam_from_world, gt, _ = pair
+    src_from_ref = relative_pose(cam_from_world[0], cam_from_world[1])
+    a = plane_depths(gt[0].float(), K[0], K[1], src_from_ref, images.shape[-2:], RefineOptions())
+    b = plane_depths(gt[0].float() * (1 + 1e-5), K[0], K[1], src_from_ref, images.shape[-2:], RefineOptions())
+    c = plane_depths(gt[0].float() * 1.1, K[0], K[1], src_from_ref, images.shape[-2:], RefineOptions())
+    assert torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_bad_options_are_named():
+    with pytest.raises(ValueError, match="window"):
+        RefineOptions(window=4)
+    with pytest.raises(ValueError, match="p1"):
+        RefineOptions(p1=0.5, p2=0.1)
