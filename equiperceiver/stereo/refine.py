@@ -19,8 +19,9 @@ on a 741x500 photo one matching cell covers ~20 pixels. Here, for one view (the 
    moves the output by about as much): the best aggregated cost clearly below the best beyond its
    neighbours (ratio under ``uniqueness``), the raw cost at the refined depth under ``max_cost``, and (in
    :func:`refine_pair`) the two views' depths agreeing within ``consistency`` when one is projected into
-   the other. The output blends the refined depth with the model's, the latter scaled by the weighted mean
-   ratio of refined to model depth (so the model's scale error goes with them).
+   the other. The output blends the refined depth with the model's, the latter times the ratio of refined
+   to model depth spread from the matched pixels over the image (a weighted push-pull pyramid), so each
+   region without matches takes the model's scale error measured nearest to it.
 
 Only the relative pose and the intrinsics enter, so the refined depth does not change with the world frame
 (the relative pose is formed in float64). Shapes: images ``(3, H, W)`` float in [0, 1], ``K (3, 3)`` of the
@@ -33,6 +34,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 
 from equiperceiver.geometry.cameras import pixel_grid
 from equiperceiver.stereo.matching import aggregate, sample_bilinear, winner, zncc_costs
@@ -187,18 +189,35 @@ def _agreement(depth_a, depth_b, weight_b, K_a, K_b, b_from_a, tolerance: float)
     return _ramp(rel, tolerance, 2 * tolerance) * found[1].clamp(0, 1) * inside
 
 
+def push_pull(value: torch.Tensor, weight: torch.Tensor, gain: float = 4.0) -> torch.Tensor:
+    """``value (H, W)`` known with ``weight (H, W) >= 0`` -> ``(H, W)`` filled everywhere: the weighted
+    means of a pyramid of 2x2 blocks (push), blended from the coarsest level back to the pixels (pull), each
+    level trusting its own mean by ``min(1, gain x its mean weight)`` and the upsampled coarser estimate for
+    the rest. Continuous in the weights; where a pixel's weight is 1 it keeps its value."""
+    num, den = [(weight * value)[None, None]], [weight[None, None]]
+    while min(num[-1].shape[-2:]) > 1:
+        num.append(F.avg_pool2d(num[-1], 2, ceil_mode=True))
+        den.append(F.avg_pool2d(den[-1], 2, ceil_mode=True))
+    estimate = num[-1] / den[-1].clamp_min(1e-12)
+    for n, d in zip(num[-2::-1], den[-2::-1]):
+        coarse = F.interpolate(estimate, size=n.shape[-2:], mode="bilinear", align_corners=False)
+        trust = (d * gain).clamp(0.0, 1.0)
+        estimate = trust * (n / d.clamp_min(1e-12)) + (1 - trust) * coarse
+    return estimate[0, 0]
+
+
 def fill_unreliable(refined: torch.Tensor, weight: torch.Tensor, model_depth: torch.Tensor) -> torch.Tensor:
-    """``weight`` x ``refined`` + (1 - ``weight``) x the model depth times the scale of refined to model
-    depth (the ``weight``-weighted geometric mean of their ratio, continuous in the weights; module
-    docstring, step 5); the model depth alone where the weights sum to under 100 pixels."""
-    total = float(weight.double().sum())
-    if total < 100:
+    """``weight`` x ``refined`` + (1 - ``weight``) x the model depth rescaled locally: times the ratio of
+    refined to model depth spread from the matched pixels by :func:`push_pull` (in log, weighted), so a
+    region without matches takes the scale error of the model measured nearest to it (module docstring,
+    step 5); the model depth alone where the weights sum to under 100 pixels."""
+    if float(weight.double().sum()) < 100:
         return model_depth.to(refined.dtype)
     ok = (weight > 0) & (model_depth > 0) & (refined > 0)
-    log_ratio = torch.log(refined[ok].double() / model_depth[ok].double())
-    ratio = torch.exp((weight[ok].double() * log_ratio).sum() / weight[ok].double().sum())
-    fallback = (model_depth.double() * ratio).to(refined.dtype)
-    return weight * refined + (1 - weight) * fallback
+    log_ratio = torch.log(refined.clamp_min(1e-12) / model_depth.to(refined.dtype).clamp_min(1e-12))
+    log_ratio = torch.where(ok, log_ratio, torch.zeros_like(log_ratio))
+    ratio = torch.exp(push_pull(log_ratio, weight * ok))
+    return weight * refined + (1 - weight) * model_depth.to(refined.dtype) * ratio
 
 
 def refine_pair(

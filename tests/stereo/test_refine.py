@@ -16,8 +16,10 @@ from equiperceiver.stereo.refine import (
     RefineOptions,
     camera_rays,
     cost_volume,
+    fill_unreliable,
     grey,
     plane_depths,
+    push_pull,
     refine_pair,
     relative_pose,
 )
@@ -191,3 +193,41 @@ def test_bad_options_are_named():
         RefineOptions(window=4)
     with pytest.raises(ValueError, match="p1"):
         RefineOptions(p1=0.5, p2=0.1)
+
+
+def test_push_pull_keeps_known_values_and_spreads_them():
+    """Pixels of weight 1 keep their value; a pixel far from every known one takes its nearest known
+    region's value, not the mean of all of them."""
+    value = torch.zeros(64, 96, dtype=torch.float64)
+    weight = torch.zeros_like(value)
+    value[:, :8], weight[:, :8] = 1.0, 1.0  # known at the left edge: 1
+    value[:, -8:], weight[:, -8:] = 3.0, 1.0  # known at the right edge: 3
+    filled = push_pull(value, weight)
+    assert torch.equal(filled[weight == 1], value[weight == 1])
+    assert abs(float(filled[:, 12].mean()) - 1.0) < 0.3 and abs(float(filled[:, -13].mean()) - 3.0) < 0.3
+    assert float(filled.min()) >= 1.0 - 1e-12 and float(filled.max()) <= 3.0 + 1e-12  # a weighted mean
+
+
+def test_fill_takes_the_scale_of_the_matches_nearby():
+    """A model depth 1.5x too far on the left half and 0.8x on the right, matched (weight 1) in a strip near
+    each edge: the 16 unmatched columns beside each strip are within 10% of the truth, the unmatched pixels
+    on average within 15% (the ratio is interpolated smoothly between the strips). Negative control: one
+    scale for the whole image (the matched pixels' geometric mean ratio) is >= 25% off beside both strips
+    and twice as far off on average."""
+    gt = torch.full((64, 128), 2.0, dtype=torch.float64)
+    model = gt.clone()
+    model[:, :64] *= 1.5
+    model[:, 64:] *= 0.8
+    weight = torch.zeros_like(gt)
+    weight[:, 4:12] = 1.0
+    weight[:, 116:124] = 1.0
+    filled = fill_unreliable(gt, weight, model)  # the refined depth equals the truth where matched
+    beside = torch.zeros_like(weight, dtype=torch.bool)
+    beside[:, 12:28] = True
+    beside[:, 100:116] = True
+    error = (filled - gt).abs() / gt
+    assert float(error[beside].max()) < 0.1 and float(error[weight == 0].mean()) < 0.15
+    one_scale = model * torch.exp(torch.log(gt / model)[weight > 0].mean())
+    control = (one_scale - gt).abs() / gt
+    assert float(control[beside].min()) > 0.25
+    assert float(control[weight == 0].mean()) > 2 * float(error[weight == 0].mean())
