@@ -9,6 +9,10 @@ continues). ``--jobs 2`` trains two variants at once, one thread each (2 cores).
 
     python benchmarks/stereo_ablation.py --out runs/ablation --jobs 2       # 2 seeds, ~1 h on 2 cores
     python benchmarks/stereo_ablation.py --out /tmp/ab --preset smoke       # check the script (seconds)
+
+``--variants A B --json PATH --merge`` trains only those variants and replaces their rows in an existing
+results file (the others' rows, the constant row and the command lines before are kept; the budget and
+the seeds must be the ones it was measured with).
 """
 
 from __future__ import annotations
@@ -102,7 +106,12 @@ def main(argv=None) -> None:
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), help="only these (default: all)")
     add_seeded_run_arguments(parser, each="variant")
     add_json_argument(parser)
+    parser.add_argument(
+        "--merge", action="store_true", help="with --json: replace only these variants' rows in the file"
+    )
     args = parser.parse_args(argv)
+    if args.merge and not (args.json and Path(args.json).is_file()):
+        parser.error("--merge needs --json naming an existing results file")
     out = Path(args.out)
     budget = [] if args.preset else BUDGET
     runs = {
@@ -134,16 +143,49 @@ def main(argv=None) -> None:
             (o.partition("=")[2] for o in [*budget, *args.overrides][::-1] if o.startswith("train.steps=")),
             "?",
         )
+        rows = [dict(zip(HEADER, row)) for row in table_rows(results, args.seeds)]
+        fields = dict(
+            title="The paper's Table-4 ablation on the stereo model: epio_stereo with one change each "
+            f"(configs/model/ablations/), {steps} steps of batch 4 on 400 photo-like pairs, "
+            f"{len(args.seeds)} training seeds, 40 held-out images; mean ± half the range over the seeds, "
+            "the paper's ScanNet numbers beside",
+            note="At this budget only differences beyond about ±0.05 abs_rel exceed what a training seed "
+            "moves.",
+            rows=rows,
+        )
+        if args.merge:
+            fields = merged(Path(args.json), rows)
         write_results(
             args.json,
-            title="The paper's Table-4 ablation on the stereo model: epio_stereo with one change each "
-            f"(configs/model/ablations/), {steps} steps, training seeds {', '.join(map(str, args.seeds))}; "
-            "mean ± half the range over the seeds, the paper's ScanNet numbers beside",
             script=__file__,
             columns=HEADER,
-            rows=[dict(zip(HEADER, row)) for row in table_rows(results, args.seeds)],
             threads=threads_per_run(args.jobs, args.overrides),
+            **fields,
         )
+
+
+def merged(path: Path, new: list[dict]) -> dict:
+    """The results file ``path``'s title, note, rows and command, with the rows of ``new`` (by variant label)
+    replaced or added in :data:`VARIANTS`' order (the constant row last, as measured before), both command
+    lines (one a line), and both machines where they differ."""
+    from report import command_line, machine
+
+    old = json.loads(path.read_text())
+    by_label = {r["variant"]: r for r in old["rows"]}
+    by_label.update({r["variant"]: r for r in new if not r["variant"].startswith("constant")})
+    order = [label for label, _, _ in VARIANTS.values()]
+    rows = [by_label.pop(label) for label in order if label in by_label]
+    rows += list(by_label.values())  # the constant row
+    here = machine()
+    labels = ", ".join(r["variant"] for r in new if not r["variant"].startswith("constant"))
+    machine_text = old["machine"] if here == old["machine"] else f"{old['machine']}; {labels}: {here}"
+    return {
+        "title": old["title"],
+        "note": old["note"],
+        "rows": rows,
+        "command": f"{old['command']}\n{command_line(__file__)}",
+        "machine_text": machine_text,
+    }
 
 
 if __name__ == "__main__":

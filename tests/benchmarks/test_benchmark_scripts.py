@@ -13,6 +13,7 @@ BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
 SCRIPTS = {
     "stereo_ablation.py": (["--variants", "full", "lmax1", "no_camera_latent"], "ablation.md", "l_max = 1"),
     "novel_view_compare.py": (["--views", "2", "--seeds", "0", "1"], "compare.md", "DeFiNe + CCJ"),
+    "stereo_default_runs.py": (["--models", "epio_small"], "default_runs.md", "| epio_small |"),
 }
 
 
@@ -83,3 +84,29 @@ def test_novel_view_mixed_trains_one_model_per_seed_and_evaluates_every_count(tm
     assert "| EPIO |" in (tmp_path / "compare.md").read_text()
     again = run_script("novel_view_compare.py", *args, "--models", "EPIO")
     assert again.returncode == 0 and "read " in again.stdout, again.stderr[-2000:]
+
+
+def test_ablation_merge_replaces_only_the_variants_it_ran(tmp_path):
+    """``--merge`` writes the new variant's row into an existing results file and keeps the other rows (and
+    the constant row last) as they were; without an existing file it is refused."""
+    import json
+
+    results = tmp_path / "results" / "stereo_ablation.json"
+    smoke = ("--out", str(tmp_path), "--preset", "smoke", "--seeds", "0")
+    first = run_script("stereo_ablation.py", *smoke, "--variants", "full", "lmax1", "--json", str(results))
+    assert first.returncode == 0, first.stderr[-2000:]
+    before = json.loads(results.read_text())
+    refused = run_script(
+        "stereo_ablation.py", *smoke, "--variants", "lmax2", "--json", str(tmp_path / "no.json"), "--merge"
+    )
+    assert refused.returncode != 0 and "--merge needs --json" in refused.stderr
+    merged = run_script(
+        "stereo_ablation.py", *smoke, "--variants", "lmax2", "--json", str(results), "--merge"
+    )
+    assert merged.returncode == 0, merged.stderr[-2000:]
+    after = json.loads(results.read_text())
+    labels = [r["variant"] for r in after["rows"]]
+    assert labels == ["Full model (l_max 8)", "l_max = 1", "l_max = 2", "constant depth (train median)"]
+    assert after["rows"][:2] == before["rows"][:2] and after["rows"][-1] == before["rows"][-1]
+    assert after["command"].startswith(before["command"] + "\n") and "lmax2" in after["command"]
+    assert after["title"] == before["title"] and after["note"] == before["note"]

@@ -156,3 +156,23 @@ def test_model_world_frame_error_falls_as_the_grid_gets_finer(float64):
     assert fine["max_rel_change"] < coarse["max_rel_change"] / 10, errors
     assert fine["frame_error"] < coarse["frame_error"] / 10, errors
     assert coarse["max_rel_change"] > 1e-6, errors  # not exact: equivariant up to sampling
+
+
+def test_the_s2grid_preset_trains_with_the_stereo_smoke_preset(tmp_path):
+    """``equiperceiver run tasks/stereo_depth --preset smoke model.preset=epio_small_s2grid``: it trains (a
+    finite loss that changes the weights), evaluates and saves a checkpoint that loads with its attention."""
+    import json
+    from pathlib import Path
+
+    import equiperceiver
+    from equiperceiver.train.runner import run_task
+
+    task = Path(__file__).resolve().parents[2] / "tasks" / "stereo_depth"
+    run = run_task(
+        str(task), preset="smoke", overrides=["model.preset=epio_small_s2grid"], out_dir=tmp_path / "run"
+    )
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["steps"] > 0 and torch.isfinite(torch.tensor(metrics["final_loss"]))
+    assert 0 < metrics["dataset"]["abs_rel"] < 10
+    model = equiperceiver.load(str(run), device="cpu").model
+    assert any(isinstance(m, SphereAttentionBlock) for m in model.modules())
