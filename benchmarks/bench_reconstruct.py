@@ -1,6 +1,6 @@
 """Reconstruction time and accuracy on a synthetic room: N rendered views -> SfM -> reconstruct (gt depth and
 a model: its defaults, one scale for all views instead of the per-view alignment, one pass at the training
-size).
+size, without the refinement at the images' resolution).
 
     python benchmarks/bench_reconstruct.py [--views 20] [--size 240x320] [--checkpoint RUN] [--out DIR]
                                            [--picture docs/images/reconstruct.png] [--json PATH]
@@ -98,6 +98,9 @@ def main(argv=None) -> int:
         ),
         "model (--resolutions 1)": ReconstructOptions(
             depth_source="model", checkpoint=Path(checkpoint), progress=False, resolutions=(1.0,)
+        ),
+        "model (--no-refine)": ReconstructOptions(
+            depth_source="model", checkpoint=Path(checkpoint), progress=False, refine=False
         ),
         "model (--min-consistent 1 --consistency-depth 0.05)": ReconstructOptions(
             depth_source="model",

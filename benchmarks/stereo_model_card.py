@@ -50,7 +50,8 @@ def colmap_agreement(path: str, colmap: str, images: str, out: Path) -> dict:
         path,
         "--out",
         str(out),
-        "--no-progress",
+        "--no-refine",  # the model alone: the refinement has its row in reconstruct_aerial
+        "--quiet",
     ]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:

@@ -40,7 +40,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         scene_depth=DEFAULT_SCENE_DEPTH,
         summary="the run's report (report.json) and the files written",
         device_what="the depth model",
-        refine=False,
         notes={
             "--checkpoint": "; with --depth-source model (the default)",
             "--metric": ", no scale estimate (reported as a check)",

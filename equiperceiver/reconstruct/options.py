@@ -84,7 +84,7 @@ class ReconstructOptions:
     scene_depth: float = DEFAULT_SCENE_DEPTH
     align: AlignMode = "auto"
     resolutions: tuple[float, ...] | str = "auto"
-    refine: bool = False
+    refine: bool = True
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     max_image_side: int | None = 640
     depth_dir: Path | None = None
