@@ -3,8 +3,11 @@
 A rendered capture (5 views, 96x128) gets two COLMAP models with its GT cameras: one in metres, one
 whose units are 7x smaller (every length x 7). With the scene-depth normalisation the model sees the
 same metric poses for both, so the depth maps (mapped back into model units) agree to 1e-4 relative
-after dividing by 7; without it (`--metric`) they do not (negative control). A smoke checkpoint
-trained in the test (3 steps) supplies depth; its numbers are not meant to be good.
+after dividing by 7; without it (`--metric`) they do not (negative control). These checks are of the
+model's depth (``refine=False``); the refinement at the images' resolution (the default) is checked
+separately: it sees the same metric poses up to float32 rounding, which may move a winning plane at a
+few pixels. A smoke checkpoint trained in the test (3 steps) supplies depth; its numbers are not meant to
+be good.
 """
 
 from __future__ import annotations
@@ -46,8 +49,10 @@ def scene(tmp_path_factory):
     return cap, metric, scaled, run
 
 
-def _reconstruct(model_dir, cap, out, run, **kw):
-    options = ReconstructOptions(checkpoint=run, min_consistent=0, mesh="none", progress=False, **kw)
+def _reconstruct(model_dir, cap, out, run, refine=False, **kw):
+    options = ReconstructOptions(
+        checkpoint=run, min_consistent=0, mesh="none", progress=False, refine=refine, **kw
+    )
     return reconstruct(model_dir, images=cap.image_dir, out_dir=out, options=options)
 
 
@@ -76,6 +81,23 @@ def test_scaled_units_give_the_same_depth(scene, tmp_path):
         assert view["points"] == other["points"] > 100
         assert other["abs_rel"] == pytest.approx(view["abs_rel"], rel=1e-4, abs=1e-6)
         assert other["spearman"] == pytest.approx(view["spearman"], abs=1e-4)
+
+
+def test_refined_depth_follows_the_units(scene, tmp_path):
+    """With the refinement (the default) the depth in 7x smaller units is 7x the metric one: to 1e-4 at all
+    but 1% of the pixels (a rounding-sized change of the poses can move a winning plane there), every pixel
+    within the refinement's float32 bound of tests/stereo (5%), the median to float32 rounding."""
+    cap, metric, scaled, run = scene
+    a = _reconstruct(metric, cap, tmp_path / "a", run, refine=True)
+    b = _reconstruct(scaled, cap, tmp_path / "b", run, refine=True)
+    assert a.report["depth"]["refine"] is True
+    ok = (a.depth > 0) & (b.depth > 0)
+    assert ok.mean() > 0.99
+    change = np.abs(b.depth[ok] / UNITS - a.depth[ok]) / a.depth[ok]
+    assert (change > 1e-4).mean() < 0.01 and change.max() < 0.05
+    assert np.median(change) < 1000 * np.finfo(np.float32).eps
+    plain = _reconstruct(metric, cap, tmp_path / "plain", run)  # the refinement did change the depth
+    assert np.median(np.abs(plain.depth[ok] - a.depth[ok]) / a.depth[ok]) > 1e-3
 
 
 def test_without_normalisation_the_units_change_the_depth(scene, tmp_path):
