@@ -52,6 +52,13 @@ def write_results(path, **fields) -> None:
     write(path, **fields)
 
 
+def markdown_table(columns: list[str], rows: list[list]) -> str:
+    """A markdown table: the header, then one line per row (a None cell is shown as a dash)."""
+    cell = lambda v: "—" if v is None else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(map(cell, row)) + " |" for row in rows])
+
+
 def mean_spread(values: list[float]) -> str:
     """A table cell: the mean, and with several values (seeds) ``± half their range``."""
     mean = statistics.fmean(values)

@@ -29,6 +29,7 @@ from pathlib import Path
 from _runs import (
     add_json_argument,
     add_seeded_run_arguments,
+    markdown_table,
     mean_spread,
     threads_per_run,
     train_runs,
@@ -66,9 +67,7 @@ def table_rows(
 
 
 def table(results: dict, models: list[str], views: list[int], seeds: list[int], key: str = "abs_rel") -> str:
-    columns, rows = table_rows(results, models, views, seeds, key)
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+    return markdown_table(*table_rows(results, models, views, seeds, key))
 
 
 def slug(name: str) -> str:

@@ -25,6 +25,7 @@ from pathlib import Path
 from _runs import (
     add_json_argument,
     add_seeded_run_arguments,
+    markdown_table,
     mean_spread,
     threads_per_run,
     train_runs,
@@ -92,10 +93,7 @@ def table_rows(results: dict, seeds: list[int]) -> list[list]:
 
 def table(results: dict, seeds: list[int]) -> str:
     """:func:`table_rows` as markdown."""
-    cell = lambda v: "—" if v is None else str(v)  # noqa: E731
-    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    lines += ["| " + " | ".join(map(cell, row)) + " |" for row in table_rows(results, seeds)]
-    return "\n".join(lines)
+    return markdown_table(HEADER, table_rows(results, seeds))
 
 
 def main(argv=None) -> None:

@@ -18,7 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
-from _runs import add_json_argument, threads_per_run, train_runs, write_results
+from _runs import add_json_argument, markdown_table, threads_per_run, train_runs, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = {
@@ -48,9 +48,7 @@ def table_rows(results: dict) -> tuple[list[str], list[list[str]]]:
 
 
 def table(results: dict) -> str:
-    columns, rows = table_rows(results)
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+    return markdown_table(*table_rows(results))
 
 
 def main(argv=None) -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from _runs import add_json_argument, threads_per_run, train_runs, write_results
+from _runs import add_json_argument, markdown_table, threads_per_run, train_runs, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ["epio_small", "epio_small_s2grid"]
@@ -30,53 +30,19 @@ HEADER = [
 ]
 
 
-def table_rows(results: dict[str, dict]) -> list[dict]:
+def table_rows(results: dict[str, dict]) -> list[list]:
     """One row per preset, then the constant predictor (cells as :data:`HEADER`, None for none)."""
-    rows = []
-    for preset, m in results.items():
-        d = m["dataset"]
-        rows.append(
-            dict(
-                zip(
-                    HEADER,
-                    [
-                        preset,
-                        m["steps"],
-                        round(m["train_seconds"] / 60, 1),
-                        round(d["abs_rel"], 3),
-                        round(d["rmse"], 3),
-                        round(d["a1"], 3),
-                        round(d["abs_rel_median_scaled"], 3),
-                        round(m["random_se3"]["abs_rel"], 3) if m.get("random_se3") else None,
-                    ],
-                )
-            )
-        )
+
+    def scores(m: dict) -> list:
+        return [round(m[k], 3) for k in ("abs_rel", "rmse", "a1", "abs_rel_median_scaled")]
+
+    rows = [
+        [preset, m["steps"], round(m["train_seconds"] / 60, 1), *scores(m["dataset"])]
+        + [round(m["random_se3"]["abs_rel"], 3) if m.get("random_se3") else None]
+        for preset, m in results.items()
+    ]
     ref = next(iter(results.values()))["reference"]
-    rows.append(
-        dict(
-            zip(
-                HEADER,
-                [
-                    "constant depth (train median)",
-                    None,
-                    None,
-                    round(ref["abs_rel"], 3),
-                    round(ref["rmse"], 3),
-                    round(ref["a1"], 3),
-                    round(ref["abs_rel_median_scaled"], 3),
-                    None,
-                ],
-            )
-        )
-    )
-    return rows
-
-
-def table(rows: list[dict]) -> str:
-    cell = lambda v: "—" if v is None else str(v)  # noqa: E731
-    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    return "\n".join(lines + ["| " + " | ".join(cell(r[h]) for h in HEADER) + " |" for r in rows])
+    return [*rows, ["constant depth (train median)", None, None, *scores(ref), None]]
 
 
 def main(argv=None) -> None:
@@ -93,7 +59,7 @@ def main(argv=None) -> None:
     runs = {name: (out / name, [*args.overrides, f"model.preset={name}"]) for name in args.models}
     results = train_runs(ROOT / "tasks" / "stereo_depth", runs, preset=args.preset)
     rows = table_rows(results)
-    md = table(rows)
+    md = markdown_table(HEADER, rows)
     out.mkdir(parents=True, exist_ok=True)
     (out / "default_runs.md").write_text(md + "\n")
     print(md)
@@ -105,7 +71,7 @@ def main(argv=None) -> None:
             "one after the other, evaluated on the same held-out images",
             script=__file__,
             columns=HEADER,
-            rows=rows,
+            rows=[dict(zip(HEADER, row)) for row in rows],
             threads=threads_per_run(1, args.overrides),
             note="Training stops at the time limit, so the steps reached follow each model's speed on "
             "this machine.",

@@ -193,7 +193,7 @@ def push_pull(value: torch.Tensor, weight: torch.Tensor, gain: float = 4.0) -> t
     """``value (H, W)`` known with ``weight (H, W) >= 0`` -> ``(H, W)`` filled everywhere: the weighted
     means of a pyramid of 2x2 blocks (push), blended from the coarsest level back to the pixels (pull), each
     level trusting its own mean by ``min(1, gain x its mean weight)`` and the upsampled coarser estimate for
-    the rest. Continuous in the weights; where a pixel's weight is 1 it keeps its value."""
+    the rest. Continuous in the weights; a pixel of weight at least ``1 / gain`` keeps its value."""
     num, den = [(weight * value)[None, None]], [weight[None, None]]
     while min(num[-1].shape[-2:]) > 1:
         num.append(F.avg_pool2d(num[-1], 2, ceil_mode=True))
@@ -213,11 +213,12 @@ def fill_unreliable(refined: torch.Tensor, weight: torch.Tensor, model_depth: to
     step 5); the model depth alone where the weights sum to under 100 pixels."""
     if float(weight.double().sum()) < 100:
         return model_depth.to(refined.dtype)
+    model_depth = model_depth.to(refined.dtype)
     ok = (weight > 0) & (model_depth > 0) & (refined > 0)
-    log_ratio = torch.log(refined.clamp_min(1e-12) / model_depth.to(refined.dtype).clamp_min(1e-12))
+    log_ratio = torch.log(refined.clamp_min(1e-12) / model_depth.clamp_min(1e-12))
     log_ratio = torch.where(ok, log_ratio, torch.zeros_like(log_ratio))
     ratio = torch.exp(push_pull(log_ratio, weight * ok))
-    return weight * refined + (1 - weight) * model_depth.to(refined.dtype) * ratio
+    return weight * refined + (1 - weight) * model_depth * ratio
 
 
 def refine_pair(

@@ -159,8 +159,8 @@ def test_model_world_frame_error_falls_as_the_grid_gets_finer(float64):
 
 
 def test_the_s2grid_preset_trains_with_the_stereo_smoke_preset(tmp_path):
-    """``equiperceiver run tasks/stereo_depth --preset smoke model.preset=epio_small_s2grid``: it trains (a
-    finite loss that changes the weights), evaluates and saves a checkpoint that loads with its attention."""
+    """``equiperceiver run tasks/stereo_depth --preset smoke model.preset=epio_small_s2grid``: it trains (its
+    steps with a finite loss), evaluates and saves a checkpoint that loads with its attention."""
     import json
     from pathlib import Path
 

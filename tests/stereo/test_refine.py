@@ -196,8 +196,8 @@ def test_bad_options_are_named():
 
 
 def test_push_pull_keeps_known_values_and_spreads_them():
-    """Pixels of weight 1 keep their value; a pixel far from every known one takes its nearest known
-    region's value, not the mean of all of them."""
+    """Pixels of weight 1 keep their value; the unknown pixels beside each known region take about its
+    value, not the mean of both, and every filled value is a weighted mean of the known ones."""
     value = torch.zeros(64, 96, dtype=torch.float64)
     weight = torch.zeros_like(value)
     value[:, :8], weight[:, :8] = 1.0, 1.0  # known at the left edge: 1
