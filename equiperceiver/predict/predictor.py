@@ -43,10 +43,12 @@ from equiperceiver.predict.resolutions import check_resolutions, model_sizes
 @dataclass(kw_only=True)
 class PairPrediction:
     """One pair ``(i, j)``: ``depth (2, H, W)`` z-depth of views i and j at the views' size (views' units);
-    ``confidence (2, H, W)`` in (0, 1], or None when the model has no confidence output."""
+    ``confidence (2, H, W)`` in (0, 1], or None when the model has no confidence output; ``model_depth
+    (2, H, W)``: the model's own depth where ``depth`` was refined, else None."""
 
     depth: np.ndarray
     confidence: np.ndarray | None = None
+    model_depth: np.ndarray | None = None
 
 
 @dataclass(kw_only=True)
@@ -287,7 +289,7 @@ class DepthPredictor:
         depth = torch.from_numpy(np.ascontiguousarray(pair.depth)).double() * metres_per_unit
         refined, _ = refine_pair(views.images[[i, j]], views.intrinsics[[i, j]], poses, depth.float())
         depth = (refined.double() / metres_per_unit).float().numpy()
-        return PairPrediction(depth=depth, confidence=pair.confidence)
+        return PairPrediction(depth=depth, confidence=pair.confidence, model_depth=pair.depth)
 
     def _predict_chunk(
         self,

@@ -48,7 +48,9 @@ class ReconstructOptions:
         resolutions: model resolutions (multiples of the training size) each stereo pair is predicted at; its
             depth is the per-pixel median over them; ``auto``: the checkpoint's recommended ones (``(1.0,)``:
             one pass at the training size).
-        refine: refine each pair's model depth at the images' resolution (:mod:`equiperceiver.stereo.refine`).
+        refine: refine each pair's model depth at the images' resolution (:mod:`equiperceiver.stereo.refine`);
+            per view the model's own depth instead where the sparse points find the refined one clearly less
+            accurate.
         min_confidence: drop depths whose model confidence is below this before the consistency filter
             (needs a model with a confidence output; 0 keeps all).
         max_image_side: images (and their intrinsics) are shrunk to this longer side; None = full size.

@@ -332,6 +332,15 @@ def _depth(loaded: _Loaded, partners: selection.Partners, opt: ReconstructOption
     )
 
 
+#: how many times the model's median-scaled abs_rel at the sparse points the refined depth's must exceed for
+#: the model's own depth to replace it
+REFINE_MARGIN = 1.25
+#: and by more than this (relative depth: below it the sparse points' own triangulation error may decide)
+REFINE_SLACK = 0.005
+#: fewest sparse points in a view for that choice (fewer: the refined depth)
+REFINE_MIN_POINTS = 20
+
+
 def _model_depth(
     loaded: _Loaded, partners: selection.Partners, opt: ReconstructOptions, stages: _Stages, info: dict
 ) -> tuple[np.ndarray, np.ndarray | None, SceneNormalisation]:
@@ -358,9 +367,11 @@ def _model_depth(
         )
     except ValueError as exc:
         raise DataError(loaded.found.model_dir, str(exc)) from None
+    from equiperceiver.predict.predictor import PairPrediction, depth_from_pairs
+
     pairs = partners.pairs()
     bar = stages.inner(len(pairs), "stereo pairs")
-    depths, confidence = predictor.predict_views(
+    predictions = predictor.predict_pairs(
         loaded.scene.views,
         pairs,
         batch_size=opt.batch_size,  # model units
@@ -370,6 +381,7 @@ def _model_depth(
         progress=bar,
     )
     bar.close()
+    depths, confidence = depth_from_pairs(len(loaded.names), pairs, predictions)
     info.update(
         checkpoint=str(predictor.path),
         task=predictor.spec.name,
@@ -380,7 +392,47 @@ def _model_depth(
         pairs=len(pairs),
         confidence=confidence is not None,
     )
+    if opt.refine:
+        model_only = [PairPrediction(depth=p.model_depth, confidence=p.confidence) for p in predictions]
+        depths, info["refined_views"] = _refined_or_model(
+            depths, depth_from_pairs(len(loaded.names), pairs, model_only)[0], loaded
+        )
+        for name, choice in info["refined_views"].items():
+            if not choice["refined"]:
+                print(
+                    f"note: {name}: the model's own depth, not the refined one (median-scaled abs_rel at the "
+                    f"sparse points {choice['abs_rel_median_scaled_model']:.3f} against "
+                    f"{choice['abs_rel_median_scaled_refined']:.3f})",
+                    file=sys.stderr,
+                )
     return depths, confidence, normalisation
+
+
+def _refined_or_model(refined: np.ndarray, model: np.ndarray, loaded: _Loaded) -> tuple[np.ndarray, dict]:
+    """Per view the refined depth, or the model's own where the sparse points find the refined one clearly
+    less accurate (its median-scaled abs_rel over :data:`REFINE_MARGIN` times the model's plus
+    :data:`REFINE_SLACK`, on at least
+    :data:`REFINE_MIN_POINTS` points; with fewer the refined depth): the sparse points are COLMAP's
+    independent triangulation, so they catch a refinement that matched wrongly (wide or compressed views).
+    Returns the chosen depths ``(V, H, W)`` and the report's ``{name: {"refined": bool, and both depths'
+    median-scaled abs_rel and rank correlation}}``."""
+    with_refined, with_model = _agreement(refined, loaded), _agreement(model, loaded)
+    chosen, report = refined.copy(), {}
+    for v, name in enumerate(loaded.names):
+        r, m = with_refined[name], with_model[name]
+        error_r, error_m = r["abs_rel_median_scaled"], m["abs_rel_median_scaled"]
+        checked = r["points"] >= REFINE_MIN_POINTS and None not in (error_r, error_m) and np.isfinite(error_m)
+        keep = not checked or error_r <= REFINE_MARGIN * error_m + REFINE_SLACK
+        if not keep:
+            chosen[v] = model[v]
+        report[name] = {
+            "refined": bool(keep),
+            "abs_rel_median_scaled_refined": error_r,
+            "abs_rel_median_scaled_model": error_m,
+            "spearman_refined": r["spearman"],
+            "spearman_model": m["spearman"],
+        }
+    return chosen, report
 
 
 # --- scale, agreement, alignment ------------------------------------------------------------------------

@@ -203,3 +203,34 @@ def test_per_view_alignment_keeps_views_without_enough_points_and_drops_non_posi
         align_views(depths, poses, points, observations, "median")
     with pytest.raises(ValueError, match="align: expected one of"):
         ReconstructOptions(align="median")
+
+
+def test_refined_depth_is_kept_unless_the_sparse_points_find_it_clearly_less_accurate():
+    """Per view: a refined depth as accurate at the sparse points as the model's (view a, both exact up to
+    scale) or more (view b) is kept; one that matched wrongly (view c: scrambled) gives way to the model's
+    own depth; with fewer than REFINE_MIN_POINTS points (view d) the refined depth stays whatever the points
+    say."""
+    from types import SimpleNamespace
+
+    from equiperceiver.reconstruct.pipeline import REFINE_MARGIN, REFINE_MIN_POINTS, _refined_or_model
+
+    true, poses, points, observations = _scene(num_views=4)
+    rng = np.random.default_rng(1)
+    noisy = true * rng.uniform(0.8, 1.25, size=true.shape).astype(np.float32)
+    scrambled = rng.permutation(true.reshape(-1)).reshape(true.shape)
+    refined = np.stack([true[0] * 1.01, true[1], scrambled[2], scrambled[3]])
+    model = np.stack([true[0], noisy[1], true[2], true[3]])
+    index, xy = observations[3]
+    few = REFINE_MIN_POINTS - 1
+    observations[3] = (index[:few], xy[:few])
+    loaded = SimpleNamespace(
+        scene=SimpleNamespace(points_xyz=points, observations=observations),
+        cam_from_world=poses,
+        names=["a", "b", "c", "d"],
+    )
+    chosen, report = _refined_or_model(refined, model, loaded)
+    assert [report[n]["refined"] for n in "abcd"] == [True, True, False, True]
+    np.testing.assert_array_equal(chosen[[0, 1, 3]], refined[[0, 1, 3]])
+    np.testing.assert_array_equal(chosen[2], model[2])
+    c = report["c"]
+    assert c["abs_rel_median_scaled_refined"] > REFINE_MARGIN * c["abs_rel_median_scaled_model"]
