@@ -38,16 +38,14 @@ COLUMNS = [
 ]
 
 
-def model_folder(scene: Path) -> Path:
-    for candidate in (scene / "sparse" / "0", scene / "sparse"):
-        if (candidate / "images.txt").exists() or (candidate / "images.bin").exists():
-            return candidate
-    raise SystemExit(f"{scene}: expected a COLMAP model in sparse/0 or sparse (images.txt or images.bin)")
-
-
 def run(scene: Path, out: Path, flags: list[str]) -> dict:
+    from equiperceiver.scenes.inputs import find_model_dir
+
+    model = find_model_dir(scene)
+    if model is None:
+        raise SystemExit(f"{scene}: expected a COLMAP model in it, in sparse/0 or in sparse")
     command = [
-        sys.executable, "-m", "equiperceiver.cli", "reconstruct", str(model_folder(scene)),
+        sys.executable, "-m", "equiperceiver.cli", "reconstruct", str(model),
         "--images", str(scene / "images"), "--out", str(out), "--overwrite", "--quiet", *flags,
     ]  # fmt: skip
     subprocess.run(command, check=True)

@@ -186,12 +186,6 @@ class DepthPredictor:
         """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs``
         (views' units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a
         confidence output)."""
-        if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
-            raise ValueError(f"metres_per_unit: expected a positive number, got {metres_per_unit!r}")
-        if not (isinstance(batch_size, int) and batch_size >= 1):
-            raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
-        if not pairs:
-            raise ValueError("pairs: expected at least one pair of views")
         predictions = self.predict_pairs(
             views,
             pairs,
@@ -259,6 +253,12 @@ class DepthPredictor:
         and gets the per-pixel median depth and mean confidence over them. ``refine``: then each pair's depth
         is refined at the views' size (:func:`~equiperceiver.stereo.refine.refine_pair`).
         """
+        if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
+            raise ValueError(f"metres_per_unit: expected a positive number, got {metres_per_unit!r}")
+        if not (isinstance(batch_size, int) and batch_size >= 1):
+            raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
+        if not pairs:
+            raise ValueError("pairs: expected at least one pair of views")
         sizes = model_sizes(self.size, self.resolve_resolutions(resolutions))
         out = []
         for start in range(0, len(pairs), batch_size):
