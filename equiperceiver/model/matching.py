@@ -17,6 +17,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from equiperceiver.nn import kernels
+
 
 @dataclass
 class MatchingContext:
@@ -48,7 +50,9 @@ class PlaneSweepCost(nn.Module):
 
     The cost is ``sum_{v != w} <s_v, s_w> / (n (n - 1))`` over the ``n`` views that see the point (``s_v``
     the sampled features, zero where unseen): pairwise dot products for up to ``PAIRWISE_VIEWS`` views,
-    ``|sum_v s_v|^2 - sum_v |s_v|^2`` beyond. Without a gradient the queries run in chunks of
+    ``|sum_v s_v|^2 - sum_v |s_v|^2`` beyond. Without a gradient, float32 CPU tensors take the fused op
+    ``torch.ops.equiperceiver.plane_sweep_features`` (``nn/kernels/matching.cpp``: one pass over the rays,
+    no samples stored; tests/model compares it with this code), anything else runs the queries in chunks of
     ``inference_chunk`` (the samples of 8192 queries would be hundreds of MB).
     """
 
@@ -68,6 +72,16 @@ class PlaneSweepCost(nn.Module):
         needs_grad = torch.is_grad_enabled() and (
             context.features.requires_grad or origins.requires_grad or directions.requires_grad
         )
+        if not needs_grad and self._fused(context, origins, directions):
+            return kernels.ops.plane_sweep_features(
+                context.features.permute(0, 1, 3, 4, 2).contiguous(),
+                context.intrinsics.float().contiguous(),
+                context.cam_from_world.float().contiguous(),
+                origins.contiguous(),
+                directions.contiguous(),
+                self.depths.float().contiguous(),
+                context.image_size,
+            )
         if needs_grad or q <= self.inference_chunk:
             return self._costs(context, origins, directions)
         step = self.inference_chunk
@@ -78,6 +92,11 @@ class PlaneSweepCost(nn.Module):
             ],
             dim=1,
         )
+
+    @staticmethod
+    def _fused(context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor) -> bool:
+        tensors = (context.features, origins, directions)
+        return all(t.dtype == torch.float32 for t in tensors) and kernels.fused(*tensors)
 
     def _costs(
         self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor

@@ -1,5 +1,5 @@
 """Plane-sweep costs: the pairwise form, the sum-of-squares form and a per-pair reference agree; chunked
-inference equals one pass."""
+inference equals one pass; the fused float32 op meets a derived bound."""
 
 import pytest
 import torch
@@ -75,3 +75,51 @@ def test_chunked_inference_equals_one_pass(float64):
         b = chunked(context, queries.origins, queries.directions)
     assert queries.num_queries > 7
     torch.testing.assert_close(a, b, rtol=0, atol=1e-14)
+
+
+EPS32 = torch.finfo(torch.float32).eps
+
+
+@pytest.mark.parametrize("views", [2, 3])
+def test_fused_op_meets_the_float32_bound(ops, views):
+    """Without a gradient, float32 takes the fused op (``nn/kernels/matching.cpp``). It and the float32
+    PyTorch code are both within a bound of the float64 result: 8 times that result's spread when every
+    input (features, poses, intrinsics, rays) is perturbed by a relative float32 epsilon (how far rounding
+    the inputs alone moves it: large where a sample crosses the image border or a feature edge), plus
+    ``2 C eps32`` for the dot products of C-channel unit features. Negative control: the fused op on
+    features rounded to bfloat16 exceeds the bound."""
+    gen = torch.Generator().manual_seed(10 + views)
+    context, queries = _setup(views, gen)
+    cost = PlaneSweepCost(hypotheses=8, min_depth=0.5, max_depth=6.0)
+    fields = [
+        context.features,
+        context.intrinsics,
+        context.cam_from_world,
+        queries.origins,
+        queries.directions,
+    ]
+    inputs32 = [x.float() for x in fields]
+
+    def run(xs, fused_off=False):
+        ctx = MatchingContext(xs[0], xs[1], xs[2], context.image_size)
+        with torch.no_grad():
+            if fused_off:
+                return cost.to(xs[0].dtype)._costs(ctx, xs[3], xs[4])
+            return cost.to(xs[0].dtype)(ctx, xs[3], xs[4])
+
+    exact = run([x.double() for x in inputs32])
+    spread = torch.zeros_like(exact)
+    for _ in range(3):
+        moved = [
+            x.double() * (1 + EPS32 * (2 * torch.rand(x.shape, generator=gen, dtype=torch.float64) - 1))
+            for x in inputs32
+        ]
+        spread = torch.maximum(spread, (run(moved) - exact).abs())
+    bound = 8 * spread + 2 * context.features.shape[2] * EPS32
+    fused, reference = run(inputs32), run(inputs32, fused_off=True)
+    assert exact[..., :8].abs().max() > 0.05  # real overlap
+    for name, got in (("fused", fused), ("reference", reference)):
+        err = (got.double() - exact).abs()
+        assert (err <= bound).all(), (name, float((err / bound).max()))
+    coarse = [inputs32[0].bfloat16().float(), *inputs32[1:]]
+    assert ((run(coarse).double() - exact).abs() > bound).any()

@@ -88,6 +88,25 @@ def _stereo_pair(dtype):
     refine_pair(images, K, cam_from_world, torch.full((2, 24, 32), 2.0, dtype=dtype))
 
 
+def _plane_sweep(dtype):
+    """The model's plane-sweep costs without a gradient (calls plane_sweep_features in float32)."""
+    from equiperceiver.model.matching import MatchingContext, PlaneSweepCost
+    from equiperceiver.testing import random_views_and_queries
+
+    gen = torch.Generator().manual_seed(0)
+    posed, queries = random_views_and_queries(
+        batch=1, views=2, height=24, width=32, query_stride=4, generator=gen
+    )
+    feats = torch.nn.functional.normalize(torch.randn(1, 2, 4, 6, 8, generator=gen), dim=2)
+    context = MatchingContext(
+        feats.to(dtype), posed.intrinsics.to(dtype), posed.cam_from_world.to(dtype), (24, 32)
+    )
+    with torch.no_grad():
+        PlaneSweepCost(hypotheses=4, min_depth=0.5, max_depth=6.0)(
+            context, queries.origins.to(dtype), queries.directions.to(dtype)
+        )
+
+
 @pytest.fixture(scope="module")
 def samples(built):
     """``{op name: [arguments, ...]}`` recorded from forwards and backwards of the modules, in float64 and
@@ -109,6 +128,7 @@ def samples(built):
                     rotation = o3.rand_matrix(2, dtype=dtype).requires_grad_()
                     rotate_irreps(x, IRREPS, rotation, transpose=True).sum().backward()
                     _stereo_pair(dtype)  # the stereo ops (float32 only; float64 runs their reference)
+                    _plane_sweep(dtype)  # the model's matching op (float32 only, as the stereo ops)
                 for name, calls in record.calls.items():
                     recorded[name] += calls
     finally:

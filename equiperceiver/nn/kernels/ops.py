@@ -94,9 +94,15 @@ SCHEMAS = {  # name: (arguments, returns)
     ),
     "sgm_aggregate": ("Tensor costs, float p1, float p2", "Tensor"),
     "sgm_winner": ("Tensor total, Tensor inverse, float min_curvature", _tensors(2)),
+    # the model's plane-sweep matching costs (equiperceiver/model/matching.py): inference only
+    "plane_sweep_features": (
+        "Tensor features, Tensor intrinsics, Tensor cam_from_world, Tensor origins, Tensor directions, "
+        "Tensor depths, int image_height, int image_width",
+        "Tensor",
+    ),
 }
 #: the ops without autograd (called on tensors that need no gradient)
-INFERENCE_ONLY = ("plane_sweep_zncc", "sgm_aggregate", "sgm_winner")
+INFERENCE_ONLY = ("plane_sweep_zncc", "sgm_aggregate", "sgm_winner", "plane_sweep_features")
 for _name, (_arguments, _returns) in SCHEMAS.items():
     torch.library.define(f"equiperceiver::{_name}", f"({_arguments}) -> {_returns}", lib=LIB)
 
@@ -377,6 +383,11 @@ def _(ref, src, directions, translation, depths, window, min_texture):
     return ref.new_empty(ref.shape[0], ref.shape[1], depths.shape[0])
 
 
+@_fake("plane_sweep_features")
+def _(features, intrinsics, cam_from_world, origins, directions, depths, image_height, image_width):
+    return origins.new_empty(origins.shape[0], origins.shape[1], 2 * depths.shape[0])
+
+
 @_fake("sgm_aggregate")
 def _(costs, p1, p2):
     return costs.new_empty(costs.shape)
@@ -453,3 +464,20 @@ def sgm_winner(total, inverse, min_curvature: float):
     depths ``inverse (D,)`` -> depth ``(H, W)`` and the ratio of the best cost to the best beyond its
     neighbours ``(H, W)``."""
     return OPS.sgm_winner(total, inverse, min_curvature)
+
+
+def plane_sweep_features(features, intrinsics, cam_from_world, origins, directions, depths, image_size):
+    """:class:`~equiperceiver.model.matching.PlaneSweepCost` without a gradient: channel-last unit
+    ``features (B, V, h, w, C)``, ``intrinsics (B, V, 3, 3)``, ``cam_from_world (B, V, 4, 4)``, rays
+    ``origins, directions (B, Q, 3)``, ``depths (K,)`` (all float32), ``image_size (H, W)`` of the intrinsics
+    -> ``(B, Q, 2K)``: K costs, then K fractions of the views that see each point."""
+    return OPS.plane_sweep_features(
+        features,
+        intrinsics,
+        cam_from_world,
+        origins,
+        directions,
+        depths,
+        int(image_size[0]),
+        int(image_size[1]),
+    )

@@ -1,0 +1,123 @@
+// The model's plane-sweep matching costs at the query rays (equiperceiver/model/matching.py,
+// PlaneSweepCost._costs is the PyTorch reference), inference only (no backward): per ray and depth the point
+// is projected into every input view, the unit features are sampled there (bilinear, zeros outside, as
+// grid_sample with align_corners=False) and their mean pairwise dot product over the views that see the point
+// is the cost. One pass over the rays, nothing of the (B, V, C, Q, K) samples the reference materialises.
+#include "common.h"
+
+#include <algorithm>
+
+namespace equiperceiver {
+namespace {
+
+// The bilinear sample of channel-last features (hf, wf, C) at feature-pixel position (x, y) (pixel centres at
+// integers, as grid_sample after unnormalising), added into out (C), zeros outside.
+inline void sample_channels(const float* feats, int64_t hf, int64_t wf, int64_t c, float x, float y,
+                            float* out) {
+  const float cx = std::min(std::max(x, -1e6f), 1e6f), cy = std::min(std::max(y, -1e6f), 1e6f);
+  int64_t x0 = static_cast<int64_t>(cx), y0 = static_cast<int64_t>(cy);
+  x0 -= cx < static_cast<float>(x0);
+  y0 -= cy < static_cast<float>(y0);
+  const float ax = x - static_cast<float>(x0), ay = y - static_cast<float>(y0);
+  const int64_t xs[2] = {x0, x0 + 1}, ys[2] = {y0, y0 + 1};
+  const float wx[2] = {1.0f - ax, ax}, wy[2] = {1.0f - ay, ay};
+  for (int j = 0; j < 2; ++j) {
+    if (ys[j] < 0 || ys[j] >= hf) continue;
+    for (int i = 0; i < 2; ++i) {
+      if (xs[i] < 0 || xs[i] >= wf) continue;
+      const float wgt = wy[j] * wx[i];
+      const float* p = feats + (ys[j] * wf + xs[i]) * c;
+      for (int64_t ch = 0; ch < c; ++ch) out[ch] += wgt * p[ch];
+    }
+  }
+}
+
+}  // namespace
+
+// features (B, V, hf, wf, C) channel-last unit features; intrinsics (B, V, 3, 3); cam_from_world
+// (B, V, 4, 4); origins, directions (B, Q, 3); depths (K) -> (B, Q, 2K): K costs, then K fractions of the
+// views that see each point. image_height/width: the pixel size the intrinsics are of.
+at::Tensor plane_sweep_features(const at::Tensor& features, const at::Tensor& intrinsics,
+                                const at::Tensor& cam_from_world, const at::Tensor& origins,
+                                const at::Tensor& directions, const at::Tensor& depths, int64_t image_height,
+                                int64_t image_width) {
+  TORCH_CHECK(features.dim() == 5, "plane_sweep_features: expected features (B, V, h, w, C)");
+  for (const at::Tensor* x : {&features, &intrinsics, &cam_from_world, &origins, &directions, &depths})
+    TORCH_CHECK(x->scalar_type() == at::kFloat, "plane_sweep_features: expected float32 inputs");
+  const int64_t b = features.size(0), v = features.size(1), hf = features.size(2), wf = features.size(3),
+                c = features.size(4), q = origins.size(1), k = depths.size(0);
+  TORCH_CHECK(origins.dim() == 3 && origins.size(0) == b && origins.size(2) == 3 &&
+                  directions.sizes() == origins.sizes(),
+              "plane_sweep_features: expected origins and directions (B, Q, 3)");
+  TORCH_CHECK(intrinsics.dim() == 4 && intrinsics.size(0) == b && intrinsics.size(1) == v &&
+                  cam_from_world.dim() == 4 && cam_from_world.size(0) == b && cam_from_world.size(1) == v,
+              "plane_sweep_features: expected intrinsics (B, V, 3, 3) and cam_from_world (B, V, 4, 4)");
+  const at::Tensor f = features.contiguous(), kk = intrinsics.contiguous(), pose = cam_from_world.contiguous();
+  const at::Tensor o = origins.contiguous(), d = directions.contiguous(), dep = depths.contiguous();
+  const float* fp = f.data_ptr<float>();
+  const float* kp = kk.data_ptr<float>();
+  const float* pp = pose.data_ptr<float>();
+  const float* op = o.data_ptr<float>();
+  const float* dp = d.data_ptr<float>();
+  const float* tp = dep.data_ptr<float>();
+  at::Tensor out = at::empty({b, q, 2 * k}, origins.options());
+  float* outp = out.data_ptr<float>();
+  const float sx = 2.0f / static_cast<float>(image_width), sy = 2.0f / static_cast<float>(image_height);
+  const float inv_v = 1.0f / static_cast<float>(v);
+  at::parallel_for(0, b * q, 64, [&](int64_t begin, int64_t end) {
+    std::vector<float> samples(v * c);
+    std::vector<unsigned char> inside(v);
+    for (int64_t row = begin; row < end; ++row) {
+      const int64_t bi = row / q;
+      const float* orig = op + row * 3;
+      const float* dir = dp + row * 3;
+      float* res = outp + row * 2 * k;
+      for (int64_t h = 0; h < k; ++h) {
+        const float t = tp[h];
+        const float px = orig[0] + t * dir[0], py = orig[1] + t * dir[1], pz = orig[2] + t * dir[2];
+        std::fill(samples.begin(), samples.end(), 0.0f);
+        int seen = 0;
+        for (int64_t vi = 0; vi < v; ++vi) {
+          const float* rt = pp + (bi * v + vi) * 16;  // row-major 4x4
+          const float* km = kp + (bi * v + vi) * 9;
+          const float cx = px * rt[0] + py * rt[1] + pz * rt[2] + rt[3];
+          const float cy = px * rt[4] + py * rt[5] + pz * rt[6] + rt[7];
+          const float cz = px * rt[8] + py * rt[9] + pz * rt[10] + rt[11];
+          const float u = cx * km[0] + cy * km[1] + cz * km[2];
+          const float w = cx * km[3] + cy * km[4] + cz * km[5];
+          const float zsafe = cz > 1e-6f ? cz : 1.0f;
+          const float gx = u / zsafe * sx - 1.0f, gy = w / zsafe * sy - 1.0f;
+          inside[vi] = cz > 1e-6f && std::abs(gx) <= 1.0f && std::abs(gy) <= 1.0f;
+          if (!inside[vi]) continue;
+          ++seen;
+          // grid_sample's unnormalisation (align_corners=False): ((g + 1) * size - 1) / 2
+          const float x = ((gx + 1.0f) * static_cast<float>(wf) - 1.0f) * 0.5f;
+          const float y = ((gy + 1.0f) * static_cast<float>(hf) - 1.0f) * 0.5f;
+          sample_channels(fp + (bi * v + vi) * hf * wf * c, hf, wf, c, x, y, samples.data() + vi * c);
+        }
+        float dots = 0.0f;
+        for (int64_t i = 0; i < v; ++i) {
+          if (!inside[i]) continue;
+          for (int64_t j = i + 1; j < v; ++j) {
+            if (!inside[j]) continue;
+            const float* a = samples.data() + i * c;
+            const float* s = samples.data() + j * c;
+            float acc = 0.0f;
+            for (int64_t ch = 0; ch < c; ++ch) acc += a[ch] * s[ch];
+            dots += acc;
+          }
+        }
+        const float pairs = static_cast<float>(seen) * static_cast<float>(seen - 1);
+        res[h] = pairs > 0.0f ? 2.0f * dots / pairs : 0.0f;
+        res[k + h] = static_cast<float>(seen) * inv_v;
+      }
+    }
+  });
+  return out;
+}
+
+}  // namespace equiperceiver
+
+TORCH_LIBRARY_IMPL(equiperceiver, CPU, m) {
+  m.impl("plane_sweep_features", &equiperceiver::plane_sweep_features);
+}
