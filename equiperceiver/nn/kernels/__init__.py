@@ -10,7 +10,9 @@ forward and one backward (loops over the rows, or a few ATen calls with no autog
 bfloat16, half; CPU autocast for the linears) takes the PyTorch code, which stays the reference.
 
 Sources: one ``*.cpp`` per op (``norm``, ``vector_neuron``, ``linear``, ``small_linear``, ``rotate_irreps``,
-``frame``), ``common.h`` shared by them, ``bindings.cpp`` the Python module around them. The op schemas, fake
+``frame``; ``stereo`` and ``matching``: the inference-only ops of the classical refinement and of the
+model's plane sweep), ``common.h`` shared by them, ``sampling.h`` the bilinear sampling of the last two,
+``bindings.cpp`` the Python module around them. The op schemas, fake
 implementations and autograd formulas are Python (:mod:`.ops`, defined at import, no build needed); the
 extension, built on first use, registers the CPU implementations (``TORCH_LIBRARY_IMPL``) when imported.
 

@@ -4,6 +4,7 @@
 // grid_sample with align_corners=False) and their mean pairwise dot product over the views that see the point
 // is the cost. One pass over the rays, nothing of the (B, V, C, Q, K) samples the reference materialises.
 #include "common.h"
+#include "sampling.h"
 
 #include <algorithm>
 
@@ -14,22 +15,10 @@ namespace {
 // integers, as grid_sample after unnormalising), added into out (C), zeros outside.
 inline void sample_channels(const float* feats, int64_t hf, int64_t wf, int64_t c, float x, float y,
                             float* out) {
-  const float cx = std::min(std::max(x, -1e6f), 1e6f), cy = std::min(std::max(y, -1e6f), 1e6f);
-  int64_t x0 = static_cast<int64_t>(cx), y0 = static_cast<int64_t>(cy);
-  x0 -= cx < static_cast<float>(x0);
-  y0 -= cy < static_cast<float>(y0);
-  const float ax = x - static_cast<float>(x0), ay = y - static_cast<float>(y0);
-  const int64_t xs[2] = {x0, x0 + 1}, ys[2] = {y0, y0 + 1};
-  const float wx[2] = {1.0f - ax, ax}, wy[2] = {1.0f - ay, ay};
-  for (int j = 0; j < 2; ++j) {
-    if (ys[j] < 0 || ys[j] >= hf) continue;
-    for (int i = 0; i < 2; ++i) {
-      if (xs[i] < 0 || xs[i] >= wf) continue;
-      const float wgt = wy[j] * wx[i];
-      const float* p = feats + (ys[j] * wf + xs[i]) * c;
-      for (int64_t ch = 0; ch < c; ++ch) out[ch] += wgt * p[ch];
-    }
-  }
+  for_each_corner(corners_of(x, y), hf, wf, [&](int64_t offset, float weight) {
+    const float* p = feats + offset * c;
+    for (int64_t ch = 0; ch < c; ++ch) out[ch] += weight * p[ch];
+  });
 }
 
 }  // namespace

@@ -3,6 +3,7 @@
 // equiperceiver/stereo/matching.py (zncc_costs_reference, aggregate_reference); tests/stereo compares them.
 // Both ops take and return (H, W, D) volumes: a pixel's D costs are contiguous, as the paths read them.
 #include "common.h"
+#include "sampling.h"
 
 #include <algorithm>
 #include <limits>
@@ -54,29 +55,16 @@ void box_means(const float* const* in, float* const* out, std::vector<float>& ro
 // grid_sample(bilinear, zeros padding, align_corners=False) of a (hs, ws) image at pixel position (u, v),
 // pixel centres at +0.5
 inline float bilinear(const float* src, int64_t hs, int64_t ws, float u, float v) {
-  const float fx = u - 0.5f, fy = v - 0.5f;
-  // floor without a libm call (the portable build has no SSE4.1 rounding instruction); the clamp keeps the
-  // conversion defined for points far outside
-  const float cx = std::min(std::max(fx, -1e6f), 1e6f), cy = std::min(std::max(fy, -1e6f), 1e6f);
-  int64_t x0 = static_cast<int64_t>(cx), y0 = static_cast<int64_t>(cy);
-  x0 -= cx < static_cast<float>(x0);
-  y0 -= cy < static_cast<float>(y0);
-  const float ax = fx - static_cast<float>(x0), ay = fy - static_cast<float>(y0);
+  const Corners k = corners_of(u - 0.5f, v - 0.5f);
+  const int64_t x0 = k.x0, y0 = k.y0;
+  const float ax = k.ax, ay = k.ay;
   if (x0 >= 0 && y0 >= 0 && x0 + 1 < ws && y0 + 1 < hs) {  // inside: the four pixels, no checks
     const float* p = src + y0 * ws + x0;
     const float top = p[0] + ax * (p[1] - p[0]), bottom = p[ws] + ax * (p[ws + 1] - p[ws]);
     return (1.0f - ay) * top + ay * bottom;
   }
   float s = 0.0f;
-  const int64_t xs[2] = {x0, x0 + 1}, ys[2] = {y0, y0 + 1};
-  const float wx[2] = {1.0f - ax, ax}, wy[2] = {1.0f - ay, ay};
-  for (int j = 0; j < 2; ++j) {
-    if (ys[j] < 0 || ys[j] >= hs) continue;
-    for (int i = 0; i < 2; ++i) {
-      if (xs[i] < 0 || xs[i] >= ws) continue;
-      s += wy[j] * wx[i] * src[ys[j] * ws + xs[i]];
-    }
-  }
+  for_each_corner(k, hs, ws, [&](int64_t offset, float weight) { s += weight * src[offset]; });
   return s;
 }
 
