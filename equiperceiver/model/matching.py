@@ -72,7 +72,7 @@ class PlaneSweepCost(nn.Module):
         needs_grad = torch.is_grad_enabled() and (
             context.features.requires_grad or origins.requires_grad or directions.requires_grad
         )
-        if not needs_grad and self._fused(context, origins, directions):
+        if not needs_grad and kernels.fused_float32(context.features, origins, directions):
             return kernels.ops.plane_sweep_features(
                 context.features.permute(0, 1, 3, 4, 2).contiguous(),
                 context.intrinsics.float().contiguous(),
@@ -92,11 +92,6 @@ class PlaneSweepCost(nn.Module):
             ],
             dim=1,
         )
-
-    @staticmethod
-    def _fused(context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor) -> bool:
-        tensors = (context.features, origins, directions)
-        return all(t.dtype == torch.float32 for t in tensors) and kernels.fused(*tensors)
 
     def _costs(
         self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor

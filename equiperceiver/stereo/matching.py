@@ -102,15 +102,11 @@ def winner_reference(total: torch.Tensor, depths: torch.Tensor, min_curvature: f
     return 1.0 / (inverse[k] + offset * step), ratio
 
 
-def _fused(*tensors: torch.Tensor) -> bool:
-    return all(t.dtype == torch.float32 for t in tensors) and kernels.fused(*tensors)
-
-
 def zncc_costs(ref, src, directions, translation, depths, window: int, min_texture: float) -> torch.Tensor:
     """:func:`zncc_costs_reference`, by the fused op where it runs (float32 CPU)."""
     dtype = torch.float64 if ref.dtype == torch.float64 else torch.float32
     args = [t.to(dtype).contiguous() for t in (ref, src, directions, translation, depths)]
-    if _fused(*args):
+    if kernels.fused_float32(*args):
         return kernels.ops.plane_sweep_zncc(*args, int(window), float(min_texture))
     return zncc_costs_reference(*args, window, min_texture)
 
@@ -118,7 +114,7 @@ def zncc_costs(ref, src, directions, translation, depths, window: int, min_textu
 def aggregate(costs: torch.Tensor, p1: float, p2: float) -> torch.Tensor:
     """:func:`aggregate_reference`, by the fused op where it runs (float32 CPU)."""
     costs = costs.contiguous()
-    if _fused(costs):
+    if kernels.fused_float32(costs):
         return kernels.ops.sgm_aggregate(costs, float(p1), float(p2))
     return aggregate_reference(costs, p1, p2)
 
@@ -126,6 +122,6 @@ def aggregate(costs: torch.Tensor, p1: float, p2: float) -> torch.Tensor:
 def winner(total: torch.Tensor, depths: torch.Tensor, min_curvature: float):
     """:func:`winner_reference`, by the fused op where it runs (float32 CPU)."""
     inverse = (1.0 / depths).to(total.dtype).contiguous()
-    if _fused(total, inverse):
+    if kernels.fused_float32(total, inverse):
         return kernels.ops.sgm_winner(total.contiguous(), inverse, float(min_curvature))
     return winner_reference(total, depths, min_curvature)

@@ -356,6 +356,12 @@ def fused(x: torch.Tensor, *others: torch.Tensor | None, allow_autocast: bool = 
     return available()
 
 
+def fused_float32(*tensors: torch.Tensor) -> bool:
+    """Whether the inference-only ops (float32 only: ``stereo.cpp``, ``matching.cpp``) take ``tensors``: all
+    float32 and :func:`fused`."""
+    return all(t.dtype == torch.float32 for t in tensors) and fused(*tensors)
+
+
 def usable(x: torch.Tensor):
     """The extension when ``x`` may run through the ops (:func:`fused`), else None."""
     return load() if fused(x) else None
