@@ -76,17 +76,9 @@ def main(argv=None) -> None:
             h, w = (int(round(s * scale / 8)) * 8 for s in BASE)
             context, origins, directions = inputs(h, w, gen)
             fused_out = cost(context, origins, directions)
-            chunks = range(0, origins.shape[1], cost.inference_chunk)
 
             def reference():
-                step = cost.inference_chunk
-                return torch.cat(
-                    [
-                        cost._costs(context, origins[:, i : i + step], directions[:, i : i + step])
-                        for i in chunks
-                    ],
-                    dim=1,
-                )
+                return cost.reference(context, origins, directions)
 
             diff = float((reference() - fused_out).abs().max())
             t_fused, t_ref = [], []

@@ -68,7 +68,6 @@ class PlaneSweepCost(nn.Module):
     def forward(
         self, context: MatchingContext, origins: torch.Tensor, directions: torch.Tensor
     ) -> torch.Tensor:
-        q = origins.shape[1]
         needs_grad = torch.is_grad_enabled() and (
             context.features.requires_grad or origins.requires_grad or directions.requires_grad
         )
@@ -82,7 +81,20 @@ class PlaneSweepCost(nn.Module):
                 self.depths.float().contiguous(),
                 context.image_size,
             )
-        if needs_grad or q <= self.inference_chunk:
+        return self.reference(context, origins, directions, chunked=not needs_grad)
+
+    def reference(
+        self,
+        context: MatchingContext,
+        origins: torch.Tensor,
+        directions: torch.Tensor,
+        *,
+        chunked: bool = True,
+    ) -> torch.Tensor:
+        """The PyTorch costs (what the fused op computes; the path with a gradient), the queries in chunks
+        of ``inference_chunk`` when ``chunked``."""
+        q = origins.shape[1]
+        if not chunked or q <= self.inference_chunk:
             return self._costs(context, origins, directions)
         step = self.inference_chunk
         return torch.cat(

@@ -104,7 +104,7 @@ def test_fused_op_meets_the_float32_bound(ops, views):
         ctx = MatchingContext(xs[0], xs[1], xs[2], context.image_size)
         with torch.no_grad():
             if fused_off:
-                return cost.to(xs[0].dtype)._costs(ctx, xs[3], xs[4])
+                return cost.to(xs[0].dtype).reference(ctx, xs[3], xs[4])
             return cost.to(xs[0].dtype)(ctx, xs[3], xs[4])
 
     exact = run([x.double() for x in inputs32])
