@@ -55,7 +55,7 @@ def fit_size(height: int, width: int, max_side: int | None) -> tuple[int, int]:
 
 
 def resize_views(views, size: tuple[int, int]):
-    """:class:`~equiperceiver.data.Views` (unbatched ``(V, 3, H, W)``) resized to ``size = (h, w)``.
+    """:class:`~equiperceiver.data.Views` (``(*batch, V, 3, H, W)``) resized to ``size = (h, w)``.
 
     Images bilinear (antialiased when shrinking), depth and mask nearest, intrinsics scaled (same
     pixel convention); normals dropped when the size changes (they would need re-normalising).
@@ -69,21 +69,26 @@ def resize_views(views, size: tuple[int, int]):
     H, W = views.image_size
     if (H, W) == (h, w):
         return views
+    lead = views.images.shape[:-3]
     images = F.interpolate(
-        views.images, size=(h, w), mode="bilinear", align_corners=False, antialias=(h < H or w < W)
-    )
+        views.images.reshape(-1, 3, H, W),
+        size=(h, w),
+        mode="bilinear",
+        align_corners=False,
+        antialias=(h < H or w < W),
+    ).reshape(*lead, 3, h, w)
     sx, sy = w / W, h / H
-    scale = torch.tensor([[sx, 0.0, 0.0], [0.0, sy, 0.0], [0.0, 0.0, 1.0]], dtype=views.intrinsics.dtype)
-    depth = mask = None
-    if views.depth is not None:
-        depth = torch.from_numpy(np.stack([resize_depth(d.numpy(), (h, w)) for d in views.depth]))
-    if views.mask is not None:
-        mask = (
-            torch.from_numpy(
-                np.stack([resize_depth(m.numpy().astype(np.float32), (h, w)) for m in views.mask])
-            )
-            > 0.5
-        )
+    scale = torch.tensor(
+        [[sx, 0.0, 0.0], [0.0, sy, 0.0], [0.0, 0.0, 1.0]],
+        dtype=views.intrinsics.dtype,
+        device=views.intrinsics.device,
+    )
+    device = views.images.device
+    # nearest neighbour as resize_depth: the source pixel under each target pixel's centre
+    rows = ((torch.arange(h, dtype=torch.float64) + 0.5) * H / h).long().clamp_max(H - 1).to(device)
+    cols = ((torch.arange(w, dtype=torch.float64) + 0.5) * W / w).long().clamp_max(W - 1).to(device)
+    depth = None if views.depth is None else views.depth[..., rows[:, None], cols[None, :]]
+    mask = None if views.mask is None else views.mask[..., rows[:, None], cols[None, :]]
     return Views(
         images=images.clamp(0, 1),
         intrinsics=scale @ views.intrinsics,

@@ -26,6 +26,9 @@ class StereoData(CameraSetData):
 class StereoDepthConfig:
     data: StereoData = field(default_factory=StereoData)
     train_queries: int = 768  # real query rays per input view per training sample
+    # multi-resolution training: each step's batch is resized to the rendered size times one of these
+    # factors (drawn per step; sides rounded to multiples of 8), so the matching works at several scales
+    train_scales: tuple[float, ...] = (1.0,)
     eval_stride: int = 1  # evaluate every pixel (1) or a strided grid
     external_max_pairs: int = 200  # pairs evaluated from a ScanNet/TUM recording (``eval --data``)
     min_depth: float = 0.1
@@ -45,3 +48,9 @@ class StereoDepthConfig:
     jitter_translation: float = 0.5
     # photometric augmentation of the input images, training only (equiperceiver/data/augment.py)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def __post_init__(self):
+        scales = tuple(self.train_scales)
+        if not scales or not all(isinstance(x, (int, float)) and 0 < x <= 1 for x in scales):
+            raise ValueError(f"train_scales: expected one or more numbers in (0, 1], got {scales!r}")
+        self.train_scales = tuple(float(x) for x in scales)

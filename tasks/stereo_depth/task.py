@@ -9,6 +9,7 @@ import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.data.augment import augment_batch
+from equiperceiver.data.transforms import resize_views
 from equiperceiver.geometry.depth_maps import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
 from equiperceiver.scenes.stereo_sources import is_recording_source, recording_pairs
@@ -64,6 +65,17 @@ def augment_training_views(views: Views, cfg: StereoDepthConfig, step: int, indi
         return views
     gens = [keyed_generator(cfg.data.seed, step, int(i), 0xA6) for i in indices]
     return dataclasses.replace(views, images=augment_batch(views.images, cfg.augment, gens))
+
+
+def training_size(views: Views, cfg: StereoDepthConfig, step: int) -> Views:
+    """The batch resized to its size times one of ``cfg.train_scales`` (drawn from the data seed and the
+    step; sides rounded to multiples of 8): images antialiased, depth and mask nearest, intrinsics scaled."""
+    if len(cfg.train_scales) == 1 and cfg.train_scales[0] == 1.0:
+        return views
+    gen = keyed_generator(cfg.data.seed, step, 0x5CA1E)
+    scale = cfg.train_scales[int(torch.randint(len(cfg.train_scales), (), generator=gen))]
+    h, w = (max(8, int(round(n * scale / 8)) * 8) for n in views.image_size)
+    return resize_views(views, (h, w))
 
 
 class StereoDepthTask(DepthTask):
@@ -140,7 +152,7 @@ class StereoDepthTask(DepthTask):
         return stack_depth_rays(per_sample)
 
     def training_loss(self, model, batch: Batch, *, step: int):
-        views: Views = batch["views"]
+        views: Views = training_size(batch["views"], self.cfg, step)
         gens = [keyed_generator(step, int(i)) for i in batch["index"]]
         queries, rays = self._queries(views, gens)
         views = augment_training_views(views, self.cfg, step, batch["index"])
