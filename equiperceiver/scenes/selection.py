@@ -31,9 +31,10 @@ class Partners:
     score: list[list[float]]
     shared: list[list[int]]
 
-    def pairs(self) -> list[tuple[int, int]]:
-        """Unordered pairs ``(i, j)``, ``i < j``, over all views' partners (each once)."""
-        return sorted({(min(i, j), max(i, j)) for i, row in enumerate(self.partners) for j in row})
+    def pairs(self, best: int | None = None) -> list[tuple[int, int]]:
+        """Unordered pairs ``(i, j)``, ``i < j``, over all views' partners (each once), or over each view's
+        ``best`` first partners only."""
+        return sorted({(min(i, j), max(i, j)) for i, row in enumerate(self.partners) for j in row[:best]})
 
 
 def angle_weight(theta_deg: np.ndarray, theta0_deg: float) -> np.ndarray:
