@@ -40,6 +40,12 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--json", metavar="PATH", help="also write the table here (benchmarks/report.py's schema)"
     )
+    parser.add_argument(
+        "--runs",
+        nargs="+",
+        metavar="TEXT",
+        help="only the runs whose label contains one of these (default all)",
+    )
     args = parser.parse_args(argv)
     height, width = (int(x) for x in args.size.split("x"))
     work = Path(args.out or tempfile.mkdtemp(prefix="bench_reconstruct_"))
@@ -102,14 +108,12 @@ def main(argv=None) -> int:
         "model (--no-refine)": ReconstructOptions(
             depth_source="model", checkpoint=Path(checkpoint), progress=False, refine=False
         ),
-        "model (--min-consistent 1 --consistency-depth 0.05)": ReconstructOptions(
-            depth_source="model",
-            checkpoint=Path(checkpoint),
-            progress=False,
-            min_consistent=1,
-            consistency_depth=0.05,
+        "model (--refine-partners 1)": ReconstructOptions(
+            depth_source="model", checkpoint=Path(checkpoint), progress=False, refine_partners=1
         ),
     }
+    if args.runs:
+        runs = {k: v for k, v in runs.items() if any(t in k for t in args.runs)}
     rows = []
     for label, options in runs.items():
         out = (

@@ -25,6 +25,7 @@ RUNS = {
     "defaults": [],
     "--no-refine": ["--no-refine"],
     "--align global": ["--align", "global"],
+    "--refine-partners 1": ["--refine-partners", "1"],
 }
 COLUMNS = [
     "run",

@@ -60,6 +60,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="partner views per image: stereo partners and consistency neighbours (default 4)",
     )
     parser.add_argument(
+        "--refine-partners",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="with --refine, refine only each image's pairs with its N best partners (faster, and its depth "
+        "is the median over fewer refinements; default: every pair)",
+    )
+    parser.add_argument(
         "--mesh", choices=("tsdf", "poisson", "none"), default="tsdf", help="mesh method (default tsdf)"
     )
     parser.add_argument(
@@ -171,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
             align=args.align,
             resolutions=args.resolutions,
             refine=args.refine,
+            refine_partners=args.refine_partners,
             min_confidence=args.min_confidence,
             max_image_side=args.max_image_side or None,
             depth_dir=Path(args.depth_dir) if args.depth_dir else None,

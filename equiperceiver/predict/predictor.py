@@ -243,6 +243,7 @@ class DepthPredictor:
         metres_per_unit: float = 1.0,
         resolutions=(1.0,),
         refine: bool = False,
+        refine_pairs=None,
         progress=None,
     ) -> list[PairPrediction]:
         """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views'
@@ -251,7 +252,8 @@ class DepthPredictor:
         The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views'
         units. With several ``resolutions`` each pair is predicted at every model size of :func:`model_sizes`
         and gets the per-pixel median depth and mean confidence over them. ``refine``: then each pair's depth
-        is refined at the views' size (:func:`~equiperceiver.stereo.refine.refine_pair`).
+        is refined at the views' size (:func:`~equiperceiver.stereo.refine.refine_pair`); only the pairs in
+        ``refine_pairs`` when given (a collection of ``(i, j)``), the others keep the model's depth.
         """
         if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
             raise ValueError(f"metres_per_unit: expected a positive number, got {metres_per_unit!r}")
@@ -260,6 +262,7 @@ class DepthPredictor:
         if not pairs:
             raise ValueError("pairs: expected at least one pair of views")
         sizes = model_sizes(self.size, self.resolve_resolutions(resolutions))
+        chosen = None if refine_pairs is None else {tuple(p) for p in refine_pairs}
         out = []
         for start in range(0, len(pairs), batch_size):
             chunk = pairs[start : start + batch_size]
@@ -272,7 +275,9 @@ class DepthPredictor:
                         [p.depth for p in found], [p.confidence for p in found]
                     )
                     pair = PairPrediction(depth=depth, confidence=confidence)
-                out.append(self._refined(views, i, j, pair, metres_per_unit) if refine else pair)
+                if refine and (chosen is None or (i, j) in chosen):
+                    pair = self._refined(views, i, j, pair, metres_per_unit)
+                out.append(pair)
             if progress is not None:
                 progress.update(len(chunk))
         return out
@@ -331,16 +336,18 @@ def depth_from_pairs(
     num_views: int, pairs: list[tuple[int, int]], predictions: list[PairPrediction]
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Per view over its pairs: the per-pixel median depth ``(V, H, W)`` (0 if none) and the per-pixel mean
-    confidence ``(V, H, W)`` (0 if none; None when the predictions carry no confidence)."""
+    confidence ``(V, H, W)`` (0 if none; None when the predictions carry no confidence). A view with refined
+    pairs (``model_depth`` set) takes the median over those only."""
     per_view: list[list[np.ndarray]] = [[] for _ in range(num_views)]
     per_view_conf: list[list[np.ndarray]] = [[] for _ in range(num_views)]
     has_confidence = all(p.confidence is not None for p in predictions)
-    for (i, j), p in zip(pairs, predictions):
-        per_view[i].append(p.depth[0])
-        per_view[j].append(p.depth[1])
-        if has_confidence:
-            per_view_conf[i].append(p.confidence[0])
-            per_view_conf[j].append(p.confidence[1])
+    refined = {v for pair, p in zip(pairs, predictions) if p.model_depth is not None for v in pair}
+    for pair, p in zip(pairs, predictions):
+        for k, v in enumerate(pair):
+            if p.model_depth is not None or v not in refined:
+                per_view[v].append(p.depth[k])
+                if has_confidence:
+                    per_view_conf[v].append(p.confidence[k])
     shape = predictions[0].depth.shape[1:]
     out = np.zeros((num_views,) + shape, dtype=np.float32)
     conf = np.zeros((num_views,) + shape, dtype=np.float32) if has_confidence else None

@@ -378,6 +378,7 @@ def _model_depth(
         metres_per_unit=normalisation.metres_per_unit,
         resolutions=opt.resolutions,
         refine=opt.refine,
+        refine_pairs=partners.pairs(opt.refine_partners),
         progress=bar,
     )
     bar.close()
@@ -389,11 +390,16 @@ def _model_depth(
         model_resolution=list(predictor.size),
         resolutions=list(predictor.resolve_resolutions(opt.resolutions)),
         refine=opt.refine,
+        refine_partners=opt.refine_partners if opt.refine else None,
         pairs=len(pairs),
+        refined_pairs=len(partners.pairs(opt.refine_partners)) if opt.refine else 0,
         confidence=confidence is not None,
     )
     if opt.refine:
-        model_only = [PairPrediction(depth=p.model_depth, confidence=p.confidence) for p in predictions]
+        model_only = [
+            PairPrediction(depth=p.depth if p.model_depth is None else p.model_depth, confidence=p.confidence)
+            for p in predictions
+        ]
         depths, info["refined_views"] = _refined_or_model(
             depths, depth_from_pairs(len(loaded.names), pairs, model_only)[0], loaded
         )

@@ -267,3 +267,24 @@ def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, sc
     assert str(err.value) == (
         f"{folder / CONFIG_FILE}: inference.resolutions: expected a list of positive numbers, got [1.0, -2.0]"
     )
+
+
+def test_refine_pairs_refines_only_those_and_their_views_take_the_refined_median(predictor, scene):
+    """``predict_pairs(refine=True, refine_pairs=...)``: the other pairs keep the model's depth, and
+    ``depth_from_pairs`` gives a view with a refined pair the median over its refined pairs only (its
+    model-only pairs drop out), a view without one the median over all its pairs."""
+    from equiperceiver.predict.predictor import depth_from_pairs
+
+    pairs = [(0, 1), (0, 2), (1, 2)]
+    model = predictor.predict_pairs(scene, pairs)
+    mixed = predictor.predict_pairs(scene, pairs, refine=True, refine_pairs=[(0, 1)])
+    assert mixed[0].model_depth is not None and [p.model_depth for p in mixed[1:]] == [None, None]
+    np.testing.assert_array_equal(mixed[0].model_depth, model[0].depth)
+    for a, b in zip(mixed[1:], model[1:]):
+        np.testing.assert_array_equal(a.depth, b.depth)
+    assert not np.allclose(mixed[0].depth, model[0].depth), "the refinement changed the refined pair"
+    depth, confidence = depth_from_pairs(3, pairs, mixed)
+    np.testing.assert_array_equal(depth[0], mixed[0].depth[0])  # views 0 and 1: their refined pair alone
+    np.testing.assert_array_equal(depth[1], mixed[0].depth[1])
+    np.testing.assert_allclose(depth[2], (model[1].depth[1] + model[2].depth[1]) / 2, rtol=1e-6)
+    np.testing.assert_array_equal(confidence[0], mixed[0].confidence[0])

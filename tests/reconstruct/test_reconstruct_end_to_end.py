@@ -170,6 +170,8 @@ def test_smoke_checkpoint_reconstruction_runs(capture, tmp_path):
             "3",
             "--min-consistent",
             "0",
+            "--refine-partners",
+            "1",
             "--no-progress",
         ]
     )
@@ -177,6 +179,12 @@ def test_smoke_checkpoint_reconstruction_runs(capture, tmp_path):
     report = _check_outputs(out, len(model.images), mesh=False)
     assert report["depth"]["source"] == "model" and report["depth"]["task"] == "stereo_depth"
     assert report["depth"]["model_resolution"] == [32, 32]
+    # refined (the default), --refine-partners 1: each view's pair with its best partner only; the model
+    # predicts every pair
+    best = {tuple(sorted((n, p["views"][0]))) for n, p in report["partners"].items()}
+    every = {tuple(sorted((n, m))) for n, p in report["partners"].items() for m in p["views"]}
+    assert report["depth"]["refine"] is True and report["depth"]["refine_partners"] == 1
+    assert report["depth"]["refined_pairs"] == len(best) < report["depth"]["pairs"] == len(every)
     # metric depth in the head's [0.1, 10] m range against true depths of ~1-5 m: the scale can be off,
     # but by less than the ratio of those ranges
     metres_per_unit = sim3[0]

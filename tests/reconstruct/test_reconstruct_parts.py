@@ -103,6 +103,10 @@ def test_view_selection_prefers_covisible_views_and_falls_back_to_pose():
     assert chosen.partners[0] == [2, 1] and chosen.method[0] == ["covisibility", "covisibility"]
     assert chosen.method[3] == ["pose", "pose"] and chosen.partners[3] == [2, 1]
     assert (0, 2) in chosen.pairs() and all(i < j for i, j in chosen.pairs())
+    # each view's best partner only: every view is in a pair with its first partner, and nothing else
+    best = chosen.pairs(1)
+    assert set(best) == {(min(i, row[0]), max(i, row[0])) for i, row in enumerate(chosen.partners)}
+    assert set(best) < set(chosen.pairs()) and chosen.pairs(2) == chosen.pairs()
     # no sparse points at all: everything by pose distance
     none = select_partners(centres, axes, [np.zeros(0, np.int64)] * 4, points, num=3)
     assert all(m == ["pose"] * 3 for m in none.method) and none.partners[0] == [1, 2, 3]
