@@ -240,6 +240,11 @@ def predict_scene(
     names = list(views.names)
     pair_list, pair_method = choose_pairs(scene, pairs, partners=partners)
     scale = choose_scale(scene, metric=metric, metres_per_unit=metres_per_unit, scene_depth=scene_depth)
+    bounds = None  # the refinement also searches each view's sparse-point depths (a COLMAP model)
+    if scene.points is not None and scene.observations is not None:
+        from equiperceiver.scenes.normalise import sparse_depth_bounds
+
+        bounds = sparse_depth_bounds(scene.cam_from_world, scene.points, scene.observations)
     with tqdm(total=len(pair_list), desc="predict pairs", unit="pair", disable=not progress) as bar:
         depth, confidence = predictor.predict_views(
             views,
@@ -248,6 +253,7 @@ def predict_scene(
             resolutions=resolutions,
             batch_size=batch_size,
             refine=refine,
+            depth_bounds=bounds,
             progress=bar,
         )
     t_predict = time.perf_counter() - t0

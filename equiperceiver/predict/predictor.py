@@ -181,11 +181,12 @@ class DepthPredictor:
         resolutions=(1.0,),
         batch_size: int = 4,
         refine: bool = False,
+        depth_bounds=None,
         progress=None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs``
         (views' units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a
-        confidence output)."""
+        confidence output); ``depth_bounds`` as :meth:`predict_pairs`."""
         predictions = self.predict_pairs(
             views,
             pairs,
@@ -193,6 +194,7 @@ class DepthPredictor:
             metres_per_unit=metres_per_unit,
             resolutions=resolutions,
             refine=refine,
+            depth_bounds=depth_bounds,
             progress=progress,
         )
         return depth_from_pairs(views.num_views, pairs, predictions)
@@ -244,6 +246,7 @@ class DepthPredictor:
         resolutions=(1.0,),
         refine: bool = False,
         refine_pairs=None,
+        depth_bounds=None,
         progress=None,
     ) -> list[PairPrediction]:
         """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views'
@@ -254,6 +257,8 @@ class DepthPredictor:
         and gets the per-pixel median depth and mean confidence over them. ``refine``: then each pair's depth
         is refined at the views' size (:func:`~equiperceiver.stereo.refine.refine_pair`); only the pairs in
         ``refine_pairs`` when given (a collection of ``(i, j)``), the others keep the model's depth.
+        ``depth_bounds``: per view ``(near, far)`` in the views' units or None (e.g. its sparse points'
+        depths), which the refinement's search also covers.
         """
         if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
             raise ValueError(f"metres_per_unit: expected a positive number, got {metres_per_unit!r}")
@@ -276,23 +281,28 @@ class DepthPredictor:
                     )
                     pair = PairPrediction(depth=depth, confidence=confidence)
                 if refine and (chosen is None or (i, j) in chosen):
-                    pair = self._refined(views, i, j, pair, metres_per_unit)
+                    bounds = None if depth_bounds is None else (depth_bounds[i], depth_bounds[j])
+                    pair = self._refined(views, i, j, pair, metres_per_unit, bounds)
                 out.append(pair)
             if progress is not None:
                 progress.update(len(chunk))
         return out
 
     def _refined(
-        self, views: Views, i: int, j: int, pair: PairPrediction, metres_per_unit: float
+        self, views: Views, i: int, j: int, pair: PairPrediction, metres_per_unit: float, bounds=None
     ) -> PairPrediction:
         """``pair`` (views i, j) with its depth refined at the views' size, in metres (so its planes do not
-        depend on the poses' units)."""
+        depend on the poses' units); ``bounds``: both views' ``(near, far)`` (views' units) or None."""
         from equiperceiver.scenes.normalise import scale_translations
         from equiperceiver.stereo.refine import refine_pair
 
         poses = scale_translations(views.cam_from_world[[i, j]].double(), metres_per_unit)
         depth = torch.from_numpy(np.ascontiguousarray(pair.depth)).double() * metres_per_unit
-        refined, _ = refine_pair(views.images[[i, j]], views.intrinsics[[i, j]], poses, depth.float())
+        if bounds is not None:
+            bounds = [None if b is None else (b[0] * metres_per_unit, b[1] * metres_per_unit) for b in bounds]
+        refined, _ = refine_pair(
+            views.images[[i, j]], views.intrinsics[[i, j]], poses, depth.float(), bounds=bounds
+        )
         depth = (refined.double() / metres_per_unit).float().numpy()
         return PairPrediction(depth=depth, confidence=pair.confidence, model_depth=pair.depth)
 

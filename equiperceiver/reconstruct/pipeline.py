@@ -47,7 +47,7 @@ from equiperceiver.scenes.inputs import (
     sfm_files,
     view_names,
 )
-from equiperceiver.scenes.normalise import SceneNormalisation, scene_normalisation
+from equiperceiver.scenes.normalise import SceneNormalisation, scene_normalisation, sparse_depth_bounds
 from equiperceiver.scenes.outputs import (
     depth_png_units,
     view_file_stem,
@@ -379,6 +379,9 @@ def _model_depth(
         resolutions=opt.resolutions,
         refine=opt.refine,
         refine_pairs=partners.pairs(opt.refine_partners),
+        depth_bounds=sparse_depth_bounds(
+            loaded.cam_from_world, loaded.scene.points_xyz, loaded.scene.observations
+        ),
         progress=bar,
     )
     bar.close()
@@ -406,19 +409,25 @@ def _model_depth(
         for name, choice in info["refined_views"].items():
             if not choice["refined"]:
                 print(
-                    f"note: {name}: the model's own depth, not the refined one (median-scaled abs_rel at the "
-                    f"sparse points {choice['abs_rel_median_scaled_model']:.3f} against "
-                    f"{choice['abs_rel_median_scaled_refined']:.3f})",
+                    f"note: {name}: the model's own depth, not the refined one (at the sparse points: "
+                    f"median-scaled abs_rel {choice['abs_rel_median_scaled_model']:.3f} against "
+                    f"{choice['abs_rel_median_scaled_refined']:.3f}, rank correlation "
+                    f"{_rounded(choice['spearman_model'])} against {_rounded(choice['spearman_refined'])})",
                     file=sys.stderr,
                 )
     return depths, confidence, normalisation
 
 
+def _rounded(value) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
 def _refined_or_model(refined: np.ndarray, model: np.ndarray, loaded: _Loaded) -> tuple[np.ndarray, dict]:
     """Per view the refined depth, or the model's own where the sparse points find the refined one clearly
     less accurate (its median-scaled abs_rel over :data:`REFINE_MARGIN` times the model's plus
-    :data:`REFINE_SLACK`, on at least
-    :data:`REFINE_MIN_POINTS` points; with fewer the refined depth): the sparse points are COLMAP's
+    :data:`REFINE_SLACK`) or not trustworthy where the model's is (rank correlation under
+    :data:`~equiperceiver.scenes.agreement.MIN_SPEARMAN`: it does not order the points), on at least
+    :data:`REFINE_MIN_POINTS` points (with fewer the refined depth). The sparse points are COLMAP's
     independent triangulation, so they catch a refinement that matched wrongly (wide or compressed views).
     Returns the chosen depths ``(V, H, W)`` and the report's ``{name: {"refined": bool, and both depths'
     median-scaled abs_rel and rank correlation}}``."""
@@ -429,6 +438,8 @@ def _refined_or_model(refined: np.ndarray, model: np.ndarray, loaded: _Loaded) -
         error_r, error_m = r["abs_rel_median_scaled"], m["abs_rel_median_scaled"]
         checked = r["points"] >= REFINE_MIN_POINTS and None not in (error_r, error_m) and np.isfinite(error_m)
         keep = not checked or error_r <= REFINE_MARGIN * error_m + REFINE_SLACK
+        if keep and checked and r["trustworthy"] is False and m["trustworthy"] is True:
+            keep = False  # the refined depth does not order the points, the model's does
         if not keep:
             chosen[v] = model[v]
         report[name] = {

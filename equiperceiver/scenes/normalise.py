@@ -51,21 +51,48 @@ class SceneNormalisation:
         return "scale before inference: none (--metric, poses are metric)"
 
 
+def sparse_depths(
+    cam_from_world: np.ndarray, points: np.ndarray, observations: list[tuple[np.ndarray, np.ndarray]]
+) -> list[np.ndarray]:
+    """Per view the z-depths ``(M',)`` of the sparse points it observes that lie in front of it.
+
+    ``cam_from_world (V, 4, 4)``, ``points (N, 3)``, ``observations[i] = (point_index (M,), xy (M, 2))``.
+    """
+    out = []
+    for pose, (index, _) in zip(cam_from_world, observations):
+        z = points[index] @ pose[2, :3] + pose[2, 3] if len(index) else np.zeros(0)
+        out.append(z[np.isfinite(z) & (z > 0)])
+    return out
+
+
 def median_sparse_depth(
     cam_from_world: np.ndarray, points: np.ndarray, observations: list[tuple[np.ndarray, np.ndarray]]
 ) -> tuple[float | None, list[float | None]]:
     """The median over views of each view's median sparse-point depth (points in front only), and the per-view
-    medians.
-
-    ``cam_from_world (V, 4, 4)``, ``points (N, 3)``, ``observations[i] = (point_index (M,), xy (M, 2))``.
-    """
-    per_view: list[float | None] = []
-    for pose, (index, _) in zip(cam_from_world, observations):
-        z = points[index] @ pose[2, :3] + pose[2, 3] if len(index) else np.zeros(0)
-        z = z[np.isfinite(z) & (z > 0)]
-        per_view.append(float(np.median(z)) if len(z) else None)
+    medians (arguments as :func:`sparse_depths`)."""
+    per_view = [
+        float(np.median(z)) if len(z) else None for z in sparse_depths(cam_from_world, points, observations)
+    ]
     known = [z for z in per_view if z is not None]
     return (float(np.median(known)) if known else None), per_view
+
+
+def sparse_depth_bounds(
+    cam_from_world: np.ndarray,
+    points: np.ndarray,
+    observations: list[tuple[np.ndarray, np.ndarray]],
+    *,
+    quantiles: tuple[float, float] = (0.02, 0.98),
+    min_points: int = 20,
+) -> list[tuple[float, float] | None]:
+    """Per view the ``quantiles`` of its sparse-point depths, ``(near, far)`` in the poses' units, or None
+    for a view with fewer than ``min_points`` points in front (arguments as :func:`sparse_depths`)."""
+    return [
+        (float(np.quantile(z, quantiles[0])), float(np.quantile(z, quantiles[1])))
+        if len(z) >= min_points
+        else None
+        for z in sparse_depths(cam_from_world, points, observations)
+    ]
 
 
 def scene_normalisation(

@@ -5,9 +5,10 @@ A stereo model runs at its training resolution (e.g. 96x128) and matches feature
 on a 741x500 photo one matching cell covers ~20 pixels. Here, for one view (the reference) and a partner:
 
 1. **Hypotheses** from the model's depth: planes of constant depth in the reference camera, uniform in
-   inverse depth over ``[p2 / range_factor, p98 * range_factor]`` of the model's depth (snapped to a fixed
-   grid, so a slightly different model depth gives the same planes), as many as make one plane about
-   ``plane_step_px`` pixels of epipolar motion (at most ``max_planes``).
+   inverse depth over ``[p2 / range_factor, p98 * range_factor]`` of the model's depth, widened to cover
+   given ``bounds`` (e.g. the depths of the view's sparse SfM points, which do not share the model's scale
+   error), snapped to a fixed grid (so a slightly different model depth gives the same planes), as many as
+   make one plane about ``plane_step_px`` pixels of epipolar motion (at most ``max_planes``).
 2. **Costs** of the raw pixels, independent of appearance statistics: ``(1 - ZNCC) / 2`` of ``window``
    x ``window`` patches of the grey images (the partner warped onto each plane, bilinear), in [0, 1];
    ``0.5`` where the partner does not see the point or the reference patch has no texture.
@@ -87,17 +88,24 @@ def relative_pose(cam_from_world_ref: torch.Tensor, cam_from_world_src: torch.Te
 
 
 def plane_depths(
-    model_depth: torch.Tensor, K_ref, K_src, src_from_ref, size, options: RefineOptions
+    model_depth: torch.Tensor, K_ref, K_src, src_from_ref, size, options: RefineOptions, bounds=None
 ) -> torch.Tensor:
-    """``(D,)`` ascending-in-inverse-depth plane depths for the reference view (module docstring, step 1)."""
+    """``(D,)`` ascending-in-inverse-depth plane depths for the reference view (module docstring, step 1);
+    ``bounds``: ``(near, far)`` the search must also cover, or None."""
     valid = model_depth[torch.isfinite(model_depth) & (model_depth > 0)]
     if valid.numel() == 0:
         raise ValueError("refine: the model depth has no positive finite value")
     lo, hi = torch.quantile(
         valid.double()[:: max(1, valid.numel() // 100_000)], torch.tensor([0.02, 0.98]).double()
     )
-    inv_near = 1.0 / (float(lo) / options.range_factor)
-    inv_far = 1.0 / (float(hi) * options.range_factor)
+    lo, hi = float(lo), float(hi)
+    if bounds is not None:
+        near, far = (float(b) for b in bounds)
+        if not (0 < near <= far and math.isfinite(far)):
+            raise ValueError(f"refine: bounds: expected 0 < near <= far, got {bounds!r}")
+        lo, hi = min(lo, near), max(hi, far)
+    inv_near = 1.0 / (lo / options.range_factor)
+    inv_far = 1.0 / (hi * options.range_factor)
     inv_near = math.exp(math.ceil(math.log(inv_near) / _SNAP) * _SNAP)
     inv_far = math.exp(math.floor(math.log(inv_far) / _SNAP) * _SNAP)
     h, w = size
@@ -147,14 +155,22 @@ def _sample(volume: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
 
 
 def refine_view(
-    ref_image, src_image, K_ref, K_src, cam_from_world_ref, cam_from_world_src, model_depth, options=None
+    ref_image,
+    src_image,
+    K_ref,
+    K_src,
+    cam_from_world_ref,
+    cam_from_world_src,
+    model_depth,
+    options=None,
+    bounds=None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The reference view's refined depth ``(H, W)`` (before the fallback) and its match weight ``(H, W)``
     in [0, 1]: 1 for a distinct (``uniqueness``) and good (``max_cost``) match, 0 for none, continuous
-    between."""
+    between; ``bounds`` as :func:`plane_depths`."""
     options = options or RefineOptions()
     src_from_ref = relative_pose(cam_from_world_ref, cam_from_world_src)
-    depths = plane_depths(model_depth, K_ref, K_src, src_from_ref, ref_image.shape[-2:], options)
+    depths = plane_depths(model_depth, K_ref, K_src, src_from_ref, ref_image.shape[-2:], options, bounds)
     costs = cost_volume(grey(ref_image), grey(src_image), K_ref, K_src, src_from_ref, depths, options)
     total = aggregate(costs, options.p1, options.p2)
     depth, ratio = winner(total, depths, options.p1)
@@ -227,17 +243,28 @@ def refine_pair(
     cam_from_world: torch.Tensor,
     model_depth: torch.Tensor,
     options: RefineOptions | None = None,
+    bounds=None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Both views of a pair refined: ``images (2, 3, H, W)``, ``K (2, 3, 3)``, ``cam_from_world (2, 4, 4)``,
     ``model_depth (2, H, W)`` -> depth ``(2, H, W)`` and its weight ``(2, H, W)`` in [0, 1] (distinct, good
-    and consistent between the views; the rest of the depth is the scaled model depth). In float64 when the
-    images are float64 (the PyTorch reference throughout), else float32."""
+    and consistent between the views; the rest of the depth is the scaled model depth). ``bounds``: per view
+    ``(near, far)`` or None, which its planes also cover (:func:`plane_depths`). In float64 when the images
+    are float64 (the PyTorch reference throughout), else float32."""
     options = options or RefineOptions()
+    bounds = bounds if bounds is not None else (None, None)
     dtype = torch.float64 if images.dtype == torch.float64 else torch.float32
     images, model_depth = images.to(dtype), model_depth.to(dtype)
     found = [
         refine_view(
-            images[a], images[b], K[a], K[b], cam_from_world[a], cam_from_world[b], model_depth[a], options
+            images[a],
+            images[b],
+            K[a],
+            K[b],
+            cam_from_world[a],
+            cam_from_world[b],
+            model_depth[a],
+            options,
+            bounds[a],
         )
         for a, b in ((0, 1), (1, 0))
     ]

@@ -209,28 +209,42 @@ def test_refined_depth_is_kept_unless_the_sparse_points_find_it_clearly_less_acc
     """Per view: a refined depth as accurate at the sparse points as the model's (view a, both exact up to
     scale) or more (view b) is kept; one that matched wrongly (view c: scrambled) gives way to the model's
     own depth; with fewer than REFINE_MIN_POINTS points (view d) the refined depth stays whatever the points
-    say."""
+    say; one about as accurate in median-scaled abs_rel but ordering the points at random (view e, against a
+    model depth that orders them exactly) gives way too."""
     from types import SimpleNamespace
 
-    from equiperceiver.reconstruct.pipeline import REFINE_MARGIN, REFINE_MIN_POINTS, _refined_or_model
+    from equiperceiver.reconstruct.pipeline import (
+        REFINE_MARGIN,
+        REFINE_MIN_POINTS,
+        REFINE_SLACK,
+        _refined_or_model,
+    )
 
-    true, poses, points, observations = _scene(num_views=4)
+    true, poses, points, observations = _scene(num_views=5)
     rng = np.random.default_rng(1)
     noisy = true * rng.uniform(0.8, 1.25, size=true.shape).astype(np.float32)
     scrambled = rng.permutation(true.reshape(-1)).reshape(true.shape)
-    refined = np.stack([true[0] * 1.01, true[1], scrambled[2], scrambled[3]])
-    model = np.stack([true[0], noisy[1], true[2], true[3]])
+    median = np.median(true[4])
+    exaggerated = (true[4] / median) ** 2 * median  # orders the points exactly, doubles their log spread
+    flat = median * rng.uniform(0.97, 1.03, size=true[4].shape).astype(np.float32)  # near, ordered at random
+    refined = np.stack([true[0] * 1.01, true[1], scrambled[2], scrambled[3], flat])
+    model = np.stack([true[0], noisy[1], true[2], true[3], exaggerated])
     index, xy = observations[3]
     few = REFINE_MIN_POINTS - 1
     observations[3] = (index[:few], xy[:few])
     loaded = SimpleNamespace(
         scene=SimpleNamespace(points_xyz=points, observations=observations),
         cam_from_world=poses,
-        names=["a", "b", "c", "d"],
+        names=["a", "b", "c", "d", "e"],
     )
     chosen, report = _refined_or_model(refined, model, loaded)
-    assert [report[n]["refined"] for n in "abcd"] == [True, True, False, True]
+    assert [report[n]["refined"] for n in "abcde"] == [True, True, False, True, False]
     np.testing.assert_array_equal(chosen[[0, 1, 3]], refined[[0, 1, 3]])
-    np.testing.assert_array_equal(chosen[2], model[2])
+    np.testing.assert_array_equal(chosen[[2, 4]], model[[2, 4]])
+    e = report["e"]  # the abs_rel alone would keep it: the ordering decides
+    assert (
+        e["abs_rel_median_scaled_refined"] <= REFINE_MARGIN * e["abs_rel_median_scaled_model"] + REFINE_SLACK
+    )
+    assert e["spearman_model"] == pytest.approx(1.0) and e["spearman_refined"] < 0.5
     c = report["c"]
     assert c["abs_rel_median_scaled_refined"] > REFINE_MARGIN * c["abs_rel_median_scaled_model"]

@@ -231,3 +231,38 @@ def test_fill_takes_the_scale_of_the_matches_nearby():
     control = (one_scale - gt).abs() / gt
     assert float(control[beside].min()) > 0.25
     assert float(control[weight == 0].mean()) > 2 * float(error[weight == 0].mean())
+
+
+@pytest.mark.parametrize("factor", [2.5, 0.4], ids=["2.5x too near", "2.5x too far"])
+def test_bounds_widen_the_search_to_depths_the_model_misses(pair, factor):
+    """A coarse depth 2.5x too near or too far (as a model's scale can be on photos unlike its training
+    data): its planes (``range_factor`` 1.6 around it) miss most of the true depths; with ``bounds`` = the
+    true depths' 2nd-98th percentiles (what reconstruct takes from the view's sparse points) the planes cover
+    them and the refined depth's median-scaled abs_rel is lower by at least a tenth (measured: 0.85x and
+    0.66x on this pair, where a tenth of the pixels match). The planes always cover the bounds and the
+    model's own range; bad bounds are refused."""
+    images, K, cam_from_world, gt, valid = pair
+    coarse = torch.nn.functional.avg_pool2d(gt[:, None].float() / factor, 16)
+    coarse = torch.nn.functional.interpolate(coarse, size=gt.shape[-2:], mode="bilinear")[:, 0]
+    levels = torch.tensor([0.02, 0.98]).double()
+    bounds = [tuple(float(q) for q in torch.quantile(gt[v][valid[v]], levels)) for v in range(2)]
+    src_from_ref = relative_pose(cam_from_world[0], cam_from_world[1])
+    size, options = images.shape[-2:], RefineOptions()
+    planes = plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options, bounds[0])
+    own = plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options)
+    assert float(planes.min()) <= bounds[0][0] and float(planes.max()) >= bounds[0][1]
+    assert planes.min() <= own.min() and planes.max() >= own.max()
+    assert float(own.max()) < bounds[0][1] if factor > 1 else float(own.min()) > bounds[0][0]
+
+    def scaled_error(depth):
+        d, g = depth.double()[valid], gt[valid]
+        return float(((d * g.median() / d.median() - g).abs() / g).mean())
+
+    without, _ = refine_pair(images, K, cam_from_world, coarse)
+    found, _ = refine_pair(images, K, cam_from_world, coarse, bounds=bounds)
+    print(
+        f"median-scaled abs_rel: without bounds {scaled_error(without):.3f}, with {scaled_error(found):.3f}"
+    )
+    assert scaled_error(found) <= 0.9 * scaled_error(without)
+    with pytest.raises(ValueError, match=r"refine: bounds: expected 0 < near <= far"):
+        plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options, (2.0, 1.0))
