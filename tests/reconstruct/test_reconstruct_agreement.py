@@ -248,3 +248,19 @@ def test_refined_depth_is_kept_unless_the_sparse_points_find_it_clearly_less_acc
     assert e["spearman_model"] == pytest.approx(1.0) and e["spearman_refined"] < 0.5
     c = report["c"]
     assert c["abs_rel_median_scaled_refined"] > REFINE_MARGIN * c["abs_rel_median_scaled_model"]
+
+
+def test_sparse_depth_bounds_are_the_quantiles_of_each_views_point_depths():
+    """What the refinement's search must also cover: per view the 2nd/98th percentiles of the z-depths of the
+    sparse points it observes, None for a view with fewer than ``min_points``."""
+    from equiperceiver.scenes.normalise import sparse_depth_bounds
+
+    true, poses, points, observations = _scene(num_views=3)
+    index, xy = observations[2]
+    observations[2] = (index[:5], xy[:5])
+    bounds = sparse_depth_bounds(poses, points, observations, min_points=20)
+    for v in range(2):
+        pu, pv = (observations[v][1] - 0.5).astype(int).T
+        z = true[v][pv, pu].astype(np.float64)
+        np.testing.assert_allclose(bounds[v], np.quantile(z, [0.02, 0.98]), rtol=1e-5)
+    assert bounds[2] is None
