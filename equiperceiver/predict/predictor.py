@@ -127,6 +127,7 @@ class DepthPredictor:
         resolutions=(1.0,),
         batch_size: int = 4,
         refine: bool = True,
+        depth_range=None,
         progress=None,
     ) -> DepthPrediction:
         """Per-view depth (and confidence) of two or more posed images of any size.
@@ -146,6 +147,9 @@ class DepthPredictor:
             refine: refine each pair's depth at the images' resolution (:mod:`equiperceiver.stereo.refine`:
                 a plane sweep of classical matching costs around the model's depth, aggregated semi-globally;
                 where it is not reliable the model's depth, rescaled); False: the model's depth alone.
+            depth_range: ``(near, far)`` in the poses' units that the refinement also searches (e.g. the
+                scene's known extent; a model's scale can be far off on photos unlike its training data);
+                None: around the model's depth only.
         """
         from equiperceiver.predict.inputs import check_pairs, views_from_arrays
         from equiperceiver.predict.pairs import partners_by_pose
@@ -158,6 +162,14 @@ class DepthPredictor:
             pairs = partners_by_pose(views.cam_from_world.double().numpy(), num=partners).pairs()
         else:
             pairs = check_pairs(pairs, views.num_views)
+        if depth_range is not None:
+            try:
+                near, far = (float(x) for x in depth_range)
+            except (TypeError, ValueError):
+                raise ValueError(f"depth_range: expected (near, far), got {depth_range!r}") from None
+            if not (0 < near <= far < float("inf")):
+                raise ValueError(f"depth_range: expected 0 < near <= far, got {depth_range!r}")
+            depth_range = [(near, far)] * views.num_views
         depth, confidence = self.predict_views(
             views,
             pairs,
@@ -165,6 +177,7 @@ class DepthPredictor:
             resolutions=resolutions,
             batch_size=batch_size,
             refine=refine,
+            depth_bounds=depth_range,
             progress=progress,
         )
         if inputs.torch_out:

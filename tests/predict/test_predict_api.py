@@ -288,3 +288,23 @@ def test_refine_pairs_refines_only_those_and_their_views_take_the_refined_median
     np.testing.assert_array_equal(depth[1], mixed[0].depth[1])
     np.testing.assert_allclose(depth[2], (model[1].depth[1] + model[2].depth[1]) / 2, rtol=1e-6)
     np.testing.assert_array_equal(confidence[0], mixed[0].confidence[0])
+
+
+def test_depth_range_widens_the_refinement_in_the_poses_units(predictor, scene):
+    """``depth_range`` reaches the refinement's planes (the depth changes), is read in the poses' units
+    (centimetre poses with a centimetre range give the metric result in centimetres, to the refinement's
+    float32 rounding as above), and a bad range is a one-line error."""
+    images, k, pose = _arrays(scene)
+    images, k, pose = images[:2], k[:2], pose[:2]
+    plain = predictor.predict_depth(images, k, pose).depth
+    wide = predictor.predict_depth(images, k, pose, depth_range=(0.3, 9.0)).depth
+    assert not np.allclose(wide, plain, rtol=1e-3), "the range changed the planes"
+    cm = pose.copy()
+    cm[:, :3, 3] *= 100.0
+    scaled = predictor.predict_depth(images, k, cm, metres_per_unit=0.01, depth_range=(30.0, 900.0)).depth
+    change = np.abs(scaled / 100.0 - wide) / wide
+    assert np.median(change) <= 1e-5 and change.max() <= 0.05, (np.median(change), change.max())
+    with pytest.raises(ValueError, match=r"depth_range: expected 0 < near <= far, got \(2.0, 1.0\)"):
+        predictor.predict_depth(images, k, pose, depth_range=(2.0, 1.0))
+    with pytest.raises(ValueError, match=r"depth_range: expected \(near, far\), got 'far'"):
+        predictor.predict_depth(images, k, pose, depth_range="far")
