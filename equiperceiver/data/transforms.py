@@ -35,13 +35,17 @@ def resize_rgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.asarray(Image.fromarray(image).resize((size[1], size[0]), Image.BILINEAR))
 
 
+def nearest_indices(source: int, target: int) -> np.ndarray:
+    """``(target,)`` int64: the source pixel under each target pixel's centre, along one axis of ``source``
+    pixels resized to ``target``."""
+    return np.minimum(((np.arange(target) + 0.5) * source / target).astype(np.int64), source - 1)
+
+
 def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """``(H, W)`` float32 -> ``(h, w)`` by nearest neighbour: no depth is ever blended across an edge."""
     if depth.shape == tuple(size):
         return depth
-    h, w = size
-    rows = np.minimum(((np.arange(h) + 0.5) * depth.shape[0] / h).astype(np.int64), depth.shape[0] - 1)
-    cols = np.minimum(((np.arange(w) + 0.5) * depth.shape[1] / w).astype(np.int64), depth.shape[1] - 1)
+    rows, cols = nearest_indices(depth.shape[0], size[0]), nearest_indices(depth.shape[1], size[1])
     return depth[rows[:, None], cols[None, :]]
 
 
@@ -52,6 +56,11 @@ def fit_size(height: int, width: int, max_side: int | None) -> tuple[int, int]:
         return height, width
     scale = max_side / max(height, width)
     return max(1, round(height * scale)), max(1, round(width * scale))
+
+
+def scaled_size(size: tuple[int, int], factor: float) -> tuple[int, int]:
+    """``size = (h, w)`` times ``factor``, each side rounded to a multiple of 8 (at least 8)."""
+    return tuple(max(8, int(round(n * factor / 8)) * 8) for n in size)
 
 
 def resize_views(views, size: tuple[int, int]):
@@ -84,9 +93,8 @@ def resize_views(views, size: tuple[int, int]):
         device=views.intrinsics.device,
     )
     device = views.images.device
-    # nearest neighbour as resize_depth: the source pixel under each target pixel's centre
-    rows = ((torch.arange(h, dtype=torch.float64) + 0.5) * H / h).long().clamp_max(H - 1).to(device)
-    cols = ((torch.arange(w, dtype=torch.float64) + 0.5) * W / w).long().clamp_max(W - 1).to(device)
+    rows = torch.from_numpy(nearest_indices(H, h)).to(device)  # nearest neighbour, as resize_depth
+    cols = torch.from_numpy(nearest_indices(W, w)).to(device)
     depth = None if views.depth is None else views.depth[..., rows[:, None], cols[None, :]]
     mask = None if views.mask is None else views.mask[..., rows[:, None], cols[None, :]]
     return Views(

@@ -163,13 +163,9 @@ class DepthPredictor:
         else:
             pairs = check_pairs(pairs, views.num_views)
         if depth_range is not None:
-            try:
-                near, far = (float(x) for x in depth_range)
-            except (TypeError, ValueError):
-                raise ValueError(f"depth_range: expected (near, far), got {depth_range!r}") from None
-            if not (0 < near <= far < float("inf")):
-                raise ValueError(f"depth_range: expected 0 < near <= far, got {depth_range!r}")
-            depth_range = [(near, far)] * views.num_views
+            from equiperceiver.stereo.refine import check_bounds
+
+            depth_range = [check_bounds(depth_range, "depth_range")] * views.num_views
         depth, confidence = self.predict_views(
             views,
             pairs,

@@ -25,4 +25,6 @@ def check_resolutions(resolutions) -> tuple[float, ...]:
 def model_sizes(size: tuple[int, int], resolutions) -> list[tuple[int, int]]:
     """The model sizes ``(h, w)``: the training ``size`` times each of ``resolutions`` (multiples of 8, at
     least 8); raises as :func:`check_resolutions`."""
-    return [tuple(max(8, int(round(n * x / 8)) * 8) for n in size) for x in check_resolutions(resolutions)]
+    from equiperceiver.data.transforms import scaled_size
+
+    return [scaled_size(size, x) for x in check_resolutions(resolutions)]

@@ -370,6 +370,7 @@ def _model_depth(
     from equiperceiver.predict.predictor import PairPrediction, depth_from_pairs
 
     pairs = partners.pairs()
+    refine_pairs = partners.pairs(opt.refine_partners)
     bar = stages.inner(len(pairs), "stereo pairs")
     predictions = predictor.predict_pairs(
         loaded.scene.views,
@@ -378,7 +379,7 @@ def _model_depth(
         metres_per_unit=normalisation.metres_per_unit,
         resolutions=opt.resolutions,
         refine=opt.refine,
-        refine_pairs=partners.pairs(opt.refine_partners),
+        refine_pairs=refine_pairs,
         depth_bounds=sparse_depth_bounds(
             loaded.cam_from_world, loaded.scene.points_xyz, loaded.scene.observations
         ),
@@ -395,7 +396,7 @@ def _model_depth(
         refine=opt.refine,
         refine_partners=opt.refine_partners if opt.refine else None,
         pairs=len(pairs),
-        refined_pairs=len(partners.pairs(opt.refine_partners)) if opt.refine else 0,
+        refined_pairs=len(refine_pairs) if opt.refine else 0,
         confidence=confidence is not None,
     )
     if opt.refine:

@@ -87,6 +87,17 @@ def relative_pose(cam_from_world_ref: torch.Tensor, cam_from_world_src: torch.Te
     return cam_from_world_src.double() @ world_from_ref
 
 
+def check_bounds(bounds, name: str) -> tuple[float, float]:
+    """``bounds`` as floats ``(near, far)``; ValueError naming ``name`` unless ``0 < near <= far < inf``."""
+    try:
+        near, far = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected (near, far), got {bounds!r}") from None
+    if not (0 < near <= far and math.isfinite(far)):
+        raise ValueError(f"{name}: expected 0 < near <= far, got {bounds!r}")
+    return near, far
+
+
 def plane_depths(
     model_depth: torch.Tensor, K_ref, K_src, src_from_ref, size, options: RefineOptions, bounds=None
 ) -> torch.Tensor:
@@ -100,9 +111,7 @@ def plane_depths(
     )
     lo, hi = float(lo), float(hi)
     if bounds is not None:
-        near, far = (float(b) for b in bounds)
-        if not (0 < near <= far and math.isfinite(far)):
-            raise ValueError(f"refine: bounds: expected 0 < near <= far, got {bounds!r}")
+        near, far = check_bounds(bounds, "refine: bounds")
         lo, hi = min(lo, near), max(hi, far)
     inv_near = 1.0 / (lo / options.range_factor)
     inv_far = 1.0 / (hi * options.range_factor)

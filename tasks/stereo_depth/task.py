@@ -9,7 +9,7 @@ import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.data.augment import augment_batch
-from equiperceiver.data.transforms import resize_views
+from equiperceiver.data.transforms import resize_views, scaled_size
 from equiperceiver.geometry.depth_maps import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
 from equiperceiver.scenes.stereo_sources import is_recording_source, recording_pairs
@@ -74,8 +74,7 @@ def training_size(views: Views, cfg: StereoDepthConfig, step: int) -> Views:
         return views
     gen = keyed_generator(cfg.data.seed, step, 0x5CA1E)
     scale = cfg.train_scales[int(torch.randint(len(cfg.train_scales), (), generator=gen))]
-    h, w = (max(8, int(round(n * scale / 8)) * 8) for n in views.image_size)
-    return resize_views(views, (h, w))
+    return resize_views(views, scaled_size(views.image_size, scale))
 
 
 class StereoDepthTask(DepthTask):
