@@ -45,15 +45,17 @@ def _volume_inputs(pair):
     return images, K, src_from_ref, depths
 
 
-def test_fused_costs_meet_the_float32_bound(ops, pair):
+@pytest.mark.parametrize("window, size", [(5, (96, 128)), (3, (90, 121)), (9, (90, 121))])
+def test_fused_costs_meet_the_float32_bound(ops, pair, window, size):
     """Both the float32 reference and the fused op are within a bound of the float64 reference: 8 times the
     float64 result's spread when every input (images, geometry) is perturbed by a relative float32 epsilon,
     plus ``16 eps32 kappa`` for the ZNCC's own arithmetic (its conditioning ``kappa = (mean|r w| +
     |mu_r mu_w|) / (sd_r sd_w) + mean(w^2) / sd_w^2 + mean(r^2) / sd_r^2``: the covariance's and the
     variances' cancellations). Pixels next to the texture threshold (where a rounding flips the cost to 0.5)
-    are left out."""
+    are left out. Windows 3, 5, 9 and an image whose rows and columns are no multiple of the fused op's
+    tiles (cropped at the bottom right, so ``K`` holds)."""
     images, K, src_from_ref, depths = _volume_inputs(pair)
-    ref, src = grey(images[0]), grey(images[1])
+    ref, src = grey(images[0])[: size[0], : size[1]], grey(images[1])[: size[0], : size[1]]
     h, w = ref.shape
     rays = camera_rays(K[0], h, w)
     inputs = [
@@ -64,7 +66,7 @@ def test_fused_costs_meet_the_float32_bound(ops, pair):
         depths,
     ]
     inputs = [x.float() for x in inputs]
-    exact = matching.zncc_costs_reference(*(x.double() for x in inputs), 5, 0.01)
+    exact = matching.zncc_costs_reference(*(x.double() for x in inputs), window, 0.01)
     gen = torch.Generator().manual_seed(1)
     spread = torch.zeros_like(exact)
     for _ in range(3):
@@ -72,8 +74,8 @@ def test_fused_costs_meet_the_float32_bound(ops, pair):
             x.double() * (1 + EPS32 * (2 * torch.rand(x.shape, generator=gen, dtype=torch.float64) - 1))
             for x in inputs
         ]
-        spread = torch.maximum(spread, (matching.zncc_costs_reference(*moved, 5, 0.01) - exact).abs())
-    box = lambda x: matching._box(x, 5)  # noqa: E731
+        spread = torch.maximum(spread, (matching.zncc_costs_reference(*moved, window, 0.01) - exact).abs())
+    box = lambda x: matching._box(x, window)  # noqa: E731
     r64, s64, dirs, tr, d64 = (x.double() for x in inputs)
     mu_r = box(r64[None])[0]
     sd_r = (box(r64[None] ** 2)[0] - mu_r**2).clamp_min(0).sqrt()
@@ -91,8 +93,8 @@ def test_fused_costs_meet_the_float32_bound(ops, pair):
         )
     decided = (exact != 0.5) & ~near_threshold & (spread < 0.01)
     bound = 8 * spread + 16 * EPS32 * kappa
-    fused = torch.ops.equiperceiver.plane_sweep_zncc(*inputs, 5, 0.01)
-    reference = matching.zncc_costs_reference(*inputs, 5, 0.01)
+    fused = torch.ops.equiperceiver.plane_sweep_zncc(*inputs, window, 0.01)
+    reference = matching.zncc_costs_reference(*inputs, window, 0.01)
     for name, got in (("reference", reference), ("fused", fused)):
         err = (got.double() - exact).abs()
         worst = torch.where(decided, err / bound, torch.zeros_like(err)).argmax()

@@ -68,6 +68,45 @@ inline float bilinear(const float* src, int64_t hs, int64_t ws, float u, float v
   return s;
 }
 
+// Window sums of one row over (2 rad + 1) pixels clipped to the row; the interior with a fixed window.
+inline void add_row(float* __restrict__ acc, const float* __restrict__ row, int64_t w) {
+  for (int64_t x = 0; x < w; ++x) acc[x] += row[x];
+}
+
+template <int R>
+inline void row_sums_fixed(const float* __restrict__ in, float* __restrict__ out, int64_t w) {
+  for (int64_t x = 0; x < std::min<int64_t>(R, w); ++x) {
+    float acc = 0.0f;
+    for (int64_t e = 0; e <= std::min<int64_t>(x + R, w - 1); ++e) acc += in[e];
+    out[x] = acc;
+  }
+  for (int64_t x = R; x < w - R; ++x) {
+    float acc = 0.0f;
+    for (int e = -R; e <= R; ++e) acc += in[x + e];
+    out[x] = acc;
+  }
+  for (int64_t x = std::max<int64_t>(w - R, R); x < w; ++x) {
+    float acc = 0.0f;
+    for (int64_t e = std::max<int64_t>(x - R, 0); e < w; ++e) acc += in[e];
+    out[x] = acc;
+  }
+}
+
+inline void row_sums(const float* in, float* out, int64_t w, int64_t rad) {
+  switch (rad) {
+    case 1: return row_sums_fixed<1>(in, out, w);
+    case 2: return row_sums_fixed<2>(in, out, w);
+    case 3: return row_sums_fixed<3>(in, out, w);
+    default:
+      for (int64_t x = 0; x < w; ++x) {
+        const int64_t a = std::max<int64_t>(x - rad, 0), b = std::min<int64_t>(x + rad + 1, w);
+        float acc = 0.0f;
+        for (int64_t e = a; e < b; ++e) acc += in[e];
+        out[x] = acc;
+      }
+  }
+}
+
 }  // namespace
 
 // costs (H, W, D): (1 - ZNCC) / 2 of window x window patches of ref (H, W) and src (Hs, Ws) warped onto the
@@ -107,32 +146,66 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
   }
   at::Tensor out = at::empty({h, w, planes}, ref.options());
   float* op = out.data_ptr<float>();
-  at::parallel_for(0, planes, 1, [&](int64_t begin, int64_t end) {
-    std::vector<float> warped(n), warped2(n), product(n), mu_w(n), m2(n), mc(n), rows(3 * n);
-    std::vector<unsigned char> seen(n);
-    std::vector<double> acc(w);
-    for (int64_t k = begin; k < end; ++k) {
-      const float d = dp[k];
-      for (int64_t i = 0; i < n; ++i) {
-        const float a = mp[i] * d + tp[0], b = mp[n + i] * d + tp[1], c = mp[2 * n + i] * d + tp[2];
-        const float cz = std::max(c, 1e-12f);
-        const float u = a / cz, v = b / cz;
-        seen[i] = c > 1e-9f && u >= 0.5f && u <= ws - 0.5f && v >= 0.5f && v <= hs - 0.5f;
-        const float x = bilinear(sp, hs, ws, u, v);
-        warped[i] = x;
-        warped2[i] = x * x;
-        product[i] = x * rp[i];
-      }
-      const float* in[3] = {warped.data(), warped2.data(), product.data()};
-      float* means[3] = {mu_w.data(), m2.data(), mc.data()};
-      box_means<3>(in, means, rows, acc, h, w, rad);
-      for (int64_t i = 0; i < n; ++i) {
-        const float var_w = std::max(m2[i] - mu_w[i] * mu_w[i], 0.0f);
-        const float cov = mc[i] - mu_w[i] * mu_r[i];
-        const float zncc = cov / std::sqrt(var_r[i] * var_w + 1e-12f);
-        const float cost = std::min(std::max((1.0f - zncc) * 0.5f, 0.0f), 1.0f);
-        const bool ok = seen[i] && var_r[i] > tex2 && var_w > tex2;
-        op[i * planes + k] = ok ? cost : 0.5f;
+  // inverse window pixel counts along a row (windows clipped to the image, as count_include_pad=False)
+  std::vector<float> inv_nx(w);
+  for (int64_t x = 0; x < w; ++x)
+    inv_nx[x] = 1.0f / static_cast<float>(std::min<int64_t>(x + rad + 1, w) - std::max<int64_t>(x - rad, 0));
+  // Tiles of rows, each with every plane: a tile's (pixel, plane) outputs stay in cache while its planes
+  // fill them (the volume is plane-minor), and the warped rows it needs are its own plus rad on each side.
+  const int64_t tile = 32, tiles = (h + tile - 1) / tile;
+  at::parallel_for(0, tiles, 1, [&](int64_t begin, int64_t end) {
+    const int64_t rows_max = tile + 2 * rad;
+    std::vector<float> warped(3 * rows_max * w), sums(3 * rows_max * w);
+    std::vector<unsigned char> seen(tile * w);
+    std::vector<float> col(3 * w);
+    for (int64_t t = begin; t < end; ++t) {
+      const int64_t y0 = t * tile, y1 = std::min(y0 + tile, h);
+      const int64_t ya = std::max<int64_t>(y0 - rad, 0), yb = std::min(y1 + rad, h), rows = yb - ya;
+      const int64_t m = rows * w;
+      float* wv = warped.data();   // warped, warped^2, warped * ref: (3, rows, w)
+      float* sv = sums.data();     // their window sums along each row
+      for (int64_t k = 0; k < planes; ++k) {
+        const float d = dp[k];
+        for (int64_t y = ya; y < yb; ++y) {
+          for (int64_t x = 0; x < w; ++x) {
+            const int64_t i = y * w + x, j = (y - ya) * w + x;
+            const float a = mp[i] * d + tp[0], b = mp[n + i] * d + tp[1], c = mp[2 * n + i] * d + tp[2];
+            const float cz = std::max(c, 1e-12f);
+            const float u = a / cz, v = b / cz;
+            if (y >= y0 && y < y1)
+              seen[(y - y0) * w + x] = c > 1e-9f && u >= 0.5f && u <= ws - 0.5f && v >= 0.5f && v <= hs - 0.5f;
+            const float s = bilinear(sp, hs, ws, u, v);
+            wv[j] = s;
+            wv[m + j] = s * s;
+            wv[2 * m + j] = s * rp[i];
+          }
+        }
+        for (int64_t r = 0; r < 3 * rows; ++r) row_sums(wv + r * w, sv + r * w, w, rad);
+        for (int64_t y = y0; y < y1; ++y) {
+          const int64_t ra = std::max<int64_t>(y - rad, 0) - ya, rb = std::min<int64_t>(y + rad + 1, h) - ya;
+          const float inv_ny = 1.0f / static_cast<float>(rb - ra);
+          std::fill(col.begin(), col.end(), 0.0f);
+          float* __restrict__ c0 = col.data();
+          float* __restrict__ c1 = c0 + w;
+          float* __restrict__ c2 = c1 + w;
+          for (int64_t r = ra; r < rb; ++r) add_row(c0, sv + r * w, w);
+          for (int64_t r = ra; r < rb; ++r) add_row(c1, sv + m + r * w, w);
+          for (int64_t r = ra; r < rb; ++r) add_row(c2, sv + 2 * m + r * w, w);
+          const unsigned char* sn = seen.data() + (y - y0) * w;
+          const float* mr = mu_r.data() + y * w;
+          const float* vr = var_r.data() + y * w;
+          float* o = op + y * w * planes + k;
+          for (int64_t x = 0; x < w; ++x) {
+            const float scale = inv_nx[x] * inv_ny;
+            const float mu_w = c0[x] * scale, m2 = c1[x] * scale, mc = c2[x] * scale;
+            const float var_w = std::max(m2 - mu_w * mu_w, 0.0f);
+            const float cov = mc - mu_w * mr[x];
+            const float zncc = cov / std::sqrt(vr[x] * var_w + 1e-12f);
+            const float cost = std::min(std::max((1.0f - zncc) * 0.5f, 0.0f), 1.0f);
+            const bool ok = sn[x] && vr[x] > tex2 && var_w > tex2;
+            o[x * planes] = ok ? cost : 0.5f;
+          }
+        }
       }
     }
   });
@@ -141,28 +214,41 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
 
 namespace {
 
-// One semi-global path over `length` pixels at `stride` (in pixels) from `first`, added to `total`.
-void path(const float* costs, float* total, int64_t first, int64_t stride, int64_t length, int64_t planes,
-          float p1, float p2, std::vector<float>& prev, std::vector<float>& cur) {
+// The smallest of n values, in four running minima (so the loop vectorises).
+inline float min_of(const float* __restrict__ x, int64_t n) {
   const float inf = std::numeric_limits<float>::infinity();
+  float m[4] = {inf, inf, inf, inf};
+  int64_t d = 0;
+  for (; d + 4 <= n; d += 4)
+    for (int j = 0; j < 4; ++j) m[j] = x[d + j] < m[j] ? x[d + j] : m[j];
+  for (; d < n; ++d) m[0] = x[d] < m[0] ? x[d] : m[0];
+  return std::min(std::min(m[0], m[1]), std::min(m[2], m[3]));
+}
+
+// One semi-global path over `length` pixels at `stride` (in pixels) from `first`, added to `total`. prev and
+// cur hold planes + 2 values: the path costs with +inf on either side, so every plane has two neighbours.
+void path(const float* costs, float* total, int64_t first, int64_t stride, int64_t length, int64_t planes,
+          float p1, float p2, std::vector<float>& prev_buf, std::vector<float>& cur_buf) {
+  const float inf = std::numeric_limits<float>::infinity();
+  prev_buf[0] = prev_buf[planes + 1] = cur_buf[0] = cur_buf[planes + 1] = inf;
   for (int64_t step = 0; step < length; ++step) {
     const int64_t pixel = first + step * stride;
-    const float* c = costs + pixel * planes;
+    const float* __restrict__ c = costs + pixel * planes;
+    float* __restrict__ cur = cur_buf.data() + 1;
+    const float* __restrict__ prev = prev_buf.data() + 1;
     if (step == 0) {
       for (int64_t d = 0; d < planes; ++d) cur[d] = c[d];
     } else {
-      float best = inf;
-      for (int64_t d = 0; d < planes; ++d) best = std::min(best, prev[d]);
+      const float best = min_of(prev, planes), jump = best + p2;
       for (int64_t d = 0; d < planes; ++d) {
-        const float up = d + 1 < planes ? prev[d + 1] : inf;
-        const float down = d > 0 ? prev[d - 1] : inf;
-        const float m = std::min(std::min(prev[d], std::min(up, down) + p1), best + p2);
+        const float near = std::min(prev[d - 1], prev[d + 1]) + p1;
+        const float m = std::min(std::min(prev[d], near), jump);
         cur[d] = (c[d] + m) - best;
       }
     }
-    float* tot = total + pixel * planes;
+    float* __restrict__ tot = total + pixel * planes;
     for (int64_t d = 0; d < planes; ++d) tot[d] += cur[d];
-    std::swap(prev, cur);
+    std::swap(prev_buf, cur_buf);
   }
 }
 
@@ -182,14 +268,14 @@ at::Tensor sgm_aggregate(const at::Tensor& costs, double p1, double p2) {
   float* kp = cols.data_ptr<float>();
   const float a = static_cast<float>(p1), b = static_cast<float>(p2);
   at::parallel_for(0, w, 1, [&](int64_t begin, int64_t end) {  // down and up each column
-    std::vector<float> prev(planes), cur(planes);
+    std::vector<float> prev(planes + 2), cur(planes + 2);
     for (int64_t x = begin; x < end; ++x) {
       path(cp, rp, x, w, h, planes, a, b, prev, cur);
       path(cp, rp, (h - 1) * w + x, -w, h, planes, a, b, prev, cur);
     }
   });
   at::parallel_for(0, h, 1, [&](int64_t begin, int64_t end) {  // right and left each row
-    std::vector<float> prev(planes), cur(planes);
+    std::vector<float> prev(planes + 2), cur(planes + 2);
     for (int64_t y = begin; y < end; ++y) {
       path(cp, kp, y * w, 1, w, planes, a, b, prev, cur);
       path(cp, kp, y * w + w - 1, -1, w, planes, a, b, prev, cur);
