@@ -254,7 +254,7 @@ def add_posed_image_arguments(
             "--refine",
             "refine each pair's model depth at the images' resolution: a plane sweep of ZNCC matching costs "
             "around it, aggregated semi-globally, the model's (rescaled) depth where that is not reliable; "
-            f"about 1-2 s a pair at 640 px (default {'on' if refine else 'off'})",
+            f"under a second a pair at 640 px on 2 cores (default {'on' if refine else 'off'})",
         ),
     )
     add_device_argument(parser, what=device_what)

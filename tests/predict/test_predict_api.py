@@ -20,6 +20,7 @@ from equiperceiver.data.synthetic.generate import photo_synth_config
 from equiperceiver.data.transforms import resize_views
 from equiperceiver.metrics import depth_metrics
 from equiperceiver.stereo.refine import RefineOptions
+from equiperceiver.testing import partner_shift
 from equiperceiver.train.checkpoint import (
     FORMAT_VERSION,
     MANIFEST_FILE,
@@ -46,29 +47,6 @@ def scene():
 
 def _arrays(views: Views):
     return views.images.permute(0, 2, 3, 1).numpy(), views.intrinsics.numpy(), views.world_from_cam.numpy()
-
-
-def _partner_shift(depth_a, depth_b, k, world_from_cam) -> float:
-    """The largest distance (pixels) between where two depth maps ``(2, H, W)`` of a pair put each pixel in
-    the other view: the unit the refinement resolves (one plane is ``plane_step_px`` of epipolar motion),
-    where a relative depth change is not (a far pixel's depth moves by a large fraction for a fraction of a
-    pixel)."""
-    from equiperceiver.stereo.refine import camera_rays
-
-    k = torch.as_tensor(k).double()
-    world_from_cam = torch.as_tensor(world_from_cam).double()
-    h, w = depth_a.shape[-2:]
-    worst = 0.0
-    for a, b in ((0, 1), (1, 0)):
-        b_from_a = torch.linalg.inv(world_from_cam[b]) @ world_from_cam[a]
-        rays = camera_rays(k[a], h, w)
-        found = []
-        for depth in (depth_a[a], depth_b[a]):
-            x = b_from_a[:3, :3] @ (rays * torch.as_tensor(depth).double().reshape(1, -1)) + b_from_a[:3, 3:]
-            p = k[b] @ x
-            found.append(p[:2] / p[2:])
-        worst = max(worst, float((found[0] - found[1]).norm(dim=0).max()))
-    return worst
 
 
 def _task_evaluation(predictor, views: Views):
@@ -152,7 +130,7 @@ def test_three_views_take_the_median_over_partners(predictor, scene):
     scaled = predictor.predict_depth(images[:2], k[:2], cm[:2], metres_per_unit=0.01).depth / 100.0
     metres = predictor.predict_depth(images[:2], k[:2], pose[:2]).depth
     change = np.abs(scaled - metres) / metres
-    shift = _partner_shift(scaled, metres, k[:2], pose[:2])
+    shift = partner_shift(scaled, metres, k[:2], np.linalg.inv(pose[:2]))
     assert np.median(change) <= 1e-5 and shift <= RefineOptions().plane_step_px, (np.median(change), shift)
 
 
@@ -324,12 +302,14 @@ def test_depth_range_widens_the_refinement_in_the_poses_units(predictor, scene):
     plain = predictor.predict_depth(images, k, pose).depth
     wide = predictor.predict_depth(images, k, pose, depth_range=(0.3, 9.0)).depth
     assert not np.allclose(wide, plain, rtol=1e-3), "the range changed the planes"
-    assert _partner_shift(wide, plain, k, pose) > RefineOptions().plane_step_px  # the bound below can fail
+    assert (
+        partner_shift(wide, plain, k, np.linalg.inv(pose)) > RefineOptions().plane_step_px
+    )  # the bound below can fail
     cm = pose.copy()
     cm[:, :3, 3] *= 100.0
     scaled = predictor.predict_depth(images, k, cm, metres_per_unit=0.01, depth_range=(30.0, 900.0)).depth
     change = np.abs(scaled / 100.0 - wide) / wide
-    shift = _partner_shift(scaled / 100.0, wide, k, pose)
+    shift = partner_shift(scaled / 100.0, wide, k, np.linalg.inv(pose))
     assert np.median(change) <= 1e-5 and shift <= RefineOptions().plane_step_px, (np.median(change), shift)
     with pytest.raises(ValueError, match=r"depth_range: expected 0 < near <= far, got \(2.0, 1.0\)"):
         predictor.predict_depth(images, k, pose, depth_range=(2.0, 1.0))

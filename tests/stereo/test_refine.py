@@ -23,6 +23,7 @@ from equiperceiver.stereo.refine import (
     refine_pair,
     relative_pose,
 )
+from equiperceiver.testing import partner_shift
 
 EPS32 = torch.finfo(torch.float32).eps
 
@@ -157,9 +158,9 @@ def test_refinement_recovers_depth_from_a_biased_coarse_one(pair):
 def test_refinement_depends_on_relative_poses_only(pair, dtype):
     """Moving the world frame (both cameras by one SE(3)) leaves the refined depth as it is: to 1e-10 in
     float64 (the reliability weights are continuous in the costs, so a rounding-sized change moves little);
-    in float32, where the moved poses themselves round, the median pixel by under 1000 eps32 and none by
-    over 5%.
-    Moving one camera changes it (negative control)."""
+    in float32, where the moved poses themselves round, the median pixel by under 1000 eps32 and no pixel's
+    match by more than one plane (``plane_step_px`` of epipolar motion: where two planes' costs tie, a
+    rounding can flip the winner to its neighbour). Moving one camera changes it (negative control)."""
     images, K, cam_from_world, gt, valid = pair
     images, cam_from_world = images.to(dtype), cam_from_world.double()
     # float32: the largest moves sit at depth edges, where the consistency weight interpolates between
@@ -171,7 +172,12 @@ def test_refinement_depends_on_relative_poses_only(pair, dtype):
     again, _ = refine_pair(images, K.double(), moved.to(dtype), coarse)
     change = ((again - refined).abs() / refined)[valid]
     print(f"{dtype}: world-frame change median {float(change.median()):.1e}, max {float(change.max()):.1e}")
-    assert change.max() <= (1e-10 if dtype == torch.float64 else 0.05), float(change.max())
+    if dtype == torch.float64:
+        assert change.max() <= 1e-10, float(change.max())
+    else:
+        shift = partner_shift(again, refined, K, cam_from_world)
+        print(f"float32: largest move of a match in the partner {shift:.2f} px")
+        assert shift <= RefineOptions().plane_step_px, shift
     # float32 median: the moved poses round at eps32 relative to their translations (up to ~10x the baseline
     # here), and the costs' changes reach the weights through ramps ~20-50x steeper: ~1000 eps32
     assert float(change.median()) <= (1e-12 if dtype == torch.float64 else 1000 * EPS32)
@@ -179,6 +185,7 @@ def test_refinement_depends_on_relative_poses_only(pair, dtype):
     one[1] = moved[1]  # the partner alone moves
     other, _ = refine_pair(images, K.double(), one.to(dtype), coarse)
     assert ((other - refined).abs() / refined)[valid].median() > 0.01
+    assert partner_shift(other, refined, K, cam_from_world) > RefineOptions().plane_step_px
 
 
 def test_snapped_planes_do_not_follow_small_changes_of_the_coarse_depth(pair):
