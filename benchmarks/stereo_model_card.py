@@ -37,7 +37,19 @@ def synthetic_metrics(path: str, out: Path) -> dict:
     return evaluate_checkpoint(path, out_dir=out, progress=False)
 
 
-def colmap_agreement(path: str, colmap: str, images: str, out: Path) -> dict:
+def colmap_runs(path: str) -> list[tuple[str, list[str]]]:
+    """``(label suffix, reconstruct flags)`` of the model alone on real photos: its recorded resolutions and,
+    where it records several, one pass."""
+    import equiperceiver
+
+    count = len(equiperceiver.load(path, device="cpu").resolutions)
+    if count == 1:
+        return [(", --no-refine", ["--no-refine"])]
+    one = ["--resolutions", "1", "--no-refine"]
+    return [(f" ({count} resolutions, --no-refine)", ["--no-refine"]), (", " + " ".join(one), one)]
+
+
+def colmap_agreement(path: str, colmap: str, images: str, out: Path, flags: list[str]) -> dict:
     cmd = [
         sys.executable,
         "-m",
@@ -50,8 +62,9 @@ def colmap_agreement(path: str, colmap: str, images: str, out: Path) -> dict:
         path,
         "--out",
         str(out),
-        "--no-refine",  # the model alone: the refinement has its row in reconstruct_aerial
+        *flags,  # the model alone (--no-refine): the refinement has its rows in reconstruct_aerial
         "--quiet",
+        "--overwrite",  # the benchmark's own folder under --out: a re-run replaces it
     ]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
@@ -87,6 +100,11 @@ def main(argv=None) -> None:
     add_checkpoint_arguments(parser)
     parser.add_argument("--colmap", help="a COLMAP model folder with real photos (sparse-point agreement)")
     parser.add_argument("--images", help="its images folder")
+    parser.add_argument(
+        "--colmap-title",
+        default="a real COLMAP model",
+        help="what the COLMAP scene is, for the table's title (default: %(default)s)",
+    )
     add_json_argument(parser)
     args = parser.parse_args(argv)
     models = chosen_checkpoints(args)
@@ -98,7 +116,12 @@ def main(argv=None) -> None:
         slug = name.lower().replace(" ", "").replace("+", "_")
         results[name] = {"path": path, "synthetic": synthetic_metrics(path, out / slug)}
         if args.colmap:
-            results[name]["colmap"] = colmap_agreement(path, args.colmap, args.images, out / f"{slug}_colmap")
+            results[name]["colmap"] = {
+                name + suffix: colmap_agreement(
+                    path, args.colmap, args.images, out / f"{slug}_colmap{i}", flags
+                )
+                for i, (suffix, flags) in enumerate(colmap_runs(path))
+            }
     timings = {name: [] for name in models}
     views = test_pair((96, 128))
     for _ in range(3):
@@ -140,21 +163,22 @@ def main(argv=None) -> None:
             "| model | view | points | abs_rel | abs_rel (median-scaled) | Spearman |",
             "|---|---|---|---|---|---|",
         ]
-        for name, r in results.items():
-            for view, a in r["colmap"]["views"].items():
-                lines.append(
-                    f"| {name} | {view} | {a['points']} | {a['abs_rel']:.3f} | "
-                    f"{a['abs_rel_median_scaled']:.3f} | {a['spearman']:.2f} |"
-                )
+        for r in results.values():
+            for label, run in r["colmap"].items():
+                for view, a in run["views"].items():
+                    lines.append(
+                        f"| {label} | {view} | {a['points']} | {a['abs_rel']:.3f} | "
+                        f"{a['abs_rel_median_scaled']:.3f} | {a['spearman']:.2f} |"
+                    )
     md = "\n".join(lines)
     (out / "card.json").write_text(json.dumps(results, indent=1, default=float))
     (out / "card.md").write_text(md + "\n")
     print(md)
     if args.json:
-        write_json(Path(args.json), results, colmap=bool(args.colmap))
+        write_json(Path(args.json), results, colmap=args.colmap_title if args.colmap else None)
 
 
-def write_json(path: Path, results: dict, *, colmap: bool) -> None:
+def write_json(path: Path, results: dict, *, colmap: str | None) -> None:
     """The card's tables in benchmarks/report.py's schema (see the module docstring)."""
 
     def value(row: dict, key: str):
@@ -199,15 +223,16 @@ def write_json(path: Path, results: dict, *, colmap: bool) -> None:
     if colmap:
         columns = ["model", "view", "points", "abs_rel", "abs_rel median-scaled", "Spearman"]
         rows = [
-            [name, view, a["points"], round(a["abs_rel"], 3), round(a["abs_rel_median_scaled"], 3)]
+            [label, view, a["points"], round(a["abs_rel"], 3), round(a["abs_rel_median_scaled"], 3)]
             + [round(a["spearman"], 2)]
-            for name, r in results.items()
-            for view, a in r["colmap"]["views"].items()
+            for r in results.values()
+            for label, run in r["colmap"].items()
+            for view, a in run["views"].items()
         ]
         write_results(
             path.with_name(f"{path.stem}_colmap.json"),
-            title="Agreement of the checkpoints' depth with the sparse points of a real COLMAP model, per "
-            "view, through equiperceiver reconstruct",
+            title=f"Agreement of the checkpoints' depth with the sparse points of {colmap}, per view, "
+            "through equiperceiver reconstruct",
             columns=columns,
             rows=[dict(zip(columns, row)) for row in rows],
             note="abs_rel is taken after reconstruct scales the scene to a 2.5 m median depth and so "
