@@ -173,7 +173,11 @@ def main(argv=None) -> int:
         write_json(args, rows, views=len(model.images), size=(height, width))
     if args.picture:
         write_picture(
-            Path(args.picture), cap, model, [Path(r["out"]) / "preview.png" for r in (rows[0], rows[-1])]
+            Path(args.picture),
+            cap,
+            model,
+            [Path(r["out"]) / "preview.png" for r in (rows[0], rows[-1])],
+            ReconstructOptions().preview_width,
         )
     return 0
 
@@ -206,15 +210,16 @@ def write_json(args, rows: list[dict], *, views: int, size: tuple[int, int]) -> 
     )
 
 
-def write_picture(path: Path, cap, model, previews: list[Path]) -> None:
-    """Input view | gt-depth points and mesh, over, GT mesh (per-vertex albedo) | model points and mesh
-    (the last model run), all from the preview camera; a palette PNG, to stay small."""
+def write_picture(path: Path, cap, model, previews: list[Path], width: int) -> None:
+    """Input view | gt-depth points, mesh and points from above, over, GT mesh (per-vertex albedo) | model
+    points, mesh and points from above (the last model run), all from the preview camera (panels ``width``
+    wide, as reconstruct's preview.png); a palette PNG, to stay small."""
     from PIL import Image
 
     from equiperceiver.reconstruct import preview
 
     rows = [np.asarray(Image.open(p).convert("RGB")) for p in previews]
-    h, w = rows[0].shape[0], rows[0].shape[1] // 2
+    h, w = rows[0].shape[0], width
     names = [im.name for im in model.images]
     poses = np.stack([cap.cam_from_world[n] for n in names])
     ks = np.repeat(cap.intrinsics[None], len(names), axis=0)
