@@ -157,7 +157,8 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
     const int64_t rows_max = tile + 2 * rad;
     std::vector<float> warped(3 * rows_max * w), sums(3 * rows_max * w);
     std::vector<unsigned char> seen(tile * w);
-    std::vector<float> col(3 * w);
+    std::vector<float> col(3 * w), us(w), vs(w);
+    std::vector<unsigned char> in_view(w);
     for (int64_t t = begin; t < end; ++t) {
       const int64_t y0 = t * tile, y1 = std::min(y0 + tile, h);
       const int64_t ya = std::max<int64_t>(y0 - rad, 0), yb = std::min(y1 + rad, h), rows = yb - ya;
@@ -167,17 +168,28 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
       for (int64_t k = 0; k < planes; ++k) {
         const float d = dp[k];
         for (int64_t y = ya; y < yb; ++y) {
-          for (int64_t x = 0; x < w; ++x) {
-            const int64_t i = y * w + x, j = (y - ya) * w + x;
-            const float a = mp[i] * d + tp[0], b = mp[n + i] * d + tp[1], c = mp[2 * n + i] * d + tp[2];
+          const float* __restrict__ m0 = mp + y * w;
+          const float* __restrict__ m1 = mp + n + y * w;
+          const float* __restrict__ m2 = mp + 2 * n + y * w;
+          float* __restrict__ pu = us.data();
+          float* __restrict__ pv = vs.data();
+          unsigned char* __restrict__ ps = in_view.data();
+          for (int64_t x = 0; x < w; ++x) {  // the partner pixels of the row (vectorised)
+            const float a = m0[x] * d + tp[0], b = m1[x] * d + tp[1], c = m2[x] * d + tp[2];
             const float cz = std::max(c, 1e-12f);
             const float u = a / cz, v = b / cz;
-            if (y >= y0 && y < y1)
-              seen[(y - y0) * w + x] = c > 1e-9f && u >= 0.5f && u <= ws - 0.5f && v >= 0.5f && v <= hs - 0.5f;
-            const float s = bilinear(sp, hs, ws, u, v);
-            wv[j] = s;
-            wv[m + j] = s * s;
-            wv[2 * m + j] = s * rp[i];
+            pu[x] = u;
+            pv[x] = v;
+            ps[x] = c > 1e-9f && u >= 0.5f && u <= ws - 0.5f && v >= 0.5f && v <= hs - 0.5f;
+          }
+          if (y >= y0 && y < y1) std::copy(ps, ps + w, seen.data() + (y - y0) * w);
+          const int64_t j = (y - ya) * w;
+          const float* rr = rp + y * w;
+          for (int64_t x = 0; x < w; ++x) {
+            const float s = bilinear(sp, hs, ws, pu[x], pv[x]);
+            wv[j + x] = s;
+            wv[m + j + x] = s * s;
+            wv[2 * m + j + x] = s * rr[x];
           }
         }
         for (int64_t r = 0; r < 3 * rows; ++r) row_sums(wv + r * w, sv + r * w, w, rad);
