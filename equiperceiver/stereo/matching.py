@@ -1,8 +1,9 @@
 """The heavy steps of :mod:`equiperceiver.stereo.refine`: the plane-sweep ZNCC cost volume, its
 semi-global aggregation and the winning plane. The ``*_reference`` functions are the PyTorch definitions; on
 CPU in float32 the fused ops ``torch.ops.equiperceiver.plane_sweep_zncc`` / ``sgm_aggregate`` /
-``sgm_winner`` (``nn/kernels/stereo.cpp``) compute the same, 3.5-5x faster (float64 runs the reference);
-tests/stereo compares them. Volumes are ``(H, W, D)``: a pixel's ``D`` plane costs contiguous.
+``sgm_winner`` (``nn/kernels/stereo.cpp``) compute the same, 4-15x faster (benchmarks/bench_refine.py);
+float64 runs the reference. tests/stereo compares them. Volumes are ``(H, W, D)``: a pixel's ``D`` plane
+costs contiguous.
 """
 
 from __future__ import annotations

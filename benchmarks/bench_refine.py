@@ -1,0 +1,125 @@
+"""The refinement's heavy steps at the photo's resolution: the fused ops against the PyTorch reference, same
+inputs, same process.
+
+One generated photo-like pair at 360x540 (``reconstruct``'s default 640-pixel longer side for a 3:2 photo is
+427x640; 360x540 is the aerial sample's), the reference view's planes from a coarse depth 1.2x the truth
+(:func:`~equiperceiver.stereo.refine.plane_depths`, as many as make one pixel of epipolar motion, at most
+160): the ZNCC cost volume, its 4-path semi-global aggregation and the winning plane, each timed alternately
+with its reference (noise hits both alike); the ratio is what counts. Also prints the largest difference and
+the share of values that differ by more than 1e-3 (the costs' float32 rounding is bounded in
+tests/stereo/test_refine.py).
+
+    python benchmarks/bench_refine.py [--repeats 3] [--json benchmarks/results/bench_refine.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+SIZE = (360, 540)
+
+
+def best_of(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main(argv=None) -> None:
+    from report import add_json_argument, write_results
+
+    from equiperceiver.data.synthetic.dataset import SyntheticDataset
+    from equiperceiver.data.synthetic.generate import photo_synth_config
+    from equiperceiver.nn import kernels
+    from equiperceiver.stereo import matching
+    from equiperceiver.stereo.refine import RefineOptions, camera_rays, grey, plane_depths, relative_pose
+
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--repeats", type=int, default=3)
+    add_json_argument(parser)
+    args = parser.parse_args(argv)
+    if kernels.load() is None:
+        raise SystemExit("the fused kernels are not available here (no compiler, or switched off)")
+    v = SyntheticDataset(
+        config=photo_synth_config(height=SIZE[0], width=SIZE[1]), num_scenes=1, sets_per_scene=1, seed=880_000
+    )[0]
+    options = RefineOptions()
+    K, cam_from_world = v.intrinsics[:2].float(), v.cam_from_world[:2].float()
+    src_from_ref = relative_pose(cam_from_world[0], cam_from_world[1])
+    depths = plane_depths(v.depth[0].float() * 1.2, K[0], K[1], src_from_ref, SIZE, options)
+    rays = camera_rays(K[0], *SIZE)
+    volume_inputs = [
+        grey(v.images[0].float()),
+        grey(v.images[1].float()),
+        (K[1].double() @ src_from_ref[:3, :3] @ rays).float(),
+        (K[1].double() @ src_from_ref[:3, 3]).float(),
+        depths.float(),
+    ]
+    ops = torch.ops.equiperceiver
+    costs = ops.plane_sweep_zncc(*volume_inputs, options.window, options.min_texture)
+    total = ops.sgm_aggregate(costs, options.p1, options.p2)
+    inverse = (1.0 / depths).float()
+    steps = {
+        "ZNCC cost volume": (
+            lambda: ops.plane_sweep_zncc(*volume_inputs, options.window, options.min_texture),
+            lambda: matching.zncc_costs_reference(*volume_inputs, options.window, options.min_texture),
+        ),
+        "semi-global aggregation (4 paths)": (
+            lambda: ops.sgm_aggregate(costs, options.p1, options.p2),
+            lambda: matching.aggregate_reference(costs, options.p1, options.p2),
+        ),
+        "winning plane": (
+            lambda: ops.sgm_winner(total, inverse, options.p1)[0],
+            lambda: matching.winner_reference(total, depths.float(), options.p1)[0],
+        ),
+    }
+    rows = []
+    with torch.no_grad():
+        for label, (fused, reference) in steps.items():
+            delta = (fused() - reference()).abs()
+            diff, flipped = float(delta.max()), float((delta > 1e-3).double().mean())
+            t_fused, t_ref = [], []
+            for _ in range(2):  # alternately
+                t_fused.append(best_of(fused, args.repeats))
+                t_ref.append(best_of(reference, args.repeats))
+            fused_s, ref_s = min(t_fused), min(t_ref)
+            rows.append(
+                {
+                    "step": label,
+                    "volume": f"{SIZE[0]}x{SIZE[1]}x{len(depths)}",
+                    "PyTorch (ms)": round(ref_s * 1e3, 1),
+                    "fused (ms)": round(fused_s * 1e3, 1),
+                    "speed-up": f"{ref_s / fused_s:.1f}x",
+                    "max difference": f"{diff:.1e}",
+                    "share > 1e-3": f"{flipped:.1e}",
+                }
+            )
+            print(" | ".join(str(x) for x in rows[-1].values()))
+    if args.json:
+        write_results(
+            args.json,
+            title=f"The refinement's steps on one generated pair at {SIZE[0]}x{SIZE[1]} (planes for a coarse "
+            "depth 1.2x the truth): the fused ops against the PyTorch reference in the same process",
+            script=__file__,
+            columns=list(rows[0]),
+            rows=rows,
+            threads=torch.get_num_threads(),
+            note="Costs are in [0, 1] and a few differ by up to 0.5, where a patch's standard deviation sits "
+            "at the texture threshold and rounding puts it on either side (a cost or the untextured 0.5).",
+        )
+
+
+if __name__ == "__main__":
+    main()
