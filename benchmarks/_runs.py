@@ -1,7 +1,7 @@
 """Shared by the comparison benchmarks: train a list of runs of one task, in parallel processes if asked,
 and read back runs that are already done (a run folder holding ``metrics.json`` is not retrained, so an
-interrupted benchmark continues where it stopped); and the ``--out``/``--model`` arguments of the scripts that
-measure stereo checkpoints."""
+interrupted benchmark continues where it stopped); the ``--out``/``--model`` arguments of the scripts that
+measure stereo checkpoints; and timing two implementations of one step alternately."""
 
 from __future__ import annotations
 
@@ -34,6 +34,26 @@ def threads_per_run(jobs: int, overrides: list[str]) -> int | str:
     if jobs > 1:
         return max(1, multiprocessing.cpu_count() // jobs)
     return "chosen by each run from the load (train.threads 0)"
+
+
+def best_of(fn, repeats: int) -> float:
+    """The fastest of ``repeats`` calls of ``fn``, in seconds."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def alternately(first, second, repeats: int, rounds: int = 2) -> tuple[float, float]:
+    """:func:`best_of` ``first`` and ``second``, timed in turns for ``rounds`` rounds (noise hits both
+    alike): their fastest times in seconds."""
+    times = [[], []]
+    for _ in range(rounds):
+        times[0].append(best_of(first, repeats))
+        times[1].append(best_of(second, repeats))
+    return min(times[0]), min(times[1])
 
 
 def add_json_argument(parser) -> None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -45,16 +44,8 @@ def inputs(height: int, width: int, generator: torch.Generator):
     return MatchingContext(features, K, cam_from_world, (height, width)), origins, directions
 
 
-def best_of(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def main(argv=None) -> None:
+    from _runs import alternately
     from report import add_json_argument, write_results
 
     from equiperceiver.model.matching import PlaneSweepCost
@@ -81,11 +72,7 @@ def main(argv=None) -> None:
                 return cost.reference(context, origins, directions)
 
             diff = float((reference() - fused_out).abs().max())
-            t_fused, t_ref = [], []
-            for _ in range(2):  # alternately
-                t_fused.append(best_of(lambda: cost(context, origins, directions), args.repeats))
-                t_ref.append(best_of(reference, args.repeats))
-            fused_s, ref_s = min(t_fused), min(t_ref)
+            fused_s, ref_s = alternately(lambda: cost(context, origins, directions), reference, args.repeats)
             rows.append(
                 {
                     "model size": f"{h}x{w}",

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -26,16 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 SIZE = (360, 540)
 
 
-def best_of(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def main(argv=None) -> None:
+    from _runs import alternately
     from report import add_json_argument, write_results
 
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
@@ -90,11 +81,7 @@ def main(argv=None) -> None:
         for label, (fused, reference) in steps.items():
             delta = (fused() - reference()).abs()
             diff, flipped = float(delta.max()), float((delta > 1e-3).double().mean())
-            t_fused, t_ref = [], []
-            for _ in range(2):  # alternately
-                t_fused.append(best_of(fused, args.repeats))
-                t_ref.append(best_of(reference, args.repeats))
-            fused_s, ref_s = min(t_fused), min(t_ref)
+            fused_s, ref_s = alternately(fused, reference, args.repeats)
             rows.append(
                 {
                     "step": label,
