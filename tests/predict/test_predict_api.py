@@ -225,8 +225,8 @@ def test_several_resolutions_give_the_per_pixel_median(predictor, scene):
 
 
 def test_multi_resolution_depth_is_invariant_to_the_world_frame(predictor, scene):
-    """Every size is the invariant model, so the median is too; DeFiNe + CCJ (absolute coordinates) is the
-    control that must change."""
+    """Every size is the invariant model, so the median is too, and so is the refinement of it; DeFiNe +
+    CCJ (absolute coordinates) is the control that must change."""
     from equiperceiver.geometry.se3 import random_se3
 
     images, k, pose = _arrays(scene.select([0, 1]))
@@ -237,10 +237,12 @@ def test_multi_resolution_depth_is_invariant_to_the_world_frame(predictor, scene
         a = model.predict_depth(images, k, pose, resolutions=(1.0, 1.5)).depth
         b = model.predict_depth(images, k, moved, resolutions=(1.0, 1.5)).depth
         change = np.abs(a - b) / a
-        if invariant:
-            assert np.median(change) < 1e-5 and np.quantile(change, 0.99) < 1e-3
+        if invariant:  # to float32 rounding; a rounding flip moves a match by one plane at most
+            shift = partner_shift(a, b, k, np.linalg.inv(pose))
+            assert np.median(change) < 1e-5 and shift <= RefineOptions().plane_step_px, shift
         else:
             assert np.median(change) > 1e-2
+            assert partner_shift(a, b, k, np.linalg.inv(pose)) > RefineOptions().plane_step_px
 
 
 def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, scene):

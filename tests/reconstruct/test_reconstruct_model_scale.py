@@ -85,8 +85,9 @@ def test_scaled_units_give_the_same_depth(scene, tmp_path):
 
 def test_refined_depth_follows_the_units(scene, tmp_path):
     """With the refinement (the default) the depth in 7x smaller units is 7x the metric one: to 1e-4 at all
-    but 1% of the pixels (a rounding-sized change of the poses can move a winning plane there), every pixel
-    within the refinement's float32 bound of tests/stereo (5%), the median to float32 rounding."""
+    but 1% of the pixels (a rounding-sized change of the poses can move a winning plane to its neighbour
+    there: one plane of that pair, tests/stereo), every pixel within 5% (a margin: a view's depth is the
+    median over pairs whose planes are spaced differently), the median to float32 rounding."""
     cap, metric, scaled, run = scene
     a = _reconstruct(metric, cap, tmp_path / "a", run, refine=True)
     b = _reconstruct(scaled, cap, tmp_path / "b", run, refine=True)
