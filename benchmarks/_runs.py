@@ -56,6 +56,24 @@ def alternately(first, second, repeats: int, rounds: int = 2) -> tuple[float, fl
     return min(times[0]), min(times[1])
 
 
+def fused_op_arguments(description: str, repeats: int, argv=None):
+    """The arguments of the scripts that time a fused op against its PyTorch reference (``--repeats``,
+    ``--json``), after checking the fused kernels build here."""
+    import argparse
+
+    from equiperceiver.nn import kernels
+
+    parser = argparse.ArgumentParser(
+        description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--repeats", type=int, default=repeats)
+    add_json_argument(parser)
+    args = parser.parse_args(argv)
+    if kernels.load() is None:
+        raise SystemExit("the fused kernels are not available here (no compiler, or switched off)")
+    return args
+
+
 def add_json_argument(parser) -> None:
     parser.add_argument(
         "--json", metavar="PATH", help="also write the table here (the schema of benchmarks/report.py)"

@@ -11,7 +11,6 @@ alternately (noise hits both alike); the ratio is what counts. Also prints the l
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -45,20 +44,12 @@ def inputs(height: int, width: int, generator: torch.Generator):
 
 
 def main(argv=None) -> None:
-    from _runs import alternately
-    from report import add_json_argument, write_results
+    from _runs import alternately, fused_op_arguments
+    from report import write_results
 
     from equiperceiver.model.matching import PlaneSweepCost
-    from equiperceiver.nn import kernels
 
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--repeats", type=int, default=5)
-    add_json_argument(parser)
-    args = parser.parse_args(argv)
-    if kernels.load() is None:
-        raise SystemExit("the fused kernels are not available here (no compiler, or switched off)")
+    args = fused_op_arguments(__doc__, 5, argv)
     cost = PlaneSweepCost(hypotheses=32, min_depth=0.25, max_depth=10.0)
     gen = torch.Generator().manual_seed(0)
     rows = []

@@ -14,7 +14,6 @@ tests/stereo/test_refine.py).
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -26,23 +25,15 @@ SIZE = (360, 540)
 
 
 def main(argv=None) -> None:
-    from _runs import alternately
-    from report import add_json_argument, write_results
+    from _runs import alternately, fused_op_arguments
+    from report import write_results
 
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
     from equiperceiver.data.synthetic.generate import photo_synth_config
-    from equiperceiver.nn import kernels
     from equiperceiver.stereo import matching
     from equiperceiver.stereo.refine import RefineOptions, camera_rays, grey, plane_depths, relative_pose
 
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--repeats", type=int, default=3)
-    add_json_argument(parser)
-    args = parser.parse_args(argv)
-    if kernels.load() is None:
-        raise SystemExit("the fused kernels are not available here (no compiler, or switched off)")
+    args = fused_op_arguments(__doc__, 3, argv)
     v = SyntheticDataset(
         config=photo_synth_config(height=SIZE[0], width=SIZE[1]), num_scenes=1, sets_per_scene=1, seed=880_000
     )[0]
