@@ -46,19 +46,24 @@ def _volume_inputs(pair):
     return images, K, src_from_ref, depths
 
 
-@pytest.mark.parametrize("window, size", [(5, (96, 128)), (3, (90, 121)), (9, (90, 121))])
-def test_fused_costs_meet_the_float32_bound(ops, pair, window, size):
+@pytest.mark.parametrize(
+    "window, crop", [(5, (0, 0, 96, 128)), (3, (0, 0, 90, 121)), (9, (0, 0, 90, 121)), (5, (64, 100, 4, 3))]
+)
+def test_fused_costs_meet_the_float32_bound(ops, pair, window, crop):
     """Both the float32 reference and the fused op are within a bound of the float64 reference: 8 times the
     float64 result's spread when every input (images, geometry) is perturbed by a relative float32 epsilon,
     plus ``16 eps32 kappa`` for the ZNCC's own arithmetic (its conditioning ``kappa = (mean|r w| +
     |mu_r mu_w|) / (sd_r sd_w) + mean(w^2) / sd_w^2 + mean(r^2) / sd_r^2``: the covariance's and the
     variances' cancellations). Pixels next to the texture threshold (where a rounding flips the cost to 0.5)
-    are left out. Windows 3, 5, 9 and an image whose rows and columns are no multiple of the fused op's
-    tiles (cropped at the bottom right, so ``K`` holds)."""
+    are left out. Windows 3, 5, 9, a reference image whose rows and columns are no multiple of the fused
+    op's tiles and one smaller than the window (``crop``: top, left, height, width of the reference view,
+    its ``K`` shifted to match; the partner whole)."""
     images, K, src_from_ref, depths = _volume_inputs(pair)
-    ref, src = grey(images[0])[: size[0], : size[1]], grey(images[1])[: size[0], : size[1]]
-    h, w = ref.shape
-    rays = camera_rays(K[0], h, w)
+    top, left, h, w = crop
+    ref, src = grey(images[0])[top : top + h, left : left + w], grey(images[1])
+    K_ref = K[0].double().clone()
+    K_ref[:2, 2] -= torch.tensor([left, top], dtype=torch.float64)
+    rays = camera_rays(K_ref, h, w)
     inputs = [
         ref,
         src,
