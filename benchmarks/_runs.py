@@ -5,6 +5,7 @@ measure stereo checkpoints; and timing two implementations of one step alternate
 
 from __future__ import annotations
 
+import argparse
 import json
 import multiprocessing
 import statistics
@@ -59,8 +60,6 @@ def alternately(first, second, repeats: int, rounds: int = 2) -> tuple[float, fl
 def fused_op_arguments(description: str, repeats: int, argv=None):
     """The arguments of the scripts that time a fused op against its PyTorch reference (``--repeats``,
     ``--json``), after checking the fused kernels build here."""
-    import argparse
-
     from equiperceiver.nn import kernels
 
     parser = argparse.ArgumentParser(

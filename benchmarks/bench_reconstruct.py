@@ -177,7 +177,7 @@ def main(argv=None) -> int:
             cap,
             model,
             [Path(r["out"]) / "preview.png" for r in (rows[0], rows[-1])],
-            ReconstructOptions().preview_width,
+            runs[rows[0]["run"]].preview_width,
         )
     return 0
 

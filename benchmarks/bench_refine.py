@@ -31,7 +31,7 @@ def main(argv=None) -> None:
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
     from equiperceiver.data.synthetic.generate import photo_synth_config
     from equiperceiver.stereo import matching
-    from equiperceiver.stereo.refine import RefineOptions, camera_rays, grey, plane_depths, relative_pose
+    from equiperceiver.stereo.refine import RefineOptions, grey, partner_pixels, plane_depths, relative_pose
 
     args = fused_op_arguments(__doc__, 3, argv)
     v = SyntheticDataset(
@@ -41,12 +41,12 @@ def main(argv=None) -> None:
     K, cam_from_world = v.intrinsics[:2].float(), v.cam_from_world[:2].float()
     src_from_ref = relative_pose(cam_from_world[0], cam_from_world[1])
     depths = plane_depths(v.depth[0].float() * 1.2, K[0], K[1], src_from_ref, SIZE, options)
-    rays = camera_rays(K[0], *SIZE)
+    directions, translation = partner_pixels(K[0], K[1], src_from_ref, *SIZE)
     volume_inputs = [
         grey(v.images[0].float()),
         grey(v.images[1].float()),
-        (K[1].double() @ src_from_ref[:3, :3] @ rays).float(),
-        (K[1].double() @ src_from_ref[:3, 3]).float(),
+        directions.float(),
+        translation.float(),
         depths.float(),
     ]
     ops = torch.ops.equiperceiver

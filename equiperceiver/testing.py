@@ -194,21 +194,19 @@ def partner_shift(depth_a, depth_b, K, cam_from_world) -> float:
     the other view (``K (2, 3, 3)``, ``cam_from_world (2, 4, 4)``; pixel centres at +0.5). It is the unit a
     plane-sweep refinement resolves (its planes are spaced in pixels of epipolar motion); a relative depth
     change is not (a far pixel's depth moves by a large fraction for a fraction of a pixel)."""
-    from equiperceiver.geometry.cameras import pixel_grid
+    from kornia.geometry.camera.perspective import project_points
+
+    from equiperceiver.geometry.depth_maps import unproject_depth
 
     K = torch.as_tensor(K).double()
     cam_from_world = torch.as_tensor(cam_from_world).double()
-    h, w = depth_a.shape[-2:]
-    uv = pixel_grid(h, w, dtype=torch.float64).reshape(-1, 2)
-    pixels = torch.cat([uv, torch.ones_like(uv[:, :1])], dim=-1).T  # (3, H W)
     worst = 0.0
     for a, b in ((0, 1), (1, 0)):
-        b_from_a = cam_from_world[b] @ torch.linalg.inv(cam_from_world[a])
-        rays = torch.linalg.solve(K[a], pixels)
         found = []
         for depth in (depth_a[a], depth_b[a]):
-            x = b_from_a[:3, :3] @ (rays * torch.as_tensor(depth).double().reshape(1, -1)) + b_from_a[:3, 3:]
-            p = K[b] @ x
-            found.append(p[:2] / p[2:])
-        worst = max(worst, float((found[0] - found[1]).norm(dim=0).max()))
+            depth = torch.as_tensor(depth).double()
+            world = unproject_depth(depth, K[a], cam_from_world[a], torch.ones_like(depth, dtype=torch.bool))
+            cam = world @ cam_from_world[b, :3, :3].T + cam_from_world[b, :3, 3]
+            found.append(project_points(cam, K[b].expand(len(cam), 3, 3)))
+        worst = max(worst, float((found[0] - found[1]).norm(dim=-1).max()))
     return worst

@@ -139,12 +139,18 @@ def camera_rays(K: torch.Tensor, height: int, width: int) -> torch.Tensor:
     return torch.linalg.solve(K.double(), torch.cat([uv, torch.ones_like(uv[:, :1])], dim=-1).T)
 
 
+def partner_pixels(K_ref, K_src, src_from_ref, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where the reference pixels land in the partner: float64 ``directions (3, H W)`` and ``translation
+    (3,)``, so pixel ``p`` at depth ``d`` is the homogeneous partner pixel ``directions[:, p] d +
+    translation`` (what the cost volume's ops take)."""
+    rays = camera_rays(K_ref, height, width)
+    return K_src.double() @ src_from_ref[:3, :3] @ rays, K_src.double() @ src_from_ref[:3, 3]
+
+
 def cost_volume(ref, src, K_ref, K_src, src_from_ref, depths, options) -> torch.Tensor:
     """``(H, W, D)`` costs of the reference grey image ``ref (H, W)`` against the partner's ``src (H', W')``
     on the planes ``depths (D,)`` (module docstring, step 2)."""
-    rays = camera_rays(K_ref, *ref.shape)
-    directions = K_src.double() @ src_from_ref[:3, :3] @ rays  # (3, HW)
-    translation = K_src.double() @ src_from_ref[:3, 3]  # (3,)
+    directions, translation = partner_pixels(K_ref, K_src, src_from_ref, *ref.shape)
     return zncc_costs(ref, src, directions, translation, depths, options.window, options.min_texture)
 
 

@@ -14,10 +14,10 @@ from equiperceiver.geometry.se3 import random_se3
 from equiperceiver.stereo import matching
 from equiperceiver.stereo.refine import (
     RefineOptions,
-    camera_rays,
     cost_volume,
     fill_unreliable,
     grey,
+    partner_pixels,
     plane_depths,
     push_pull,
     refine_pair,
@@ -63,14 +63,7 @@ def test_fused_costs_meet_the_float32_bound(ops, pair, window, crop):
     ref, src = grey(images[0])[top : top + h, left : left + w], grey(images[1])
     K_ref = K[0].double().clone()
     K_ref[:2, 2] -= torch.tensor([left, top], dtype=torch.float64)
-    rays = camera_rays(K_ref, h, w)
-    inputs = [
-        ref,
-        src,
-        K[1].double() @ src_from_ref[:3, :3] @ rays,
-        K[1].double() @ src_from_ref[:3, 3],
-        depths,
-    ]
+    inputs = [ref, src, *partner_pixels(K_ref, K[1], src_from_ref, h, w), depths]
     inputs = [x.float() for x in inputs]
     exact = matching.zncc_costs_reference(*(x.double() for x in inputs), window, 0.01)
     gen = torch.Generator().manual_seed(1)

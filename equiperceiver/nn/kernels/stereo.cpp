@@ -68,11 +68,12 @@ inline float bilinear(const float* src, int64_t hs, int64_t ws, float u, float v
   return s;
 }
 
-// Window sums of one row over (2 rad + 1) pixels clipped to the row; the interior with a fixed window.
+// acc += row, w values.
 inline void add_row(float* __restrict__ acc, const float* __restrict__ row, int64_t w) {
   for (int64_t x = 0; x < w; ++x) acc[x] += row[x];
 }
 
+// Window sums of one row over (2 R + 1) pixels clipped to the row; the interior with a fixed window.
 template <int R>
 inline void row_sums_fixed(const float* __restrict__ in, float* __restrict__ out, int64_t w) {
   for (int64_t x = 0; x < std::min<int64_t>(R, w); ++x) {
