@@ -740,6 +740,13 @@ ROWS = [
         ["--views"],
     ),
     (
+        "reconstruct-refine-window-even",
+        _colmap,
+        lambda e, x: ["reconstruct", str(x), "--refine-window", "4", "--out", str(e.root / "o")],
+        2,
+        ["--refine-window", "expected an odd integer >= 3, got 4"],
+    ),
+    (
         "reconstruct-metric-and-scale",
         _colmap,
         lambda e, x: ["reconstruct", str(x), "--metric", "--scale", "2", "--out", str(e.root / "o")],

@@ -119,6 +119,17 @@ def positive_int(text: str) -> int:
     return value
 
 
+def odd_window(text: str) -> int:
+    """argparse type of ``--refine-window``: an odd integer >= 3."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 3 or value % 2 == 0:
+        raise argparse.ArgumentTypeError(f"expected an odd integer >= 3, got {text}")
+    return value
+
+
 def resolutions_list(text: str) -> tuple[float, ...] | str:
     """argparse type of ``--resolutions``: ``auto`` or comma-separated positive numbers (``1,1.25,1.5``)."""
     return text if text == "auto" else resolution_factors(text)
@@ -177,7 +188,7 @@ def add_posed_image_arguments(
     """The options ``predict`` and ``reconstruct`` share (posed images in, depth out), defined once:
     ``--images``, ``--checkpoint``, ``--task``, ``--out``, ``--metric``, ``--scale``, ``--scene-depth``
     (default ``scene_depth``), ``--max-image-side``, ``--batch-size``, ``--resolutions``, ``--refine`` /
-    ``--no-refine`` (default ``refine``) and the common
+    ``--no-refine`` (default ``refine``), ``--refine-window`` and the common
     ``--device`` (``device_what`` runs), ``--overwrite``, ``--quiet`` and ``--json`` (``summary``: what it
     prints). ``notes``: per flag, command-specific text appended to its help."""
     from equiperceiver.scenes.normalise import DEFAULT_SCENE_DEPTH
@@ -256,6 +267,14 @@ def add_posed_image_arguments(
             "around it, aggregated semi-globally, the model's (rescaled) depth where that is not reliable; "
             f"under a second a pair at 640 px on 2 cores (default {'on' if refine else 'off'})",
         ),
+    )
+    parser.add_argument(
+        "--refine-window",
+        type=odd_window,
+        default=None,
+        metavar="N",
+        help="the refinement's ZNCC window, N x N pixels, N odd >= 3 (default 11, for photos; a clean, "
+        "noise-free pair matches a little better with 5)",
     )
     add_device_argument(parser, what=device_what)
     add_common_arguments(

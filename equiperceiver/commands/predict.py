@@ -165,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         resolutions=args.resolutions,
         refine=args.refine,
+        refine_window=args.refine_window,
         progress=not args.quiet,
     )
     written = {

@@ -64,8 +64,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=positive_int,
         default=None,
         metavar="N",
-        help="with --refine, refine only each image's pairs with its N best partners (faster, and its depth "
-        "is the median over fewer refinements; default: every pair)",
+        help="with --refine, match each image only against its N best partners (faster; default: against "
+        "all its partners)",
     )
     parser.add_argument(
         "--mesh", choices=("tsdf", "poisson", "none"), default="tsdf", help="mesh method (default tsdf)"
@@ -180,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
             resolutions=args.resolutions,
             refine=args.refine,
             refine_partners=args.refine_partners,
+            refine_window=args.refine_window,
             min_confidence=args.min_confidence,
             max_image_side=args.max_image_side or None,
             depth_dir=Path(args.depth_dir) if args.depth_dir else None,

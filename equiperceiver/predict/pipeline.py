@@ -20,6 +20,7 @@ import torch
 from equiperceiver.containers import Views
 from equiperceiver.errors import DataError
 from equiperceiver.files import read_rgb, write_json_atomic
+from equiperceiver.stereo.refine import refine_options
 
 REPORT_VERSION = 1
 
@@ -224,11 +225,13 @@ def predict_scene(
     batch_size: int = 4,
     resolutions=(1.0,),
     refine: bool = True,
+    refine_window: int | None = None,
     progress: bool = True,
 ) -> dict:
     """Predict every view of ``scene`` with ``predictor`` and write the files into ``out_dir``; returns the
-    report. ``resolutions``: model resolutions per pair (median over them), ``refine``: each pair's depth
-    refined at the images' resolution (see ``DepthPredictor.predict_pairs``)."""
+    report. ``resolutions``: model resolutions per pair (median over them), ``refine``: each view's depth
+    refined at the images' resolution against its partners (``DepthPredictor.refine_views``; its ZNCC
+    window ``refine_window``, None: the default)."""
     from tqdm import tqdm
 
     from equiperceiver.predict.pairs import partners_of
@@ -253,6 +256,7 @@ def predict_scene(
             resolutions=resolutions,
             batch_size=batch_size,
             refine=refine,
+            refine_options=refine_options(refine_window),
             depth_bounds=bounds,
             progress=bar,
         )
@@ -282,6 +286,7 @@ def predict_scene(
             "resolution": list(predictor.size),
             "resolutions": list(predictor.resolve_resolutions(resolutions)),
             "refine": bool(refine),
+            "refine_window": refine_options(refine_window).window if refine else None,
             "device": str(predictor.device),
             "confidence": confidence is not None,
         },

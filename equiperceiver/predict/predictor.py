@@ -43,12 +43,10 @@ from equiperceiver.predict.resolutions import check_resolutions, model_sizes
 @dataclass(kw_only=True)
 class PairPrediction:
     """One pair ``(i, j)``: ``depth (2, H, W)`` z-depth of views i and j at the views' size (views' units);
-    ``confidence (2, H, W)`` in (0, 1], or None when the model has no confidence output; ``model_depth
-    (2, H, W)``: the model's own depth where ``depth`` was refined, else None."""
+    ``confidence (2, H, W)`` in (0, 1], or None when the model has no confidence output."""
 
     depth: np.ndarray
     confidence: np.ndarray | None = None
-    model_depth: np.ndarray | None = None
 
 
 @dataclass(kw_only=True)
@@ -127,6 +125,7 @@ class DepthPredictor:
         resolutions=(1.0,),
         batch_size: int = 4,
         refine: bool = True,
+        refine_options=None,
         depth_range=None,
         progress=None,
     ) -> DepthPrediction:
@@ -147,6 +146,8 @@ class DepthPredictor:
             refine: refine each pair's depth at the images' resolution (:mod:`equiperceiver.stereo.refine`:
                 a plane sweep of classical matching costs around the model's depth, aggregated semi-globally;
                 where it is not reliable the model's depth, rescaled); False: the model's depth alone.
+            refine_options: the refinement's :class:`~equiperceiver.stereo.refine.RefineOptions` (None: its
+                defaults, e.g. an 11x11 ZNCC window).
             depth_range: ``(near, far)`` in the poses' units that the refinement also searches (e.g. the
                 scene's known extent; a model's scale can be far off on photos unlike its training data);
                 None: around the model's depth only.
@@ -173,6 +174,7 @@ class DepthPredictor:
             resolutions=resolutions,
             batch_size=batch_size,
             refine=refine,
+            refine_options=refine_options,
             depth_bounds=depth_range,
             progress=progress,
         )
@@ -190,23 +192,70 @@ class DepthPredictor:
         resolutions=(1.0,),
         batch_size: int = 4,
         refine: bool = False,
+        refine_options=None,
         depth_bounds=None,
         progress=None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs``
         (views' units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a
-        confidence output); ``depth_bounds`` as :meth:`predict_pairs`."""
+        confidence output); ``refine``: then each view's depth refined against the views it is paired with
+        (:meth:`refine_views` with ``refine_options``; ``depth_bounds`` as there)."""
         predictions = self.predict_pairs(
             views,
             pairs,
             batch_size=batch_size,
             metres_per_unit=metres_per_unit,
             resolutions=resolutions,
-            refine=refine,
-            depth_bounds=depth_bounds,
             progress=progress,
         )
-        return depth_from_pairs(views.num_views, pairs, predictions)
+        depth, confidence = depth_from_pairs(views.num_views, pairs, predictions)
+        if refine:
+            depth = self.refine_views(
+                views,
+                depth,
+                pairs,
+                metres_per_unit=metres_per_unit,
+                depth_bounds=depth_bounds,
+                options=refine_options,
+            )
+        return depth, confidence
+
+    def refine_views(
+        self,
+        views: Views,
+        depth: np.ndarray,
+        pairs: list[tuple[int, int]],
+        *,
+        metres_per_unit: float = 1.0,
+        depth_bounds=None,
+        options=None,
+        progress=None,
+    ) -> np.ndarray:
+        """``depth (V, H, W)`` (views' units, e.g. :func:`depth_from_pairs` of the model's pairs) refined at
+        the views' size: each view in a pair against all the views it is paired with in ``pairs``
+        (:func:`~equiperceiver.stereo.refine.refine_views`), a view in none as it is. In metres (so the
+        planes do not depend on the poses' units); ``depth_bounds``: per view ``(near, far)`` in the views'
+        units or None (e.g. its sparse points' depths), which the search also covers; ``options``: a
+        :class:`~equiperceiver.stereo.refine.RefineOptions` (None: its defaults); ``progress``: a tqdm-like
+        bar (``update(V)`` at the end)."""
+        from equiperceiver.predict.pairs import partners_of
+        from equiperceiver.scenes.normalise import scale_translations
+        from equiperceiver.stereo.refine import refine_views
+
+        partners = [sorted(set(row)) for row in partners_of(pairs, views.num_views)]
+        poses = scale_translations(views.cam_from_world.double(), metres_per_unit)
+        metric = torch.from_numpy(np.ascontiguousarray(depth)).double() * metres_per_unit
+        bounds = None
+        if depth_bounds is not None:
+            bounds = [
+                None if b is None else (b[0] * metres_per_unit, b[1] * metres_per_unit) for b in depth_bounds
+            ]
+        refined, _ = refine_views(
+            views.images, views.intrinsics, poses, metric.float(), partners, options, bounds
+        )
+        if progress is not None:
+            progress.update(views.num_views)
+        return (refined.double() / metres_per_unit).float().numpy()
 
     def resolve_resolutions(self, resolutions) -> tuple[float, ...]:
         """``"auto"``: the checkpoint's :attr:`resolutions`; else ``resolutions`` checked, as floats."""
@@ -253,9 +302,6 @@ class DepthPredictor:
         batch_size: int = 4,
         metres_per_unit: float = 1.0,
         resolutions=(1.0,),
-        refine: bool = False,
-        refine_pairs=None,
-        depth_bounds=None,
         progress=None,
     ) -> list[PairPrediction]:
         """Per pair ``(i, j)``: z-depth (and confidence, if the model has it) of views i and j at the views'
@@ -263,11 +309,8 @@ class DepthPredictor:
 
         The model sees the poses with translations times ``metres_per_unit``; depth comes back in the views'
         units. With several ``resolutions`` each pair is predicted at every model size of :func:`model_sizes`
-        and gets the per-pixel median depth and mean confidence over them. ``refine``: then each pair's depth
-        is refined at the views' size (:func:`~equiperceiver.stereo.refine.refine_pair`); only the pairs in
-        ``refine_pairs`` when given (a collection of ``(i, j)``), the others keep the model's depth.
-        ``depth_bounds``: per view ``(near, far)`` in the views' units or None (e.g. its sparse points'
-        depths), which the refinement's search also covers.
+        and gets the per-pixel median depth and mean confidence over them (the model alone: refined depth
+        is :meth:`refine_views` of the views' depth).
         """
         if not (np.isfinite(metres_per_unit) and metres_per_unit > 0):
             raise ValueError(f"metres_per_unit: expected a positive number, got {metres_per_unit!r}")
@@ -276,12 +319,11 @@ class DepthPredictor:
         if not pairs:
             raise ValueError("pairs: expected at least one pair of views")
         sizes = model_sizes(self.size, self.resolve_resolutions(resolutions))
-        chosen = None if refine_pairs is None else {tuple(p) for p in refine_pairs}
         out = []
         for start in range(0, len(pairs), batch_size):
             chunk = pairs[start : start + batch_size]
             per_size = [self._predict_chunk(views, chunk, start, metres_per_unit, size) for size in sizes]
-            for (i, j), found in zip(chunk, zip(*per_size)):  # one pair's predictions at every size
+            for found in zip(*per_size):  # one pair's predictions at every size
                 if len(found) == 1:
                     pair = found[0]
                 else:
@@ -289,31 +331,10 @@ class DepthPredictor:
                         [p.depth for p in found], [p.confidence for p in found]
                     )
                     pair = PairPrediction(depth=depth, confidence=confidence)
-                if refine and (chosen is None or (i, j) in chosen):
-                    bounds = None if depth_bounds is None else (depth_bounds[i], depth_bounds[j])
-                    pair = self._refined(views, i, j, pair, metres_per_unit, bounds)
                 out.append(pair)
             if progress is not None:
                 progress.update(len(chunk))
         return out
-
-    def _refined(
-        self, views: Views, i: int, j: int, pair: PairPrediction, metres_per_unit: float, bounds=None
-    ) -> PairPrediction:
-        """``pair`` (views i, j) with its depth refined at the views' size, in metres (so its planes do not
-        depend on the poses' units); ``bounds``: both views' ``(near, far)`` (views' units) or None."""
-        from equiperceiver.scenes.normalise import scale_translations
-        from equiperceiver.stereo.refine import refine_pair
-
-        poses = scale_translations(views.cam_from_world[[i, j]].double(), metres_per_unit)
-        depth = torch.from_numpy(np.ascontiguousarray(pair.depth)).double() * metres_per_unit
-        if bounds is not None:
-            bounds = [None if b is None else (b[0] * metres_per_unit, b[1] * metres_per_unit) for b in bounds]
-        refined, _ = refine_pair(
-            views.images[[i, j]], views.intrinsics[[i, j]], poses, depth.float(), bounds=bounds
-        )
-        depth = (refined.double() / metres_per_unit).float().numpy()
-        return PairPrediction(depth=depth, confidence=pair.confidence, model_depth=pair.depth)
 
     def _predict_chunk(
         self,
@@ -355,18 +376,15 @@ def depth_from_pairs(
     num_views: int, pairs: list[tuple[int, int]], predictions: list[PairPrediction]
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Per view over its pairs: the per-pixel median depth ``(V, H, W)`` (0 if none) and the per-pixel mean
-    confidence ``(V, H, W)`` (0 if none; None when the predictions carry no confidence). A view with refined
-    pairs (``model_depth`` set) takes the median over those only."""
+    confidence ``(V, H, W)`` (0 if none; None when the predictions carry no confidence)."""
     per_view: list[list[np.ndarray]] = [[] for _ in range(num_views)]
     per_view_conf: list[list[np.ndarray]] = [[] for _ in range(num_views)]
     has_confidence = all(p.confidence is not None for p in predictions)
-    refined = {v for pair, p in zip(pairs, predictions) if p.model_depth is not None for v in pair}
     for pair, p in zip(pairs, predictions):
         for k, v in enumerate(pair):
-            if p.model_depth is not None or v not in refined:
-                per_view[v].append(p.depth[k])
-                if has_confidence:
-                    per_view_conf[v].append(p.confidence[k])
+            per_view[v].append(p.depth[k])
+            if has_confidence:
+                per_view_conf[v].append(p.confidence[k])
     shape = predictions[0].depth.shape[1:]
     out = np.zeros((num_views,) + shape, dtype=np.float32)
     conf = np.zeros((num_views,) + shape, dtype=np.float32) if has_confidence else None

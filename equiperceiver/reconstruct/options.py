@@ -51,10 +51,11 @@ class ReconstructOptions:
         refine: refine each pair's model depth at the images' resolution (:mod:`equiperceiver.stereo.refine`);
             per view the model's own depth instead where the sparse points find the refined one clearly less
             accurate.
-        refine_partners: with ``refine``, refine only the pairs of each view with its ``refine_partners``
-            best partners (the first of its ``partners``), so each view is refined at least that many times
-            (faster; its depth is the per-pixel median over its refined pairs, its model depth, the fallback,
-            the median over all its pairs); None refines every pair.
+        refine_partners: with ``refine``, match each view only against the views it shares a pair of
+            ``partners.pairs(refine_partners)`` with (its ``refine_partners`` best partners and the views
+            that count it among theirs; faster); None: against all its partners. Its model depth, the
+            fallback, is the median over all its pairs.
+        refine_window: the refinement's ZNCC window (odd, >= 3; None: the default, 11).
         min_confidence: drop depths whose model confidence is below this before the consistency filter
             (needs a model with a confidence output; 0 keeps all).
         max_image_side: images (and their intrinsics) are shrunk to this longer side; None = full size.
@@ -92,6 +93,7 @@ class ReconstructOptions:
     resolutions: tuple[float, ...] | str = "auto"
     refine: bool = True
     refine_partners: int | None = None
+    refine_window: int | None = None
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     max_image_side: int | None = 640
     depth_dir: Path | None = None
@@ -143,6 +145,8 @@ class ReconstructOptions:
             check_resolutions(self.resolutions)
         if self.partners < 1:
             raise ValueError(f"partners: expected >= 1, got {self.partners}")
+        if self.refine_window is not None and (self.refine_window < 3 or self.refine_window % 2 == 0):
+            raise ValueError(f"refine_window: expected an odd integer >= 3, got {self.refine_window}")
         if self.refine_partners is not None and self.refine_partners < 1:
             raise ValueError(f"refine_partners: expected >= 1, got {self.refine_partners}")
         if self.voxel is not None and not self.voxel > 0:

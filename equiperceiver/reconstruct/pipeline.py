@@ -367,7 +367,8 @@ def _model_depth(
         )
     except ValueError as exc:
         raise DataError(loaded.found.model_dir, str(exc)) from None
-    from equiperceiver.predict.predictor import PairPrediction, depth_from_pairs
+    from equiperceiver.predict.predictor import depth_from_pairs
+    from equiperceiver.stereo.refine import refine_options
 
     pairs = partners.pairs()
     refine_pairs = partners.pairs(opt.refine_partners)
@@ -378,11 +379,6 @@ def _model_depth(
         batch_size=opt.batch_size,  # model units
         metres_per_unit=normalisation.metres_per_unit,
         resolutions=opt.resolutions,
-        refine=opt.refine,
-        refine_pairs=refine_pairs,
-        depth_bounds=sparse_depth_bounds(
-            loaded.cam_from_world, loaded.scene.points_xyz, loaded.scene.observations
-        ),
         progress=bar,
     )
     bar.close()
@@ -395,18 +391,26 @@ def _model_depth(
         resolutions=list(predictor.resolve_resolutions(opt.resolutions)),
         refine=opt.refine,
         refine_partners=opt.refine_partners if opt.refine else None,
+        refine_window=refine_options(opt.refine_window).window if opt.refine else None,
         pairs=len(pairs),
         refined_pairs=len(refine_pairs) if opt.refine else 0,
         confidence=confidence is not None,
     )
     if opt.refine:
-        model_only = [
-            PairPrediction(depth=p.depth if p.model_depth is None else p.model_depth, confidence=p.confidence)
-            for p in predictions
-        ]
-        depths, info["refined_views"] = _refined_or_model(
-            depths, depth_from_pairs(len(loaded.names), pairs, model_only)[0], loaded
+        bar = stages.inner(len(loaded.names), "refined views")
+        refined = predictor.refine_views(
+            loaded.scene.views,
+            depths,
+            refine_pairs,
+            metres_per_unit=normalisation.metres_per_unit,
+            depth_bounds=sparse_depth_bounds(
+                loaded.cam_from_world, loaded.scene.points_xyz, loaded.scene.observations
+            ),
+            options=refine_options(opt.refine_window),
+            progress=bar,
         )
+        bar.close()
+        depths, info["refined_views"] = _refined_or_model(refined, depths, loaded)
         for name, choice in info["refined_views"].items():
             if not choice["refined"]:
                 print(

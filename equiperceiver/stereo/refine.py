@@ -2,16 +2,22 @@
 depth, aggregated semi-globally, with sub-plane precision.
 
 A stereo model runs at its training resolution (e.g. 96x128) and matches features at a quarter of that, so
-on a 741x500 photo one matching cell covers ~20 pixels. Here, for one view (the reference) and a partner:
+on a 741x500 photo one matching cell covers ~20 pixels. Here, for one view (the reference) and one or more
+partners, as multi-view stereo does:
 
 1. **Hypotheses** from the model's depth: planes of constant depth in the reference camera, uniform in
    inverse depth over ``[p2 / range_factor, p98 * range_factor]`` of the model's depth, widened to cover
    given ``bounds`` (e.g. the depths of the view's sparse SfM points, which do not share the model's scale
    error), snapped to a fixed grid (so a slightly different model depth gives the same planes), as many as
-   make one plane about ``plane_step_px`` pixels of epipolar motion (at most ``max_planes``).
+   make one plane about ``plane_step_px`` pixels of epipolar motion in the partner that moves most (at most
+   ``max_planes``).
 2. **Costs** of the raw pixels, independent of appearance statistics: ``(1 - ZNCC) / 2`` of ``window``
    x ``window`` patches of the grey images (the partner warped onto each plane, bilinear), in [0, 1];
-   ``0.5`` where the partner does not see the point or the reference patch has no texture.
+   ``0.5`` where the partner does not see the point or the reference patch has no texture. With several
+   partners, per pixel and plane the mean of the better half of theirs (:func:`kept_partners`): a false
+   match one partner's texture allows, or a partner that does not see the point, is outvoted. The default
+   11x11 window is for photos: on compressed aerial JPEGs a 5x5 one orders the sparse points far worse,
+   on a clean pair it is a little better (docs/benchmarks.md, ``reconstruct_colmap``, ``real_stereo``).
 3. **Aggregation** along 4 image paths (left, right, up, down), as semi-global matching does: a change of
    one plane between neighbours costs ``p1``, a larger jump ``p2``.
 4. **Winner and sub-plane refinement**: the best plane per pixel, then the vertex of the parabola through
@@ -19,10 +25,10 @@ on a 741x500 photo one matching cell covers ~20 pixels. Here, for one view (the 
 5. **Reliability**, a weight in [0, 1] continuous in the costs (so a rounding-sized change of the input
    moves the output by about as much): the best aggregated cost clearly below the best beyond its
    neighbours (ratio under ``uniqueness``), the raw cost at the refined depth under ``max_cost``, and (in
-   :func:`refine_pair`) the two views' depths agreeing within ``consistency`` when one is projected into
-   the other. The output blends the refined depth with the model's, the latter times the ratio of refined
-   to model depth spread from the matched pixels over the image (a weighted push-pull pyramid), so each
-   region without matches takes the model's scale error measured nearest to it.
+   :func:`refine_views`) the view's depth agreeing within ``consistency`` with at least one partner's when
+   projected into it. The output blends the refined depth with the model's, the latter times the ratio of
+   refined to model depth spread from the matched pixels over the image (a weighted push-pull pyramid), so
+   each region without matches takes the model's scale error measured nearest to it.
 
 Only the relative pose and the intrinsics enter, so the refined depth does not change with the world frame
 (the relative pose is formed in float64). Shapes: images ``(3, H, W)`` float in [0, 1], ``K (3, 3)`` of the
@@ -48,7 +54,7 @@ _SNAP = math.log(1.005)
 class RefineOptions:
     """The refinement's parameters (see the module docstring)."""
 
-    window: int = 5
+    window: int = 11
     max_planes: int = 160
     plane_step_px: float = 1.0
     range_factor: float = 1.6
@@ -73,6 +79,11 @@ class RefineOptions:
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"refine options: invalid {', '.join(bad)} ({self})")
+
+
+def refine_options(window: int | None = None) -> RefineOptions:
+    """The defaults with a ZNCC ``window`` of the user's (None: the default's)."""
+    return RefineOptions() if window is None else RefineOptions(window=window)
 
 
 def grey(image: torch.Tensor) -> torch.Tensor:
@@ -169,30 +180,69 @@ def _sample(volume: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
     return lo + frac * (hi - lo)
 
 
+def kept_partners(num_partners: int) -> int:
+    """How many partners' costs a plane's cost averages: the better half, rounded up (1 of 1 or 2, 2 of 3
+    or 4): a false match that one partner's texture allows is outvoted, a partner that does not see the
+    point (cost 0.5) is left out."""
+    return (num_partners + 1) // 2
+
+
+def multi_view_costs(ref, partners, K_ref, K_partners, partners_from_ref, depths, options) -> torch.Tensor:
+    """``(H, W, D)``: per pixel and plane the mean of the :func:`kept_partners` lowest of the partners'
+    :func:`cost_volume` costs (``ref (H, W)`` grey, ``partners``: a sequence of grey ``(H', W')``, with their
+    ``K`` and ``src_from_ref`` poses); continuous in each cost and independent of the partners' order."""
+    keep = kept_partners(len(partners))
+    lowest: list[torch.Tensor] = []  # ascending per element
+    for src, K_src, src_from_ref in zip(partners, K_partners, partners_from_ref):
+        cost = cost_volume(ref, src, K_ref, K_src, src_from_ref, depths, options)
+        for kept in lowest:  # insert: each level keeps the lower, passes the higher on (in place)
+            higher = torch.maximum(kept, cost)
+            torch.minimum(kept, cost, out=kept)
+            cost = higher
+        if len(lowest) < keep:
+            lowest.append(cost)
+        del cost
+    total = lowest[0]
+    for kept in lowest[1:]:
+        total.add_(kept)
+    return total.div_(len(lowest)) if len(lowest) > 1 else total
+
+
 def refine_view(
     ref_image,
-    src_image,
+    partner_images,
     K_ref,
-    K_src,
+    K_partners,
     cam_from_world_ref,
-    cam_from_world_src,
+    cam_from_world_partners,
     model_depth,
     options=None,
     bounds=None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The reference view's refined depth ``(H, W)`` (before the fallback) and its match weight ``(H, W)``
-    in [0, 1]: 1 for a distinct (``uniqueness``) and good (``max_cost``) match, 0 for none, continuous
-    between; ``bounds`` as :func:`plane_depths`."""
+    in [0, 1] against one or more partners (``partner_images (P, 3, H', W')``, ``K_partners (P, 3, 3)``,
+    ``cam_from_world_partners (P, 4, 4)``; their costs combined by :func:`multi_view_costs`): 1 for a
+    distinct (``uniqueness``) and good (``max_cost``) match, 0 for none, continuous between; ``bounds`` as
+    :func:`plane_depths`, whose planes are those of the partner with the most (the widest epipolar
+    motion)."""
     options = options or RefineOptions()
-    src_from_ref = relative_pose(cam_from_world_ref, cam_from_world_src)
-    depths = plane_depths(model_depth, K_ref, K_src, src_from_ref, ref_image.shape[-2:], options, bounds)
-    costs = cost_volume(grey(ref_image), grey(src_image), K_ref, K_src, src_from_ref, depths, options)
+    partners_from_ref = [relative_pose(cam_from_world_ref, c) for c in cam_from_world_partners]
+    size = ref_image.shape[-2:]
+    depths = max(
+        (
+            plane_depths(model_depth, K_ref, K, pose, size, options, bounds)
+            for K, pose in zip(K_partners, partners_from_ref)
+        ),
+        key=len,
+    )
+    partners = [grey(image) for image in partner_images]
+    costs = multi_view_costs(grey(ref_image), partners, K_ref, K_partners, partners_from_ref, depths, options)
     total = aggregate(costs, options.p1, options.p2)
     depth, ratio = winner(total, depths, options.p1)
     del total
     inverse = 1.0 / depths.to(depth.dtype)
     position = (1.0 / depth - inverse[0]) / ((inverse[-1] - inverse[0]) / max(len(depths) - 1, 1))
-    matched = _sample(costs, position)  # the raw cost at the refined depth
+    matched = _sample(costs, position)  # the combined raw cost at the refined depth
     weight = _ramp(ratio, options.uniqueness - 0.05, options.uniqueness) * _ramp(
         matched, 0.5 * options.max_cost, options.max_cost
     )
@@ -252,6 +302,51 @@ def fill_unreliable(refined: torch.Tensor, weight: torch.Tensor, model_depth: to
     return weight * refined + (1 - weight) * model_depth * ratio
 
 
+def refine_views(
+    images: torch.Tensor,
+    K: torch.Tensor,
+    cam_from_world: torch.Tensor,
+    model_depth: torch.Tensor,
+    partners: list[list[int]],
+    options: RefineOptions | None = None,
+    bounds=None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Views refined against their partners, as multi-view stereo does: ``images (V, 3, H, W)``, ``K (V, 3,
+    3)``, ``cam_from_world (V, 4, 4)``, ``model_depth (V, H, W)``; ``partners[v]``: the views view ``v`` is
+    matched against (:func:`refine_view`; an empty list keeps the model depth, weight 0). Returns depth
+    ``(V, H, W)`` and its weight ``(V, H, W)`` in [0, 1]: distinct, good and consistent with at least one
+    partner's refined depth (the largest agreement of :func:`_agreement` over the partners); the rest of the
+    depth is the model depth rescaled (:func:`fill_unreliable`). ``bounds``: per view ``(near, far)`` or
+    None, which its planes also cover (:func:`plane_depths`). In float64 when the images are float64 (the
+    PyTorch reference throughout), else float32."""
+    options = options or RefineOptions()
+    v = images.shape[0]
+    if len(partners) != v:
+        raise ValueError(f"refine: expected partners for each of the {v} views, got {len(partners)}")
+    for i, row in enumerate(partners):
+        if any(not (0 <= j < v) or j == i for j in row):
+            raise ValueError(f"refine: partners[{i}] = {row}: expected other views' indices in [0, {v})")
+    bounds = bounds if bounds is not None else [None] * v
+    dtype = torch.float64 if images.dtype == torch.float64 else torch.float32
+    images, model_depth = images.to(dtype), model_depth.to(dtype)
+    depth, weight = model_depth.clone(), torch.zeros_like(model_depth)
+    for i, row in enumerate(partners):
+        if row:
+            depth[i], weight[i] = refine_view(
+                images[i], images[row], K[i], K[row], cam_from_world[i], cam_from_world[row],
+                model_depth[i], options, bounds[i],
+            )  # fmt: skip
+    consistent = torch.zeros_like(weight)
+    for i, row in enumerate(partners):
+        for j in row:
+            j_from_i = relative_pose(cam_from_world[i], cam_from_world[j])
+            found = _agreement(depth[i], depth[j], weight[j], K[i], K[j], j_from_i, options.consistency)
+            consistent[i] = torch.maximum(consistent[i], found)
+    weight = weight * consistent
+    filled = torch.stack([fill_unreliable(depth[i], weight[i], model_depth[i]) for i in range(v)])
+    return filled, weight
+
+
 def refine_pair(
     images: torch.Tensor,
     K: torch.Tensor,
@@ -260,38 +355,7 @@ def refine_pair(
     options: RefineOptions | None = None,
     bounds=None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Both views of a pair refined: ``images (2, 3, H, W)``, ``K (2, 3, 3)``, ``cam_from_world (2, 4, 4)``,
-    ``model_depth (2, H, W)`` -> depth ``(2, H, W)`` and its weight ``(2, H, W)`` in [0, 1] (distinct, good
-    and consistent between the views; the rest of the depth is the scaled model depth). ``bounds``: per view
-    ``(near, far)`` or None, which its planes also cover (:func:`plane_depths`). In float64 when the images
-    are float64 (the PyTorch reference throughout), else float32."""
-    options = options or RefineOptions()
-    bounds = bounds if bounds is not None else (None, None)
-    dtype = torch.float64 if images.dtype == torch.float64 else torch.float32
-    images, model_depth = images.to(dtype), model_depth.to(dtype)
-    found = [
-        refine_view(
-            images[a],
-            images[b],
-            K[a],
-            K[b],
-            cam_from_world[a],
-            cam_from_world[b],
-            model_depth[a],
-            options,
-            bounds[a],
-        )
-        for a, b in ((0, 1), (1, 0))
-    ]
-    depth = torch.stack([d for d, _ in found])
-    b_from_a = relative_pose(cam_from_world[0], cam_from_world[1])
-    a_from_b = relative_pose(cam_from_world[1], cam_from_world[0])
-    w0, w1 = found[0][1], found[1][1]
-    weight = torch.stack(
-        [
-            w0 * _agreement(depth[0], depth[1], w1, K[0], K[1], b_from_a, options.consistency),
-            w1 * _agreement(depth[1], depth[0], w0, K[1], K[0], a_from_b, options.consistency),
-        ]
-    )
-    filled = torch.stack([fill_unreliable(depth[v], weight[v], model_depth[v]) for v in range(2)])
-    return filled, weight
+    """Both views of a pair refined, each against the other (:func:`refine_views` of two views):
+    ``images (2, 3, H, W)``, ``K (2, 3, 3)``, ``cam_from_world (2, 4, 4)``, ``model_depth (2, H, W)`` -> depth
+    ``(2, H, W)`` and its weight ``(2, H, W)``."""
+    return refine_views(images, K, cam_from_world, model_depth, [[1], [0]], options, bounds)

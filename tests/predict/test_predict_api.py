@@ -107,13 +107,29 @@ def test_numpy_and_torch_inputs_agree(predictor, scene):
     np.testing.assert_allclose(from_torch.confidence.numpy(), from_numpy.confidence, rtol=1e-5, atol=1e-6)
 
 
-def test_three_views_take_the_median_over_partners(predictor, scene):
+def test_three_views_take_the_median_over_partners_then_refine_against_both(predictor, scene):
+    """The model's depth of a view is the median over its pairs; the refined depth matches each view against
+    both partners at once (``stereo.refine.refine_views`` of that median, in metres)."""
+    from equiperceiver.predict.inputs import views_from_arrays
+    from equiperceiver.stereo.refine import refine_views
+
     images, k, pose = _arrays(scene)
-    out = predictor.predict_depth(images, k, pose)  # 2 partners each: all three pairs
-    assert out.depth.shape == (3, *SIZE) and out.pairs == [(0, 1), (0, 2), (1, 2)]
-    a = predictor.predict_depth(images[[0, 1]], k[[0, 1]], pose[[0, 1]]).depth[0]
-    b = predictor.predict_depth(images[[0, 2]], k[[0, 2]], pose[[0, 2]]).depth[0]
-    np.testing.assert_allclose(out.depth[0], (a + b) / 2, rtol=1e-5, atol=1e-6)  # median of two = mean
+    model = predictor.predict_depth(images, k, pose, refine=False)  # 2 partners each: all three pairs
+    assert model.depth.shape == (3, *SIZE) and model.pairs == [(0, 1), (0, 2), (1, 2)]
+    a = predictor.predict_depth(images[[0, 1]], k[[0, 1]], pose[[0, 1]], refine=False).depth[0]
+    b = predictor.predict_depth(images[[0, 2]], k[[0, 2]], pose[[0, 2]], refine=False).depth[0]
+    np.testing.assert_allclose(model.depth[0], (a + b) / 2, rtol=1e-5, atol=1e-6)  # median of two = mean
+    out = predictor.predict_depth(images, k, pose)
+    views = views_from_arrays(images, k, pose).views  # as predict_depth reads them
+    expected, _ = refine_views(
+        views.images,
+        views.intrinsics,
+        views.cam_from_world.double(),
+        torch.from_numpy(model.depth),
+        [[1, 2], [0, 2], [0, 1]],
+    )
+    np.testing.assert_allclose(out.depth, expected.numpy(), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(out.depth, model.depth, rtol=1e-3)
     one = predictor.predict_depth(images, k, pose, partners=1)
     assert all(any(v in p for p in one.pairs) for v in range(3)) and len(one.pairs) < 3
     # metres_per_unit: poses in centimetres give the same depth in centimetres
@@ -274,25 +290,24 @@ def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, sc
     )
 
 
-def test_refine_pairs_refines_only_those_and_their_views_take_the_refined_median(predictor, scene):
-    """``predict_pairs(refine=True, refine_pairs=...)``: the other pairs keep the model's depth, and
-    ``depth_from_pairs`` gives a view with a refined pair the median over its refined pairs only (its
-    model-only pairs drop out), a view without one the median over all its pairs."""
+def test_refine_views_matches_each_view_only_against_its_pairs(predictor, scene):
+    """``refine_views(depth, pairs)``: a view in no pair keeps its depth as given; a view in one pair is
+    refined against that partner alone, as the pair's own refinement does (``stereo.refine.refine_pair``);
+    adding a pair of that view changes its depth and refines the new partner."""
     from equiperceiver.predict.predictor import depth_from_pairs
+    from equiperceiver.stereo.refine import refine_pair
 
     pairs = [(0, 1), (0, 2), (1, 2)]
-    model = predictor.predict_pairs(scene, pairs)
-    mixed = predictor.predict_pairs(scene, pairs, refine=True, refine_pairs=[(0, 1)])
-    assert mixed[0].model_depth is not None and [p.model_depth for p in mixed[1:]] == [None, None]
-    np.testing.assert_array_equal(mixed[0].model_depth, model[0].depth)
-    for a, b in zip(mixed[1:], model[1:]):
-        np.testing.assert_array_equal(a.depth, b.depth)
-    assert not np.allclose(mixed[0].depth, model[0].depth), "the refinement changed the refined pair"
-    depth, confidence = depth_from_pairs(3, pairs, mixed)
-    np.testing.assert_array_equal(depth[0], mixed[0].depth[0])  # views 0 and 1: their refined pair alone
-    np.testing.assert_array_equal(depth[1], mixed[0].depth[1])
-    np.testing.assert_allclose(depth[2], (model[1].depth[1] + model[2].depth[1]) / 2, rtol=1e-6)
-    np.testing.assert_array_equal(confidence[0], mixed[0].confidence[0])
+    model, _ = depth_from_pairs(3, pairs, predictor.predict_pairs(scene, pairs))
+    one = predictor.refine_views(scene, model, [(0, 1)])
+    np.testing.assert_array_equal(one[2], model[2])
+    pair, _ = refine_pair(
+        scene.images[:2], scene.intrinsics[:2], scene.cam_from_world[:2].double(), torch.from_numpy(model[:2])
+    )
+    np.testing.assert_allclose(one[:2], pair.numpy(), rtol=1e-6)
+    assert not np.allclose(one[:2], model[:2], rtol=1e-3), "the refinement changed the pair's views"
+    two = predictor.refine_views(scene, model, [(0, 1), (0, 2)])
+    assert not np.allclose(two[0], one[0], rtol=1e-3) and not np.allclose(two[2], model[2], rtol=1e-3)
 
 
 def test_depth_range_widens_the_refinement_in_the_poses_units(predictor, scene):

@@ -172,6 +172,8 @@ def test_smoke_checkpoint_reconstruction_runs(capture, tmp_path):
             "0",
             "--refine-partners",
             "1",
+            "--refine-window",
+            "7",
             "--no-progress",
         ]
     )
@@ -179,11 +181,12 @@ def test_smoke_checkpoint_reconstruction_runs(capture, tmp_path):
     report = _check_outputs(out, len(model.images), mesh=False)
     assert report["depth"]["source"] == "model" and report["depth"]["task"] == "stereo_depth"
     assert report["depth"]["model_resolution"] == [32, 32]
-    # refined (the default), --refine-partners 1: each view's pair with its best partner only; the model
-    # predicts every pair
+    # refined (the default), --refine-partners 1: each view against the views it shares a best-partner pair
+    # with only; the model predicts every pair
     best = {tuple(sorted((n, p["views"][0]))) for n, p in report["partners"].items()}
     every = {tuple(sorted((n, m))) for n, p in report["partners"].items() for m in p["views"]}
     assert report["depth"]["refine"] is True and report["depth"]["refine_partners"] == 1
+    assert report["depth"]["refine_window"] == 7 and report["options"]["refine_window"] == 7
     assert report["depth"]["refined_pairs"] == len(best) < report["depth"]["pairs"] == len(every)
     # metric depth in the head's [0.1, 10] m range against true depths of ~1-5 m: the scale can be off,
     # but by less than the ratio of those ranges

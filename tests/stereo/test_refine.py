@@ -1,7 +1,8 @@
 """Classical refinement at the photo's resolution (equiperceiver/stereo): the fused ops equal the PyTorch
 reference (bounds derived from float32 rounding), the refinement recovers a generated pair's depth from a
-biased coarse one and falls back to it where nothing matches (negative control), and it depends on relative
-poses only: the same output in a moved world frame, a different one when only one camera moves."""
+biased coarse one and falls back to it where nothing matches (negative control), a view's several partners
+combine by the better half of their costs (a partner of noise is outvoted), and it depends on relative poses
+only: the same output in a moved world frame, a different one when only one camera moves."""
 
 from __future__ import annotations
 
@@ -17,10 +18,13 @@ from equiperceiver.stereo.refine import (
     cost_volume,
     fill_unreliable,
     grey,
+    kept_partners,
+    multi_view_costs,
     partner_pixels,
     plane_depths,
     push_pull,
     refine_pair,
+    refine_views,
     relative_pose,
 )
 from equiperceiver.testing import partner_shift
@@ -39,6 +43,20 @@ def pair():
     return v.images[:2], v.intrinsics[:2], v.cam_from_world[:2], gt, v.mask[:2] & (gt > 0.25) & (gt < 10)
 
 
+@pytest.fixture(scope="module")
+def four_views():
+    """Four generated photo-like views of one scene at 96x128 (images, K, cam_from_world, GT depth, valid)."""
+    data = SyntheticDataset(
+        config=photo_synth_config(height=96, width=128, num_extra_views=2),
+        num_scenes=1,
+        sets_per_scene=1,
+        seed=424_242,
+    )
+    v = data[0]
+    gt = v.depth.double()
+    return v.images, v.intrinsics, v.cam_from_world, gt, v.mask & (gt > 0.25) & (gt < 10)
+
+
 def _volume_inputs(pair):
     images, K, cam_from_world, gt, _ = pair
     src_from_ref = relative_pose(cam_from_world[0], cam_from_world[1])
@@ -47,7 +65,15 @@ def _volume_inputs(pair):
 
 
 @pytest.mark.parametrize(
-    "window, crop", [(5, (0, 0, 96, 128)), (3, (0, 0, 90, 121)), (9, (0, 0, 90, 121)), (5, (64, 100, 4, 3))]
+    "window, crop",
+    [
+        (5, (0, 0, 96, 128)),
+        (11, (0, 0, 96, 128)),
+        (3, (0, 0, 90, 121)),
+        (9, (0, 0, 90, 121)),
+        (17, (0, 0, 90, 121)),
+        (5, (64, 100, 4, 3)),
+    ],
 )
 def test_fused_costs_meet_the_float32_bound(ops, pair, window, crop):
     """Both the float32 reference and the fused op are within a bound of the float64 reference: 8 times the
@@ -55,9 +81,10 @@ def test_fused_costs_meet_the_float32_bound(ops, pair, window, crop):
     plus ``16 eps32 kappa`` for the ZNCC's own arithmetic (its conditioning ``kappa = (mean|r w| +
     |mu_r mu_w|) / (sd_r sd_w) + mean(w^2) / sd_w^2 + mean(r^2) / sd_r^2``: the covariance's and the
     variances' cancellations). Pixels next to the texture threshold (where a rounding flips the cost to 0.5)
-    are left out. Windows 3, 5, 9, a reference image whose rows and columns are no multiple of the fused
-    op's tiles and one smaller than the window (``crop``: top, left, height, width of the reference view,
-    its ``K`` shifted to match; the partner whole)."""
+    are left out. Windows 3 to 17 (the fused op's fixed-radius row sums and its general loop), a reference
+    image whose rows and columns are no multiple of the fused op's tiles and one smaller than the window
+    (``crop``: top, left, height, width of the reference view, its ``K`` shifted to match; the partner
+    whole)."""
     images, K, src_from_ref, depths = _volume_inputs(pair)
     top, left, h, w = crop
     ref, src = grey(images[0])[top : top + h, left : left + w], grey(images[1])
@@ -246,15 +273,16 @@ def test_bounds_widen_the_search_to_depths_the_model_misses(pair, factor):
     data): its planes (``range_factor`` 1.6 around it) miss most of the true depths; with ``bounds`` = the
     true depths' 2nd-98th percentiles (what reconstruct takes from the view's sparse points) the planes cover
     them and the refined depth's median-scaled abs_rel is lower by at least a tenth (measured: 0.85x and
-    0.66x on this pair, where a tenth of the pixels match). The planes always cover the bounds and the
-    model's own range; bad bounds are refused."""
+    0.66x on this pair, where a tenth of the pixels match; with a 5x5 window, as suits a 96x128 image: the
+    default 11 is meant for photos). The planes always cover the bounds and the model's own range; bad
+    bounds are refused."""
     images, K, cam_from_world, gt, valid = pair
     coarse = torch.nn.functional.avg_pool2d(gt[:, None].float() / factor, 16)
     coarse = torch.nn.functional.interpolate(coarse, size=gt.shape[-2:], mode="bilinear")[:, 0]
     levels = torch.tensor([0.02, 0.98]).double()
     bounds = [tuple(float(q) for q in torch.quantile(gt[v][valid[v]], levels)) for v in range(2)]
     src_from_ref = relative_pose(cam_from_world[0], cam_from_world[1])
-    size, options = images.shape[-2:], RefineOptions()
+    size, options = images.shape[-2:], RefineOptions(window=5)
     planes = plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options, bounds[0])
     own = plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options)
     assert float(planes.min()) <= bounds[0][0] and float(planes.max()) >= bounds[0][1]
@@ -265,11 +293,95 @@ def test_bounds_widen_the_search_to_depths_the_model_misses(pair, factor):
         d, g = depth.double()[valid], gt[valid]
         return float(((d * g.median() / d.median() - g).abs() / g).mean())
 
-    without, _ = refine_pair(images, K, cam_from_world, coarse)
-    found, _ = refine_pair(images, K, cam_from_world, coarse, bounds=bounds)
+    without, _ = refine_pair(images, K, cam_from_world, coarse, options)
+    found, _ = refine_pair(images, K, cam_from_world, coarse, options, bounds=bounds)
     print(
         f"median-scaled abs_rel: without bounds {scaled_error(without):.3f}, with {scaled_error(found):.3f}"
     )
     assert scaled_error(found) <= 0.9 * scaled_error(without)
     with pytest.raises(ValueError, match=r"refine: bounds: expected 0 < near <= far"):
         plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options, (2.0, 1.0))
+
+
+def test_multi_view_costs_average_the_better_half_in_any_order(four_views):
+    """A view against three partners: per pixel and plane the mean of the two lowest of the three partners'
+    own cost volumes (the highest, e.g. a partner that does not see the point or a false match's odd one out,
+    left out), the same for the partners in any order."""
+    images, K, cam_from_world, gt, _ = four_views
+    options = RefineOptions()
+    poses = [relative_pose(cam_from_world[0], cam_from_world[j]) for j in (1, 2, 3)]
+    depths = plane_depths(gt[0].float(), K[0], K[1], poses[0], images.shape[-2:], options)
+    ref, partners = grey(images[0]), [grey(images[j]) for j in (1, 2, 3)]
+    own = torch.stack(
+        [
+            cost_volume(ref, src, K[0], K[j], pose, depths, options)
+            for j, src, pose in zip((1, 2, 3), partners, poses)
+        ]
+    )
+    lowest = own.sort(dim=0).values
+    assert kept_partners(3) == 2 and [kept_partners(n) for n in (1, 2, 4)] == [1, 1, 2]
+    expected = (lowest[0] + lowest[1]) / 2
+    for order in ((0, 1, 2), (2, 0, 1), (1, 2, 0)):
+        got = multi_view_costs(
+            ref,
+            [partners[k] for k in order],
+            K[0],
+            K[[k + 1 for k in order]],
+            [poses[k] for k in order],
+            depths,
+            options,
+        )
+        torch.testing.assert_close(got, expected, rtol=0, atol=2 * EPS32)
+    assert (lowest[2] - lowest[0]).mean() > 0.05  # the partners do differ
+
+
+def test_a_partner_of_noise_is_outvoted(four_views):
+    """View 0 against views 1, 2 and a partner of noise: about as accurate at its matched pixels as against
+    views 1 and 2 alone (the noise's costs are the highest of three and left out), and most of them matched
+    (measured 0.83x: where only one of views 1, 2 sees the point, the noise's cost is kept); against the
+    noise alone nothing matches (the control)."""
+    images, K, cam_from_world, gt, valid = four_views
+    noisy = images.clone()
+    noisy[3] = torch.rand(noisy[3].shape, generator=torch.Generator().manual_seed(0))
+    coarse = (gt * 1.2).float()
+    clean, w_clean = refine_views(noisy, K, cam_from_world, coarse, [[1, 2], [0, 2], [0, 1], []])
+    mixed, w_mixed = refine_views(noisy, K, cam_from_world, coarse, [[1, 2, 3], [0, 2], [0, 1], []])
+    _, w_blind = refine_views(noisy, K, cam_from_world, coarse, [[3], [], [], [0]])
+
+    def matched_error(depth, weight):
+        m = (weight[0] > 0.5) & valid[0]
+        return float(((depth[0].double() - gt[0]).abs() / gt[0])[m].mean()), float(m.float().mean())
+
+    (e_clean, n_clean), (e_mixed, n_mixed) = matched_error(clean, w_clean), matched_error(mixed, w_mixed)
+    print(
+        f"matched abs_rel: partners 1, 2 {e_clean:.4f} ({n_clean:.2f}), with noise {e_mixed:.4f} "
+        f"({n_mixed:.2f})"
+    )
+    assert e_mixed <= 1.25 * e_clean and n_mixed >= 0.7 * n_clean
+    assert float((w_blind[0] > 0.5).float().mean()) < 0.2 * n_clean
+
+
+def test_multi_view_refinement_depends_on_relative_poses_only(four_views):
+    """Three views each against the other two (float64): moving the world frame leaves every view's refined
+    depth as it is to 1e-10; moving one camera changes them (negative control)."""
+    images, K, cam_from_world, gt, valid = four_views
+    images, K, poses = images[:3].double(), K[:3].double(), cam_from_world[:3].double()
+    partners = [[1, 2], [0, 2], [0, 1]]
+    coarse = gt[:3] * 1.2
+    refined, _ = refine_views(images, K, poses, coarse, partners)
+    g = random_se3(1, generator=torch.Generator().manual_seed(3), dtype=torch.float64)[0]
+    again, _ = refine_views(images, K, poses @ torch.linalg.inv(g), coarse, partners)
+    change = ((again - refined).abs() / refined)[valid[:3]]
+    assert change.max() <= 1e-10, float(change.max())
+    one = poses.clone()
+    one[2] = (poses @ torch.linalg.inv(g))[2]
+    other, _ = refine_views(images, K, one, coarse, partners)
+    assert ((other - refined).abs() / refined)[valid[:3]].median() > 0.01
+
+
+def test_refine_views_names_bad_partners(four_views):
+    images, K, cam_from_world, gt, _ = four_views
+    with pytest.raises(ValueError, match=r"partners\[1\] = \[1\]: expected other views' indices in \[0, 4\)"):
+        refine_views(images, K, cam_from_world, gt.float(), [[1], [1], [], []])
+    with pytest.raises(ValueError, match="expected partners for each of the 4 views, got 2"):
+        refine_views(images, K, cam_from_world, gt.float(), [[1], [0]])

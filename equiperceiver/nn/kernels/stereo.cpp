@@ -98,6 +98,10 @@ inline void row_sums(const float* in, float* out, int64_t w, int64_t rad) {
     case 1: return row_sums_fixed<1>(in, out, w);
     case 2: return row_sums_fixed<2>(in, out, w);
     case 3: return row_sums_fixed<3>(in, out, w);
+    case 4: return row_sums_fixed<4>(in, out, w);
+    case 5: return row_sums_fixed<5>(in, out, w);
+    case 6: return row_sums_fixed<6>(in, out, w);
+    case 7: return row_sums_fixed<7>(in, out, w);
     default:
       for (int64_t x = 0; x < w; ++x) {
         const int64_t a = std::max<int64_t>(x - rad, 0), b = std::min<int64_t>(x + rad + 1, w);
