@@ -2,7 +2,8 @@
 741x500, shipped with scikit-image: ``skimage.data.stereo_motorcycle()``) through the public API.
 
 Rows: the shipped stereo models (``equiperceiver.load(NAME).predict_depth`` on the two posed views, the
-right view as the left's only partner), OpenCV's semi-global matcher (``cv2.StereoSGBM``, the optional
+right view as the left's only partner; refined with the default 11x11 ZNCC window, with a 5x5 one, and the
+model alone: :data:`VARIANTS`), OpenCV's semi-global matcher (``cv2.StereoSGBM``, the optional
 ``bench`` extra: ``pip install 'equiperceiver[bench]'``; parameters in :data:`SGBM`, its holes filled with
 its own median depth) and a constant at the shipped EPIO's training median depth. All are scored on the
 same pixels (finite ground-truth disparity, depth within the models' 0.25-10 m): abs_rel raw and
@@ -46,6 +47,14 @@ SGBM = {
 }
 MODELS = ["pretrained:stereo-epio", "pretrained:stereo-define-ccj"]
 DEPTH_RANGE = (0.25, 10.0)
+#: each model's rows: label suffix, refine, the refinement's ZNCC window (None: the default)
+VARIANTS = [("", True, None), (", refine window 5", True, 5), (", model alone (refine=False)", False, None)]
+
+
+def predict_kwargs(refine: bool, window: int | None) -> dict:
+    from equiperceiver.stereo.refine import refine_options
+
+    return {"refine": refine, "refine_options": refine_options(window) if refine else None}
 
 
 def motorcycle():
@@ -101,24 +110,25 @@ def random_world(world_from_cam: np.ndarray, seed: int) -> np.ndarray:
     return new_from_old @ world_from_cam
 
 
-def run_model(name: str, left, right, K, world_from_cam, *, repeats: int, drift: bool, refine: bool) -> dict:
+def run_model(name: str, left, right, K, world_from_cam, *, repeats: int, drift: bool, **kwargs) -> dict:
+    """``kwargs``: :func:`predict_kwargs`."""
     import equiperceiver
 
     predictor = equiperceiver.load(name, device="cpu")
     images = np.stack([left, right])
     pairs = [(0, 1)]
-    predictor.predict_depth(images, K, world_from_cam, pairs=pairs, refine=refine)  # warm-up (build, caches)
+    predictor.predict_depth(images, K, world_from_cam, pairs=pairs, **kwargs)  # warm-up (build, caches)
     seconds = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        pred = predictor.predict_depth(images, K, world_from_cam, pairs=pairs, refine=refine)
+        pred = predictor.predict_depth(images, K, world_from_cam, pairs=pairs, **kwargs)
         seconds.append(time.perf_counter() - t0)
     depth = np.asarray(pred.depth[0], dtype=np.float64)
     median = float(predictor.saved["train_statistics"]["median_depth"])
     out = {"depth": depth, "seconds": min(seconds), "median_depth": median}
     if drift:
         moved = predictor.predict_depth(
-            images, K, random_world(world_from_cam, seed=0), pairs=pairs, refine=refine
+            images, K, random_world(world_from_cam, seed=0), pairs=pairs, **kwargs
         )
         change = np.abs(np.asarray(moved.depth[0], dtype=np.float64) - depth) / depth
         out["drift_median"], out["drift_max"] = float(np.median(change)), float(change.max())
@@ -127,8 +137,8 @@ def run_model(name: str, left, right, K, world_from_cam, *, repeats: int, drift:
 
 def generated(models: list[str], count: int, size=(384, 512)) -> list[dict]:
     """abs_rel raw and median-scaled over ``count`` held-out generated photo-like pairs at ``size`` (not the
-    training size; seed 900000, no training set uses it): each model with and without the refinement, and
-    the constant at the first model's training median, on the same pixels."""
+    training size; seed 900000, no training set uses it): each model in each of :data:`VARIANTS`, and the
+    constant at the first model's training median, on the same pixels."""
     import torch
 
     import equiperceiver
@@ -151,14 +161,18 @@ def generated(models: list[str], count: int, size=(384, 512)) -> list[dict]:
     for name in models:
         predictor = equiperceiver.load(name, device="cpu")
         median = median if median is not None else float(predictor.saved["train_statistics"]["median_depth"])
-        for refine in (True, False):
-            label = name if refine else f"{name}, model alone (refine=False)"
+        for suffix, refine, window in VARIANTS:
+            label = name + suffix
             depths = []
             for v in samples:
                 world_from_cam = torch.linalg.inv(v.cam_from_world[:2].double()).numpy()
                 images = v.images[:2].permute(0, 2, 3, 1).numpy()
                 pred = predictor.predict_depth(
-                    images, v.intrinsics[:2].numpy(), world_from_cam, pairs=[(0, 1)], refine=refine
+                    images,
+                    v.intrinsics[:2].numpy(),
+                    world_from_cam,
+                    pairs=[(0, 1)],
+                    **predict_kwargs(refine, window),
                 )
                 depths += [np.asarray(pred.depth[k], dtype=np.float64) for k in range(2)]
             results[label] = [scores(d, gt, valid) for d, (gt, valid) in zip(depths, targets)]
@@ -230,12 +244,19 @@ def main(argv=None) -> None:
     rows, panels = [], {"ground truth": np.where(valid, gt, np.nan)}
     median = None
     for name in args.models:
-        for refine in (True, False):
+        for suffix, refine, window in VARIANTS:
             r = run_model(
-                name, left, right, K, world_from_cam, repeats=args.repeats, drift=True, refine=refine
+                name,
+                left,
+                right,
+                K,
+                world_from_cam,
+                repeats=args.repeats,
+                drift=True,
+                **predict_kwargs(refine, window),
             )
             median = median if median is not None else r["median_depth"]
-            label = name if refine else f"{name}, model alone (refine=False)"
+            label = name + suffix
             drift = f"{r['drift_median']:.1e} / {r['drift_max']:.1e}"
             rows.append(
                 {"method": label, **scores(r["depth"], gt, valid), "seconds": r["seconds"], "drift": drift}

@@ -26,6 +26,7 @@ RUNS = {
     "--no-refine": ["--no-refine"],
     "--align global": ["--align", "global"],
     "--refine-partners 1": ["--refine-partners", "1"],
+    "--refine-window 5": ["--refine-window", "5"],
 }
 COLUMNS = [
     "run",
