@@ -8,7 +8,9 @@ checkpoint's training size ``run.task.data.height/width`` (intrinsics scaled per
 its ray; the model was trained on squeezed photos, not letterboxed ones), through the task's own evaluation
 path (:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task
 returns z-depth for both views (``prediction["depth"] (B, 2, h, w)``), upsampled back (bilinear, pixel centres
-aligned). A view paired with several partners gets the per-pixel median of its depths.
+aligned). A view paired with several partners gets the per-pixel median of its depths; the refinement
+(:meth:`DepthPredictor.refine_views`, on by default in ``predict_depth``) then matches each view against all
+of them at the images' resolution.
 
 Confidence: when the task's ``predict`` also returns ``"confidence" (B, 2, h, w)`` in (0, 1] (higher = more
 reliable), it is resized like the depth; over several partners a view gets the per-pixel *mean* confidence

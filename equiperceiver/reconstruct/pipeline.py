@@ -367,8 +367,8 @@ def _model_depth(
         )
     except ValueError as exc:
         raise DataError(loaded.found.model_dir, str(exc)) from None
+    from equiperceiver.predict import refine_options
     from equiperceiver.predict.predictor import depth_from_pairs
-    from equiperceiver.stereo.refine import refine_options
 
     pairs = partners.pairs()
     refine_pairs = partners.pairs(opt.refine_partners)
