@@ -176,10 +176,15 @@ def main(argv=None) -> int:
             Path(args.picture),
             cap,
             model,
-            [Path(r["out"]) / "preview.png" for r in (rows[0], rows[-1])],
+            [Path(r["out"]) / "preview.png" for r in (rows[0], picture_row(rows))],
             runs[rows[0]["run"]].preview_width,
         )
     return 0
+
+
+def picture_row(rows: list[dict]) -> dict:
+    """The model run the picture shows: the defaults where they ran, else the last run."""
+    return next((r for r in rows if r["run"] == "model (defaults)"), rows[-1])
 
 
 def write_json(args, rows: list[dict], *, views: int, size: tuple[int, int]) -> None:

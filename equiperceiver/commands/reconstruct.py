@@ -126,13 +126,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--consistency-px",
         type=float,
         default=None,
-        help="reprojection tolerance in pixels (default 1; model depth: one pixel of the model's resolution)",
+        help="reprojection tolerance in pixels (default 1; model depth with --no-refine: one pixel of the "
+        "model's resolution)",
     )
     parser.add_argument(
         "--consistency-depth",
         type=float,
         default=None,
-        help="relative depth tolerance (default 0.01; model depth 0.05)",
+        help="relative depth tolerance (default 0.01; model depth with --no-refine 0.05)",
     )
     parser.add_argument("--poisson-depth", type=int, default=9, help="Poisson octree depth (default 9)")
     parser.add_argument(

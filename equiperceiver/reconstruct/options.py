@@ -69,8 +69,9 @@ class ReconstructOptions:
         consistency_px: reprojection tolerance (pixels) of the consistency check.
         consistency_depth: relative depth tolerance of the consistency check.
             These three default (None) by the depth source: measured depth (gt, colmap) 2 neighbours, 1 px,
-            1%; model depth 1 neighbour, one pixel of the model's resolution, 5% (a stereo model at 128x96
-            cannot be consistent to a fraction of its own pixel); see :meth:`consistency_settings`.
+            1%; refined model depth (``refine``, resolved to a pixel of the images) 1 neighbour, 1 px, 1%;
+            the model's depth alone 1 neighbour, one pixel of the model's resolution, 5% (a stereo model at
+            128x96 cannot be consistent to a fraction of its own pixel); see :meth:`consistency_settings`.
         poisson_depth: octree depth of Poisson reconstruction; poisson_trim: share of lowest-density
             vertices removed (0 keeps the closed surface).
         batch_size: stereo pairs per model forward pass; device: ``auto`` (CUDA when available), ``cpu`` or
@@ -115,10 +116,11 @@ class ReconstructOptions:
         """``(min_consistent, px_tolerance, depth_tolerance)``: the given values, else the depth source's
         defaults; ``model_pixel``: image pixels per pixel of the model's resolution."""
         model = self.depth_source == "model"
+        coarse = model and not self.refine  # the model's depth alone, at its own resolution
         return (
             self.min_consistent if self.min_consistent is not None else (1 if model else 2),
-            self.consistency_px if self.consistency_px is not None else (model_pixel if model else 1.0),
-            self.consistency_depth if self.consistency_depth is not None else (0.05 if model else 0.01),
+            self.consistency_px if self.consistency_px is not None else (model_pixel if coarse else 1.0),
+            self.consistency_depth if self.consistency_depth is not None else (0.05 if coarse else 0.01),
         )
 
     def __post_init__(self) -> None:
