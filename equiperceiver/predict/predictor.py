@@ -145,9 +145,10 @@ class DepthPredictor:
                 depth is the per-pixel median over them (four: ~8x the time); ``"auto"``: the checkpoint's
                 recommended ones.
             batch_size: pairs per forward pass; progress: an optional tqdm-like bar (``update(n)`` per pair).
-            refine: refine each pair's depth at the images' resolution (:mod:`equiperceiver.stereo.refine`:
-                a plane sweep of classical matching costs around the model's depth, aggregated semi-globally;
-                where it is not reliable the model's depth, rescaled); False: the model's depth alone.
+            refine: refine each view's depth at the images' resolution against all its partners
+                (:mod:`equiperceiver.stereo.refine`: a plane sweep of classical matching costs around the
+                model's depth, aggregated semi-globally; where it is not reliable the model's depth,
+                rescaled); False: the model's depth alone.
             refine_options: the refinement's :class:`~equiperceiver.stereo.refine.RefineOptions` (None: its
                 defaults, e.g. an 11x11 ZNCC window).
             depth_range: ``(near, far)`` in the poses' units that the refinement also searches (e.g. the

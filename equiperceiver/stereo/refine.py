@@ -17,7 +17,7 @@ partners, as multi-view stereo does:
    partners, per pixel and plane the mean of the better half of theirs (:func:`kept_partners`): a false
    match one partner's texture allows, or a partner that does not see the point, is outvoted. The default
    11x11 window is for photos: on compressed aerial JPEGs a 5x5 one orders the sparse points far worse,
-   on a clean pair it is a little better (docs/benchmarks.md, ``reconstruct_colmap``, ``real_stereo``).
+   on a clean pair it is a little better (docs/benchmarks.md: ``reconstruct_aerial``, ``real_stereo``).
 3. **Aggregation** along 4 image paths (left, right, up, down), as semi-global matching does: a change of
    one plane between neighbours costs ``p1``, a larger jump ``p2``.
 4. **Winner and sub-plane refinement**: the best plane per pixel, then the vertex of the parabola through
