@@ -255,11 +255,19 @@ def predict_scene(
             metres_per_unit=scale["metres_per_unit"],
             resolutions=resolutions,
             batch_size=batch_size,
-            refine=refine,
-            refine_options=refine_options(refine_window),
-            depth_bounds=bounds,
             progress=bar,
         )
+    if refine:
+        with tqdm(total=len(names), desc="refine views", unit="view", disable=not progress) as bar:
+            depth = predictor.refine_views(
+                views,
+                depth,
+                pair_list,
+                metres_per_unit=scale["metres_per_unit"],
+                depth_bounds=bounds,
+                options=refine_options(refine_window),
+                progress=bar,
+            )
     t_predict = time.perf_counter() - t0
     rgb = views.images.permute(0, 2, 3, 1).numpy().astype(np.float32)
     with tqdm(total=len(names), desc="write views", unit="view", disable=not progress) as bar:

@@ -202,7 +202,8 @@ class DepthPredictor:
         """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs``
         (views' units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a
         confidence output); ``refine``: then each view's depth refined against the views it is paired with
-        (:meth:`refine_views` with ``refine_options``; ``depth_bounds`` as there)."""
+        (:meth:`refine_views` with ``refine_options``; ``depth_bounds`` as there). ``progress``: a tqdm-like
+        bar, ``update(n)`` per n pairs."""
         predictions = self.predict_pairs(
             views,
             pairs,
@@ -240,7 +241,7 @@ class DepthPredictor:
         planes do not depend on the poses' units); ``depth_bounds``: per view ``(near, far)`` in the views'
         units or None (e.g. its sparse points' depths), which the search also covers; ``options``: a
         :class:`~equiperceiver.stereo.refine.RefineOptions` (None: its defaults); ``progress``: a tqdm-like
-        bar (``update(V)`` at the end)."""
+        bar (``update(1)`` per view)."""
         from equiperceiver.predict.pairs import partners_of
         from equiperceiver.scenes.normalise import scale_translations
         from equiperceiver.stereo.refine import refine_views
@@ -254,10 +255,8 @@ class DepthPredictor:
                 None if b is None else (b[0] * metres_per_unit, b[1] * metres_per_unit) for b in depth_bounds
             ]
         refined, _ = refine_views(
-            views.images, views.intrinsics, poses, metric.float(), partners, options, bounds
+            views.images, views.intrinsics, poses, metric.float(), partners, options, bounds, progress
         )
-        if progress is not None:
-            progress.update(views.num_views)
         return (refined.double() / metres_per_unit).float().numpy()
 
     def resolve_resolutions(self, resolutions) -> tuple[float, ...]:

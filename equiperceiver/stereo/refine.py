@@ -310,6 +310,7 @@ def refine_views(
     partners: list[list[int]],
     options: RefineOptions | None = None,
     bounds=None,
+    progress=None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Views refined against their partners, as multi-view stereo does: ``images (V, 3, H, W)``, ``K (V, 3,
     3)``, ``cam_from_world (V, 4, 4)``, ``model_depth (V, H, W)``; ``partners[v]``: the views view ``v`` is
@@ -318,7 +319,7 @@ def refine_views(
     partner's refined depth (the largest agreement of :func:`_agreement` over the partners); the rest of the
     depth is the model depth rescaled (:func:`fill_unreliable`). ``bounds``: per view ``(near, far)`` or
     None, which its planes also cover (:func:`plane_depths`). In float64 when the images are float64 (the
-    PyTorch reference throughout), else float32."""
+    PyTorch reference throughout), else float32. ``progress``: a tqdm-like bar, ``update(1)`` per view."""
     options = options or RefineOptions()
     v = images.shape[0]
     if len(partners) != v:
@@ -336,6 +337,8 @@ def refine_views(
                 images[i], images[row], K[i], K[row], cam_from_world[i], cam_from_world[row],
                 model_depth[i], options, bounds[i],
             )  # fmt: skip
+        if progress is not None:
+            progress.update(1)
     consistent = torch.zeros_like(weight)
     for i, row in enumerate(partners):
         for j in row:
