@@ -57,6 +57,15 @@ def alternately(first, second, repeats: int, rounds: int = 2) -> tuple[float, fl
     return min(times[0]), min(times[1])
 
 
+def speed_columns(reference_s: float, fused_s: float) -> dict:
+    """The fused-op benchmarks' timing columns: both times in ms and the speed-up of the fused op."""
+    return {
+        "PyTorch (ms)": round(reference_s * 1e3, 1),
+        "fused (ms)": round(fused_s * 1e3, 1),
+        "speed-up": f"{reference_s / fused_s:.1f}x",
+    }
+
+
 def fused_op_arguments(description: str, repeats: int, argv=None):
     """The arguments of the scripts that time a fused op against its PyTorch reference (``--repeats``,
     ``--json``), after checking the fused kernels build here."""

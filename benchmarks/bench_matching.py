@@ -44,7 +44,7 @@ def inputs(height: int, width: int, generator: torch.Generator):
 
 
 def main(argv=None) -> None:
-    from _runs import alternately, fused_op_arguments
+    from _runs import alternately, fused_op_arguments, speed_columns
     from report import write_results
 
     from equiperceiver.model.matching import PlaneSweepCost
@@ -68,9 +68,7 @@ def main(argv=None) -> None:
                 {
                     "model size": f"{h}x{w}",
                     "queries": origins.shape[1],
-                    "PyTorch (ms)": round(ref_s * 1e3, 1),
-                    "fused (ms)": round(fused_s * 1e3, 1),
-                    "speed-up": f"{ref_s / fused_s:.1f}x",
+                    **speed_columns(ref_s, fused_s),
                     "max difference": f"{diff:.1e}",
                 }
             )

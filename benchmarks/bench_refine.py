@@ -25,7 +25,7 @@ SIZE = (360, 540)
 
 
 def main(argv=None) -> None:
-    from _runs import alternately, fused_op_arguments
+    from _runs import alternately, fused_op_arguments, speed_columns
     from report import write_results
 
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
@@ -77,9 +77,7 @@ def main(argv=None) -> None:
                 {
                     "step": label,
                     "volume": f"{SIZE[0]}x{SIZE[1]}x{len(depths)}",
-                    "PyTorch (ms)": round(ref_s * 1e3, 1),
-                    "fused (ms)": round(fused_s * 1e3, 1),
-                    "speed-up": f"{ref_s / fused_s:.1f}x",
+                    **speed_columns(ref_s, fused_s),
                     "max difference": f"{diff:.1e}",
                     "share > 1e-3": f"{flipped:.1e}",
                 }

@@ -263,9 +263,9 @@ def add_posed_image_arguments(
         default=refine,
         help=helped(
             "--refine",
-            "refine each pair's model depth at the images' resolution: a plane sweep of ZNCC matching costs "
-            "around it, aggregated semi-globally, the model's (rescaled) depth where that is not reliable; "
-            f"under a second a pair at 640 px on 2 cores (default {'on' if refine else 'off'})",
+            "refine each image's model depth at the images' resolution against all its partners: a plane "
+            "sweep of ZNCC matching costs around it, aggregated semi-globally, the model's (rescaled) depth "
+            f"where that is not reliable (default {'on' if refine else 'off'})",
         ),
     )
     parser.add_argument(

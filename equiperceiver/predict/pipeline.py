@@ -243,6 +243,7 @@ def predict_scene(
     names = list(views.names)
     pair_list, pair_method = choose_pairs(scene, pairs, partners=partners)
     scale = choose_scale(scene, metric=metric, metres_per_unit=metres_per_unit, scene_depth=scene_depth)
+    options = refine_options(refine_window)
     bounds = None  # the refinement also searches each view's sparse-point depths (a COLMAP model)
     if scene.points is not None and scene.observations is not None:
         from equiperceiver.scenes.normalise import sparse_depth_bounds
@@ -265,7 +266,7 @@ def predict_scene(
                 pair_list,
                 metres_per_unit=scale["metres_per_unit"],
                 depth_bounds=bounds,
-                options=refine_options(refine_window),
+                options=options,
                 progress=bar,
             )
     t_predict = time.perf_counter() - t0
@@ -294,7 +295,7 @@ def predict_scene(
             "resolution": list(predictor.size),
             "resolutions": list(predictor.resolve_resolutions(resolutions)),
             "refine": bool(refine),
-            "refine_window": refine_options(refine_window).window if refine else None,
+            "refine_window": options.window if refine else None,
             "device": str(predictor.device),
             "confidence": confidence is not None,
         },

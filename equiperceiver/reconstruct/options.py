@@ -48,9 +48,9 @@ class ReconstructOptions:
         resolutions: model resolutions (multiples of the training size) each stereo pair is predicted at; its
             depth is the per-pixel median over them; ``auto``: the checkpoint's recommended ones (``(1.0,)``:
             one pass at the training size).
-        refine: refine each pair's model depth at the images' resolution (:mod:`equiperceiver.stereo.refine`);
-            per view the model's own depth instead where the sparse points find the refined one clearly less
-            accurate.
+        refine: refine each view's model depth at the images' resolution against its partners
+            (:mod:`equiperceiver.stereo.refine`); per view the model's own depth instead where the sparse
+            points find the refined one clearly less accurate.
         refine_partners: with ``refine``, match each view only against the views it shares a pair of
             ``partners.pairs(refine_partners)`` with (its ``refine_partners`` best partners and the views
             that count it among theirs; faster); None: against all its partners. Its model depth, the

@@ -372,6 +372,7 @@ def _model_depth(
 
     pairs = partners.pairs()
     refine_pairs = partners.pairs(opt.refine_partners)
+    options = refine_options(opt.refine_window)
     bar = stages.inner(len(pairs), "stereo pairs")
     predictions = predictor.predict_pairs(
         loaded.scene.views,
@@ -391,7 +392,7 @@ def _model_depth(
         resolutions=list(predictor.resolve_resolutions(opt.resolutions)),
         refine=opt.refine,
         refine_partners=opt.refine_partners if opt.refine else None,
-        refine_window=refine_options(opt.refine_window).window if opt.refine else None,
+        refine_window=options.window if opt.refine else None,
         pairs=len(pairs),
         refined_pairs=len(refine_pairs) if opt.refine else 0,
         confidence=confidence is not None,
@@ -406,7 +407,7 @@ def _model_depth(
             depth_bounds=sparse_depth_bounds(
                 loaded.cam_from_world, loaded.scene.points_xyz, loaded.scene.observations
             ),
-            options=refine_options(opt.refine_window),
+            options=options,
             progress=bar,
         )
         bar.close()
