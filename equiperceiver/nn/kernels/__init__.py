@@ -68,8 +68,10 @@ _FOLDER = Path(__file__).parent
 _SOURCES = tuple(sorted(_FOLDER.glob("*.cpp")))  # one per op, and bindings.cpp
 _HEADERS = tuple(sorted(_FOLDER.glob("*.h")))
 _NAME = "equiperceiver_fused_kernels"
-_PORTABLE_FLAGS = ("-O3", "-ffp-contract=off", "-fopenmp")
-_NATIVE_FLAGS = ("-O3", "-march=native", "-fopenmp")
+# -fno-math-errno / -fno-trapping-math change no result (no errno from sqrt, no trap flags): they let loops
+# with a square root or a float-to-int conversion vectorise
+_PORTABLE_FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fopenmp")
+_NATIVE_FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-fopenmp")
 _LOCK_WAIT_S = 900.0  # longest wait for another process's build before falling back
 _state: dict = {}
 _guard = threading.Lock()

@@ -23,6 +23,24 @@ inline Corners corners_of(float x, float y) {
   return {x0, y0, x - static_cast<float>(x0), y - static_cast<float>(y0)};
 }
 
+// corners_of for n positions (x[i] - shift, y[i] - shift) into arrays, in 32-bit indices so the loop
+// vectorises (the positions are clamped to +-1e6, so the blocks are the same as corners_of's).
+inline void corners_of_row(const float* __restrict__ x, const float* __restrict__ y, float shift, int64_t n,
+                           int32_t* __restrict__ x0, int32_t* __restrict__ y0, float* __restrict__ ax,
+                           float* __restrict__ ay) {
+  for (int64_t i = 0; i < n; ++i) {
+    const float gx = x[i] - shift, gy = y[i] - shift;
+    const float cx = std::min(std::max(gx, -1e6f), 1e6f), cy = std::min(std::max(gy, -1e6f), 1e6f);
+    int32_t bx = static_cast<int32_t>(cx), by = static_cast<int32_t>(cy);
+    bx -= cx < static_cast<float>(bx);
+    by -= cy < static_cast<float>(by);
+    x0[i] = bx;
+    y0[i] = by;
+    ax[i] = gx - static_cast<float>(bx);
+    ay[i] = gy - static_cast<float>(by);
+  }
+}
+
 // add(offset, weight) for each of the four pixels of k's block inside an (h, w) grid (offset = row * w +
 // column), rows then columns, with its bilinear weight.
 template <typename Add>

@@ -52,10 +52,9 @@ void box_means(const float* const* in, float* const* out, std::vector<float>& ro
   }
 }
 
-// grid_sample(bilinear, zeros padding, align_corners=False) of a (hs, ws) image at pixel position (u, v),
-// pixel centres at +0.5
-inline float bilinear(const float* src, int64_t hs, int64_t ws, float u, float v) {
-  const Corners k = corners_of(u - 0.5f, v - 0.5f);
+// grid_sample(bilinear, zeros padding, align_corners=False) of a (hs, ws) image at the block k of a pixel
+// position (corners_of(u - 0.5, v - 0.5), pixel centres at +0.5)
+inline float bilinear_at(const float* src, int64_t hs, int64_t ws, const Corners& k) {
   const int64_t x0 = k.x0, y0 = k.y0;
   const float ax = k.ax, ay = k.ay;
   if (x0 >= 0 && y0 >= 0 && x0 + 1 < ws && y0 + 1 < hs) {  // inside: the four pixels, no checks
@@ -66,6 +65,22 @@ inline float bilinear(const float* src, int64_t hs, int64_t ws, float u, float v
   float s = 0.0f;
   for_each_corner(k, hs, ws, [&](int64_t offset, float weight) { s += weight * src[offset]; });
   return s;
+}
+
+// The partner pixels (u, v) of one row of reference pixels at depth d (directions m0, m1, m2 and the
+// translation t0, t1, t2: pixel = m d + t, homogeneous), and whether the partner sees them (in front, inside
+// [0.5, size - 0.5]). A function of its own so that the loop vectorises (no store may alias w).
+inline void project_row(const float* __restrict__ m0, const float* __restrict__ m1, const float* __restrict__ m2,
+                        float d, float t0, float t1, float t2, float u_max, float v_max, int64_t w,
+                        float* __restrict__ pu, float* __restrict__ pv, unsigned char* __restrict__ seen) {
+  for (int64_t x = 0; x < w; ++x) {
+    const float a = m0[x] * d + t0, b = m1[x] * d + t1, c = m2[x] * d + t2;
+    const float cz = std::max(c, 1e-12f);
+    const float u = a / cz, v = b / cz;
+    pu[x] = u;
+    pv[x] = v;
+    seen[x] = (c > 1e-9f) & (u >= 0.5f) & (u <= u_max) & (v >= 0.5f) & (v <= v_max);
+  }
 }
 
 // acc += row, w values.
@@ -138,6 +153,8 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
   const float* tp = t.data_ptr<float>();
   const float* dp = dep.data_ptr<float>();
   const float tex2 = static_cast<float>(min_texture * min_texture);
+  const float t0 = tp[0], t1 = tp[1], t2 = tp[2];
+  const float u_max = static_cast<float>(ws) - 0.5f, v_max = static_cast<float>(hs) - 0.5f;
 
   std::vector<float> mu_r(n), var_r(n), sq(n);
   {
@@ -164,6 +181,8 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
     std::vector<unsigned char> seen(tile * w);
     std::vector<float> col(3 * w), us(w), vs(w);
     std::vector<unsigned char> in_view(w);
+    std::vector<int32_t> ix(w), iy(w);
+    std::vector<float> fx(w), fy(w), cost_row(w);
     for (int64_t t = begin; t < end; ++t) {
       const int64_t y0 = t * tile, y1 = std::min(y0 + tile, h);
       const int64_t ya = std::max<int64_t>(y0 - rad, 0), yb = std::min(y1 + rad, h), rows = yb - ya;
@@ -176,22 +195,17 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
           const float* __restrict__ m0 = mp + y * w;
           const float* __restrict__ m1 = mp + n + y * w;
           const float* __restrict__ m2 = mp + 2 * n + y * w;
-          float* __restrict__ pu = us.data();
-          float* __restrict__ pv = vs.data();
-          unsigned char* __restrict__ ps = in_view.data();
-          for (int64_t x = 0; x < w; ++x) {  // the partner pixels of the row (vectorised)
-            const float a = m0[x] * d + tp[0], b = m1[x] * d + tp[1], c = m2[x] * d + tp[2];
-            const float cz = std::max(c, 1e-12f);
-            const float u = a / cz, v = b / cz;
-            pu[x] = u;
-            pv[x] = v;
-            ps[x] = c > 1e-9f && u >= 0.5f && u <= ws - 0.5f && v >= 0.5f && v <= hs - 0.5f;
-          }
+          float *pu = us.data(), *pv = vs.data();
+          unsigned char* ps = in_view.data();
+          project_row(m0, m1, m2, d, t0, t1, t2, u_max, v_max, w, pu, pv, ps);
           if (y >= y0 && y < y1) std::copy(ps, ps + w, seen.data() + (y - y0) * w);
+          corners_of_row(pu, pv, 0.5f, w, ix.data(), iy.data(), fx.data(), fy.data());  // their 2x2 blocks
+          const int32_t *px0 = ix.data(), *py0 = iy.data();
+          const float *pax = fx.data(), *pay = fy.data();
           const int64_t j = (y - ya) * w;
           const float* rr = rp + y * w;
           for (int64_t x = 0; x < w; ++x) {
-            const float s = bilinear(sp, hs, ws, pu[x], pv[x]);
+            const float s = bilinear_at(sp, hs, ws, Corners{px0[x], py0[x], pax[x], pay[x]});
             wv[j + x] = s;
             wv[m + j + x] = s * s;
             wv[2 * m + j + x] = s * rr[x];
@@ -211,17 +225,19 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
           const unsigned char* sn = seen.data() + (y - y0) * w;
           const float* mr = mu_r.data() + y * w;
           const float* vr = var_r.data() + y * w;
-          float* o = op + y * w * planes + k;
-          for (int64_t x = 0; x < w; ++x) {
+          float* __restrict__ cr = cost_row.data();
+          for (int64_t x = 0; x < w; ++x) {  // the costs of the row (vectorised), then into the volume
             const float scale = inv_nx[x] * inv_ny;
             const float mu_w = c0[x] * scale, m2 = c1[x] * scale, mc = c2[x] * scale;
             const float var_w = std::max(m2 - mu_w * mu_w, 0.0f);
             const float cov = mc - mu_w * mr[x];
             const float zncc = cov / std::sqrt(vr[x] * var_w + 1e-12f);
             const float cost = std::min(std::max((1.0f - zncc) * 0.5f, 0.0f), 1.0f);
-            const bool ok = sn[x] && vr[x] > tex2 && var_w > tex2;
-            o[x * planes] = ok ? cost : 0.5f;
+            const bool ok = (sn[x] != 0) & (vr[x] > tex2) & (var_w > tex2);
+            cr[x] = ok ? cost : 0.5f;
           }
+          float* o = op + y * w * planes + k;
+          for (int64_t x = 0; x < w; ++x) o[x * planes] = cr[x];
         }
       }
     }
