@@ -50,12 +50,13 @@ def main(argv=None) -> None:
         depths.float(),
     ]
     ops = torch.ops.equiperceiver
-    costs = ops.plane_sweep_zncc(*volume_inputs, options.window, options.min_texture)
+    fused_inputs = [volume_inputs[0], *([x] for x in volume_inputs[1:4]), volume_inputs[4]]
+    costs = ops.plane_sweep_zncc(*fused_inputs, options.window, options.min_texture, 1)
     total = ops.sgm_aggregate(costs, options.p1, options.p2)
     inverse = (1.0 / depths).float()
     steps = {
         "ZNCC cost volume": (
-            lambda: ops.plane_sweep_zncc(*volume_inputs, options.window, options.min_texture),
+            lambda: ops.plane_sweep_zncc(*fused_inputs, options.window, options.min_texture, 1),
             lambda: matching.zncc_costs_reference(*volume_inputs, options.window, options.min_texture),
         ),
         "semi-global aggregation (4 paths)": (

@@ -1,9 +1,9 @@
-"""The heavy steps of :mod:`equiperceiver.stereo.refine`: the plane-sweep ZNCC cost volume, its
-semi-global aggregation and the winning plane. The ``*_reference`` functions are the PyTorch definitions; on
-CPU in float32 the fused ops ``torch.ops.equiperceiver.plane_sweep_zncc`` / ``sgm_aggregate`` /
-``sgm_winner`` (``nn/kernels/stereo.cpp``) compute the same, 4-15x faster (benchmarks/bench_refine.py);
-float64 runs the reference. tests/stereo compares them. Volumes are ``(H, W, D)``: a pixel's ``D`` plane
-costs contiguous.
+"""The heavy steps of :mod:`equiperceiver.stereo.refine`: the plane-sweep ZNCC cost volume (of one or more
+partners), its semi-global aggregation and the winning plane. The ``*_reference`` functions are the PyTorch
+definitions; on CPU in float32 the fused ops ``torch.ops.equiperceiver.plane_sweep_zncc`` /
+``sgm_aggregate`` / ``sgm_winner`` (``nn/kernels/stereo.cpp``) compute the same, 4-15x faster
+(benchmarks/bench_refine.py); float64 runs the reference. tests/stereo compares them. Volumes are ``(H, W,
+D)``: a pixel's ``D`` plane costs contiguous.
 """
 
 from __future__ import annotations
@@ -103,13 +103,54 @@ def winner_reference(total: torch.Tensor, depths: torch.Tensor, min_curvature: f
     return 1.0 / (inverse[k] + offset * step), ratio
 
 
-def zncc_costs(ref, src, directions, translation, depths, window: int, min_texture: float) -> torch.Tensor:
-    """:func:`zncc_costs_reference`, by the fused op where it runs (float32 CPU)."""
+def lowest_mean_reference(volumes, keep: int) -> torch.Tensor:
+    """Per element, the mean of the ``keep`` lowest of ``volumes`` (an iterable of equal-shape tensors, each
+    used once: they are overwritten): a sorted insertion volume by volume (each level keeps the lower and
+    passes the higher on, in place), then the kept levels summed in ascending order. Continuous in each value
+    and independent of the volumes' order."""
+    lowest: list[torch.Tensor] = []  # ascending per element
+    for cost in volumes:
+        for kept in lowest:
+            higher = torch.maximum(kept, cost)
+            torch.minimum(kept, cost, out=kept)
+            cost = higher
+        if len(lowest) < keep:
+            lowest.append(cost)
+        del cost
+    total = lowest[0]
+    for kept in lowest[1:]:
+        total.add_(kept)
+    return total.div_(len(lowest)) if len(lowest) > 1 else total
+
+
+def multi_view_zncc_costs(
+    ref, srcs, directions, translations, depths, window: int, min_texture: float, keep: int
+) -> torch.Tensor:
+    """``(H, W, D)``: per pixel and plane the mean of the ``keep`` lowest of the partners'
+    :func:`zncc_costs_reference` costs (``srcs``, ``directions``, ``translations``: one per partner), by the
+    fused op where it runs (float32 CPU: one pass, one volume), else partner by partner
+    (:func:`lowest_mean_reference`)."""
+    if not srcs or keep < 1:
+        raise ValueError(f"zncc costs: expected one or more partners and keep >= 1, got {len(srcs)}, {keep}")
     dtype = torch.float64 if ref.dtype == torch.float64 else torch.float32
-    args = [t.to(dtype).contiguous() for t in (ref, src, directions, translation, depths)]
-    if kernels.fused_float32(*args):
-        return kernels.ops.plane_sweep_zncc(*args, int(window), float(min_texture))
-    return zncc_costs_reference(*args, window, min_texture)
+    ref, depths = ref.to(dtype).contiguous(), depths.to(dtype).contiguous()
+    srcs, directions, translations = (
+        [t.to(dtype).contiguous() for t in group] for group in (srcs, directions, translations)
+    )
+    if kernels.fused_float32(ref, depths, *srcs, *directions, *translations):
+        return kernels.ops.plane_sweep_zncc(
+            ref, srcs, directions, translations, depths, int(window), float(min_texture), int(keep)
+        )
+    volumes = (
+        zncc_costs_reference(ref, src, d, t, depths, window, min_texture)
+        for src, d, t in zip(srcs, directions, translations)
+    )
+    return lowest_mean_reference(volumes, keep)
+
+
+def zncc_costs(ref, src, directions, translation, depths, window: int, min_texture: float) -> torch.Tensor:
+    """:func:`zncc_costs_reference` of one partner, by the fused op where it runs (float32 CPU)."""
+    return multi_view_zncc_costs(ref, [src], [directions], [translation], depths, window, min_texture, 1)
 
 
 def aggregate(costs: torch.Tensor, p1: float, p2: float) -> torch.Tensor:

@@ -44,7 +44,13 @@ import torch
 import torch.nn.functional as F
 
 from equiperceiver.geometry.cameras import pixel_grid
-from equiperceiver.stereo.matching import aggregate, sample_bilinear, winner, zncc_costs
+from equiperceiver.stereo.matching import (
+    aggregate,
+    multi_view_zncc_costs,
+    sample_bilinear,
+    winner,
+    zncc_costs,
+)
 
 #: inverse-depth search bounds are snapped to multiples of this factor (0.5% steps)
 _SNAP = math.log(1.005)
@@ -191,21 +197,20 @@ def multi_view_costs(ref, partners, K_ref, K_partners, partners_from_ref, depths
     """``(H, W, D)``: per pixel and plane the mean of the :func:`kept_partners` lowest of the partners'
     :func:`cost_volume` costs (``ref (H, W)`` grey, ``partners``: a sequence of grey ``(H', W')``, with their
     ``K`` and ``src_from_ref`` poses); continuous in each cost and independent of the partners' order."""
-    keep = kept_partners(len(partners))
-    lowest: list[torch.Tensor] = []  # ascending per element
-    for src, K_src, src_from_ref in zip(partners, K_partners, partners_from_ref):
-        cost = cost_volume(ref, src, K_ref, K_src, src_from_ref, depths, options)
-        for kept in lowest:  # insert: each level keeps the lower, passes the higher on (in place)
-            higher = torch.maximum(kept, cost)
-            torch.minimum(kept, cost, out=kept)
-            cost = higher
-        if len(lowest) < keep:
-            lowest.append(cost)
-        del cost
-    total = lowest[0]
-    for kept in lowest[1:]:
-        total.add_(kept)
-    return total.div_(len(lowest)) if len(lowest) > 1 else total
+    pixels = [
+        partner_pixels(K_ref, K_src, src_from_ref, *ref.shape)
+        for K_src, src_from_ref in zip(K_partners, partners_from_ref)
+    ]
+    return multi_view_zncc_costs(
+        ref,
+        list(partners),
+        [directions for directions, _ in pixels],
+        [translation for _, translation in pixels],
+        depths,
+        options.window,
+        options.min_texture,
+        kept_partners(len(partners)),
+    )
 
 
 def refine_view(

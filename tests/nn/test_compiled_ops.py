@@ -75,17 +75,19 @@ def _cases(dtype):
     return [(module.to(dtype), layout, shape) for module, layout, shape in cases]
 
 
-def _stereo_pair(dtype):
-    """equiperceiver.stereo's refinement of a small random pair (calls plane_sweep_zncc, sgm_aggregate and
-    sgm_winner in float32)."""
-    from equiperceiver.stereo.refine import refine_pair
+def _stereo_views(dtype):
+    """equiperceiver.stereo's refinement of three small random views, view 0 against two partners and the
+    others against one (calls plane_sweep_zncc with two partners and with one, sgm_aggregate and sgm_winner
+    in float32)."""
+    from equiperceiver.stereo.refine import refine_views
 
     gen = torch.Generator().manual_seed(0)
-    images = torch.rand(2, 3, 24, 32, generator=gen, dtype=dtype)
-    K = torch.tensor([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]], dtype=torch.float64).expand(2, 3, 3)
-    cam_from_world = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+    images = torch.rand(3, 3, 24, 32, generator=gen, dtype=dtype)
+    K = torch.tensor([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]], dtype=torch.float64).expand(3, 3, 3)
+    cam_from_world = torch.eye(4, dtype=torch.float64).repeat(3, 1, 1)
     cam_from_world[1, 0, 3] = -0.2
-    refine_pair(images, K, cam_from_world, torch.full((2, 24, 32), 2.0, dtype=dtype))
+    cam_from_world[2, 1, 3] = -0.2
+    refine_views(images, K, cam_from_world, torch.full((3, 24, 32), 2.0, dtype=dtype), [[1, 2], [0], [0]])
 
 
 def _plane_sweep(dtype):
@@ -127,7 +129,7 @@ def samples(built):
                     x = torch.randn(2, 3, IRREPS.dim, dtype=dtype, requires_grad=True)
                     rotation = o3.rand_matrix(2, dtype=dtype).requires_grad_()
                     rotate_irreps(x, IRREPS, rotation, transpose=True).sum().backward()
-                    _stereo_pair(dtype)  # the stereo ops (float32 only; float64 runs their reference)
+                    _stereo_views(dtype)  # the stereo ops (float32 only; float64 runs their reference)
                     _plane_sweep(dtype)  # the model's matching op (float32 only, as the stereo ops)
                 for name, calls in record.calls.items():
                     recorded[name] += calls

@@ -12,6 +12,7 @@ import torch
 from equiperceiver.data.synthetic.dataset import SyntheticDataset
 from equiperceiver.data.synthetic.generate import photo_synth_config
 from equiperceiver.geometry.se3 import random_se3
+from equiperceiver.nn import kernels
 from equiperceiver.stereo import matching
 from equiperceiver.stereo.refine import (
     RefineOptions,
@@ -119,7 +120,10 @@ def test_fused_costs_meet_the_float32_bound(ops, pair, window, crop):
         )
     decided = (exact != 0.5) & ~near_threshold & (spread < 0.01)
     bound = 8 * spread + 16 * EPS32 * kappa
-    fused = torch.ops.equiperceiver.plane_sweep_zncc(*inputs, window, 0.01)
+    ref, src, directions, translation, depths = inputs
+    fused = torch.ops.equiperceiver.plane_sweep_zncc(
+        ref, [src], [directions], [translation], depths, window, 0.01, 1
+    )
     reference = matching.zncc_costs_reference(*inputs, window, 0.01)
     for name, got in (("reference", reference), ("fused", fused)):
         err = (got.double() - exact).abs()
@@ -333,6 +337,39 @@ def test_multi_view_costs_average_the_better_half_in_any_order(four_views):
         )
         torch.testing.assert_close(got, expected, rtol=0, atol=2 * EPS32)
     assert (lowest[2] - lowest[0]).mean() > 0.05  # the partners do differ
+
+
+@pytest.mark.parametrize("partners, keep", [(3, 2), (5, 3), (2, 1), (2, 5)])
+def test_the_fused_multi_view_op_equals_the_partner_by_partner_reference(four_views, partners, keep):
+    """The fused op over several partners (one pass, one volume) gives, to the bit, what the reference does
+    with each partner's own fused volume: the sorted insertion and the ascending sum of
+    :func:`matching.lowest_mean_reference` (a partner repeated, so there are ties; keep above the partners
+    keeps them all). Negative control: the mean of the ``keep`` partners given first differs."""
+    if not kernels.available():
+        pytest.skip("fused kernels not built here")
+    images, K, cam_from_world, gt, _ = four_views
+    options = RefineOptions(window=5)
+    views = [1, 2, 3, 1, 2][:partners]
+    poses = [relative_pose(cam_from_world[0], cam_from_world[j]) for j in views]
+    depths = plane_depths(gt[0].float(), K[0], K[1], poses[0], images.shape[-2:], options).float()
+    ref = grey(images[0])
+    srcs = [grey(images[j]) for j in views]
+    pixels = [partner_pixels(K[0], K[j], pose, *ref.shape) for j, pose in zip(views, poses)]
+    dirs, trans = [d.float() for d, _ in pixels], [t.float() for _, t in pixels]
+    fused = torch.ops.equiperceiver.plane_sweep_zncc(ref, srcs, dirs, trans, depths, 5, 0.01, keep)
+    own = [
+        torch.ops.equiperceiver.plane_sweep_zncc(ref, [s], [d], [t], depths, 5, 0.01, 1)
+        for s, d, t in zip(srcs, dirs, trans)
+    ]
+    first = torch.stack(own[:keep]).mean(dim=0)
+    expected = matching.lowest_mean_reference([v.clone() for v in own], keep)
+    assert torch.equal(fused, expected)
+    if keep < partners:
+        assert (fused - first).abs().max() > 0.05
+    with pytest.raises(RuntimeError, match="expected keep >= 1"):
+        torch.ops.equiperceiver.plane_sweep_zncc(ref, srcs, dirs, trans, depths, 5, 0.01, 0)
+    with pytest.raises(RuntimeError, match="expected one or more partners"):
+        torch.ops.equiperceiver.plane_sweep_zncc(ref, srcs, dirs[:1], trans, depths, 5, 0.01, 1)
 
 
 def test_a_partner_of_noise_is_outvoted(four_views):

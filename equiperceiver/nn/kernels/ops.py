@@ -88,8 +88,8 @@ SCHEMAS = {  # name: (arguments, returns)
     ),
     # classical stereo (equiperceiver/stereo): inference only, no autograd
     "plane_sweep_zncc": (
-        "Tensor ref, Tensor src, Tensor directions, Tensor translation, Tensor depths, int window, "
-        "float min_texture",
+        "Tensor ref, Tensor[] srcs, Tensor[] directions, Tensor[] translations, Tensor depths, int window, "
+        "float min_texture, int keep",
         "Tensor",
     ),
     "sgm_aggregate": ("Tensor costs, float p1, float p2", "Tensor"),
@@ -379,7 +379,7 @@ _autograd("canonical_frame", _frame_setup, _frame_backward)
 
 
 @_fake("plane_sweep_zncc")
-def _(ref, src, directions, translation, depths, window, min_texture):
+def _(ref, srcs, directions, translations, depths, window, min_texture, keep):
     return ref.new_empty(ref.shape[0], ref.shape[1], depths.shape[0])
 
 
@@ -447,11 +447,12 @@ def canonical_frame(vectors, arguments):
     return _canonical_frame(vectors, *arguments)[0]
 
 
-def plane_sweep_zncc(ref, src, directions, translation, depths, window: int, min_texture: float):
-    """:func:`~equiperceiver.stereo.matching.zncc_costs`: ``(H, W, D)`` costs of ``ref (H, W)`` against
-    ``src (H', W')`` (float32) on the planes ``depths (D,)``; ``directions (3, H W)``, ``translation (3,)``
-    the homogeneous partner pixel ``directions[:, p] d + translation`` of pixel ``p`` at depth ``d``."""
-    return OPS.plane_sweep_zncc(ref, src, directions, translation, depths, window, min_texture)
+def plane_sweep_zncc(ref, srcs, directions, translations, depths, window: int, min_texture: float, keep: int):
+    """:func:`~equiperceiver.stereo.matching.multi_view_zncc_costs`: ``(H, W, D)`` costs of ``ref (H, W)``
+    against the partners ``srcs`` (a list of ``(H', W')``, float32) on the planes ``depths (D,)``, per pixel
+    and plane the mean of the ``keep`` lowest; ``directions[i] (3, H W)``, ``translations[i] (3,)``: partner
+    ``i``'s homogeneous pixel ``directions[i][:, p] d + translations[i]`` of pixel ``p`` at depth ``d``."""
+    return OPS.plane_sweep_zncc(ref, srcs, directions, translations, depths, window, min_texture, keep)
 
 
 def sgm_aggregate(costs, p1: float, p2: float):

@@ -129,32 +129,51 @@ inline void row_sums(const float* in, float* out, int64_t w, int64_t rad) {
 
 }  // namespace
 
-// costs (H, W, D): (1 - ZNCC) / 2 of window x window patches of ref (H, W) and src (Hs, Ws) warped onto the
-// planes of depth depths (D); a reference pixel p at depth d lands at directions[:, p] * d + translation
-// (homogeneous partner pixel coordinates). 0.5 where the partner does not see the point or either patch
-// has a standard deviation below min_texture.
-at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const at::Tensor& directions,
-                            const at::Tensor& translation, const at::Tensor& depths, int64_t window,
-                            double min_texture) {
-  TORCH_CHECK(ref.dim() == 2 && src.dim() == 2, "plane_sweep_zncc: expected 2-D ref and src");
-  TORCH_CHECK(ref.scalar_type() == at::kFloat && src.scalar_type() == at::kFloat,
-              "plane_sweep_zncc: expected float32 images");
-  const int64_t h = ref.size(0), w = ref.size(1), hs = src.size(0), ws = src.size(1), n = h * w;
-  TORCH_CHECK(directions.dim() == 2 && directions.size(0) == 3 && directions.size(1) == n,
-              "plane_sweep_zncc: expected directions (3, H*W)");
-  for (const at::Tensor* x : {&directions, &translation, &depths})
-    TORCH_CHECK(x->scalar_type() == at::kFloat, "plane_sweep_zncc: expected float32 geometry");
-  const at::Tensor r = ref.contiguous(), s = src.contiguous();
-  const at::Tensor dirs = directions.contiguous(), t = translation.contiguous(), dep = depths.contiguous();
-  const int64_t planes = dep.size(0), rad = window / 2;
+// costs (H, W, D): per reference pixel and plane, the mean of the keep lowest of the partners' costs, each
+// (1 - ZNCC) / 2 of window x window patches of ref (H, W) and partner p's image srcs[p] (Hs, Ws) warped onto
+// the planes of depth depths (D); a reference pixel at depth d lands at directions[p][:, pixel] * d +
+// translations[p] (homogeneous partner pixel coordinates). A partner's cost is 0.5 where it does not see
+// the point or either patch has a standard deviation below min_texture. The keep lowest are kept as
+// equiperceiver/stereo/matching.py's reference keeps them (a sorted insertion, partner by partner) and
+// summed in ascending order, so one partner gives its costs and several the reference's to the bit.
+at::Tensor plane_sweep_zncc(const at::Tensor& ref, at::TensorList srcs, at::TensorList directions,
+                            at::TensorList translations, const at::Tensor& depths, int64_t window,
+                            double min_texture, int64_t keep) {
+  const int64_t partners = static_cast<int64_t>(srcs.size());
+  TORCH_CHECK(partners >= 1 && static_cast<int64_t>(directions.size()) == partners &&
+                  static_cast<int64_t>(translations.size()) == partners,
+              "plane_sweep_zncc: expected one or more partners, each with directions and a translation");
+  TORCH_CHECK(keep >= 1, "plane_sweep_zncc: expected keep >= 1");
+  TORCH_CHECK(ref.dim() == 2 && ref.scalar_type() == at::kFloat, "plane_sweep_zncc: expected a 2-D float32 ref");
+  const int64_t h = ref.size(0), w = ref.size(1), n = h * w;
+  std::vector<at::Tensor> held;  // contiguous copies, alive while the pointers are used
+  std::vector<const float*> sp(partners), mp(partners);
+  std::vector<int64_t> hs(partners), ws(partners);
+  std::vector<float> t0(partners), t1(partners), t2(partners), u_max(partners), v_max(partners);
+  for (int64_t p = 0; p < partners; ++p) {
+    TORCH_CHECK(srcs[p].dim() == 2 && srcs[p].scalar_type() == at::kFloat,
+                "plane_sweep_zncc: expected 2-D float32 partner images");
+    TORCH_CHECK(directions[p].dim() == 2 && directions[p].size(0) == 3 && directions[p].size(1) == n &&
+                    directions[p].scalar_type() == at::kFloat,
+                "plane_sweep_zncc: expected float32 directions (3, H*W)");
+    TORCH_CHECK(translations[p].numel() == 3 && translations[p].scalar_type() == at::kFloat,
+                "plane_sweep_zncc: expected float32 translations (3,)");
+    held.push_back(srcs[p].contiguous());
+    sp[p] = held.back().data_ptr<float>();
+    held.push_back(directions[p].contiguous());
+    mp[p] = held.back().data_ptr<float>();
+    const at::Tensor t = translations[p].contiguous();
+    const float* tp = t.data_ptr<float>();
+    t0[p] = tp[0], t1[p] = tp[1], t2[p] = tp[2];
+    hs[p] = srcs[p].size(0), ws[p] = srcs[p].size(1);
+    u_max[p] = static_cast<float>(ws[p]) - 0.5f, v_max[p] = static_cast<float>(hs[p]) - 0.5f;
+  }
+  TORCH_CHECK(depths.scalar_type() == at::kFloat, "plane_sweep_zncc: expected float32 depths");
+  const at::Tensor r = ref.contiguous(), dep = depths.contiguous();
+  const int64_t planes = dep.size(0), rad = window / 2, kept = std::min(keep, partners);
   const float* rp = r.data_ptr<float>();
-  const float* sp = s.data_ptr<float>();
-  const float* mp = dirs.data_ptr<float>();
-  const float* tp = t.data_ptr<float>();
   const float* dp = dep.data_ptr<float>();
   const float tex2 = static_cast<float>(min_texture * min_texture);
-  const float t0 = tp[0], t1 = tp[1], t2 = tp[2];
-  const float u_max = static_cast<float>(ws) - 0.5f, v_max = static_cast<float>(hs) - 0.5f;
 
   std::vector<float> mu_r(n), var_r(n), sq(n);
   {
@@ -176,68 +195,91 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, const at::Tensor& src, const 
   // fill them (the volume is plane-minor), and the warped rows it needs are its own plus rad on each side.
   const int64_t tile = 32, tiles = (h + tile - 1) / tile;
   at::parallel_for(0, tiles, 1, [&](int64_t begin, int64_t end) {
-    const int64_t rows_max = tile + 2 * rad;
-    std::vector<float> warped(3 * rows_max * w), sums(3 * rows_max * w);
-    std::vector<unsigned char> seen(tile * w);
+    const int64_t rows_max = tile + 2 * rad, stride = 3 * rows_max * w;
+    // per partner: warped, warped^2, warped * ref (3, rows, w), their window sums along each row, and
+    // which of the tile's pixels it sees
+    std::vector<float> warped(partners * stride), sums(partners * stride);
+    std::vector<unsigned char> seen(partners * tile * w);
+    std::vector<unsigned char> halo(w);
     std::vector<float> col(3 * w), us(w), vs(w);
-    std::vector<unsigned char> in_view(w);
     std::vector<int32_t> ix(w), iy(w);
-    std::vector<float> fx(w), fy(w), cost_row(w);
+    std::vector<float> fx(w), fy(w), cost_row(w), lowest(kept * w);
     for (int64_t t = begin; t < end; ++t) {
       const int64_t y0 = t * tile, y1 = std::min(y0 + tile, h);
       const int64_t ya = std::max<int64_t>(y0 - rad, 0), yb = std::min(y1 + rad, h), rows = yb - ya;
       const int64_t m = rows * w;
-      float* wv = warped.data();   // warped, warped^2, warped * ref: (3, rows, w)
-      float* sv = sums.data();     // their window sums along each row
       for (int64_t k = 0; k < planes; ++k) {
         const float d = dp[k];
-        for (int64_t y = ya; y < yb; ++y) {
-          const float* __restrict__ m0 = mp + y * w;
-          const float* __restrict__ m1 = mp + n + y * w;
-          const float* __restrict__ m2 = mp + 2 * n + y * w;
-          float *pu = us.data(), *pv = vs.data();
-          unsigned char* ps = in_view.data();
-          project_row(m0, m1, m2, d, t0, t1, t2, u_max, v_max, w, pu, pv, ps);
-          if (y >= y0 && y < y1) std::copy(ps, ps + w, seen.data() + (y - y0) * w);
-          corners_of_row(pu, pv, 0.5f, w, ix.data(), iy.data(), fx.data(), fy.data());  // their 2x2 blocks
-          const int32_t *px0 = ix.data(), *py0 = iy.data();
-          const float *pax = fx.data(), *pay = fy.data();
-          const int64_t j = (y - ya) * w;
-          const float* rr = rp + y * w;
-          for (int64_t x = 0; x < w; ++x) {
-            const float s = bilinear_at(sp, hs, ws, Corners{px0[x], py0[x], pax[x], pay[x]});
-            wv[j + x] = s;
-            wv[m + j + x] = s * s;
-            wv[2 * m + j + x] = s * rr[x];
+        for (int64_t p = 0; p < partners; ++p) {
+          float* wv = warped.data() + p * stride;
+          for (int64_t y = ya; y < yb; ++y) {
+            const float* __restrict__ m0 = mp[p] + y * w;
+            const float* __restrict__ m1 = mp[p] + n + y * w;
+            const float* __restrict__ m2 = mp[p] + 2 * n + y * w;
+            float *pu = us.data(), *pv = vs.data();
+            // where the tile's rows are seen (the halo rows' is not needed)
+            unsigned char* ps = y >= y0 && y < y1 ? seen.data() + (p * tile + y - y0) * w : halo.data();
+            project_row(m0, m1, m2, d, t0[p], t1[p], t2[p], u_max[p], v_max[p], w, pu, pv, ps);
+            corners_of_row(pu, pv, 0.5f, w, ix.data(), iy.data(), fx.data(), fy.data());  // their 2x2 blocks
+            const int32_t *px0 = ix.data(), *py0 = iy.data();
+            const float *pax = fx.data(), *pay = fy.data();
+            const int64_t j = (y - ya) * w;
+            const float* rr = rp + y * w;
+            for (int64_t x = 0; x < w; ++x) {
+              const float s = bilinear_at(sp[p], hs[p], ws[p], Corners{px0[x], py0[x], pax[x], pay[x]});
+              wv[j + x] = s;
+              wv[m + j + x] = s * s;
+              wv[2 * m + j + x] = s * rr[x];
+            }
           }
+          float* sv = sums.data() + p * stride;
+          for (int64_t r = 0; r < 3 * rows; ++r) row_sums(wv + r * w, sv + r * w, w, rad);
         }
-        for (int64_t r = 0; r < 3 * rows; ++r) row_sums(wv + r * w, sv + r * w, w, rad);
         for (int64_t y = y0; y < y1; ++y) {
           const int64_t ra = std::max<int64_t>(y - rad, 0) - ya, rb = std::min<int64_t>(y + rad + 1, h) - ya;
           const float inv_ny = 1.0f / static_cast<float>(rb - ra);
-          std::fill(col.begin(), col.end(), 0.0f);
-          float* __restrict__ c0 = col.data();
-          float* __restrict__ c1 = c0 + w;
-          float* __restrict__ c2 = c1 + w;
-          for (int64_t r = ra; r < rb; ++r) add_row(c0, sv + r * w, w);
-          for (int64_t r = ra; r < rb; ++r) add_row(c1, sv + m + r * w, w);
-          for (int64_t r = ra; r < rb; ++r) add_row(c2, sv + 2 * m + r * w, w);
-          const unsigned char* sn = seen.data() + (y - y0) * w;
           const float* mr = mu_r.data() + y * w;
           const float* vr = var_r.data() + y * w;
-          float* __restrict__ cr = cost_row.data();
-          for (int64_t x = 0; x < w; ++x) {  // the costs of the row (vectorised), then into the volume
-            const float scale = inv_nx[x] * inv_ny;
-            const float mu_w = c0[x] * scale, m2 = c1[x] * scale, mc = c2[x] * scale;
-            const float var_w = std::max(m2 - mu_w * mu_w, 0.0f);
-            const float cov = mc - mu_w * mr[x];
-            const float zncc = cov / std::sqrt(vr[x] * var_w + 1e-12f);
-            const float cost = std::min(std::max((1.0f - zncc) * 0.5f, 0.0f), 1.0f);
-            const bool ok = (sn[x] != 0) & (vr[x] > tex2) & (var_w > tex2);
-            cr[x] = ok ? cost : 0.5f;
+          int64_t count = 0;  // levels of lowest filled (ascending per pixel)
+          for (int64_t p = 0; p < partners; ++p) {
+            const float* sv = sums.data() + p * stride;
+            std::fill(col.begin(), col.end(), 0.0f);
+            float* __restrict__ c0 = col.data();
+            float* __restrict__ c1 = c0 + w;
+            float* __restrict__ c2 = c1 + w;
+            for (int64_t r = ra; r < rb; ++r) add_row(c0, sv + r * w, w);
+            for (int64_t r = ra; r < rb; ++r) add_row(c1, sv + m + r * w, w);
+            for (int64_t r = ra; r < rb; ++r) add_row(c2, sv + 2 * m + r * w, w);
+            const unsigned char* sn = seen.data() + (p * tile + (y - y0)) * w;
+            float* __restrict__ cr = cost_row.data();
+            for (int64_t x = 0; x < w; ++x) {  // the partner's costs of the row (vectorised)
+              const float scale = inv_nx[x] * inv_ny;
+              const float mu_w = c0[x] * scale, m2 = c1[x] * scale, mc = c2[x] * scale;
+              const float var_w = std::max(m2 - mu_w * mu_w, 0.0f);
+              const float cov = mc - mu_w * mr[x];
+              const float zncc = cov / std::sqrt(vr[x] * var_w + 1e-12f);
+              const float cost = std::min(std::max((1.0f - zncc) * 0.5f, 0.0f), 1.0f);
+              const bool ok = (sn[x] != 0) & (vr[x] > tex2) & (var_w > tex2);
+              cr[x] = ok ? cost : 0.5f;
+            }
+            for (int64_t level = 0; level < count; ++level) {  // each level keeps the lower, passes on the higher
+              float* __restrict__ lv = lowest.data() + level * w;
+              for (int64_t x = 0; x < w; ++x) {
+                const float higher = std::max(lv[x], cr[x]);
+                lv[x] = std::min(lv[x], cr[x]);
+                cr[x] = higher;
+              }
+            }
+            if (count < kept) std::copy(cr, cr + w, lowest.data() + (count++) * w);
+          }
+          float* __restrict__ total = lowest.data();
+          for (int64_t level = 1; level < count; ++level) add_row(total, lowest.data() + level * w, w);
+          if (count > 1) {
+            const float c = static_cast<float>(count);
+            for (int64_t x = 0; x < w; ++x) total[x] /= c;
           }
           float* o = op + y * w * planes + k;
-          for (int64_t x = 0; x < w; ++x) o[x * planes] = cr[x];
+          for (int64_t x = 0; x < w; ++x) o[x * planes] = total[x];  // into the plane-minor volume
         }
       }
     }
