@@ -4,10 +4,11 @@ inputs, same process.
 One generated photo-like pair at 360x540 (``reconstruct``'s default 640-pixel longer side for a 3:2 photo is
 427x640; 360x540 is the aerial sample's), the reference view's planes from a coarse depth 1.2x the truth
 (:func:`~equiperceiver.stereo.refine.plane_depths`, as many as make one pixel of epipolar motion, at most
-160): the ZNCC cost volume, its 4-path semi-global aggregation and the winning plane, each timed alternately
-with its reference (noise hits both alike); the ratio is what counts. Also prints the largest difference and
-the share of values that differ by more than 1e-3 (the costs' float32 rounding is bounded in
-tests/stereo/test_refine.py).
+160): the ZNCC cost volume (against the pair's other view, and on the same planes against three partners of a
+four-view capture of the same seed, the better two kept), its 4-path semi-global aggregation and the winning
+plane, each timed alternately with its reference (noise hits both alike); the ratio is what counts. Also
+prints the largest difference and the share of values that differ by more than 1e-3 (the costs' float32
+rounding is bounded in tests/stereo/test_refine.py).
 
     python benchmarks/bench_refine.py [--repeats 3] [--json benchmarks/results/bench_refine.json]
 """
@@ -31,7 +32,14 @@ def main(argv=None) -> None:
     from equiperceiver.data.synthetic.dataset import SyntheticDataset
     from equiperceiver.data.synthetic.generate import photo_synth_config
     from equiperceiver.stereo import matching
-    from equiperceiver.stereo.refine import RefineOptions, grey, partner_pixels, plane_depths, relative_pose
+    from equiperceiver.stereo.refine import (
+        RefineOptions,
+        grey,
+        kept_partners,
+        partner_pixels,
+        plane_depths,
+        relative_pose,
+    )
 
     args = fused_op_arguments(__doc__, 3, argv)
     v = SyntheticDataset(
@@ -54,10 +62,48 @@ def main(argv=None) -> None:
     costs = ops.plane_sweep_zncc(*fused_inputs, options.window, options.min_texture, 1)
     total = ops.sgm_aggregate(costs, options.p1, options.p2)
     inverse = (1.0 / depths).float()
+    # the same reference view against three partners: per pixel and plane the mean of the better two
+    four = SyntheticDataset(
+        config=photo_synth_config(height=SIZE[0], width=SIZE[1], num_extra_views=2),
+        num_scenes=1,
+        sets_per_scene=1,
+        seed=880_000,
+    )[0]
+    partners = [1, 2, 3]
+    pixels = [
+        partner_pixels(
+            four.intrinsics[0],
+            four.intrinsics[j],
+            relative_pose(four.cam_from_world[0], four.cam_from_world[j]),
+            *SIZE,
+        )
+        for j in partners
+    ]
+    multi_inputs = [
+        grey(four.images[0].float()),
+        [grey(four.images[j].float()) for j in partners],
+        [d.float() for d, _ in pixels],
+        [t.float() for _, t in pixels],
+        depths.float(),
+    ]
+    keep = kept_partners(len(partners))
+
+    def multi_reference():
+        ref, srcs, dirs, trans, planes = multi_inputs
+        volumes = (
+            matching.zncc_costs_reference(ref, src, d, t, planes, options.window, options.min_texture)
+            for src, d, t in zip(srcs, dirs, trans)
+        )
+        return matching.lowest_mean_reference(volumes, keep)
+
     steps = {
         "ZNCC cost volume": (
             lambda: ops.plane_sweep_zncc(*fused_inputs, options.window, options.min_texture, 1),
             lambda: matching.zncc_costs_reference(*volume_inputs, options.window, options.min_texture),
+        ),
+        f"ZNCC, {len(partners)} partners (mean of the better {keep})": (
+            lambda: ops.plane_sweep_zncc(*multi_inputs, options.window, options.min_texture, keep),
+            multi_reference,
         ),
         "semi-global aggregation (4 paths)": (
             lambda: ops.sgm_aggregate(costs, options.p1, options.p2),
