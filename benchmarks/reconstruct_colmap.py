@@ -99,7 +99,9 @@ def main(argv=None) -> None:
             rows=rows,
             threads="reconstruct's default (all cores)",
             note="The rank correlations are of the depth each run fuses, before the fine alignment, with the "
-            "sparse points that also choose between the refined and the model's depth.",
+            "sparse points that also choose between the refined and the model's depth, and the first row's "
+            "time also holds the process's one-time imports and model loading (the --align global row does "
+            "the same work without them).",
         )
 
 
