@@ -5,12 +5,12 @@ A stereo model runs at its training resolution (e.g. 96x128) and matches feature
 on a 741x500 photo one matching cell covers ~20 pixels. Here, for one view (the reference) and one or more
 partners, as multi-view stereo does:
 
-1. **Hypotheses** from the model's depth: planes of constant depth in the reference camera, uniform in
-   inverse depth over ``[p2 / range_factor, p98 * range_factor]`` of the model's depth, widened to cover
-   given ``bounds`` (e.g. the depths of the view's sparse SfM points, which do not share the model's scale
-   error), snapped to a fixed grid (so a slightly different model depth gives the same planes), as many as
-   make one plane about ``plane_step_px`` pixels of epipolar motion in the partner that moves most (at most
-   ``max_planes``).
+1. **Hypotheses** from the model's depth: planes of constant depth in the reference camera, uniform in inverse
+   depth over ``[p2 / range_factor, p98 * range_factor]`` of the model's depth, widened to cover given
+   ``bounds`` (e.g. the depths of the view's sparse SfM points, which do not share the model's scale error;
+   without them, those the views match at a coarse level: :func:`coarse_bounds`), snapped to a fixed grid (so
+   a slightly different model depth gives the same planes), as many as make one plane about ``plane_step_px``
+   pixels of epipolar motion in the partner that moves most (at most ``max_planes``).
 2. **Costs** of the raw pixels, independent of appearance statistics: ``(1 - ZNCC) / 2`` of ``window``
    x ``window`` patches of the grey images (the partner warped onto each plane, bilinear), in [0, 1];
    ``0.5`` where the partner does not see the point or the reference patch has no texture. With several
@@ -38,7 +38,7 @@ images (pixel centres at +0.5), depth ``(H, W)``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -70,6 +70,8 @@ class RefineOptions:
     max_cost: float = 0.3
     consistency: float = 0.02
     min_texture: float = 0.01
+    coarse_side: int = 160
+    coarse_range_factor: float = 4.0
 
     def __post_init__(self):
         checks = {
@@ -81,6 +83,8 @@ class RefineOptions:
             "uniqueness": 0.05 < self.uniqueness <= 1,
             "max_cost": 0 < self.max_cost <= 1,
             "consistency": self.consistency > 0,
+            "coarse_side": self.coarse_side == 0 or self.coarse_side >= 16,
+            "coarse_range_factor": self.coarse_range_factor >= self.range_factor,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -307,6 +311,68 @@ def fill_unreliable(refined: torch.Tensor, weight: torch.Tensor, model_depth: to
     return weight * refined + (1 - weight) * model_depth * ratio
 
 
+def weighted_quantiles(values: torch.Tensor, weights: torch.Tensor, q) -> list[float]:
+    """Quantiles ``q`` of ``values`` with ``weights >= 0`` (flattened): the weighted CDF through the sorted
+    values' weight midpoints, interpolated, so they move continuously with the weights (a value of weight 0
+    counts for nothing)."""
+    v, w = values.reshape(-1).double(), weights.reshape(-1).double().clamp_min(0)
+    order = torch.argsort(v)
+    v, w = v[order], w[order]
+    cdf = (torch.cumsum(w, 0) - 0.5 * w) / w.sum()
+    keep = w > 0
+    v, cdf = v[keep], cdf[keep]
+    out = []
+    for x in q:
+        k = int(torch.searchsorted(cdf, torch.tensor([float(x)], dtype=cdf.dtype)))
+        if k <= 0:
+            out.append(float(v[0]))
+        elif k >= len(v):
+            out.append(float(v[-1]))
+        else:
+            t = (x - float(cdf[k - 1])) / max(float(cdf[k] - cdf[k - 1]), 1e-300)
+            out.append(float(v[k - 1] + t * (v[k] - v[k - 1])))
+    return out
+
+
+#: the fewest matched pixels (summed weight) of a coarse view, and as a share of its pixels, for its bounds
+COARSE_MIN_MATCHED = 50
+COARSE_MIN_SHARE = 0.01
+
+
+def coarse_bounds(images, K, cam_from_world, model_depth, partners, options: RefineOptions) -> list:
+    """Per view ``(near, far)``: the weighted 2nd and 98th percentiles of the depth it matches against its
+    partners at a coarse level (the images shrunk to a longer side of about ``options.coarse_side``, the
+    planes over ``coarse_range_factor`` about the model's depth, a window of at least 3 about as wide in
+    the photo as ``window``), weighted by the match weight of :func:`refine_views`; None for a view without
+    partners or with too few matches (:data:`COARSE_MIN_MATCHED`, :data:`COARSE_MIN_SHARE`). What the
+    model's depth range misses (its scale can be far off on photos unlike its training data) the fine
+    sweep then also searches. Shapes as :func:`refine_views`."""
+    v, _, h, w = images.shape
+    factor = max(1, round(max(h, w) / options.coarse_side))
+    hc, wc = max(1, h // factor), max(1, w // factor)
+    small = F.interpolate(images, size=(hc, wc), mode="bilinear", antialias=True, align_corners=False)
+    K_small = K.double().clone()
+    K_small[:, 0] *= wc / w
+    K_small[:, 1] *= hc / h
+    depth_small = F.interpolate(model_depth[:, None], size=(hc, wc), mode="nearest")[:, 0]
+    coarse = replace(
+        options,
+        window=max(3, (options.window // factor) | 1),
+        range_factor=options.coarse_range_factor,
+        coarse_side=0,
+    )
+    depth, weight = refine_views(small, K_small, cam_from_world, depth_small, partners, coarse)
+    out = []
+    for i in range(v):
+        matched = float(weight[i].double().sum())
+        if not partners[i] or matched < max(COARSE_MIN_MATCHED, COARSE_MIN_SHARE * hc * wc):
+            out.append(None)
+            continue
+        near, far = weighted_quantiles(depth[i], weight[i], (0.02, 0.98))
+        out.append((near, far))
+    return out
+
+
 def refine_views(
     images: torch.Tensor,
     K: torch.Tensor,
@@ -323,7 +389,8 @@ def refine_views(
     ``(V, H, W)`` and its weight ``(V, H, W)`` in [0, 1]: distinct, good and consistent with at least one
     partner's refined depth (the largest agreement of :func:`_agreement` over the partners); the rest of the
     depth is the model depth rescaled (:func:`fill_unreliable`). ``bounds``: per view ``(near, far)`` or
-    None, which its planes also cover (:func:`plane_depths`). In float64 when the images are float64 (the
+    None, which its planes also cover (:func:`plane_depths`); a view of None takes its
+    :func:`coarse_bounds` (unless ``options.coarse_side`` is 0). In float64 when the images are float64 (the
     PyTorch reference throughout), else float32. ``progress``: a tqdm-like bar, ``update(1)`` per view."""
     options = options or RefineOptions()
     v = images.shape[0]
@@ -332,9 +399,12 @@ def refine_views(
     for i, row in enumerate(partners):
         if any(not (0 <= j < v) or j == i for j in row):
             raise ValueError(f"refine: partners[{i}] = {row}: expected other views' indices in [0, {v})")
-    bounds = bounds if bounds is not None else [None] * v
+    bounds = list(bounds) if bounds is not None else [None] * v
     dtype = torch.float64 if images.dtype == torch.float64 else torch.float32
     images, model_depth = images.to(dtype), model_depth.to(dtype)
+    if options.coarse_side and any(b is None and row for b, row in zip(bounds, partners)):
+        found = coarse_bounds(images, K, cam_from_world, model_depth, partners, options)
+        bounds = [b if b is not None else c for b, c in zip(bounds, found)]
     depth, weight = model_depth.clone(), torch.zeros_like(model_depth)
     for i, row in enumerate(partners):
         if row:

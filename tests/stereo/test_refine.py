@@ -6,6 +6,8 @@ only: the same output in a moved world frame, a different one when only one came
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -16,6 +18,7 @@ from equiperceiver.nn import kernels
 from equiperceiver.stereo import matching
 from equiperceiver.stereo.refine import (
     RefineOptions,
+    coarse_bounds,
     cost_volume,
     fill_unreliable,
     grey,
@@ -27,6 +30,7 @@ from equiperceiver.stereo.refine import (
     refine_pair,
     refine_views,
     relative_pose,
+    weighted_quantiles,
 )
 from equiperceiver.testing import partner_shift
 
@@ -286,7 +290,7 @@ def test_bounds_widen_the_search_to_depths_the_model_misses(pair, factor):
     levels = torch.tensor([0.02, 0.98]).double()
     bounds = [tuple(float(q) for q in torch.quantile(gt[v][valid[v]], levels)) for v in range(2)]
     src_from_ref = relative_pose(cam_from_world[0], cam_from_world[1])
-    size, options = images.shape[-2:], RefineOptions(window=5)
+    size, options = images.shape[-2:], RefineOptions(window=5, coarse_side=0)  # given bounds only
     planes = plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options, bounds[0])
     own = plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options)
     assert float(planes.min()) <= bounds[0][0] and float(planes.max()) >= bounds[0][1]
@@ -305,6 +309,85 @@ def test_bounds_widen_the_search_to_depths_the_model_misses(pair, factor):
     assert scaled_error(found) <= 0.9 * scaled_error(without)
     with pytest.raises(ValueError, match=r"refine: bounds: expected 0 < near <= far"):
         plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options, (2.0, 1.0))
+
+
+def _biased(gt, factor):
+    """A smooth coarse depth ``factor`` x too near (``gt / factor``, 16-pixel blocks, bilinear)."""
+    coarse = torch.nn.functional.avg_pool2d(gt[:, None].float() / factor, 16)
+    return torch.nn.functional.interpolate(coarse, size=gt.shape[-2:], mode="bilinear")[:, 0]
+
+
+@pytest.mark.parametrize("factor", [2.5, 0.4])
+def test_coarse_bounds_widen_the_search_without_given_bounds(pair, factor):
+    """Without bounds (the API without sparse points), a coarse depth 2.5x too near or too far: the coarse
+    sweep over ``coarse_range_factor`` about it finds where the views match, and the fine sweep that also
+    covers those depths has a median-scaled abs_rel lower by at least a tenth than with the model's range
+    alone (``coarse_side=0``, the negative control; measured 0.82x and 0.64x on this pair, whose 128 pixels
+    the default ``coarse_side`` keeps). The coarse bounds lie inside the true depths' 1st-99th percentiles
+    widened by the sweep's plane spacing."""
+    images, K, cam_from_world, gt, valid = pair
+    coarse = _biased(gt, factor)
+    on = RefineOptions(window=5)
+    off = replace(on, coarse_side=0)
+
+    def scaled_error(depth):
+        d, g = depth.double()[valid], gt[valid]
+        return float(((d * g.median() / d.median() - g).abs() / g).mean())
+
+    found, _ = refine_pair(images, K, cam_from_world, coarse, on)
+    without, _ = refine_pair(images, K, cam_from_world, coarse, off)
+    print(
+        f"median-scaled abs_rel: model range {scaled_error(without):.3f}, "
+        f"with coarse bounds {scaled_error(found):.3f}"
+    )
+    assert scaled_error(found) <= 0.9 * scaled_error(without)
+    bounds = coarse_bounds(images, K, cam_from_world, coarse, [[1], [0]], on)
+    for v, (near, far) in enumerate(bounds):
+        lo, hi = (float(q) for q in torch.quantile(gt[v][valid[v]], torch.tensor([0.01, 0.99]).double()))
+        assert lo / 1.5 <= near < far <= hi * 1.5
+
+
+def test_coarse_bounds_shrink_the_images_and_yield_to_given_bounds(pair):
+    """At a ``coarse_side`` below the image's longer side the coarse sweep runs on shrunk images (with the
+    intrinsics scaled) and its bounds are ordered and near the truth's range; a view without partners gets
+    none; a view with given bounds is refined exactly as without the coarse sweep (it does not run for it);
+    the refinement is then unchanged where the model's own range already covers the truth (a model of the
+    right scale); options out of range are refused."""
+    images, K, cam_from_world, gt, valid = pair
+    options = RefineOptions(window=5, coarse_side=64)  # 96x128 -> 48x64
+    bounds = coarse_bounds(images, K, cam_from_world, _biased(gt, 1.0), [[1], [0]], options)
+    for v, (near, far) in enumerate(bounds):
+        lo, hi = (float(q) for q in torch.quantile(gt[v][valid[v]], torch.tensor([0.01, 0.99]).double()))
+        assert lo / 1.5 <= near < far <= hi * 1.5
+    assert coarse_bounds(images, K, cam_from_world, _biased(gt, 1.0), [[1], []], options)[1] is None
+    given = [(0.5, 5.0), (0.5, 5.0)]
+    with_coarse = refine_pair(images, K, cam_from_world, _biased(gt, 2.5), options, bounds=given)
+    no_coarse = refine_pair(
+        images, K, cam_from_world, _biased(gt, 2.5), replace(options, coarse_side=0), given
+    )
+    assert all(torch.equal(a, b) for a, b in zip(with_coarse, no_coarse))
+    for bad in ({"coarse_side": 8}, {"coarse_range_factor": 1.2}):
+        with pytest.raises(ValueError, match=f"invalid {next(iter(bad))}"):
+            RefineOptions(**bad)
+
+
+def test_weighted_quantiles_follow_the_weights_continuously():
+    """Equal weights give the ordinary quantiles to within one value's spacing; a value of weight 0 counts
+    for nothing; a small change of the weights moves the quantiles by about as little."""
+    gen = torch.Generator().manual_seed(3)
+    values = torch.rand(2000, generator=gen, dtype=torch.float64) * 10
+    weights = torch.ones_like(values)
+    got = weighted_quantiles(values, weights, (0.02, 0.5, 0.98))
+    expected = torch.quantile(values, torch.tensor([0.02, 0.5, 0.98]).double())
+    assert all(abs(g - float(e)) < 0.05 for g, e in zip(got, expected))
+    outliers = torch.cat([values, torch.full((500,), 1e6, dtype=torch.float64)])
+    ignored = weighted_quantiles(
+        outliers, torch.cat([weights, torch.zeros(500, dtype=torch.float64)]), (0.98,)
+    )
+    assert ignored == weighted_quantiles(values, weights, (0.98,))
+    nudged = weights + 1e-9 * torch.rand(2000, generator=gen, dtype=torch.float64)
+    moved = weighted_quantiles(values, nudged, (0.02, 0.5, 0.98))
+    assert max(abs(a - b) for a, b in zip(got, moved)) < 1e-6
 
 
 def test_multi_view_costs_average_the_better_half_in_any_order(four_views):
