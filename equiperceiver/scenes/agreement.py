@@ -39,6 +39,27 @@ def depth_at(depth: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return out
 
 
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks ``1..n`` of ``x (n,)``, ties given their mean rank (as ``scipy.stats.rankdata``'s default)."""
+    order = np.argsort(x, kind="stable")
+    sorted_x = x[order]
+    starts = np.flatnonzero(np.r_[True, sorted_x[1:] != sorted_x[:-1]])  # first index of each tie group
+    ends = np.r_[starts[1:], len(x)]
+    mean_rank = (starts + ends + 1) / 2.0  # the mean of ranks starts + 1 .. ends
+    ranks = np.empty(len(x), dtype=np.float64)
+    ranks[order] = np.repeat(mean_rank, ends - starts)
+    return ranks
+
+
+def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation of ``a`` and ``b`` (``(n,)`` each, neither constant): the Pearson
+    correlation of their :func:`average_ranks` (``scipy.stats.spearmanr``'s value, without importing
+    ``scipy.stats``, about a second of a reconstruction's start)."""
+    ra, rb = average_ranks(np.asarray(a)), average_ranks(np.asarray(b))
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    return float(np.dot(ra, rb) / np.sqrt(np.dot(ra, ra) * np.dot(rb, rb)))
+
+
 def view_agreement(depth: np.ndarray, cam_from_world: np.ndarray, points: np.ndarray, xy: np.ndarray) -> dict:
     """Agreement of one view's ``depth (H, W)`` with the points ``(M, 3)`` it observes at ``xy (M, 2)``.
 
@@ -46,8 +67,6 @@ def view_agreement(depth: np.ndarray, cam_from_world: np.ndarray, points: np.nda
     Returns ``points`` (how many were compared), ``abs_rel``, ``abs_rel_median_scaled``, ``spearman``
     (None when fewer than ``MIN_POINTS``) and ``trustworthy`` (bool, or None when not checked).
     """
-    from scipy.stats import spearmanr
-
     z = points @ cam_from_world[2, :3] + cam_from_world[2, 3] if len(points) else np.zeros(0)
     pred = depth_at(np.asarray(depth), np.asarray(xy, dtype=np.float64)) if len(points) else np.zeros(0)
     ok = np.isfinite(z) & (z > 0) & np.isfinite(pred) & (pred > 0)
@@ -61,8 +80,7 @@ def view_agreement(depth: np.ndarray, cam_from_world: np.ndarray, points: np.nda
             "trustworthy": None,
         }
     scaled = pred * (np.median(z) / np.median(pred))
-    rho = float(spearmanr(pred, z)[0]) if np.ptp(pred) > 0 and np.ptp(z) > 0 else float("nan")
-    rho = 0.0 if not np.isfinite(rho) else rho
+    rho = rank_correlation(pred, z) if np.ptp(pred) > 0 and np.ptp(z) > 0 else 0.0
     return {
         "points": len(z),
         "abs_rel": float(np.mean(np.abs(pred - z) / z)),

@@ -264,3 +264,23 @@ def test_sparse_depth_bounds_are_the_quantiles_of_each_views_point_depths():
         z = true[v][pv, pu].astype(np.float64)
         np.testing.assert_allclose(bounds[v], np.quantile(z, [0.02, 0.98]), rtol=1e-5)
     assert bounds[2] is None
+
+
+def test_rank_correlation_is_spearmans():
+    """The agreement's rank correlation equals ``scipy.stats.spearmanr`` (ties given mean ranks) on data
+    with many ties, and is 1 for any increasing relation, where the values' own (Pearson) correlation is
+    not."""
+    from scipy.stats import spearmanr
+
+    from equiperceiver.scenes.agreement import average_ranks, rank_correlation
+
+    rng = np.random.default_rng(0)
+    for n in (5, 100, 5000):
+        a = rng.integers(0, 20, n).astype(float)
+        b = a + rng.normal(0, 5, n)
+        b[::3] = np.round(b[::3])
+        assert rank_correlation(a, b) == pytest.approx(float(spearmanr(a, b)[0]), abs=1e-12)
+    assert list(average_ranks(np.array([3.0, 1.0, 3.0, 2.0]))) == [3.5, 1.0, 3.5, 2.0]
+    x = rng.uniform(0.1, 5, 200)
+    assert rank_correlation(x, np.exp(3 * x)) == pytest.approx(1.0, abs=1e-12)
+    assert np.corrcoef(x, np.exp(3 * x))[0, 1] < 0.9
