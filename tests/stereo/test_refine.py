@@ -481,21 +481,24 @@ def test_a_partner_of_noise_is_outvoted(four_views):
     assert float((w_blind[0] > 0.5).float().mean()) < 0.2 * n_clean
 
 
-def test_multi_view_refinement_depends_on_relative_poses_only(four_views):
-    """Three views each against the other two (float64): moving the world frame leaves every view's refined
-    depth as it is to 1e-10; moving one camera changes them (negative control)."""
+@pytest.mark.parametrize("coarse_side", [160, 48])
+def test_multi_view_refinement_depends_on_relative_poses_only(four_views, coarse_side):
+    """Three views each against the other two (float64), with the coarse sweep at the images' size (160)
+    and on shrunk images (48): moving the world frame leaves every view's refined depth as it is to 1e-10;
+    moving one camera changes them (negative control)."""
     images, K, cam_from_world, gt, valid = four_views
     images, K, poses = images[:3].double(), K[:3].double(), cam_from_world[:3].double()
     partners = [[1, 2], [0, 2], [0, 1]]
     coarse = gt[:3] * 1.2
-    refined, _ = refine_views(images, K, poses, coarse, partners)
+    options = RefineOptions(coarse_side=coarse_side)
+    refined, _ = refine_views(images, K, poses, coarse, partners, options)
     g = random_se3(1, generator=torch.Generator().manual_seed(3), dtype=torch.float64)[0]
-    again, _ = refine_views(images, K, poses @ torch.linalg.inv(g), coarse, partners)
+    again, _ = refine_views(images, K, poses @ torch.linalg.inv(g), coarse, partners, options)
     change = ((again - refined).abs() / refined)[valid[:3]]
     assert change.max() <= 1e-10, float(change.max())
     one = poses.clone()
     one[2] = (poses @ torch.linalg.inv(g))[2]
-    other, _ = refine_views(images, K, one, coarse, partners)
+    other, _ = refine_views(images, K, one, coarse, partners, options)
     assert ((other - refined).abs() / refined)[valid[:3]].median() > 0.01
 
 
