@@ -1,11 +1,12 @@
 """The Python API on real posed photos without their sparse points: ``equiperceiver.load(M).predict_depth`` on
 a COLMAP model's registered images and poses (as a user with posed photos alone calls it), scored per view
 against the model's sparse points (:func:`equiperceiver.scenes.agreement.view_agreement`: rank correlation
-and median-scaled abs_rel), which the prediction never sees. Rows (:data:`RUNS`): the defaults, the
+and median-scaled abs_rel), which the prediction never sees. Rows, for the shipped EPIO and the DeFiNe + CCJ
+baseline (:data:`MODELS`), each in :data:`RUNS`: the defaults, the
 refinement without its coarse first sweep (``RefineOptions(coarse_side=0)``: the fine planes cover the
 model's depth range alone), and the model alone.
 
-    python benchmarks/predict_colmap.py SCENE [--model pretrained:stereo-epio] [--json PATH]
+    python benchmarks/predict_colmap.py SCENE [--models pretrained:stereo-epio ...] [--json PATH]
 
 SCENE holds ``sparse/0`` (or ``sparse``) and ``images``; the images are shrunk to a longer side of 640 as
 ``reconstruct`` does. The poses' units become metres by the scene-depth normalisation ``reconstruct`` uses
@@ -30,7 +31,8 @@ RUNS = {
     "refine without the coarse sweep (coarse_side=0)": lambda R: {"refine_options": R(coarse_side=0)},
     "model alone (refine=False)": lambda R: {"refine": False},
 }
-COLUMNS = ["run", "rank correlation per view", "median-scaled abs_rel per view", "s/view"]
+MODELS = ["pretrained:stereo-epio", "pretrained:stereo-define-ccj"]
+COLUMNS = ["model", "run", "rank correlation per view", "median-scaled abs_rel per view", "s/view"]
 MAX_SIDE = 640
 
 
@@ -39,7 +41,7 @@ def main(argv=None) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("scene", type=Path, help="a folder with sparse/0 (or sparse) and images")
-    parser.add_argument("--model", default="pretrained:stereo-epio", help="checkpoint or pretrained:NAME")
+    parser.add_argument("--models", nargs="+", default=MODELS, help="checkpoints or pretrained:NAME")
     parser.add_argument("--title", default=None, help="the table's title (default: names the scene)")
     add_json_argument(parser)
     args = parser.parse_args(argv)
@@ -63,33 +65,32 @@ def main(argv=None) -> None:
         cam_from_world, scene.points_xyz, scene.observations
     ).metres_per_unit
     images = views.images.permute(0, 2, 3, 1).numpy()
-    predictor = equiperceiver.load(args.model, device="cpu")
-    call = dict(metres_per_unit=metres_per_unit)
-    predictor.predict_depth(
-        images[:2], views.intrinsics[:2].numpy(), np.linalg.inv(cam_from_world[:2]), **call
-    )
+    K, world_from_cam = views.intrinsics.numpy(), np.linalg.inv(cam_from_world)
     rows = []
-    for label, kwargs in RUNS.items():
-        start = time.perf_counter()
-        pred = predictor.predict_depth(
-            images, views.intrinsics.numpy(), np.linalg.inv(cam_from_world), **call, **kwargs(RefineOptions)
-        )
-        seconds = time.perf_counter() - start
-        agreement = []
-        for i, (index, xy) in enumerate(scene.observations):
-            depth = np.asarray(pred.depth[i], dtype=np.float64)
-            agreement.append(view_agreement(depth, cam_from_world[i], scene.points_xyz[index], xy))
-        rows.append(
-            {
-                "run": label,
-                "rank correlation per view": " / ".join(f"{a['spearman']:.3f}" for a in agreement),
-                "median-scaled abs_rel per view": " / ".join(
-                    f"{a['abs_rel_median_scaled']:.3f}" for a in agreement
-                ),
-                "s/view": round(seconds / views.num_views, 2),
-            }
-        )
-        print(rows[-1], flush=True)
+    for name in args.models:
+        predictor = equiperceiver.load(name, device="cpu")
+        call = dict(metres_per_unit=metres_per_unit)
+        predictor.predict_depth(images[:2], K[:2], world_from_cam[:2], **call)  # warm-up, not timed
+        for label, kwargs in RUNS.items():
+            start = time.perf_counter()
+            pred = predictor.predict_depth(images, K, world_from_cam, **call, **kwargs(RefineOptions))
+            seconds = time.perf_counter() - start
+            agreement = []
+            for i, (index, xy) in enumerate(scene.observations):
+                depth = np.asarray(pred.depth[i], dtype=np.float64)
+                agreement.append(view_agreement(depth, cam_from_world[i], scene.points_xyz[index], xy))
+            rows.append(
+                {
+                    "model": name,
+                    "run": label,
+                    "rank correlation per view": " / ".join(f"{a['spearman']:.3f}" for a in agreement),
+                    "median-scaled abs_rel per view": " / ".join(
+                        f"{a['abs_rel_median_scaled']:.3f}" for a in agreement
+                    ),
+                    "s/view": round(seconds / views.num_views, 2),
+                }
+            )
+            print(rows[-1], flush=True)
     print(markdown_table(COLUMNS, [[r[c] for c in COLUMNS] for r in rows]))
     if args.json:
         write_results(
@@ -101,8 +102,7 @@ def main(argv=None) -> None:
             columns=COLUMNS,
             rows=rows,
             threads="torch's default (all cores)",
-            note=f"The model is {args.model}, the images at a longer side of {MAX_SIDE}, each view with the "
-            "API's default partners.",
+            note=f"The images are at a longer side of {MAX_SIDE}, each view with the API's default partners.",
         )
 
 
