@@ -244,7 +244,7 @@ def predict_scene(
     pair_list, pair_method = choose_pairs(scene, pairs, partners=partners)
     scale = choose_scale(scene, metric=metric, metres_per_unit=metres_per_unit, scene_depth=scene_depth)
     options = refine_options(refine_window)
-    bounds = None  # the refinement also searches each view's sparse-point depths (a COLMAP model)
+    bounds = None  # the refinement searches each view's sparse-point depths (a COLMAP model)
     if scene.points is not None and scene.observations is not None:
         from equiperceiver.scenes.normalise import sparse_depth_bounds
 

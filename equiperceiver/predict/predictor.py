@@ -151,9 +151,10 @@ class DepthPredictor:
                 rescaled); False: the model's depth alone.
             refine_options: the refinement's :class:`~equiperceiver.stereo.refine.RefineOptions` (None: its
                 defaults, e.g. an 11x11 ZNCC window).
-            depth_range: ``(near, far)`` in the poses' units that the refinement also searches (e.g. the
-                scene's known extent; a model's scale can be far off on photos unlike its training data);
-                None: around the model's depth only.
+            depth_range: ``(near, far)`` in the poses' units that the refinement searches instead of
+                around the model's depth (e.g. the scene's known extent; a model's scale can be far off on
+                photos unlike its training data); None: the range a coarse first sweep matches
+                (:func:`~equiperceiver.stereo.refine.coarse_bounds`).
         """
         from equiperceiver.predict.inputs import check_pairs, views_from_arrays
         from equiperceiver.predict.pairs import partners_by_pose
@@ -239,7 +240,8 @@ class DepthPredictor:
         the views' size: each view in a pair against all the views it is paired with in ``pairs``
         (:func:`~equiperceiver.stereo.refine.refine_views`), a view in none as it is. In metres (so the
         planes do not depend on the poses' units); ``depth_bounds``: per view ``(near, far)`` in the views'
-        units or None (e.g. its sparse points' depths), which the search also covers; ``options``: a
+        units or None (e.g. its sparse points' depths), which the search covers instead of the model's
+        range (None: a coarse sweep's); ``options``: a
         :class:`~equiperceiver.stereo.refine.RefineOptions` (None: its defaults); ``progress``: a tqdm-like
         bar (``update(1)`` per view)."""
         from equiperceiver.predict.pairs import partners_of

@@ -5,12 +5,14 @@ A stereo model runs at its training resolution (e.g. 96x128) and matches feature
 on a 741x500 photo one matching cell covers ~20 pixels. Here, for one view (the reference) and one or more
 partners, as multi-view stereo does:
 
-1. **Hypotheses** from the model's depth: planes of constant depth in the reference camera, uniform in inverse
-   depth over ``[p2 / range_factor, p98 * range_factor]`` of the model's depth, widened to cover given
-   ``bounds`` (e.g. the depths of the view's sparse SfM points, which do not share the model's scale error;
-   without them, those the views match at a coarse level: :func:`coarse_bounds`), snapped to a fixed grid (so
-   a slightly different model depth gives the same planes), as many as make one plane about ``plane_step_px``
-   pixels of epipolar motion in the partner that moves most (at most ``max_planes``).
+1. **Hypotheses**: planes of constant depth in the reference camera, uniform in inverse depth over ``[p2 /
+   range_factor, p98 * range_factor]`` of the model's depth, or over ``[near / range_factor, far *
+   range_factor]`` of given ``bounds`` instead (the depths of the view's sparse SfM points, or a range the
+   user knows; without them, those the views match at a coarse level: :func:`coarse_bounds`): a model's scale
+   can be far off on photos unlike its training data, and planes where the scene is not only invite false
+   matches. Snapped to a fixed grid (so a slightly different depth range gives the same planes), as many as
+   make one plane about ``plane_step_px`` pixels of epipolar motion in the partner that moves most (at most
+   ``max_planes``).
 2. **Costs** of the raw pixels, independent of appearance statistics: ``(1 - ZNCC) / 2`` of ``window``
    x ``window`` patches of the grey images (the partner warped onto each plane, bilinear), in [0, 1];
    ``0.5`` where the partner does not see the point or the reference patch has no texture. With several
@@ -122,18 +124,19 @@ def check_bounds(bounds, name: str) -> tuple[float, float]:
 def plane_depths(
     model_depth: torch.Tensor, K_ref, K_src, src_from_ref, size, options: RefineOptions, bounds=None
 ) -> torch.Tensor:
-    """``(D,)`` ascending-in-inverse-depth plane depths for the reference view (module docstring, step 1);
-    ``bounds``: ``(near, far)`` the search must also cover, or None."""
+    """``(D,)`` ascending-in-inverse-depth plane depths for the reference view (module docstring, step 1):
+    about the model depth's 2nd-98th percentiles, or about ``bounds`` ``(near, far)`` instead where given
+    (depths measured by matching, the sparse points or the user: the model's own range can be far off)."""
     valid = model_depth[torch.isfinite(model_depth) & (model_depth > 0)]
     if valid.numel() == 0:
         raise ValueError("refine: the model depth has no positive finite value")
-    lo, hi = torch.quantile(
-        valid.double()[:: max(1, valid.numel() // 100_000)], torch.tensor([0.02, 0.98]).double()
-    )
-    lo, hi = float(lo), float(hi)
     if bounds is not None:
-        near, far = check_bounds(bounds, "refine: bounds")
-        lo, hi = min(lo, near), max(hi, far)
+        lo, hi = check_bounds(bounds, "refine: bounds")
+    else:
+        lo, hi = torch.quantile(
+            valid.double()[:: max(1, valid.numel() // 100_000)], torch.tensor([0.02, 0.98]).double()
+        )
+        lo, hi = float(lo), float(hi)
     inv_near = 1.0 / (lo / options.range_factor)
     inv_far = 1.0 / (hi * options.range_factor)
     inv_near = math.exp(math.ceil(math.log(inv_near) / _SNAP) * _SNAP)
@@ -346,7 +349,7 @@ def coarse_bounds(images, K, cam_from_world, model_depth, partners, options: Ref
     the photo as ``window``), weighted by the match weight of :func:`refine_views`; None for a view without
     partners or with too few matches (:data:`COARSE_MIN_MATCHED`, :data:`COARSE_MIN_SHARE`). What the
     model's depth range misses (its scale can be far off on photos unlike its training data) the fine
-    sweep then also searches. Shapes as :func:`refine_views`."""
+    sweep then searches instead. Shapes as :func:`refine_views`."""
     v, _, h, w = images.shape
     factor = max(1, round(max(h, w) / options.coarse_side))
     hc, wc = max(1, h // factor), max(1, w // factor)
@@ -389,9 +392,10 @@ def refine_views(
     ``(V, H, W)`` and its weight ``(V, H, W)`` in [0, 1]: distinct, good and consistent with at least one
     partner's refined depth (the largest agreement of :func:`_agreement` over the partners); the rest of the
     depth is the model depth rescaled (:func:`fill_unreliable`). ``bounds``: per view ``(near, far)`` or
-    None, which its planes also cover (:func:`plane_depths`); a view of None takes its
-    :func:`coarse_bounds` (unless ``options.coarse_side`` is 0). In float64 when the images are float64 (the
-    PyTorch reference throughout), else float32. ``progress``: a tqdm-like bar, ``update(1)`` per view."""
+    None, about which its planes lie instead of the model depth's range (:func:`plane_depths`); a view of
+    None takes its :func:`coarse_bounds` (unless ``options.coarse_side`` is 0). In float64 when the images
+    are float64 (the PyTorch reference throughout), else float32. ``progress``: a tqdm-like bar,
+    ``update(1)`` per view."""
     options = options or RefineOptions()
     v = images.shape[0]
     if len(partners) != v:

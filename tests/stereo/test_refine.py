@@ -276,14 +276,13 @@ def test_fill_takes_the_scale_of_the_matches_nearby():
 
 
 @pytest.mark.parametrize("factor", [2.5, 0.4], ids=["2.5x too near", "2.5x too far"])
-def test_bounds_widen_the_search_to_depths_the_model_misses(pair, factor):
+def test_bounds_set_the_search_where_the_model_misses(pair, factor):
     """A coarse depth 2.5x too near or too far (as a model's scale can be on photos unlike its training
     data): its planes (``range_factor`` 1.6 around it) miss most of the true depths; with ``bounds`` = the
-    true depths' 2nd-98th percentiles (what reconstruct takes from the view's sparse points) the planes cover
-    them and the refined depth's median-scaled abs_rel is lower by at least a tenth (measured: 0.85x and
-    0.66x on this pair, where a tenth of the pixels match; with a 5x5 window, as suits a 96x128 image: the
-    default 11 is meant for photos). The planes always cover the bounds and the model's own range; bad
-    bounds are refused."""
+    true depths' 2nd-98th percentiles (what reconstruct takes from the view's sparse points) the planes lie
+    about them instead (covering them, within ``range_factor`` and one snapping step of them) and the refined
+    depth's median-scaled abs_rel is lower by at least a tenth (with a 5x5 window, as suits a 96x128 image:
+    the default 11 is meant for photos); bad bounds are refused."""
     images, K, cam_from_world, gt, valid = pair
     coarse = torch.nn.functional.avg_pool2d(gt[:, None].float() / factor, 16)
     coarse = torch.nn.functional.interpolate(coarse, size=gt.shape[-2:], mode="bilinear")[:, 0]
@@ -293,9 +292,12 @@ def test_bounds_widen_the_search_to_depths_the_model_misses(pair, factor):
     size, options = images.shape[-2:], RefineOptions(window=5, coarse_side=0)  # given bounds only
     planes = plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options, bounds[0])
     own = plane_depths(coarse[0], K[0], K[1], src_from_ref, size, options)
-    assert float(planes.min()) <= bounds[0][0] and float(planes.max()) >= bounds[0][1]
-    assert planes.min() <= own.min() and planes.max() >= own.max()
-    assert float(own.max()) < bounds[0][1] if factor > 1 else float(own.min()) > bounds[0][0]
+    near, far = bounds[0]
+    assert float(planes.min()) <= near and float(planes.max()) >= far
+    snap = 1.006  # one step of the plane grid, and a margin
+    assert near / options.range_factor / snap <= float(planes.min())
+    assert float(planes.max()) <= far * options.range_factor * snap
+    assert float(own.max()) < far if factor > 1 else float(own.min()) > near
 
     def scaled_error(depth):
         d, g = depth.double()[valid], gt[valid]
