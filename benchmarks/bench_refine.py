@@ -88,14 +88,6 @@ def main(argv=None) -> None:
     ]
     keep = kept_partners(len(partners))
 
-    def multi_reference():
-        ref, srcs, dirs, trans, planes = multi_inputs
-        volumes = (
-            matching.zncc_costs_reference(ref, src, d, t, planes, options.window, options.min_texture)
-            for src, d, t in zip(srcs, dirs, trans)
-        )
-        return matching.lowest_mean_reference(volumes, keep)
-
     steps = {
         "ZNCC cost volume": (
             lambda: ops.plane_sweep_zncc(*fused_inputs, options.window, options.min_texture, 1),
@@ -103,7 +95,9 @@ def main(argv=None) -> None:
         ),
         f"ZNCC, {len(partners)} partners (mean of the better {keep})": (
             lambda: ops.plane_sweep_zncc(*multi_inputs, options.window, options.min_texture, keep),
-            multi_reference,
+            lambda: matching.multi_view_zncc_costs_reference(
+                *multi_inputs, options.window, options.min_texture, keep
+            ),
         ),
         "semi-global aggregation (4 paths)": (
             lambda: ops.sgm_aggregate(costs, options.p1, options.p2),

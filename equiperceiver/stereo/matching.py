@@ -123,13 +123,25 @@ def lowest_mean_reference(volumes, keep: int) -> torch.Tensor:
     return total.div_(len(lowest)) if len(lowest) > 1 else total
 
 
+def multi_view_zncc_costs_reference(
+    ref, srcs, directions, translations, depths, window: int, min_texture: float, keep: int
+) -> torch.Tensor:
+    """:func:`multi_view_zncc_costs` partner by partner: each partner's :func:`zncc_costs_reference`, then
+    :func:`lowest_mean_reference`."""
+    volumes = (
+        zncc_costs_reference(ref, src, d, t, depths, window, min_texture)
+        for src, d, t in zip(srcs, directions, translations)
+    )
+    return lowest_mean_reference(volumes, keep)
+
+
 def multi_view_zncc_costs(
     ref, srcs, directions, translations, depths, window: int, min_texture: float, keep: int
 ) -> torch.Tensor:
     """``(H, W, D)``: per pixel and plane the mean of the ``keep`` lowest of the partners'
     :func:`zncc_costs_reference` costs (``srcs``, ``directions``, ``translations``: one per partner), by the
     fused op where it runs (float32 CPU: one pass, one volume), else partner by partner
-    (:func:`lowest_mean_reference`)."""
+    (:func:`multi_view_zncc_costs_reference`)."""
     if not srcs or keep < 1:
         raise ValueError(f"zncc costs: expected one or more partners and keep >= 1, got {len(srcs)}, {keep}")
     dtype = torch.float64 if ref.dtype == torch.float64 else torch.float32
@@ -141,11 +153,9 @@ def multi_view_zncc_costs(
         return kernels.ops.plane_sweep_zncc(
             ref, srcs, directions, translations, depths, int(window), float(min_texture), int(keep)
         )
-    volumes = (
-        zncc_costs_reference(ref, src, d, t, depths, window, min_texture)
-        for src, d, t in zip(srcs, directions, translations)
+    return multi_view_zncc_costs_reference(
+        ref, srcs, directions, translations, depths, window, min_texture, keep
     )
-    return lowest_mean_reference(volumes, keep)
 
 
 def zncc_costs(ref, src, directions, translation, depths, window: int, min_texture: float) -> torch.Tensor:

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -316,25 +317,14 @@ def fill_unreliable(refined: torch.Tensor, weight: torch.Tensor, model_depth: to
 
 def weighted_quantiles(values: torch.Tensor, weights: torch.Tensor, q) -> list[float]:
     """Quantiles ``q`` of ``values`` with ``weights >= 0`` (flattened): the weighted CDF through the sorted
-    values' weight midpoints, interpolated, so they move continuously with the weights (a value of weight 0
-    counts for nothing)."""
+    values' weight midpoints, interpolated (``numpy.interp``, the end values beyond it), so they move
+    continuously with the weights (a value of weight 0 counts for nothing)."""
     v, w = values.reshape(-1).double(), weights.reshape(-1).double().clamp_min(0)
     order = torch.argsort(v)
     v, w = v[order], w[order]
     cdf = (torch.cumsum(w, 0) - 0.5 * w) / w.sum()
     keep = w > 0
-    v, cdf = v[keep], cdf[keep]
-    out = []
-    for x in q:
-        k = int(torch.searchsorted(cdf, torch.tensor([float(x)], dtype=cdf.dtype)))
-        if k <= 0:
-            out.append(float(v[0]))
-        elif k >= len(v):
-            out.append(float(v[-1]))
-        else:
-            t = (x - float(cdf[k - 1])) / max(float(cdf[k] - cdf[k - 1]), 1e-300)
-            out.append(float(v[k - 1] + t * (v[k] - v[k - 1])))
-    return out
+    return [float(x) for x in np.interp(list(q), cdf[keep].numpy(), v[keep].numpy())]
 
 
 #: the fewest matched pixels (summed weight) of a coarse view, and as a share of its pixels, for its bounds
