@@ -172,12 +172,19 @@ def parse_overrides(overrides: list[str]) -> dict:
             raise ConfigError(f"override {item!r}: cannot parse value: {err}") from None
         node = out
         parts = key.split(".")
-        for part in parts[:-1]:
+        for depth, part in enumerate(parts[:-1]):
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
-                raise ConfigError(f"override {item!r}: {part} is both a value and a section")
+                raise ConfigError(_value_and_section(item, ".".join(parts[: depth + 1])))
+        if isinstance(node.get(parts[-1]), dict) and not isinstance(value, dict):
+            raise ConfigError(_value_and_section(item, key))  # would drop the earlier key.* overrides
         node[parts[-1]] = value
     return out
+
+
+def _value_and_section(item: str, key: str) -> str:
+    hint = " (a model preset with model.* overrides: model.preset=NAME)" if key == "model" else ""
+    return f"override {item!r}: {key} is both a value and a section{hint}"
 
 
 def load_config(cls: type[T], *sources: dict | str | Path, overrides: list[str] | None = None) -> T:

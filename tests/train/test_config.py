@@ -35,3 +35,26 @@ def test_bad_overrides_are_named(override, message):
     with pytest.raises(ConfigError, match=message):
         cfg, _ = load_run_config(spec.default_config, preset="smoke", overrides=[override])
         cfg.model_config()
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["model.matching.aggregation=64", "model=define_stereo"],
+        ["model=define_stereo", "model.num_latents=8"],
+    ],
+)
+def test_a_model_shortcut_and_model_keys_together_are_refused(overrides):
+    """In either order: the shortcut would replace the model.* overrides (or be one of them)."""
+    spec = load_task("tasks/stereo_depth")
+    with pytest.raises(ConfigError, match=r"model is both a value and a section.*model\.preset=NAME"):
+        load_run_config(spec.default_config, overrides=overrides)
+
+
+def test_a_model_preset_key_goes_with_model_keys():
+    spec = load_task("tasks/stereo_depth")
+    cfg, _ = load_run_config(
+        spec.default_config, overrides=["model.preset=define_stereo", "model.matching.aggregation=64"]
+    )
+    model = cfg.model_config()
+    assert model.kind == "define" and model.matching.aggregation == 64 and model.matching.hypotheses == 32
