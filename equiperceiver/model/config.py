@@ -52,12 +52,21 @@ class MatchingConfig:
     correspondence_cells: int = 0
     min_depth: float = 0.25
     max_depth: float = 10.0
+    # channels of a small 2D network over each input view's cost volume and appearance, read by the rays
+    # leaving that view (0 = off; needs hypotheses; see CostAggregation)
+    aggregation: int = 0
 
     def __post_init__(self) -> None:
-        if self.hypotheses < 0 or self.channels < 1 or self.correspondence_cells < 0:
+        if self.hypotheses < 0 or self.channels < 1 or self.correspondence_cells < 0 or self.aggregation < 0:
             raise ValueError(
-                f"matching: expected hypotheses >= 0, channels >= 1 and correspondence_cells >= 0, got "
-                f"{self.hypotheses}, {self.channels}, {self.correspondence_cells}"
+                f"matching: expected hypotheses >= 0, channels >= 1, correspondence_cells >= 0 and "
+                f"aggregation >= 0, got {self.hypotheses}, {self.channels}, {self.correspondence_cells}, "
+                f"{self.aggregation}"
+            )
+        if self.aggregation and not self.hypotheses:
+            raise ValueError(
+                f"matching.aggregation: {self.aggregation} aggregates plane-sweep costs; expected "
+                "matching.hypotheses > 0"
             )
         if not 0 < self.min_depth < self.max_depth:
             raise ValueError(

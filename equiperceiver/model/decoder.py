@@ -10,6 +10,7 @@ from torch import nn
 
 from equiperceiver.containers import FeatureQueries, PointCloud, PointQueries, RayQueries
 from equiperceiver.encodings import RayCameraEmbedding
+from equiperceiver.model.aggregation import CostAggregation
 from equiperceiver.model.config import ModelConfig
 from equiperceiver.model.encoder import Encoded, absolute_fourier
 from equiperceiver.model.frame import CanonicalFrame, invariant_latents
@@ -50,6 +51,16 @@ class PerceiverDecoder(nn.Module):
         )
         if self.cost is not None:
             query_dim += self.cost.out_dim
+        # added to the projected queries (zero at initialisation: a fine-tune starts at the model it loads)
+        self.aggregation = (
+            CostAggregation(appearance=m.channels, cost_dim=self.cost.out_dim, width=m.aggregation)
+            if m.aggregation and self.cost is not None and query_kind == "rays"
+            else None
+        )
+        if self.aggregation is not None:
+            self.aggregation_proj = nn.Linear(self.aggregation.out_dim, dec.width)
+            nn.init.zeros_(self.aggregation_proj.weight)
+            nn.init.zeros_(self.aggregation_proj.bias)
         k = cfg.points.query_neighbours if query_kind == "points" else 0
         self.neighbours = PointNeighbourFeatures(k, normals=point_normals) if k else None
         if self.neighbours is not None:
@@ -142,6 +153,7 @@ class PerceiverDecoder(nn.Module):
             raise ValueError("decoder: configured with points.query_neighbours but got no input cloud")
         world_queries = queries if world_queries is None else world_queries
         out, parts = [], {}
+        maps = None if self.aggregation is None else self.aggregation.maps(matching, self.cost)
         for start in range(0, queries.num_queries, self.chunk):
             chunk, world, extra = (
                 queries.chunk(start, start + self.chunk),
@@ -156,7 +168,11 @@ class PerceiverDecoder(nn.Module):
                 if chunk.maps is None:
                     raise ValueError("decoder: image correspondences need the query images' matching maps")
                 extra.append(self.correspondence(matching, chunk.maps, frame, centre, parts))
-            out.append(self.attn(self.project(chunk, extra, world), latents))
+            projected = self.project(chunk, extra, world)
+            if maps is not None:
+                read = self.aggregation.read(maps, matching, world.origins, world.directions)
+                projected = projected + self.aggregation_proj(read.to(projected))
+            out.append(self.attn(projected, latents))
         if extras is not None:
             extras.update({k: torch.cat(c, dim=1) if isinstance(c, list) else c for k, c in parts.items()})
         return torch.cat(out, dim=1)

@@ -50,6 +50,8 @@ class ImageTokenizer(nn.Module):
         )
         m = cfg.matching
         self.matching = MatchingFeatures(raw, m.channels) if m.hypotheses or m.correspondence_cells else None
+        # the cost aggregation's appearance input: a learned projection of the backbone's own maps
+        self.appearance = nn.Conv2d(raw, m.channels, 1) if m.aggregation else None
 
     def forward(self, images: torch.Tensor, intrinsics: torch.Tensor, cam_from_world: torch.Tensor):
         """-> ``(tokens, matching)``; ``tokens`` is a random subset in training when ``max_tokens`` is set."""
@@ -60,11 +62,13 @@ class ImageTokenizer(nn.Module):
         if self.matching is not None:
             b, v = images.shape[:2]
             feats = self.matching(raw)
+            look = None if self.appearance is None else self.appearance(raw)
             matching = MatchingContext(
                 features=feats.view(b, v, *feats.shape[1:]),
                 intrinsics=intrinsics,
                 cam_from_world=cam_from_world,
                 image_size=tuple(images.shape[-2:]),
+                appearance=None if look is None else look.view(b, v, *look.shape[1:]),
             )
         return tokens, matching
 

@@ -24,12 +24,14 @@ from equiperceiver.nn import kernels
 class MatchingContext:
     """What the costs read: ``features (B, V, C, h, w)`` unit-norm per pixel; ``intrinsics (B, V, 3, 3)``
     and ``cam_from_world (B, V, 4, 4)`` of the input views; ``image_size (H, W)`` in pixels of
-    ``intrinsics``."""
+    ``intrinsics``; ``appearance (B, V, C, h, w)`` learned projections of the backbone's maps, for the cost
+    aggregation (None without it)."""
 
     features: torch.Tensor
     intrinsics: torch.Tensor
     cam_from_world: torch.Tensor
     image_size: tuple[int, int]
+    appearance: torch.Tensor | None = None
 
 
 class MatchingFeatures(nn.Module):
