@@ -149,17 +149,14 @@ def resolution_factors(text: str) -> tuple[float, ...]:
 
 def add_resolutions_argument(parser: argparse.ArgumentParser) -> None:
     """``--resolutions``: the model resolutions (multiples of the training size) each pair is predicted at."""
-    from equiperceiver.predict.resolutions import ENSEMBLE_RESOLUTIONS
-
-    shipped = ",".join(f"{x:g}" for x in ENSEMBLE_RESOLUTIONS)
     parser.add_argument(
         "--resolutions",
         type=resolutions_list,
         default="auto",
         metavar="auto|F,F,...",
         help="predict each pair at the model's training size times each of these and keep the per-pixel "
-        "median depth (default auto: the checkpoint's recommended ones, for pretrained:stereo-epio "
-        f"{shipped}, else 1; 1 = one pass at the training size, ~8x faster than four)",
+        "median depth (default auto: the checkpoint's recorded inference.resolutions, else 1; the shipped "
+        "stereo models record 1, one pass at the training size)",
     )
 
 

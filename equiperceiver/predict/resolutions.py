@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-ENSEMBLE_RESOLUTIONS = (1.0, 1.25, 1.5, 1.75)  # the shipped EPIO's inference.resolutions
-
 
 def check_resolutions(resolutions) -> tuple[float, ...]:
     """``resolutions`` as a tuple of floats; raises ValueError naming ``resolutions`` for an empty list or a

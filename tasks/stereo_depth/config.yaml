@@ -32,6 +32,16 @@ presets:
     eval: {random_frames: 3, previews: 4}
     task:
       data: {train_scenes: 320, train_sets_per_scene: 4, eval_scenes: 20, eval_sets_per_scene: 2}
+  # the second stage of the shipped weights (docs/models.md): the cost aggregation fine-tuned from the first
+  # stage at 192x256 and its 0.75x / 0.5x sizes; add `train.init_from=RUN` (the first stage's run folder)
+  aggregate:
+    model: {matching: {aggregation: 64}}
+    train: {steps: 3000, lr: 1.0e-4, checkpoint_every: 250, max_minutes: 0}
+    eval: {random_frames: 3, previews: 4}
+    task:
+      data: {height: 192, width: 256, train_scenes: 320, train_sets_per_scene: 4, eval_scenes: 20,
+             eval_sets_per_scene: 2}
+      train_scales: [1.0, 0.75, 0.5]
   smoke:
     model:
       num_latents: 8

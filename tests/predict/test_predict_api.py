@@ -216,9 +216,9 @@ def test_import_is_cheap():
 
 
 def test_model_sizes_round_to_multiples_of_8_and_refuse_bad_factors():
-    from equiperceiver.predict.resolutions import ENSEMBLE_RESOLUTIONS, model_sizes
+    from equiperceiver.predict.resolutions import model_sizes
 
-    assert model_sizes((96, 128), ENSEMBLE_RESOLUTIONS) == [(96, 128), (120, 160), (144, 192), (168, 224)]
+    assert model_sizes((96, 128), (1, 1.25, 1.5, 1.75)) == [(96, 128), (120, 160), (144, 192), (168, 224)]
     assert model_sizes((96, 128), (0.01,)) == [(8, 8)]
     for bad in [(), (0.0,), (-1.0,), (float("nan"),), (True,), ("1",)]:
         with pytest.raises(ValueError, match=r"resolutions: expected one or more positive numbers"):
@@ -264,18 +264,24 @@ def test_multi_resolution_depth_is_invariant_to_the_world_frame(predictor, scene
 def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, scene):
     import yaml
 
-    from equiperceiver.predict.resolutions import ENSEMBLE_RESOLUTIONS
     from equiperceiver.train.checkpoint import CONFIG_FILE, _write_manifest
 
-    assert predictor.resolutions == ENSEMBLE_RESOLUTIONS  # the shipped EPIO records them (measured)
-    pair = scene.select([0, 1])
-    auto = predictor.predict_pairs(pair, [(0, 1)], resolutions="auto")[0].depth
-    given = predictor.predict_pairs(pair, [(0, 1)], resolutions=ENSEMBLE_RESOLUTIONS)[0].depth
-    np.testing.assert_array_equal(auto, given)
-
+    assert predictor.resolutions == (1.0,)  # the shipped EPIO records one pass (measured)
     folder = tmp_path / "ckpt"
     shutil.copytree(predictor.path, folder)
     config = yaml.safe_load((folder / CONFIG_FILE).read_text())
+    config["inference"] = {"resolutions": [1.0, 0.75]}
+    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
+    _write_manifest(folder)
+    recorded = equiperceiver.load(folder, device="cpu")
+    assert recorded.resolutions == (1.0, 0.75)
+    pair = scene.select([0, 1])
+    auto = recorded.predict_pairs(pair, [(0, 1)], resolutions="auto")[0].depth
+    given = recorded.predict_pairs(pair, [(0, 1)], resolutions=(1.0, 0.75))[0].depth
+    one = recorded.predict_pairs(pair, [(0, 1)], resolutions=(1.0,))[0].depth
+    np.testing.assert_array_equal(auto, given)
+    assert not np.array_equal(auto, one)
+
     del config["inference"]
     (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
     _write_manifest(folder)

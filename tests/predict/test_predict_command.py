@@ -123,7 +123,7 @@ def test_predict_colmap_model_with_a_pairs_file(capture, tmp_path, capsys):
     assert code == 0, printed.err
     report = json.loads((out / "report.json").read_text())
     assert report["pairs"]["pairs"] == [["0000.png", "0001.png"], ["0001.png", "0002.png"]]
-    assert report["model"]["resolutions"] == [1.0, 1.25, 1.5, 1.75]  # auto: the shipped model's own
+    assert report["model"]["resolutions"] == [1.0]  # auto: the shipped model's own
     scale = report["scale"]
     assert scale["units"] == "COLMAP model units" and scale["normalisation"]["method"] == "scene-depth"
     depths = []

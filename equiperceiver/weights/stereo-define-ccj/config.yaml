@@ -3,10 +3,12 @@ task_source: ''
 run:
   model:
     preset: define_stereo
+    matching:
+      aggregation: 64
   train:
-    steps: 4500
+    steps: 3000
     batch_size: 4
-    lr: 0.0002
+    lr: 0.0001
     betas:
     - 0.9
     - 0.999
@@ -18,10 +20,11 @@ run:
     seed: 0
     log_every: 10
     checkpoint_every: 250
-    max_minutes: 85.0
+    max_minutes: 0.0
     num_workers: 0
     device: auto
-    threads: 0
+    threads: 1
+    init_from: pretrained:stereo-define-ccj
   eval:
     random_frames: 3
     translation_scale: 2.0
@@ -33,8 +36,8 @@ run:
     data:
       source: synthetic
       eval_source: synthetic
-      height: 96
-      width: 128
+      height: 192
+      width: 256
       hfov_deg: 60.0
       num_extra_views: 0
       train_scenes: 320
@@ -45,6 +48,10 @@ run:
       eval_seed: 100000
       photo_like: true
     train_queries: 768
+    train_scales:
+    - 1.0
+    - 0.75
+    - 0.5
     eval_stride: 1
     external_max_pairs: 200
     min_depth: 0.1
@@ -85,11 +92,10 @@ run:
       - 95
 model:
   kind: define
-  inputs: views
   points:
-    normals: true
     radial_scalars: 8
     radial_max: 1.0
+    query_neighbours: 0
   backbone:
     kind: efficientnet_lite0
     widths:
@@ -123,14 +129,16 @@ model:
     num_heads: 1
     mlp_ratio: 1
     frame_channels: 0
-    query: rays
+    frame: learned
     query_pool: 4
     query_chunk: 8192
   matching:
     hypotheses: 32
     channels: 32
+    correspondence_cells: 0
     min_depth: 0.25
     max_depth: 10.0
+    aggregation: 64
   num_latents: 64
   hidden_irreps: 64x0e+16x1o+8x2e+8x4e+8x8e
   num_self_attention: 2
@@ -138,11 +146,14 @@ model:
   self_heads: 8
   mlp_ratio: 1
   attention: equivariant
+  sphere_grid:
+    resolution: 0
   nonlinearity: vector_neuron
   activation: gelu
   norm_mode: layer
   token_norm: rms
+  geometric_latent: true
   max_tokens: 1024
 train_statistics:
-  median_depth: 2.204181432723999
-exported_from: /work/runs/stereo-define-ccj/checkpoint
+  median_depth: 2.2042441368103027
+exported_from: /tmp/ft/agg_define/checkpoint
