@@ -8,6 +8,17 @@ from typing import Callable
 import torch
 from e3nn import o3
 
+#: model overrides of a tiny model for fast tests (8-channel backbone, 16 latents, one self-attention block)
+TINY_MODEL = (
+    "backbone.widths=[8,8,8,8]",
+    "backbone.blocks_per_stage=1",
+    "num_latents=16",
+    "hidden_irreps=16x0e+8x1o+8x2e+8x4e+8x8e",
+    "num_self_attention=1",
+    "decoder.width=32",
+    "max_tokens=0",
+)
+
 
 def relative_change(reference: torch.Tensor, other: torch.Tensor) -> float:
     """``max |reference - other| / max |reference|`` (0 when both are 0)."""

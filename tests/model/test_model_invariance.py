@@ -7,17 +7,9 @@ import torch
 from equiperceiver.containers import Views
 from equiperceiver.model import RAY_DEPTH, build_model
 from equiperceiver.model.presets import load_model_config
-from equiperceiver.testing import random_views_and_queries, relative_change, world_frame_check
+from equiperceiver.testing import TINY_MODEL, random_views_and_queries, relative_change, world_frame_check
 
-TINY = [
-    "backbone.widths=[8,8,8,8]",
-    "backbone.blocks_per_stage=1",
-    "num_latents=16",
-    "hidden_irreps=16x0e+8x1o+8x2e+8x4e+8x8e",
-    "num_self_attention=1",
-    "decoder.width=32",
-    "max_tokens=0",
-]
+TINY = list(TINY_MODEL)
 
 
 def tiny(preset="epio_small", extra=()):
