@@ -51,10 +51,11 @@ class PerceiverDecoder(nn.Module):
         )
         if self.cost is not None:
             query_dim += self.cost.out_dim
-        # added to the projected queries (zero at initialisation: a fine-tune starts at the model it loads)
+        # added to the projected queries (zero at initialisation: a fine-tune starts at the model it loads);
+        # the config requires plane-sweep costs with it, and the model contract ray queries with those
         self.aggregation = (
             CostAggregation(appearance=m.channels, cost_dim=self.cost.out_dim, width=m.aggregation)
-            if m.aggregation and self.cost is not None and query_kind == "rays"
+            if m.aggregation
             else None
         )
         if self.aggregation is not None:

@@ -5,8 +5,8 @@ not), and its parameters learn."""
 import pytest
 import torch
 
-from equiperceiver.containers import RayQueries
-from equiperceiver.model import RAY_DEPTH, build_model
+from equiperceiver.containers import ImageQueries, RayQueries, Views
+from equiperceiver.model import RAY_DEPTH, ModelContract, build_model
 from equiperceiver.model.aggregation import CostAggregation
 from equiperceiver.model.matching import MatchingContext
 from equiperceiver.model.presets import load_model_config
@@ -106,6 +106,10 @@ def test_the_aggregation_learns():
     assert not dead, f"parameters without gradient: {dead}"
 
 
-def test_aggregation_needs_plane_sweep_costs():
+def test_aggregation_needs_plane_sweep_costs_and_ray_queries():
     with pytest.raises(ValueError, match="matching.aggregation.*hypotheses"):
         load_model_config("epio_small", TINY + ["matching.hypotheses=0", "matching.aggregation=16"])
+    cfg = load_model_config("epio_small", TINY + ["matching.aggregation=16"])
+    image_queries = ModelContract(Views, ImageQueries, lambda width: torch.nn.Linear(width, 7))
+    with pytest.raises(ValueError, match=r"plane-sweep costs need posed views as inputs and ray queries"):
+        build_model(cfg, image_queries)
