@@ -4,9 +4,12 @@ For a query ray ``(o, r)`` and depths ``t_k`` (inverse-uniform), every point ``X
 projected into every input view; unit matching features are sampled there (bilinear) and the cost
 ``c_k`` is their mean pairwise cosine similarity over the views that see ``X_k`` (in front of the
 camera, inside the image). For a ray of an input view this is the classic plane-sweep correlation
-of its pixel with the other views along the epipolar line. Only relative poses and intrinsics
-enter: under a world change ``g`` both ``X_k`` and the cameras move by ``g``, so the costs are
-invariant (exactly, up to rounding).
+of its pixel with the other views along the epipolar line. A view sees a point by the weight its
+bilinear sample puts on the feature map (1 from the outermost pixel centres inwards, 1/2 on the image
+border, 0 half a feature pixel beyond), so the costs are continuous where a sample leaves the image: a
+rounding-sized change of the poses moves them by a rounding-sized amount there too. Only relative
+poses and intrinsics enter: under a world change ``g`` both ``X_k`` and the cameras move by ``g``, so
+the costs are invariant (exactly, up to rounding).
 """
 
 from __future__ import annotations
@@ -50,9 +53,11 @@ class PlaneSweepCost(nn.Module):
     """``(B, Q, 3)`` world-frame ray origins and unit directions -> ``(B, Q, 2K)``: K costs in [-1, 1]
     and K fractions of the views that see each hypothesis.
 
-    The cost is ``sum_{v != w} <s_v, s_w> / (n (n - 1))`` over the ``n`` views that see the point (``s_v``
-    the sampled features, zero where unseen): pairwise dot products for up to ``PAIRWISE_VIEWS`` views,
-    ``|sum_v s_v|^2 - sum_v |s_v|^2`` beyond. Without a gradient, float32 CPU tensors take the fused op
+    The cost is ``sum_{v < w} <s_v, s_w> / max(sum_{v < w} a_v a_w, 1)`` (``s_v`` the sampled features,
+    ``a_v`` in [0, 1] how much view ``v`` sees the point: the bilinear weight on its map, zero behind it),
+    the mean pairwise cosine over the views that see the point fully, fading to 0 as one leaves the image;
+    the visibility channel is ``sum_v a_v / V``. Pairwise dot products for up to ``PAIRWISE_VIEWS`` views,
+    ``(|sum_v s_v|^2 - sum_v |s_v|^2) / 2`` beyond. Without a gradient, float32 CPU tensors take the fused op
     ``torch.ops.equiperceiver.plane_sweep_features`` (``nn/kernels/matching.cpp``: one pass over the rays,
     no samples stored; tests/model compares it with this code), anything else runs the queries in chunks of
     ``inference_chunk`` (the samples of 8192 queries would be hundreds of MB).
@@ -112,7 +117,7 @@ class PlaneSweepCost(nn.Module):
     ) -> torch.Tensor:
         b, q, _ = origins.shape
         feats = context.features.to(origins)  # (B, V, C, h, w)
-        v, c = feats.shape[1], feats.shape[2]
+        v, c, h, w = feats.shape[1:]
         height, width = context.image_size
         k = self.depths.to(origins)
         points = origins[:, :, None, :] + k[None, None, :, None] * directions[:, :, None, :]  # (B, Q, K, 3)
@@ -122,11 +127,12 @@ class PlaneSweepCost(nn.Module):
         cam = points.view(b, 1, -1, 3) @ rot.transpose(-1, -2) + trans[:, :, None, :]
         pix = cam @ context.intrinsics.to(origins).transpose(-1, -2)
         z = cam[..., 2]
-        zsafe = torch.where(z > 1e-6, z, torch.ones_like(z))
+        front = z > 1e-6
+        zsafe = torch.where(front, z, torch.ones_like(z))
         scale = torch.tensor([2.0 / width, 2.0 / height], dtype=origins.dtype, device=origins.device)
         grid = pix[..., :2] / zsafe[..., None] * scale - 1.0  # (B, V, Q*K, 2) in grid_sample's [-1, 1]
-        inside = (z > 1e-6) & (grid.abs() <= 1.0).all(-1)
-        grid = torch.where(inside[..., None], grid, torch.full_like(grid, 2.0))  # outside: zero padding
+        seen = visibility(grid, (h, w)) * front  # (B, V, Q*K)
+        grid = torch.where(seen[..., None] > 0, grid, torch.full_like(grid, 3.0))  # unseen: zero padding
         sampled = F.grid_sample(
             feats.flatten(0, 1),
             grid.view(b * v, q, -1, 2),
@@ -134,19 +140,29 @@ class PlaneSweepCost(nn.Module):
             padding_mode="zeros",
             align_corners=False,
         ).view(b, v, c, q, -1)  # (B, V, C, Q, K)
-        seen = inside.to(origins).view(b, v, q, -1).sum(1)  # (B, Q, K)
-        pairs = seen * (seen - 1.0)
+        seen = seen.view(b, v, q, -1)
         if v <= self.PAIRWISE_VIEWS:  # fewer passes over the samples than the sum-of-squares identity
-            dots = torch.zeros_like(pairs)
+            dots, weight = torch.zeros_like(seen[:, 0]), torch.zeros_like(seen[:, 0])
             for i in range(v):
                 for j in range(i + 1, v):
                     dots = dots + (sampled[:, i] * sampled[:, j]).sum(1)
-            numerator = 2.0 * dots
+                    weight = weight + seen[:, i] * seen[:, j]
         else:
-            total = sampled.sum(1)
-            numerator = (total * total).sum(1) - (sampled * sampled).sum((1, 2))
-        cost = torch.where(pairs > 0, numerator / pairs.clamp_min(1.0), torch.zeros_like(pairs))
-        return torch.cat([cost, seen / v], dim=-1)
+            total, count = sampled.sum(1), seen.sum(1)
+            dots = 0.5 * ((total * total).sum(1) - (sampled * sampled).sum((1, 2)))
+            weight = 0.5 * (count * count - (seen * seen).sum(1))
+        cost = dots / weight.clamp_min(1.0)
+        return torch.cat([cost, seen.sum(1) / v], dim=-1)
+
+
+def visibility(grid: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``grid (..., 2)`` positions in grid_sample's [-1, 1] (align_corners=False) on an ``(h, w)`` map ->
+    ``(...)`` the total weight of their bilinear samples on the map's pixels: 1 from the outermost pixel
+    centres inwards, falling linearly to 0 half a pixel beyond the border (1/2 on it)."""
+    h, w = size
+    extent = torch.tensor([w, h], dtype=grid.dtype, device=grid.device)
+    x = ((grid + 1.0) * extent - 1.0) * 0.5  # pixel-index units, centres at 0 .. size - 1
+    return torch.minimum(x + 1.0, extent - x).clamp(0.0, 1.0).prod(-1)
 
 
 class ImageCorrespondence(nn.Module):

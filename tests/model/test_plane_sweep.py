@@ -1,5 +1,6 @@
-"""Plane-sweep costs: the pairwise form, the sum-of-squares form and a per-pair reference agree; chunked
-inference equals one pass; the fused float32 op meets a derived bound."""
+"""Plane-sweep costs: the pairwise form, the sum-of-squares form and a per-pair reference agree; a view's
+share fades continuously where a sample leaves its image; chunked inference equals one pass; the fused
+float32 op meets a derived bound."""
 
 import pytest
 import torch
@@ -18,11 +19,12 @@ def _setup(views: int, gen):
 
 
 def _reference(cost: PlaneSweepCost, context: MatchingContext, origins, directions) -> torch.Tensor:
-    """Every view sampled on its own, the mean over ordered pairs of views that both see the point."""
+    """Every view sampled on its own, with its share of the point: the bilinear weight of its sample on the
+    feature map (grid_sample of a map of ones); the cost is the share-weighted mean over pairs of views."""
     b, q, _ = origins.shape
     v = context.features.shape[1]
     points = origins[:, :, None] + cost.depths[None, None, :, None] * directions[:, :, None]  # (B, Q, K, 3)
-    samples, seen = [], []
+    samples, shares = [], []
     for i in range(v):
         cam = (
             points @ context.cam_from_world[:, i, None, :3, :3].transpose(-1, -2)
@@ -32,22 +34,18 @@ def _reference(cost: PlaneSweepCost, context: MatchingContext, origins, directio
         z = cam[..., 2]
         uv = pix[..., :2] / z.clamp_min(1e-6)[..., None]
         grid = uv / torch.tensor([64 / 2.0, 48 / 2.0], dtype=uv.dtype) - 1.0
-        ok = (z > 1e-6) & (grid.abs() <= 1.0).all(-1)
-        s = F.grid_sample(
-            context.features[:, i], grid, mode="bilinear", padding_mode="zeros", align_corners=False
-        )
-        samples.append(s)  # (B, C, Q, K)
-        seen.append(ok)
+        kw = dict(mode="bilinear", padding_mode="zeros", align_corners=False)
+        ones = torch.ones_like(context.features[:, i, :1])
+        share = F.grid_sample(ones, grid, **kw)[:, 0] * (z > 1e-6)  # (B, Q, K)
+        samples.append(F.grid_sample(context.features[:, i], grid, **kw) * (z > 1e-6)[:, None])
+        shares.append(share)
     total = torch.zeros(b, q, cost.depths.numel(), dtype=origins.dtype)
-    count = torch.stack(seen).sum(0).to(origins.dtype)
+    weight = torch.zeros_like(total)
     for i in range(v):
-        for j in range(v):
-            if i != j:
-                both = (seen[i] & seen[j]).to(origins.dtype)
-                total = total + both * (samples[i] * samples[j]).sum(1)
-    pairs = count * (count - 1)
-    costs = torch.where(pairs > 0, total / pairs.clamp_min(1.0), torch.zeros_like(total))
-    return torch.cat([costs, count / v], dim=-1)
+        for j in range(i + 1, v):
+            total = total + (samples[i] * samples[j]).sum(1)
+            weight = weight + shares[i] * shares[j]
+    return torch.cat([total / weight.clamp_min(1.0), torch.stack(shares).sum(0) / v], dim=-1)
 
 
 @pytest.mark.parametrize("views", [2, 3, 4])
@@ -58,6 +56,8 @@ def test_costs_match_the_per_pair_reference(float64, views):
     expected = _reference(cost, context, queries.origins, queries.directions)
     got = cost(context, queries.origins, queries.directions)
     assert expected[..., :6].abs().max() > 0.05  # the test sees real overlap
+    share = expected[..., 6:] * views
+    assert ((share % 1 > 0.01) & (share % 1 < 0.99)).any()  # and samples on the border strips
     torch.testing.assert_close(got, expected, rtol=0, atol=1e-12)
     cost.PAIRWISE_VIEWS = 0  # the sum-of-squares form
     torch.testing.assert_close(
@@ -85,7 +85,7 @@ def test_fused_op_meets_the_float32_bound(ops, views):
     """Without a gradient, float32 takes the fused op (``nn/kernels/matching.cpp``). It and the float32
     PyTorch code are both within a bound of the float64 result: 8 times that result's spread when every
     input (features, poses, intrinsics, rays) is perturbed by a relative float32 epsilon (how far rounding
-    the inputs alone moves it: large where a sample crosses the image border or a feature edge), plus
+    the inputs alone moves it: large where a sample crosses a feature edge), plus
     ``2 C eps32`` for the dot products of C-channel unit features. Negative control: the fused op on
     features rounded to bfloat16 exceeds the bound."""
     gen = torch.Generator().manual_seed(10 + views)
@@ -123,3 +123,41 @@ def test_fused_op_meets_the_float32_bound(ops, views):
         assert (err <= bound).all(), (name, float((err / bound).max()))
     coarse = [inputs32[0].bfloat16().float(), *inputs32[1:]]
     assert ((run(coarse).double() - exact).abs() > bound).any()
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_a_view_fades_out_continuously_at_its_image_border(fused, request):
+    """Constant features, two views with parallel axes: a point seen fully by view 0 and at image column
+    ``u`` of view 1 has cost = view 1's share = its bilinear weight on the 1/4-resolution map: 1 up to the
+    last feature-pixel centre (``u = W - 2``), 1/2 on the border, 0 from ``u = W + 2`` (linear between), and
+    visibility (1 + share) / 2. A hard cut at the border (the cost dropping from 1/2 to 0 there) fails it."""
+    height, width, stride, depth = 48, 64, 4, 2.0
+    k = torch.tensor([[50.0, 0.0, width / 2], [0.0, 50.0, height / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    baseline = -(width / 2) * depth / 50.0  # view 1's centre: its right border is view 0's centre column
+    cam_from_world = torch.eye(4, dtype=torch.float64).repeat(1, 2, 1, 1)
+    cam_from_world[0, 1, 0, 3] = -baseline
+    feats = torch.zeros(1, 2, 8, height // stride, width // stride, dtype=torch.float64)
+    feats[:, :, 0] = 1.0
+    context = MatchingContext(feats, k.repeat(1, 2, 1, 1), cam_from_world, (height, width))
+    u = torch.linspace(width - 4, width + 4, 33, dtype=torch.float64)
+    points = torch.stack(
+        [baseline + (u - width / 2) * depth / 50.0, torch.zeros_like(u), torch.full_like(u, depth)], -1
+    )
+    cost = PlaneSweepCost(
+        hypotheses=2, min_depth=1.0, max_depth=depth
+    )  # depths 1 and 2: the point at index 1
+    directions = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(1, len(u), 3)
+    origins = points[None] - depth * directions
+    if fused:  # float32 without a gradient: the fused op
+        request.getfixturevalue("ops")
+        context = MatchingContext(
+            feats.float(), context.intrinsics.float(), cam_from_world.float(), (height, width)
+        )
+        origins, directions = origins.float(), directions.float()
+    with torch.no_grad():
+        got = cost(context, origins, directions)[0].double()
+    share = ((width + stride / 2 - u) / stride).clamp(0.0, 1.0)
+    tol = 1e-12 if not fused else 1e-5
+    torch.testing.assert_close(got[:, 1], share, rtol=0, atol=tol)
+    torch.testing.assert_close(got[:, 3], (1 + share) / 2, rtol=0, atol=tol)
+    assert (got[(u > width) & (u < width + 2), 1] > 0.05).all()  # the strip a hard cut zeroes

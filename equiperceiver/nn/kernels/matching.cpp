@@ -1,8 +1,9 @@
 // The model's plane-sweep matching costs at the query rays (equiperceiver/model/matching.py,
 // PlaneSweepCost._costs is the PyTorch reference), inference only (no backward): per ray and depth the point
 // is projected into every input view, the unit features are sampled there (bilinear, zeros outside, as
-// grid_sample with align_corners=False) and their mean pairwise dot product over the views that see the point
-// is the cost. One pass over the rays, nothing of the (B, V, C, Q, K) samples the reference materialises.
+// grid_sample with align_corners=False) and their pairwise dot products over the pairs' visibility products
+// (each view's bilinear weight on its map, so the costs fade out continuously at the image border) are the
+// cost. One pass over the rays, nothing of the (B, V, C, Q, K) samples the reference materialises.
 #include "common.h"
 #include "sampling.h"
 
@@ -55,7 +56,7 @@ at::Tensor plane_sweep_features(const at::Tensor& features, const at::Tensor& in
   const float inv_v = 1.0f / static_cast<float>(v);
   at::parallel_for(0, b * q, 64, [&](int64_t begin, int64_t end) {
     std::vector<float> samples(v * c);
-    std::vector<unsigned char> inside(v);
+    std::vector<float> seen(v);
     for (int64_t row = begin; row < end; ++row) {
       const int64_t bi = row / q;
       const float* orig = op + row * 3;
@@ -65,40 +66,44 @@ at::Tensor plane_sweep_features(const at::Tensor& features, const at::Tensor& in
         const float t = tp[h];
         const float px = orig[0] + t * dir[0], py = orig[1] + t * dir[1], pz = orig[2] + t * dir[2];
         std::fill(samples.begin(), samples.end(), 0.0f);
-        int seen = 0;
+        float count = 0.0f;
         for (int64_t vi = 0; vi < v; ++vi) {
+          seen[vi] = 0.0f;
           const float* rt = pp + (bi * v + vi) * 16;  // row-major 4x4
           const float* km = kp + (bi * v + vi) * 9;
           const float cx = px * rt[0] + py * rt[1] + pz * rt[2] + rt[3];
           const float cy = px * rt[4] + py * rt[5] + pz * rt[6] + rt[7];
           const float cz = px * rt[8] + py * rt[9] + pz * rt[10] + rt[11];
+          if (!(cz > 1e-6f)) continue;
           const float u = cx * km[0] + cy * km[1] + cz * km[2];
           const float w = cx * km[3] + cy * km[4] + cz * km[5];
-          const float zsafe = cz > 1e-6f ? cz : 1.0f;
-          const float gx = u / zsafe * sx - 1.0f, gy = w / zsafe * sy - 1.0f;
-          inside[vi] = cz > 1e-6f && std::abs(gx) <= 1.0f && std::abs(gy) <= 1.0f;
-          if (!inside[vi]) continue;
-          ++seen;
+          const float gx = u / cz * sx - 1.0f, gy = w / cz * sy - 1.0f;
           // grid_sample's unnormalisation (align_corners=False): ((g + 1) * size - 1) / 2
           const float x = ((gx + 1.0f) * static_cast<float>(wf) - 1.0f) * 0.5f;
           const float y = ((gy + 1.0f) * static_cast<float>(hf) - 1.0f) * 0.5f;
+          // the bilinear weight on the map (model/matching.py, visibility)
+          const float ax = std::min(std::max(std::min(x + 1.0f, static_cast<float>(wf) - x), 0.0f), 1.0f);
+          const float ay = std::min(std::max(std::min(y + 1.0f, static_cast<float>(hf) - y), 0.0f), 1.0f);
+          seen[vi] = ax * ay;
+          if (!(seen[vi] > 0.0f)) continue;
+          count += seen[vi];
           sample_channels(fp + (bi * v + vi) * hf * wf * c, hf, wf, c, x, y, samples.data() + vi * c);
         }
-        float dots = 0.0f;
+        float dots = 0.0f, weight = 0.0f;
         for (int64_t i = 0; i < v; ++i) {
-          if (!inside[i]) continue;
+          if (!(seen[i] > 0.0f)) continue;
           for (int64_t j = i + 1; j < v; ++j) {
-            if (!inside[j]) continue;
+            if (!(seen[j] > 0.0f)) continue;
             const float* a = samples.data() + i * c;
             const float* s = samples.data() + j * c;
             float acc = 0.0f;
             for (int64_t ch = 0; ch < c; ++ch) acc += a[ch] * s[ch];
             dots += acc;
+            weight += seen[i] * seen[j];
           }
         }
-        const float pairs = static_cast<float>(seen) * static_cast<float>(seen - 1);
-        res[h] = pairs > 0.0f ? 2.0f * dots / pairs : 0.0f;
-        res[k + h] = static_cast<float>(seen) * inv_v;
+        res[h] = dots / std::max(weight, 1.0f);
+        res[k + h] = count * inv_v;
       }
     }
   });
