@@ -29,7 +29,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument(
         "--data", help="data source for the task (e.g. synthetic, or a folder the task's loaders read)"
     )
-    parser.add_argument("--out", help="where to write metrics.json and previews (default RUN/eval)")
+    parser.add_argument(
+        "--out",
+        help="where to write metrics.json and previews (default RUN/eval; for pretrained:NAME, eval/NAME "
+        "in the working folder)",
+    )
     parser.add_argument(
         "overrides", nargs="*", help="key=value overrides of the saved run config (e.g. eval.random_frames=5)"
     )
@@ -53,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
 
     from equiperceiver.config import ConfigError
     from equiperceiver.errors import DataError
-    from equiperceiver.pretrained import DEFAULT_STEREO
+    from equiperceiver.pretrained import DEFAULT_STEREO, is_pretrained
     from equiperceiver.scenes.agreement import agreement_line
     from equiperceiver.train.runner import evaluate_trained
     from equiperceiver.train.trained import load_trained
@@ -62,14 +66,16 @@ def run(args: argparse.Namespace) -> int:
     checkpoint, overrides = args.checkpoint, list(args.overrides)
     if checkpoint is not None and "=" in checkpoint and not Path(checkpoint).exists():
         checkpoint, overrides = None, [checkpoint, *overrides]  # `eval key=value ...` without a run folder
-    if checkpoint is None:
+    implicit = checkpoint is None
+    if implicit:
         if not args.data:
             raise ConfigError(
                 f"without a run folder the shipped {DEFAULT_STEREO} is evaluated, which needs --data SOURCE"
             )
         checkpoint = DEFAULT_STEREO
-        if args.out is None:  # not beside the checkpoint: that folder is part of the install
-            args.out = str(Path("eval") / DEFAULT_STEREO.partition(":")[2])
+    if args.out is None and is_pretrained(checkpoint):  # not beside the checkpoint: it is part of the install
+        args.out = str(Path("eval") / checkpoint.partition(":")[2])
+    if implicit:
         say(
             args, f"no checkpoint given: evaluating the shipped model {DEFAULT_STEREO} (output in {args.out})"
         )

@@ -120,6 +120,14 @@ def test_eval_defaults_to_the_shipped_model_and_reports_sparse_agreement(weights
     assert mean_abs_rel == pytest.approx(metrics["dataset"]["abs_rel"], rel=0.1)
 
 
+def test_eval_of_a_shipped_model_writes_to_the_working_folder_not_the_install(weights, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["eval", "pretrained:stereo-epio", "--quiet", "eval.random_frames=1"]) == 0
+    assert (tmp_path / "eval" / "stereo-epio" / "metrics.json").is_file()
+    assert sorted(p.name for p in weights.iterdir()) == ["stereo-epio"]  # nothing beside the checkpoint
+    assert not (weights / "stereo-epio" / "eval").exists()
+
+
 def test_eval_on_colmap_without_depth_reports_only_the_agreement(smoke_run, tmp_path):
     from equiperceiver.reconstruct.synthetic import (
         write_capture_colmap_model,
