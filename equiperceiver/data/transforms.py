@@ -105,3 +105,54 @@ def resize_views(views, size: tuple[int, int]):
         mask=mask,
         names=views.names,
     )
+
+
+def crop_views(views, offsets, size: tuple[int, int]):
+    """:class:`~equiperceiver.data.Views` (``(B, V, 3, H, W)``) cut to ``size = (h, w)`` windows whose
+    top-left pixels are ``offsets (B, V, 2)`` integer ``(x0, y0)`` per view (inside the image): images,
+    depth, mask and camera-frame normals sliced, the principal point moved by the offset
+    (``K -> [[1, 0, -x0], [0, 1, -y0], [0, 0, 1]] K``, the same pixels' rays as before)."""
+    import torch
+
+    from equiperceiver.containers import Views
+
+    h, w = size
+    H, W = views.image_size
+    b, v = views.images.shape[:2]
+    offsets = torch.as_tensor(offsets, dtype=torch.long)
+    if offsets.shape != (b, v, 2):
+        raise ValueError(f"crop_views: expected offsets of shape ({b}, {v}, 2), got {tuple(offsets.shape)}")
+    x0, y0 = offsets[..., 0], offsets[..., 1]
+    if (
+        not (0 < h <= H and 0 < w <= W)
+        or (x0 < 0).any()
+        or (y0 < 0).any()
+        or (x0 + w > W).any()
+        or (y0 + h > H).any()
+    ):
+        raise ValueError(f"crop_views: windows of {h}x{w} at {offsets.tolist()} do not fit {H}x{W} images")
+    rows = (y0[..., None] + torch.arange(h)).to(views.images.device)  # (B, V, h)
+    cols = (x0[..., None] + torch.arange(w)).to(views.images.device)  # (B, V, w)
+
+    def cut(x):  # (B, V, ..., H, W) -> (B, V, ..., h, w)
+        if x is None:
+            return None
+        lead = x.shape[2:-2]
+        r = rows.view(b, v, *([1] * len(lead)), h, 1).expand(b, v, *lead, h, W)
+        x = x.gather(-2, r)
+        c = cols.view(b, v, *([1] * len(lead)), 1, w).expand(b, v, *lead, h, w)
+        return x.gather(-1, c)
+
+    shift = torch.zeros(b, v, 3, 3, dtype=views.intrinsics.dtype, device=views.intrinsics.device)
+    shift[..., 0, 2] = -x0.to(shift)
+    shift[..., 1, 2] = -y0.to(shift)
+    shift = shift + torch.eye(3, dtype=shift.dtype, device=shift.device)
+    return Views(
+        images=cut(views.images),
+        intrinsics=shift @ views.intrinsics,
+        cam_from_world=views.cam_from_world,
+        depth=cut(views.depth),
+        mask=cut(views.mask),
+        names=views.names,
+        normals=cut(views.normals),
+    )

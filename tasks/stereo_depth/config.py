@@ -29,6 +29,10 @@ class StereoDepthConfig:
     # multi-resolution training: each step's batch is resized to the rendered size times one of these
     # factors (drawn per step; sides rounded to multiples of 8), so the matching works at several scales
     train_scales: tuple[float, ...] = (1.0,)
+    # training windows (height, width) cut from each step's (scaled) batch, e.g. of larger renders, so the
+    # model learns the pixel statistics of higher-resolution photos at the cost of a small step (None: the
+    # whole image); view 1's window follows view 0's content (tasks/stereo_depth/task.py, training_crop)
+    train_crop: tuple[int, int] | None = None
     eval_stride: int = 1  # evaluate every pixel (1) or a strided grid
     external_max_pairs: int = 200  # pairs evaluated from a ScanNet/TUM recording (``eval --data``)
     min_depth: float = 0.1
@@ -54,3 +58,10 @@ class StereoDepthConfig:
         if not scales or not all(isinstance(x, (int, float)) and 0 < x <= 1 for x in scales):
             raise ValueError(f"train_scales: expected one or more numbers in (0, 1], got {scales!r}")
         self.train_scales = tuple(float(x) for x in scales)
+        if self.train_crop is not None:
+            crop = tuple(self.train_crop)
+            if len(crop) != 2 or not all(isinstance(x, int) and x >= 32 and x % 8 == 0 for x in crop):
+                raise ValueError(
+                    f"train_crop: expected (height, width), multiples of 8 of at least 32, got {crop!r}"
+                )
+            self.train_crop = crop

@@ -9,7 +9,7 @@ import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.data.augment import augment_batch
-from equiperceiver.data.transforms import resize_views, scaled_size
+from equiperceiver.data.transforms import crop_views, resize_views, scaled_size
 from equiperceiver.geometry.depth_maps import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
 from equiperceiver.scenes.stereo_sources import is_recording_source, recording_pairs
@@ -75,6 +75,48 @@ def training_size(views: Views, cfg: StereoDepthConfig, step: int) -> Views:
     gen = keyed_generator(cfg.data.seed, step, 0x5CA1E)
     scale = cfg.train_scales[int(torch.randint(len(cfg.train_scales), (), generator=gen))]
     return resize_views(views, scaled_size(views.image_size, scale))
+
+
+def training_crop(views: Views, cfg: StereoDepthConfig, step: int, indices) -> Views:
+    """Windows of ``cfg.train_crop`` cut from the batch (a side the batch is smaller than is kept whole),
+    drawn from the data seed, the step and the sample: view 0's anywhere; every other view's centred where
+    the centre of view 0's window lands in it at the median GT depth of that window (clamped to the image;
+    view 0's offset where nothing is known or the point is behind it), so the windows see the same
+    content. Intrinsics shifted with them (:func:`~equiperceiver.data.transforms.crop_views`)."""
+    if cfg.train_crop is None:
+        return views
+    height, width = views.image_size
+    h, w = min(cfg.train_crop[0], height), min(cfg.train_crop[1], width)
+    if (h, w) == (height, width):
+        return views
+    offsets = []
+    for b, index in enumerate(indices):
+        gen = keyed_generator(cfg.data.seed, step, int(index), 0xC209)
+        x0 = int(torch.randint(width - w + 1, (), generator=gen))
+        y0 = int(torch.randint(height - h + 1, (), generator=gen))
+        depth = views.depth[b, 0, y0 : y0 + h, x0 : x0 + w].double()
+        known = torch.isfinite(depth) & (depth > 0)
+        if views.mask is not None:
+            known &= views.mask[b, 0, y0 : y0 + h, x0 : x0 + w]
+        row = [(x0, y0)]
+        for v in range(1, views.num_views):
+            offset = (x0, y0)
+            if known.any():
+                centre = torch.tensor([x0 + w / 2, y0 + h / 2, 1.0], dtype=torch.float64)
+                point = torch.linalg.solve(views.intrinsics[b, 0].double(), centre) * depth[known].median()
+                v_from_0 = views.cam_from_world[b, v].double() @ torch.linalg.inv(
+                    views.cam_from_world[b, 0].double()
+                )
+                cam = v_from_0[:3, :3] @ point + v_from_0[:3, 3]
+                if cam[2] > 0:
+                    pix = views.intrinsics[b, v].double() @ (cam / cam[2])
+                    offset = (
+                        int(min(max(round(float(pix[0]) - w / 2), 0), width - w)),
+                        int(min(max(round(float(pix[1]) - h / 2), 0), height - h)),
+                    )
+            row.append(offset)
+        offsets.append(row)
+    return crop_views(views, offsets, (h, w))
 
 
 class StereoDepthTask(DepthTask):
@@ -151,7 +193,9 @@ class StereoDepthTask(DepthTask):
         return stack_depth_rays(per_sample)
 
     def training_loss(self, model, batch: Batch, *, step: int):
-        views: Views = training_size(batch["views"], self.cfg, step)
+        views: Views = training_crop(
+            training_size(batch["views"], self.cfg, step), self.cfg, step, batch["index"]
+        )
         gens = [keyed_generator(step, int(i)) for i in batch["index"]]
         queries, rays = self._queries(views, gens)
         views = augment_training_views(views, self.cfg, step, batch["index"])
