@@ -1,8 +1,8 @@
 """The model's plane-sweep matching costs without a gradient: the fused op against the PyTorch code, same
 inputs, same process.
 
-The queries are every pixel ray of both views of one pair at the shipped EPIO's inference sizes (its training
-size 96x128 times 1, 1.25, 1.5 and 1.75), features at 1/4 of that, 32 channels, 32 depths
+The queries are every pixel ray of both views of one pair at the shipped stereo models' sizes (their training
+size 192x256 times 0.5, 0.75 and 1), features at 1/4 of that, 32 channels, 32 depths
 (:class:`~equiperceiver.model.matching.PlaneSweepCost` as the stereo preset builds it). The two are timed
 alternately (noise hits both alike); the ratio is what counts. Also prints the largest difference.
 
@@ -19,8 +19,8 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-SCALES = (1.0, 1.25, 1.5, 1.75)
-BASE = (96, 128)
+SCALES = (0.5, 0.75, 1.0)
+BASE = (192, 256)
 
 
 def inputs(height: int, width: int, generator: torch.Generator):

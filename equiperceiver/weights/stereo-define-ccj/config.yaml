@@ -6,9 +6,9 @@ run:
     matching:
       aggregation: 64
   train:
-    steps: 3000
+    steps: 1000
     batch_size: 4
-    lr: 0.0001
+    lr: 5.0e-05
     betas:
     - 0.9
     - 0.999
@@ -29,7 +29,7 @@ run:
     random_frames: 3
     translation_scale: 2.0
     batch_size: 2
-    max_batches: 0
+    max_batches: 2
     previews: 4
     seed: 1234
   task:
@@ -156,4 +156,4 @@ model:
   max_tokens: 1024
 train_statistics:
   median_depth: 2.2042441368103027
-exported_from: /tmp/ft/agg_define/checkpoint
+exported_from: /tmp/ft2/define/checkpoint
