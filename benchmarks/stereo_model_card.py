@@ -34,7 +34,8 @@ SPARSIFICATION = ("abs_rel_conf_25", "abs_rel_conf_50", "abs_rel_conf_75", "abs_
 def synthetic_metrics(path: str, out: Path) -> dict:
     from equiperceiver.train.runner import evaluate_checkpoint
 
-    return evaluate_checkpoint(path, out_dir=out, progress=False)
+    # every held-out pair, whatever the checkpoint's own eval section cut its training-end evaluation to
+    return evaluate_checkpoint(path, out_dir=out, overrides=["eval.max_batches=0"], progress=False)
 
 
 def colmap_runs(path: str) -> list[tuple[str, list[str]]]:

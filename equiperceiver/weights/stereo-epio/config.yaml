@@ -29,7 +29,7 @@ run:
     random_frames: 3
     translation_scale: 2.0
     batch_size: 2
-    max_batches: 2
+    max_batches: 0
     previews: 4
     seed: 1234
   task:
