@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import torch
 
 from equiperceiver.containers import Views
 from equiperceiver.data.augment import augment_batch
 from equiperceiver.data.transforms import crop_views, resize_views, scaled_size
+from equiperceiver.geometry.camera_arrays import backproject, invert_pose, project, transform_points
 from equiperceiver.geometry.depth_maps import perturb_pose, unproject_depth, zbuffer_depth
 from equiperceiver.model import DepthHead
 from equiperceiver.scenes.stereo_sources import is_recording_source, recording_pairs
@@ -98,23 +100,21 @@ def training_crop(views: Views, cfg: StereoDepthConfig, step: int, indices) -> V
         known = torch.isfinite(depth) & (depth > 0)
         if views.mask is not None:
             known &= views.mask[b, 0, y0 : y0 + h, x0 : x0 + w]
-        row = [(x0, y0)]
-        for v in range(1, views.num_views):
-            offset = (x0, y0)
-            if known.any():
-                centre = torch.tensor([x0 + w / 2, y0 + h / 2, 1.0], dtype=torch.float64)
-                point = torch.linalg.solve(views.intrinsics[b, 0].double(), centre) * depth[known].median()
-                v_from_0 = views.cam_from_world[b, v].double() @ torch.linalg.inv(
-                    views.cam_from_world[b, 0].double()
-                )
-                cam = v_from_0[:3, :3] @ point + v_from_0[:3, 3]
-                if cam[2] > 0:
-                    pix = views.intrinsics[b, v].double() @ (cam / cam[2])
-                    offset = (
-                        int(min(max(round(float(pix[0]) - w / 2), 0), width - w)),
-                        int(min(max(round(float(pix[1]) - h / 2), 0), height - h)),
+        row = [(x0, y0)] * views.num_views
+        if known.any():
+            K = views.intrinsics[b].double().numpy()
+            cam_from_world = views.cam_from_world[b].double().numpy()
+            centre = np.array([[x0 + w / 2, y0 + h / 2, 1.0]])
+            point = backproject(centre, K[0], np.array([float(depth[known].median())]))  # view 0's camera
+            world_from_0 = invert_pose(cam_from_world[0])
+            for j in range(1, views.num_views):
+                cam = transform_points(point, cam_from_world[j] @ world_from_0)
+                if cam[0, 2] > 0:
+                    u, v, z = project(cam, K[j])[0]
+                    row[j] = (
+                        int(min(max(round(u / z - w / 2), 0), width - w)),
+                        int(min(max(round(v / z - h / 2), 0), height - h)),
                     )
-            row.append(offset)
         offsets.append(row)
     return crop_views(views, offsets, (h, w))
 
