@@ -1,12 +1,10 @@
 """`equiperceiver.load(...).predict_depth(...)`: the shipped stereo model on a rendered pair at a size it was
 not trained at (120x160; it trains at 192x256 and 0.75, 0.5 of that) gives the task's own evaluation path's
-depth (to float32 rounding of the poses), for numpy and
-torch inputs, for three views (the per-pixel median over partners), and refuses bad inputs and checkpoints in
-one line."""
+depth, for numpy and torch inputs, for three views (the per-pixel median over partners), and refuses bad
+inputs and checkpoints in one line."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 
@@ -21,6 +19,7 @@ from equiperceiver.data.synthetic.dataset import SyntheticDataset
 from equiperceiver.data.synthetic.generate import photo_synth_config
 from equiperceiver.data.transforms import resize_views
 from equiperceiver.metrics import depth_metrics
+from equiperceiver.predict.inputs import views_from_arrays
 from equiperceiver.stereo.refine import RefineOptions
 from equiperceiver.testing import partner_shift
 from equiperceiver.train.checkpoint import (
@@ -30,7 +29,6 @@ from equiperceiver.train.checkpoint import (
 )
 
 SIZE = (120, 160)
-EPS32 = float(torch.finfo(torch.float32).eps)
 
 
 @pytest.fixture(scope="module")
@@ -79,27 +77,11 @@ def test_predict_depth_matches_the_task_evaluation_at_another_size(predictor, sc
     pair = scene.select([0, 1])
     out = predictor.predict_depth(*_arrays(pair), refine=False)  # the model alone: the task's evaluation
     assert isinstance(out.depth, np.ndarray) and out.depth.shape == (2, *SIZE) and out.pairs == [(0, 1)]
-    ref_depth, ref_conf = _task_evaluation(predictor, pair)
-    # the API takes world_from_cam and inverts it, so its float32 poses differ from the task's by rounding:
-    # the bound is 4x how far rounding the poses alone moves the task's own output (relative eps32 on each
-    # entry, 3 draws), at least 1e-5; a 1e-3 change of the focal length (a real difference) exceeds it
-    gen = torch.Generator().manual_seed(0)
-    spread = {"depth": 0.0, "confidence": 0.0}
-    for _ in range(3):
-        noise = 1 + EPS32 * (2 * torch.rand(pair.cam_from_world.shape, generator=gen) - 1)
-        moved = _task_evaluation(
-            predictor, dataclasses.replace(pair, cam_from_world=pair.cam_from_world * noise)
-        )
-        for key, a, b in (("depth", moved[0], ref_depth), ("confidence", moved[1], ref_conf)):
-            spread[key] = max(spread[key], float(np.max(np.abs(a - b) / np.abs(b))))
-    rtol = {key: max(1e-5, 4 * value) for key, value in spread.items()}
-    assert rtol["depth"] < 1e-3  # rounding, not a different result
-    np.testing.assert_allclose(out.depth, ref_depth, rtol=rtol["depth"], atol=1e-6)
-    np.testing.assert_allclose(out.confidence, ref_conf, rtol=rtol["confidence"], atol=1e-6)
-    focal = pair.intrinsics.clone()
-    focal[:, :2, :2] *= 1.001
-    off = _task_evaluation(predictor, dataclasses.replace(pair, intrinsics=focal))[0]
-    assert np.max(np.abs(off - ref_depth) / ref_depth) > rtol["depth"]
+    # the task path on the views the API makes of the arrays (it inverts world_from_cam: the same float32
+    # poses, not ones that differ from pair.cam_from_world by rounding)
+    ref_depth, ref_conf = _task_evaluation(predictor, views_from_arrays(*_arrays(pair)).views)
+    np.testing.assert_allclose(out.depth, ref_depth, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out.confidence, ref_conf, rtol=1e-5, atol=1e-6)
     assert ((out.confidence > 0) & (out.confidence <= 1)).all()
     # and it is depth: better than the training set's median depth as a constant, at the input resolution,
     # with the refinement too (the default)
