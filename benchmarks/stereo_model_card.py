@@ -1,10 +1,10 @@
 """The numbers of docs/models.md for shipped (or any) stereo checkpoints, measured in one process.
 
-For each checkpoint: held-out synthetic scenes of its own training config (other seeds than training)
-in the dataset's frame and in random SE(3) world frames, the constant-depth reference, the median of
+For each checkpoint: held-out synthetic scenes of its own training config (other seeds than training),
+rendered at its model size (``DepthPredictor.size``), in the dataset's frame and in random SE(3) world frames, the constant-depth reference, the median of
 pred/GT, the confidence sparsification curve; optionally the agreement with a real COLMAP model's
 sparse points through `equiperceiver reconstruct`; and the time to load the model and predict one
-pair at its training resolution (median of 3, interleaved between the checkpoints).
+pair at its model size (median of 3, interleaved between the checkpoints).
 
     python benchmarks/stereo_model_card.py --out /tmp/card \\
         --colmap SCENE/sparse/0 --images SCENE/images      # defaults: both shipped models
@@ -32,10 +32,14 @@ SPARSIFICATION = ("abs_rel_conf_25", "abs_rel_conf_50", "abs_rel_conf_75", "abs_
 
 
 def synthetic_metrics(path: str, out: Path) -> dict:
+    import equiperceiver
     from equiperceiver.train.runner import evaluate_checkpoint
 
-    # every held-out pair, whatever the checkpoint's own eval section cut its training-end evaluation to
-    return evaluate_checkpoint(path, out_dir=out, overrides=["eval.max_batches=0"], progress=False)
+    # every held-out pair, whatever the checkpoint's own eval section cut its training-end evaluation to,
+    # rendered at the model size the API runs it at (a model trained on windows of larger renders records it)
+    height, width = equiperceiver.load(path, device="cpu").size
+    overrides = ["eval.max_batches=0", f"task.data.height={height}", f"task.data.width={width}"]
+    return evaluate_checkpoint(path, out_dir=out, overrides=overrides, progress=False)
 
 
 def colmap_runs(path: str) -> list[tuple[str, list[str]]]:
@@ -212,7 +216,7 @@ def write_json(path: Path, results: dict, *, colmap: str | None) -> None:
     columns = ["model", "load + predict (s)", "predict (s)"]
     write_results(
         path.with_name(f"{path.stem}_speed.json"),
-        title="Time to load a stereo checkpoint and predict one 96x128 pair in one pass at its training size "
+        title="Time to load a stereo checkpoint and predict one 96x128 pair in one pass at its model size "
         "(median of 3, imports done)",
         columns=columns,
         rows=[

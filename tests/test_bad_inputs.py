@@ -274,6 +274,13 @@ ROWS = [
         ["exported", "already holds a checkpoint", "--overwrite"],
     ),
     (
+        "export-size-not-a-multiple-of-8",
+        lambda e: None,
+        lambda e, x: ["export", str(e.run), "--out", str(e.root / "exp"), "--size", "100,256"],
+        2,
+        ["--size", "multiples of 8", "100,256"],
+    ),
+    (
         "predict-existing-sfm-folder",
         _photos_and_old_sfm,
         lambda e, x: ["predict", str(x), *_predict_files(e)[3:]],

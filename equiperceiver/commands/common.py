@@ -147,16 +147,28 @@ def resolution_factors(text: str) -> tuple[float, ...]:
         ) from None
 
 
+def model_size(text: str) -> tuple[int, int]:
+    """argparse type: ``H,W``, multiples of 8 of at least 32 (``192,256``)."""
+    from equiperceiver.predict.resolutions import check_model_size
+
+    try:
+        return check_model_size(tuple(int(x) for x in text.split(",")))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected H,W (multiples of 8 of at least 32) such as 192,256, got {text!r}"
+        ) from None
+
+
 def add_resolutions_argument(parser: argparse.ArgumentParser) -> None:
-    """``--resolutions``: the model resolutions (multiples of the training size) each pair is predicted at."""
+    """``--resolutions``: the model resolutions (multiples of the model size) each pair is predicted at."""
     parser.add_argument(
         "--resolutions",
         type=resolutions_list,
         default="auto",
         metavar="auto|F,F,...",
-        help="predict each pair at the model's training size times each of these and keep the per-pixel "
+        help="predict each pair at the model size times each of these and keep the per-pixel "
         "median depth (default auto: the checkpoint's recorded inference.resolutions, else 1; the shipped "
-        "stereo models record 1, one pass at the training size)",
+        "stereo models record 1, one pass at the model size)",
     )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from equiperceiver.commands.common import add_common_arguments, resolution_factors
+from equiperceiver.commands.common import add_common_arguments, model_size, resolution_factors
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -24,8 +24,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=resolution_factors,
         default=None,
         metavar="F,F,...",
-        help="record the model resolutions (multiples of the training size) that predict/reconstruct use "
+        help="record the model resolutions (multiples of the model size) that predict/reconstruct use "
         "by default for this model (inference.resolutions; default: none recorded, i.e. 1)",
+    )
+    parser.add_argument(
+        "--size",
+        type=model_size,
+        default=None,
+        metavar="H,W",
+        help="record the model size that predict/reconstruct squeeze each pair to and scale --resolutions "
+        "from (inference.size), for a model trained on windows of larger renders (task.train_crop); "
+        "default: none recorded, i.e. the training size task.data.height/width",
     )
     add_common_arguments(
         parser,
@@ -67,8 +76,13 @@ def run(args: argparse.Namespace) -> int:
     check_out(Path(args.out), overwrite=args.overwrite)  # before anything loads
     trained = load_trained(args.checkpoint)
     extra = {"task_source": "", "exported_from": str(trained.path)}
+    inference = {}
+    if args.size is not None:
+        inference["size"] = list(args.size)
     if args.resolutions is not None:
-        extra["inference"] = {"resolutions": [float(x) for x in args.resolutions]}
+        inference["resolutions"] = [float(x) for x in args.resolutions]
+    if inference:
+        extra["inference"] = inference
     # the compact checkpoint names its task only by its registered name: loading it never imports a folder
     out = export_checkpoint(
         trained.path,

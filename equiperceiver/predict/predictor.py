@@ -4,9 +4,10 @@
 The model is rebuilt by :func:`~equiperceiver.train.trained.load_trained` (the checkpoint names its task by
 registered name, never a folder to import; ``task=PATH`` is the user's explicit choice; the checkpoint's
 format version is checked). Each pair of views is resized the way the model was trained: squeezed to the
-checkpoint's training size ``run.task.data.height/width`` (intrinsics scaled per axis, so every pixel keeps
-its ray; the model was trained on squeezed photos, not letterboxed ones), through the task's own evaluation
-path (:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task
+checkpoint's model size (intrinsics scaled per axis, so every pixel keeps its ray; the model was trained on
+squeezed photos, not letterboxed ones): ``inference.size`` where ``export --size`` recorded it (a model
+trained on windows of larger renders, ``task.train_crop``), else the training size
+``run.task.data.height/width``; through the task's own evaluation path (:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task
 returns z-depth for both views (``prediction["depth"] (B, 2, h, w)``), upsampled back (bilinear, pixel centres
 aligned). A view paired with several partners gets the per-pixel median of its depths; the refinement
 (:meth:`DepthPredictor.refine_views`, on by default in ``predict_depth``) then matches each view against all
@@ -19,13 +20,12 @@ reliable), it is resized like the depth; over several partners a view gets the p
 Scale: ``metres_per_unit`` shows the model the poses in metres (translations multiplied by it); the returned
 depth is mapped back into the poses' units (divided by it).
 
-Resolutions: each pair can be predicted at several model resolutions, the training size times each factor
+Resolutions: each pair can be predicted at several model resolutions, the model size times each factor
 of ``resolutions`` (rounded to multiples of 8), keeping the per-pixel median depth (mean confidence) over
 them. ``resolutions="auto"`` takes the checkpoint's own ``inference.resolutions`` (``equiperceiver export
---resolutions`` writes it for a model where it was measured to help; the shipped EPIO has 1, 1.25, 1.5,
-1.75), else the training size alone. ``reconstruct`` and ``predict`` use ``auto``; the API's default is one
-forward pass at the training size. ``benchmarks/stereo_resolutions.py`` measures each size and the median
-on held-out photo-like pairs.
+--resolutions`` writes it; the shipped EPIO records 1), else the model size alone. ``reconstruct`` and
+``predict`` use ``auto``; the API's default is one forward pass at the model size.
+``benchmarks/stereo_resolutions.py`` measures each size and the median on held-out photo-like pairs.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ import torch.nn.functional as F
 
 from equiperceiver.containers import Views
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
-from equiperceiver.predict.resolutions import check_resolutions, model_sizes
+from equiperceiver.predict.resolutions import check_model_size, check_resolutions, model_sizes
 
 
 @dataclass(kw_only=True)
@@ -81,8 +81,8 @@ def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | N
 class DepthPredictor:
     """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``saved`` (its
     config.yaml), ``spec``/``task`` (the task), ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the
-    training resolution, ``resolutions`` the checkpoint's recommended model resolutions (``"auto"``),
-    ``model_kind``."""
+    model size (``inference.size``, else the training resolution), ``resolutions`` the checkpoint's
+    recommended model resolutions (``"auto"``), ``model_kind``."""
 
     def __init__(self, trained, *, device: torch.device):
         from equiperceiver.errors import CheckpointError
@@ -95,8 +95,17 @@ class DepthPredictor:
                 f"{self.path / CONFIG_FILE}: the checkpoint's config has no "
                 "run.task.data.height/width (training resolution)"
             )
+        inference = trained.saved.get("inference") or {}
         self.size = (int(data["height"]), int(data["width"]))
-        chosen = (trained.saved.get("inference") or {}).get("resolutions", [1.0])
+        if "size" in inference:  # the network's input size where it trained on windows of larger renders
+            try:
+                self.size = check_model_size(tuple(inference["size"]))
+            except (TypeError, ValueError):
+                raise CheckpointError(
+                    f"{self.path / CONFIG_FILE}: inference.size: expected [height, width], multiples of 8 "
+                    f"of at least 32, got {inference['size']!r}"
+                ) from None
+        chosen = inference.get("resolutions", [1.0])
         try:
             self.resolutions = check_resolutions(chosen)
         except ValueError:

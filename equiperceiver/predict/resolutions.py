@@ -1,4 +1,4 @@
-"""The model resolutions a stereo pair is predicted at: factors of the training size, and their sizes."""
+"""The model resolutions a stereo pair is predicted at: factors of the model size, and their sizes."""
 
 from __future__ import annotations
 
@@ -20,8 +20,21 @@ def check_resolutions(resolutions) -> tuple[float, ...]:
     return tuple(float(x) for x in resolutions)
 
 
+def check_model_size(size) -> tuple[int, int]:
+    """``size`` as ``(height, width)`` ints; raises ValueError naming ``size`` unless both are multiples of 8
+    of at least 32 (what the backbone's strides and the feature maps need)."""
+    try:
+        h, w = size
+        ok = all(isinstance(x, int) and not isinstance(x, bool) and x >= 32 and x % 8 == 0 for x in (h, w))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"size: expected (height, width), multiples of 8 of at least 32, got {size!r}")
+    return int(h), int(w)
+
+
 def model_sizes(size: tuple[int, int], resolutions) -> list[tuple[int, int]]:
-    """The model sizes ``(h, w)``: the training ``size`` times each of ``resolutions`` (multiples of 8, at
+    """The model sizes ``(h, w)``: the model ``size`` times each of ``resolutions`` (multiples of 8, at
     least 8); raises as :func:`check_resolutions`."""
     from equiperceiver.data.transforms import scaled_size
 

@@ -299,6 +299,40 @@ def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, sc
     )
 
 
+def test_a_recorded_model_size_is_what_pairs_are_squeezed_to(tmp_path, predictor, scene):
+    """``inference.size`` (``export --size``, for a model trained on windows of larger renders) replaces the
+    training size as the size pairs are squeezed to and resolutions scale: recording half the training size
+    gives exactly the original's predictions at 0.5; a size that is no multiple of 8 is refused naming the
+    file and the field."""
+    import yaml
+
+    from equiperceiver.train.checkpoint import CONFIG_FILE, _write_manifest
+
+    folder = tmp_path / "ckpt"
+    shutil.copytree(predictor.path, folder)
+    config = yaml.safe_load((folder / CONFIG_FILE).read_text())
+    half = [predictor.size[0] // 2, predictor.size[1] // 2]
+    config["inference"] = {"size": half, "resolutions": [1.0]}
+    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
+    _write_manifest(folder)
+    recorded = equiperceiver.load(folder, device="cpu")
+    assert recorded.size == tuple(half)
+    pair = scene.select([0, 1])
+    got = recorded.predict_pairs(pair, [(0, 1)])[0].depth
+    np.testing.assert_array_equal(got, predictor.predict_pairs(pair, [(0, 1)], resolutions=(0.5,))[0].depth)
+    assert not np.array_equal(got, predictor.predict_pairs(pair, [(0, 1)])[0].depth)
+
+    config["inference"] = {"size": [100, 256]}
+    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
+    _write_manifest(folder)
+    with pytest.raises(CheckpointError) as err:
+        equiperceiver.load(folder, device="cpu")
+    assert str(err.value) == (
+        f"{folder / CONFIG_FILE}: inference.size: expected [height, width], multiples of 8 of at least 32, "
+        "got [100, 256]"
+    )
+
+
 def test_refine_views_matches_each_view_only_against_its_pairs(predictor, scene):
     """``refine_views(depth, pairs)``: a view in no pair keeps its depth as given; a view in one pair is
     refined against that partner alone, as the pair's own refinement does (``stereo.refine.refine_pair``);
