@@ -6,9 +6,9 @@ run:
     matching:
       aggregation: 64
   train:
-    steps: 1000
+    steps: 2500
     batch_size: 4
-    lr: 5.0e-05
+    lr: 0.0001
     betas:
     - 0.9
     - 0.999
@@ -36,12 +36,12 @@ run:
     data:
       source: synthetic
       eval_source: synthetic
-      height: 192
-      width: 256
+      height: 384
+      width: 512
       hfov_deg: 60.0
       num_extra_views: 0
       train_scenes: 320
-      train_sets_per_scene: 4
+      train_sets_per_scene: 2
       eval_scenes: 20
       eval_sets_per_scene: 2
       seed: 0
@@ -52,6 +52,9 @@ run:
     - 1.0
     - 0.75
     - 0.5
+    train_crop:
+    - 192
+    - 256
     eval_stride: 1
     external_max_pairs: 200
     min_depth: 0.1
@@ -155,5 +158,9 @@ model:
   geometric_latent: true
   max_tokens: 1024
 train_statistics:
-  median_depth: 2.2042441368103027
-exported_from: /tmp/ft2/define/checkpoint
+  median_depth: 2.2032551765441895
+exported_from: /tmp/c6/define/checkpoint
+inference:
+  size:
+  - 192
+  - 256
