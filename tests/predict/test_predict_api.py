@@ -264,18 +264,33 @@ def test_multi_resolution_depth_is_invariant_to_the_world_frame(predictor, scene
             assert partner_shift(a, b, k, np.linalg.inv(pose)) > RefineOptions().plane_step_px
 
 
-def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, scene):
+def _copied_checkpoint(predictor, folder):
+    """A copy of ``predictor``'s checkpoint at ``folder`` and its config.yaml as a dict."""
+    import yaml
+
+    from equiperceiver.train.checkpoint import CONFIG_FILE
+
+    shutil.copytree(predictor.path, folder)
+    return folder, yaml.safe_load((folder / CONFIG_FILE).read_text())
+
+
+def _rewrite_config(folder, config: dict) -> None:
+    """``config`` written as the checkpoint's config.yaml, its manifest renewed."""
     import yaml
 
     from equiperceiver.train.checkpoint import CONFIG_FILE, _write_manifest
 
-    assert predictor.resolutions == (1.0,)  # the shipped EPIO records one pass (measured)
-    folder = tmp_path / "ckpt"
-    shutil.copytree(predictor.path, folder)
-    config = yaml.safe_load((folder / CONFIG_FILE).read_text())
-    config["inference"] = {"resolutions": [1.0, 0.75]}
     (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
     _write_manifest(folder)
+
+
+def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, scene):
+    from equiperceiver.train.checkpoint import CONFIG_FILE
+
+    assert predictor.resolutions == (1.0,)  # the shipped EPIO records one pass (measured)
+    folder, config = _copied_checkpoint(predictor, tmp_path / "ckpt")
+    config["inference"] = {"resolutions": [1.0, 0.75]}
+    _rewrite_config(folder, config)
     recorded = equiperceiver.load(folder, device="cpu")
     assert recorded.resolutions == (1.0, 0.75)
     pair = scene.select([0, 1])
@@ -286,12 +301,10 @@ def test_auto_takes_the_checkpoints_recorded_resolutions(tmp_path, predictor, sc
     assert not np.array_equal(auto, one)
 
     del config["inference"]
-    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
-    _write_manifest(folder)
+    _rewrite_config(folder, config)
     assert equiperceiver.load(folder, device="cpu").resolutions == (1.0,)  # none recorded: one pass
     config["inference"] = {"resolutions": [1.0, -2.0]}
-    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
-    _write_manifest(folder)
+    _rewrite_config(folder, config)
     with pytest.raises(CheckpointError) as err:
         equiperceiver.load(folder, device="cpu")
     assert str(err.value) == (
@@ -304,17 +317,12 @@ def test_a_recorded_model_size_is_what_pairs_are_squeezed_to(tmp_path, predictor
     training size as the size pairs are squeezed to and resolutions scale: recording half the training size
     gives exactly the original's predictions at 0.5; a size that is no multiple of 8 is refused naming the
     file and the field."""
-    import yaml
+    from equiperceiver.train.checkpoint import CONFIG_FILE
 
-    from equiperceiver.train.checkpoint import CONFIG_FILE, _write_manifest
-
-    folder = tmp_path / "ckpt"
-    shutil.copytree(predictor.path, folder)
-    config = yaml.safe_load((folder / CONFIG_FILE).read_text())
+    folder, config = _copied_checkpoint(predictor, tmp_path / "ckpt")
     half = [predictor.size[0] // 2, predictor.size[1] // 2]
     config["inference"] = {"size": half, "resolutions": [1.0]}
-    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
-    _write_manifest(folder)
+    _rewrite_config(folder, config)
     recorded = equiperceiver.load(folder, device="cpu")
     assert recorded.size == tuple(half)
     pair = scene.select([0, 1])
@@ -323,8 +331,7 @@ def test_a_recorded_model_size_is_what_pairs_are_squeezed_to(tmp_path, predictor
     assert not np.array_equal(got, predictor.predict_pairs(pair, [(0, 1)])[0].depth)
 
     config["inference"] = {"size": [100, 256]}
-    (folder / CONFIG_FILE).write_text(yaml.safe_dump(config, sort_keys=False))
-    _write_manifest(folder)
+    _rewrite_config(folder, config)
     with pytest.raises(CheckpointError) as err:
         equiperceiver.load(folder, device="cpu")
     assert str(err.value) == (
