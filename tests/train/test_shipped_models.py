@@ -45,9 +45,9 @@ def pair():
 @pytest.fixture(scope="module")
 def held_out():
     """The first 12 pairs (6 scenes x 2 camera sets) of the documented held-out set (eval seed 100000, not
-    trained on; docs/models.md's numbers are for all 40). Measured on them: abs_rel EPIO 0.328
-    (0.35x the training-median constant's 0.943, 0.62x each image's GT median's 0.528), DeFiNe + CCJ 0.419
-    (0.44x / 0.79x)."""
+    trained on; docs/models.md's numbers are for all 40, at the 192x256 model size). Measured on them at
+    96x128: abs_rel EPIO 0.399 (0.42x the training-median constant's 0.942, 0.76x each image's GT median's
+    0.528), DeFiNe + CCJ 0.428 (0.45x / 0.81x)."""
     data = SyntheticDataset(
         config=photo_synth_config(height=96, width=128), num_scenes=6, sets_per_scene=2, seed=100_000
     )
@@ -102,8 +102,8 @@ def test_a_constant_fails_the_shipped_model_bars(models, predictions):
 def test_shipped_epio_beats_define_ccj_in_random_world_frames(predictions):
     """The same held-out pixels in 2 random SE(3) world frames: EPIO's abs_rel is the same in every frame,
     DeFiNe + CCJ's moves with the frame, and EPIO's is at most 0.85x DeFiNe + CCJ's in each. Documented over 3
-    frames and all 80 images (docs/models.md): 0.367 vs 0.508, 0.72x (measured per frame: 0.69x-0.77x); on
-    these 24 images 0.50x and 0.62x (DeFiNe + CCJ 0.662, 0.533)."""
+    frames and all 80 images at 192x256 (docs/models.md): 0.280 vs 0.311; on these 24 images at 96x128
+    0.67x and 0.79x (DeFiNe + CCJ 0.594, 0.505)."""
     epio, define = NAMES
     ref = predictions(epio)
     gt, valid = ref["gt"], ref["valid"]
