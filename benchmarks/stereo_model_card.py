@@ -1,10 +1,11 @@
 """The numbers of docs/models.md for shipped (or any) stereo checkpoints, measured in one process.
 
 For each checkpoint: held-out synthetic scenes of its own training config (other seeds than training),
-rendered at its model size (``DepthPredictor.size``), in the dataset's frame and in random SE(3) world frames, the constant-depth reference, the median of
-pred/GT, the confidence sparsification curve; optionally the agreement with a real COLMAP model's
-sparse points through `equiperceiver reconstruct`; and the time to load the model and predict one
-pair at its model size (median of 3, interleaved between the checkpoints).
+rendered at its model size (``DepthPredictor.size``), in the dataset's frame and in random SE(3) world
+frames, the constant-depth reference, the median of pred/GT, the confidence sparsification curve;
+optionally the agreement with a real COLMAP model's sparse points through `equiperceiver reconstruct`; and
+the time to load the model and predict one pair at its model size (median of 3, interleaved between the
+checkpoints).
 
     python benchmarks/stereo_model_card.py --out /tmp/card \\
         --colmap SCENE/sparse/0 --images SCENE/images      # defaults: both shipped models

@@ -7,8 +7,9 @@ format version is checked). Each pair of views is resized the way the model was 
 checkpoint's model size (intrinsics scaled per axis, so every pixel keeps its ray; the model was trained on
 squeezed photos, not letterboxed ones): ``inference.size`` where ``export --size`` recorded it (a model
 trained on windows of larger renders, ``task.train_crop``), else the training size
-``run.task.data.height/width``; through the task's own evaluation path (:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task
-returns z-depth for both views (``prediction["depth"] (B, 2, h, w)``), upsampled back (bilinear, pixel centres
+``run.task.data.height/width``; through the task's own evaluation path
+(:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task returns
+z-depth for both views (``prediction["depth"] (B, 2, h, w)``), upsampled back (bilinear, pixel centres
 aligned). A view paired with several partners gets the per-pixel median of its depths; the refinement
 (:meth:`DepthPredictor.refine_views`, on by default in ``predict_depth``) then matches each view against all
 of them at the images' resolution.
