@@ -149,10 +149,10 @@ def resolution_factors(text: str) -> tuple[float, ...]:
 
 def model_size(text: str) -> tuple[int, int]:
     """argparse type: ``H,W``, multiples of 8 of at least 32 (``192,256``)."""
-    from equiperceiver.predict.resolutions import check_model_size
+    from equiperceiver.predict.resolutions import check_image_size
 
     try:
-        return check_model_size(tuple(int(x) for x in text.split(",")))
+        return check_image_size(tuple(int(x) for x in text.split(",")))
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected H,W (multiples of 8 of at least 32) such as 192,256, got {text!r}"

@@ -40,7 +40,7 @@ import torch.nn.functional as F
 
 from equiperceiver.containers import Views
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
-from equiperceiver.predict.resolutions import check_model_size, check_resolutions, model_sizes
+from equiperceiver.predict.resolutions import check_image_size, check_resolutions, model_sizes
 
 
 @dataclass(kw_only=True)
@@ -100,7 +100,7 @@ class DepthPredictor:
         self.size = (int(data["height"]), int(data["width"]))
         if "size" in inference:  # the network's input size where it trained on windows of larger renders
             try:
-                self.size = check_model_size(tuple(inference["size"]))
+                self.size = check_image_size(tuple(inference["size"]))
             except (TypeError, ValueError):
                 raise CheckpointError(
                     f"{self.path / CONFIG_FILE}: inference.size: expected [height, width], multiples of 8 "

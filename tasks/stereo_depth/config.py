@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from equiperceiver.data.augment import AugmentConfig
+from equiperceiver.predict.resolutions import check_image_size
 from equiperceiver.tasks.toolkit.camera_sets import CameraSetData
 
 
@@ -59,9 +60,4 @@ class StereoDepthConfig:
             raise ValueError(f"train_scales: expected one or more numbers in (0, 1], got {scales!r}")
         self.train_scales = tuple(float(x) for x in scales)
         if self.train_crop is not None:
-            crop = tuple(self.train_crop)
-            if len(crop) != 2 or not all(isinstance(x, int) and x >= 32 and x % 8 == 0 for x in crop):
-                raise ValueError(
-                    f"train_crop: expected (height, width), multiples of 8 of at least 32, got {crop!r}"
-                )
-            self.train_crop = crop
+            self.train_crop = check_image_size(tuple(self.train_crop), "train_crop")
