@@ -149,7 +149,7 @@ def resolution_factors(text: str) -> tuple[float, ...]:
 
 def model_size(text: str) -> tuple[int, int]:
     """argparse type: ``H,W``, multiples of 8 of at least 32 (``192,256``)."""
-    from equiperceiver.predict.resolutions import check_image_size
+    from equiperceiver.data.transforms import check_image_size
 
     try:
         return check_image_size(tuple(int(x) for x in text.split(",")))

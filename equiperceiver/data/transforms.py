@@ -63,6 +63,20 @@ def scaled_size(size: tuple[int, int], factor: float) -> tuple[int, int]:
     return tuple(max(8, int(round(n * factor / 8)) * 8) for n in size)
 
 
+def check_image_size(size, name: str = "size") -> tuple[int, int]:
+    """A network input size (a model size, a training window) as ``(height, width)`` ints; raises ValueError
+    naming ``name`` unless both are multiples of 8 of at least 32 (what the backbone's strides and the
+    feature maps need)."""
+    try:
+        h, w = size
+        ok = all(isinstance(x, int) and not isinstance(x, bool) and x >= 32 and x % 8 == 0 for x in (h, w))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name}: expected (height, width), multiples of 8 of at least 32, got {size!r}")
+    return int(h), int(w)
+
+
 def resize_views(views, size: tuple[int, int]):
     """:class:`~equiperceiver.data.Views` (``(*batch, V, 3, H, W)``) resized to ``size = (h, w)``.
 

@@ -39,8 +39,9 @@ import torch
 import torch.nn.functional as F
 
 from equiperceiver.containers import Views
+from equiperceiver.data.transforms import check_image_size
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
-from equiperceiver.predict.resolutions import check_image_size, check_resolutions, model_sizes
+from equiperceiver.predict.resolutions import check_resolutions, model_sizes
 
 
 @dataclass(kw_only=True)

@@ -20,20 +20,6 @@ def check_resolutions(resolutions) -> tuple[float, ...]:
     return tuple(float(x) for x in resolutions)
 
 
-def check_image_size(size, name: str = "size") -> tuple[int, int]:
-    """A network input size (a model size, a training window) as ``(height, width)`` ints; raises ValueError
-    naming ``name`` unless both are multiples of 8 of at least 32 (what the backbone's strides and the
-    feature maps need)."""
-    try:
-        h, w = size
-        ok = all(isinstance(x, int) and not isinstance(x, bool) and x >= 32 and x % 8 == 0 for x in (h, w))
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ValueError(f"{name}: expected (height, width), multiples of 8 of at least 32, got {size!r}")
-    return int(h), int(w)
-
-
 def model_sizes(size: tuple[int, int], resolutions) -> list[tuple[int, int]]:
     """The model sizes ``(h, w)``: the model ``size`` times each of ``resolutions`` (multiples of 8, at
     least 8); raises as :func:`check_resolutions`."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from equiperceiver.data.augment import AugmentConfig
-from equiperceiver.predict.resolutions import check_image_size
+from equiperceiver.data.transforms import check_image_size
 from equiperceiver.tasks.toolkit.camera_sets import CameraSetData
 
 
