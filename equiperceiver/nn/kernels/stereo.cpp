@@ -88,6 +88,24 @@ inline void add_row(float* __restrict__ acc, const float* __restrict__ row, int6
   for (int64_t x = 0; x < w; ++x) acc[x] += row[x];
 }
 
+// acc = the sums of rows ra..rb-1 of in (rows of w values), in double.
+inline void column_sums(const float* in, int64_t ra, int64_t rb, double* __restrict__ acc, int64_t w) {
+  std::fill(acc, acc + w, 0.0);
+  for (int64_t r = ra; r < rb; ++r) {
+    const float* __restrict__ row = in + r * w;
+    for (int64_t x = 0; x < w; ++x) acc[x] += row[x];
+  }
+}
+
+// acc += enter - leave (rows of w values; either may be null: none), in double.
+inline void slide_column_sums(const float* __restrict__ enter, const float* __restrict__ leave,
+                              double* __restrict__ acc, int64_t w) {
+  if (enter != nullptr)
+    for (int64_t x = 0; x < w; ++x) acc[x] += enter[x];
+  if (leave != nullptr)
+    for (int64_t x = 0; x < w; ++x) acc[x] -= leave[x];
+}
+
 // Window sums of one row over (2 R + 1) pixels clipped to the row; the interior with a fixed window.
 template <int R>
 inline void row_sums_fixed(const float* __restrict__ in, float* __restrict__ out, int64_t w) {
@@ -191,19 +209,22 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, at::TensorList srcs, at::Tens
   std::vector<float> inv_nx(w);
   for (int64_t x = 0; x < w; ++x)
     inv_nx[x] = 1.0f / static_cast<float>(std::min<int64_t>(x + rad + 1, w) - std::max<int64_t>(x - rad, 0));
-  // Tiles of rows, each with every plane: a tile's (pixel, plane) outputs stay in cache while its planes
-  // fill them (the volume is plane-minor), and the warped rows it needs are its own plus rad on each side.
-  const int64_t tile = 32, tiles = (h + tile - 1) / tile;
+  // Tiles of rows, each with every plane: the warped rows a tile needs are its own plus rad on each side.
+  // Its costs are kept for a block of planes at a time (block, plane-major), then written out a pixel's
+  // block at a time into the plane-minor volume.
+  const int64_t tile = 32, tiles = (h + tile - 1) / tile, block = 8;
   at::parallel_for(0, tiles, 1, [&](int64_t begin, int64_t end) {
     const int64_t rows_max = tile + 2 * rad, stride = 3 * rows_max * w;
-    // per partner: warped, warped^2, warped * ref (3, rows, w), their window sums along each row, and
-    // which of the tile's pixels it sees
+    // per partner: warped, warped^2, warped * ref (3, rows, w), their window sums along each row, the
+    // running window sums down the columns (3, w; double, so sliding adds no drift), and which of the
+    // tile's pixels it sees
     std::vector<float> warped(partners * stride), sums(partners * stride);
+    std::vector<double> columns(partners * 3 * w);
     std::vector<unsigned char> seen(partners * tile * w);
     std::vector<unsigned char> halo(w);
     std::vector<float> col(3 * w), us(w), vs(w);
     std::vector<int32_t> ix(w), iy(w);
-    std::vector<float> fx(w), fy(w), cost_row(w), lowest(kept * w);
+    std::vector<float> fx(w), fy(w), cost_row(w), lowest(kept * w), costs(tile * block * w);
     for (int64_t t = begin; t < end; ++t) {
       const int64_t y0 = t * tile, y1 = std::min(y0 + tile, h);
       const int64_t ya = std::max<int64_t>(y0 - rad, 0), yb = std::min(y1 + rad, h), rows = yb - ya;
@@ -243,13 +264,23 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, at::TensorList srcs, at::Tens
           int64_t count = 0;  // levels of lowest filled (ascending per pixel)
           for (int64_t p = 0; p < partners; ++p) {
             const float* sv = sums.data() + p * stride;
-            std::fill(col.begin(), col.end(), 0.0f);
-            float* __restrict__ c0 = col.data();
-            float* __restrict__ c1 = c0 + w;
-            float* __restrict__ c2 = c1 + w;
-            for (int64_t r = ra; r < rb; ++r) add_row(c0, sv + r * w, w);
-            for (int64_t r = ra; r < rb; ++r) add_row(c1, sv + m + r * w, w);
-            for (int64_t r = ra; r < rb; ++r) add_row(c2, sv + 2 * m + r * w, w);
+            double* cp = columns.data() + p * 3 * w;
+            for (int64_t c = 0; c < 3; ++c) {  // the window's rows ra..rb-1: all of them, or one in, one out
+              const float* in = sv + c * m;
+              if (y == y0) {
+                column_sums(in, ra, rb, cp + c * w, w);
+              } else {
+                const float* enter = y + rad < h ? in + (rb - 1) * w : nullptr;
+                const float* leave = y - rad - 1 >= 0 ? in + (ra - 1) * w : nullptr;
+                slide_column_sums(enter, leave, cp + c * w, w);
+              }
+              float* __restrict__ cc = col.data() + c * w;
+              const double* __restrict__ cd = cp + c * w;
+              for (int64_t x = 0; x < w; ++x) cc[x] = static_cast<float>(cd[x]);
+            }
+            const float* __restrict__ c0 = col.data();
+            const float* __restrict__ c1 = c0 + w;
+            const float* __restrict__ c2 = c1 + w;
             const unsigned char* sn = seen.data() + (p * tile + (y - y0)) * w;
             float* __restrict__ cr = cost_row.data();
             for (int64_t x = 0; x < w; ++x) {  // the partner's costs of the row (vectorised)
@@ -278,8 +309,16 @@ at::Tensor plane_sweep_zncc(const at::Tensor& ref, at::TensorList srcs, at::Tens
             const float c = static_cast<float>(count);
             for (int64_t x = 0; x < w; ++x) total[x] /= c;
           }
-          float* o = op + y * w * planes + k;
-          for (int64_t x = 0; x < w; ++x) o[x * planes] = total[x];  // into the plane-minor volume
+          std::copy(total, total + w, costs.data() + ((y - y0) * block + k % block) * w);
+        }
+        if (k % block == block - 1 || k == planes - 1) {  // the block's planes into the plane-minor volume
+          const int64_t first = k - k % block, count = k % block + 1;
+          for (int64_t y = y0; y < y1; ++y) {
+            const float* c = costs.data() + (y - y0) * block * w;
+            float* o = op + y * w * planes + first;
+            for (int64_t x = 0; x < w; ++x)
+              for (int64_t j = 0; j < count; ++j) o[x * planes + j] = c[j * w + x];
+          }
         }
       }
     }
