@@ -281,6 +281,13 @@ ROWS = [
         ["--size", "multiples of 8", "100,256"],
     ),
     (
+        "export-query-stride-not-a-divisor-of-8",
+        lambda e: None,
+        lambda e, x: ["export", str(e.run), "--out", str(e.root / "exp"), "--query-stride", "3"],
+        2,
+        ["--query-stride", "invalid choice", "3"],
+    ),
+    (
         "predict-existing-sfm-folder",
         _photos_and_old_sfm,
         lambda e, x: ["predict", str(x), *_predict_files(e)[3:]],

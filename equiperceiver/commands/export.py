@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from equiperceiver.commands.common import add_common_arguments, model_size, resolution_factors
+from equiperceiver.predict.resolutions import QUERY_STRIDES
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -35,6 +36,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="record the model size that predict/reconstruct squeeze each pair to and scale --resolutions "
         "from (inference.size), for a model trained on windows of larger renders (task.train_crop); "
         "default: none recorded, i.e. the training size task.data.height/width",
+    )
+    parser.add_argument(
+        "--query-stride",
+        type=int,
+        choices=QUERY_STRIDES,
+        default=None,
+        help="record that predict/reconstruct decode the depth at the centres of N x N blocks of the model "
+        "size and upsample it (inference.query_stride): about N^2 times less decoder work; default: none "
+        "recorded, i.e. every pixel",
     )
     add_common_arguments(
         parser,
@@ -81,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
         inference["size"] = list(args.size)
     if args.resolutions is not None:
         inference["resolutions"] = [float(x) for x in args.resolutions]
+    if args.query_stride is not None:
+        inference["query_stride"] = args.query_stride
     if inference:
         extra["inference"] = inference
     # the compact checkpoint names its task only by its registered name: loading it never imports a folder

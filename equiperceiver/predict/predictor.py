@@ -10,9 +10,12 @@ trained on windows of larger renders, ``task.train_crop``), else the training si
 ``run.task.data.height/width``; through the task's own evaluation path
 (:func:`~equiperceiver.data.transforms.resize_views`, ``task.collate``, ``task.predict``). The task returns
 z-depth for both views (``prediction["depth"] (B, 2, h, w)``), upsampled back (bilinear, pixel centres
-aligned). A view paired with several partners gets the per-pixel median of its depths; the refinement
-(:meth:`DepthPredictor.refine_views`, on by default in ``predict_depth``) then matches each view against all
-of them at the images' resolution.
+aligned). With ``inference.query_stride`` n (``export --query-stride``) the decoder is asked for the centres
+of n x n blocks of the model size only, ``(B, 2, h/n, w/n)``, upsampled the same way: the decoder's cost
+falls about n^2-fold (its features are at 1/4 of the model size; what the stride costs in accuracy is
+``benchmarks/query_stride.py``'s table). A view paired with several partners gets the per-pixel median of
+its depths; the refinement (:meth:`DepthPredictor.refine_views`, on by default in ``predict_depth``) then
+matches each view against all of them at the images' resolution.
 
 Confidence: when the task's ``predict`` also returns ``"confidence" (B, 2, h, w)`` in (0, 1] (higher = more
 reliable), it is resized like the depth; over several partners a view gets the per-pixel *mean* confidence
@@ -41,7 +44,7 @@ import torch.nn.functional as F
 from equiperceiver.containers import Views
 from equiperceiver.data.transforms import check_image_size
 from equiperceiver.predict.pairs import DEFAULT_PARTNERS
-from equiperceiver.predict.resolutions import check_resolutions, model_sizes
+from equiperceiver.predict.resolutions import check_query_stride, check_resolutions, model_sizes
 
 
 @dataclass(kw_only=True)
@@ -64,29 +67,40 @@ class DepthPrediction:
     pairs: list[tuple[int, int]]
 
 
-def load(name_or_path: str | Path, *, device: str = "auto", task: str | Path | None = None) -> DepthPredictor:
+def load(
+    name_or_path: str | Path,
+    *,
+    device: str = "auto",
+    task: str | Path | None = None,
+    query_stride: int | None = None,
+) -> DepthPredictor:
     """A :class:`DepthPredictor` for a shipped model (``pretrained:stereo-epio``), a run folder or a
     checkpoint folder.
 
     ``device``: ``auto`` (CUDA when available), ``cpu``, ``cuda[:N]`` or ``mps``. ``task``: a task folder you
-    trust to use instead of the checkpoint's registered task name. Raises CheckpointError (a ValueError)
-    naming the file for a checkpoint that cannot be used (wrong format version, missing training size, weights
-    that do not fit).
+    trust to use instead of the checkpoint's registered task name. ``query_stride``: decode the depth at the
+    centres of n x n blocks of the model size (1, 2, 4 or 8) instead of the checkpoint's recorded
+    ``inference.query_stride`` (else 1). Raises CheckpointError (a ValueError) naming the file for a
+    checkpoint that cannot be used (wrong format version, missing training size, weights that do not fit).
     """
     from equiperceiver.devices import choose_device
     from equiperceiver.train.trained import load_trained
 
+    if query_stride is not None:
+        check_query_stride(query_stride, "query_stride")  # before anything loads
     chosen = choose_device(device, key="device")
-    return DepthPredictor(load_trained(name_or_path, task=task), device=chosen)
+    return DepthPredictor(load_trained(name_or_path, task=task), device=chosen, query_stride=query_stride)
 
 
 class DepthPredictor:
     """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``saved`` (its
     config.yaml), ``spec``/``task`` (the task), ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the
-    model size (``inference.size``, else the training resolution), ``resolutions`` the checkpoint's
-    recommended model resolutions (``"auto"``), ``model_kind``."""
+    model size (``inference.size``, else the training resolution), ``query_stride`` (load's, else
+    ``inference.query_stride``, else the task's ``eval_stride``, 1: depth decoded at every pixel of the model
+    size), ``resolutions`` the checkpoint's recommended model
+    resolutions (``"auto"``), ``model_kind``."""
 
-    def __init__(self, trained, *, device: torch.device):
+    def __init__(self, trained, *, device: torch.device, query_stride: int | None = None):
         from equiperceiver.errors import CheckpointError
         from equiperceiver.train.checkpoint import CONFIG_FILE
 
@@ -107,6 +121,14 @@ class DepthPredictor:
                     f"{self.path / CONFIG_FILE}: inference.size: expected [height, width], multiples of 8 "
                     f"of at least 32, got {inference['size']!r}"
                 ) from None
+        where = "query_stride"  # the caller's, checked by load
+        if query_stride is None and "query_stride" in inference:  # depth decoded at every n-th pixel
+            where = f"{self.path / CONFIG_FILE}: inference.query_stride"
+            try:
+                query_stride = check_query_stride(inference["query_stride"], where)
+            except ValueError as err:
+                raise CheckpointError(str(err)) from None
+        self.query_stride = self._query_stride(query_stride, where)
         chosen = inference.get("resolutions", [1.0])
         try:
             self.resolutions = check_resolutions(chosen)
@@ -119,10 +141,34 @@ class DepthPredictor:
         self.model = trained.model.to(self.device).eval()
         self.model_kind = trained.saved["model"].get("kind", "?")
 
+    def _query_stride(self, stride: int | None, where: str) -> int:
+        """The stride of the task's depth evaluation (the depth toolkit's ``DepthEvaluation``: its queries
+        are the centres of ``stride x stride`` blocks of each model size, which every model size of
+        :func:`model_sizes`, a multiple of 8, divides), set to ``stride`` unless None; 1 for a task without
+        one."""
+        import dataclasses
+
+        from equiperceiver.errors import CheckpointError
+
+        evaluation = getattr(self.task, "evaluation", None)
+        current = getattr(evaluation, "stride", None)
+        strided = dataclasses.is_dataclass(evaluation) and isinstance(current, int)
+        current = current if strided else 1
+        if stride is None or stride == current:
+            return current
+        if not strided:
+            raise CheckpointError(
+                f"{where}: task {self.spec.name} predicts depth without the depth toolkit's DepthEvaluation, "
+                f"so its queries have no stride to set (got {stride})"
+            )
+        self.task.evaluation = dataclasses.replace(evaluation, stride=stride)
+        return stride
+
     def __repr__(self) -> str:
+        stride = f", query_stride={self.query_stride}" if self.query_stride != 1 else ""
         return (
             f"DepthPredictor({self.path}, task={self.spec.name}, model={self.model_kind}, "
-            f"size={self.size[0]}x{self.size[1]}, device={self.device})"
+            f"size={self.size[0]}x{self.size[1]}{stride}, device={self.device})"
         )
 
     # --- public ----------------------------------------------------------------------------------

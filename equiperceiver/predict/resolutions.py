@@ -1,8 +1,13 @@
-"""The model resolutions a stereo pair is predicted at: factors of the model size, and their sizes."""
+"""The model resolutions a stereo pair is predicted at: factors of the model size, and their sizes; the
+strides its depth may be decoded at."""
 
 from __future__ import annotations
 
 import numpy as np
+
+# ``inference.query_stride``: depth decoded at the centres of n x n blocks of the model size; each divides
+# every model size (multiples of 8)
+QUERY_STRIDES = (1, 2, 4, 8)
 
 
 def check_resolutions(resolutions) -> tuple[float, ...]:
@@ -26,3 +31,10 @@ def model_sizes(size: tuple[int, int], resolutions) -> list[tuple[int, int]]:
     from equiperceiver.data.transforms import scaled_size
 
     return [scaled_size(size, x) for x in check_resolutions(resolutions)]
+
+
+def check_query_stride(stride, name: str) -> int:
+    """``stride`` as an int; raises ValueError naming ``name`` unless it is one of :data:`QUERY_STRIDES`."""
+    if isinstance(stride, bool) or stride not in QUERY_STRIDES:
+        raise ValueError(f"{name}: expected one of {', '.join(map(str, QUERY_STRIDES))}, got {stride!r}")
+    return int(stride)

@@ -47,6 +47,17 @@ def test_stereo_resolutions_writes_its_table(tmp_path):
     assert "1.000x" in text
 
 
+def test_query_stride_writes_its_table(tmp_path):
+    done = run_script(
+        "query_stride.py",
+        *("--out", str(tmp_path), "--pairs", "1", "--strides", "1,2", "--repeats", "1"),
+        *("--model", "EPIO=pretrained:stereo-epio"),
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    text = (tmp_path / "query_stride.md").read_text()
+    assert "| EPIO | 1 |" in text and "| EPIO | 2 |" in text and "(1.00x) |" in text
+
+
 def test_model_overrides_reach_every_compared_model(tmp_path):
     """``key=value`` overrides of model keys are applied after each model's preset (and keep the smoke
     preset's model keys), so a compared option really is on in both models."""

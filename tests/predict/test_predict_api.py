@@ -321,7 +321,7 @@ def test_a_recorded_model_size_is_what_pairs_are_squeezed_to(tmp_path, predictor
 
     folder, config = _copied_checkpoint(predictor, tmp_path / "ckpt")
     half = [predictor.size[0] // 2, predictor.size[1] // 2]
-    config["inference"] = {"size": half, "resolutions": [1.0]}
+    config["inference"] = {**config["inference"], "size": half, "resolutions": [1.0]}  # the stride kept
     _rewrite_config(folder, config)
     recorded = equiperceiver.load(folder, device="cpu")
     assert recorded.size == tuple(half)
@@ -337,6 +337,46 @@ def test_a_recorded_model_size_is_what_pairs_are_squeezed_to(tmp_path, predictor
     assert str(err.value) == (
         f"{folder / CONFIG_FILE}: inference.size: expected [height, width], multiples of 8 of at least 32, "
         "got [100, 256]"
+    )
+
+
+def test_a_recorded_query_stride_decodes_block_centres_and_upsamples(tmp_path, predictor):
+    """``inference.query_stride`` 2 (``export --query-stride``): the decoder is asked for a quarter of the
+    model size's pixels per view, and the upsampled depth of a pair at the model size lines up with the depth
+    decoded at every pixel (stride 1 recorded) better than that depth moved by half a pixel does (a misplaced
+    upsampling, half a pixel or more off, would not); a stride that does not divide every model size is
+    refused naming the file and the field."""
+    from equiperceiver.train.checkpoint import CONFIG_FILE
+
+    loaded = {}
+    for stride in (1, 2):
+        folder, config = _copied_checkpoint(predictor, tmp_path / f"stride{stride}")
+        config["inference"] = {**config.get("inference", {}), "query_stride": stride}
+        _rewrite_config(folder, config)
+        loaded[stride] = equiperceiver.load(folder, device="cpu")
+    recorded = loaded[2]
+    assert recorded.query_stride == 2 and "query_stride=2" in repr(recorded)
+    assert loaded[1].query_stride == 1 and "query_stride=" not in repr(loaded[1])
+    h, w = recorded.size
+    pair = SyntheticDataset(config=photo_synth_config(height=h, width=w), num_scenes=1, seed=987_701)[0]
+    seen = []
+    hook = recorded.model.register_forward_pre_hook(lambda m, args: seen.append(args[1].origins.shape[1]))
+    got = recorded.predict_pairs(pair, [(0, 1)])[0].depth
+    hook.remove()
+    assert seen == [2 * (h // 2) * (w // 2)]
+    full = loaded[1].predict_pairs(pair, [(0, 1)])[0].depth
+    assert got.shape == full.shape == (2, h, w)
+    half = 0.5 * (full[..., 1:] + full[..., :-1])  # the full depth half a pixel to the right
+    moved = np.abs(half - full[..., :-1]) / full[..., :-1]
+    off = np.abs(got - full) / full
+    assert np.median(off) < np.median(moved), (np.median(off), np.median(moved))
+
+    config["inference"] = {"query_stride": 3}
+    _rewrite_config(folder, config)
+    with pytest.raises(CheckpointError) as err:
+        equiperceiver.load(folder, device="cpu")
+    assert (
+        str(err.value) == f"{folder / CONFIG_FILE}: inference.query_stride: expected one of 1, 2, 4, 8, got 3"
     )
 
 
@@ -382,3 +422,15 @@ def test_depth_range_widens_the_refinement_in_the_poses_units(predictor, scene):
         predictor.predict_depth(images, k, pose, depth_range=(2.0, 1.0))
     with pytest.raises(ValueError, match=r"depth_range: expected \(near, far\), got 'far'"):
         predictor.predict_depth(images, k, pose, depth_range="far")
+
+
+def test_load_takes_a_query_stride_over_the_recorded_one(predictor):
+    """``load(..., query_stride=n)`` replaces the checkpoint's recorded stride (the shipped stereo models
+    record 2); a value that is not one of 1, 2, 4, 8 is a one-line ValueError naming the argument."""
+    assert predictor.query_stride == 2
+    assert equiperceiver.load("pretrained:stereo-epio", device="cpu", query_stride=1).query_stride == 1
+    assert (
+        equiperceiver.load("pretrained:stereo-epio", device="cpu", query_stride=4).task.evaluation.stride == 4
+    )
+    with pytest.raises(ValueError, match=r"^query_stride: expected one of 1, 2, 4, 8, got 0$"):
+        equiperceiver.load("pretrained:stereo-epio", device="cpu", query_stride=0)

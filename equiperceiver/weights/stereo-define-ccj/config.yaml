@@ -161,6 +161,7 @@ train_statistics:
   median_depth: 2.2032551765441895
 exported_from: /tmp/c6/define/checkpoint
 inference:
+  query_stride: 2
   size:
   - 192
   - 256
