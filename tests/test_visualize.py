@@ -16,7 +16,8 @@ from equiperceiver.visualize.frame import coincidence, frames_at_each_camera
 from equiperceiver.visualize.inputs import load_sample
 from equiperceiver.visualize.latents import encode_pair, relation_error, sphere_points, type_channels
 
-ONE_SCENE = ["task.data.eval_scenes=1"]  # render one generated scene, not the whole evaluation set
+# one generated scene at the model size (the shipped stereo models render 384x512), not the evaluation set
+ONE_SCENE = ["task.data.eval_scenes=1", "task.data.height=192", "task.data.width=256"]
 
 
 @pytest.fixture(scope="module")
