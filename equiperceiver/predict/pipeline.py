@@ -260,9 +260,10 @@ def predict_scene(
         )
     if refine:
         with tqdm(total=len(names), desc="refine views", unit="view", disable=not progress) as bar:
-            depth = predictor.refine_views(
+            depth, confidence = predictor.refine_views_with_confidence(
                 views,
                 depth,
+                confidence,
                 pair_list,
                 metres_per_unit=scale["metres_per_unit"],
                 depth_bounds=bounds,

@@ -19,7 +19,10 @@ matches each view against all of them at the images' resolution.
 
 Confidence: when the task's ``predict`` also returns ``"confidence" (B, 2, h, w)`` in (0, 1] (higher = more
 reliable), it is resized like the depth; over several partners a view gets the per-pixel *mean* confidence
-(the median depth need not be any one partner's depth). Without it, confidence is None.
+(the median depth need not be any one partner's depth). Refined (the default of ``predict_depth``), a view's
+confidence is that of the refined depth, :func:`refined_confidence`: the mean of the refinement's match
+weight at the images' resolution and the model's confidence. Without a model confidence, confidence is
+None.
 
 Scale: ``metres_per_unit`` shows the model the poses in metres (translations multiplied by it); the returned
 depth is mapped back into the poses' units (divided by it).
@@ -260,7 +263,8 @@ class DepthPredictor:
         """Per view of ``views`` (``V`` unbatched views): the median depth ``(V, H, W)`` over its ``pairs``
         (views' units; 0 for a view in no pair) and the mean confidence ``(V, H, W)`` (None without a
         confidence output); ``refine``: then each view's depth refined against the views it is paired with
-        (:meth:`refine_views` with ``refine_options``; ``depth_bounds`` as there). ``progress``: a tqdm-like
+        and the confidence of the refined depth (:meth:`refine_views_with_confidence` with
+        ``refine_options``; ``depth_bounds`` as there). ``progress``: a tqdm-like
         bar, ``update(n)`` per n pairs."""
         predictions = self.predict_pairs(
             views,
@@ -272,9 +276,10 @@ class DepthPredictor:
         )
         depth, confidence = depth_from_pairs(views.num_views, pairs, predictions)
         if refine:
-            depth = self.refine_views(
+            depth, confidence = self.refine_views_with_confidence(
                 views,
                 depth,
+                confidence,
                 pairs,
                 metres_per_unit=metres_per_unit,
                 depth_bounds=depth_bounds,
@@ -301,6 +306,30 @@ class DepthPredictor:
         range (None: a coarse sweep's); ``options``: a
         :class:`~equiperceiver.stereo.refine.RefineOptions` (None: its defaults); ``progress``: a tqdm-like
         bar (``update(1)`` per view)."""
+        refined, _ = self._refine(views, depth, pairs, metres_per_unit, depth_bounds, options, progress)
+        return refined
+
+    def refine_views_with_confidence(
+        self,
+        views: Views,
+        depth: np.ndarray,
+        confidence: np.ndarray | None,
+        pairs: list[tuple[int, int]],
+        *,
+        metres_per_unit: float = 1.0,
+        depth_bounds=None,
+        options=None,
+        progress=None,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`refine_views` of ``depth``, and the confidence ``(V, H, W)`` of the refined depth:
+        :func:`refined_confidence` of the refinement's match weight and the model's ``confidence``
+        ``(V, H, W)`` (None stays None: a model without confidence)."""
+        refined, weight = self._refine(views, depth, pairs, metres_per_unit, depth_bounds, options, progress)
+        return refined, None if confidence is None else refined_confidence(weight, confidence)
+
+    def _refine(self, views, depth, pairs, metres_per_unit, depth_bounds, options, progress):
+        """The refined depth ``(V, H, W)`` (views' units) and its match weight ``(V, H, W)`` (0 for a view in
+        no pair), as :meth:`refine_views`."""
         from equiperceiver.predict.pairs import partners_of
         from equiperceiver.scenes.normalise import scale_translations
         from equiperceiver.stereo.refine import refine_views
@@ -313,10 +342,10 @@ class DepthPredictor:
             bounds = [
                 None if b is None else (b[0] * metres_per_unit, b[1] * metres_per_unit) for b in depth_bounds
             ]
-        refined, _ = refine_views(
+        refined, weight = refine_views(
             views.images, views.intrinsics, poses, metric.float(), partners, options, bounds, progress
         )
-        return (refined.double() / metres_per_unit).float().numpy()
+        return (refined.double() / metres_per_unit).float().numpy(), weight.float().numpy()
 
     def resolve_resolutions(self, resolutions) -> tuple[float, ...]:
         """``"auto"``: the checkpoint's :attr:`resolutions`; else ``resolutions`` checked, as floats."""
@@ -455,6 +484,14 @@ def depth_from_pairs(
             if conf is not None:
                 conf[v] = c
     return out, conf
+
+
+def refined_confidence(weight: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+    """The confidence of a refined depth map: the mean of the refinement's match weight (1 for a distinct,
+    good match that a partner agrees with, 0 where the model's depth was kept) and the model's own
+    ``confidence``, both ``(V, H, W)`` in [0, 1]. Ranked by it, the most confident pixels of a refined depth
+    are the matched ones, ordered among themselves by the model (``benchmarks/refined_confidence.py``)."""
+    return (0.5 * (np.asarray(weight, np.float32) + np.asarray(confidence, np.float32))).astype(np.float32)
 
 
 def median_depth_mean_confidence(depths: list[np.ndarray], confidences: list | None):

@@ -13,8 +13,8 @@ Outputs in ``out_dir``::
     mesh.ply|glb|obj      TSDF or Poisson mesh with vertex colours (unless mesh="none"; ``mesh_format``)
     depth/<stem>.png      filtered per-view depth, 16 bit, ``depth_png_units`` per model unit; 0 = none
     depth/<stem>.color.png  the same, colour-mapped
-    depth/<stem>.confidence.png  model confidence, colour-mapped with a colour bar (models with
-                          confidence only)
+    depth/<stem>.confidence.png  the depth's confidence (a refined view's: the refined depth's),
+                          colour-mapped with a colour bar (models with confidence only)
     preview.png           point cloud | mesh from the central input camera | the points from 35 deg above it
     report.json           views, partners, scale, sparse agreement, kept fractions, counts, timings
                           (written last)
@@ -399,9 +399,10 @@ def _model_depth(
     )
     if opt.refine:
         bar = stages.inner(len(loaded.names), "refined views")
-        refined = predictor.refine_views(
+        refined, refined_conf = predictor.refine_views_with_confidence(
             loaded.scene.views,
             depths,
+            confidence,
             refine_pairs,
             metres_per_unit=normalisation.metres_per_unit,
             depth_bounds=sparse_depth_bounds(
@@ -412,6 +413,9 @@ def _model_depth(
         )
         bar.close()
         depths, info["refined_views"] = _refined_or_model(refined, depths, loaded)
+        if confidence is not None:  # a refined view's depth has the refined depth's confidence
+            chosen = [info["refined_views"][name]["refined"] for name in loaded.names]
+            confidence = np.where(np.asarray(chosen)[:, None, None], refined_conf, confidence)
         for name, choice in info["refined_views"].items():
             if not choice["refined"]:
                 print(

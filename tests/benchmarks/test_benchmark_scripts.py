@@ -58,6 +58,21 @@ def test_query_stride_writes_its_table(tmp_path):
     assert "| EPIO | 1 |" in text and "| EPIO | 2 |" in text and "(1.00x) |" in text
 
 
+def test_refined_confidence_writes_its_table(tmp_path):
+    done = run_script(
+        "refined_confidence.py",
+        "--out",
+        str(tmp_path),
+        "--pairs",
+        "1",
+        "--model",
+        "EPIO=pretrained:stereo-epio",
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    text = (tmp_path / "refined_confidence.md").read_text()
+    assert "| EPIO | Motorcycle | refined_confidence (returned) |" in text and "| EPIO | 1 generated" in text
+
+
 def test_model_overrides_reach_every_compared_model(tmp_path):
     """``key=value`` overrides of model keys are applied after each model's preset (and keep the smoke
     preset's model keys), so a compared option really is on in both models."""

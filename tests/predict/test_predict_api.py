@@ -112,7 +112,8 @@ def test_numpy_and_torch_inputs_agree(predictor, scene):
 
 def test_three_views_take_the_median_over_partners_then_refine_against_both(predictor, scene):
     """The model's depth of a view is the median over its pairs; the refined depth matches each view against
-    both partners at once (``stereo.refine.refine_views`` of that median, in metres)."""
+    both partners at once (``stereo.refine.refine_views`` of that median, in metres), and its confidence is
+    the mean of that refinement's match weight and the model's confidence."""
     from equiperceiver.predict.inputs import views_from_arrays
     from equiperceiver.stereo.refine import refine_views
 
@@ -124,7 +125,7 @@ def test_three_views_take_the_median_over_partners_then_refine_against_both(pred
     np.testing.assert_allclose(model.depth[0], (a + b) / 2, rtol=1e-5, atol=1e-6)  # median of two = mean
     out = predictor.predict_depth(images, k, pose)
     views = views_from_arrays(images, k, pose).views  # as predict_depth reads them
-    expected, _ = refine_views(
+    expected, weight = refine_views(
         views.images,
         views.intrinsics,
         views.cam_from_world.double(),
@@ -133,6 +134,10 @@ def test_three_views_take_the_median_over_partners_then_refine_against_both(pred
     )
     np.testing.assert_allclose(out.depth, expected.numpy(), rtol=1e-5, atol=1e-6)
     assert not np.allclose(out.depth, model.depth, rtol=1e-3)
+    # the refined depth's confidence: the mean of the match weight and the model's confidence
+    np.testing.assert_allclose(out.confidence, (weight.numpy() + model.confidence) / 2, rtol=1e-5, atol=1e-6)
+    assert ((out.confidence > 0) & (out.confidence <= 1)).all()
+    assert not np.allclose(out.confidence, model.confidence, atol=1e-2)
     one = predictor.predict_depth(images, k, pose, partners=1)
     assert all(any(v in p for p in one.pairs) for v in range(3)) and len(one.pairs) < 3
     # metres_per_unit: poses in centimetres give the same depth in centimetres

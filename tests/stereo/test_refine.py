@@ -486,22 +486,27 @@ def test_a_partner_of_noise_is_outvoted(four_views):
 @pytest.mark.parametrize("coarse_side", [160, 48])
 def test_multi_view_refinement_depends_on_relative_poses_only(four_views, coarse_side):
     """Three views each against the other two (float64), with the coarse sweep at the images' size (160)
-    and on shrunk images (48): moving the world frame leaves every view's refined depth as it is to 1e-10;
-    moving one camera changes them (negative control)."""
+    and on shrunk images (48): moving the world frame leaves every view's refined depth and match weight as
+    they are to 1e-10; moving one camera changes them (negative control)."""
     images, K, cam_from_world, gt, valid = four_views
     images, K, poses = images[:3].double(), K[:3].double(), cam_from_world[:3].double()
     partners = [[1, 2], [0, 2], [0, 1]]
     coarse = gt[:3] * 1.2
     options = RefineOptions(coarse_side=coarse_side)
-    refined, _ = refine_views(images, K, poses, coarse, partners, options)
+    refined, weight = refine_views(images, K, poses, coarse, partners, options)
     g = random_se3(1, generator=torch.Generator().manual_seed(3), dtype=torch.float64)[0]
-    again, _ = refine_views(images, K, poses @ torch.linalg.inv(g), coarse, partners, options)
+    again, again_weight = refine_views(images, K, poses @ torch.linalg.inv(g), coarse, partners, options)
     change = ((again - refined).abs() / refined)[valid[:3]]
     assert change.max() <= 1e-10, float(change.max())
+    # the weight (in the confidence) too, to the depth's bound times its steepest ramp: the agreement's, of
+    # slope 1 / consistency in the relative depth
+    moved = float((again_weight - weight).abs().max())
+    assert moved <= 1e-10 / options.consistency, moved
     one = poses.clone()
     one[2] = (poses @ torch.linalg.inv(g))[2]
-    other, _ = refine_views(images, K, one, coarse, partners, options)
+    other, other_weight = refine_views(images, K, one, coarse, partners, options)
     assert ((other - refined).abs() / refined)[valid[:3]].median() > 0.01
+    assert (other_weight - weight).abs().max() > 0.1
 
 
 def test_refine_views_names_bad_partners(four_views):
