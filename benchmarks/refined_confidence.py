@@ -47,11 +47,14 @@ def refined(predictor, images, K, world_from_cam):
     """The refined depth ``(2, H, W)``, the model's confidence and the match weight, both ``(2, H, W)``."""
     from equiperceiver.predict.inputs import views_from_arrays
     from equiperceiver.predict.predictor import depth_from_pairs
+    from equiperceiver.stereo.refine import refine_views
 
     views = views_from_arrays(images, K, world_from_cam).views
     depth, confidence = depth_from_pairs(2, [(0, 1)], predictor.predict_pairs(views, [(0, 1)]))
-    depth, weight = predictor._refine(views, depth, [(0, 1)], 1.0, None, None, None)
-    return depth, confidence, weight
+    refined, weight = refine_views(  # what predict_depth's refinement runs (poses in metres)
+        views.images, views.intrinsics, views.cam_from_world.double(), torch.from_numpy(depth), [[1], [0]]
+    )
+    return refined.numpy(), confidence, weight.numpy()
 
 
 def measure(path: str, pairs: list) -> dict[str, dict[str, list[float]]]:
