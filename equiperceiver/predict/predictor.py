@@ -83,8 +83,9 @@ def load(
     ``device``: ``auto`` (CUDA when available), ``cpu``, ``cuda[:N]`` or ``mps``. ``task``: a task folder you
     trust to use instead of the checkpoint's registered task name. ``query_stride``: decode the depth at the
     centres of n x n blocks of the model size (1, 2, 4 or 8) instead of the checkpoint's recorded
-    ``inference.query_stride`` (else 1). Raises CheckpointError (a ValueError) naming the file for a
-    checkpoint that cannot be used (wrong format version, missing training size, weights that do not fit).
+    ``inference.query_stride`` (else the task's evaluation stride, 1 for the stereo task). Raises
+    CheckpointError (a ValueError) naming the file for a checkpoint that cannot be used (wrong format
+    version, missing training size, weights that do not fit).
     """
     from equiperceiver.devices import choose_device
     from equiperceiver.train.trained import load_trained
@@ -98,10 +99,10 @@ def load(
 class DepthPredictor:
     """Stereo depth from a trained checkpoint. Attributes: ``path`` (checkpoint folder), ``saved`` (its
     config.yaml), ``spec``/``task`` (the task), ``model`` (eval mode, on ``device``), ``size`` ``(h, w)`` the
-    model size (``inference.size``, else the training resolution), ``query_stride`` (load's, else
-    ``inference.query_stride``, else the task's ``eval_stride``, 1: depth decoded at every pixel of the model
-    size), ``resolutions`` the checkpoint's recommended model
-    resolutions (``"auto"``), ``model_kind``."""
+    model size (``inference.size``, else the training resolution), ``query_stride`` (the depth is decoded
+    at the centres of n x n blocks of the model size: ``load``'s, else ``inference.query_stride``, else the
+    task's evaluation stride), ``resolutions`` the checkpoint's recommended model resolutions (``"auto"``),
+    ``model_kind``."""
 
     def __init__(self, trained, *, device: torch.device, query_stride: int | None = None):
         from equiperceiver.errors import CheckpointError
@@ -124,8 +125,10 @@ class DepthPredictor:
                     f"{self.path / CONFIG_FILE}: inference.size: expected [height, width], multiples of 8 "
                     f"of at least 32, got {inference['size']!r}"
                 ) from None
-        where = "query_stride"  # the caller's, checked by load
-        if query_stride is None and "query_stride" in inference:  # depth decoded at every n-th pixel
+        where = "query_stride"  # the caller's
+        if query_stride is not None:
+            check_query_stride(query_stride, where)
+        elif "query_stride" in inference:  # the recorded one
             where = f"{self.path / CONFIG_FILE}: inference.query_stride"
             try:
                 query_stride = check_query_stride(inference["query_stride"], where)
