@@ -98,7 +98,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=float,
         default=DEFAULT_MIN_CONFIDENCE,
         metavar="C",
-        help="drop depths whose model confidence (0-1) is below C before the consistency filter "
+        help="drop depths whose confidence (0-1; a refined view's: the refined depth's) is below C before "
+        "the consistency filter "
         f"(default {DEFAULT_MIN_CONFIDENCE:g}; needs a model with a confidence output)",
     )
     parser.add_argument(

@@ -56,8 +56,8 @@ class ReconstructOptions:
             that count it among theirs; faster); None: against all its partners. Its model depth, the
             fallback, is the median over all its pairs.
         refine_window: the refinement's ZNCC window (odd, >= 3; None: the default, 11).
-        min_confidence: drop depths whose model confidence is below this before the consistency filter
-            (needs a model with a confidence output; 0 keeps all).
+        min_confidence: drop depths whose confidence (a refined view's: the refined depth's) is below this
+            before the consistency filter (needs a model with a confidence output; 0 keeps all).
         max_image_side: images (and their intrinsics) are shrunk to this longer side; None = full size.
         depth_dir: ``gt``: folder of depth files named like the images (default ``IMAGES/../depth``).
         depth_units_per_metre: ``gt``: the unit of 16-bit depth PNGs (default: ``depth_units_per_metre``
