@@ -3,7 +3,7 @@
 depth/<stem>.npy              float32 z-depth (H, W) in the poses' units (see <stem>.json), 0 = none
 depth/<stem>.png              the same as 16-bit PNG in millimetres (of the metric scale the model saw)
 depth/<stem>.color.png        colour-mapped depth (turbo, one scale for all views) with a colour bar
-depth/<stem>.confidence.png   confidence 0-1 (refined: the refined depth's) with a colour bar (models with confidence)
+depth/<stem>.confidence.png   confidence 0-1 (refined: the refined depth's), colour bar (with confidence)
 depth/<stem>.json             units, scale, PNG units, camera (K, cam_from_world), partners, file names
 points/<stem>.ply             the view's depth lifted to world points with the image's colours (Open3D)
 """
