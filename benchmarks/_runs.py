@@ -1,7 +1,8 @@
 """Shared by the comparison benchmarks: train a list of runs of one task, in parallel processes if asked,
 and read back runs that are already done (a run folder holding ``metrics.json`` is not retrained, so an
 interrupted benchmark continues where it stopped); the ``--out``/``--model`` arguments of the scripts that
-measure stereo checkpoints; and timing two implementations of one step alternately."""
+measure stereo checkpoints and their held-out photo-like pairs; and timing two implementations of one step
+alternately."""
 
 from __future__ import annotations
 
@@ -170,6 +171,18 @@ def train_runs(
 
 
 SHIPPED_STEREO = {"EPIO": "pretrained:stereo-epio", "DeFiNe + CCJ": "pretrained:stereo-define-ccj"}
+
+
+def photo_like_pairs(count: int, seed: int, size: tuple[int, int]) -> list:
+    """``count`` generated photo-like pairs (one camera set per scene) of ``seed`` rendered at ``size``, as
+    :class:`~equiperceiver.containers.Views`."""
+    from equiperceiver.data.synthetic.dataset import SyntheticDataset
+    from equiperceiver.data.synthetic.generate import photo_synth_config
+
+    data = SyntheticDataset(
+        config=photo_synth_config(height=size[0], width=size[1]), num_scenes=count, seed=seed
+    )
+    return [data[i] for i in range(count)]
 
 
 def add_checkpoint_arguments(parser) -> None:

@@ -27,6 +27,7 @@ from _runs import (
     add_json_argument,
     chosen_checkpoints,
     markdown_table,
+    photo_like_pairs,
     write_results,
 )
 from real_stereo import DEPTH_RANGE, motorcycle, scores
@@ -44,16 +45,6 @@ COLUMNS = [
     "Motorcycle s/pair, alone",
     "Motorcycle s/pair, refined",
 ]
-
-
-def generated_pairs(count: int) -> list:
-    from equiperceiver.data.synthetic.dataset import SyntheticDataset
-    from equiperceiver.data.synthetic.generate import photo_synth_config
-
-    data = SyntheticDataset(
-        config=photo_synth_config(height=RENDER[0], width=RENDER[1]), num_scenes=count, seed=SEED
-    )
-    return [data[i] for i in range(count)]
 
 
 def target(gt: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -146,7 +137,7 @@ def main(argv=None) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(2)
-    pairs = generated_pairs(args.pairs)
+    pairs = photo_like_pairs(args.pairs, SEED, RENDER)
     results = {
         name: measure(path, strides, pairs, args.repeats) for name, path in chosen_checkpoints(args).items()
     }

@@ -25,6 +25,7 @@ from _runs import (
     add_json_argument,
     chosen_checkpoints,
     markdown_table,
+    photo_like_pairs,
     write_results,
 )
 from real_stereo import DEPTH_RANGE, motorcycle
@@ -102,13 +103,7 @@ def main(argv=None) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(2)
-    from equiperceiver.data.synthetic.dataset import SyntheticDataset
-    from equiperceiver.data.synthetic.generate import photo_synth_config
-
-    data = SyntheticDataset(
-        config=photo_synth_config(height=RENDER[0], width=RENDER[1]), num_scenes=args.pairs, seed=SEED
-    )
-    pairs = [data[i] for i in range(args.pairs)]
+    pairs = photo_like_pairs(args.pairs, SEED, RENDER)
     rows = []
     for name, path in chosen_checkpoints(args).items():
         for where, per in measure(path, pairs).items():
