@@ -32,23 +32,21 @@ COLUMNS = ("abs_rel", "rmse", "a1", "abs_rel_median_scaled", "pred_over_gt")
 SPARSIFICATION = ("abs_rel_conf_25", "abs_rel_conf_50", "abs_rel_conf_75", "abs_rel_conf_100")
 
 
-def synthetic_metrics(path: str, out: Path) -> dict:
-    import equiperceiver
+def synthetic_metrics(path: str, size: tuple[int, int], out: Path) -> dict:
+    """``equiperceiver eval`` of the checkpoint at ``path`` on its held-out scenes rendered at ``size``."""
     from equiperceiver.train.runner import evaluate_checkpoint
 
     # every held-out pair, whatever the checkpoint's own eval section cut its training-end evaluation to,
     # rendered at the model size the API runs it at (a model trained on windows of larger renders records it)
-    height, width = equiperceiver.load(path, device="cpu").size
+    height, width = size
     overrides = ["eval.max_batches=0", f"task.data.height={height}", f"task.data.width={width}"]
     return evaluate_checkpoint(path, out_dir=out, overrides=overrides, progress=False)
 
 
-def colmap_runs(path: str) -> list[tuple[str, list[str]]]:
-    """``(label suffix, reconstruct flags)`` of the model alone on real photos: its recorded resolutions and,
-    where it records several, one pass."""
-    import equiperceiver
-
-    count = len(equiperceiver.load(path, device="cpu").resolutions)
+def colmap_runs(resolutions: tuple[float, ...]) -> list[tuple[str, list[str]]]:
+    """``(label suffix, reconstruct flags)`` of the model alone on real photos: its recorded ``resolutions``
+    and, where it records several, one pass."""
+    count = len(resolutions)
     if count == 1:
         return [(", --no-refine", ["--no-refine"])]
     one = ["--resolutions", "1", "--no-refine"]
@@ -113,6 +111,8 @@ def main(argv=None) -> None:
     )
     add_json_argument(parser)
     args = parser.parse_args(argv)
+    from equiperceiver.predict import load
+
     models = chosen_checkpoints(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -120,13 +120,14 @@ def main(argv=None) -> None:
     results = {}
     for name, path in models.items():
         slug = name.lower().replace(" ", "").replace("+", "_")
-        results[name] = {"path": path, "synthetic": synthetic_metrics(path, out / slug)}
+        predictor = load(path, device="cpu")  # its model size and recorded resolutions
+        results[name] = {"path": path, "synthetic": synthetic_metrics(path, predictor.size, out / slug)}
         if args.colmap:
             results[name]["colmap"] = {
                 name + suffix: colmap_agreement(
                     path, args.colmap, args.images, out / f"{slug}_colmap{i}", flags
                 )
-                for i, (suffix, flags) in enumerate(colmap_runs(path))
+                for i, (suffix, flags) in enumerate(colmap_runs(predictor.resolutions))
             }
     timings = {name: [] for name in models}
     views = test_pair((96, 128))
